@@ -1,0 +1,255 @@
+"""The ``avc`` command line: offline reproduction of the chapter's results.
+
+    avc sim            section 6: identification, then certainty-equivalence tracking (Fig. 4)
+    avc identify-msd   section 2: algebraic identification of m, c, k (Fig. 1)
+
+User mistakes (bad parameter files, bad --set values, unwritable output) end
+with one line naming what is wrong and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError, load_config
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A user mistake outside the parameter file (paths, options)."""
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params-file", metavar="F", help="ROS 2 parameter file (default: built-in defaults = config/avc.yaml)")
+    p.add_argument(
+        "--set",
+        metavar="NODE.PARAM=VALUE",
+        action="append",
+        default=[],
+        help="override one parameter, e.g. plant_node.disturbance_phase=0.5 (repeatable)",
+    )
+    p.add_argument("--out", metavar="DIR", help="output directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="avc", description="Active vibration control with on-line algebraic identification.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser("sim", help="offline closed-loop simulation of section 6 (Fig. 4)")
+    _common(p)
+    p.add_argument("--duration", type=float, default=20.0, metavar="S", help="simulated time in s (default 20)")
+    p.set_defaults(func=cmd_sim, out_default="results/sim")
+    p = sub.add_parser("identify-msd", help="algebraic identification of m, c, k of section 2 (Fig. 1)")
+    _common(p)
+    p.set_defaults(func=cmd_identify_msd, out_default="results/identify-msd")
+    return parser
+
+
+def _out_dir(args) -> Path:
+    out = Path(args.out or args.out_default)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"--out {out}: cannot create the output directory: {e.strerror}") from None
+    return out
+
+
+def _json_safe(value):
+    """NaN and inf have no JSON spelling; they become null."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def write_metrics(path: Path, metrics: dict) -> None:
+    path.write_text(json.dumps(_json_safe(metrics), indent=2, sort_keys=False) + "\n")
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def print_table(title: str, metrics: dict) -> None:
+    """The metrics as a two-column table on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key, value in metrics.items():
+        if isinstance(value, dict):
+            for sub, v in value.items():
+                table.add_row(f"{key} @ {sub} s", _fmt(v))
+        else:
+            table.add_row(key, _fmt(value))
+    Console(width=100).print(table)
+
+
+def _progress(quiet: bool, label: str):
+    """(callback, context manager) for a rich progress bar on stderr, or a no-op."""
+    if quiet or not sys.stderr.isatty():
+        import contextlib
+
+        return None, contextlib.nullcontext()
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    prog = Progress(TextColumn(label), BarColumn(), TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+    task = prog.add_task(label, total=1)
+
+    def callback(done, total):
+        prog.update(task, completed=done, total=total)
+
+    return callback, prog
+
+
+def run_sim(cfg, duration: float, progress=None) -> tuple[dict, object, object]:
+    """Closed-loop run plus the uncontrolled companion; returns (metrics, result, uncontrolled)."""
+    from .core import scenario as sc
+    from .core.metrics import identification_metrics, tracking_metrics
+    from .core.simulation import simulate_closed_loop
+
+    plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
+    h = plant["sample_period"]
+    result = simulate_closed_loop(
+        sc.build_plant(plant),
+        sc.build_sensor(plant),
+        sc.build_identifier(ident, h),
+        sc.build_controller(ctrl),
+        sc.build_trajectory(ctrl),
+        h,
+        duration,
+        feedforward=ctrl["feedforward"],
+        progress=progress,
+    )
+    uncontrolled = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), None, None, None, h, duration)
+    metrics = identification_metrics(
+        result.series,
+        plant["disturbance_frequency"],
+        plant["disturbance_amplitude"],
+        plant["disturbance_phase"],
+        ident["start_time"],
+    )
+    metrics.update(tracking_metrics(result.series, ctrl["reference_end"], uncontrolled.series["x1"]))
+    idf = result.identifier
+    metrics["identifier_stage"] = idf.stage
+    metrics["identifier_restarts"] = idf.restarts
+    metrics["realtime_factor"] = result.duration / result.wall_time
+    metrics["duration"] = result.duration
+    metrics["sample_period"] = h
+    return metrics, result, uncontrolled
+
+
+def cmd_sim(args) -> int:
+    from . import plotting
+
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UsageError(f"--duration {args.duration}: must be a positive number of seconds")
+    cfg = load_config(args.params_file, args.set)
+    out = _out_dir(args)
+    callback, ctx = _progress(args.quiet, "simulating")
+    with ctx:
+        metrics, result, uncontrolled = run_sim(cfg, args.duration, callback)
+    plant = cfg.section("plant_node")
+    series = dict(result.series)
+    series["x1_uncontrolled"] = uncontrolled.series["x1"]
+    np.savez_compressed(out / "timeseries.npz", **series)
+    write_metrics(out / "metrics.json", metrics)
+    omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
+    plotting.figure4(series, out / "fig4.png", omega, amp)
+    plotting.identification_error(series, out / "identification_error.png", omega, amp, cfg.section("identifier_node")["start_time"])
+    print_table("avc sim: section 6 scenario", metrics)
+    print(f"wrote {out}/metrics.json, timeseries.npz, fig4.png, identification_error.png")
+    return 0
+
+
+def run_identify_msd(msd: dict) -> tuple[dict, dict]:
+    """Section 2.2 scenario; returns (metrics, series)."""
+    from .core.measurement import Sensor
+    from .core.msd import MassSpringDamperIdentifier
+    from .core.plant import MassSpringDamper, MassSpringDamperParameters
+
+    h = msd["sample_period"]
+    true = MassSpringDamperParameters(msd["m"], msd["c"], msd["k"])
+    plant = MassSpringDamper(true)
+    sensor = Sensor(h, counts_per_meter=msd["encoder_counts_per_meter"])
+    ident = MassSpringDamperIdentifier(h, msd["quadrature"], window=msd["window"], validity_threshold=msd["validity_threshold"])
+    u = msd["step_force"]
+    n = int(round(msd["duration"] / h))
+    rows = []
+    for k in range(n + 1):
+        t = k * h
+        x = sensor.position(plant.state[0])
+        ident.update(t, x, u)
+        rows.append((t, x, *ident.theta, ident.det, ident.valid))
+        if k < n:
+            plant.step(u, h)
+    data = np.array(rows, dtype=float)
+    series = {name: data[:, i] for i, name in enumerate(("t", "x", "m_e", "c_e", "k_e", "det", "valid"))}
+    t = series["t"]
+    metrics: dict = {}
+    final = ident.latched or ident.theta
+    for i, (name, value) in enumerate((("m", true.m), ("c", true.c), ("k", true.k))):
+        metrics[f"{name}_true"] = value
+        metrics[f"{name}_est"] = final[i]
+    for i, (name, value) in enumerate((("m", true.m), ("c", true.c), ("k", true.k))):
+        errs = {}
+        for s in (0.1, 0.2, 0.3):
+            idx = int(np.argmin(np.abs(t - s)))
+            errs[f"{s:g}"] = abs(series[f"{name}_e"][idx] - value) / value if s <= t[-1] + 1e-9 else None
+        metrics[f"{name}_rel_err"] = errs
+    # first zero of det A after the start-up (the chapter: about 1.02 s for Fig. 1)
+    det = series["det"]
+    later = np.where((t[1:] > 0.05) & (np.sign(det[1:]) != np.sign(det[:-1])))[0]
+    metrics["det_first_zero_time"] = float(t[later[0] + 1]) if len(later) else None
+    metrics["latched"] = ident.latched is not None
+    return metrics, series
+
+
+def cmd_identify_msd(args) -> int:
+    from . import plotting
+
+    cfg = load_config(args.params_file, args.set)
+    out = _out_dir(args)
+    msd = cfg.section("msd")
+    metrics, series = run_identify_msd(msd)
+    np.savez_compressed(out / "timeseries.npz", **series)
+    write_metrics(out / "metrics.json", metrics)
+    theta = np.column_stack((series["m_e"], series["c_e"], series["k_e"]))
+    plotting.figure1(series["t"], theta, series["det"], (msd["m"], msd["c"], msd["k"]), out / "fig1.png")
+    print_table("avc identify-msd: section 2 scenario", metrics)
+    print(f"wrote {out}/metrics.json, timeseries.npz, fig1.png")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, UsageError) as e:
+        print(f"avc: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("avc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,326 @@
+"""On-line algebraic identification of a harmonic disturbance, section 4 (eqs. 14-22).
+
+The disturbance f(t) = F0 sin(omega t + phase) acts on the primary mass:
+m1 z2' + phi = f, eq. (14), with phi = :func:`~avc_ros.core.plant.spring_force_phi`.
+Because f'' + omega^2 f = 0, eq. (16),
+
+    omega^2 (m1 z1'' + phi) + (m1 z1'''' + phi'') = 0 ,
+
+and weighting by tau^n = (t - t0)^n and integrating N times removes every
+unknown initial condition (eqs. 17-18), leaving the linear relation
+omega^2 D1(t) + N1(t) = 0, so omega_e^2 = -N1/D1, eq. (19).
+
+Two forms are implemented:
+
+``velocity``
+    The chapter's eq. (18)-(19): n = N = 3 (or ``weight_power``), integrating
+    z2 (the primary velocity) and dphi/dt (which needs both velocities).
+``position`` (default)
+    One more weighting power and integration (n = N >= 4): every derivative is
+    moved onto the weight by integration by parts, so only the measured
+    positions x1 and phi(x1, x2) are integrated. This is what a real ECP can
+    feed, since it measures positions only.
+
+Amplitude and phase, eqs. (20)-(22) generalised: once omega is latched at t1,
+f = a sin(omega (t - t1)) + b cos(omega (t - t1)) has two unknowns, found from
+two weightings (tau^n integrated n times, tau = t - t1, for two values of n):
+a 2x2 linear system. F0 = hypot(a, b). With a zero phase and one weighting this
+is the chapter's eq. (22).
+
+Validity, latch and hold policy
+-------------------------------
+* A running estimate is *valid* at a sample when its denominator (D1, or the
+  2x2 determinant) is at least ``validity_threshold`` times the largest
+  magnitude it has had since the identifier (re)started, omega^2 > 0, and at
+  least six samples have been integrated. An invalid sample leaves the
+  previous running value in place (hold), so no NaN or inf is ever produced.
+* omega is latched ``frequency_window`` seconds after t0 and amplitude/phase
+  ``amplitude_window`` seconds after that; an invalid or implausible value
+  (outside [omega_min, omega_max]) at a latch time restarts identification.
+* The latched :class:`HarmonicEstimate` is what a controller uses. It is kept
+  while a restart (``restart()``, every ``restart_period`` seconds, or after a
+  gap in the samples) identifies afresh, and replaced when the new one latches.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .integrals import RULES, derivative_terms, make_integrator
+from .plant import TwoDofParameters, spring_force_phi, spring_force_phi_rate
+
+FORMS = ("position", "velocity")
+WAITING, FREQUENCY, AMPLITUDE, LOCKED = "waiting", "frequency", "amplitude", "locked"
+_MIN_SAMPLES = 6
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+@dataclass(frozen=True)
+class HarmonicEstimate:
+    """f_e(t) = a sin(omega (t - t_ref)) + b cos(omega (t - t_ref)), in N, rad/s and s."""
+
+    omega: float
+    a: float
+    b: float
+    t_ref: float
+
+    @property
+    def amplitude(self) -> float:
+        """F0_e (N)."""
+        return math.hypot(self.a, self.b)
+
+    @property
+    def phase(self) -> float:
+        """Phase (rad) at t = 0, so that f_e(t) = F0_e sin(omega_e t + phase)."""
+        return wrap_angle(math.atan2(self.b, self.a) - self.omega * self.t_ref)
+
+    def derivatives(self, t: float) -> tuple[float, float, float]:
+        """f_e, f_e', f_e'' at time t (certainty-equivalence feed-forward of eq. 23)."""
+        w = self.omega
+        arg = w * (t - self.t_ref)
+        s, c = math.sin(arg), math.cos(arg)
+        f = self.a * s + self.b * c
+        return f, w * (self.a * c - self.b * s), -w * w * f
+
+
+def _frequency_functionals(form: str, n: int, m1: float):
+    """[D1, N1] of eq. (19) as iterated-integral terms."""
+    if form == "position":  # channels: x1, phi
+        d1 = derivative_terms(0, n, 2, n, m1) + derivative_terms(1, n, 0, n)
+        n1 = derivative_terms(0, n, 4, n, m1) + derivative_terms(1, n, 2, n)
+    else:  # channels: z2 (= x1'), phi, dphi/dt -- eq. (18)
+        d1 = derivative_terms(0, n, 1, n, m1) + derivative_terms(1, n, 0, n)
+        n1 = derivative_terms(0, n, 3, n, m1) + derivative_terms(2, n, 1, n)
+    return [d1, n1]
+
+
+def _amplitude_functionals(form: str, m1: float):
+    """[L, S, C] for two weightings: L = a S + b C (eqs. 20-21 with the phase)."""
+    out = []
+    base = 2 if form == "position" else 1
+    for n in (base, base + 1):
+        if form == "position":  # channels: x1, phi, sin, cos
+            lhs = derivative_terms(0, n, 2, n, m1) + derivative_terms(1, n, 0, n)
+        else:  # channels: z2, phi, sin, cos -- eq. (21) for n = 1
+            lhs = derivative_terms(0, n, 1, n, m1) + derivative_terms(1, n, 0, n)
+        out += [lhs, derivative_terms(2, n, 0, n), derivative_terms(3, n, 0, n)]
+    return out
+
+
+class HarmonicIdentifier:
+    """Algebraic identifier of omega, F0 and the phase; O(1) work and memory per sample.
+
+    Parameters
+    ----------
+    params:
+        Plant model (m1, k1, k1p, k2, k2p are used).
+    sample_period:
+        Sample period h (s) of the measurements; samples must arrive on that grid.
+    form:
+        ``"position"`` or ``"velocity"`` (module docstring).
+    weight_power:
+        n = N of eq. (17); 0 picks the form's minimum (4 for position, 3 for velocity).
+    rule, degree:
+        Quadrature rule of :mod:`avc_ros.core.integrals` and its interpolation degree.
+    frequency_window, amplitude_window:
+        Latch times (s) after the start of each stage.
+    validity_threshold:
+        Relative size of the denominators below which a sample is invalid.
+    restart_period:
+        Re-identify every this many seconds (0 = never).
+    start_time:
+        Time (s) of the first sample used.
+    omega_min, omega_max:
+        Plausible range (rad/s) for a latched omega.
+    """
+
+    def __init__(
+        self,
+        params: TwoDofParameters,
+        sample_period: float,
+        *,
+        form: str = "position",
+        weight_power: int = 0,
+        rule: str = "product",
+        degree: int = 5,
+        frequency_window: float = 0.1,
+        amplitude_window: float = 0.2,
+        validity_threshold: float = 1e-3,
+        restart_period: float = 0.0,
+        start_time: float = 0.0,
+        omega_min: float = 0.1,
+        omega_max: float = 1000.0,
+    ):
+        if form not in FORMS:
+            raise ValueError(f"unknown identifier form {form!r}; choose one of {', '.join(FORMS)}")
+        if rule not in RULES:
+            raise ValueError(f"unknown quadrature rule {rule!r}; choose one of {', '.join(RULES)}")
+        minimum = 4 if form == "position" else 3
+        n = weight_power or minimum
+        if n < minimum:
+            raise ValueError(f"weight_power {n} is below the {form} form's minimum of {minimum}")
+        self.p = params
+        self.h = float(sample_period)
+        self.form = form
+        self.weight_power = n
+        self.frequency_window = float(frequency_window)
+        self.amplitude_window = float(amplitude_window)
+        self.validity_threshold = float(validity_threshold)
+        self.restart_period = float(restart_period)
+        self.start_time = float(start_time)
+        self.omega_min = float(omega_min)
+        self.omega_max = float(omega_max)
+
+        n_freq_channels = 2 if form == "position" else 3
+        ffun = _frequency_functionals(form, n, params.m1)
+        afun = _amplitude_functionals(form, params.m1)
+        self._fbank = make_integrator(ffun, n_freq_channels, self.h, rule, degree)
+        self._abank = make_integrator(afun, 4, self.h, rule, degree)
+
+        self.estimate: HarmonicEstimate | None = None
+        self.stage = WAITING
+        self.restarts = 0
+        self.gaps = 0
+        self.latches = 0
+        self.omega_running = 0.0
+        self.amplitude_running = 0.0
+        self.phase_running = 0.0
+        self.running_valid = False
+        self.omega_e = 0.0
+        self.amplitude_e = 0.0
+        self.phase_e = 0.0
+        self._restart_requested = False
+        self._cycle_start = 0.0
+        self._t0 = 0.0
+        self._t1 = 0.0
+        self._omega_latched = 0.0
+        self._scale = 0.0
+
+    # -- control ---------------------------------------------------------------------------
+    def restart(self) -> None:
+        """Identify afresh from the next sample on; the latched estimate is kept meanwhile."""
+        self._restart_requested = True
+
+    def feedforward(self, t: float) -> tuple[float, float, float]:
+        """f_e, f_e', f_e'' from the latched estimate (zeros before the first latch)."""
+        if self.estimate is None:
+            return 0.0, 0.0, 0.0
+        return self.estimate.derivatives(t)
+
+    # -- per sample ------------------------------------------------------------------------
+    def update(self, t: float, x1: float, v1: float, x2: float, v2: float) -> None:
+        """Feed the measurement at time t (s): positions (m) and velocities (m/s)."""
+        if self.stage == WAITING:
+            if t < self.start_time - 0.5 * self.h:
+                return
+            self._cycle_start = t
+            self._begin_frequency(t)
+        elif self._restart_requested:
+            self.restarts += 1
+            self._cycle_start = t
+            self._begin_frequency(t)
+        elif self.stage == LOCKED:
+            if self.restart_period > 0.0 and t - self._cycle_start >= self.restart_period - 0.5 * self.h:
+                self.restart()
+                return self.update(t, x1, v1, x2, v2)
+            return
+        else:
+            bank = self._fbank if self.stage == FREQUENCY else self._abank
+            origin = self._t0 if self.stage == FREQUENCY else self._t1
+            if abs(t - (origin + (bank.k + 1) * self.h)) > 0.25 * self.h:
+                self.gaps += 1
+                self._cycle_start = t
+                self._begin_frequency(t)
+        if self.stage == FREQUENCY:
+            self._frequency_sample(t, x1, v1, x2, v2)
+        else:
+            self._amplitude_sample(t, x1, v1, x2, v2)
+
+    def _publish(self, omega: float, amplitude: float, phase: float) -> None:
+        """Current best values: this cycle's, or the latched estimate while re-identifying."""
+        e = self.estimate
+        if e is not None and self.stage != LOCKED:
+            omega, amplitude, phase = e.omega, e.amplitude, e.phase
+        self.omega_e, self.amplitude_e, self.phase_e = omega, amplitude, phase
+
+    def _begin_frequency(self, t: float) -> None:
+        self._restart_requested = False
+        self.stage = FREQUENCY
+        self._t0 = t
+        self._fbank.reset()
+        self._scale = 0.0
+        self.running_valid = False
+
+    def _frequency_sample(self, t, x1, v1, x2, v2) -> None:
+        p = self.p
+        phi = spring_force_phi(p, x1, x2)
+        if self.form == "position":
+            self._fbank.push((x1, phi))
+        else:
+            self._fbank.push((v1, phi, spring_force_phi_rate(p, x1, x2, v1, v2)))
+        d1, n1 = self._fbank.evaluate().tolist()
+        mag = abs(d1)
+        if mag > self._scale:
+            self._scale = mag
+        valid = (
+            self._fbank.k >= _MIN_SAMPLES
+            and mag > self.validity_threshold * self._scale
+            and math.isfinite(d1)
+            and math.isfinite(n1)
+            and -n1 / d1 > 0.0
+        )
+        self.running_valid = valid
+        if valid:
+            self.omega_running = math.sqrt(-n1 / d1)
+        self._publish(self.omega_running, self.amplitude_e, self.phase_e)
+        if t - self._t0 >= self.frequency_window - 0.5 * self.h:
+            if valid and self.omega_min <= self.omega_running <= self.omega_max:
+                self._omega_latched = self.omega_running
+                self.stage = AMPLITUDE
+                self._t1 = t
+                self._abank.reset()
+                self._scale = 0.0
+                self._amplitude_sample(t, x1, v1, x2, v2)
+            else:
+                self.restarts += 1
+                self._begin_frequency(t)
+
+    def _amplitude_sample(self, t, x1, v1, x2, v2) -> None:
+        p = self.p
+        w = self._omega_latched
+        arg = w * (self._abank.k + 1) * self.h
+        first = x1 if self.form == "position" else v1
+        self._abank.push((first, spring_force_phi(p, x1, x2), math.sin(arg), math.cos(arg)))
+        l1, s1, c1, l2, s2, c2 = self._abank.evaluate().tolist()
+        det = s1 * c2 - c1 * s2
+        mag = abs(det)
+        if mag > self._scale:
+            self._scale = mag
+        valid = self._abank.k >= _MIN_SAMPLES and mag > self.validity_threshold * self._scale and math.isfinite(det)
+        if valid:
+            a = (l1 * c2 - c1 * l2) / det
+            b = (s1 * l2 - l1 * s2) / det
+            valid = math.isfinite(a) and math.isfinite(b)
+        self.running_valid = valid
+        if valid:
+            trial = HarmonicEstimate(w, a, b, self._t1)
+            self.amplitude_running = trial.amplitude
+            self.phase_running = trial.phase
+        self._publish(w, self.amplitude_running, self.phase_running)
+        if t - self._t1 >= self.amplitude_window - 0.5 * self.h:
+            if valid:
+                self.estimate = trial
+                self.latches += 1
+                self.stage = LOCKED
+                self._publish(w, trial.amplitude, trial.phase)
+            else:
+                self.restarts += 1
+                self._begin_frequency(t)

@@ -1,0 +1,103 @@
+"""PNG figures mirroring the chapter's Fig. 1 and Fig. 4 (matplotlib, no display needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def figure4(series: dict, path: Path, omega: float, amplitude: float, title: str = "") -> Path:
+    """Fig. 4's panels: x1 with L*, x2, u, omega_e, F0_e, and f with f_e."""
+    t = series["t"]
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex="col")
+    ax = axes[0, 0]
+    ax.plot(t, series["x1"] * 1e3, label="$x_1$")
+    ax.plot(t, series["reference"] * 1e3, "--", label="$L^*$")
+    ax.set_ylabel("primary position [mm]")
+    ax.legend(loc="lower right")
+    ax = axes[1, 0]
+    ax.plot(t, series["x2"] * 1e3, color="C2")
+    ax.set_ylabel("absorber position $x_2$ [mm]")
+    ax = axes[2, 0]
+    ax.plot(t, series["u"], color="C3")
+    ax.set_ylabel("control force $u$ [N]")
+    ax.set_xlabel("t [s]")
+
+    # identification panels: the first second, where it happens
+    sel = t <= min(t[-1], 1.0)
+    ax = axes[0, 1]
+    ax.plot(t[sel], series["omega_e"][sel], label=r"$\omega_e$")
+    ax.axhline(omega, color="k", lw=0.8, ls=":", label=r"$\omega$")
+    ax.set_ylabel("frequency [rad/s]")
+    ax.set_ylim(0, 2 * max(omega, 1e-9))
+    ax.legend(loc="lower right")
+    ax = axes[1, 1]
+    ax.plot(t[sel], series["amplitude_e"][sel], label="$F_{0e}$")
+    ax.axhline(amplitude, color="k", lw=0.8, ls=":", label="$F_0$")
+    ax.set_ylabel("amplitude [N]")
+    ax.set_ylim(0, 2 * max(amplitude, 1e-9))
+    ax.legend(loc="lower right")
+    ax = axes[2, 1]
+    ax.plot(t[sel], series["f"][sel], label="$f$")
+    ax.plot(t[sel], series["f_e"][sel], "--", label="$f_e$ (used by the controller)")
+    ax.set_ylabel("disturbance [N]")
+    ax.set_xlabel("t [s]")
+    ax.legend(loc="lower right", fontsize=8)
+    for a in axes.flat:
+        a.grid(alpha=0.3)
+    fig.suptitle(title or "Active vibration control with on-line algebraic identification (Fig. 4)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def identification_error(series: dict, path: Path, omega: float, amplitude: float, start_time: float = 0.0) -> Path:
+    """Relative errors of omega_e and F0_e on a log scale over the first second."""
+    t = series["t"]
+    sel = (t > start_time) & (t <= start_time + 1.0)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    floor = 1e-16
+    ax.semilogy(t[sel] - start_time, np.abs(series["omega_e"][sel] - omega) / omega + floor, label=r"$\omega_e$")
+    if amplitude > 0:
+        ax.semilogy(
+            t[sel] - start_time, np.abs(series["amplitude_e"][sel] - amplitude) / amplitude + floor, label="$F_{0e}$"
+        )
+    ax.set_xlabel("time since the identifier started [s]")
+    ax.set_ylabel("relative error")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure1(t, theta, det, true, path: Path) -> Path:
+    """Fig. 1: running estimates of m, c, k and den = det A(t)."""
+    theta = np.asarray(theta)
+    fig, axes = plt.subplots(4, 1, figsize=(7, 9), sharex=True)
+    for i, (name, unit) in enumerate((("m", "kg"), ("c", "N s/m"), ("k", "N/m"))):
+        ax = axes[i]
+        ax.plot(t, theta[:, i], label=f"${name}_e$")
+        ax.axhline(true[i], color="k", lw=0.8, ls=":", label=f"${name}$")
+        ax.set_ylim(0, 2 * true[i] if true[i] > 0 else 1)
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.legend(loc="lower right")
+    ax = axes[3]
+    ax.plot(t, det, color="C3")
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_ylabel("den = det A(t)")
+    ax.set_xlabel("t [s]")
+    for a in axes:
+        a.grid(alpha=0.3)
+    fig.suptitle("Algebraic identification of m, c, k (Fig. 1)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
