@@ -27,7 +27,9 @@ class UsageError(Exception):
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params-file", metavar="F", help="ROS 2 parameter file (default: built-in defaults = config/avc.yaml)")
+    p.add_argument(
+        "--params-file", metavar="F", help="ROS 2 parameter file (default: built-in defaults = config/avc.yaml)"
+    )
     p.add_argument(
         "--set",
         metavar="NODE.PARAM=VALUE",
@@ -40,7 +42,9 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="avc", description="Active vibration control with on-line algebraic identification.")
+    parser = argparse.ArgumentParser(
+        prog="avc", description="Active vibration control with on-line algebraic identification."
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("sim", help="offline closed-loop simulation of section 6 (Fig. 4)")
     _common(p)
@@ -173,7 +177,9 @@ def cmd_sim(args) -> int:
     write_metrics(out / "metrics.json", metrics)
     omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
     plotting.figure4(series, out / "fig4.png", omega, amp)
-    plotting.identification_error(series, out / "identification_error.png", omega, amp, cfg.section("identifier_node")["start_time"])
+    plotting.identification_error(
+        series, out / "identification_error.png", omega, amp, cfg.section("identifier_node")["start_time"]
+    )
     print_table("avc sim: section 6 scenario", metrics)
     print(f"wrote {out}/metrics.json, timeseries.npz, fig4.png, identification_error.png")
     return 0
@@ -189,7 +195,9 @@ def run_identify_msd(msd: dict) -> tuple[dict, dict]:
     true = MassSpringDamperParameters(msd["m"], msd["c"], msd["k"])
     plant = MassSpringDamper(true)
     sensor = Sensor(h, counts_per_meter=msd["encoder_counts_per_meter"])
-    ident = MassSpringDamperIdentifier(h, msd["quadrature"], window=msd["window"], validity_threshold=msd["validity_threshold"])
+    ident = MassSpringDamperIdentifier(
+        h, msd["quadrature"], window=msd["window"], validity_threshold=msd["validity_threshold"]
+    )
     u = msd["step_force"]
     n = int(round(msd["duration"] / h))
     rows = []
@@ -208,7 +216,7 @@ def run_identify_msd(msd: dict) -> tuple[dict, dict]:
     for i, (name, value) in enumerate((("m", true.m), ("c", true.c), ("k", true.k))):
         metrics[f"{name}_true"] = value
         metrics[f"{name}_est"] = final[i]
-    for i, (name, value) in enumerate((("m", true.m), ("c", true.c), ("k", true.k))):
+    for name, value in (("m", true.m), ("c", true.c), ("k", true.k)):
         errs = {}
         for s in (0.1, 0.2, 0.3):
             idx = int(np.argmin(np.abs(t - s)))

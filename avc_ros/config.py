@@ -75,7 +75,15 @@ SCHEMA: dict[str, dict[str, Param]] = {
     },
     "identifier_node": {
         **_model(),
-        "form": Param("position", "eq. (19) from positions only, or the chapter's velocity form", "", ("position", "velocity")),
+        "form": Param(
+            "position", "eq. (19) from positions only, or the chapter's velocity form", "", ("position", "velocity")
+        ),
+        "estimator": Param(
+            "least_squares",
+            "omega and F0 from all samples so far, or eq. (19) at the newest",
+            "",
+            ("least_squares", "pointwise"),
+        ),
         "weight_power": Param(5, "n = N of eq. (17); 0 = the form's minimum", "nonnegative"),
         "quadrature": Param("product", "integration rule", "", ("product", "simpson", "trapezoidal")),
         "interpolation_degree": Param(5, "degree of the product rule's interpolation (1..7)", "positive"),
@@ -219,8 +227,10 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
         # the wildcard first, so that node sections override it
         for section in sorted(data, key=lambda s: s != WILDCARD):
             body = data[section]
-            if not isinstance(body, dict) or set(body) != {"ros__parameters"} or not isinstance(
-                body["ros__parameters"], dict
+            if (
+                not isinstance(body, dict)
+                or set(body) != {"ros__parameters"}
+                or not isinstance(body["ros__parameters"], dict)
             ):
                 raise ConfigError(f"{path}: section {section!r} must contain exactly one mapping 'ros__parameters'")
             for key, value in body["ros__parameters"].items():
@@ -229,7 +239,9 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
         name, sep, raw = item.partition("=")
         section, dot, key = name.rpartition(".")
         if not sep or not dot or not key:
-            raise ConfigError(f"--set {item!r}: expected NODE.PARAM=VALUE, for example plant_node.disturbance_phase=0.5")
+            raise ConfigError(
+                f"--set {item!r}: expected NODE.PARAM=VALUE, for example plant_node.disturbance_phase=0.5"
+            )
         try:
             value = yaml.safe_load(raw) if raw.strip() else raw
         except yaml.YAMLError:

@@ -27,6 +27,15 @@ two weightings (tau^n integrated n times, tau = t - t1, for two values of n):
 a 2x2 linear system. F0 = hypot(a, b). With a zero phase and one weighting this
 is the chapter's eq. (22).
 
+Estimator
+---------
+``least_squares`` (default) solves omega^2 D1(t_k) + N1(t_k) = 0 for all samples
+since t0 in the least-squares sense, omega^2 = -sum D1 N1 / sum D1^2, with two
+running sums (O(1)); the amplitude's two equations are accumulated into 2x2
+normal equations the same way. Samples near a zero of D1 carry no weight, and
+encoder quantization no longer makes the estimate jitter from sample to
+sample. ``pointwise`` is eq. (19) itself, evaluated at the newest sample.
+
 Validity, latch and hold policy
 -------------------------------
 * A running estimate is *valid* at a sample when its denominator (D1, or the
@@ -51,6 +60,7 @@ from .integrals import RULES, derivative_terms, make_integrator
 from .plant import TwoDofParameters, spring_force_phi, spring_force_phi_rate
 
 FORMS = ("position", "velocity")
+ESTIMATORS = ("least_squares", "pointwise")
 WAITING, FREQUENCY, AMPLITUDE, LOCKED = "waiting", "frequency", "amplitude", "locked"
 _MIN_SAMPLES = 6
 
@@ -140,6 +150,8 @@ class HarmonicIdentifier:
         Time (s) of the first sample used.
     omega_min, omega_max:
         Plausible range (rad/s) for a latched omega.
+    estimator:
+        ``"least_squares"`` or ``"pointwise"`` (module docstring).
     """
 
     def __init__(
@@ -158,7 +170,11 @@ class HarmonicIdentifier:
         start_time: float = 0.0,
         omega_min: float = 0.1,
         omega_max: float = 1000.0,
+        estimator: str = "least_squares",
     ):
+        if estimator not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+        self.least_squares = estimator == "least_squares"
         if form not in FORMS:
             raise ValueError(f"unknown identifier form {form!r}; choose one of {', '.join(FORMS)}")
         if rule not in RULES:
@@ -203,6 +219,7 @@ class HarmonicIdentifier:
         self._t1 = 0.0
         self._omega_latched = 0.0
         self._scale = 0.0
+        self._sums = [0.0] * 5
 
     # -- control ---------------------------------------------------------------------------
     def restart(self) -> None:
@@ -257,6 +274,7 @@ class HarmonicIdentifier:
         self._t0 = t
         self._fbank.reset()
         self._scale = 0.0
+        self._sums = [0.0] * 5
         self.running_valid = False
 
     def _frequency_sample(self, t, x1, v1, x2, v2) -> None:
@@ -270,16 +288,21 @@ class HarmonicIdentifier:
         mag = abs(d1)
         if mag > self._scale:
             self._scale = mag
+        sums = self._sums
+        sums[0] += d1 * d1
+        sums[1] += d1 * n1
+        num, den = (sums[1], sums[0]) if self.least_squares else (n1, d1)
         valid = (
             self._fbank.k >= _MIN_SAMPLES
             and mag > self.validity_threshold * self._scale
-            and math.isfinite(d1)
-            and math.isfinite(n1)
-            and -n1 / d1 > 0.0
+            and math.isfinite(num)
+            and math.isfinite(den)
+            and den != 0.0
+            and -num / den > 0.0
         )
         self.running_valid = valid
         if valid:
-            self.omega_running = math.sqrt(-n1 / d1)
+            self.omega_running = math.sqrt(-num / den)
         self._publish(self.omega_running, self.amplitude_e, self.phase_e)
         if t - self._t0 >= self.frequency_window - 0.5 * self.h:
             if valid and self.omega_min <= self.omega_running <= self.omega_max:
@@ -288,6 +311,7 @@ class HarmonicIdentifier:
                 self._t1 = t
                 self._abank.reset()
                 self._scale = 0.0
+                self._sums = [0.0] * 5
                 self._amplitude_sample(t, x1, v1, x2, v2)
             else:
                 self.restarts += 1
@@ -300,14 +324,30 @@ class HarmonicIdentifier:
         first = x1 if self.form == "position" else v1
         self._abank.push((first, spring_force_phi(p, x1, x2), math.sin(arg), math.cos(arg)))
         l1, s1, c1, l2, s2, c2 = self._abank.evaluate().tolist()
-        det = s1 * c2 - c1 * s2
+        if self.least_squares:
+            # normal equations of [s1 c1; s2 c2] [a b]^T = [l1 l2]^T accumulated over the window
+            q = self._sums
+            q[0] += s1 * s1 + s2 * s2
+            q[1] += s1 * c1 + s2 * c2
+            q[2] += c1 * c1 + c2 * c2
+            q[3] += s1 * l1 + s2 * l2
+            q[4] += c1 * l1 + c2 * l2
+            m11, m12, m22, r1, r2 = q
+        else:
+            m11, m12, m22, r1, r2 = s1, c1, c2, l1, l2
+            m21 = s2
+        det = m11 * m22 - m12 * (m12 if self.least_squares else m21)
         mag = abs(det)
         if mag > self._scale:
             self._scale = mag
         valid = self._abank.k >= _MIN_SAMPLES and mag > self.validity_threshold * self._scale and math.isfinite(det)
         if valid:
-            a = (l1 * c2 - c1 * l2) / det
-            b = (s1 * l2 - l1 * s2) / det
+            if self.least_squares:
+                a = (r1 * m22 - m12 * r2) / det
+                b = (m11 * r2 - m12 * r1) / det
+            else:
+                a = (l1 * c2 - c1 * l2) / det
+                b = (s1 * l2 - l1 * s2) / det
             valid = math.isfinite(a) and math.isfinite(b)
         self.running_valid = valid
         if valid:

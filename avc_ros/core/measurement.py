@@ -46,7 +46,9 @@ class Sensor:
         self.counts_per_meter = float(counts_per_meter)
         self.noise_std = float(noise_std)
         self.velocity_from_positions = bool(velocity_from_positions)
-        self.alpha = 1.0 - math.exp(-2.0 * math.pi * velocity_filter_cutoff * self.h) if velocity_filter_cutoff > 0 else 1.0
+        self.alpha = (
+            1.0 - math.exp(-2.0 * math.pi * velocity_filter_cutoff * self.h) if velocity_filter_cutoff > 0 else 1.0
+        )
         self._rng = random.Random(seed)
         self._prev = None
         self._vel = (0.0, 0.0)

@@ -28,13 +28,13 @@ def model_parameters(section: dict) -> TwoDofParameters:
 
 
 def build_disturbance(plant: dict) -> HarmonicDisturbance:
-    return HarmonicDisturbance(plant["disturbance_amplitude"], plant["disturbance_frequency"], plant["disturbance_phase"])
+    return HarmonicDisturbance(
+        plant["disturbance_amplitude"], plant["disturbance_frequency"], plant["disturbance_phase"]
+    )
 
 
 def build_plant(plant: dict, t0: float = 0.0) -> TwoDofPlant:
-    return TwoDofPlant(
-        model_parameters(plant), build_disturbance(plant), t0=t0, substeps=plant["integration_substeps"]
-    )
+    return TwoDofPlant(model_parameters(plant), build_disturbance(plant), t0=t0, substeps=plant["integration_substeps"])
 
 
 def build_sensor(plant: dict) -> Sensor:
@@ -63,6 +63,7 @@ def build_identifier(identifier: dict, sample_period: float) -> HarmonicIdentifi
         start_time=identifier["start_time"],
         omega_min=identifier["omega_min"],
         omega_max=identifier["omega_max"],
+        estimator=identifier["estimator"],
     )
 
 
@@ -77,4 +78,6 @@ def build_controller(controller: dict) -> FlatnessController:
 
 
 def build_trajectory(controller: dict) -> BezierTrajectory:
-    return BezierTrajectory(controller["reference_position"], controller["reference_start"], controller["reference_end"])
+    return BezierTrajectory(
+        controller["reference_position"], controller["reference_start"], controller["reference_end"]
+    )

@@ -1,0 +1,40 @@
+# Two commands do all the set-up on a machine that has only Python 3.10+:
+#   make demo   - creates .venv (pinned deps) and runs the section 6 reproduction
+#   make test   - creates .venv and runs ruff and the test suite
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+OUT    ?= results/demo
+
+# DDS discovery stays on this machine unless the user chose otherwise.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
+.PHONY: demo test lint bench msd clean
+
+$(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --upgrade pip
+	$(PY) -m pip install -r requirements.txt -r requirements-dev.txt -r requirements-ros.txt
+	$(PY) -m pip install --no-deps -e .
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/avc sim --params-file config/avc.yaml --out $(OUT)
+	$(VENV)/bin/avc identify-msd --params-file config/avc.yaml --out $(OUT)/msd
+
+msd: $(STAMP)
+	$(VENV)/bin/avc identify-msd --params-file config/avc.yaml --out $(OUT)/msd
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check avc_ros test bench
+	$(VENV)/bin/ruff format --check avc_ros test bench
+
+test: lint
+	$(PY) -m pytest -q test
+
+bench: $(STAMP)
+	$(PY) bench/core_bench.py
+
+clean:
+	rm -rf $(VENV) results build install log *.egg-info

@@ -1,0 +1,70 @@
+# avc_ros parameters, ROS 2 parameter-file format (ros2 run ... --ros-args --params-file config/avc.yaml).
+# The same file drives the offline tools: avc sim --params-file config/avc.yaml.
+# Units are SI throughout. Defaults reproduce the chapter: Table 1 and section 6.
+
+# Shared by every node: the plant model of Table 1 (the plant simulates it, the
+# identifier and the controller assume it). Override one node's copy in its own
+# section to study a model mismatch, e.g. plant_node: {m1: 11.0}.
+/**:
+  ros__parameters:
+    m1: 10.0        # primary mass, kg
+    m2: 2.0         # absorber mass, kg
+    k1: 1000.0      # primary linear stiffness, N/m
+    k2: 200.0       # absorber linear stiffness, N/m
+    k1p: 100.0      # primary cubic stiffness, N/m^3
+    k2p: 50.0       # absorber cubic stiffness, N/m^3
+
+plant_node:
+  ros__parameters:
+    c1: 0.0                          # primary viscous damping of the simulated plant, N s/m
+    c2: 0.0                          # absorber (relative) viscous damping, N s/m
+    disturbance_amplitude: 2.0       # F0, N (section 6: f = 2 sin(12 t))
+    disturbance_frequency: 12.0      # omega, rad/s
+    disturbance_phase: 0.0           # rad, f = F0 sin(omega t + phase)
+    sample_period: 0.000884          # s (the chapter's; the ECP servo period is 0.00442)
+    integration_substeps: 1          # RK4 steps per sample
+    encoder_counts_per_meter: 0.0    # 0 = exact positions; ECP Model 210: 226630.0
+    position_noise_std: 0.0          # m
+    velocity_from_positions: false   # true = differenced from measured positions, as on the ECP
+    velocity_filter_cutoff: 0.0      # Hz, first-order low-pass on differenced velocity; 0 = none
+    noise_seed: 0
+
+identifier_node:
+  ros__parameters:
+    form: position            # position (positions only) | velocity (the chapter's eq. 18)
+    estimator: least_squares  # least_squares over the window | pointwise (eq. 19 at the newest sample)
+    weight_power: 5           # n = N of eq. (17); 0 = the form's minimum (4 position, 3 velocity)
+    quadrature: product       # product | simpson | trapezoidal (cascaded, as in the chapter)
+    interpolation_degree: 5   # product rule's interpolation degree, 1..7
+    start_time: 0.0           # s
+    frequency_window: 0.2     # s, omega latched this long after start (delta_0)
+    amplitude_window: 0.1     # s, F0 and phase latched this long after omega
+    validity_threshold: 0.001 # denominators below this fraction of their running peak are invalid
+    restart_period: 0.0       # s, re-identify periodically; 0 = never
+    omega_min: 0.1            # rad/s, plausible range of a latched omega
+    omega_max: 1000.0         # rad/s
+
+controller_node:
+  ros__parameters:
+    zeta: 0.7071              # tracking-error poles (s^2 + 2 zeta wn s + wn^2)^2, section 6
+    omega_n: 10.0             # rad/s
+    force_limit: 50.0         # N, |u| clipped (about the ECP's full-scale force)
+    form: state               # state | flat (through eq. 10); identical to rounding
+    feedforward: true         # certainty-equivalence disturbance feed-forward, eq. (23)
+    reference_position: 0.01  # L-bar of eq. (24), m
+    reference_start: 5.0      # T1, s
+    reference_end: 10.0       # T2, s
+
+# Section 2 scenario for `avc identify-msd` (not a node).
+msd:
+  ros__parameters:
+    m: 2.2685                 # kg
+    c: 4.1241                 # N s/m
+    k: 356.56                 # N/m
+    step_force: 4.0           # N
+    sample_period: 0.000884   # s
+    duration: 1.5             # s
+    window: 0.3               # s, estimates latched this long after start
+    encoder_counts_per_meter: 0.0
+    quadrature: product
+    validity_threshold: 0.001

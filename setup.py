@@ -1,0 +1,30 @@
+"""ament_python package: builds with colcon in a ROS 2 install, or pip-installs on its own."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "avc_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "bench"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools", "numpy", "PyYAML", "matplotlib", "rich"],
+    zip_safe=True,
+    maintainer="avc_ros maintainers",
+    maintainer_email="maintainers@avc-ros.org",
+    description="Active vibration control with on-line algebraic identification (ROS 2 Jazzy).",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    entry_points={
+        "console_scripts": [
+            "avc = avc_ros.cli:main",
+        ],
+    },
+)

@@ -1,0 +1,153 @@
+"""The avc command line and parameter files, as a user runs them."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from avc_ros.config import SCHEMA, WILDCARD, ConfigError, load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config" / "avc.yaml"
+
+
+def avc(*args, cwd=None):
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return subprocess.run(
+        [sys.executable, "-m", "avc_ros.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd or ROOT,
+        env=env,
+        timeout=300,
+    )
+
+
+def test_shipped_parameter_file_equals_the_schema_defaults():
+    data = yaml.safe_load(CONFIG.read_text())
+    cfg = load_config(CONFIG)
+    for section, params in SCHEMA.items():
+        for key, spec in params.items():
+            assert cfg.values[section][key] == spec.default, f"{section}.{key}"
+    # every section is a valid ROS 2 parameter-file section
+    assert set(data) == {WILDCARD, "plant_node", "identifier_node", "controller_node", "msd"}
+    for name in ("disturbance_amplitude", "disturbance_frequency", "disturbance_phase", "sample_period"):
+        assert name in data["plant_node"]["ros__parameters"]
+    for name in ("encoder_counts_per_meter", "position_noise_std", "velocity_from_positions"):
+        assert name in data["plant_node"]["ros__parameters"]
+
+
+def test_node_section_overrides_the_wildcard(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_text("plant_node:\n  ros__parameters:\n    m1: 11.0\n/**:\n  ros__parameters:\n    m1: 12\n")
+    cfg = load_config(f, ["controller_node.zeta=0.5"])
+    assert cfg.values["plant_node"]["m1"] == 11.0
+    assert cfg.values["identifier_node"]["m1"] == 12.0 and isinstance(cfg.values["identifier_node"]["m1"], float)
+    assert cfg.values["controller_node"]["zeta"] == 0.5
+
+
+@pytest.mark.parametrize(
+    "body,needle",
+    [
+        ("plant_node:\n  ros__parameters:\n    m1: -1.0\n", "plant_node.m1 = -1.0: must be > 0"),
+        ("plant_node:\n  ros__parameters:\n    k2p: 0.0\n", "plant_node.k2p = 0.0: must be > 0"),
+        ("plant_node:\n  ros__parameters:\n    sample_period: -0.001\n", "sample_period = -0.001: must be > 0"),
+        ("plant_node:\n  ros__parameters:\n    disturbance_amplitude: .nan\n", "must be finite"),
+        ("plant_node:\n  ros__parameters:\n    disturbance_frequency: .inf\n", "must be finite"),
+        ("plant_node:\n  ros__parameters:\n    masss: 1.0\n", "unknown parameter plant_node.masss"),
+        ("plant_node:\n  ros__parameters:\n    m1: heavy\n", "plant_node.m1 = 'heavy': expected a number"),
+        ("plant_node:\n  ros__parameters:\n    velocity_from_positions: 3\n", "expected true or false"),
+        ("identifier_node:\n  ros__parameters:\n    quadrature: midpoint\n", "expected one of product"),
+        ("bogus_node:\n  ros__parameters:\n    m1: 1.0\n", "unknown section 'bogus_node'"),
+        ("plant_node:\n  m1: 1.0\n", "must contain exactly one mapping 'ros__parameters'"),
+        ("plant_node: [\n", "not valid YAML"),
+    ],
+)
+def test_bad_parameter_files_exit_2_naming_file_key_and_value(tmp_path, body, needle):
+    f = tmp_path / "bad.yaml"
+    f.write_text(body)
+    with pytest.raises(ConfigError, match=None) as err:
+        load_config(f)
+    assert str(f) in str(err.value) and needle in str(err.value)
+    run = avc("sim", "--params-file", str(f), "--duration", "0.1", "--out", str(tmp_path / "o"))
+    assert run.returncode == 2
+    assert needle in run.stderr and "Traceback" not in run.stderr
+
+
+def test_bad_overrides_and_missing_file_exit_2(tmp_path):
+    for args, needle in (
+        (["--set", "plant_node.m1"], "expected NODE.PARAM=VALUE"),
+        (["--set", "plant_node.m1=0"], "must be > 0"),
+        (["--params-file", str(tmp_path / "nope.yaml")], "cannot read parameter file"),
+        (["--duration", "-3"], "--duration -3.0: must be a positive"),
+    ):
+        run = avc("sim", *args, "--out", str(tmp_path / "o"))
+        assert run.returncode == 2, run.stderr
+        assert needle in run.stderr and "Traceback" not in run.stderr
+
+
+def test_sim_writes_metrics_plots_and_series(tmp_path):
+    out = tmp_path / "sim"
+    run = avc("sim", "--params-file", str(CONFIG), "--duration", "13", "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in (
+        "omega_true",
+        "omega_est",
+        "amplitude_true",
+        "amplitude_est",
+        "phase_true",
+        "phase_est",
+        "omega_rel_err",
+        "amplitude_rel_err",
+        "tracking_err_max_steady",
+        "attenuation_db",
+        "u_max_abs",
+        "realtime_factor",
+    ):
+        assert key in metrics
+    assert set(metrics["omega_rel_err"]) == {"0.02", "0.05", "0.1", "0.2"}
+    assert set(metrics["amplitude_rel_err"]) == {"0.2", "0.3", "0.5"}
+    # section 6: fast identification, micrometre tracking, > 60 dB attenuation
+    assert metrics["omega_rel_err"]["0.05"] < 1e-4 and metrics["omega_rel_err"]["0.1"] < 1e-6
+    assert metrics["amplitude_rel_err"]["0.3"] < 1e-4
+    assert metrics["tracking_err_max_steady"] < 2e-6
+    assert metrics["attenuation_db"] > 60
+    for png in ("fig4.png", "identification_error.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "attenuation_db" in run.stdout
+
+
+def test_identify_msd_section2(tmp_path):
+    out = tmp_path / "msd"
+    run = avc("identify-msd", "--set", "msd.m=3.0", "--set", "msd.k=400.0", "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["m_est"] == pytest.approx(3.0, rel=1e-6) and m["k_est"] == pytest.approx(400.0, rel=1e-6)
+    assert m["c_est"] == pytest.approx(4.1241, rel=1e-6)
+    for name in ("m", "c", "k"):
+        assert set(m[f"{name}_rel_err"]) == {"0.1", "0.2", "0.3"}
+    assert (out / "fig1.png").exists()
+
+
+def test_phase_and_the_controller_forms_through_the_cli(tmp_path):
+    out = tmp_path / "phase"
+    run = avc(
+        "sim",
+        "--set",
+        "plant_node.disturbance_phase=1.0",
+        "--set",
+        "controller_node.form=flat",
+        "--duration",
+        "13",
+        "--out",
+        str(out),
+    )
+    assert run.returncode == 0, run.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert abs(m["phase_est"] - 1.0) < 1e-4
+    assert m["attenuation_db"] > 60
