@@ -249,8 +249,3 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
         cfg.set(section, key, value, f"--set {item}")
     cfg.validate_cross()
     return cfg
-
-
-def dump_yaml(cfg: Config, sections=("plant_node", "identifier_node", "controller_node")) -> str:
-    """The effective parameters as a ROS 2 parameter file (one section per node)."""
-    return yaml.safe_dump({s: {"ros__parameters": cfg.values[s]} for s in sections}, sort_keys=False)

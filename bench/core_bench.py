@@ -39,8 +39,8 @@ def msd(sets):
 
 def per_sample_cost(samples=3000):
     """Microseconds per sample of identifier + controller, while identifying and once latched."""
-    cfg = load_config(None, ["identifier_node.frequency_window=10.0"])
-    plant_p, ctrl_p = cfg.section("plant_node"), cfg.section("controller_node")
+    defaults = load_config(None)
+    plant_p, ctrl_p = defaults.section("plant_node"), defaults.section("controller_node")
     h = plant_p["sample_period"]
     out = {}
     for label, sets in (("identifying", ["identifier_node.frequency_window=10.0"]), ("latched", [])):

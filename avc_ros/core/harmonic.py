@@ -332,22 +332,17 @@ class HarmonicIdentifier:
             q[2] += c1 * c1 + c2 * c2
             q[3] += s1 * l1 + s2 * l2
             q[4] += c1 * l1 + c2 * l2
-            m11, m12, m22, r1, r2 = q
+            m11, m12, m21, m22, r1, r2 = q[0], q[1], q[1], q[2], q[3], q[4]
         else:
-            m11, m12, m22, r1, r2 = s1, c1, c2, l1, l2
-            m21 = s2
-        det = m11 * m22 - m12 * (m12 if self.least_squares else m21)
+            m11, m12, m21, m22, r1, r2 = s1, c1, s2, c2, l1, l2
+        det = m11 * m22 - m12 * m21
         mag = abs(det)
         if mag > self._scale:
             self._scale = mag
         valid = self._abank.k >= _MIN_SAMPLES and mag > self.validity_threshold * self._scale and math.isfinite(det)
         if valid:
-            if self.least_squares:
-                a = (r1 * m22 - m12 * r2) / det
-                b = (m11 * r2 - m12 * r1) / det
-            else:
-                a = (l1 * c2 - c1 * l2) / det
-                b = (s1 * l2 - l1 * s2) / det
+            a = (r1 * m22 - m12 * r2) / det
+            b = (m11 * r2 - m21 * r1) / det
             valid = math.isfinite(a) and math.isfinite(b)
         self.running_valid = valid
         if valid:

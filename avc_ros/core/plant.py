@@ -119,12 +119,6 @@ class TwoDofPlant:
         self.t = t + h
         return self.state
 
-    def energy_primary(self) -> float:
-        """Mechanical energy of the primary system H1 = m1 v1^2/2 + k1 x1^2/2 + k1p x1^4/4 (J)."""
-        x1, v1, _, _ = self.state
-        p = self.p
-        return 0.5 * p.m1 * v1 * v1 + 0.5 * p.k1 * x1 * x1 + 0.25 * p.k1p * x1**4
-
 
 @dataclass(frozen=True)
 class MassSpringDamperParameters:
