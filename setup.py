@@ -14,8 +14,9 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
-    install_requires=["setuptools", "numpy", "PyYAML", "matplotlib", "rich"],
+    install_requires=["setuptools", "numpy", "PyYAML", "matplotlib", "rich", "mcap", "rosbags"],
     zip_safe=True,
     maintainer="avc_ros maintainers",
     maintainer_email="maintainers@avc-ros.org",
@@ -25,6 +26,10 @@ setup(
     entry_points={
         "console_scripts": [
             "avc = avc_ros.cli:main",
+            "plant_node = avc_ros.nodes.plant_node:main",
+            "identifier_node = avc_ros.nodes.identifier_node:main",
+            "controller_node = avc_ros.nodes.controller_node:main",
+            "recorder_node = avc_ros.nodes.recorder_node:main",
         ],
     },
 )

@@ -1,6 +1,8 @@
 """The ``avc`` command line: offline reproduction of the chapter's results.
 
-    avc sim            section 6: identification, then certainty-equivalence tracking (Fig. 4)
+    avc sim            section 6 offline: identification, then certainty-equivalence tracking (Fig. 4)
+    avc run            section 6 through the ROS 2 node graph (separate processes), recorded to MCAP
+    avc analyze BAG    metrics and figures of a recording, without ROS running
     avc identify-msd   section 2: algebraic identification of m, c, k (Fig. 1)
 
 User mistakes (bad parameter files, bad --set values, unwritable output) end
@@ -20,6 +22,7 @@ import numpy as np
 from .config import ConfigError, load_config
 
 EXIT_USAGE = 2
+EXIT_FAILURE = 1
 
 
 class UsageError(Exception):
@@ -50,6 +53,18 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--duration", type=float, default=20.0, metavar="S", help="simulated time in s (default 20)")
     p.set_defaults(func=cmd_sim, out_default="results/sim")
+    p = sub.add_parser("run", help="section 6 through the node graph: plant, identifier, controller, recorder")
+    _common(p)
+    p.add_argument("--mode", choices=("lockstep", "realtime"), help="timing mode (default: the parameter file's)")
+    p.add_argument("--duration", type=float, default=20.0, metavar="S", help="simulated time in s (default 20)")
+    p.add_argument("--bag", metavar="DIR", help="bag directory to record (default: OUT/bag)")
+    p.add_argument("--timeout", type=float, metavar="S", help="give up after this much wall time (default: generous)")
+    p.set_defaults(func=cmd_run, out_default="results/run")
+    p = sub.add_parser("analyze", help="metrics and figures of a recording (no ROS needed)")
+    p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: results/analyze)")
+    p.add_argument("--params-file", metavar="F", help="parameters to assume when the bag has none stored")
+    p.set_defaults(func=cmd_analyze, out_default="results/analyze")
     p = sub.add_parser("identify-msd", help="algebraic identification of m, c, k of section 2 (Fig. 1)")
     _common(p)
     p.set_defaults(func=cmd_identify_msd, out_default="results/identify-msd")
@@ -182,6 +197,95 @@ def cmd_sim(args) -> int:
     )
     print_table("avc sim: section 6 scenario", metrics)
     print(f"wrote {out}/metrics.json, timeseries.npz, fig4.png, identification_error.png")
+    return 0
+
+
+def _positive(value: float, option: str) -> None:
+    if not (value > 0 and math.isfinite(value)):
+        raise UsageError(f"{option} {value}: must be a positive number of seconds")
+
+
+def analyze_recording(path, out: Path, fallback_params: str | None = None, extra: dict | None = None) -> dict:
+    """Read a bag, write metrics.json and the figures to ``out``, print the table; returns the metrics."""
+    from . import analysis, plotting
+    from .bag import BagError, read_recording
+
+    try:
+        rec = read_recording(path)
+        cfg, stored = analysis.config_of(rec)
+        if not stored and fallback_params:
+            cfg = load_config(fallback_params)
+        series = analysis.load_series(rec)
+        metrics, uncontrolled = analysis.metrics_of(series, cfg)
+    except BagError as e:
+        raise UsageError(str(e)) from None
+    stats = analysis.plant_statistics(rec)
+    for key in (
+        "achieved_rate_hz",
+        "loop_latency_p50",
+        "loop_latency_p99",
+        "loop_latency_max",
+        "late_command_fraction",
+    ):
+        metrics[key] = stats.get(key)
+    if rec.truncated:
+        metrics["truncated"] = True
+    metrics.update(extra or {})
+    metrics["bag"] = str(path)
+    write_metrics(out / "metrics.json", metrics)
+    plant = cfg.section("plant_node")
+    omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
+    written = ["metrics.json"]
+    if {"u", "f", "f_e", "omega_e"} <= set(series):
+        ctrl = cfg.section("controller_node")
+        series["reference"] = analysis.reference_of(series["t"], ctrl)
+        plotting.figure4(series, out / "fig4.png", omega, amp, title=f"Fig. 4 from {Path(path).name}")
+        written.append("fig4.png")
+        plotting.identification_error(
+            series, out / "identification_error.png", omega, amp, cfg.section("identifier_node")["start_time"]
+        )
+        written.append("identification_error.png")
+    latency = analysis.recorded_latency(rec)
+    if latency is not None and len(latency):
+        plotting.latency_histogram(latency, out / "latency.png")
+        written.append("latency.png")
+    print_table(f"avc analyze: {path}", metrics)
+    print(f"wrote {out}/" + ", ".join(written))
+    return metrics
+
+
+def cmd_run(args) -> int:
+    from .graph import GraphError, run_graph
+
+    _positive(args.duration, "--duration")
+    overrides = list(args.set) + [f"plant_node.duration={args.duration}"]
+    if args.mode:
+        overrides.append(f"all.timing_mode={args.mode}")
+    cfg = load_config(args.params_file, overrides)
+    out = _out_dir(args)
+    bag_path = Path(args.bag) if args.bag else out / "bag"
+    if bag_path.exists():
+        raise UsageError(f"--bag {bag_path}: exists already; choose a new bag directory or remove it")
+    timeout = args.timeout or 60.0 + 10.0 * args.duration
+    try:
+        run = run_graph(cfg, out, bag_path, timeout)
+    except GraphError as e:
+        print(f"avc run: failed: {e}", file=sys.stderr)
+        if bag_path.exists():
+            print(f"avc run: what was recorded is in {bag_path}; logs in {out}/logs", file=sys.stderr)
+        return EXIT_FAILURE
+    extra = {
+        "realtime_factor": args.duration / run.wall_time,
+        "wall_time": run.wall_time,
+        "mode": cfg.section("plant_node")["timing_mode"],
+    }
+    analyze_recording(bag_path, out, extra=extra)
+    return 0
+
+
+def cmd_analyze(args) -> int:
+    out = _out_dir(args)
+    analyze_recording(args.bag, out, args.params_file)
     return 0
 
 

@@ -57,24 +57,71 @@ def _model() -> dict[str, Param]:
     }
 
 
+def _graph() -> dict[str, Param]:
+    """Shared by the nodes of the graph (set them in the /** section)."""
+    return {
+        "timing_mode": Param(
+            "lockstep",
+            "lockstep: the plant waits for each command and publishes /clock; realtime: it ticks on the wall clock",
+            "",
+            ("lockstep", "realtime"),
+        ),
+        "executor": Param(
+            "events", "rclpy executor: events (rclpy.experimental.EventsExecutor) or single", "", ("events", "single")
+        ),
+    }
+
+
+def _sample_period() -> dict[str, Param]:
+    return {"sample_period": Param(0.000884, "servo sample period h (s); the chapter's 0.000884", "positive")}
+
+
+def _force_limit() -> dict[str, Param]:
+    return {
+        "force_limit": Param(50.0, "|u| is clipped to this (N), by the controller and again by the plant", "positive")
+    }
+
+
 SCHEMA: dict[str, dict[str, Param]] = {
     "plant_node": {
         **_model(),
+        **_graph(),
+        **_sample_period(),
+        **_force_limit(),
         "c1": Param(0.0, "primary viscous damping of the simulated plant (N s/m)", "nonnegative"),
         "c2": Param(0.0, "absorber (relative) viscous damping of the simulated plant (N s/m)", "nonnegative"),
         "disturbance_amplitude": Param(2.0, "F0 of f = F0 sin(omega t + phase) (N), section 6", "nonnegative"),
         "disturbance_frequency": Param(12.0, "omega of the disturbance (rad/s), section 6", "nonnegative"),
         "disturbance_phase": Param(0.0, "phase of the disturbance at t = 0 (rad)"),
-        "sample_period": Param(0.000884, "servo sample period h (s); the chapter's 0.000884", "positive"),
         "integration_substeps": Param(1, "RK4 steps per sample period", "positive"),
         "encoder_counts_per_meter": Param(0.0, "encoder resolution (counts/m); 0 = exact positions", "nonnegative"),
         "position_noise_std": Param(0.0, "Gaussian position noise (m)", "nonnegative"),
         "velocity_from_positions": Param(False, "velocities differenced from measured positions, as on the ECP"),
         "velocity_filter_cutoff": Param(0.0, "low-pass corner on differenced velocity (Hz); 0 = none", "nonnegative"),
         "noise_seed": Param(0, "seed of the position noise", "nonnegative"),
+        "duration": Param(0.0, "simulated time after which the plant node ends the run (s); 0 = never", "nonnegative"),
+        "command_timeout": Param(
+            0.01,
+            "realtime: a command older than this (s of sample time) is stale and zero force is applied",
+            "positive",
+        ),
+        "lockstep_timeout": Param(
+            5.0, "lockstep: wall time (s) to wait for the command of a sample before ending on a fault", "positive"
+        ),
+        "wait_for_subscribers": Param(
+            2, "lockstep: the run starts once this many nodes subscribe to the state", "nonnegative"
+        ),
+        "publish_clock": Param(True, "publish /clock with the sample time (use_sim_time for the other nodes)"),
+        "clock_period": Param(
+            0.01,
+            "/clock is published every this many seconds of sample time (s); the stamps carry exact times",
+            "positive",
+        ),
     },
     "identifier_node": {
         **_model(),
+        **_graph(),
+        **_sample_period(),
         "form": Param(
             "position", "eq. (19) from positions only, or the chapter's velocity form", "", ("position", "velocity")
         ),
@@ -97,14 +144,18 @@ SCHEMA: dict[str, dict[str, Param]] = {
     },
     "controller_node": {
         **_model(),
+        **_graph(),
+        **_force_limit(),
         "zeta": Param(0.7071, "damping ratio of the tracking-error poles, section 6", "positive"),
         "omega_n": Param(10.0, "natural frequency of the tracking-error poles (rad/s), section 6", "positive"),
-        "force_limit": Param(50.0, "|u| is clipped to this (N)", "positive"),
         "form": Param("state", "controller form: direct state form or via eq. (10)", "", ("state", "flat")),
         "feedforward": Param(True, "use the identified disturbance (certainty equivalence, eq. 23)"),
         "reference_position": Param(0.01, "L-bar of eq. (24) (m)"),
         "reference_start": Param(5.0, "T1 of eq. (24) (s)", "nonnegative"),
         "reference_end": Param(10.0, "T2 of eq. (24) (s)", "positive"),
+        "state_timeout": Param(
+            0.5, "wall time (s) without a state after which the controller reports it and stops commanding", "positive"
+        ),
     },
     "msd": {
         "m": Param(2.2685, "mass (kg), section 2.2", "positive"),
@@ -199,6 +250,12 @@ class Config:
             raise ConfigError(
                 f"{self.source}: identifier_node.interpolation_degree = {i['interpolation_degree']!r}: must be 1..7"
             )
+        h_plant, h_ident = self.values["plant_node"]["sample_period"], i["sample_period"]
+        if h_plant != h_ident:
+            raise ConfigError(
+                f"{self.source}: identifier_node.sample_period = {h_ident!r} differs from plant_node.sample_period = "
+                f"{h_plant!r}; set sample_period once, in the /** section"
+            )
         minimum = 4 if i["form"] == "position" else 3
         if i["weight_power"] and i["weight_power"] < minimum:
             raise ConfigError(
@@ -249,3 +306,14 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
         cfg.set(section, key, value, f"--set {item}")
     cfg.validate_cross()
     return cfg
+
+
+#: The sections that are nodes of the graph (msd is an offline scenario only).
+NODE_SECTIONS = ("plant_node", "identifier_node", "controller_node")
+
+
+def params_file_text(cfg: Config, sections=NODE_SECTIONS) -> str:
+    """The effective parameters of ``sections`` as a ROS 2 parameter file, every value explicit."""
+    data = {s: {"ros__parameters": cfg.section(s)} for s in sections}
+    header = f"# effective parameters written by avc_ros from {cfg.source}\n"
+    return header + yaml.safe_dump(data, sort_keys=False, default_flow_style=False)

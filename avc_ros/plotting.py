@@ -101,3 +101,23 @@ def figure1(t, theta, det, true, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def latency_histogram(latency_s: np.ndarray, path: Path) -> Path:
+    """Histogram of the state-to-command latency (ms) as seen by the recorder, with its percentiles."""
+    ms = np.asarray(latency_s) * 1e3
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.hist(ms, bins=100, color="C0")
+    for q, style in ((50, "-"), (99, "--")):
+        v = np.percentile(ms, q)
+        ax.axvline(v, color="k", ls=style, lw=0.8, label=f"p{q} = {v:.3f} ms")
+    ax.axvline(ms.max(), color="C3", ls=":", lw=0.8, label=f"max = {ms.max():.3f} ms")
+    ax.set_yscale("log")
+    ax.set_xlabel("state -> command latency at the recorder [ms]")
+    ax.set_ylabel("samples")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -13,6 +13,10 @@
     k2: 200.0       # absorber linear stiffness, N/m
     k1p: 100.0      # primary cubic stiffness, N/m^3
     k2p: 50.0       # absorber cubic stiffness, N/m^3
+    sample_period: 0.000884  # s, servo period h (the chapter's; the ECP's default servo period is 0.00442)
+    force_limit: 50.0        # N, |u| clipped by the controller and again by the plant (about the ECP's full scale)
+    timing_mode: lockstep    # lockstep (plant waits for each command, publishes /clock) | realtime (wall clock)
+    executor: events         # events (rclpy.experimental.EventsExecutor) | single (SingleThreadedExecutor)
 
 plant_node:
   ros__parameters:
@@ -21,13 +25,18 @@ plant_node:
     disturbance_amplitude: 2.0       # F0, N (section 6: f = 2 sin(12 t))
     disturbance_frequency: 12.0      # omega, rad/s
     disturbance_phase: 0.0           # rad, f = F0 sin(omega t + phase)
-    sample_period: 0.000884          # s (the chapter's; the ECP servo period is 0.00442)
     integration_substeps: 1          # RK4 steps per sample
     encoder_counts_per_meter: 0.0    # 0 = exact positions; ECP Model 210: 226630.0
     position_noise_std: 0.0          # m
     velocity_from_positions: false   # true = differenced from measured positions, as on the ECP
     velocity_filter_cutoff: 0.0      # Hz, first-order low-pass on differenced velocity; 0 = none
     noise_seed: 0
+    duration: 0.0                    # s of sample time after which the plant ends the run; 0 = run until stopped
+    command_timeout: 0.01            # s, realtime: a command older than this is stale, zero force is applied
+    lockstep_timeout: 5.0            # s of wall time, lockstep: no command for a sample this long ends the run
+    wait_for_subscribers: 2          # lockstep: start once this many nodes subscribe to the state
+    publish_clock: true              # /clock = sample time, for use_sim_time
+    clock_period: 0.01               # s of sample time between /clock messages (message stamps are exact)
 
 identifier_node:
   ros__parameters:
@@ -48,12 +57,12 @@ controller_node:
   ros__parameters:
     zeta: 0.7071              # tracking-error poles (s^2 + 2 zeta wn s + wn^2)^2, section 6
     omega_n: 10.0             # rad/s
-    force_limit: 50.0         # N, |u| clipped (about the ECP's full-scale force)
     form: state               # state | flat (through eq. 10); identical to rounding
     feedforward: true         # certainty-equivalence disturbance feed-forward, eq. (23)
     reference_position: 0.01  # L-bar of eq. (24), m
     reference_start: 5.0      # T1, s
     reference_end: 10.0       # T2, s
+    state_timeout: 0.5        # s of wall time without a state before the controller reports it and stops
 
 # Section 2 scenario for `avc identify-msd` (not a node).
 msd:

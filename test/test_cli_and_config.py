@@ -35,8 +35,10 @@ def test_shipped_parameter_file_equals_the_schema_defaults():
             assert cfg.values[section][key] == spec.default, f"{section}.{key}"
     # every section is a valid ROS 2 parameter-file section
     assert set(data) == {WILDCARD, "plant_node", "identifier_node", "controller_node", "msd"}
-    for name in ("disturbance_amplitude", "disturbance_frequency", "disturbance_phase", "sample_period"):
+    for name in ("disturbance_amplitude", "disturbance_frequency", "disturbance_phase"):
         assert name in data["plant_node"]["ros__parameters"]
+    for name in ("sample_period", "force_limit", "timing_mode"):  # shared, so that the nodes cannot disagree
+        assert name in data[WILDCARD]["ros__parameters"]
     for name in ("encoder_counts_per_meter", "position_noise_std", "velocity_from_positions"):
         assert name in data["plant_node"]["ros__parameters"]
 

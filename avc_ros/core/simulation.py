@@ -3,10 +3,18 @@
 Per sample k, at t = t0 + k h:
 
 1. the sensor measures the plant state (the plant node's publish),
-2. the identifier takes the measurement (the identifier node),
-3. the controller computes u from the measurement, the reference and the
-   latched disturbance estimate (the controller node),
+2. the controller computes u from the measurement, the reference and the
+   latched disturbance estimate as it stood after sample k-1 (the controller
+   node),
+3. the identifier takes the measurement (the identifier node, which in the
+   graph runs in parallel with the controller, so its result for sample k
+   reaches the controller in time for sample k+1),
 4. the plant advances one sample under u held (the plant node).
+
+The one-sample delay of the estimate in step 2 is what a distributed
+implementation has anyway; it keeps the identifier off the loop's critical
+path (plant -> controller -> plant), and it only matters at the sample where
+a new estimate latches.
 """
 
 from __future__ import annotations
@@ -87,8 +95,8 @@ def simulate_closed_loop(
         x1t, v1t, x2t, v2t = plant.state
         meas = sensor.measure(x1t, v1t, x2t, v2t)
         if identifier is not None:
-            identifier.update(t, *meas)
             ff = identifier.feedforward(t) if feedforward else zero
+            identifier.update(t, *meas)
             ident = (identifier.omega_e, identifier.amplitude_e, identifier.phase_e)
         else:
             ff, ident = zero, zero

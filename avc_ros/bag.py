@@ -1,0 +1,291 @@
+"""rosbag2 bags in the MCAP storage format: writing (for the recorder) and reading (for analysis, replay).
+
+Needs no rclpy. The file layout is what ``ros2 bag record -s mcap`` writes:
+profile ``ros2``; one ``ros2msg`` schema per type (the full definition with its
+dependencies, from the rosbags Jazzy type store); ``cdr`` messages; each
+channel's ``topic_type_hash``-free metadata ``offered_qos_profiles``; a
+``rosbag2`` metadata record with the serialized metadata.yaml; chunk indexes
+and statistics (the mcap library's writer); and metadata.yaml beside the file.
+Log time is the recorder's receive time; publish time is the message's own
+stamp where it has one.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+#: The graph's topics and their types (relative names resolved in the root namespace).
+GRAPH_TOPICS = {
+    "/avc/state": "sensor_msgs/msg/JointState",
+    "/avc/force_command": "geometry_msgs/msg/WrenchStamped",
+    "/avc/disturbance_true": "geometry_msgs/msg/WrenchStamped",
+    "/avc/harmonic_estimate": "std_msgs/msg/Float64MultiArray",
+    "/avc/disturbance_estimate": "geometry_msgs/msg/WrenchStamped",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+#: Types whose CDR payload begins with a builtin_interfaces/Time stamp (header first, or the time itself).
+STAMPED_TYPES = {
+    "sensor_msgs/msg/JointState",
+    "geometry_msgs/msg/WrenchStamped",
+    "diagnostic_msgs/msg/DiagnosticArray",
+    "rosgraph_msgs/msg/Clock",
+}
+PARAMETERS_METADATA = "avc_parameters"  # MCAP metadata record: the run's effective parameters
+METADATA_FILE = "metadata.yaml"
+
+
+class BagError(Exception):
+    """A recording that cannot be used; the message names the file and what is wrong."""
+
+
+_typestore = None
+
+
+def typestore():
+    """The rosbags type store of ROS 2 Jazzy (message definitions and fast CDR codecs)."""
+    global _typestore
+    if _typestore is None:
+        from rosbags.typesys import Stores, get_typestore
+
+        _typestore = get_typestore(Stores.ROS2_JAZZY)
+    return _typestore
+
+
+def message_definition(msgtype: str) -> str:
+    """The ros2msg schema text of ``msgtype`` with its dependencies, as rosbag2 stores it."""
+    try:
+        text, _ = typestore().generate_msgdef(msgtype, ros_version=2)
+    except Exception as e:  # noqa: BLE001 -- rosbags raises its own TypesysError subclasses
+        raise BagError(f"unknown message type {msgtype!r}: {e}") from None
+    return text
+
+
+def source_time_ns(msgtype: str, data: bytes) -> int | None:
+    """The stamp at the start of a stamped CDR message (ns), or None for unstamped types."""
+    if msgtype not in STAMPED_TYPES or len(data) < 12:
+        return None
+    little = data[1] == 1
+    sec, nsec = struct.unpack_from("<iI" if little else ">iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def qos_yaml(profiles) -> str:
+    """offered_qos_profiles as rosbag2 (Jazzy, metadata version 9) writes them; ``profiles`` are rosbags Qos."""
+    from rosbags.rosbag2.metadata import dump_qos_v9
+
+    return yaml.safe_dump(dump_qos_v9(list(profiles)), sort_keys=False).strip() if profiles else ""
+
+
+@dataclass
+class _Topic:
+    name: str
+    msgtype: str
+    channel: int
+    qos: str
+    count: int = 0
+
+
+class BagWriter:
+    """Write one rosbag2 MCAP bag: ``BAG/BAG.mcap`` (the name of the directory) plus metadata.yaml."""
+
+    def __init__(self, path: str | Path, compression: str = "zstd", chunk_size: int = 1 << 20):
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        if self.path.exists() and any(self.path.iterdir()):
+            raise BagError(f"{self.path}: the bag directory exists and is not empty")
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.file_name = self.path.name + ".mcap"
+        self._fh = open(self.path / self.file_name, "wb")  # noqa: SIM115 -- closed in close()
+        kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=kind)
+        self._writer.start(profile="ros2", library="avc_ros recorder (mcap-python)")
+        self.compression = compression
+        self._schemas: dict[str, int] = {}
+        self.topics: dict[str, _Topic] = {}
+        self.custom: dict[str, str] = {}
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.closed = False
+
+    def add_topic(self, name: str, msgtype: str, qos_profiles=()) -> _Topic:
+        sid = self._schemas.get(msgtype)
+        if sid is None:
+            sid = self._writer.register_schema(msgtype, "ros2msg", message_definition(msgtype).encode())
+            self._schemas[msgtype] = sid
+        qos = qos_yaml(qos_profiles)
+        channel = self._writer.register_channel(name, "cdr", sid, {"offered_qos_profiles": qos})
+        topic = _Topic(name, msgtype, channel, qos)
+        self.topics[name] = topic
+        return topic
+
+    def write(self, topic: _Topic, log_ns: int, data: bytes, publish_ns: int | None = None) -> None:
+        if publish_ns is None:
+            publish_ns = source_time_ns(topic.msgtype, data)
+        self._writer.add_message(topic.channel, log_ns, data, log_ns if publish_ns is None else publish_ns, topic.count)
+        topic.count += 1
+        if self.first_ns is None:
+            self.first_ns = log_ns
+        self.last_ns = log_ns if self.last_ns is None else max(self.last_ns, log_ns)
+
+    def add_parameters(self, params: dict) -> None:
+        """The run's effective parameters, as JSON per section (read back by :func:`read_parameters`)."""
+        self._writer.add_metadata(PARAMETERS_METADATA, {k: json.dumps(v) for k, v in params.items()})
+
+    def _metadata(self) -> dict:
+        start = self.first_ns or 0
+        duration = (self.last_ns or 0) - start
+        count = sum(t.count for t in self.topics.values())
+        return {
+            "rosbag2_bagfile_information": {
+                "version": 9,
+                "storage_identifier": "mcap",
+                "duration": {"nanoseconds": duration},
+                "starting_time": {"nanoseconds_since_epoch": start},
+                "message_count": count,
+                "topics_with_message_count": [
+                    {
+                        "topic_metadata": {
+                            "name": t.name,
+                            "type": t.msgtype,
+                            "serialization_format": "cdr",
+                            "offered_qos_profiles": yaml.safe_load(t.qos) if t.qos else [],
+                            "type_description_hash": "",
+                        },
+                        "message_count": t.count,
+                    }
+                    for t in self.topics.values()
+                ],
+                "compression_format": "",
+                "compression_mode": "",
+                "relative_file_paths": [self.file_name],
+                "files": [
+                    {
+                        "path": self.file_name,
+                        "starting_time": {"nanoseconds_since_epoch": start},
+                        "duration": {"nanoseconds": duration},
+                        "message_count": count,
+                    }
+                ],
+                "custom_data": self.custom or None,
+                "ros_distro": "jazzy",
+            }
+        }
+
+    def close(self) -> None:
+        """Finish the MCAP file (summary, indexes, statistics) and write metadata.yaml."""
+        if self.closed:
+            return
+        self.closed = True
+        text = yaml.safe_dump(self._metadata(), sort_keys=False)
+        self._writer.add_metadata("rosbag2", {"serialized_metadata": text})
+        self._writer.finish()
+        self._fh.close()
+        (self.path / METADATA_FILE).write_text(text)
+
+
+# -- reading -----------------------------------------------------------------------------------
+@dataclass
+class Recording:
+    """A bag read into memory: per topic its type and (log ns, publish ns, CDR bytes) rows."""
+
+    path: Path
+    mcap_file: Path
+    types: dict[str, str] = field(default_factory=dict)
+    messages: dict[str, list] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    truncated: bool = False
+
+    def parameters(self) -> dict | None:
+        meta = self.metadata.get(PARAMETERS_METADATA)
+        if meta is None:
+            return None
+        return {k: json.loads(v) for k, v in meta.items()}
+
+    def decode(self, topic: str) -> list:
+        """The messages of ``topic`` decoded (rosbags' Jazzy type store), in log-time order."""
+        ts = typestore()
+        msgtype = self.types[topic]
+        if msgtype not in ts.types:
+            raise BagError(f"{self.mcap_file}: topic {topic} has the unknown message type {msgtype}")
+        return [ts.deserialize_cdr(data, msgtype) for _, _, data in self.messages[topic]]
+
+
+def find_mcap(path: str | Path) -> Path:
+    """The .mcap file of a bag directory (via metadata.yaml when present) or a bare .mcap file."""
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f"{path}: no such bag or file")
+    if path.is_file():
+        return path
+    meta = path / METADATA_FILE
+    if meta.is_file():
+        try:
+            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            files = info.get("relative_file_paths") or [f["path"] for f in info.get("files", [])]
+        except (yaml.YAMLError, KeyError, TypeError):
+            raise BagError(f"{meta}: not a rosbag2 metadata file") from None
+        if info.get("storage_identifier") != "mcap":
+            raise BagError(f"{meta}: storage {info.get('storage_identifier')!r}; only mcap bags are supported")
+        for name in files:
+            if (path / name).is_file():
+                return path / name
+        raise BagError(f"{meta}: lists {files}, none of which exists in {path}")
+    found = sorted(path.glob("*.mcap"))
+    if not found:
+        raise BagError(f"{path}: no metadata.yaml and no .mcap file in the directory")
+    return found[0]
+
+
+def read_recording(path: str | Path, topics=None) -> Recording:
+    """Read every message (or those of ``topics``) of a bag, tolerating a truncated file.
+
+    A finished file is read through its summary; an unfinished one (recorder
+    killed) is walked record by record with the mcap stream reader, keeping
+    everything before the damage (``Recording.truncated`` is then true).
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    mcap_file = find_mcap(path)
+    rec = Recording(Path(path), mcap_file)
+    schemas: dict[int, str] = {}
+    channels: dict[int, str] = {}
+    with open(mcap_file, "rb") as fh:
+        head = fh.read(8)
+        if head != b"\x89MCAP0\r\n":
+            raise BagError(f"{mcap_file}: not an MCAP file")
+        fh.seek(0)
+        reader = StreamReader(fh, skip_magic=False)
+        try:
+            for record in reader.records:
+                if isinstance(record, Message):
+                    topic = channels.get(record.channel_id)
+                    if topic is not None:
+                        rec.messages[topic].append((record.log_time, record.publish_time, record.data))
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    if record.topic in rec.types or (topics is not None and record.topic not in topics):
+                        continue
+                    if record.message_encoding != "cdr":
+                        continue
+                    rec.types[record.topic] = schemas.get(record.schema_id, "")
+                    rec.messages[record.topic] = []
+                    channels[record.id] = record.topic
+                elif isinstance(record, Metadata):
+                    rec.metadata[record.name] = dict(record.metadata)
+        except (McapError, struct.error, EOFError, ValueError) as e:
+            rec.truncated = True
+            rec.error = str(e)
+    if rec.truncated and not rec.messages:
+        raise BagError(f"{mcap_file}: truncated or damaged before the first message ({rec.error})")
+    for rows in rec.messages.values():
+        rows.sort(key=lambda r: r[0])
+    return rec

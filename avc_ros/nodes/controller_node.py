@@ -1,0 +1,190 @@
+"""controller_node: the flatness tracking controller with certainty-equivalence feed-forward (eqs. 10-13, 23).
+
+Subscribes to ``avc/state`` and ``avc/harmonic_estimate``; per state sample
+makes one call into :func:`avc_ros.core.simulation.control_step` and publishes
+the force (``avc/force_command``) stamped with the state it answers.
+
+The feed-forward f_e, f_e', f_e'' at sample k is evaluated from the latched
+estimate (omega, a, b, t_ref) that the identifier published for sample k-1,
+with the same arithmetic as the identifier's own ``feedforward`` -- the order
+of :mod:`avc_ros.core.simulation`. The identifier thus runs in parallel with
+the controller, off the loop's critical path. In lockstep (with feed-forward
+on) the controller waits until the estimate of sample k-1 is in, so the graph
+computes exactly what ``avc sim`` computes; in realtime it uses the newest
+estimate older than the sample.
+
+Rejected and counted, never fed to the controller: states with non-finite
+values, wrong joint names or entry counts; estimates with non-finite values or
+the wrong layout. A command is never non-finite and is clipped to
+``force_limit``. With no state for ``state_timeout`` s (wall clock) the
+controller reports it and commands nothing until states return.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+
+from rclpy.node import Node
+from rclpy.task import Future
+
+from ..core import scenario
+from ..core.harmonic import HarmonicEstimate
+from ..core.simulation import control_step
+from . import common as c
+
+_ZERO = (0.0, 0.0, 0.0)
+
+
+class ControllerNode(Node):
+    def __init__(self):
+        super().__init__("controller_node")
+        p = c.declare_section(self, "controller_node")
+        self.p = p
+        self.executor_kind = p["executor"]
+        self.controller = scenario.build_controller(p)
+        self.trajectory = scenario.build_trajectory(p)
+        self.feedforward = p["feedforward"]
+        self.sync = p["timing_mode"] == "lockstep" and self.feedforward
+        self.done = Future()
+        qos = c.stream_qos()
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        self.pub_command = self.create_publisher(WrenchStamped, c.COMMAND_TOPIC, qos)
+        self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
+        self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos)
+        if self.feedforward:
+            self.create_subscription(Float64MultiArray, c.ESTIMATE_TOPIC, self.on_estimate, qos)
+        self.pending = None  # (stamp, t, measurement) waiting for the estimate of the previous sample
+        self.previous_t = -math.inf  # sample time of the previous state
+        self.estimates = deque(maxlen=64)  # (t, HarmonicEstimate or None), ascending t
+        self.latched = None  # HarmonicEstimate in use
+        self.last_ns = -1
+        self.last_command = None
+        self.counts = dict(commands=0, rejected_states=0, rejected_estimates=0, duplicate_states=0)
+        self.counts.update(saturated=0, nonfinite_forces=0)
+        self.rate = c.RateMeter()
+        self.last_state_wall = None
+        self.stale = False
+        self.warn = c.Throttle()
+        from rclpy.clock import Clock
+        from rclpy.clock_type import ClockType
+
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self.publish_diagnostics, clock=steady)
+        self.create_timer(0.05, self.on_watch, clock=steady)
+
+    # -- callbacks -------------------------------------------------------------------------
+    def on_state(self, msg) -> None:
+        meas = c.parse_joint_state(msg)
+        if isinstance(meas, str):
+            self.counts["rejected_states"] += 1
+            self.warn(self.get_logger().warning, f"rejected a state message: {meas}")
+            return
+        ns = c.stamp_ns(msg.header.stamp)
+        if ns <= self.last_ns:
+            self.counts["duplicate_states"] += 1
+            if ns == self.last_ns and self.last_command is not None:
+                self.pub_command.publish(self.last_command)
+            return
+        self.last_state_wall = time.monotonic()
+        if self.stale:
+            self.stale = False
+            self.get_logger().info("states are arriving again")
+        self.pending = (msg.header.stamp, c.seconds(msg.header.stamp), meas)
+        self.try_command()
+
+    def on_estimate(self, msg) -> None:
+        est = c.parse_estimate(msg)
+        if isinstance(est, str):
+            self.counts["rejected_estimates"] += 1
+            self.warn(self.get_logger().warning, f"rejected an estimate message: {est}")
+            return
+        t = est["t"]
+        if self.estimates and t <= self.estimates[-1][0]:
+            return  # a repeat (lockstep retry) or out of order
+        latched = None
+        if est["latched"] and est["latched_omega"] > 0.0:
+            latched = HarmonicEstimate(est["latched_omega"], est["latched_a"], est["latched_b"], est["latched_t_ref"])
+        self.estimates.append((t, latched))
+        self.try_command()
+
+    def estimate_before(self, t: float):
+        """(found, latched estimate) from the newest estimate message older than t."""
+        for te, latched in reversed(self.estimates):
+            if te < t:
+                return te, latched
+        return None, None
+
+    def try_command(self) -> None:
+        if self.pending is None:
+            return
+        stamp, t, meas = self.pending
+        if self.feedforward:
+            te, latched = self.estimate_before(t)
+            if self.sync and self.previous_t > -math.inf and (te is None or te < self.previous_t):
+                return  # lockstep: the estimate of the previous sample is on its way
+            if te is not None:
+                self.latched = latched
+        self.pending = None
+        self.previous_t = t
+        ff = self.latched.derivatives(t) if (self.feedforward and self.latched is not None) else _ZERO
+        u = control_step(self.controller, self.trajectory.evaluate(t), ff, meas)
+        if not math.isfinite(u):
+            self.counts["nonfinite_forces"] += 1
+            self.warn(self.get_logger().error, f"the controller produced a non-finite force at t = {t}; not sent")
+            return
+        if self.controller.saturated:
+            self.counts["saturated"] += 1
+        self.last_ns = c.stamp_ns(stamp)
+        self.last_command = c.wrench(stamp, u, c.FORCE_FRAME)
+        self.pub_command.publish(self.last_command)
+        self.counts["commands"] += 1
+        self.rate.tick()
+
+    def on_watch(self) -> None:
+        if self.last_state_wall is None or self.stale:
+            return
+        if time.monotonic() - self.last_state_wall > self.p["state_timeout"]:
+            self.stale = True
+            self.pending = None
+            self.get_logger().error(f"no state for {self.p['state_timeout']} s: not commanding until states return")
+
+    # -- reporting -------------------------------------------------------------------------
+    def publish_diagnostics(self) -> None:
+        values = {
+            "achieved_rate_hz": self.rate.overall(),
+            "recent_rate_hz": self.rate.recent(),
+            "feedforward": self.feedforward,
+            "estimate_latched": self.latched is not None,
+            "omega_used": self.latched.omega if self.latched else None,
+            **self.counts,
+        }
+        if self.stale:
+            level, text = 2, f"no state for more than {self.p['state_timeout']} s; not commanding"
+        elif self.counts["rejected_states"] or self.counts["rejected_estimates"]:
+            level, text = 1, "rejected input"
+        else:
+            level, text = 0, "commanding" if self.last_state_wall else "waiting for states"
+        self.pub_diag.publish(c.diagnostic_array(self, "avc_ros: controller_node", level, text, values))
+
+    def run(self, executor):
+        c.spin_until_done(executor, self.done)
+        return self.done.result()
+
+    def close(self) -> None:
+        self.publish_diagnostics()
+        for pub in (self.pub_command, self.pub_diag):
+            pub.wait_for_all_acked(c._ack_timeout())
+
+
+def main(argv=None) -> int:
+    return c.run_node(ControllerNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

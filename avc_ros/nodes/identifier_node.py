@@ -1,0 +1,135 @@
+"""identifier_node: on-line algebraic identification of the harmonic disturbance (section 4).
+
+Subscribes to ``avc/state``; per accepted sample makes one call into
+:class:`avc_ros.core.harmonic.HarmonicIdentifier` and publishes the estimate
+(``avc/harmonic_estimate``, fields in :data:`avc_ros.nodes.common.ESTIMATE_FIELDS`)
+and the reconstructed disturbance f_e(t_k) (``avc/disturbance_estimate``, from
+the estimate latched up to sample k-1: the feed-forward the controller uses at
+t_k), both stamped with the sample they answer.
+
+A state with non-finite values, the wrong joint names or the wrong number of
+entries is rejected and counted, never fed to the identifier. A repeated stamp
+(the lockstep plant's retry) is answered from cache; an older one is dropped.
+"""
+
+from __future__ import annotations
+
+import time
+
+from rclpy.node import Node
+from rclpy.task import Future
+
+from ..core import scenario
+from . import common as c
+
+
+class IdentifierNode(Node):
+    def __init__(self):
+        super().__init__("identifier_node")
+        p = c.declare_section(self, "identifier_node")
+        self.p = p
+        self.executor_kind = p["executor"]
+        self.identifier = scenario.build_identifier(p, p["sample_period"])
+        self.done = Future()
+        qos = c.stream_qos()
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        self.pub_estimate = self.create_publisher(Float64MultiArray, c.ESTIMATE_TOPIC, qos)
+        self.pub_fe = self.create_publisher(WrenchStamped, c.DISTURBANCE_ESTIMATE_TOPIC, qos)
+        self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
+        self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos)
+        self.last_ns = -1
+        self.cache = None
+        self.counts = dict(samples=0, rejected_states=0, duplicate_states=0, out_of_order_states=0)
+        self.rate = c.RateMeter()
+        self.last_state_wall = None
+        self.warn = c.Throttle()
+        from rclpy.clock import Clock
+        from rclpy.clock_type import ClockType
+
+        self.create_timer(1.0, self.publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def on_state(self, msg) -> None:
+        meas = c.parse_joint_state(msg)
+        if isinstance(meas, str):
+            self.counts["rejected_states"] += 1
+            self.warn(self.get_logger().warning, f"rejected a state message: {meas}")
+            return
+        ns = c.stamp_ns(msg.header.stamp)
+        if ns == self.last_ns:
+            self.counts["duplicate_states"] += 1
+            for pub, m in zip((self.pub_estimate, self.pub_fe), self.cache, strict=True):
+                pub.publish(m)
+            return
+        if ns < self.last_ns:
+            self.counts["out_of_order_states"] += 1
+            return
+        self.last_ns = ns
+        self.last_state_wall = time.monotonic()
+        t = c.seconds(msg.header.stamp)
+        idf = self.identifier
+        f_e = idf.feedforward(t)[0]  # from the estimate as it stood before this sample: what the controller uses
+        idf.update(t, *meas)
+        est = idf.estimate
+        latched = (1.0, est.omega, est.a, est.b, est.t_ref) if est is not None else (0.0, 0.0, 0.0, 0.0, 0.0)
+        values = (
+            t,
+            idf.omega_e,
+            idf.amplitude_e,
+            idf.phase_e,
+            1.0 if idf.running_valid else 0.0,
+            float(c.STAGES.index(idf.stage)),
+            *latched,
+            float(idf.restarts),
+        )
+        self.cache = (
+            c.estimate_message(values),
+            c.wrench(msg.header.stamp, f_e, c.DISTURBANCE_FRAME),
+        )
+        self.pub_estimate.publish(self.cache[0])
+        self.pub_fe.publish(self.cache[1])
+        self.counts["samples"] += 1
+        self.rate.tick()
+
+    def publish_diagnostics(self) -> None:
+        idf = self.identifier
+        silent = self.last_state_wall is not None and time.monotonic() - self.last_state_wall > 1.0
+        values = {
+            "stage": idf.stage,
+            "omega_e": idf.omega_e,
+            "amplitude_e": idf.amplitude_e,
+            "phase_e": idf.phase_e,
+            "latches": idf.latches,
+            "restarts": idf.restarts,
+            "gaps": idf.gaps,
+            "achieved_rate_hz": self.rate.overall(),
+            "recent_rate_hz": self.rate.recent(),
+            **self.counts,
+        }
+        if silent:
+            level, text = 2, "no state for more than 1 s"
+        elif self.counts["rejected_states"]:
+            level, text = 1, f"{self.counts['rejected_states']} state messages rejected"
+        else:
+            level, text = 0, idf.stage
+        self.pub_diag.publish(c.diagnostic_array(self, "avc_ros: identifier_node", level, text, values))
+
+    def run(self, executor):
+        c.spin_until_done(executor, self.done)
+        return self.done.result()
+
+    def close(self) -> None:
+        self.publish_diagnostics()
+        for pub in (self.pub_estimate, self.pub_fe, self.pub_diag):
+            pub.wait_for_all_acked(c._ack_timeout())
+
+
+def main(argv=None) -> int:
+    return c.run_node(IdentifierNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,149 @@
+"""recorder_node: records the graph's topics, serialized, into a rosbag2 MCAP bag (see :mod:`avc_ros.bag`).
+
+Subscriptions are raw (no deserialization), reliable and deep, so the recorder
+keeps up with the sample rate. Log time is the receive time on this node's
+clock (the system clock unless use_sim_time is set); publish time is the
+message's stamp. SIGINT/SIGTERM drain what is still queued and finalise the
+file; the parameters of the run (``parameters_file``) are stored in the bag.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+from rclpy.task import Future
+
+from .. import bag
+from ..config import ConfigError
+from . import common as c
+
+
+def _qos_of(info) -> object:
+    """rosbags Qos from an rclpy TopicEndpointInfo's profile."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    q = info.qos_profile
+
+    def t(d):
+        ns = d.nanoseconds
+        return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+    return Qos(
+        QosHistory(int(q.history)),
+        q.depth,
+        QosReliability(int(q.reliability)),
+        QosDurability(int(q.durability)),
+        t(q.deadline),
+        t(q.lifespan),
+        QosLiveliness(int(q.liveliness)),
+        t(q.liveliness_lease_duration),
+        q.avoid_ros_namespace_conventions,
+    )
+
+
+class RecorderNode(Node):
+    def __init__(self):
+        super().__init__("recorder_node")
+        from rcl_interfaces.msg import ParameterDescriptor
+
+        def param(name, default, text):
+            return self.declare_parameter(name, default, ParameterDescriptor(description=text)).value
+
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        self.output = Path(param("output", f"bags/avc-{stamp}", "bag directory to create"))
+        topics = param("topics", ",".join(bag.GRAPH_TOPICS), "comma-separated topics to record")
+        compression = param("compression", "zstd", "chunk compression: zstd, lz4 or none")
+        params_file = param("parameters_file", "", "effective parameter file of the run, stored in the bag")
+        self.executor_kind = param("executor", "events", "events or single")
+        if compression not in ("zstd", "lz4", "none"):
+            raise ConfigError(f"node recorder_node: compression = {compression!r}: expected zstd, lz4 or none")
+        try:
+            self.writer = bag.BagWriter(self.output, compression)
+        except (bag.BagError, OSError) as e:
+            raise ConfigError(f"node recorder_node: output = {str(self.output)!r}: {e}") from None
+        if params_file:
+            import yaml
+
+            try:
+                data = yaml.safe_load(Path(params_file).read_text())
+            except (OSError, yaml.YAMLError) as e:
+                raise ConfigError(f"node recorder_node: parameters_file = {params_file!r}: {e}") from None
+            self.writer.add_parameters({k: v["ros__parameters"] for k, v in data.items()})
+        self.done = Future()
+        self.wanted = {}
+        for name in (t.strip() for t in topics.split(",")):
+            if name:
+                self.wanted[self.resolve_topic_name(name)] = bag.GRAPH_TOPICS.get(name)
+        self.subs = {}
+        self.received = 0
+        from rclpy.clock import Clock
+        from rclpy.clock_type import ClockType
+
+        self.create_timer(0.2, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.discover()
+        self.get_logger().info(f"recording {len(self.wanted)} topics to {self.output}")
+
+    def resolve_topic_name(self, name: str) -> str:
+        from rclpy.expand_topic_name import expand_topic_name
+
+        return expand_topic_name(name, self.get_name(), self.get_namespace())
+
+    def discover(self) -> None:
+        """Subscribe to each wanted topic once its type is known (from the table or the graph)."""
+        graph = dict(self.get_topic_names_and_types())
+        for name, msgtype in self.wanted.items():
+            if name in self.subs:
+                continue
+            if msgtype is None:
+                types = graph.get(name)
+                if not types:
+                    continue
+                msgtype = types[0]
+            cls = _message_class(msgtype)
+            slot = {"name": name, "type": msgtype, "topic": None}
+            self.subs[name] = self.create_subscription(
+                cls, name, lambda data, s=slot: self.on_message(s, data), c.stream_qos(10000), raw=True
+            )
+
+    def on_message(self, slot: dict, data: bytes) -> None:
+        topic = slot["topic"]
+        if topic is None:  # the channel is written at the first message, when the publishers' QoS is known
+            pubs = self.get_publishers_info_by_topic(slot["name"])
+            topic = slot["topic"] = self.writer.add_topic(slot["name"], slot["type"], [_qos_of(p) for p in pubs])
+        self.writer.write(topic, self.get_clock().now().nanoseconds, data)
+        self.received += 1
+
+    def run(self, executor):
+        c.spin_until_done(executor, self.done)
+        status, reason = self.done.result()
+        # drain: keep taking queued messages until the graph has been quiet for 0.3 s
+        quiet_since = time.monotonic()
+        last = self.received
+        while time.monotonic() - quiet_since < 0.3:
+            executor.spin_once(timeout_sec=0.05)
+            if self.received != last:
+                last, quiet_since = self.received, time.monotonic()
+        return status, reason
+
+    def close(self) -> None:
+        self.writer.close()
+        counts = ", ".join(f"{t.name} {t.count}" for t in self.writer.topics.values())
+        self.get_logger().info(f"wrote {self.output} ({counts})")
+
+
+def _message_class(msgtype: str):
+    """The Python class of "pkg/msg/Type" (what rosidl_runtime_py.get_message does)."""
+    import importlib
+
+    package, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def main(argv=None) -> int:
+    return c.run_node(RecorderNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
