@@ -109,7 +109,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
             5.0, "lockstep: wall time (s) to wait for the command of a sample before ending on a fault", "positive"
         ),
         "wait_for_subscribers": Param(
-            2, "lockstep: the run starts once this many nodes subscribe to the state", "nonnegative"
+            2, "the run starts once this many nodes subscribe to the state (and a controller publishes)", "nonnegative"
         ),
         "publish_clock": Param(True, "publish /clock with the sample time (use_sim_time for the other nodes)"),
         "clock_period": Param(

@@ -34,6 +34,7 @@ class GraphRun:
     bag: Path
     wall_time: float = 0.0
     statuses: dict = field(default_factory=dict)
+    cpu_seconds: dict = field(default_factory=dict)  # user + system CPU of each node over the run (Linux)
     logs: dict = field(default_factory=dict)
 
 
@@ -61,6 +62,15 @@ def _stop(procs: dict[str, subprocess.Popen], names, grace: float = 5.0) -> None
         except subprocess.TimeoutExpired:
             procs[n].kill()
             procs[n].wait()
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time (s) of a live process, from /proc (None where unavailable)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _tail(path: Path, lines: int = 3) -> str:
@@ -100,10 +110,12 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
                 node_command(node, params, extra[node]), stdout=handles[node], stderr=subprocess.STDOUT, env=env
             )
         plant = procs["plant_node"]
+        plant_cpu = None
         while True:
             status = plant.poll()
             if status is not None:
                 break
+            plant_cpu = cpu_seconds(plant.pid) or plant_cpu
             for node, proc in procs.items():
                 if node != "plant_node" and proc.poll() is not None:
                     raise GraphError(
@@ -115,6 +127,8 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
                 progress(time.monotonic() - start)
             time.sleep(0.05)
         run.wall_time = time.monotonic() - start
+        run.cpu_seconds = {n: cpu_seconds(p.pid) for n, p in procs.items() if n != "plant_node"}
+        run.cpu_seconds["plant_node"] = plant_cpu  # sampled up to 50 ms before its exit; it reports its own too
         if status != 0:
             raise GraphError(f"plant_node ended with status {status}:\n{_tail(run.logs['plant_node'])}")
         _stop(procs, ("identifier_node", "controller_node"))

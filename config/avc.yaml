@@ -34,7 +34,7 @@ plant_node:
     duration: 0.0                    # s of sample time after which the plant ends the run; 0 = run until stopped
     command_timeout: 0.01            # s, realtime: a command older than this is stale, zero force is applied
     lockstep_timeout: 5.0            # s of wall time, lockstep: no command for a sample this long ends the run
-    wait_for_subscribers: 2          # lockstep: start once this many nodes subscribe to the state
+    wait_for_subscribers: 2          # start once this many nodes subscribe to the state
     publish_clock: true              # /clock = sample time, for use_sim_time
     clock_period: 0.01               # s of sample time between /clock messages (message stamps are exact)
 

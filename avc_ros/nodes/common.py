@@ -89,7 +89,7 @@ def stamp_ns(stamp) -> int:
 
 def seconds(stamp) -> float:
     """A stamp as float seconds, the time the core works in."""
-    return stamp.sec + stamp.nanosec * 1e-9
+    return seconds_of(stamp.sec, stamp.nanosec)
 
 
 # -- messages ----------------------------------------------------------------------------------
@@ -340,3 +340,92 @@ def _ack_timeout():
     from rclpy.duration import Duration
 
     return Duration(seconds=1.0)
+
+
+# -- per-sample wire shapes (see wire.py) --------------------------------------------------------
+_shapes: dict = {}
+
+
+def shape(name: str):
+    """The fixed CDR shapes of the graph's per-sample messages, values in wire order.
+
+    ``state``: x1, x2, v1, v2, effort primary (0), effort absorber; ``command`` and
+    ``disturbance``, ``disturbance_estimate``: force.x; ``estimate``: ESTIMATE_FIELDS.
+    """
+    if name not in _shapes:
+        from geometry_msgs.msg import WrenchStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        from .wire import Shape
+
+        def state(stamp, v):
+            msg = joint_state(stamp, v[0], v[2], v[1], v[3])
+            msg.effort = [v[4], v[5]]
+            return msg
+
+        builders = {
+            "state": (JointState, state, 6, True),
+            "command": (WrenchStamped, lambda st, v: wrench(st, v[0], FORCE_FRAME), 1, True),
+            "disturbance": (WrenchStamped, lambda st, v: wrench(st, v[0], DISTURBANCE_FRAME), 1, True),
+            "estimate": (Float64MultiArray, lambda st, v: estimate_message(v), len(ESTIMATE_FIELDS), False),
+        }
+        cls, build, n, stamped = builders[name]
+        _shapes[name] = Shape(cls, build, n, stamped)
+    return _shapes[name]
+
+
+def _finite(values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def read_state(data: bytes):
+    """(stamp sec, nanosec, (x1, v1, x2, v2)) from a serialized state, or the reason it is rejected."""
+    sh = shape("state")
+    fast = sh.decode(data)
+    if fast is None:
+        msg = sh.deserialize(data)
+        meas = parse_joint_state(msg)
+        if isinstance(meas, str):
+            return meas
+        return msg.header.stamp.sec, msg.header.stamp.nanosec, meas
+    sec, nsec, (x1, x2, v1, v2, _e0, _e1) = fast
+    if not _finite((x1, x2, v1, v2)):
+        return "a non-finite position or velocity"
+    return sec, nsec, (x1, v1, x2, v2)
+
+
+def read_force(data: bytes, name: str = "command"):
+    """(stamp sec, nanosec, force.x) from a serialized WrenchStamped, or the reason it is rejected."""
+    sh = shape(name)
+    fast = sh.decode(data)
+    if fast is None:
+        msg = sh.deserialize(data)
+        sec, nsec, fx = msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x
+    else:
+        sec, nsec, (fx,) = fast
+    if not math.isfinite(fx):
+        return "a non-finite force"
+    return sec, nsec, fx
+
+
+def read_estimate(data: bytes):
+    """The estimate's fields by name from a serialized message, or the reason it is rejected."""
+    sh = shape("estimate")
+    fast = sh.decode(data)
+    if fast is None:
+        return parse_estimate(sh.deserialize(data))
+    values = fast[2]
+    if not _finite(values):
+        return "a non-finite value"
+    return dict(zip(ESTIMATE_FIELDS, values, strict=True))
+
+
+def stamp_of_ns(ns: int):
+    """(sec, nanosec) of a time in ns."""
+    return divmod(ns, 1_000_000_000)
+
+
+def seconds_of(sec: int, nanosec: int) -> float:
+    """The core's float time of a stamp; the same arithmetic as :func:`seconds`."""
+    return sec + nanosec * 1e-9

@@ -56,9 +56,10 @@ class ControllerNode(Node):
 
         self.pub_command = self.create_publisher(WrenchStamped, c.COMMAND_TOPIC, qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
-        self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos)
+        self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
         if self.feedforward:
-            self.create_subscription(Float64MultiArray, c.ESTIMATE_TOPIC, self.on_estimate, qos)
+            self.create_subscription(Float64MultiArray, c.ESTIMATE_TOPIC, self.on_estimate, qos, raw=True)
+        self.command_shape = c.shape("command")
         self.pending = None  # (stamp, t, measurement) waiting for the estimate of the previous sample
         self.previous_t = -math.inf  # sample time of the previous state
         self.estimates = deque(maxlen=64)  # (t, HarmonicEstimate or None), ascending t
@@ -79,13 +80,14 @@ class ControllerNode(Node):
         self.create_timer(0.05, self.on_watch, clock=steady)
 
     # -- callbacks -------------------------------------------------------------------------
-    def on_state(self, msg) -> None:
-        meas = c.parse_joint_state(msg)
-        if isinstance(meas, str):
+    def on_state(self, data: bytes) -> None:
+        state = c.read_state(data)
+        if isinstance(state, str):
             self.counts["rejected_states"] += 1
-            self.warn(self.get_logger().warning, f"rejected a state message: {meas}")
+            self.warn(self.get_logger().warning, f"rejected a state message: {state}")
             return
-        ns = c.stamp_ns(msg.header.stamp)
+        sec, nsec, meas = state
+        ns = sec * 1_000_000_000 + nsec
         if ns <= self.last_ns:
             self.counts["duplicate_states"] += 1
             if ns == self.last_ns and self.last_command is not None:
@@ -95,11 +97,11 @@ class ControllerNode(Node):
         if self.stale:
             self.stale = False
             self.get_logger().info("states are arriving again")
-        self.pending = (msg.header.stamp, c.seconds(msg.header.stamp), meas)
+        self.pending = (sec, nsec, meas)
         self.try_command()
 
-    def on_estimate(self, msg) -> None:
-        est = c.parse_estimate(msg)
+    def on_estimate(self, data: bytes) -> None:
+        est = c.read_estimate(data)
         if isinstance(est, str):
             self.counts["rejected_estimates"] += 1
             self.warn(self.get_logger().warning, f"rejected an estimate message: {est}")
@@ -123,7 +125,8 @@ class ControllerNode(Node):
     def try_command(self) -> None:
         if self.pending is None:
             return
-        stamp, t, meas = self.pending
+        sec, nsec, meas = self.pending
+        t = c.seconds_of(sec, nsec)
         if self.feedforward:
             te, latched = self.estimate_before(t)
             if self.sync and self.previous_t > -math.inf and (te is None or te < self.previous_t):
@@ -140,8 +143,8 @@ class ControllerNode(Node):
             return
         if self.controller.saturated:
             self.counts["saturated"] += 1
-        self.last_ns = c.stamp_ns(stamp)
-        self.last_command = c.wrench(stamp, u, c.FORCE_FRAME)
+        self.last_ns = sec * 1_000_000_000 + nsec
+        self.last_command = self.command_shape.encode(sec, nsec, (u,))
         self.pub_command.publish(self.last_command)
         self.counts["commands"] += 1
         self.rate.tick()

@@ -40,7 +40,8 @@ class IdentifierNode(Node):
         self.pub_estimate = self.create_publisher(Float64MultiArray, c.ESTIMATE_TOPIC, qos)
         self.pub_fe = self.create_publisher(WrenchStamped, c.DISTURBANCE_ESTIMATE_TOPIC, qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
-        self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos)
+        self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
+        self.estimate_shape, self.force_shape = c.shape("estimate"), c.shape("disturbance")
         self.last_ns = -1
         self.cache = None
         self.counts = dict(samples=0, rejected_states=0, duplicate_states=0, out_of_order_states=0)
@@ -52,13 +53,14 @@ class IdentifierNode(Node):
 
         self.create_timer(1.0, self.publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def on_state(self, msg) -> None:
-        meas = c.parse_joint_state(msg)
-        if isinstance(meas, str):
+    def on_state(self, data: bytes) -> None:
+        state = c.read_state(data)
+        if isinstance(state, str):
             self.counts["rejected_states"] += 1
-            self.warn(self.get_logger().warning, f"rejected a state message: {meas}")
+            self.warn(self.get_logger().warning, f"rejected a state message: {state}")
             return
-        ns = c.stamp_ns(msg.header.stamp)
+        sec, nsec, meas = state
+        ns = sec * 1_000_000_000 + nsec
         if ns == self.last_ns:
             self.counts["duplicate_states"] += 1
             for pub, m in zip((self.pub_estimate, self.pub_fe), self.cache, strict=True):
@@ -69,7 +71,7 @@ class IdentifierNode(Node):
             return
         self.last_ns = ns
         self.last_state_wall = time.monotonic()
-        t = c.seconds(msg.header.stamp)
+        t = c.seconds_of(sec, nsec)
         idf = self.identifier
         f_e = idf.feedforward(t)[0]  # from the estimate as it stood before this sample: what the controller uses
         idf.update(t, *meas)
@@ -85,10 +87,7 @@ class IdentifierNode(Node):
             *latched,
             float(idf.restarts),
         )
-        self.cache = (
-            c.estimate_message(values),
-            c.wrench(msg.header.stamp, f_e, c.DISTURBANCE_FRAME),
-        )
+        self.cache = (self.estimate_shape.encode(0, 0, values), self.force_shape.encode(sec, nsec, (f_e,)))
         self.pub_estimate.publish(self.cache[0])
         self.pub_fe.publish(self.cache[1])
         self.counts["samples"] += 1

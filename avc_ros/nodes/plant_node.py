@@ -60,7 +60,8 @@ class PlantNode(Node):
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
-        self.sub_command = self.create_subscription(WrenchStamped, c.COMMAND_TOPIC, self.on_command, qos)
+        self.sub_command = self.create_subscription(WrenchStamped, c.COMMAND_TOPIC, self.on_command, qos, raw=True)
+        self.state_shape, self.force_shape = c.shape("state"), c.shape("disturbance")
 
         # loop bookkeeping
         self.started = False
@@ -101,8 +102,7 @@ class PlantNode(Node):
 
     # -- start -----------------------------------------------------------------------------
     def graph_ready(self) -> bool:
-        if self.realtime:
-            return True
+        """The run starts when ``wait_for_subscribers`` nodes take the state and a controller is there."""
         need = self.p["wait_for_subscribers"]
         return self.pub_state.get_subscription_count() >= need and self.count_publishers(
             self.sub_command.topic_name
@@ -119,15 +119,17 @@ class PlantNode(Node):
     # -- the sample ------------------------------------------------------------------------
     def publish_sample(self) -> None:
         t, x1, v1, x2, v2 = self.driver.read()
-        stamp = c.to_stamp(t)
-        ns = c.stamp_ns(stamp)
+        ns = int(round(t * 1e9))
+        sec, nsec = c.stamp_of_ns(ns)
         now = time.monotonic()
         # first: it is on the loop's critical path
-        self.pub_state.publish(c.joint_state(stamp, x1, v1, x2, v2, self.applied))
+        self.pub_state.publish(self.state_shape.encode(sec, nsec, (x1, x2, v1, v2, 0.0, self.applied)))
         if self.pub_clock is not None and self.driver.k >= self.next_clock_k:
-            self.pub_clock.publish(self.Clock(clock=stamp))
+            from builtin_interfaces.msg import Time
+
+            self.pub_clock.publish(self.Clock(clock=Time(sec=sec, nanosec=nsec)))
             self.next_clock_k = self.driver.k + self.clock_every
-        self.pub_disturbance.publish(c.wrench(stamp, self.driver.true_disturbance(), c.DISTURBANCE_FRAME))
+        self.pub_disturbance.publish(self.force_shape.encode(sec, nsec, (self.driver.true_disturbance(),)))
         self.publish_wall[ns] = now
         if len(self.publish_wall) > 256:
             self.publish_wall.pop(next(iter(self.publish_wall)))
@@ -140,7 +142,8 @@ class PlantNode(Node):
     def republish(self) -> None:
         """Lockstep retry: the same sample again (the identifier and controller answer duplicates from cache)."""
         t, x1, v1, x2, v2 = self.driver.read()
-        self.pub_state.publish(c.joint_state(c.to_stamp(t), x1, v1, x2, v2, self.applied))
+        sec, nsec = c.stamp_of_ns(int(round(t * 1e9)))
+        self.pub_state.publish(self.state_shape.encode(sec, nsec, (x1, x2, v1, v2, 0.0, self.applied)))
         self.last_publish_wall = time.monotonic()
         self.counts["retransmits"] += 1
 
@@ -157,14 +160,15 @@ class PlantNode(Node):
         return self.n_last is not None and self.driver.k >= self.n_last
 
     # -- callbacks -------------------------------------------------------------------------
-    def on_command(self, msg) -> None:
+    def on_command(self, data: bytes) -> None:
         now = time.monotonic()
-        ns = c.stamp_ns(msg.header.stamp)
-        u = msg.wrench.force.x
-        if not math.isfinite(u):
+        cmd = c.read_force(data)
+        if isinstance(cmd, str):
             self.counts["rejected_commands"] += 1
-            self.warn(self.get_logger().warning, f"rejected a non-finite force command stamped {ns} ns")
+            self.warn(self.get_logger().warning, f"rejected a force command: {cmd}")
             return
+        sec, nsec, u = cmd
+        ns = sec * 1_000_000_000 + nsec
         if ns <= self.answered_ns:
             self.counts["duplicate_commands"] += 1
             return
@@ -242,6 +246,7 @@ class PlantNode(Node):
             "loop_latency_max": lat["max"],
             "late_command_fraction": self.counts["late_commands"] / samples if samples else None,
             **self.counts,
+            "cpu_seconds": time.process_time(),
             "fault": self.fault,
         }
 

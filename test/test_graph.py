@@ -1,0 +1,232 @@
+"""The node graph as real processes: lockstep equals the offline core, faults are caught, nothing is left running."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from graph_helpers import ROOT, avc, env, leftovers, processes, start_node
+
+from avc_ros import analysis, bag
+from avc_ros.cli import run_sim
+from avc_ros.config import load_config, params_file_text
+
+DURATION = 1.0  # s of sample time: identification (0.3 s) and the first of the control
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lockstep")
+    r = avc("run", "--duration", str(DURATION), "--out", str(out), timeout=180)
+    return out, r
+
+
+def test_lockstep_graph_matches_the_offline_simulation(lockstep_run):
+    out, r = lockstep_run
+    assert r.returncode == 0, r.stderr + r.stdout
+    series = analysis.load_series(bag.read_recording(out / "bag"))
+    _, offline, _ = run_sim(load_config(ROOT / "config" / "avc.yaml"), DURATION)
+    o = offline.series
+    assert len(series["t"]) == len(o["t"]) == int(round(DURATION / 0.000884)) + 1
+    for name in ("t", "x1", "v1", "x2", "v2", "u", "f", "f_e", "omega_e", "amplitude_e", "phase_e"):
+        np.testing.assert_allclose(series[name], o[name], rtol=0, atol=1e-9, err_msg=name)
+    # the force the plant reports having applied is the commanded one
+    np.testing.assert_allclose(series["u_applied"][:-1], o["u"][:-1], rtol=0, atol=1e-12)
+    assert not leftovers(str(out)), "node processes left running"
+
+
+def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
+    out, r = lockstep_run
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("omega_rel_err", "amplitude_rel_err", "u_max_abs", "duration", "sample_period"):
+        assert key in metrics
+    assert metrics["omega_rel_err"]["0.1"] < 1e-6
+    assert metrics["late_command_fraction"] == 0.0  # lockstep: the plant waits for every command
+    assert 0 < metrics["loop_latency_p50"] <= metrics["loop_latency_p99"] <= metrics["loop_latency_max"] < 5.0
+    assert metrics["achieved_rate_hz"] > 0
+    assert metrics["bag"].endswith("bag")
+    for png in ("fig4.png", "identification_error.png", "latency.png"):
+        assert (out / png).stat().st_size > 10_000
+    assert "omega_rel_err" in r.stdout  # the table
+
+
+def test_realtime_mode_ticks_at_the_sample_rate(tmp_path):
+    r = avc("run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path), timeout=120)
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    # the plant keeps the wall-clock rate whatever the other nodes do
+    assert m["achieved_rate_hz"] == pytest.approx(1 / 0.000884, rel=0.03)
+    assert m["duration"] == pytest.approx(2.0, abs=0.001)
+    # late commands are held or replaced by zero; identification still happens
+    assert 0.0 <= m["late_command_fraction"] <= 1.0
+    assert m["omega_rel_err"]["0.2"] < 1e-2
+    assert not leftovers(str(tmp_path))
+
+
+def test_killed_controller_makes_avc_run_fail_and_stop_everything(tmp_path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "60", "--out", str(tmp_path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env(),
+        cwd=ROOT,
+    )
+    try:
+        log = tmp_path / "logs" / "plant_node.log"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "graph connected" not in (log.read_text() if log.exists() else ""):
+            time.sleep(0.1)
+        time.sleep(0.5)
+        victims = [p for p in leftovers(str(tmp_path)) if "controller_node" in open(f"/proc/{p}/cmdline").read()]
+        assert victims
+        for pid in victims:
+            import os
+
+            os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=30)
+    assert proc.returncode == 1
+    assert "controller_node exited" in stderr
+    assert not leftovers(str(tmp_path))
+
+
+def _params(tmp_path, *overrides) -> object:
+    f = tmp_path / "params.yaml"
+    f.write_text(params_file_text(load_config(ROOT / "config" / "avc.yaml", list(overrides))))
+    return f
+
+
+def test_invalid_parameter_exits_2_naming_it(tmp_path):
+    params = _params(tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)]
+        + ["-p", "sample_period:=-0.001"],
+        capture_output=True,
+        text=True,
+        env=env(),
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert "plant_node.sample_period" in r.stderr and "must be > 0" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+class Probe:
+    """An rclpy node in the test process that plays the plant: publishes states, collects commands and diagnostics."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from sensor_msgs.msg import JointState
+
+        from avc_ros.nodes import common as c
+
+        rclpy.init()
+        self.rclpy, self.c = rclpy, c
+        self.node = rclpy.create_node("probe")
+        self.pub = self.node.create_publisher(JointState, c.STATE_TOPIC, c.stream_qos())
+        self.commands, self.diagnostics = [], {}
+        self.node.create_subscription(WrenchStamped, c.COMMAND_TOPIC, self.commands.append, c.stream_qos())
+
+        def diag(msg):
+            for s in msg.status:
+                self.diagnostics[s.name] = (s.level[0], s.message, {kv.key: kv.value for kv in s.values})
+
+        self.node.create_subscription(DiagnosticArray, c.DIAGNOSTICS_TOPIC, diag, 10)
+
+    def spin(self, seconds: float, until=None) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.rclpy.spin_once(self.node, timeout_sec=0.02)
+            if until is not None and until():
+                return
+
+    def state(self, k: int, x1=0.001, v1=0.0, x2=0.0, v2=0.0, names=None) -> None:
+        msg = self.c.joint_state(self.c.to_stamp(k * 0.000884), x1, v1, x2, v2)
+        if names is not None:
+            msg.name = names
+        self.pub.publish(msg)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.shutdown()
+
+
+def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
+    params = _params(tmp_path, "all.timing_mode=realtime", "controller_node.state_timeout=0.3")
+    with processes() as procs:
+        ctrl = start_node(procs, "controller_node", params, "-p", "feedforward:=false", log=tmp_path / "c.log")
+        probe = Probe()
+        try:
+            probe.spin(20, until=lambda: probe.pub.get_subscription_count() > 0)
+            assert probe.pub.get_subscription_count() > 0
+            probe.spin(0.5)
+            probe.state(0)
+            probe.spin(5, until=lambda: len(probe.commands) == 1)
+            assert len(probe.commands) == 1
+            probe.state(1, x1=math.nan)
+            probe.state(2, v2=math.inf)
+            probe.state(3, names=["primary_cart", "wrong"])
+            probe.state(4)
+            probe.spin(5, until=lambda: len(probe.commands) == 2)
+            probe.spin(0.3)
+            stamps = [probe.c.stamp_ns(m.header.stamp) for m in probe.commands]
+            assert stamps == [0, int(round(4 * 0.000884e9))]  # only the good states were answered
+            assert all(math.isfinite(m.wrench.force.x) and abs(m.wrench.force.x) <= 50.0 for m in probe.commands)
+            # states stop: after the timeout the controller reports it and sends nothing more
+            probe.spin(2.5, until=lambda: probe.diagnostics.get("avc_ros: controller_node", (0,))[0] == 2)
+            level, message, values = probe.diagnostics["avc_ros: controller_node"]
+            assert level == 2 and "no state" in message
+            assert values["rejected_states"] == "3"
+            assert len(probe.commands) == 2
+        finally:
+            probe.close()
+        assert ctrl.poll() is None  # still alive, waiting for states to return
+    log = (tmp_path / "c.log").read_text()
+    assert "rejected a state message: a non-finite position or velocity" in log
+    assert log.count("rejected a state message") == 1  # throttled: the other two are counted, not logged
+
+
+def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
+    """Realtime plant with no controller: every command is missing, the applied force is zero."""
+    params = _params(tmp_path, "all.timing_mode=realtime", "plant_node.duration=0.5", "plant_node.wait_for_subscribers=0")
+    r = subprocess.run(
+        [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)],
+        capture_output=True,
+        text=True,
+        env=env(),
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stderr
+    import re
+
+    found = re.search(r"(\d+) samples, .* late (\d+)", r.stdout + r.stderr)
+    assert found, r.stderr
+    samples, late = map(int, found.groups())
+    assert samples == round(0.5 / 0.000884)
+    assert late == samples  # no sample had its command: each ran with zero force
+
+
+def test_lockstep_plant_without_controller_ends_on_a_fault(tmp_path):
+    params = _params(tmp_path, "plant_node.lockstep_timeout=1.0", "plant_node.wait_for_subscribers=0")
+    r = subprocess.run(
+        [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)],
+        capture_output=True,
+        text=True,
+        env=env(),
+        timeout=60,
+    )
+    assert r.returncode == 3
+    assert "no force command for t = 0.000000 s" in r.stderr + r.stdout
