@@ -1,5 +1,5 @@
 # Two commands do all the set-up on a machine that has only Python 3.10+:
-#   make demo   - creates .venv (pinned deps) and runs the section 6 reproduction
+#   make demo   - creates .venv (pinned deps) and runs section 6 through the ROS 2 node graph
 #   make test   - creates .venv and runs ruff and the test suite
 PYTHON ?= python3
 VENV   := .venv
@@ -10,7 +10,7 @@ OUT    ?= results/demo
 # DDS discovery stays on this machine unless the user chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo test lint bench msd clean
+.PHONY: demo sim test lint bench bench-graph msd clean
 
 $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -20,8 +20,12 @@ $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/avc sim --params-file config/avc.yaml --out $(OUT)
+	rm -rf $(OUT)/bag
+	$(VENV)/bin/avc run --params-file config/avc.yaml --out $(OUT)
 	$(VENV)/bin/avc identify-msd --params-file config/avc.yaml --out $(OUT)/msd
+
+sim: $(STAMP)
+	$(VENV)/bin/avc sim --params-file config/avc.yaml --out results/sim
 
 msd: $(STAMP)
 	$(VENV)/bin/avc identify-msd --params-file config/avc.yaml --out $(OUT)/msd
@@ -35,6 +39,9 @@ test: lint
 
 bench: $(STAMP)
 	$(PY) bench/core_bench.py
+
+bench-graph: $(STAMP)
+	$(PY) bench/graph_bench.py
 
 clean:
 	rm -rf $(VENV) results build install log *.egg-info

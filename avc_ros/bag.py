@@ -28,6 +28,8 @@ GRAPH_TOPICS = {
     "/avc/disturbance_estimate": "geometry_msgs/msg/WrenchStamped",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
+#: Topics whose publishers offer TRANSIENT_LOCAL (the per-sample streams); the recorder asks for it on these.
+LATCHED_TOPICS = {t for t in GRAPH_TOPICS if t != "/diagnostics"}
 #: Types whose CDR payload begins with a builtin_interfaces/Time stamp (header first, or the time itself).
 STAMPED_TYPES = {
     "sensor_msgs/msg/JointState",

@@ -22,6 +22,9 @@ from pathlib import Path
 from .config import Config, params_file_text
 
 NODES = ("recorder_node", "identifier_node", "controller_node", "plant_node")
+#: Scheduling niceness: the loop's critical path is plant -> controller -> plant; the identifier (whose result
+#: is used one sample later) yields the CPU to it. The recorder must keep up, or samples are lost: not niced.
+NICENESS = {"recorder_node": 0, "identifier_node": 5, "controller_node": 0, "plant_node": 0}
 
 
 class GraphError(Exception):
@@ -107,7 +110,11 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
             run.logs[node] = logs / f"{node}.log"
             handles[node] = open(run.logs[node], "w")  # noqa: SIM115 -- closed below
             procs[node] = subprocess.Popen(
-                node_command(node, params, extra[node]), stdout=handles[node], stderr=subprocess.STDOUT, env=env
+                node_command(node, params, extra[node]),
+                stdout=handles[node],
+                stderr=subprocess.STDOUT,
+                env=env,
+                preexec_fn=_niceness(NICENESS[node]),
             )
         plant = procs["plant_node"]
         plant_cpu = None
@@ -145,6 +152,14 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
         for h in handles.values():
             h.close()
         signal.signal(signal.SIGTERM, previous)
+
+
+def _niceness(increment: int):
+    def apply():
+        if increment:
+            os.nice(increment)
+
+    return apply
 
 
 def _raise_interrupt(signum, frame):

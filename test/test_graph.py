@@ -201,7 +201,9 @@ def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
 
 def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
     """Realtime plant with no controller: every command is missing, the applied force is zero."""
-    params = _params(tmp_path, "all.timing_mode=realtime", "plant_node.duration=0.5", "plant_node.wait_for_subscribers=0")
+    params = _params(
+        tmp_path, "all.timing_mode=realtime", "plant_node.duration=0.5", "plant_node.wait_for_subscribers=0"
+    )
     r = subprocess.run(
         [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)],
         capture_output=True,

@@ -48,13 +48,13 @@ class ControllerNode(Node):
         self.feedforward = p["feedforward"]
         self.sync = p["timing_mode"] == "lockstep" and self.feedforward
         self.done = Future()
-        qos = c.stream_qos()
+        qos, pub_qos = c.stream_qos(), c.publisher_qos()
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        self.pub_command = self.create_publisher(WrenchStamped, c.COMMAND_TOPIC, qos)
+        self.pub_command = self.create_publisher(WrenchStamped, c.COMMAND_TOPIC, pub_qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
         if self.feedforward:

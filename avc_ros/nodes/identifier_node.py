@@ -31,14 +31,14 @@ class IdentifierNode(Node):
         self.executor_kind = p["executor"]
         self.identifier = scenario.build_identifier(p, p["sample_period"])
         self.done = Future()
-        qos = c.stream_qos()
+        qos, pub_qos = c.stream_qos(), c.publisher_qos()
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        self.pub_estimate = self.create_publisher(Float64MultiArray, c.ESTIMATE_TOPIC, qos)
-        self.pub_fe = self.create_publisher(WrenchStamped, c.DISTURBANCE_ESTIMATE_TOPIC, qos)
+        self.pub_estimate = self.create_publisher(Float64MultiArray, c.ESTIMATE_TOPIC, pub_qos)
+        self.pub_fe = self.create_publisher(WrenchStamped, c.DISTURBANCE_ESTIMATE_TOPIC, pub_qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
         self.estimate_shape, self.force_shape = c.shape("estimate"), c.shape("disturbance")

@@ -47,16 +47,16 @@ class PlantNode(Node):
         self.n_last = int(round(p["duration"] / self.h)) if p["duration"] > 0 else None
         self.done = Future()
 
-        qos = c.stream_qos()
+        qos, pub_qos = c.stream_qos(), c.publisher_qos()
         from geometry_msgs.msg import WrenchStamped
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
 
         self.Clock = Clock
 
-        self.pub_state = self.create_publisher(JointState, c.STATE_TOPIC, qos)
-        self.pub_disturbance = self.create_publisher(WrenchStamped, c.DISTURBANCE_TOPIC, qos)
-        self.pub_clock = self.create_publisher(Clock, c.CLOCK_TOPIC, qos) if p["publish_clock"] else None
+        self.pub_state = self.create_publisher(JointState, c.STATE_TOPIC, pub_qos)
+        self.pub_disturbance = self.create_publisher(WrenchStamped, c.DISTURBANCE_TOPIC, pub_qos)
+        self.pub_clock = self.create_publisher(Clock, c.CLOCK_TOPIC, pub_qos) if p["publish_clock"] else None
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)

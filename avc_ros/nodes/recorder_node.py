@@ -76,6 +76,8 @@ class RecorderNode(Node):
         for name in (t.strip() for t in topics.split(",")):
             if name:
                 self.wanted[self.resolve_topic_name(name)] = bag.GRAPH_TOPICS.get(name)
+        for msgtype in {t for t in self.wanted.values() if t}:
+            bag.message_definition(msgtype)  # load the type store now, not while the first messages arrive
         self.subs = {}
         self.received = 0
         from rclpy.clock import Clock
@@ -104,7 +106,11 @@ class RecorderNode(Node):
             cls = _message_class(msgtype)
             slot = {"name": name, "type": msgtype, "topic": None}
             self.subs[name] = self.create_subscription(
-                cls, name, lambda data, s=slot: self.on_message(s, data), c.stream_qos(10000), raw=True
+                cls,
+                name,
+                lambda data, s=slot: self.on_message(s, data),
+                c.stream_qos(10000, transient_local=name in bag.LATCHED_TOPICS),
+                raw=True,
             )
 
     def on_message(self, slot: dict, data: bytes) -> None:
