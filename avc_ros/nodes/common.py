@@ -87,6 +87,12 @@ def publisher_qos():
     return stream_qos(2000, transient_local=True)
 
 
+def subscription_qos(timing_mode: str):
+    """Lockstep: TRANSIENT_LOCAL, so a reader that matched a moment late still gets sample 0 (every sample
+    counts, and the controller waits for the estimate of each one). Realtime: VOLATILE, live samples only."""
+    return stream_qos(100, transient_local=timing_mode == "lockstep")
+
+
 # -- time --------------------------------------------------------------------------------------
 def to_stamp(t: float):
     """builtin_interfaces/Time for t (s), rounded to the nanosecond."""

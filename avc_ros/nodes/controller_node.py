@@ -48,7 +48,7 @@ class ControllerNode(Node):
         self.feedforward = p["feedforward"]
         self.sync = p["timing_mode"] == "lockstep" and self.feedforward
         self.done = Future()
-        qos, pub_qos = c.stream_qos(), c.publisher_qos()
+        qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState

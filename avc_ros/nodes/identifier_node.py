@@ -31,7 +31,7 @@ class IdentifierNode(Node):
         self.executor_kind = p["executor"]
         self.identifier = scenario.build_identifier(p, p["sample_period"])
         self.done = Future()
-        qos, pub_qos = c.stream_qos(), c.publisher_qos()
+        qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState

@@ -47,7 +47,7 @@ class PlantNode(Node):
         self.n_last = int(round(p["duration"] / self.h)) if p["duration"] > 0 else None
         self.done = Future()
 
-        qos, pub_qos = c.stream_qos(), c.publisher_qos()
+        qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
         from geometry_msgs.msg import WrenchStamped
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
