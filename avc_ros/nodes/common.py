@@ -332,11 +332,8 @@ def run_node(factory: Callable[[], object], argv: list[str] | None = None) -> in
             print(f"{prog}: error: {e}", file=sys.stderr)
             return EXIT_USAGE
         holder["node"] = node
-        from rclpy.clock import Clock
-        from rclpy.clock_type import ClockType
-
         # Python runs signal handlers between callbacks; this timer guarantees there is one every 0.1 s.
-        node.create_timer(0.1, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        node.create_timer(0.1, lambda: None, clock=steady_clock())
         try:
             executor = make_executor(node.executor_kind)
             executor.add_node(node)
@@ -355,7 +352,7 @@ def run_node(factory: Callable[[], object], argv: list[str] | None = None) -> in
     return status
 
 
-def _ack_timeout():
+def ack_timeout():
     from rclpy.duration import Duration
 
     return Duration(seconds=1.0)
@@ -448,3 +445,26 @@ def stamp_of_ns(ns: int):
 def seconds_of(sec: int, nanosec: int) -> float:
     """The core's float time of a stamp; the same arithmetic as :func:`seconds`."""
     return sec + nanosec * 1e-9
+
+
+def steady_clock():
+    """The monotonic clock, for watchdogs and diagnostics: it runs whatever /clock does."""
+    from rclpy.clock import Clock
+    from rclpy.clock_type import ClockType
+
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def take_state(node, data: bytes):
+    """(sec, nanosec, measurement, stamp ns) of a serialized state for ``node``, or None.
+
+    A rejected state is counted in ``node.counts["rejected_states"]`` and logged
+    through the node's throttle ``node.warn``.
+    """
+    state = read_state(data)
+    if isinstance(state, str):
+        node.counts["rejected_states"] += 1
+        node.warn(node.get_logger().warning, f"rejected a state message: {state}")
+        return None
+    sec, nsec, meas = state
+    return sec, nsec, meas, sec * 1_000_000_000 + nsec

@@ -72,22 +72,16 @@ class ControllerNode(Node):
         self.last_state_wall = None
         self.stale = False
         self.warn = c.Throttle()
-        from rclpy.clock import Clock
-        from rclpy.clock_type import ClockType
-
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        steady = c.steady_clock()
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         self.create_timer(0.05, self.on_watch, clock=steady)
 
     # -- callbacks -------------------------------------------------------------------------
     def on_state(self, data: bytes) -> None:
-        state = c.read_state(data)
-        if isinstance(state, str):
-            self.counts["rejected_states"] += 1
-            self.warn(self.get_logger().warning, f"rejected a state message: {state}")
+        state = c.take_state(self, data)
+        if state is None:
             return
-        sec, nsec, meas = state
-        ns = sec * 1_000_000_000 + nsec
+        sec, nsec, meas, ns = state
         if ns <= self.last_ns:
             self.counts["duplicate_states"] += 1
             if ns == self.last_ns and self.last_command is not None:
@@ -182,7 +176,7 @@ class ControllerNode(Node):
     def close(self) -> None:
         self.publish_diagnostics()
         for pub in (self.pub_command, self.pub_diag):
-            pub.wait_for_all_acked(c._ack_timeout())
+            pub.wait_for_all_acked(c.ack_timeout())
 
 
 def main(argv=None) -> int:

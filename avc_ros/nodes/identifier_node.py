@@ -48,19 +48,13 @@ class IdentifierNode(Node):
         self.rate = c.RateMeter()
         self.last_state_wall = None
         self.warn = c.Throttle()
-        from rclpy.clock import Clock
-        from rclpy.clock_type import ClockType
-
-        self.create_timer(1.0, self.publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(1.0, self.publish_diagnostics, clock=c.steady_clock())
 
     def on_state(self, data: bytes) -> None:
-        state = c.read_state(data)
-        if isinstance(state, str):
-            self.counts["rejected_states"] += 1
-            self.warn(self.get_logger().warning, f"rejected a state message: {state}")
+        state = c.take_state(self, data)
+        if state is None:
             return
-        sec, nsec, meas = state
-        ns = sec * 1_000_000_000 + nsec
+        sec, nsec, meas, ns = state
         if ns == self.last_ns:
             self.counts["duplicate_states"] += 1
             for pub, m in zip((self.pub_estimate, self.pub_fe), self.cache, strict=True):
@@ -123,7 +117,7 @@ class IdentifierNode(Node):
     def close(self) -> None:
         self.publish_diagnostics()
         for pub in (self.pub_estimate, self.pub_fe, self.pub_diag):
-            pub.wait_for_all_acked(c._ack_timeout())
+            pub.wait_for_all_acked(c.ack_timeout())
 
 
 def main(argv=None) -> int:

@@ -83,7 +83,7 @@ class PlantNode(Node):
         self.last_publish_wall = 0.0
         self.wait_since = None
 
-        steady = self._steady_clock()
+        steady = c.steady_clock()
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         self.create_timer(0.05, self.on_watch, clock=steady)
         self.tick_timer = None
@@ -92,13 +92,6 @@ class PlantNode(Node):
             f"{mode} plant, h = {self.h} s, driver {self.driver.name}, "
             f"duration {p['duration'] or 'unbounded'} s, executor {self.executor_kind}"
         )
-
-    @staticmethod
-    def _steady_clock():
-        from rclpy.clock import Clock
-        from rclpy.clock_type import ClockType
-
-        return Clock(clock_type=ClockType.STEADY_TIME)
 
     # -- start -----------------------------------------------------------------------------
     def graph_ready(self) -> bool:
@@ -114,7 +107,7 @@ class PlantNode(Node):
         self.publish_sample()
         if self.realtime:
             self.rt_start = time.monotonic()
-            self.tick_timer = self.create_timer(self.h, self.on_tick, clock=self._steady_clock())
+            self.tick_timer = self.create_timer(self.h, self.on_tick, clock=c.steady_clock())
 
     # -- the sample ------------------------------------------------------------------------
     def publish_sample(self) -> None:
@@ -284,7 +277,7 @@ class PlantNode(Node):
             f"p99 {1e3 * (s['loop_latency_p99'] or 0):.3f} ms, late {s['late_commands']}"
         )
         for pub in (self.pub_state, self.pub_disturbance, self.pub_diag):
-            pub.wait_for_all_acked(c._ack_timeout())
+            pub.wait_for_all_acked(c.ack_timeout())
 
 
 def main(argv=None) -> int:

@@ -80,10 +80,7 @@ class RecorderNode(Node):
             bag.message_definition(msgtype)  # load the type store now, not while the first messages arrive
         self.subs = {}
         self.received = 0
-        from rclpy.clock import Clock
-        from rclpy.clock_type import ClockType
-
-        self.create_timer(0.2, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(0.2, self.discover, clock=c.steady_clock())
         self.discover()
         self.get_logger().info(f"recording {len(self.wanted)} topics to {self.output}")
 
