@@ -93,9 +93,13 @@ class _Topic:
 
 
 class BagWriter:
-    """Write one rosbag2 MCAP bag: ``BAG/BAG.mcap`` (the name of the directory) plus metadata.yaml."""
+    """Write one rosbag2 MCAP bag: ``BAG/BAG.mcap`` (the name of the directory) plus metadata.yaml.
 
-    def __init__(self, path: str | Path, compression: str = "zstd", chunk_size: int = 1 << 20):
+    Chunks are 256 KiB before compression, about 0.4 s of the graph at 1131 Hz: a
+    recorder killed outright loses at most that much (the chunk being written).
+    """
+
+    def __init__(self, path: str | Path, compression: str = "zstd", chunk_size: int = 1 << 18):
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -202,6 +206,7 @@ class Recording:
     messages: dict[str, list] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False
+    error: str = ""
 
     def parameters(self) -> dict | None:
         meta = self.metadata.get(PARAMETERS_METADATA)

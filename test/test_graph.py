@@ -232,3 +232,24 @@ def test_lockstep_plant_without_controller_ends_on_a_fault(tmp_path):
     )
     assert r.returncode == 3
     assert "no force command for t = 0.000000 s" in r.stderr + r.stdout
+
+
+def test_analyze_names_bad_input_and_reads_what_survives_of_a_truncated_bag(lockstep_run, tmp_path):
+    out, r = lockstep_run
+    assert r.returncode == 0, r.stderr
+    missing = avc("analyze", str(tmp_path / "nope"), "--out", str(tmp_path / "a"))
+    assert missing.returncode == 2 and "no such bag or file" in missing.stderr and "Traceback" not in missing.stderr
+    junk = tmp_path / "junk.mcap"
+    junk.write_text("not a recording\n")
+    bad = avc("analyze", str(junk), "--out", str(tmp_path / "b"))
+    assert bad.returncode == 2 and "not an MCAP file" in bad.stderr and "Traceback" not in bad.stderr
+    # a recorder killed mid-run leaves a file without its summary: keep what is there
+    whole = (out / "bag" / "bag.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole[: len(whole) * 2 // 3])
+    rec = bag.read_recording(cut)
+    assert rec.truncated
+    full = bag.read_recording(out / "bag")
+    n_cut, n_full = len(rec.messages["/avc/state"]), len(full.messages["/avc/state"])
+    assert 0 < n_cut < n_full
+    assert rec.messages["/avc/state"] == full.messages["/avc/state"][:n_cut]  # a prefix, byte for byte
