@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from . import bag
-from .config import ConfigError, load_config
+from .config import Config, ConfigError
 from .core import scenario
 from .core.metrics import identification_metrics, tracking_metrics
 from .core.simulation import simulate_closed_loop
@@ -112,16 +112,16 @@ def plant_statistics(rec: bag.Recording) -> dict:
 def config_of(rec: bag.Recording):
     """The run's Config from the parameters stored in the bag (defaults when it has none)."""
     stored = rec.parameters() or {}
-    overrides = []
-    for section, values in stored.items():
-        for key, value in values.items():
-            if key == "use_sim_time":
-                continue
-            overrides.append(f"{section}.{key}={value!r}" if isinstance(value, str) else f"{section}.{key}={value}")
+    cfg = Config(str(rec.mcap_file))
     try:
-        return load_config(None, overrides), bool(stored)
+        for section, values in stored.items():
+            for key, value in values.items():
+                if key != "use_sim_time":
+                    cfg.set(section, key, value, f"{rec.mcap_file} (stored parameters)")
+        cfg.validate_cross()
     except ConfigError as e:
         raise bag.BagError(f"{rec.mcap_file}: stored parameters are not valid: {e}") from None
+    return cfg, bool(stored)
 
 
 def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:

@@ -178,8 +178,7 @@ def run_sim(cfg, duration: float, progress=None) -> tuple[dict, object, object]:
 def cmd_sim(args) -> int:
     from . import plotting
 
-    if not (args.duration > 0 and math.isfinite(args.duration)):
-        raise UsageError(f"--duration {args.duration}: must be a positive number of seconds")
+    _positive(args.duration, "--duration")
     cfg = load_config(args.params_file, args.set)
     out = _out_dir(args)
     callback, ctx = _progress(args.quiet, "simulating")

@@ -37,7 +37,7 @@ class GraphRun:
     bag: Path
     wall_time: float = 0.0
     statuses: dict = field(default_factory=dict)
-    cpu_seconds: dict = field(default_factory=dict)  # user + system CPU of each node over the run (Linux)
+    cpu_seconds: dict = field(default_factory=dict)  # user + system CPU of the nodes but the plant (Linux)
     logs: dict = field(default_factory=dict)
 
 
@@ -117,12 +117,10 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
                 preexec_fn=_niceness(NICENESS[node]),
             )
         plant = procs["plant_node"]
-        plant_cpu = None
         while True:
             status = plant.poll()
             if status is not None:
                 break
-            plant_cpu = cpu_seconds(plant.pid) or plant_cpu
             for node, proc in procs.items():
                 if node != "plant_node" and proc.poll() is not None:
                     raise GraphError(
@@ -134,8 +132,8 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
                 progress(time.monotonic() - start)
             time.sleep(0.05)
         run.wall_time = time.monotonic() - start
+        # the plant has exited (it reports its own CPU time in its final diagnostics); the others are sampled now
         run.cpu_seconds = {n: cpu_seconds(p.pid) for n, p in procs.items() if n != "plant_node"}
-        run.cpu_seconds["plant_node"] = plant_cpu  # sampled up to 50 ms before its exit; it reports its own too
         if status != 0:
             raise GraphError(f"plant_node ended with status {status}:\n{_tail(run.logs['plant_node'])}")
         _stop(procs, ("identifier_node", "controller_node"))

@@ -37,8 +37,7 @@ def case(name, mode, executor, duration, workdir):
     metrics, _ = analysis.metrics_of(series, cfg)
     wall = run.wall_time
     cpu = {n: (s / wall if s is not None else None) for n, s in run.cpu_seconds.items()}
-    if stats.get("cpu_seconds") is not None:
-        cpu["plant_node"] = stats["cpu_seconds"] / wall
+    cpu["plant_node"] = stats["cpu_seconds"] / wall if stats.get("cpu_seconds") is not None else None
     return {
         "case": name,
         "mode": mode,

@@ -107,16 +107,20 @@ def _params(tmp_path, *overrides) -> object:
     return f
 
 
-def test_invalid_parameter_exits_2_naming_it(tmp_path):
-    params = _params(tmp_path)
-    r = subprocess.run(
-        [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)]
-        + ["-p", "sample_period:=-0.001"],
+def _run_plant(params, *extra: str) -> subprocess.CompletedProcess:
+    """plant_node alone, to its exit."""
+    return subprocess.run(
+        [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params), *extra],
         capture_output=True,
         text=True,
         env=env(),
         timeout=60,
     )
+
+
+def test_invalid_parameter_exits_2_naming_it(tmp_path):
+    params = _params(tmp_path)
+    r = _run_plant(params, "-p", "sample_period:=-0.001")
     assert r.returncode == 2
     assert "plant_node.sample_period" in r.stderr and "must be > 0" in r.stderr
     assert "Traceback" not in r.stderr
@@ -204,13 +208,7 @@ def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
     params = _params(
         tmp_path, "all.timing_mode=realtime", "plant_node.duration=0.5", "plant_node.wait_for_subscribers=0"
     )
-    r = subprocess.run(
-        [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)],
-        capture_output=True,
-        text=True,
-        env=env(),
-        timeout=60,
-    )
+    r = _run_plant(params)
     assert r.returncode == 0, r.stderr
     import re
 
@@ -223,13 +221,7 @@ def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
 
 def test_lockstep_plant_without_controller_ends_on_a_fault(tmp_path):
     params = _params(tmp_path, "plant_node.lockstep_timeout=1.0", "plant_node.wait_for_subscribers=0")
-    r = subprocess.run(
-        [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)],
-        capture_output=True,
-        text=True,
-        env=env(),
-        timeout=60,
-    )
+    r = _run_plant(params)
     assert r.returncode == 3
     assert "no force command for t = 0.000000 s" in r.stderr + r.stdout
 

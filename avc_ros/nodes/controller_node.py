@@ -26,36 +26,30 @@ import math
 import time
 from collections import deque
 
-from rclpy.node import Node
-from rclpy.task import Future
-
 from ..core import scenario
 from ..core.harmonic import HarmonicEstimate
 from ..core.simulation import control_step
 from . import common as c
+from .base import AvcNode
 
 _ZERO = (0.0, 0.0, 0.0)
 
 
-class ControllerNode(Node):
+class ControllerNode(AvcNode):
     def __init__(self):
         super().__init__("controller_node")
-        p = c.declare_section(self, "controller_node")
-        self.p = p
-        self.executor_kind = p["executor"]
+        p = self.p
         self.controller = scenario.build_controller(p)
         self.trajectory = scenario.build_trajectory(p)
         self.feedforward = p["feedforward"]
         self.sync = p["timing_mode"] == "lockstep" and self.feedforward
-        self.done = Future()
         qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
-        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
         self.pub_command = self.create_publisher(WrenchStamped, c.COMMAND_TOPIC, pub_qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
+        self.flush_publishers += [self.pub_command]
         self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
         if self.feedforward:
             self.create_subscription(Float64MultiArray, c.ESTIMATE_TOPIC, self.on_estimate, qos, raw=True)
@@ -71,9 +65,7 @@ class ControllerNode(Node):
         self.rate = c.RateMeter()
         self.last_state_wall = None
         self.stale = False
-        self.warn = c.Throttle()
         steady = c.steady_clock()
-        self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         self.create_timer(0.05, self.on_watch, clock=steady)
 
     # -- callbacks -------------------------------------------------------------------------
@@ -168,15 +160,6 @@ class ControllerNode(Node):
         else:
             level, text = 0, "commanding" if self.last_state_wall else "waiting for states"
         self.pub_diag.publish(c.diagnostic_array(self, "avc_ros: controller_node", level, text, values))
-
-    def run(self, executor):
-        c.spin_until_done(executor, self.done)
-        return self.done.result()
-
-    def close(self) -> None:
-        self.publish_diagnostics()
-        for pub in (self.pub_command, self.pub_diag):
-            pub.wait_for_all_acked(c.ack_timeout())
 
 
 def main(argv=None) -> int:

@@ -16,30 +16,24 @@ from __future__ import annotations
 
 import time
 
-from rclpy.node import Node
-from rclpy.task import Future
-
 from ..core import scenario
 from . import common as c
+from .base import AvcNode
 
 
-class IdentifierNode(Node):
+class IdentifierNode(AvcNode):
     def __init__(self):
         super().__init__("identifier_node")
-        p = c.declare_section(self, "identifier_node")
-        self.p = p
-        self.executor_kind = p["executor"]
+        p = self.p
         self.identifier = scenario.build_identifier(p, p["sample_period"])
-        self.done = Future()
         qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
-        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
         self.pub_estimate = self.create_publisher(Float64MultiArray, c.ESTIMATE_TOPIC, pub_qos)
         self.pub_fe = self.create_publisher(WrenchStamped, c.DISTURBANCE_ESTIMATE_TOPIC, pub_qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
+        self.flush_publishers += [self.pub_estimate, self.pub_fe]
         self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
         self.estimate_shape, self.force_shape = c.shape("estimate"), c.shape("disturbance")
         self.last_ns = -1
@@ -47,8 +41,6 @@ class IdentifierNode(Node):
         self.counts = dict(samples=0, rejected_states=0, duplicate_states=0, out_of_order_states=0)
         self.rate = c.RateMeter()
         self.last_state_wall = None
-        self.warn = c.Throttle()
-        self.create_timer(1.0, self.publish_diagnostics, clock=c.steady_clock())
 
     def on_state(self, data: bytes) -> None:
         state = c.take_state(self, data)
@@ -109,15 +101,6 @@ class IdentifierNode(Node):
         else:
             level, text = 0, idf.stage
         self.pub_diag.publish(c.diagnostic_array(self, "avc_ros: identifier_node", level, text, values))
-
-    def run(self, executor):
-        c.spin_until_done(executor, self.done)
-        return self.done.result()
-
-    def close(self) -> None:
-        self.publish_diagnostics()
-        for pub in (self.pub_estimate, self.pub_fe, self.pub_diag):
-            pub.wait_for_all_acked(c.ack_timeout())
 
 
 def main(argv=None) -> int:

@@ -27,39 +27,33 @@ from __future__ import annotations
 import math
 import time
 
-from rclpy.node import Node
-from rclpy.task import Future
-
 from ..drivers.sim import SimDriver
 from . import common as c
+from .base import AvcNode
 
 
-class PlantNode(Node):
+class PlantNode(AvcNode):
     def __init__(self):
         super().__init__("plant_node")
-        p = c.declare_section(self, "plant_node")
-        self.p = p
-        self.executor_kind = p["executor"]
+        p = self.p
         self.realtime = p["timing_mode"] == "realtime"
         self.driver = SimDriver(p)
         self.h = p["sample_period"]
         self.limit = p["force_limit"]
         self.n_last = int(round(p["duration"] / self.h)) if p["duration"] > 0 else None
-        self.done = Future()
 
         qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
+        from builtin_interfaces.msg import Time
         from geometry_msgs.msg import WrenchStamped
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
 
-        self.Clock = Clock
+        self.Clock, self.Time = Clock, Time
 
         self.pub_state = self.create_publisher(JointState, c.STATE_TOPIC, pub_qos)
         self.pub_disturbance = self.create_publisher(WrenchStamped, c.DISTURBANCE_TOPIC, pub_qos)
         self.pub_clock = self.create_publisher(Clock, c.CLOCK_TOPIC, pub_qos) if p["publish_clock"] else None
-        from diagnostic_msgs.msg import DiagnosticArray
-
-        self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
+        self.flush_publishers += [self.pub_state, self.pub_disturbance]
         self.sub_command = self.create_subscription(WrenchStamped, c.COMMAND_TOPIC, self.on_command, qos, raw=True)
         self.state_shape, self.force_shape = c.shape("state"), c.shape("disturbance")
 
@@ -79,12 +73,10 @@ class PlantNode(Node):
         )
         self.counts.update(states_published=0, commands_received=0, clipped_commands=0, overruns=0)
         self.fault = ""
-        self.warn = c.Throttle()
         self.last_publish_wall = 0.0
         self.wait_since = None
 
         steady = c.steady_clock()
-        self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         self.create_timer(0.05, self.on_watch, clock=steady)
         self.tick_timer = None
         mode = p["timing_mode"]
@@ -118,9 +110,7 @@ class PlantNode(Node):
         # first: it is on the loop's critical path
         self.pub_state.publish(self.state_shape.encode(sec, nsec, (x1, x2, v1, v2, 0.0, self.applied)))
         if self.pub_clock is not None and self.driver.k >= self.next_clock_k:
-            from builtin_interfaces.msg import Time
-
-            self.pub_clock.publish(self.Clock(clock=Time(sec=sec, nanosec=nsec)))
+            self.pub_clock.publish(self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
             self.next_clock_k = self.driver.k + self.clock_every
         self.pub_disturbance.publish(self.force_shape.encode(sec, nsec, (self.driver.true_disturbance(),)))
         self.publish_wall[ns] = now
@@ -262,11 +252,6 @@ class PlantNode(Node):
         if not self.done.done():
             self.done.set_result((status, reason))
 
-    def run(self, executor) -> int:
-        c.spin_until_done(executor, self.done)
-        status, reason = self.done.result() if self.done.done() else (c.EXIT_OK, "stopped")
-        return status, reason
-
     def close(self) -> None:
         """Zero force and final statistics; waits briefly until the subscribers have everything."""
         self.publish_diagnostics(final=True)
@@ -276,8 +261,7 @@ class PlantNode(Node):
             f"rate {s['achieved_rate_hz'] or 0:.1f} Hz, latency p50 {1e3 * (s['loop_latency_p50'] or 0):.3f} ms "
             f"p99 {1e3 * (s['loop_latency_p99'] or 0):.3f} ms, late {s['late_commands']}"
         )
-        for pub in (self.pub_state, self.pub_disturbance, self.pub_diag):
-            pub.wait_for_all_acked(c.ack_timeout())
+        self.flush()
 
 
 def main(argv=None) -> int:

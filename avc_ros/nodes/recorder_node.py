@@ -80,7 +80,7 @@ class RecorderNode(Node):
             bag.message_definition(msgtype)  # load the type store now, not while the first messages arrive
         self.subs = {}
         self.received = 0
-        self.create_timer(0.2, self.discover, clock=c.steady_clock())
+        self.discovery = self.create_timer(0.2, self.discover, clock=c.steady_clock())
         self.discover()
         self.get_logger().info(f"recording {len(self.wanted)} topics to {self.output}")
 
@@ -91,6 +91,9 @@ class RecorderNode(Node):
 
     def discover(self) -> None:
         """Subscribe to each wanted topic once its type is known (from the table or the graph)."""
+        if len(self.subs) == len(self.wanted):
+            self.discovery.cancel()
+            return
         graph = dict(self.get_topic_names_and_types())
         for name, msgtype in self.wanted.items():
             if name in self.subs:

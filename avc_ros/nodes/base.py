@@ -1,0 +1,47 @@
+"""The base of the graph's nodes: parameters from the schema, the exit Future, the throttle, the final flush."""
+
+from __future__ import annotations
+
+from rclpy.node import Node
+from rclpy.task import Future
+
+from . import common as c
+
+
+class AvcNode(Node):
+    """A node whose parameters are the schema section of its name (:data:`avc_ros.config.SCHEMA`).
+
+    Provides what :func:`avc_ros.nodes.common.run_node` needs: ``executor_kind``,
+    ``done`` (completed with ``(status, reason)``), ``run`` and ``close``.
+    ``publish_diagnostics`` (which subclasses implement) runs at 1 Hz on the
+    wall clock and publishes on ``pub_diag``; subclasses add the publishers to
+    wait for at exit to ``flush_publishers``.
+    """
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.p = c.declare_section(self, name)
+        self.executor_kind = self.p["executor"]
+        self.done = Future()
+        self.warn = c.Throttle()
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
+        self.create_timer(1.0, self.publish_diagnostics, clock=c.steady_clock())
+        self.flush_publishers = [self.pub_diag]
+
+    def run(self, executor):
+        c.spin_until_done(executor, self.done)
+        return self.done.result()
+
+    def close(self) -> None:
+        """Last diagnostics, then wait briefly until the subscribers have everything."""
+        self.publish_diagnostics()
+        self.flush()
+
+    def flush(self) -> None:
+        for pub in self.flush_publishers:
+            pub.wait_for_all_acked(c.ack_timeout())
+
+    def publish_diagnostics(self) -> None:  # pragma: no cover - every node overrides it
+        raise NotImplementedError
