@@ -30,6 +30,7 @@ setup(
             "identifier_node = avc_ros.nodes.identifier_node:main",
             "controller_node = avc_ros.nodes.controller_node:main",
             "recorder_node = avc_ros.nodes.recorder_node:main",
+            "replay_node = avc_ros.nodes.replay_node:main",
         ],
     },
 )

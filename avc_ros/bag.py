@@ -119,12 +119,15 @@ class BagWriter:
         self.last_ns: int | None = None
         self.closed = False
 
-    def add_topic(self, name: str, msgtype: str, qos_profiles=()) -> _Topic:
+    def add_topic(self, name: str, msgtype: str, qos_profiles=(), qos: str | None = None, definition=None) -> _Topic:
+        """A channel for ``name``; ``qos`` (YAML text) and ``definition`` (ros2msg bytes) copy another bag's."""
         sid = self._schemas.get(msgtype)
         if sid is None:
-            sid = self._writer.register_schema(msgtype, "ros2msg", message_definition(msgtype).encode())
+            text = definition if definition is not None else message_definition(msgtype).encode()
+            sid = self._writer.register_schema(msgtype, "ros2msg", text)
             self._schemas[msgtype] = sid
-        qos = qos_yaml(qos_profiles)
+        if qos is None:
+            qos = qos_yaml(qos_profiles)
         channel = self._writer.register_channel(name, "cdr", sid, {"offered_qos_profiles": qos})
         topic = _Topic(name, msgtype, channel, qos)
         self.topics[name] = topic
@@ -139,9 +142,12 @@ class BagWriter:
             self.first_ns = log_ns
         self.last_ns = log_ns if self.last_ns is None else max(self.last_ns, log_ns)
 
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        self._writer.add_metadata(name, values)
+
     def add_parameters(self, params: dict) -> None:
         """The run's effective parameters, as JSON per section (read back by :func:`read_parameters`)."""
-        self._writer.add_metadata(PARAMETERS_METADATA, {k: json.dumps(v) for k, v in params.items()})
+        self.add_metadata(PARAMETERS_METADATA, {k: json.dumps(v) for k, v in params.items()})
 
     def _metadata(self) -> dict:
         start = self.first_ns or 0
@@ -204,6 +210,8 @@ class Recording:
     mcap_file: Path
     types: dict[str, str] = field(default_factory=dict)
     messages: dict[str, list] = field(default_factory=dict)
+    qos: dict[str, str] = field(default_factory=dict)  # offered_qos_profiles YAML of each channel
+    definitions: dict[str, bytes] = field(default_factory=dict)  # schema text of each topic's type
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False
     error: str = ""
@@ -262,7 +270,7 @@ def read_recording(path: str | Path, topics=None) -> Recording:
 
     mcap_file = find_mcap(path)
     rec = Recording(Path(path), mcap_file)
-    schemas: dict[int, str] = {}
+    schemas: dict[int, Schema] = {}
     channels: dict[int, str] = {}
     with open(mcap_file, "rb") as fh:
         head = fh.read(8)
@@ -277,22 +285,54 @@ def read_recording(path: str | Path, topics=None) -> Recording:
                     if topic is not None:
                         rec.messages[topic].append((record.log_time, record.publish_time, record.data))
                 elif isinstance(record, Schema):
-                    schemas[record.id] = record.name
+                    schemas[record.id] = record
                 elif isinstance(record, Channel):
                     if record.topic in rec.types or (topics is not None and record.topic not in topics):
                         continue
                     if record.message_encoding != "cdr":
                         continue
-                    rec.types[record.topic] = schemas.get(record.schema_id, "")
+                    schema = schemas.get(record.schema_id)
+                    rec.types[record.topic] = schema.name if schema else ""
+                    rec.definitions[record.topic] = schema.data if schema else b""
+                    rec.qos[record.topic] = record.metadata.get("offered_qos_profiles", "")
                     rec.messages[record.topic] = []
                     channels[record.id] = record.topic
                 elif isinstance(record, Metadata):
                     rec.metadata[record.name] = dict(record.metadata)
         except (McapError, struct.error, EOFError, ValueError) as e:
             rec.truncated = True
-            rec.error = str(e)
+            rec.error = str(e) or f"{type(e).__name__}: the file ends inside a record"
     if rec.truncated and not rec.messages:
         raise BagError(f"{mcap_file}: truncated or damaged before the first message ({rec.error})")
     for rows in rec.messages.values():
         rows.sort(key=lambda r: r[0])
+    return rec
+
+
+def recover(src: str | Path, dst: str | Path, compression: str = "zstd") -> Recording:
+    """Copy everything readable of the bag ``src`` (finished or cut short) into a new, finished bag ``dst``.
+
+    Channels keep their types, schema text and offered QoS; messages keep their
+    log and publish times and order; metadata records other than rosbag2's own
+    (which is rewritten) are copied. Returns what was read from ``src``.
+    """
+    rec = read_recording(src)
+    dst = Path(dst)
+    if dst.exists():
+        raise BagError(f"{dst}: exists already; choose a new directory for the recovered bag")
+    writer = BagWriter(dst, compression)
+    try:
+        topics = {
+            t: writer.add_topic(t, rec.types[t], qos=rec.qos.get(t, ""), definition=rec.definitions.get(t) or None)
+            for t in rec.types
+        }
+        rows = [(log, pub, t, data) for t in rec.types for log, pub, data in rec.messages[t]]
+        rows.sort(key=lambda r: r[0])
+        for log, pub, t, data in rows:
+            writer.write(topics[t], log, data, pub)
+        for name, values in rec.metadata.items():
+            if name != "rosbag2":
+                writer.add_metadata(name, values)
+    finally:
+        writer.close()
     return rec

@@ -3,6 +3,8 @@
     avc sim            section 6 offline: identification, then certainty-equivalence tracking (Fig. 4)
     avc run            section 6 through the ROS 2 node graph (separate processes), recorded to MCAP
     avc analyze BAG    metrics and figures of a recording, without ROS running
+    avc replay BAG     publish a recording with its recorded timing (into a graph under test)
+    avc bag info|recover BAG   what a recording holds; a finished copy of a damaged one
     avc identify-msd   section 2: algebraic identification of m, c, k (Fig. 1)
 
 User mistakes (bad parameter files, bad --set values, unwritable output) end
@@ -65,6 +67,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output directory (default: results/analyze)")
     p.add_argument("--params-file", metavar="F", help="parameters to assume when the bag has none stored")
     p.set_defaults(func=cmd_analyze, out_default="results/analyze")
+    p = sub.add_parser("replay", help="publish a recording's messages with their recorded timing")
+    p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
+    p.add_argument("--rate", type=float, default=1.0, metavar="R", help="speed relative to the recording (default 1)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics (default: all)")
+    p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO", help="rename a topic (repeatable)")
+    p.add_argument("--clock", action="store_true", help="publish /clock from the recorded times")
+    p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    p.add_argument(
+        "--wait-for-subscribers", type=int, default=0, metavar="N", help="start once N nodes subscribe (default 0)"
+    )
+    p.set_defaults(func=cmd_replay)
+    p = sub.add_parser("bag", help="inspect or recover a recording")
+    bag_sub = p.add_subparsers(dest="bag_command", required=True, metavar="ACTION")
+    q = bag_sub.add_parser("info", help="topics, types, message counts and duration of a recording")
+    q.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
+    q.set_defaults(func=cmd_bag_info)
+    q = bag_sub.add_parser("recover", help="copy what survives of a damaged recording into a new, finished bag")
+    q.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
+    q.add_argument("--out", metavar="DIR", help="the new bag directory (default: BAG-recovered)")
+    q.set_defaults(func=cmd_bag_recover)
     p = sub.add_parser("identify-msd", help="algebraic identification of m, c, k of section 2 (Fig. 1)")
     _common(p)
     p.set_defaults(func=cmd_identify_msd, out_default="results/identify-msd")
@@ -285,6 +307,66 @@ def cmd_run(args) -> int:
 def cmd_analyze(args) -> int:
     out = _out_dir(args)
     analyze_recording(args.bag, out, args.params_file)
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from rclpy.parameter import Parameter
+
+    from .nodes import replay_node
+
+    if not (args.rate > 0 and math.isfinite(args.rate)):
+        raise UsageError(f"--rate {args.rate}: must be a positive number")
+    if args.wait_for_subscribers < 0:
+        raise UsageError(f"--wait-for-subscribers {args.wait_for_subscribers}: must be >= 0")
+    overrides = [
+        Parameter("bag", value=str(args.bag)),
+        Parameter("rate", value=float(args.rate)),
+        Parameter("topics", value=",".join(args.topics or [])),
+        Parameter("remap", value=",".join(args.remap)),
+        Parameter("clock", value=bool(args.clock)),
+        Parameter("loop", value=bool(args.loop)),
+        Parameter("wait_for_subscribers", value=int(args.wait_for_subscribers)),
+    ]
+    return replay_node.main(["avc replay"], overrides)
+
+
+def _bag_error(fn, *a):
+    from .bag import BagError
+
+    try:
+        return fn(*a)
+    except BagError as e:
+        raise UsageError(str(e)) from None
+
+
+def cmd_bag_info(args) -> int:
+    from .bag import read_recording
+
+    rec = _bag_error(read_recording, args.bag)
+    rows = [(t, rec.types[t], len(rec.messages[t])) for t in sorted(rec.types)]
+    logs = [r[0] for t in rec.messages for r in rec.messages[t]]
+    span = (max(logs) - min(logs)) * 1e-9 if logs else 0.0
+    print(f"file:      {rec.mcap_file}")
+    print(f"duration:  {span:.3f} s (receive times)")
+    print(f"messages:  {sum(r[2] for r in rows)}" + ("  (cut short: " + rec.error + ")" if rec.truncated else ""))
+    width = max((len(t) for t, _, _ in rows), default=5)
+    for topic, msgtype, n in rows:
+        print(f"  {topic:<{width}}  {n:>8}  {msgtype}")
+    return 0
+
+
+def cmd_bag_recover(args) -> int:
+    from .bag import recover
+
+    src = Path(args.bag)
+    dst = Path(args.out) if args.out else src.with_name(src.stem + "-recovered")
+    rec = _bag_error(recover, src, dst)
+    n = sum(len(m) for m in rec.messages.values())
+    if rec.truncated:
+        print(f"{rec.mcap_file} was cut short ({rec.error}); recovered {n} messages into {dst}")
+    else:
+        print(f"{rec.mcap_file} is complete; nothing to recover: copied all {n} messages into {dst}")
     return 0
 
 

@@ -1,5 +1,19 @@
 import os
 
+import pytest
+
 # Nothing the tests start may leave this machine, and concurrent runs must not meet.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+
+DURATION = 1.0  # s of sample time of the shared graph run: identification (0.3 s) and the first of the control
+
+
+@pytest.fixture(scope="session")
+def lockstep_run(tmp_path_factory):
+    """One ``avc run`` in lockstep (the recording several test modules read): (output dir, CompletedProcess)."""
+    from graph_helpers import avc
+
+    out = tmp_path_factory.mktemp("lockstep")
+    r = avc("run", "--duration", str(DURATION), "--out", str(out), timeout=180)
+    return out, r

@@ -11,20 +11,12 @@ import time
 
 import numpy as np
 import pytest
+from conftest import DURATION
 from graph_helpers import ROOT, avc, env, leftovers, processes, start_node
 
 from avc_ros import analysis, bag
 from avc_ros.cli import run_sim
 from avc_ros.config import load_config, params_file_text
-
-DURATION = 1.0  # s of sample time: identification (0.3 s) and the first of the control
-
-
-@pytest.fixture(scope="module")
-def lockstep_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("lockstep")
-    r = avc("run", "--duration", str(DURATION), "--out", str(out), timeout=180)
-    return out, r
 
 
 def test_lockstep_graph_matches_the_offline_simulation(lockstep_run):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
@@ -67,3 +68,21 @@ def test_other_shapes_take_the_slow_path_with_the_same_rules():
         assert "non-finite" in c.read_force(serialize_message(c.wrench(stamp, bad, c.FORCE_FRAME)))
     other_frame = serialize_message(c.wrench(stamp, 1.5, "world"))
     assert c.shape("command").decode(other_frame) is None and c.read_force(other_frame) == (3, 5, 1.5)
+
+
+@settings(max_examples=50, deadline=None)
+@given(stamps, st.lists(finite, min_size=5, max_size=5))
+def test_encoded_bytes_equal_rosbags_serialization(stamp, v):
+    """A second, independent serializer (which zeroes the alignment padding) writes the very same bytes."""
+    from rosbags.typesys.stores.ros2_jazzy import builtin_interfaces__msg__Time as Time
+    from rosbags.typesys.stores.ros2_jazzy import sensor_msgs__msg__JointState as JointState
+    from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Header as Header
+
+    from avc_ros.bag import typestore
+
+    x1, v1, x2, v2, applied = v
+    msg = JointState(
+        Header(Time(*stamp), ""), list(c.JOINT_NAMES), np.array([x1, x2]), np.array([v1, v2]), np.array([0.0, applied])
+    )
+    expected = bytes(typestore().serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+    assert c.shape("state").encode(*stamp, (x1, x2, v1, v2, 0.0, applied)) == expected

@@ -14,8 +14,11 @@ class AvcNode(Node):
     Provides what :func:`avc_ros.nodes.common.run_node` needs: ``executor_kind``,
     ``done`` (completed with ``(status, reason)``), ``run`` and ``close``.
     ``publish_diagnostics`` (which subclasses implement) runs at 1 Hz on the
-    wall clock and publishes on ``pub_diag``; subclasses add the publishers to
-    wait for at exit to ``flush_publishers``.
+    wall clock and publishes through ``send_diagnostics``; subclasses add the
+    publishers to wait for at exit to ``flush_publishers``. Messages sent with
+    ``send`` are counted per topic, and every diagnostics message carries the
+    counts (``sent TOPIC``, including itself), so that a recording can be
+    checked for loss against what was published.
     """
 
     def __init__(self, name: str):
@@ -26,9 +29,26 @@ class AvcNode(Node):
         self.warn = c.Throttle()
         from diagnostic_msgs.msg import DiagnosticArray
 
-        self.pub_diag = self.create_publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
+        self.sent: dict = {}
+        self.pub_diag = self.publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
         self.create_timer(1.0, self.publish_diagnostics, clock=c.steady_clock())
         self.flush_publishers = [self.pub_diag]
+
+    def publisher(self, cls, topic: str, qos):
+        """A publisher whose messages ``send`` counts."""
+        pub = self.create_publisher(cls, topic, qos)
+        self.sent[pub] = 0
+        return pub
+
+    def send(self, pub, msg) -> None:
+        pub.publish(msg)
+        self.sent[pub] += 1
+
+    def send_diagnostics(self, level: int, message: str, values: dict) -> None:
+        """This node's status (named ``avc_ros: NODE``) with ``values`` and the per-topic sent counts."""
+        self.sent[self.pub_diag] += 1
+        values = {**values, **{f"sent {pub.topic_name}": n for pub, n in self.sent.items()}}
+        self.pub_diag.publish(c.diagnostic_array(self, f"avc_ros: {self.get_name()}", level, message, values))
 
     def run(self, executor):
         c.spin_until_done(executor, self.done)

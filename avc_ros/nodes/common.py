@@ -352,6 +352,14 @@ def run_node(factory: Callable[[], object], argv: list[str] | None = None) -> in
     return status
 
 
+def message_class(msgtype: str):
+    """The Python class of "pkg/msg/Type" (what rosidl_runtime_py.get_message does)."""
+    import importlib
+
+    package, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
 def ack_timeout():
     from rclpy.duration import Duration
 

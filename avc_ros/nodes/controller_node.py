@@ -48,7 +48,7 @@ class ControllerNode(AvcNode):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        self.pub_command = self.create_publisher(WrenchStamped, c.COMMAND_TOPIC, pub_qos)
+        self.pub_command = self.publisher(WrenchStamped, c.COMMAND_TOPIC, pub_qos)
         self.flush_publishers += [self.pub_command]
         self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
         if self.feedforward:
@@ -77,7 +77,7 @@ class ControllerNode(AvcNode):
         if ns <= self.last_ns:
             self.counts["duplicate_states"] += 1
             if ns == self.last_ns and self.last_command is not None:
-                self.pub_command.publish(self.last_command)
+                self.send(self.pub_command, self.last_command)
             return
         self.last_state_wall = time.monotonic()
         if self.stale:
@@ -131,7 +131,7 @@ class ControllerNode(AvcNode):
             self.counts["saturated"] += 1
         self.last_ns = sec * 1_000_000_000 + nsec
         self.last_command = self.command_shape.encode(sec, nsec, (u,))
-        self.pub_command.publish(self.last_command)
+        self.send(self.pub_command, self.last_command)
         self.counts["commands"] += 1
         self.rate.tick()
 
@@ -159,7 +159,7 @@ class ControllerNode(AvcNode):
             level, text = 1, "rejected input"
         else:
             level, text = 0, "commanding" if self.last_state_wall else "waiting for states"
-        self.pub_diag.publish(c.diagnostic_array(self, "avc_ros: controller_node", level, text, values))
+        self.send_diagnostics(level, text, values)
 
 
 def main(argv=None) -> int:

@@ -31,8 +31,8 @@ class IdentifierNode(AvcNode):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        self.pub_estimate = self.create_publisher(Float64MultiArray, c.ESTIMATE_TOPIC, pub_qos)
-        self.pub_fe = self.create_publisher(WrenchStamped, c.DISTURBANCE_ESTIMATE_TOPIC, pub_qos)
+        self.pub_estimate = self.publisher(Float64MultiArray, c.ESTIMATE_TOPIC, pub_qos)
+        self.pub_fe = self.publisher(WrenchStamped, c.DISTURBANCE_ESTIMATE_TOPIC, pub_qos)
         self.flush_publishers += [self.pub_estimate, self.pub_fe]
         self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
         self.estimate_shape, self.force_shape = c.shape("estimate"), c.shape("disturbance")
@@ -50,7 +50,7 @@ class IdentifierNode(AvcNode):
         if ns == self.last_ns:
             self.counts["duplicate_states"] += 1
             for pub, m in zip((self.pub_estimate, self.pub_fe), self.cache, strict=True):
-                pub.publish(m)
+                self.send(pub, m)
             return
         if ns < self.last_ns:
             self.counts["out_of_order_states"] += 1
@@ -74,8 +74,8 @@ class IdentifierNode(AvcNode):
             float(idf.restarts),
         )
         self.cache = (self.estimate_shape.encode(0, 0, values), self.force_shape.encode(sec, nsec, (f_e,)))
-        self.pub_estimate.publish(self.cache[0])
-        self.pub_fe.publish(self.cache[1])
+        self.send(self.pub_estimate, self.cache[0])
+        self.send(self.pub_fe, self.cache[1])
         self.counts["samples"] += 1
         self.rate.tick()
 
@@ -100,7 +100,7 @@ class IdentifierNode(AvcNode):
             level, text = 1, f"{self.counts['rejected_states']} state messages rejected"
         else:
             level, text = 0, idf.stage
-        self.pub_diag.publish(c.diagnostic_array(self, "avc_ros: identifier_node", level, text, values))
+        self.send_diagnostics(level, text, values)
 
 
 def main(argv=None) -> int:

@@ -50,9 +50,9 @@ class PlantNode(AvcNode):
 
         self.Clock, self.Time = Clock, Time
 
-        self.pub_state = self.create_publisher(JointState, c.STATE_TOPIC, pub_qos)
-        self.pub_disturbance = self.create_publisher(WrenchStamped, c.DISTURBANCE_TOPIC, pub_qos)
-        self.pub_clock = self.create_publisher(Clock, c.CLOCK_TOPIC, pub_qos) if p["publish_clock"] else None
+        self.pub_state = self.publisher(JointState, c.STATE_TOPIC, pub_qos)
+        self.pub_disturbance = self.publisher(WrenchStamped, c.DISTURBANCE_TOPIC, pub_qos)
+        self.pub_clock = self.publisher(Clock, c.CLOCK_TOPIC, pub_qos) if p["publish_clock"] else None
         self.flush_publishers += [self.pub_state, self.pub_disturbance]
         self.sub_command = self.create_subscription(WrenchStamped, c.COMMAND_TOPIC, self.on_command, qos, raw=True)
         self.state_shape, self.force_shape = c.shape("state"), c.shape("disturbance")
@@ -108,11 +108,11 @@ class PlantNode(AvcNode):
         sec, nsec = c.stamp_of_ns(ns)
         now = time.monotonic()
         # first: it is on the loop's critical path
-        self.pub_state.publish(self.state_shape.encode(sec, nsec, (x1, x2, v1, v2, 0.0, self.applied)))
+        self.send(self.pub_state, self.state_shape.encode(sec, nsec, (x1, x2, v1, v2, 0.0, self.applied)))
         if self.pub_clock is not None and self.driver.k >= self.next_clock_k:
-            self.pub_clock.publish(self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
+            self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
             self.next_clock_k = self.driver.k + self.clock_every
-        self.pub_disturbance.publish(self.force_shape.encode(sec, nsec, (self.driver.true_disturbance(),)))
+        self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (self.driver.true_disturbance(),)))
         self.publish_wall[ns] = now
         if len(self.publish_wall) > 256:
             self.publish_wall.pop(next(iter(self.publish_wall)))
@@ -126,7 +126,7 @@ class PlantNode(AvcNode):
         """Lockstep retry: the same sample again (the identifier and controller answer duplicates from cache)."""
         t, x1, v1, x2, v2 = self.driver.read()
         sec, nsec = c.stamp_of_ns(int(round(t * 1e9)))
-        self.pub_state.publish(self.state_shape.encode(sec, nsec, (x1, x2, v1, v2, 0.0, self.applied)))
+        self.send(self.pub_state, self.state_shape.encode(sec, nsec, (x1, x2, v1, v2, 0.0, self.applied)))
         self.last_publish_wall = time.monotonic()
         self.counts["retransmits"] += 1
 
@@ -244,7 +244,7 @@ class PlantNode(AvcNode):
             level, text = 1, "more than 1 % of the commands late"
         else:
             level, text = 0, "run complete" if final else "running"
-        self.pub_diag.publish(c.diagnostic_array(self, "avc_ros: plant_node", level, text, stats))
+        self.send_diagnostics(level, text, stats)
 
     def finish(self, status: int, reason: str) -> None:
         if self.tick_timer is not None:

@@ -103,7 +103,7 @@ class RecorderNode(Node):
                 if not types:
                     continue
                 msgtype = types[0]
-            cls = _message_class(msgtype)
+            cls = c.message_class(msgtype)
             slot = {"name": name, "type": msgtype, "topic": None}
             self.subs[name] = self.create_subscription(
                 cls,
@@ -137,14 +137,6 @@ class RecorderNode(Node):
         self.writer.close()
         counts = ", ".join(f"{t.name} {t.count}" for t in self.writer.topics.values())
         self.get_logger().info(f"wrote {self.output} ({counts})")
-
-
-def _message_class(msgtype: str):
-    """The Python class of "pkg/msg/Type" (what rosidl_runtime_py.get_message does)."""
-    import importlib
-
-    package, kind, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
 def main(argv=None) -> int:

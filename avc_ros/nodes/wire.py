@@ -34,7 +34,7 @@ class Shape:
         self.build = build
         sentinels = [1.0 + 0.123456789012345 * (i + 1) * 1.0000001 for i in range(n_values)]
         stamp = Time(sec=0x1234567, nanosec=0x7654321)
-        proto = serialize_message(build(stamp, sentinels))
+        proto = _zero_padding(msg_class, serialize_message(build(stamp, sentinels)))
         self.template = bytearray(proto)
         self.size = len(proto)
         self.stamped = stamped
@@ -48,7 +48,8 @@ class Shape:
             offsets.append(where)
         self.offsets = offsets
         # what must match on decode: the encapsulation, every string (length, characters, NUL) and every
-        # sequence count; alignment padding is left out, since Fast CDR does not initialise it
+        # sequence count; alignment padding is left out, since Fast CDR does not initialise it (other peers'
+        # padding may be anything)
         fixed = list(range(2))
         for i in range(4, self.size - 4, 4):
             (length,) = struct.unpack_from("<I", proto, i)
@@ -114,3 +115,21 @@ class Shape:
         from rclpy.serialization import deserialize_message
 
         return deserialize_message(data, self.msg_class)
+
+
+def _zero_padding(msg_class, data: bytes) -> bytes:
+    """The same CDR message with its alignment padding zeroed.
+
+    Fast CDR leaves padding bytes uninitialised, so a template learned from it
+    would carry whatever memory held, different in every process (and recorded
+    as such). Re-encoding through rosbags' serializer, which writes zeros,
+    gives the same message with deterministic bytes.
+    """
+    from ..bag import typestore
+
+    msgtype = f"{msg_class.__module__.split('.')[0]}/msg/{msg_class.__name__}"
+    ts = typestore()
+    clean = bytes(ts.serialize_cdr(ts.deserialize_cdr(data, msgtype), msgtype))
+    if len(clean) != len(data):
+        raise RuntimeError(f"{msgtype}: rosbags and rclpy disagree on the CDR size ({len(clean)} != {len(data)})")
+    return clean

@@ -1,0 +1,175 @@
+"""replay_node: publishes a recording's messages with their recorded timing (``avc replay`` runs it).
+
+Any rosbag2 MCAP recording whose message types are installed can be replayed:
+a bag directory (metadata.yaml plus .mcap) or a bare .mcap file, also one cut
+short (everything before the damage is replayed). Messages go out as the
+recorded CDR bytes on their recorded log (receive) times, divided by ``rate``;
+``clock`` publishes ``/clock`` from those times, every ``clock_period`` s of
+recorded time, for nodes with ``use_sim_time``. ``topics`` selects and
+``remap`` renames topics. With ``wait_for_subscribers`` the replay starts once
+that many nodes subscribe to the replayed topics (so that nothing is published
+before a node under test listens). Publishers are reliable with a deep queue
+(TRANSIENT_LOCAL on the graph's per-sample streams, as the graph offers them).
+
+Parameters: bag (path), rate (1.0), topics ("" = all; comma-separated),
+remap ("" or "FROM:=TO,..."), clock (false), clock_period (0.01 s), loop
+(false), wait_for_subscribers (0), wait_timeout (30 s), executor.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.task import Future
+
+from .. import bag, replay
+from ..config import ConfigError
+from . import common as c
+
+
+class ReplayNode(Node):
+    def __init__(self, parameter_overrides=None):
+        super().__init__("replay_node", parameter_overrides=parameter_overrides or [])
+        from rcl_interfaces.msg import ParameterDescriptor
+
+        def param(name, default, text):
+            desc = ParameterDescriptor(description=text, dynamic_typing=True)
+            return self.declare_parameter(name, default, desc).value
+
+        where = "node replay_node"
+        path = str(param("bag", "", "bag directory or .mcap file to replay"))
+        self.rate = param("rate", 1.0, "replay speed relative to the recording (2.0 = twice as fast)")
+        topics = str(param("topics", "", "comma-separated topics to replay; empty = all"))
+        remaps = str(param("remap", "", "comma-separated FROM:=TO topic renames"))
+        self.clock = bool(param("clock", False, "publish /clock from the recorded times"))
+        self.clock_period = param("clock_period", 0.01, "s of recorded time between /clock messages")
+        self.loop = bool(param("loop", False, "start again at the end, until stopped"))
+        self.wait_subscribers = param("wait_for_subscribers", 0, "start once this many nodes subscribe")
+        self.wait_timeout = param("wait_timeout", 30.0, "s of wall time to wait for them before failing")
+        self.executor_kind = param("executor", "events", "events or single")
+        for name, value, check in (
+            ("rate", self.rate, lambda v: v > 0),
+            ("clock_period", self.clock_period, lambda v: v > 0),
+            ("wait_timeout", self.wait_timeout, lambda v: v > 0),
+        ):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not np.isfinite(value)
+                or not check(value)
+            ):
+                raise ConfigError(f"{where}: {name} = {value!r}: must be a positive number")
+        if not isinstance(self.wait_subscribers, int) or self.wait_subscribers < 0:
+            raise ConfigError(f"{where}: wait_for_subscribers = {self.wait_subscribers!r}: must be an integer >= 0")
+        if not path:
+            raise ConfigError(f"{where}: bag = '': name the bag directory or .mcap file to replay")
+        try:
+            selected = [t.strip() for t in topics.split(",") if t.strip()]
+            renames = replay.parse_remaps(r.strip() for r in remaps.split(",") if r.strip())
+            rec = bag.read_recording(path, selected or None)
+            self.plan = replay.plan_replay(rec, selected, renames)
+            self.due = replay.due_times(self.plan, float(self.rate))
+        except bag.BagError as e:
+            raise ConfigError(str(e)) from None
+        if rec.truncated:
+            self.get_logger().warning(f"{rec.mcap_file} is cut short ({rec.error}); replaying what precedes it")
+        if self.clock and c.CLOCK_TOPIC in self.plan.topics:
+            raise ConfigError(f"{where}: clock = true, but {rec.mcap_file} has a {c.CLOCK_TOPIC} topic of its own")
+        self.pubs = []
+        for name, msgtype, latched in zip(self.plan.topics, self.plan.types, self.plan.transient_local, strict=True):
+            try:
+                cls = c.message_class(msgtype)
+            except (ImportError, AttributeError, ValueError):
+                raise ConfigError(
+                    f"{rec.mcap_file}: topic {name} has the message type {msgtype!r}, which is not installed"
+                ) from None
+            self.pubs.append(self.create_publisher(cls, name, c.stream_qos(2000, transient_local=latched)))
+        if self.clock:
+            from builtin_interfaces.msg import Time
+            from rosgraph_msgs.msg import Clock
+
+            self.pub_clock = self.create_publisher(Clock, c.CLOCK_TOPIC, c.stream_qos(10))
+            self.Clock, self.Time = Clock, Time
+        self.sent = dict.fromkeys(self.plan.topics, 0)
+        self.done = Future()
+        counts = ", ".join(f"{t} {n}" for t, n in self.plan.counts().items())
+        self.get_logger().info(
+            f"replaying {len(self.plan)} messages ({counts}) from {rec.mcap_file}, "
+            f"{self.plan.duration_ns * 1e-9:.3f} s at rate {self.rate}"
+        )
+
+    def subscriber_nodes(self) -> int:
+        """Distinct nodes that subscribe to any replayed topic."""
+        nodes = set()
+        for name in self.plan.topics:
+            for info in self.get_subscriptions_info_by_topic(name):
+                nodes.add((info.node_namespace, info.node_name))
+        return len(nodes)
+
+    def wait_for_graph(self) -> str:
+        """'' when the wanted subscribers are there, else why not."""
+        deadline = time.monotonic() + self.wait_timeout
+        while self.subscriber_nodes() < self.wait_subscribers:
+            if self.done.done():
+                return "stopped while waiting for subscribers"
+            if time.monotonic() > deadline:
+                return f"{self.subscriber_nodes()} of {self.wait_subscribers} subscribers after {self.wait_timeout} s"
+            time.sleep(0.05)
+        if self.wait_subscribers:
+            time.sleep(0.2)  # let the matched readers' acknowledgements settle before the first sample
+        return ""
+
+    def play_once(self) -> bool:
+        """One pass through the recording; False if stopped before the end."""
+        plan, due, pubs = self.plan, self.due, self.pubs
+        n = len(plan)
+        clock_every = int(round(self.clock_period * 1e9))
+        next_clock = None
+        start = time.perf_counter()
+        i = 0
+        while i < n:
+            if self.done.done():
+                return False
+            now = time.perf_counter() - start
+            if due[i] > now:
+                time.sleep(min(due[i] - now, 0.05))
+                continue
+            j = int(np.searchsorted(due, now, side="right"))
+            for k in range(i, j):
+                if self.clock and (next_clock is None or plan.log_ns[k] >= next_clock):
+                    sec, nsec = c.stamp_of_ns(int(plan.log_ns[k]))
+                    self.pub_clock.publish(self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
+                    next_clock = int(plan.log_ns[k]) + clock_every
+                topic = plan.topic_index[k]
+                pubs[topic].publish(plan.data[k])
+                self.sent[plan.topics[topic]] += 1
+            i = j
+        return True
+
+    def run(self, executor):
+        why = self.wait_for_graph()
+        if why:
+            return (c.EXIT_OK, why) if self.done.done() else (c.EXIT_FAULT, f"replay did not start: {why}")
+        passes = 0
+        while self.play_once():
+            passes += 1
+            if not self.loop:
+                break
+        if self.done.done():
+            return self.done.result()
+        return c.EXIT_OK, f"replayed {self.plan.source} {passes} time(s)"
+
+    def close(self) -> None:
+        for pub in self.pubs:
+            pub.wait_for_all_acked(c.ack_timeout())
+        self.get_logger().info("sent " + ", ".join(f"{t} {n}" for t, n in self.sent.items()))
+
+
+def main(argv=None, parameter_overrides=None) -> int:
+    return c.run_node(lambda: ReplayNode(parameter_overrides), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

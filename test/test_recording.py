@@ -1,0 +1,265 @@
+"""Recordings: read back by readers the project did not write, nothing lost, replayed into the graph, recovered."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import DURATION
+from graph_helpers import ROOT, avc, leftovers, processes, start_node
+
+from avc_ros import bag, replay
+from avc_ros.cli import run_sim
+from avc_ros.config import load_config
+
+
+def _bag(lockstep_run) -> Path:
+    out, r = lockstep_run
+    assert r.returncode == 0, r.stderr + r.stdout
+    return out / "bag"
+
+
+# -- independent readers ------------------------------------------------------------------------
+def test_rosbags_anyreader_reads_every_message_with_the_published_values(lockstep_run):
+    from rosbags.highlevel import AnyReader
+
+    path = _bag(lockstep_run)
+    _, offline, _ = run_sim(load_config(ROOT / "config" / "avc.yaml"), DURATION)
+    o = offline.series
+    ours = bag.read_recording(path)
+    with AnyReader([path], default_typestore=bag.typestore()) as reader:
+        assert {c.topic: c.msgtype for c in reader.connections} == ours.types
+        decoded: dict[str, list] = {t: [] for t in ours.types}
+        for conn, _t, raw in reader.messages():
+            decoded[conn.topic].append(reader.deserialize(raw, conn.msgtype))
+    assert {t: len(m) for t, m in decoded.items()} == {t: len(m) for t, m in ours.messages.items()}
+    # the values are those the graph computed, which equal the offline core's (lockstep)
+    states = decoded["/avc/state"]
+    np.testing.assert_allclose([m.position[0] for m in states], o["x1"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose([m.velocity[1] for m in states], o["v2"], rtol=0, atol=1e-9)
+    assert all(list(m.name) == ["primary_cart", "absorber_cart"] for m in states)
+    np.testing.assert_allclose([m.wrench.force.x for m in decoded["/avc/force_command"]], o["u"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose([m.data[1] for m in decoded["/avc/harmonic_estimate"]], o["omega_e"], atol=1e-9)
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in states]
+    np.testing.assert_array_equal(stamps, np.round(o["t"] * 1e9).astype(np.int64))
+
+
+def test_mcap_reader_with_the_ros2_decoder_agrees_with_rosbags(lockstep_run):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = _bag(lockstep_run)
+    ours = bag.read_recording(path)
+    expected = {t: ours.decode(t) for t in ours.types}
+    got: dict[str, list] = {t: [] for t in ours.types}
+    with open(bag.find_mcap(path), "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        summary = reader.get_summary()
+        for _schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=True):
+            got[channel.topic].append((message.publish_time, msg))
+    assert header.profile == "ros2"
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    assert all("offered_qos_profiles" in c.metadata for c in summary.channels.values())
+    assert summary.statistics.message_count == sum(len(v) for v in got.values())
+    for topic, rows in got.items():
+        assert len(rows) == len(expected[topic]), topic
+    for (pub, a), b in zip(got["/avc/state"], expected["/avc/state"], strict=True):
+        assert list(a.position) == list(b.position) and list(a.effort) == list(b.effort)
+        assert pub == b.header.stamp.sec * 10**9 + b.header.stamp.nanosec  # publish time = source stamp
+    for (_, a), b in zip(got["/avc/harmonic_estimate"], expected["/avc/harmonic_estimate"], strict=True):
+        assert list(a.data) == list(b.data)
+        assert a.layout.dim[0].label == b.layout.dim[0].label
+    for (_, a), b in zip(got["/diagnostics"], expected["/diagnostics"], strict=True):
+        assert [(kv.key, kv.value) for kv in a.status[0].values] == [(kv.key, kv.value) for kv in b.status[0].values]
+
+
+def test_the_bag_holds_exactly_what_the_nodes_published(lockstep_run):
+    """Each node's final diagnostics count what it sent per topic; the recording has every one of them."""
+    rec = bag.read_recording(_bag(lockstep_run))
+    last: dict[str, dict] = {}
+    for m in rec.decode("/diagnostics"):
+        for s in m.status:
+            last[s.name] = {kv.key: kv.value for kv in s.values}
+    assert set(last) == {"avc_ros: plant_node", "avc_ros: identifier_node", "avc_ros: controller_node"}
+    sent: dict[str, int] = {}
+    for values in last.values():
+        for key, value in values.items():
+            if key.startswith("sent "):
+                sent[key[5:]] = sent.get(key[5:], 0) + int(value)
+    recorded = {t: len(m) for t, m in rec.messages.items()}
+    assert recorded["/avc/state"] >= round(DURATION / 0.000884) + 1
+    sent.pop("/clock")  # not one of the recorded topics
+    assert sent == recorded
+
+
+# -- replay ---------------------------------------------------------------------------------------
+def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(lockstep_run, tmp_path):
+    source = _bag(lockstep_run)
+    params = source.parent / "params.yaml"
+    out = tmp_path / "estimates"
+    with processes() as procs:
+        ident = start_node(procs, "identifier_node", params, log=tmp_path / "identifier.log")
+        rec = start_node(
+            procs,
+            "recorder_node",
+            params,
+            "-p",
+            f"output:={out}",
+            "-p",
+            "topics:=/avc/harmonic_estimate,/avc/disturbance_estimate",
+            log=tmp_path / "recorder.log",
+        )
+        r = avc(
+            "replay", str(source), "--topics", "/avc/state", "--wait-for-subscribers", "1", "--rate", "2", timeout=60
+        )
+        assert r.returncode == 0, r.stderr
+        assert f"sent /avc/state {len(bag.read_recording(source).messages['/avc/state'])}" in r.stderr
+        time.sleep(0.5)  # the identifier's last answers reach the recorder
+    assert rec.returncode == 0 and ident.returncode == 0
+    original, again = bag.read_recording(source), bag.read_recording(out)
+    for topic in ("/avc/harmonic_estimate", "/avc/disturbance_estimate"):
+        assert [d for _, _, d in again.messages[topic]] == [d for _, _, d in original.messages[topic]], topic
+    assert not leftovers(str(tmp_path))
+
+
+def _rosbags_copy(source: Path, dest: Path, topics) -> None:
+    """The recording rewritten by rosbags' own rosbag2 writer (MCAP storage), standing in for ros2 bag record."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    rec = bag.read_recording(source)
+    with Writer(dest, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {t: writer.add_connection(t, rec.types[t], typestore=bag.typestore()) for t in topics}
+        rows = sorted((log, t, data) for t in topics for log, _, data in rec.messages[t])
+        for log, t, data in rows:
+            writer.write(conns[t], log, data)
+
+
+def test_a_bag_written_by_rosbags_is_analysed_and_its_bare_mcap_replayed(lockstep_run, tmp_path):
+    source = _bag(lockstep_run)
+    topics = ["/avc/state", "/avc/force_command", "/avc/disturbance_true", "/avc/harmonic_estimate"]
+    other = tmp_path / "other"
+    _rosbags_copy(source, other, topics)
+    # analysed: no stored parameters, so the parameter file of the run is given; the metrics are the run's
+    r = avc("analyze", str(other), "--out", str(tmp_path / "a"), "--params-file", str(source.parent / "params.yaml"))
+    assert r.returncode == 0, r.stderr
+    theirs = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    ours = json.loads((source.parent / "metrics.json").read_text())
+    for key in ("omega_rel_err", "amplitude_rel_err", "u_max_abs", "duration"):
+        assert theirs[key] == ours[key], key
+    # replayed from the bare .mcap file (no metadata.yaml) into a recorder: the same bytes arrive
+    (mcap_file,) = other.glob("*.mcap")
+    bare = tmp_path / "bare.mcap"
+    mcap_file.rename(bare)
+    out = tmp_path / "replayed"
+    with processes() as procs:
+        start_node(procs, "recorder_node", source.parent / "params.yaml", "-p", f"output:={out}",
+                   "-p", "topics:=/lab/state", log=tmp_path / "recorder.log")  # fmt: skip
+        r = avc(
+            "replay", str(bare), "--topics", "/avc/state", "--remap", "/avc/state:=/lab/state",
+            "--wait-for-subscribers", "1", "--rate", "4", timeout=60,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+    got = bag.read_recording(out)
+    assert got.types == {"/lab/state": "sensor_msgs/msg/JointState"}
+    assert [d for _, _, d in got.messages["/lab/state"]] == [
+        d for _, _, d in bag.read_recording(bare).messages["/avc/state"]
+    ]
+
+
+def test_replay_names_bad_input(lockstep_run, tmp_path):
+    source = _bag(lockstep_run)
+    cases = [
+        ((str(tmp_path / "nope"),), "no such bag or file"),
+        ((str(source), "--topics", "/not/there"), "no topic /not/there in this recording"),
+        ((str(source), "--remap", "/avc/state"), "expected FROM:=TO"),
+        ((str(source), "--topics", "/avc/state", "--remap", "/avc/force_command:=/x"), "which is not replayed"),
+        ((str(source), "--rate", "0"), "--rate 0.0: must be a positive number"),
+    ]
+    for args, text in cases:
+        r = avc("replay", *args, timeout=60)
+        assert r.returncode == 2, (args, r.stderr)
+        assert text in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+    # a type that is not installed: the bag is fine, the type is unknown here
+    odd = tmp_path / "odd"
+    w = bag.BagWriter(odd)
+    topic = w.add_topic("/odd", "odd_msgs/msg/Thing", definition=b"float64 x\n")
+    w.write(topic, 1, b"\x00\x01\x00\x00" + bytes(8))
+    w.close()
+    r = avc("replay", str(odd), timeout=60)
+    assert r.returncode == 2 and "odd_msgs/msg/Thing" in r.stderr and "not installed" in r.stderr, r.stderr
+
+
+def test_replay_plan_orders_by_receive_time_and_scales_by_the_rate():
+    rec = bag.Recording(Path("x.mcap"), Path("x.mcap"))
+    rec.types = {"/a": "std_msgs/msg/String", "/b": "std_msgs/msg/String"}
+    rec.messages = {"/a": [(100, 0, b"a0"), (300, 0, b"a1")], "/b": [(50, 0, b"b0"), (300, 0, b"b1")]}
+    plan = replay.plan_replay(rec, remaps={"/b": "/c"})
+    assert plan.topics == ["/a", "/c"]
+    assert plan.data == [b"b0", b"a0", b"a1", b"b1"]
+    assert plan.offsets_ns.tolist() == [0, 50, 250, 250]
+    np.testing.assert_allclose(replay.due_times(plan, 2.0), [0, 25e-9, 125e-9, 125e-9])
+    assert plan.counts() == {"/a": 2, "/c": 2}
+    with pytest.raises(bag.BagError, match="two topics on one name"):
+        replay.plan_replay(rec, remaps={"/b": "/a"})
+
+
+# -- recovery -------------------------------------------------------------------------------------
+def _small_bag(path: Path, n: int = 3000) -> bag.Recording:
+    """A bag of JointState-sized messages written by the project's writer, small chunks so a cut loses little."""
+    w = bag.BagWriter(path, chunk_size=1 << 14)
+    topic = w.add_topic("/avc/state", "sensor_msgs/msg/JointState")
+    ts = bag.typestore()
+    JointState = ts.types["sensor_msgs/msg/JointState"]
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    for k in range(n):
+        msg = JointState(
+            Header(Time(0, k * 884_000), ""),
+            ["primary_cart", "absorber_cart"],
+            np.array([1e-3 * k, -1e-3 * k]),
+            np.array([0.5, -0.5]),
+            np.array([0.0, float(k)]),
+        )
+        w.write(topic, 1_000_000_000 + k * 884_000, bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/JointState")))
+    w.add_parameters({"plant_node": {"m1": 10.0}})
+    w.close()
+    return bag.read_recording(path)
+
+
+def test_recover_a_cut_bag_keeps_a_byte_exact_prefix_readable_by_rosbags(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    whole = _small_bag(tmp_path / "whole")
+    data = (tmp_path / "whole" / "whole.mcap").read_bytes()
+    for fraction in (0.3, 0.77):
+        cut = tmp_path / f"cut{fraction}.mcap"
+        cut.write_bytes(data[: int(len(data) * fraction)])
+        dst = tmp_path / f"recovered{fraction}"
+        r = avc("bag", "recover", str(cut), "--out", str(dst), timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert "was cut short" in r.stdout
+        got = bag.read_recording(dst)
+        assert not got.truncated
+        n = len(got.messages["/avc/state"])
+        # at most one 16 KiB chunk (about 190 of these messages) besides the cut part is lost
+        assert fraction * 3000 - 400 < n < fraction * 3000 + 50
+        assert got.messages["/avc/state"] == whole.messages["/avc/state"][:n]
+        assert got.parameters() is None  # the parameters were to be written at the end, after the cut
+        with AnyReader([dst], default_typestore=bag.typestore()) as reader:
+            assert sum(1 for _ in reader.messages()) == n
+
+
+def test_recover_of_a_healthy_bag_is_a_copy(tmp_path):
+    whole = _small_bag(tmp_path / "whole", n=500)
+    r = avc("bag", "recover", str(tmp_path / "whole"), timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "nothing to recover" in r.stdout
+    copy = bag.read_recording(tmp_path / "whole-recovered")
+    assert copy.messages == whole.messages and copy.types == whole.types and copy.qos == whole.qos
+    assert copy.definitions == whole.definitions and copy.parameters() == {"plant_node": {"m1": 10.0}}
+    again = avc("bag", "recover", str(tmp_path / "whole"), timeout=60)
+    assert again.returncode == 2 and "exists already" in again.stderr
