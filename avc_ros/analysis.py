@@ -25,15 +25,15 @@ DISTURBANCE_ESTIMATE = "/avc/disturbance_estimate"
 DIAGNOSTICS = "/diagnostics"
 
 
-def _ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def _by_stamp(msgs, value) -> dict[int, float]:
-    """stamp ns -> value, first occurrence wins."""
-    out: dict[int, float] = {}
-    for m in msgs:
-        out.setdefault(_ns(m.header.stamp), value(m))
+def _first_by_stamp(stamps: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """values[k] of the first message whose stamp is ``at[i]``, per i (NaN where none has it)."""
+    order = np.argsort(stamps, kind="stable")
+    unique, first = np.unique(stamps[order], return_index=True)
+    pick = order[first]
+    where = np.searchsorted(unique, at)
+    found = (where < len(unique)) & (unique[np.minimum(where, len(unique) - 1)] == at)
+    out = np.full((len(at),) + values.shape[1:], math.nan)
+    out[found] = values[pick[where[found]]]
     return out
 
 
@@ -43,15 +43,12 @@ def load_series(rec: bag.Recording) -> dict[str, np.ndarray]:
         raise bag.BagError(
             f"{rec.mcap_file}: no {STATE} messages; this recording has {sorted(rec.types) or 'no topics'}"
         )
-    states = {}
-    for m in rec.decode(STATE):
-        ns = _ns(m.header.stamp)
-        if ns in states or len(m.position) != 2 or len(m.velocity) != 2:
-            continue
-        effort = m.effort[1] if len(m.effort) == 2 else math.nan
-        states[ns] = (m.position[0], m.velocity[0], m.position[1], m.velocity[1], effort)
-    stamps = np.array(sorted(states), dtype=np.int64)
-    rows = np.array([states[s] for s in stamps], dtype=float)
+    paths = ["position[0]", "velocity[0]", "position[1]", "velocity[1]", "effort[1]"]
+    cols = bag.columns(rec, STATE, paths)
+    ok = np.isfinite(np.column_stack([cols[p] for p in paths[:4]])).all(axis=1)  # both carts, both quantities
+    raw = cols["stamp_ns"][ok]
+    stamps = np.unique(raw)  # sorted; a repeated stamp (lockstep retry) counts once
+    rows = _first_by_stamp(raw, np.column_stack([cols[p][ok] for p in paths]), stamps)
     series = {
         "t": stamps.astype(float) * 1e-9,
         "x1": rows[:, 0],
@@ -64,30 +61,17 @@ def load_series(rec: bag.Recording) -> dict[str, np.ndarray]:
     applied[:-1] = rows[1:, 4]
     series["u_applied"] = applied
 
-    def column(topic, value):
-        if topic not in rec.types or not rec.messages[topic]:
-            return None
-        table = _by_stamp(rec.decode(topic), value)
-        return np.array([table.get(int(s), math.nan) for s in stamps])
-
     for name, topic in (("u", COMMAND), ("f", DISTURBANCE), ("f_e", DISTURBANCE_ESTIMATE)):
-        col = column(topic, lambda m: m.wrench.force.x)
-        if col is not None:
-            series[name] = col
+        if topic in rec.types and rec.messages[topic]:
+            c = bag.columns(rec, topic, ["wrench.force.x"])
+            series[name] = _first_by_stamp(c["stamp_ns"], c["wrench.force.x"], stamps)
     if ESTIMATE in rec.types and rec.messages[ESTIMATE]:
-        index = {name: i for i, name in enumerate(ESTIMATE_FIELDS)}
-        table = {}
-        for m in rec.decode(ESTIMATE):
-            d = m.data
-            if len(d) != len(ESTIMATE_FIELDS):
-                continue
-            table.setdefault(int(round(d[0] * 1e9)), d)
-        est = np.full((len(stamps), 3), math.nan)
-        for i, s in enumerate(stamps):
-            d = table.get(int(s))
-            if d is not None:
-                est[i] = (d[index["omega_e"]], d[index["amplitude_e"]], d[index["phase_e"]])
-        series["omega_e"], series["amplitude_e"], series["phase_e"] = est.T
+        names = ("t", "omega_e", "amplitude_e", "phase_e")
+        c = bag.columns(rec, ESTIMATE, [f"data[{ESTIMATE_FIELDS.index(n)}]" for n in names])
+        est = np.column_stack([c[f"data[{ESTIMATE_FIELDS.index(n)}]"] for n in names])
+        est = est[np.isfinite(est[:, 0])]
+        answered = np.round(est[:, 0] * 1e9).astype(np.int64)  # the sample time the estimate answers
+        series["omega_e"], series["amplitude_e"], series["phase_e"] = _first_by_stamp(answered, est[:, 1:], stamps).T
     return series
 
 

@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
     p.add_argument("--out", metavar="DIR", help="output directory (default: results/analyze)")
     p.add_argument("--params-file", metavar="F", help="parameters to assume when the bag has none stored")
+    p.add_argument(
+        "--figures", action=argparse.BooleanOptionalAction, default=True, help="write the PNG figures (default: yes)"
+    )
     p.set_defaults(func=cmd_analyze, out_default="results/analyze")
     p = sub.add_parser("replay", help="publish a recording's messages with their recorded timing")
     p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
@@ -226,9 +229,11 @@ def _positive(value: float, option: str) -> None:
         raise UsageError(f"{option} {value}: must be a positive number of seconds")
 
 
-def analyze_recording(path, out: Path, fallback_params: str | None = None, extra: dict | None = None) -> dict:
+def analyze_recording(
+    path, out: Path, fallback_params: str | None = None, extra: dict | None = None, figures: bool = True
+) -> dict:
     """Read a bag, write metrics.json and the figures to ``out``, print the table; returns the metrics."""
-    from . import analysis, plotting
+    from . import analysis
     from .bag import BagError, read_recording
 
     try:
@@ -254,13 +259,25 @@ def analyze_recording(path, out: Path, fallback_params: str | None = None, extra
     metrics.update(extra or {})
     metrics["bag"] = str(path)
     write_metrics(out / "metrics.json", metrics)
+    written = ["metrics.json"]
+    if figures:
+        written += _analysis_figures(rec, series, cfg, out, Path(path).name)
+    print_table(f"avc analyze: {path}", metrics)
+    print(f"wrote {out}/" + ", ".join(written))
+    return metrics
+
+
+def _analysis_figures(rec, series: dict, cfg, out: Path, name: str) -> list[str]:
+    """The figures of a recording, for the topics it has; returns the file names written."""
+    from . import analysis, plotting
+
     plant = cfg.section("plant_node")
     omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
-    written = ["metrics.json"]
+    written = []
     if {"u", "f", "f_e", "omega_e"} <= set(series):
         ctrl = cfg.section("controller_node")
         series["reference"] = analysis.reference_of(series["t"], ctrl)
-        plotting.figure4(series, out / "fig4.png", omega, amp, title=f"Fig. 4 from {Path(path).name}")
+        plotting.figure4(series, out / "fig4.png", omega, amp, title=f"Fig. 4 from {name}")
         written.append("fig4.png")
         plotting.identification_error(
             series, out / "identification_error.png", omega, amp, cfg.section("identifier_node")["start_time"]
@@ -270,9 +287,7 @@ def analyze_recording(path, out: Path, fallback_params: str | None = None, extra
     if latency is not None and len(latency):
         plotting.latency_histogram(latency, out / "latency.png")
         written.append("latency.png")
-    print_table(f"avc analyze: {path}", metrics)
-    print(f"wrote {out}/" + ", ".join(written))
-    return metrics
+    return written
 
 
 def cmd_run(args) -> int:
@@ -306,7 +321,7 @@ def cmd_run(args) -> int:
 
 def cmd_analyze(args) -> int:
     out = _out_dir(args)
-    analyze_recording(args.bag, out, args.params_file)
+    analyze_recording(args.bag, out, args.params_file, figures=args.figures)
     return 0
 
 

@@ -141,6 +141,12 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "restart_period": Param(0.0, "re-identify every this many seconds (s); 0 = never", "nonnegative"),
         "omega_min": Param(0.1, "smallest plausible omega (rad/s)", "positive"),
         "omega_max": Param(1000.0, "largest plausible omega (rad/s)", "positive"),
+        "niceness": Param(
+            5,
+            "scheduling niceness the node adds to itself at its first state, yielding the CPU to the "
+            "plant -> controller path (its estimate is used one sample later); 0 = none",
+            "nonnegative",
+        ),
     },
     "controller_node": {
         **_model(),

@@ -22,9 +22,6 @@ from pathlib import Path
 from .config import Config, params_file_text
 
 NODES = ("recorder_node", "identifier_node", "controller_node", "plant_node")
-#: Scheduling niceness: the loop's critical path is plant -> controller -> plant; the identifier (whose result
-#: is used one sample later) yields the CPU to it. The recorder must keep up, or samples are lost: not niced.
-NICENESS = {"recorder_node": 0, "identifier_node": 5, "controller_node": 0, "plant_node": 0}
 
 
 class GraphError(Exception):
@@ -95,7 +92,16 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
     lockstep = cfg.section("plant_node")["timing_mode"] == "lockstep"
     sim_time = ["-p", "use_sim_time:=true"] if lockstep else []
     extra = {
-        "recorder_node": ["-p", f"output:={bag_path}", "-p", f"parameters_file:={params}"],
+        # the plant starts once the recorder takes the state, and the recorder takes it once it is connected to
+        # every other publisher: nothing is published before the recording can hold it
+        "recorder_node": [
+            "-p",
+            f"output:={bag_path}",
+            "-p",
+            f"parameters_file:={params}",
+            "-p",
+            "subscribe_last:=/avc/state",
+        ],
         "identifier_node": sim_time,
         "controller_node": sim_time,
         "plant_node": ["-p", "wait_for_subscribers:=3"],
@@ -114,7 +120,6 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
                 stdout=handles[node],
                 stderr=subprocess.STDOUT,
                 env=env,
-                preexec_fn=_niceness(NICENESS[node]),
             )
         plant = procs["plant_node"]
         while True:
@@ -150,14 +155,6 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
         for h in handles.values():
             h.close()
         signal.signal(signal.SIGTERM, previous)
-
-
-def _niceness(increment: int):
-    def apply():
-        if increment:
-            os.nice(increment)
-
-    return apply
 
 
 def _raise_interrupt(signum, frame):

@@ -107,7 +107,15 @@ def latency_histogram(latency_s: np.ndarray, path: Path) -> Path:
     """Histogram of the state-to-command latency (ms) as seen by the recorder, with its percentiles."""
     ms = np.asarray(latency_s) * 1e3
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.hist(ms, bins=100, color="C0")
+    positive = ms[ms > 0]
+    if len(positive) > 1 and positive.max() > positive.min():
+        # log bins: the body (sub-ms) and the rare long stalls both stay visible
+        ax.hist(positive, bins=np.geomspace(positive.min(), positive.max(), 100), color="C0", histtype="stepfilled")
+        ax.set_xscale("log")
+        if len(positive) < len(ms):
+            ax.set_title(f"{len(ms) - len(positive)} samples <= 0 ms (command logged before its state) not shown")
+    else:
+        ax.hist(ms, bins=100, color="C0", histtype="stepfilled")
     for q, style in ((50, "-"), (99, "--")):
         v = np.percentile(ms, q)
         ax.axvline(v, color="k", ls=style, lw=0.8, label=f"p{q} = {v:.3f} ms")

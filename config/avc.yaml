@@ -52,6 +52,7 @@ identifier_node:
     restart_period: 0.0       # s, re-identify periodically; 0 = never
     omega_min: 0.1            # rad/s, plausible range of a latched omega
     omega_max: 1000.0         # rad/s
+    niceness: 5               # Linux nice increment taken at the first state (not before: niced, it discovers peers slowly)
 
 controller_node:
   ros__parameters:

@@ -40,7 +40,7 @@ def generate_launch_description():
             Node(
                 package="avc_ros",
                 executable="recorder_node",
-                parameters=[{"output": LaunchConfiguration("bag")}],
+                parameters=[{"output": LaunchConfiguration("bag"), "subscribe_last": "/avc/state"}],
                 condition=IfCondition(record),
             ),
             Node(package="avc_ros", executable="identifier_node", parameters=[*common, sim_time]),

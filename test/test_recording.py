@@ -11,7 +11,7 @@ import pytest
 from conftest import DURATION
 from graph_helpers import ROOT, avc, leftovers, processes, start_node
 
-from avc_ros import bag, replay
+from avc_ros import analysis, bag, replay
 from avc_ros.cli import run_sim
 from avc_ros.config import load_config
 
@@ -36,15 +36,30 @@ def test_rosbags_anyreader_reads_every_message_with_the_published_values(lockste
         for conn, _t, raw in reader.messages():
             decoded[conn.topic].append(reader.deserialize(raw, conn.msgtype))
     assert {t: len(m) for t, m in decoded.items()} == {t: len(m) for t, m in ours.messages.items()}
-    # the values are those the graph computed, which equal the offline core's (lockstep)
-    states = decoded["/avc/state"]
-    np.testing.assert_allclose([m.position[0] for m in states], o["x1"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose([m.velocity[1] for m in states], o["v2"], rtol=0, atol=1e-9)
-    assert all(list(m.name) == ["primary_cart", "absorber_cart"] for m in states)
-    np.testing.assert_allclose([m.wrench.force.x for m in decoded["/avc/force_command"]], o["u"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose([m.data[1] for m in decoded["/avc/harmonic_estimate"]], o["omega_e"], atol=1e-9)
-    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in states]
-    np.testing.assert_array_equal(stamps, np.round(o["t"] * 1e9).astype(np.int64))
+    # the values are those the graph computed, which equal the offline core's (lockstep); a state the
+    # lockstep plant re-sent while it waited for a command, and the answers to it, count once
+    ns = np.round(o["t"] * 1e9).astype(np.int64)
+    states = _first_of_each(decoded["/avc/state"], _ns)
+    assert list(states) == ns.tolist()
+    np.testing.assert_allclose([m.position[0] for m in states.values()], o["x1"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose([m.velocity[1] for m in states.values()], o["v2"], rtol=0, atol=1e-9)
+    assert all(list(m.name) == ["primary_cart", "absorber_cart"] for m in states.values())
+    commands = _first_of_each(decoded["/avc/force_command"], _ns)
+    estimates = _first_of_each(decoded["/avc/harmonic_estimate"], lambda m: round(m.data[0] * 1e9))
+    np.testing.assert_allclose([commands[k].wrench.force.x for k in ns], o["u"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose([estimates[k].data[1] for k in ns], o["omega_e"], rtol=0, atol=1e-9)
+
+
+def _ns(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def _first_of_each(msgs, key) -> dict:
+    """key -> the first message with that key, in order of first appearance."""
+    out: dict = {}
+    for m in msgs:
+        out.setdefault(key(m), m)
+    return out
 
 
 def test_mcap_reader_with_the_ros2_decoder_agrees_with_rosbags(lockstep_run):
@@ -122,9 +137,21 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
         time.sleep(0.5)  # the identifier's last answers reach the recorder
     assert rec.returncode == 0 and ident.returncode == 0
     original, again = bag.read_recording(source), bag.read_recording(out)
-    for topic in ("/avc/harmonic_estimate", "/avc/disturbance_estimate"):
-        assert [d for _, _, d in again.messages[topic]] == [d for _, _, d in original.messages[topic]], topic
+    # per sample, byte for byte (how often a lockstep retry was answered from cache depends on the run's timing)
+    for topic, key in (("/avc/harmonic_estimate", _estimate_time), ("/avc/disturbance_estimate", _stamp_of_cdr)):
+        expected = _first_of_each([d for _, _, d in original.messages[topic]], key)
+        got = _first_of_each([d for _, _, d in again.messages[topic]], key)
+        assert len(got) == len(expected) == round(DURATION / 0.000884) + 1, topic
+        assert got == expected, topic
     assert not leftovers(str(tmp_path))
+
+
+def _estimate_time(data: bytes) -> float:
+    return bag.typestore().deserialize_cdr(data, "std_msgs/msg/Float64MultiArray").data[0]
+
+
+def _stamp_of_cdr(data: bytes) -> int:
+    return bag.source_time_ns("geometry_msgs/msg/WrenchStamped", data)
 
 
 def _rosbags_copy(source: Path, dest: Path, topics) -> None:
@@ -263,3 +290,21 @@ def test_recover_of_a_healthy_bag_is_a_copy(tmp_path):
     assert copy.definitions == whole.definitions and copy.parameters() == {"plant_node": {"m1": 10.0}}
     again = avc("bag", "recover", str(tmp_path / "whole"), timeout=60)
     assert again.returncode == 2 and "exists already" in again.stderr
+
+
+# -- the shipped recording --------------------------------------------------------------------------
+def test_the_shipped_recording_is_the_section6_run_of_the_current_code(tmp_path):
+    """bags/section6 was recorded by ``avc run`` in lockstep; it still equals the offline core's result."""
+    shipped = ROOT / "bags" / "section6"
+    rec = bag.read_recording(shipped)
+    assert not rec.truncated
+    series = analysis.load_series(rec)
+    cfg, stored = analysis.config_of(rec)
+    assert stored
+    _, offline, _ = run_sim(cfg, 20.0)
+    for name in ("t", "x1", "x2", "u", "f", "f_e", "omega_e", "amplitude_e"):
+        np.testing.assert_allclose(series[name], offline.series[name], rtol=0, atol=1e-9, err_msg=name)
+    r = avc("analyze", str(shipped), "--out", str(tmp_path), timeout=120)
+    assert r.returncode == 0, r.stderr
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["tracking_err_max_steady"] < 2e-6 and metrics["attenuation_db"] > 75

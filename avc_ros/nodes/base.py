@@ -30,7 +30,7 @@ class AvcNode(Node):
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.sent: dict = {}
-        self.pub_diag = self.publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, 10)
+        self.pub_diag = self.publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, c.stream_qos(100, transient_local=True))
         self.create_timer(1.0, self.publish_diagnostics, clock=c.steady_clock())
         self.flush_publishers = [self.pub_diag]
 

@@ -14,6 +14,7 @@ entries is rejected and counted, never fed to the identifier. A repeated stamp
 
 from __future__ import annotations
 
+import os
 import time
 
 from ..core import scenario
@@ -55,6 +56,9 @@ class IdentifierNode(AvcNode):
         if ns < self.last_ns:
             self.counts["out_of_order_states"] += 1
             return
+        if self.last_ns < 0 and self.p["niceness"]:
+            # only now: a process niced from its start is slow to discover its peers (seconds, on a busy machine)
+            os.nice(self.p["niceness"])
         self.last_ns = ns
         self.last_state_wall = time.monotonic()
         t = c.seconds_of(sec, nsec)

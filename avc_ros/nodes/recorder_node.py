@@ -57,6 +57,13 @@ class RecorderNode(Node):
         compression = param("compression", "zstd", "chunk compression: zstd, lz4 or none")
         params_file = param("parameters_file", "", "effective parameter file of the run, stored in the bag")
         self.executor_kind = param("executor", "events", "events or single")
+        last = param(
+            "subscribe_last",
+            "",
+            "subscribe to this topic only once every other recorded topic has a connected publisher (or after "
+            "connect_timeout): a publisher that waits for its subscribers then waits for the whole recording",
+        )
+        self.connect_timeout = param("connect_timeout", 10.0, "s to wait for the other topics' publishers")
         if compression not in ("zstd", "lz4", "none"):
             raise ConfigError(f"node recorder_node: compression = {compression!r}: expected zstd, lz4 or none")
         try:
@@ -78,7 +85,15 @@ class RecorderNode(Node):
                 self.wanted[self.resolve_topic_name(name)] = bag.GRAPH_TOPICS.get(name)
         for msgtype in {t for t in self.wanted.values() if t}:
             bag.message_definition(msgtype)  # load the type store now, not while the first messages arrive
+        self.last = self.resolve_topic_name(last) if last else None
+        if self.last is not None and self.last not in self.wanted:
+            raise ConfigError(f"node recorder_node: subscribe_last = {last!r}: not one of the recorded topics")
+        self.started = time.monotonic()
         self.subs = {}
+        # receive time: the system clock (time.time_ns is what rcl's system clock reads, 80x cheaper than
+        # Clock.now()), or the ROS clock (/clock) under use_sim_time
+        sim = self.get_parameter("use_sim_time").value
+        self.now_ns = (lambda: self.get_clock().now().nanoseconds) if sim else time.time_ns
         self.received = 0
         self.discovery = self.create_timer(0.2, self.discover, clock=c.steady_clock())
         self.discover()
@@ -96,7 +111,7 @@ class RecorderNode(Node):
             return
         graph = dict(self.get_topic_names_and_types())
         for name, msgtype in self.wanted.items():
-            if name in self.subs:
+            if name in self.subs or (name == self.last and not self.others_connected()):
                 continue
             if msgtype is None:
                 types = graph.get(name)
@@ -113,12 +128,27 @@ class RecorderNode(Node):
                 raw=True,
             )
 
+    def others_connected(self) -> bool:
+        """Every recorded topic but ``subscribe_last`` has a matched publisher, or the wait is over."""
+        waiting = [
+            n for n in self.wanted if n != self.last and (n not in self.subs or not self.subs[n].get_publisher_count())
+        ]
+        if not waiting:
+            return True
+        if time.monotonic() - self.started > self.connect_timeout:
+            self.get_logger().warning(
+                f"no publisher connected after {self.connect_timeout} s on {', '.join(waiting)}; "
+                f"subscribing to {self.last} anyway"
+            )
+            return True
+        return False
+
     def on_message(self, slot: dict, data: bytes) -> None:
         topic = slot["topic"]
         if topic is None:  # the channel is written at the first message, when the publishers' QoS is known
             pubs = self.get_publishers_info_by_topic(slot["name"])
             topic = slot["topic"] = self.writer.add_topic(slot["name"], slot["type"], [_qos_of(p) for p in pubs])
-        self.writer.write(topic, self.get_clock().now().nanoseconds, data)
+        self.writer.write(topic, self.now_ns(), data)
         self.received += 1
 
     def run(self, executor):
