@@ -10,7 +10,7 @@ OUT    ?= results/demo
 # DDS discovery stays on this machine unless the user chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo sim test lint bench bench-graph msd clean
+.PHONY: demo sim test lint bench bench-graph bench-recording msd clean
 
 $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +42,9 @@ bench: $(STAMP)
 
 bench-graph: $(STAMP)
 	$(PY) bench/graph_bench.py
+
+bench-recording: $(STAMP)
+	$(PY) bench/recording_bench.py
 
 clean:
 	rm -rf $(VENV) results build install log *.egg-info

@@ -32,5 +32,10 @@ setup(
             "recorder_node = avc_ros.nodes.recorder_node:main",
             "replay_node = avc_ros.nodes.replay_node:main",
         ],
+        # plant drivers; third-party packages add theirs to the same group
+        "avc_ros.drivers": [
+            "sim = avc_ros.drivers.sim:SimDriver",
+            "udp = avc_ros.drivers.udp:UdpDriver",
+        ],
     },
 )

@@ -5,6 +5,8 @@
     avc analyze BAG    metrics and figures of a recording, without ROS running
     avc replay BAG     publish a recording with its recorded timing (into a graph under test)
     avc bag info|recover BAG   what a recording holds; a finished copy of a damaged one
+    avc ecp-target     the reference real-time target (the simulated plant behind UDP)
+    avc conformance    check a plant driver against the interface and the safety rules
     avc identify-msd   section 2: algebraic identification of m, c, k (Fig. 1)
 
 User mistakes (bad parameter files, bad --set values, unwritable output) end
@@ -90,6 +92,25 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
     q.add_argument("--out", metavar="DIR", help="the new bag directory (default: BAG-recovered)")
     q.set_defaults(func=cmd_bag_recover)
+    p = sub.add_parser("ecp-target", help="the reference real-time target: the simulated plant behind UDP")
+    _common(p)
+    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="s of target time; 0 = until Ctrl-C")
+    p.add_argument("--drop", type=float, default=0.0, metavar="P", help="drop each packet with probability P")
+    p.add_argument("--delay", type=float, default=0.0, metavar="S", help="delay every state packet by S s")
+    p.add_argument("--jitter", type=float, default=0.0, metavar="S", help="add a uniform 0..S s delay (reorders)")
+    p.add_argument("--silent-after", type=float, default=0.0, metavar="S", help="stop sending after S s; 0 = never")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.set_defaults(func=cmd_ecp_target, out_default="results/ecp-target")
+    p = sub.add_parser("conformance", help="check a plant driver against the interface and the safety rules")
+    _common(p)
+    p.add_argument("--driver", required=True, metavar="NAME", help="sim, udp or a registered driver")
+    p.add_argument(
+        "--with-target",
+        action="store_true",
+        help="udp: start the reference target (avc ecp-target) for the run; add fault injection with --target-args",
+    )
+    p.add_argument("--target-args", default="", metavar="ARGS", help='e.g. "--drop 0.01 --jitter 0.0005"')
+    p.set_defaults(func=cmd_conformance, out_default="results/conformance")
     p = sub.add_parser("identify-msd", help="algebraic identification of m, c, k of section 2 (Fig. 1)")
     _common(p)
     p.set_defaults(func=cmd_identify_msd, out_default="results/identify-msd")
@@ -383,6 +404,97 @@ def cmd_bag_recover(args) -> int:
     else:
         print(f"{rec.mcap_file} is complete; nothing to recover: copied all {n} messages into {dst}")
     return 0
+
+
+def _target_faults(args):
+    from .ecp_target import Faults
+
+    for name in ("drop",):
+        v = getattr(args, name)
+        if not 0.0 <= v <= 1.0:
+            raise UsageError(f"--{name} {v}: must be a probability between 0 and 1")
+    for name in ("delay", "jitter", "silent_after", "duration"):
+        v = getattr(args, name)
+        if not (v >= 0 and math.isfinite(v)):
+            raise UsageError(f"--{name.replace('_', '-')} {v}: must be a number of seconds >= 0")
+    return Faults(args.drop, args.delay, args.jitter, args.silent_after, args.seed)
+
+
+def cmd_ecp_target(args) -> int:
+    from .drivers.base import DriverError
+    from .ecp_target import EcpTarget
+
+    faults = _target_faults(args)
+    plant = load_config(args.params_file, args.set).section("plant_node")
+    try:
+        target = EcpTarget(plant, plant["udp_target_port"], plant["udp_local_port"], faults)
+    except DriverError as e:
+        raise UsageError(str(e)) from None
+    print(
+        f"ecp-target: {plant['udp_target_host']}:{plant['udp_target_port']} -> host port {plant['udp_local_port']}, "
+        f"h = {plant['sample_period']} s, drop {faults.drop}, delay {faults.delay} s, jitter {faults.jitter} s",
+        flush=True,
+    )
+    import signal
+
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    stats = target.run(args.duration, should_stop=lambda: bool(stop))
+    print(
+        f"ecp-target: {stats.samples} samples, {stats.sent} states sent ({stats.dropped_states} dropped), "
+        f"{stats.commands} commands ({stats.dropped_commands} dropped, {stats.stale_commands} stale), "
+        f"{stats.zero_force_samples} samples at zero force, {stats.overruns} overruns",
+        flush=True,
+    )
+    return 0
+
+
+def cmd_conformance(args) -> int:
+    import shlex
+    import subprocess
+
+    from .conformance import run_checks
+    from .graph import graph_environment
+
+    cfg = load_config(args.params_file, args.set)
+    plant = cfg.section("plant_node")
+    target = None
+    if args.with_target:
+        cmd = [sys.executable, "-m", "avc_ros.cli", "ecp-target", *shlex.split(args.target_args)]
+        if args.params_file:
+            cmd += ["--params-file", args.params_file]
+        for item in args.set:
+            cmd += ["--set", item]
+        target = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=graph_environment()
+        )
+        import time
+
+        time.sleep(1.0)
+        if target.poll() is not None:
+            raise UsageError(f"--with-target: avc ecp-target exited: {target.stderr.read().strip()}")
+    try:
+        checks = run_checks(args.driver, plant)
+    finally:
+        if target is not None:
+            target.terminate()
+            target.wait(timeout=10)
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"avc conformance: driver {args.driver}")
+    for col in ("check", "result", "detail"):
+        table.add_column(col)
+    for chk in checks:
+        table.add_row(chk.name, "pass" if chk.passed else "FAIL", chk.detail)
+    Console(width=160).print(table)
+    failed = [c.name for c in checks if not c.passed]
+    print(
+        f"{len(checks) - len(failed)} of {len(checks)} checks passed"
+        + (f"; failed: {', '.join(failed)}" if failed else "")
+    )
+    return EXIT_FAILURE if failed else 0
 
 
 def run_identify_msd(msd: dict) -> tuple[dict, dict]:

@@ -111,6 +111,19 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "wait_for_subscribers": Param(
             2, "the run starts once this many nodes subscribe to the state (and a controller publishes)", "nonnegative"
         ),
+        "driver": Param(
+            "sim", "the plant's driver: sim, udp, or one registered in the entry-point group avc_ros.drivers"
+        ),
+        "slew_limit": Param(20000.0, "largest change of the force per second (N/s); 0 = none", "nonnegative"),
+        "x1_limit": Param(
+            0.05, "|x1| beyond this latches a travel fault: zero force until reset (m); 0 = none", "nonnegative"
+        ),
+        "x2_limit": Param(0.1, "|x2| beyond this latches a travel fault (m); 0 = none", "nonnegative"),
+        "udp_target_host": Param("127.0.0.1", "udp driver: the real-time target's address (loopback only)"),
+        "udp_target_port": Param(47101, "udp driver: the target's UDP port", "positive"),
+        "udp_local_port": Param(47100, "udp driver: this node's UDP port, where the target sends states", "positive"),
+        "udp_force_gain": Param(1.0, "udp driver: target force units per N", "positive"),
+        "udp_timeout": Param(0.1, "udp driver: no state packet for this long (s) is a fault", "positive"),
         "publish_clock": Param(True, "publish /clock with the sample time (use_sim_time for the other nodes)"),
         "clock_period": Param(
             0.01,
@@ -141,6 +154,9 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "restart_period": Param(0.0, "re-identify every this many seconds (s); 0 = never", "nonnegative"),
         "omega_min": Param(0.1, "smallest plausible omega (rad/s)", "positive"),
         "omega_max": Param(1000.0, "largest plausible omega (rad/s)", "positive"),
+        "gap_fill": Param(
+            10, "missing samples (lost packets) filled by linear interpolation; longer gaps restart", "nonnegative"
+        ),
         "niceness": Param(
             5,
             "scheduling niceness the node adds to itself at its first state, yielding the CPU to the "

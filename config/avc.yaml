@@ -35,6 +35,15 @@ plant_node:
     command_timeout: 0.01            # s, realtime: a command older than this is stale, zero force is applied
     lockstep_timeout: 5.0            # s of wall time, lockstep: no command for a sample this long ends the run
     wait_for_subscribers: 2          # start once this many nodes subscribe to the state
+    driver: sim                      # sim | udp (a real-time target over UDP) | a registered third-party driver
+    slew_limit: 20000.0              # N/s, largest force change per second; 0 = none
+    x1_limit: 0.05                   # m, |x1| beyond latches a travel fault (zero force until reset); 0 = none
+    x2_limit: 0.1                    # m, the same for the absorber cart
+    udp_target_host: 127.0.0.1       # udp driver: the real-time target (loopback only)
+    udp_target_port: 47101           # udp driver: the target's port
+    udp_local_port: 47100            # udp driver: this node's port (the target sends states here)
+    udp_force_gain: 1.0              # udp driver: target force units per N
+    udp_timeout: 0.1                 # s, udp driver: no state packet for this long is a fault
     publish_clock: true              # /clock = sample time, for use_sim_time
     clock_period: 0.01               # s of sample time between /clock messages (message stamps are exact)
 
@@ -52,6 +61,7 @@ identifier_node:
     restart_period: 0.0       # s, re-identify periodically; 0 = never
     omega_min: 0.1            # rad/s, plausible range of a latched omega
     omega_max: 1000.0         # rad/s
+    gap_fill: 10              # samples: a gap this short (lost packets) is interpolated; longer restarts
     niceness: 5               # Linux nice increment taken at the first state (not before: niced, it discovers peers slowly)
 
 controller_node:

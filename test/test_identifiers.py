@@ -173,3 +173,26 @@ def test_msd_solve_agrees_with_the_printed_cramer_rule():
     theta, det = cramer_eq7(a[:, :3], a[:, 3])
     assert np.allclose(theta, ident.theta, rtol=1e-9)
     assert det == pytest.approx(ident.det, rel=1e-9)
+
+
+@pytest.mark.parametrize("loss", [0.01, 0.05])
+def test_lost_samples_are_interpolated_instead_of_restarting(loss):
+    """A transport that loses 1 % or 5 % of the samples: filled gaps keep the identification, restarts lose it."""
+    rng = np.random.default_rng(7)
+    plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 12.0, 0.4))
+    sensor = Sensor(H)  # exact positions: what is measured here is the loss alone
+    filling = HarmonicIdentifier(P, H, gap_fill=10)
+    restarting = HarmonicIdentifier(P, H, gap_fill=0)
+    for k in range(int(round(0.6 / H)) + 1):
+        meas = sensor.measure(*plant.state)
+        if k == 0 or rng.random() >= loss:
+            for ident in (filling, restarting):
+                ident.update(k * H, *meas)
+        plant.step(0.0, H)
+    assert filling.filled > 0 and filling.gaps == 0 and filling.stage == LOCKED
+    # (1e-10 with no loss; measured: 5e-5 at 1 %, 4e-3 at 5 %)
+    assert filling.estimate.omega == pytest.approx(12.0, rel=1e-3 if loss < 0.05 else 1e-2)
+    assert filling.estimate.amplitude == pytest.approx(2.0, rel=1e-3 if loss < 0.05 else 1e-2)
+    # without filling, every gap restarts the 0.3 s identification: at these loss rates it hardly ever latches
+    assert restarting.gaps > 0 and restarting.filled == 0
+    assert restarting.estimate is None or loss < 0.05

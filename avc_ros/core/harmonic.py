@@ -152,6 +152,10 @@ class HarmonicIdentifier:
         Plausible range (rad/s) for a latched omega.
     estimator:
         ``"least_squares"`` or ``"pointwise"`` (module docstring).
+    gap_fill:
+        A gap of at most this many missing samples (lost packets of a real
+        transport) is filled by linear interpolation between the samples on
+        either side; a longer gap restarts identification. 0 = restart on any gap.
     """
 
     def __init__(
@@ -171,6 +175,7 @@ class HarmonicIdentifier:
         omega_min: float = 0.1,
         omega_max: float = 1000.0,
         estimator: str = "least_squares",
+        gap_fill: int = 0,
     ):
         if estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
@@ -205,6 +210,9 @@ class HarmonicIdentifier:
         self.stage = WAITING
         self.restarts = 0
         self.gaps = 0
+        self.filled = 0  # samples interpolated into gaps
+        self.gap_fill = int(gap_fill)
+        self._last: tuple | None = None  # the last sample integrated (t, x1, v1, x2, v2)
         self.latches = 0
         self.omega_running = 0.0
         self.amplitude_running = 0.0
@@ -252,14 +260,33 @@ class HarmonicIdentifier:
         else:
             bank = self._fbank if self.stage == FREQUENCY else self._abank
             origin = self._t0 if self.stage == FREQUENCY else self._t1
-            if abs(t - (origin + (bank.k + 1) * self.h)) > 0.25 * self.h:
+            expected = origin + (bank.k + 1) * self.h
+            if abs(t - expected) > 0.25 * self.h:
+                missing = round((t - expected) / self.h)
+                if (
+                    1 <= missing <= self.gap_fill
+                    and self._last is not None
+                    and abs(t - expected - missing * self.h) < 0.25 * self.h
+                ):
+                    self._fill(missing, (t, x1, v1, x2, v2))
+                    return self.update(t, x1, v1, x2, v2)
                 self.gaps += 1
                 self._cycle_start = t
                 self._begin_frequency(t)
+        self._last = (t, x1, v1, x2, v2)
         if self.stage == FREQUENCY:
             self._frequency_sample(t, x1, v1, x2, v2)
         else:
             self._amplitude_sample(t, x1, v1, x2, v2)
+
+    def _fill(self, missing: int, new: tuple) -> None:
+        """Feed ``missing`` samples interpolated linearly between the last one and ``new``."""
+        last = self._last
+        for j in range(1, missing + 1):
+            w = j / (missing + 1)
+            t = last[0] + j * self.h
+            self.filled += 1
+            self.update(t, *(a + w * (b - a) for a, b in zip(last[1:], new[1:], strict=True)))
 
     def _publish(self, omega: float, amplitude: float, phase: float) -> None:
         """Current best values: this cycle's, or the latched estimate while re-identifying."""

@@ -64,6 +64,7 @@ def build_identifier(identifier: dict, sample_period: float) -> HarmonicIdentifi
         omega_min=identifier["omega_min"],
         omega_max=identifier["omega_max"],
         estimator=identifier["estimator"],
+        gap_fill=identifier["gap_fill"],
     )
 
 

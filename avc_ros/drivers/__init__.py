@@ -1,1 +1,5 @@
-"""Plant drivers hosted by the plant node: read() the measured state, write() the force."""
+"""Plant drivers behind one interface (:mod:`avc_ros.drivers.base`), and the safety limits every host applies."""
+
+from .base import Driver, DriverError, Sample, available, load
+
+__all__ = ["Driver", "DriverError", "Sample", "available", "load"]

@@ -94,6 +94,7 @@ class IdentifierNode(AvcNode):
             "latches": idf.latches,
             "restarts": idf.restarts,
             "gaps": idf.gaps,
+            "filled_samples": idf.filled,
             "achieved_rate_hz": self.rate.overall(),
             "recent_rate_hz": self.rate.recent(),
             **self.counts,

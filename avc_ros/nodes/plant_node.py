@@ -1,22 +1,34 @@
-"""plant_node: the simulated ECP rectilinear plant (or, later, a real one behind a driver).
+"""plant_node: hosts the plant's driver (``sim``, ``udp`` or a third-party one) behind the safety limits.
 
-Publishes the measured state (``avc/state``, with the force the actuator
-was applying at the sample as the absorber cart's effort), the true disturbance (``avc/disturbance_true``, a
-simulation only) and ``/clock``; subscribes to ``avc/force_command``.
+Publishes the measured state (``avc/state``, with the force the actuator was
+applying at the sample as the absorber cart's effort), the true disturbance
+(``avc/disturbance_true``, when the driver knows it: a simulation) and
+``/clock``; subscribes to ``avc/force_command``. Every force goes through
+:class:`avc_ros.drivers.safety.SafeActuator` (force and slew limits, travel
+limits that latch a fault until ``~/reset_fault`` is called, the command
+watchdog), whichever driver is hosted. The driver is configured when the node
+starts, activated when the graph is connected and the run begins, and
+deactivated (zero force) and shut down on exit, on a fault and on Ctrl-C.
 
-lockstep
+lockstep (sample-synchronous drivers: ``sim``)
     Sample k is published; the plant advances only when the command stamped
     t_k arrives (re-publishing the sample every 0.2 s while it waits, which the
     other nodes answer idempotently). Deterministic: the same arithmetic as
     ``avc sim``. No command within ``lockstep_timeout`` s of wall time ends the
     run on a fault with zero force.
-realtime
+realtime, sample-synchronous driver
     A wall-clock tick every sample period. At each tick the plant applies the
     newest command over the interval just ended and publishes the next sample;
     a command for sample k that has not arrived by tick k+1 is late and the
     previous one is held, and one older than ``command_timeout`` gives zero
     force. Sample time stays locked to the wall clock: a delayed tick is caught
     up, not dropped.
+realtime, driver on its own clock (``udp``)
+    The driver is polled every quarter period; each new sample is published at
+    once and the command answering it is written as soon as it arrives. At each
+    new sample the held command (or zero, once stale) is written again, so that
+    the target's own watchdog stays fed. A driver that reports a lost target
+    ends the run on a fault (exit status 3) after commanding zero force.
 
 Loop latency is measured from the publication of sample k to the arrival of
 the command stamped t_k, on the monotonic clock of this process.
@@ -24,10 +36,12 @@ the command stamped t_k, on the monotonic clock of this process.
 
 from __future__ import annotations
 
-import math
 import time
 
-from ..drivers.sim import SimDriver
+from .. import drivers
+from ..config import ConfigError
+from ..drivers.base import DriverError
+from ..drivers.safety import SafeActuator, SafetyLimits
 from . import common as c
 from .base import AvcNode
 
@@ -37,9 +51,18 @@ class PlantNode(AvcNode):
         super().__init__("plant_node")
         p = self.p
         self.realtime = p["timing_mode"] == "realtime"
-        self.driver = SimDriver(p)
+        try:
+            self.driver = drivers.load(p["driver"])
+            self.driver.configure(p)
+        except DriverError as e:
+            raise ConfigError(f"node plant_node: {e}") from None
+        if not self.realtime and not self.driver.synchronous:
+            self.driver.shutdown()
+            raise ConfigError(
+                f"node plant_node: driver = {p['driver']!r} runs on its own clock; timing_mode must be realtime"
+            )
+        self.safety = SafeActuator(self.driver, SafetyLimits.from_params(p))
         self.h = p["sample_period"]
-        self.limit = p["force_limit"]
         self.n_last = int(round(p["duration"] / self.h)) if p["duration"] > 0 else None
 
         qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
@@ -47,6 +70,7 @@ class PlantNode(AvcNode):
         from geometry_msgs.msg import WrenchStamped
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
+        from std_srvs.srv import Trigger
 
         self.Clock, self.Time = Clock, Time
 
@@ -55,23 +79,22 @@ class PlantNode(AvcNode):
         self.pub_clock = self.publisher(Clock, c.CLOCK_TOPIC, pub_qos) if p["publish_clock"] else None
         self.flush_publishers += [self.pub_state, self.pub_disturbance]
         self.sub_command = self.create_subscription(WrenchStamped, c.COMMAND_TOPIC, self.on_command, qos, raw=True)
+        self.create_service(Trigger, "~/reset_fault", self.on_reset)
         self.state_shape, self.force_shape = c.shape("state"), c.shape("disturbance")
 
         # loop bookkeeping
         self.started = False
+        self.k = -1  # index of the newest sample (published)
+        self.sample = None  # the newest sample
         self.published_ns = -1  # stamp of the newest published sample
         self.publish_wall = {}  # stamp ns -> monotonic publish time, for latency
-        self.command = None  # (stamp ns, u) newest accepted command
-        self.applied = 0.0  # force (N) held over the interval that ended at the current sample
         self.clock_every = max(1, int(round(p["clock_period"] / self.h)))
         self.next_clock_k = 0
         self.answered_ns = -1  # newest sample whose command has arrived
         self.latency = c.LatencyStats()
         self.rate = c.RateMeter()
-        self.counts = dict(
-            samples=0, late_commands=0, stale_zero_force=0, rejected_commands=0, duplicate_commands=0, retransmits=0
-        )
-        self.counts.update(states_published=0, commands_received=0, clipped_commands=0, overruns=0)
+        self.counts = dict(samples=0, late_commands=0, rejected_commands=0, duplicate_commands=0, retransmits=0)
+        self.counts.update(states_published=0, commands_received=0, overruns=0)
         self.fault = ""
         self.last_publish_wall = 0.0
         self.wait_since = None
@@ -95,24 +118,35 @@ class PlantNode(AvcNode):
 
     def start(self) -> None:
         self.started = True
+        self.driver.activate()
         self.get_logger().info("graph connected, starting at t = 0")
-        self.publish_sample()
-        if self.realtime:
-            self.rt_start = time.monotonic()
-            self.tick_timer = self.create_timer(self.h, self.on_tick, clock=c.steady_clock())
+        if self.driver.synchronous:
+            self.publish_sample(self.driver.read(0.0))
+            if self.realtime:
+                self.rt_start = time.monotonic()
+                self.tick_timer = self.create_timer(self.h, self.on_tick, clock=c.steady_clock())
+        else:
+            self.tick_timer = self.create_timer(self.h / 4, self.on_poll, clock=c.steady_clock())
 
     # -- the sample ------------------------------------------------------------------------
-    def publish_sample(self) -> None:
-        t, x1, v1, x2, v2 = self.driver.read()
-        ns = int(round(t * 1e9))
+    def publish_sample(self, s) -> None:
+        ns = int(round(s.t * 1e9))
         sec, nsec = c.stamp_of_ns(ns)
         now = time.monotonic()
+        self.k += 1
+        self.sample = s
+        self.safety.observe(s)
+        applied = self.safety.applied if s.applied is None else s.applied
+        v1 = 0.0 if s.v1 is None else s.v1
+        v2 = 0.0 if s.v2 is None else s.v2
         # first: it is on the loop's critical path
-        self.send(self.pub_state, self.state_shape.encode(sec, nsec, (x1, x2, v1, v2, 0.0, self.applied)))
-        if self.pub_clock is not None and self.driver.k >= self.next_clock_k:
+        self.send(self.pub_state, self.state_shape.encode(sec, nsec, (s.x1, s.x2, v1, v2, 0.0, applied)))
+        if self.pub_clock is not None and self.k >= self.next_clock_k:
             self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
-            self.next_clock_k = self.driver.k + self.clock_every
-        self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (self.driver.true_disturbance(),)))
+            self.next_clock_k = self.k + self.clock_every
+        f = self.driver.true_disturbance()
+        if f is not None:
+            self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (f,)))
         self.publish_wall[ns] = now
         if len(self.publish_wall) > 256:
             self.publish_wall.pop(next(iter(self.publish_wall)))
@@ -121,26 +155,26 @@ class PlantNode(AvcNode):
         self.wait_since = now
         self.counts["states_published"] += 1
         self.rate.tick()
+        if self.safety.fault and not self.fault:
+            self.warn(self.get_logger().error, f"travel fault: {self.safety.fault}; zero force until ~/reset_fault")
 
     def republish(self) -> None:
         """Lockstep retry: the same sample again (the identifier and controller answer duplicates from cache)."""
-        t, x1, v1, x2, v2 = self.driver.read()
-        sec, nsec = c.stamp_of_ns(int(round(t * 1e9)))
-        self.send(self.pub_state, self.state_shape.encode(sec, nsec, (x1, x2, v1, v2, 0.0, self.applied)))
+        s = self.sample
+        sec, nsec = c.stamp_of_ns(self.published_ns)
+        applied = self.safety.applied if s.applied is None else s.applied
+        v1, v2 = (0.0 if v is None else v for v in (s.v1, s.v2))
+        self.send(self.pub_state, self.state_shape.encode(sec, nsec, (s.x1, s.x2, v1, v2, 0.0, applied)))
         self.last_publish_wall = time.monotonic()
         self.counts["retransmits"] += 1
 
-    def apply(self, u: float) -> None:
-        """Clip, apply u over the interval that starts at the current sample, report it, advance."""
-        if u > self.limit or u < -self.limit:
-            self.counts["clipped_commands"] += 1
-            u = math.copysign(self.limit, u)
-        self.applied = u
-        self.driver.write(u)
+    def apply(self) -> None:
+        """Write the limited force for the interval that starts at the current sample (the driver advances)."""
+        self.safety.step(self.sample.t)
         self.counts["samples"] += 1
 
     def finished(self) -> bool:
-        return self.n_last is not None and self.driver.k >= self.n_last
+        return self.n_last is not None and self.k >= self.n_last
 
     # -- callbacks -------------------------------------------------------------------------
     def on_command(self, data: bytes) -> None:
@@ -159,42 +193,64 @@ class PlantNode(AvcNode):
             self.counts["rejected_commands"] += 1
             self.warn(self.get_logger().warning, f"rejected a command stamped {ns} ns, ahead of the newest sample")
             return
+        if not self.safety.set_command(u, c.seconds_of(sec, nsec)):
+            self.counts["rejected_commands"] += 1
+            return
         self.counts["commands_received"] += 1
         self.answered_ns = ns
         sent = self.publish_wall.get(ns)
         if sent is not None:
             self.latency.add(now - sent)
-        self.command = (ns, u)
-        if self.realtime or ns != self.published_ns:
+        if ns != self.published_ns or self.done.done():
             return
-        # lockstep: the command of the current sample has arrived
-        if self.finished():
-            self.finish(c.EXIT_OK, "run complete")
-            return
-        self.apply(u)
-        self.publish_sample()
-
-    def on_tick(self) -> None:
-        """Realtime: catch up with the wall clock, one sample per elapsed period."""
-        due = int((time.monotonic() - self.rt_start) / self.h)
-        if due - self.driver.k > 1:
-            self.counts["overruns"] += due - self.driver.k - 1
-        while self.driver.k < due and not self.done.done():
+        if not self.driver.synchronous:  # the target applies it at its next tick
+            self.write_or_fail()
+        elif not self.realtime:  # lockstep: the command of the current sample has arrived
             if self.finished():
                 self.finish(c.EXIT_OK, "run complete")
                 return
-            current = self.published_ns
-            cmd = self.command
-            if cmd is None or cmd[0] != current:
+            self.apply()
+            self.publish_sample(self.driver.read(0.0))
+
+    def on_tick(self) -> None:
+        """Realtime, synchronous driver: catch up with the wall clock, one sample per elapsed period."""
+        due = int((time.monotonic() - self.rt_start) / self.h)
+        if due - self.k > 1:
+            self.counts["overruns"] += due - self.k - 1
+        while self.k < due and not self.done.done():
+            if self.finished():
+                self.finish(c.EXIT_OK, "run complete")
+                return
+            if self.answered_ns != self.published_ns:
                 self.counts["late_commands"] += 1
-            if cmd is None or (current - cmd[0]) * 1e-9 > self.p["command_timeout"]:
-                if cmd is not None or self.driver.k > 0:
-                    self.counts["stale_zero_force"] += 1
-                u = 0.0
-            else:
-                u = cmd[1]
-            self.apply(u)
-            self.publish_sample()
+            self.apply()
+            self.publish_sample(self.driver.read(0.0))
+
+    def on_poll(self) -> None:
+        """Realtime, driver on its own clock: publish each new sample, keep the target's command fed."""
+        if self.done.done():
+            return
+        try:
+            s = self.driver.read(0.0)
+        except DriverError as e:
+            self.fail(str(e))
+            return
+        if s is None:
+            return
+        if self.k >= 0 and self.answered_ns != self.published_ns:
+            self.counts["late_commands"] += 1
+        self.publish_sample(s)
+        self.counts["samples"] += 1
+        if self.finished():
+            self.finish(c.EXIT_OK, "run complete")
+            return
+        self.write_or_fail()
+
+    def write_or_fail(self) -> None:
+        try:
+            self.safety.step(self.sample.t)
+        except DriverError as e:
+            self.fail(str(e))
 
     def on_watch(self) -> None:
         if self.done.done():
@@ -207,13 +263,17 @@ class PlantNode(AvcNode):
             return
         now = time.monotonic()
         if now - self.wait_since > self.p["lockstep_timeout"]:
-            t = self.driver.t
-            self.fault = f"no force command for t = {t:.6f} s within {self.p['lockstep_timeout']} s; zero force"
-            self.command = None
-            self.applied = 0.0
-            self.finish(c.EXIT_FAULT, self.fault)
+            t = self.sample.t
+            self.fail(f"no force command for t = {t:.6f} s within {self.p['lockstep_timeout']} s; zero force")
         elif now - self.last_publish_wall > 0.2:
             self.republish()
+
+    def on_reset(self, request, response):
+        why = self.safety.reset()
+        response.success = not why
+        response.message = why or "travel fault cleared"
+        self.get_logger().info(f"~/reset_fault: {response.message}")
+        return response
 
     # -- reporting -------------------------------------------------------------------------
     def statistics(self) -> dict:
@@ -222,13 +282,18 @@ class PlantNode(AvcNode):
         return {
             "timing_mode": self.p["timing_mode"],
             "driver": self.driver.name,
-            "sample_time": self.driver.t,
+            "driver_state": self.driver.state,
+            "sample_time": self.sample.t if self.sample is not None else 0.0,
             "achieved_rate_hz": self.rate.overall(),
             "loop_latency_p50": lat["p50"],
             "loop_latency_p99": lat["p99"],
             "loop_latency_max": lat["max"],
             "late_command_fraction": self.counts["late_commands"] / samples if samples else None,
             **self.counts,
+            "stale_zero_force": self.safety.counts["watchdog_zero"],
+            **{k: v for k, v in self.safety.counts.items() if k != "watchdog_zero"},
+            **{f"driver_{k}": v for k, v in self.driver.counters.items()},
+            "travel_fault": self.safety.fault,
             "cpu_seconds": time.process_time(),
             "fault": self.fault,
         }
@@ -236,8 +301,8 @@ class PlantNode(AvcNode):
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()
         stats["recent_rate_hz"] = self.rate.recent()
-        if self.fault:
-            level, text = 2, self.fault
+        if self.fault or self.safety.fault:
+            level, text = 2, self.fault or f"travel fault: {self.safety.fault}"
         elif not self.started:
             level, text = 1, "waiting for the graph"
         elif self.realtime and stats["late_command_fraction"] and stats["late_command_fraction"] > 0.01:
@@ -246,6 +311,20 @@ class PlantNode(AvcNode):
             level, text = 0, "run complete" if final else "running"
         self.send_diagnostics(level, text, stats)
 
+    def fail(self, reason: str) -> None:
+        self.fault = reason
+        self.stop_actuator()
+        self.finish(c.EXIT_FAULT, reason)
+
+    def stop_actuator(self) -> None:
+        """Zero force and deactivate; the driver is shut down in close()."""
+        try:
+            if self.driver.state == "active":
+                self.safety.zero()
+            self.driver.deactivate()
+        except DriverError as e:
+            self.get_logger().error(f"while stopping the actuator: {e}")
+
     def finish(self, status: int, reason: str) -> None:
         if self.tick_timer is not None:
             self.tick_timer.cancel()
@@ -253,7 +332,12 @@ class PlantNode(AvcNode):
             self.done.set_result((status, reason))
 
     def close(self) -> None:
-        """Zero force and final statistics; waits briefly until the subscribers have everything."""
+        """Zero force, driver shut down, final statistics; waits briefly until the subscribers have everything."""
+        self.stop_actuator()
+        try:
+            self.driver.shutdown()
+        except DriverError as e:
+            self.get_logger().error(f"driver shutdown: {e}")
         self.publish_diagnostics(final=True)
         s = self.statistics()
         self.get_logger().info(

@@ -1,0 +1,168 @@
+"""The hardware interface of the plant node: what every driver (simulated or real) provides.
+
+In the manner of ros2_control's ``hardware_interface::SystemInterface``, a driver
+reads the measured state with its sample time and writes the actuator force,
+and moves between safe states::
+
+    unconfigured --configure()--> inactive --activate()--> active
+    active --deactivate()--> inactive --shutdown()--> finalized
+
+A driver only drives the actuator while active; ``deactivate`` and ``shutdown``
+command zero force. Safety limits (force and slew limits, travel limits, the
+command watchdog) are not the driver's business: the hosting node applies them
+(:class:`avc_ros.drivers.safety.SafeActuator`) to whichever driver it hosts.
+
+Drivers are found by name: the built-in ``sim`` and ``udp``, and any installed
+package that registers a class in the entry-point group ``avc_ros.drivers``::
+
+    # pyproject.toml / setup.py of a third-party package
+    [project.entry-points."avc_ros.drivers"]
+    my_ecp = "my_package.driver:MyEcpDriver"
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ENTRY_POINT_GROUP = "avc_ros.drivers"
+
+
+class DriverError(Exception):
+    """The driver cannot do what was asked (bad configuration, lost target, hardware fault)."""
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One measurement of the plant.
+
+    t is the sample time (s) on the driver's clock (the target's sample clock for real
+    hardware); x1, x2 the cart positions (m); v1, v2 their velocities (m/s), or None
+    where the hardware does not measure them; ``applied`` the force (N) the actuator
+    was applying when the sample was taken, or None if the hardware does not report it.
+    """
+
+    t: float
+    x1: float
+    x2: float
+    v1: float | None = None
+    v2: float | None = None
+    applied: float | None = None
+
+
+class Driver:
+    """Base class of the drivers; subclasses implement the hooks.
+
+    Attributes a subclass sets in ``configure``: ``sample_period`` (s, the declared
+    rate), and ``synchronous``: True if the plant advances only when written (a
+    simulation, which then supports the lockstep mode), False if it runs on its own
+    clock (real hardware). ``counters`` holds the driver's fault and traffic counts,
+    reported in the host's diagnostics.
+    """
+
+    name = "driver"
+    synchronous = False
+
+    def __init__(self):
+        self.state = "unconfigured"
+        self.sample_period = 0.0
+        self.counters: dict[str, int] = {}
+
+    # -- lifecycle (the host calls these; they call the hooks) --------------------------------
+    def configure(self, params: dict) -> None:
+        """Open the hardware with the plant node's parameters (``plant_node`` section); raises DriverError."""
+        self._expect("configure", "unconfigured", "inactive")
+        self.on_configure(params)
+        if not self.sample_period > 0:
+            raise DriverError(f"driver {self.name}: configure() did not declare a positive sample_period")
+        self.state = "inactive"
+
+    def activate(self) -> None:
+        self._expect("activate", "inactive")
+        self.on_activate()
+        self.state = "active"
+
+    def deactivate(self) -> None:
+        """Zero force, actuator disabled."""
+        if self.state == "active":
+            self.on_deactivate()
+            self.state = "inactive"
+
+    def shutdown(self) -> None:
+        """Zero force, hardware released; idempotent."""
+        if self.state == "active":
+            self.deactivate()
+        if self.state != "finalized":
+            self.on_shutdown()
+            self.state = "finalized"
+
+    def read(self, timeout: float) -> Sample | None:
+        """The next new sample, waiting up to ``timeout`` s; None if none arrived (never a stale one again)."""
+        if self.state not in ("inactive", "active"):
+            raise DriverError(f"driver {self.name}: read() while {self.state}")
+        return self.on_read(timeout)
+
+    def write(self, force: float) -> None:
+        """Apply ``force`` (N, already limited by the host) from the last sample read on; only while active."""
+        if self.state != "active":
+            raise DriverError(f"driver {self.name}: write() while {self.state}")
+        self.on_write(force)
+
+    def true_disturbance(self) -> float | None:
+        """The disturbance force (N) at the last sample, where the driver knows it (a simulation); else None."""
+        return None
+
+    def _expect(self, action: str, *states: str) -> None:
+        if self.state not in states:
+            raise DriverError(f"driver {self.name}: cannot {action} while {self.state}")
+
+    # -- hooks ----------------------------------------------------------------------------------
+    def on_configure(self, params: dict) -> None:
+        raise NotImplementedError
+
+    def on_activate(self) -> None:
+        pass
+
+    def on_deactivate(self) -> None:
+        raise NotImplementedError
+
+    def on_shutdown(self) -> None:
+        pass
+
+    def on_read(self, timeout: float) -> Sample | None:
+        raise NotImplementedError
+
+    def on_write(self, force: float) -> None:
+        raise NotImplementedError
+
+
+def available() -> dict[str, object]:
+    """name -> entry point of every registered driver (the built-ins are registered by this package)."""
+    from importlib.metadata import entry_points
+
+    found = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    # the built-ins, also when the package is used from a source tree without being installed
+    found.setdefault("sim", "avc_ros.drivers.sim:SimDriver")
+    found.setdefault("udp", "avc_ros.drivers.udp:UdpDriver")
+    return found
+
+
+def load(name: str) -> Driver:
+    """A new, unconfigured driver registered under ``name``; raises DriverError naming the known ones."""
+    drivers = available()
+    if name not in drivers:
+        raise DriverError(f"driver = {name!r}: no such driver (registered: {', '.join(sorted(drivers))})")
+    ep = drivers[name]
+    try:
+        if isinstance(ep, str):
+            import importlib
+
+            module, _, attr = ep.partition(":")
+            cls = getattr(importlib.import_module(module), attr)
+        else:
+            cls = ep.load()
+    except Exception as e:  # noqa: BLE001 -- a broken third-party package: say which and why
+        raise DriverError(f"driver = {name!r}: cannot load {ep}: {e}") from None
+    driver = cls()
+    if not isinstance(driver, Driver):
+        raise DriverError(f"driver = {name!r}: {cls} is not an avc_ros.drivers.base.Driver")
+    return driver

@@ -1,0 +1,179 @@
+"""``udp``: the plant on a real-time target (ECP box, Simulink Real-Time, firmware), over UDP.
+
+The wire protocol is in docs/udp-protocol.md; :data:`STATE` and :data:`COMMAND`
+are its byte layouts. The target owns the sample clock: every sample period it
+applies the newest command, samples the encoders and sends a state packet. The
+driver converts encoder counts to metres (``encoder_counts_per_meter``), the
+force to the target's units (``udp_force_gain`` units per N), and
+differences positions over the target's sample times for the velocities.
+
+Loss, reordering, duplicates and silence: a packet whose sequence number is not
+newer than the last accepted one is dropped (counted as ``duplicate_or_late``),
+a jump in sequence counts the missing ones as ``lost``, a malformed packet is
+counted and dropped, and samples are delivered once each, in sequence order,
+with their own sample times: the host never sees an old sample as a new one. No
+packet for ``udp_timeout`` s raises DriverError (the host then commands zero
+force and reports the fault); the target, for its part, applies zero force when
+its commands stop.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import select
+import socket
+import struct
+import time
+
+from .base import Driver, DriverError, Sample
+
+VERSION = 1
+STATE_MAGIC = b"AVCS"
+COMMAND_MAGIC = b"AVCC"
+#: target -> host: magic, version, flags, seq, sample time (ns), encoder 1, encoder 2 (counts),
+#: force being applied (target units), sequence number of the last command applied
+STATE = struct.Struct("<4sHHIqiifI")
+#: host -> target: magic, version, flags, seq, sample time the command answers (ns), force (target units)
+COMMAND = struct.Struct("<4sHHIqf")
+FLAG_ENABLE = 1  # command: actuator enabled; without it the target applies zero force
+FLAG_FAULT = 1  # state: the target is in a fault (e-stop, amplifier fault) and applies zero force
+
+
+def pack_state(seq: int, t_ns: int, enc1: int, enc2: int, applied: float, cmd_seq: int, flags: int = 0) -> bytes:
+    return STATE.pack(STATE_MAGIC, VERSION, flags, seq & 0xFFFFFFFF, t_ns, enc1, enc2, applied, cmd_seq & 0xFFFFFFFF)
+
+
+def pack_command(seq: int, t_ns: int, force: float, enable: bool = True) -> bytes:
+    return COMMAND.pack(COMMAND_MAGIC, VERSION, FLAG_ENABLE if enable else 0, seq & 0xFFFFFFFF, t_ns, force)
+
+
+def unpack_state(data: bytes):
+    """(flags, seq, t_ns, enc1, enc2, applied, cmd_seq) or None if not a version-1 state packet."""
+    if len(data) != STATE.size:
+        return None
+    magic, version, flags, seq, t_ns, e1, e2, applied, cmd_seq = STATE.unpack(data)
+    if magic != STATE_MAGIC or version != VERSION:
+        return None
+    return flags, seq, t_ns, e1, e2, applied, cmd_seq
+
+
+def unpack_command(data: bytes):
+    """(flags, seq, t_ns, force) or None if not a version-1 command packet."""
+    if len(data) != COMMAND.size:
+        return None
+    magic, version, flags, seq, t_ns, force = COMMAND.unpack(data)
+    if magic != COMMAND_MAGIC or version != VERSION:
+        return None
+    return flags, seq, t_ns, force
+
+
+def loopback_address(host: str, port: int, what: str) -> tuple[str, int]:
+    """Only loopback addresses: these tools never send anywhere else."""
+    try:
+        ip = socket.gethostbyname(host)
+    except OSError as e:
+        raise DriverError(f"{what} = {host!r}: {e}") from None
+    if not ip.startswith("127."):
+        raise DriverError(f"{what} = {host!r} ({ip}): only loopback addresses (127.x.x.x) are allowed")
+    if not 0 <= port <= 65535:
+        raise DriverError(f"{what} port {port}: not a UDP port")
+    return ip, port
+
+
+class UdpDriver(Driver):
+    name = "udp"
+    synchronous = False
+
+    def on_configure(self, params: dict) -> None:
+        self.sample_period = params["sample_period"]
+        self.counts_per_meter = params["encoder_counts_per_meter"]
+        if not self.counts_per_meter > 0:
+            raise DriverError("driver udp: encoder_counts_per_meter must be > 0 (the ECP's encoders: 226630.0)")
+        self.gain = params["udp_force_gain"]
+        self.timeout = params["udp_timeout"]
+        self.target = loopback_address(params["udp_target_host"], params["udp_target_port"], "udp_target_host")
+        local = loopback_address(params["udp_target_host"], params["udp_local_port"], "udp_local_port")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind(local)
+        except OSError as e:
+            self.sock.close()
+            raise DriverError(f"driver udp: cannot bind {local[0]}:{local[1]}: {e.strerror}") from None
+        self.sock.setblocking(False)
+        self.seq = None  # last accepted state sequence number
+        self.cmd_seq = 0
+        self.last = None  # (t, x1, x2) of the last delivered sample, for the velocities
+        self.answer_ns = 0  # sample time of the last delivered sample
+        self.heard = time.monotonic()
+        self.counters = dict(packets=0, lost=0, duplicate_or_late=0, malformed=0, target_faults=0)
+        self.queue: collections.deque = collections.deque()
+        self.target_fault = False
+
+    def _send(self, force: float, enable: bool) -> None:
+        self.cmd_seq += 1
+        try:
+            self.sock.sendto(pack_command(self.cmd_seq, self.answer_ns, force * self.gain, enable), self.target)
+        except OSError:
+            self.counters["send_errors"] = self.counters.get("send_errors", 0) + 1
+
+    def on_activate(self) -> None:
+        self.heard = time.monotonic()
+        self._send(0.0, True)
+
+    def on_deactivate(self) -> None:
+        for _ in range(3):  # UDP: say it more than once
+            self._send(0.0, False)
+
+    def on_shutdown(self) -> None:
+        self.sock.close()
+
+    def on_write(self, force: float) -> None:
+        self._send(force, True)
+
+    def _drain(self) -> None:
+        """Take every packet waiting on the socket; queue the acceptable states in sequence order."""
+        while True:
+            try:
+                data = self.sock.recv(2048)
+            except (BlockingIOError, OSError):
+                return
+            packet = unpack_state(data)
+            if packet is None:
+                self.counters["malformed"] += 1
+                continue
+            flags, seq, t_ns, e1, e2, applied, _cmd_seq = packet
+            self.counters["packets"] += 1
+            if self.seq is not None:
+                ahead = (seq - self.seq) & 0xFFFFFFFF
+                if ahead == 0 or ahead >= 0x80000000:
+                    self.counters["duplicate_or_late"] += 1
+                    continue
+                self.counters["lost"] += ahead - 1
+            self.seq = seq
+            self.heard = time.monotonic()
+            self.queue.append((flags, t_ns, e1, e2, applied))
+
+    def on_read(self, timeout: float) -> Sample | None:
+        self._drain()
+        if not self.queue and timeout > 0:
+            select.select([self.sock], [], [], timeout)
+            self._drain()
+        if not self.queue:
+            if time.monotonic() - self.heard > self.timeout:
+                raise DriverError(f"driver udp: no packet from {self.target[0]}:{self.target[1]} for {self.timeout} s")
+            return None
+        flags, t_ns, e1, e2, applied = self.queue.popleft()
+        if flags & FLAG_FAULT and not self.target_fault:
+            self.counters["target_faults"] += 1
+        self.target_fault = bool(flags & FLAG_FAULT)
+        t = t_ns * 1e-9
+        x1, x2 = e1 / self.counts_per_meter, e2 / self.counts_per_meter
+        v1 = v2 = 0.0
+        if self.last is not None and t > self.last[0]:
+            dt = t - self.last[0]
+            v1, v2 = (x1 - self.last[1]) / dt, (x2 - self.last[2]) / dt
+        self.last = (t, x1, x2)
+        self.answer_ns = t_ns
+        force = applied / self.gain if self.gain else math.nan
+        return Sample(t, x1, x2, v1, v2, force)

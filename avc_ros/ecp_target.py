@@ -1,0 +1,171 @@
+"""The reference real-time target: the simulated ECP plant on the far side of UDP (``avc ecp-target``).
+
+It is the test double of the ``udp`` driver and the template for a real target
+(docs/udp-protocol.md). It starts its sample clock at t = 0 on the host's first
+enabling command (the driver's activation); then, every sample period, it:
+
+1. takes the newest command packet (older sequence numbers are ignored);
+2. applies its force over the coming period, or zero force if the actuator is
+   not enabled or no command arrived for ``target_timeout`` s (its own watchdog);
+3. advances the plant one period (the core model, RK4) and quantizes the cart
+   positions to encoder counts;
+4. sends a state packet.
+
+Fault injection for tests: each packet (both directions) is dropped with
+probability ``drop``; state packets are delayed by ``delay`` plus a uniform
+``jitter`` (which reorders them); after ``silent_after`` s the target stops
+sending. Loopback only.
+"""
+
+from __future__ import annotations
+
+import heapq
+import random
+import socket
+import time
+from dataclasses import dataclass, field
+
+from .core import scenario
+from .drivers import udp
+
+
+@dataclass
+class Faults:
+    drop: float = 0.0  # probability of dropping each packet, both directions
+    delay: float = 0.0  # s added to every state packet
+    jitter: float = 0.0  # s, uniform extra delay of each state packet (reorders them)
+    silent_after: float = 0.0  # s of target time after which no state is sent; 0 = never
+    seed: int = 0
+
+
+@dataclass
+class TargetStats:
+    samples: int = 0
+    sent: int = 0
+    dropped_states: int = 0
+    commands: int = 0
+    dropped_commands: int = 0
+    stale_commands: int = 0
+    zero_force_samples: int = 0
+    overruns: int = 0
+    applied: list = field(default_factory=list)
+
+
+class EcpTarget:
+    def __init__(self, params: dict, port: int, host_port: int, faults: Faults | None = None, target_timeout=0.05):
+        self.h = params["sample_period"]
+        self.cpm = params["encoder_counts_per_meter"]
+        if not self.cpm > 0:
+            raise udp.DriverError("ecp-target: encoder_counts_per_meter must be > 0")
+        self.gain = params["udp_force_gain"]
+        self.limit = params["force_limit"]
+        self.plant = scenario.build_plant(params)
+        self.faults = faults = faults or Faults()
+        self.timeout = target_timeout
+        self.rng = random.Random(faults.seed)
+        host = params["udp_target_host"]
+        self.local = udp.loopback_address(host, port, "ecp-target address")
+        self.host = udp.loopback_address(host, host_port, "ecp-target host address")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind(self.local)
+        except OSError as e:
+            self.sock.close()
+            raise udp.DriverError(f"ecp-target: cannot bind {self.local[0]}:{self.local[1]}: {e.strerror}") from None
+        self.sock.setblocking(False)
+        self.stats = TargetStats()
+        self.cmd_seq = None
+        self.force = 0.0  # target units
+        self.enabled = False
+        self.cmd_time = -1.0  # target time of the newest command
+        self.outbox: list = []  # (release wall time, order, bytes)
+
+    def _receive(self, now_t: float) -> None:
+        while True:
+            try:
+                data = self.sock.recv(2048)
+            except (BlockingIOError, OSError):
+                return
+            if self.faults.drop and self.rng.random() < self.faults.drop:
+                self.stats.dropped_commands += 1
+                continue
+            cmd = udp.unpack_command(data)
+            if cmd is None:
+                continue
+            flags, seq, _t_ns, force = cmd
+            if self.cmd_seq is not None and ((seq - self.cmd_seq) & 0xFFFFFFFF) >= 0x80000000:
+                self.stats.stale_commands += 1
+                continue
+            self.cmd_seq = seq
+            self.stats.commands += 1
+            self.enabled = bool(flags & udp.FLAG_ENABLE)
+            self.force = force
+            self.cmd_time = now_t
+
+    def _send_due(self, wall: float) -> None:
+        while self.outbox and self.outbox[0][0] <= wall:
+            _, _, data = heapq.heappop(self.outbox)
+            try:
+                self.sock.sendto(data, self.host)
+                self.stats.sent += 1
+            except OSError:
+                pass  # nobody listening yet: a real target does not care either
+
+    def tick(self, k: int, wall: float) -> None:
+        """Sample k -> k+1: apply the force over the period, advance, send the state of sample k+1."""
+        t = k * self.h
+        self._receive(t)
+        fresh = self.enabled and t - self.cmd_time <= self.timeout
+        u = max(-self.limit, min(self.limit, self.force / self.gain)) if fresh and self.gain else 0.0
+        if u == 0.0:
+            self.stats.zero_force_samples += 1
+        self.plant.step(u, self.h)
+        self.stats.samples += 1
+        t_next = (k + 1) * self.h
+        x1, _, x2, _ = self.plant.state
+        packet = udp.pack_state(
+            k + 1,
+            int(round(t_next * 1e9)),
+            int(round(x1 * self.cpm)),
+            int(round(x2 * self.cpm)),
+            u * self.gain,
+            self.cmd_seq or 0,
+        )
+        f = self.faults
+        if f.silent_after and t_next > f.silent_after:
+            return
+        if f.drop and self.rng.random() < f.drop:
+            self.stats.dropped_states += 1
+            return
+        release = wall + f.delay + (self.rng.uniform(0.0, f.jitter) if f.jitter else 0.0)
+        heapq.heappush(self.outbox, (release, k, packet))
+
+    def run(self, duration: float, should_stop=lambda: False) -> TargetStats:
+        """Wait for the host's first enabling command, then run the sample clock from t = 0 for ``duration`` s
+        of target time (0 = until ``should_stop()``)."""
+        while not self.enabled and not should_stop():
+            time.sleep(0.001)
+            self._receive(0.0)
+        start = time.perf_counter()
+        k = 0
+        n_last = int(round(duration / self.h)) if duration > 0 else None
+        try:
+            while (n_last is None or k < n_last) and not should_stop():
+                due = start + (k + 1) * self.h
+                now = time.perf_counter()
+                if now < due:
+                    self._send_due(now)
+                    time.sleep(min(due - now, 0.002))
+                    continue
+                if now - due > self.h:
+                    self.stats.overruns += 1
+                self.tick(k, now)
+                self._send_due(now)
+                k += 1
+            end = time.perf_counter() + self.faults.delay + self.faults.jitter
+            while self.outbox and time.perf_counter() < end + 0.01:
+                self._send_due(time.perf_counter())
+                time.sleep(0.0005)
+        finally:
+            self.sock.close()
+        return self.stats

@@ -1,0 +1,262 @@
+"""Drivers behind one interface: the safety limits, the UDP protocol under loss, and the conformance checks."""
+
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+from graph_helpers import ROOT, avc, env, leftovers
+
+from avc_ros import conformance, drivers
+from avc_ros.config import load_config
+from avc_ros.drivers import udp
+from avc_ros.drivers.base import DriverError, Sample
+from avc_ros.drivers.safety import SafeActuator, SafetyLimits
+from avc_ros.drivers.sim import SimDriver
+
+ECP_COUNTS = "plant_node.encoder_counts_per_meter=226630.0"
+
+
+def _plant(*overrides: str) -> dict:
+    return load_config(None, list(overrides)).section("plant_node")
+
+
+def _free_ports() -> tuple[int, int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = tuple(s.getsockname()[1] for s in socks)
+    for s in socks:
+        s.close()
+    return ports
+
+
+# -- safety ---------------------------------------------------------------------------------------
+def _actuator(**limits) -> tuple[SafeActuator, SimDriver]:
+    d = SimDriver()
+    d.configure(_plant())
+    d.activate()
+    base = dict(force_limit=50.0, slew_limit=20000.0, x1_limit=0.05, x2_limit=0.1, command_timeout=0.01)
+    base.update(limits)
+    return SafeActuator(d, SafetyLimits(**base)), d
+
+
+def test_force_and_slew_limits_and_the_watchdog():
+    act, d = _actuator()
+    h = d.sample_period
+    s = d.read(0)
+    act.observe(s)
+    assert act.set_command(80.0, s.t) and act.counts["clipped_commands"] == 1
+    written = []
+    for _ in range(5):
+        written.append(act.step(s.t))
+        s = d.read(0)
+        act.observe(s)
+    step = 20000.0 * h  # 17.68 N per sample
+    assert written == pytest.approx([step, 2 * step, 50.0, 50.0, 50.0])
+    # the watchdog: the command answered t = 0; once it is older than 10 ms the force is zero, at once
+    while s.t <= 0.01 + 1e-12:
+        assert act.step(s.t) == 50.0
+        s = d.read(0)
+    assert act.step(s.t) == 0.0 and act.counts["watchdog_zero"] == 1
+
+
+def test_non_finite_commands_are_refused_and_travel_faults_latch_until_reset():
+    act, d = _actuator(x1_limit=0.001)
+    s = d.read(0)
+    act.observe(s)
+    assert act.set_command(3.0, s.t)
+    for bad in (math.nan, math.inf, -math.inf):
+        assert not act.set_command(bad, s.t)
+    assert act.counts["refused_commands"] == 3 and act.output(s.t) == 3.0  # the good command stands
+    act.observe(Sample(s.t, 0.002, 0.0))
+    assert act.fault.startswith("x1 = 0.002000 m beyond")
+    assert act.set_command(3.0, s.t) and act.output(s.t) == 0.0  # latched: zero force although commanded
+    assert "still outside" in act.reset()
+    act.observe(Sample(s.t, 0.0005, 0.0))
+    assert act.fault and act.output(s.t) == 0.0  # back inside is not enough: it takes a reset
+    assert act.reset() == "" and not act.fault
+    assert act.output(s.t) == 0.0  # the reset also drops the old command
+    act.observe(Sample(s.t, math.nan, 0.0))
+    assert "not a finite position" in act.fault
+
+
+# -- the UDP driver against hand-made packets -----------------------------------------------------
+def _udp_driver(timeout: float = 0.1):
+    local, target = _free_ports()
+    p = _plant(
+        ECP_COUNTS,
+        f"plant_node.udp_local_port={local}",
+        f"plant_node.udp_target_port={target}",
+        f"plant_node.udp_timeout={timeout}",
+    )
+    d = drivers.load("udp")
+    d.configure(p)
+    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fake.bind(("127.0.0.1", target))
+    fake.settimeout(1.0)
+    return d, fake, ("127.0.0.1", local)
+
+
+def test_udp_driver_drops_duplicates_reordering_and_junk_and_never_delivers_a_stale_sample():
+    d, fake, host = _udp_driver()
+    try:
+        d.activate()
+        first = udp.unpack_command(fake.recv(64))
+        assert first[0] & udp.FLAG_ENABLE and first[3] == 0.0  # activation: enabled, zero force
+
+        def state(seq, k, e1=0):
+            fake.sendto(udp.pack_state(seq, int(k * 884_000), e1, 0, 0.0, 0), host)
+
+        state(1, 1, e1=226630)
+        s = d.read(0.5)
+        assert s.t == pytest.approx(884e-6) and s.x1 == pytest.approx(1.0)
+        state(1, 1)  # duplicate
+        fake.sendto(b"garbage", host)  # malformed
+        fake.sendto(udp.pack_state(2, 2 * 884_000, 0, 0, 0.0, 0)[:-1], host)  # truncated
+        assert d.read(0.05) is None
+        state(4, 4)
+        state(3, 3)  # late: older than the newest
+        state(6, 6)  # seq 5 lost
+        time.sleep(0.02)
+        s4 = d.read(0.05)
+        assert s4.t == pytest.approx(4 * 884e-6)  # in sequence order, each once
+        s = d.read(0.05)
+        assert s.t == pytest.approx(6 * 884e-6)
+        assert d.read(0.02) is None
+        c = d.counters
+        assert c["duplicate_or_late"] == 2 and c["malformed"] == 2 and c["lost"] == 3
+        # the velocity is the difference over the target's sample times, across the lost ones
+        assert s4.v1 == pytest.approx((0.0 - 1.0) / (3 * 884e-6))
+        # the command answers the newest sample, in target units
+        d.write(2.5)
+        cmd = udp.unpack_command(fake.recv(64))
+        assert cmd[2] == 6 * 884_000 and cmd[3] == pytest.approx(2.5)
+        d.deactivate()
+        assert not udp.unpack_command(fake.recv(64))[0] & udp.FLAG_ENABLE
+    finally:
+        d.shutdown()
+        fake.close()
+
+
+def test_udp_driver_reports_a_silent_target():
+    d, fake, host = _udp_driver(timeout=0.1)
+    try:
+        d.activate()
+        fake.sendto(udp.pack_state(1, 884_000, 0, 0, 0.0, 0), host)
+        assert d.read(0.5) is not None
+        with pytest.raises(DriverError, match="no packet from 127.0.0.1"):
+            for _ in range(20):
+                d.read(0.02)
+    finally:
+        d.shutdown()
+        fake.close()
+
+
+def test_udp_driver_refuses_non_loopback_and_bad_settings():
+    with pytest.raises(DriverError, match="only loopback"):
+        drivers.load("udp").configure(_plant(ECP_COUNTS, "plant_node.udp_target_host=8.8.8.8"))
+    with pytest.raises(DriverError, match="encoder_counts_per_meter must be > 0"):
+        drivers.load("udp").configure(_plant())
+    with pytest.raises(DriverError, match=r"no such driver \(registered: sim, udp"):
+        drivers.load("ecp_usb")
+
+
+# -- conformance ------------------------------------------------------------------------------------
+def test_the_sim_driver_passes_every_conformance_check():
+    checks = conformance.run_checks("sim", _plant())
+    assert [c.name for c in checks if not c.passed] == []
+    assert len(checks) == len(conformance.CHECKS)
+
+
+class CarelessDriver(SimDriver):
+    """Keeps pushing after deactivate and runs at the wrong rate: what the checks are for."""
+
+    def on_configure(self, params):
+        super().on_configure(params)
+        self.sample_period = params["sample_period"] * 1.5  # declares one rate, runs at another
+
+    def on_deactivate(self):
+        pass
+
+    def on_read(self, timeout):
+        s = super().on_read(timeout)
+        if s is not None and self.state == "inactive":
+            self.plant.step(3.0, self.h)  # the actuator still on
+            s = Sample(s.t, s.x1, s.x2, s.v1, s.v2, 3.0)
+        return s
+
+
+def test_conformance_fails_a_careless_driver(monkeypatch):
+    real = drivers.base.available
+    monkeypatch.setattr(drivers.base, "available", lambda: {**real(), "careless": "test_drivers:CarelessDriver"})
+    failed = {c.name for c in conformance.run_checks("careless", _plant()) if not c.passed}
+    assert failed == {"sample times monotonic, at the declared rate", "zero force on deactivate"}
+
+
+def _target(port: int, host_port: int, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "ecp-target", "--set", ECP_COUNTS,
+         "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("faults", [(), ("--drop", "0.05", "--jitter", "0.0005", "--seed", "3")])
+def test_the_udp_driver_with_the_reference_target_passes_every_check(faults):
+    host_port, port = _free_ports()
+    target = _target(port, host_port, *faults)
+    try:
+        time.sleep(0.8)
+        plant = _plant(ECP_COUNTS, f"plant_node.udp_target_port={port}", f"plant_node.udp_local_port={host_port}")
+        checks = conformance.run_checks("udp", plant)
+    finally:
+        target.terminate()
+        out, err = target.communicate(timeout=10)
+    assert [(c.name, c.detail) for c in checks if not c.passed] == []
+    assert "states sent" in out, err
+
+
+def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure():
+    ok = avc("conformance", "--driver", "sim", timeout=120)
+    assert ok.returncode == 0 and "8 of 8 checks passed" in ok.stdout, ok.stdout + ok.stderr
+    # no target listening: every check fails, by name, with the reason
+    host_port, port = _free_ports()
+    bad = avc(
+        "conformance", "--driver", "udp", "--set", ECP_COUNTS,
+        "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}",
+        timeout=120,
+    )  # fmt: skip
+    assert bad.returncode == 1 and "0 of 8 checks passed" in bad.stdout and "no packet from" in bad.stdout
+    unknown = avc("conformance", "--driver", "ecp_usb", timeout=60)
+    assert unknown.returncode == 1 and "no such driver" in unknown.stdout
+
+
+# -- the graph over UDP ---------------------------------------------------------------------------
+@pytest.mark.parametrize("drop", ["0", "0.05"])
+def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
+    host_port, port = _free_ports()
+    target = _target(port, host_port, "--drop", drop)
+    sets = [ECP_COUNTS, f"plant_node.udp_target_port={port}", f"plant_node.udp_local_port={host_port}"]
+    try:
+        time.sleep(0.5)
+        args = ["run", "--mode", "realtime", "--duration", "1", "--out", str(tmp_path), "--quiet"]
+        for s in [*sets, "plant_node.driver=udp"]:
+            args += ["--set", s]
+        r = avc(*args, timeout=180)
+    finally:
+        target.terminate()
+        target.communicate(timeout=10)
+    assert r.returncode == 0, r.stderr + r.stdout
+    import json
+
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    # encoder quantization and a real transport: omega within 1 %, and every force finite and limited
+    assert m["omega_rel_err"]["0.2"] < 1e-2
+    assert m["u_max_abs"] <= 50.0
+    assert m["achieved_rate_hz"] == pytest.approx(1 / 0.000884, rel=0.1)
+    assert not leftovers(str(tmp_path))
