@@ -124,6 +124,9 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "udp_local_port": Param(47100, "udp driver: this node's UDP port, where the target sends states", "positive"),
         "udp_force_gain": Param(1.0, "udp driver: target force units per N", "positive"),
         "udp_timeout": Param(0.1, "udp driver: no state packet for this long (s) is a fault", "positive"),
+        "autostart": Param(
+            True, "take the lifecycle transitions configure and activate at start-up (avc run does them instead)"
+        ),
         "publish_clock": Param(True, "publish /clock with the sample time (use_sim_time for the other nodes)"),
         "clock_period": Param(
             0.01,

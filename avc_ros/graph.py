@@ -3,14 +3,16 @@
 The recorder, the identifier, the controller and the plant each run as
 ``python -m avc_ros.nodes.<node>`` with one effective parameter file (written
 to the output directory), the same file ``ros2 run ... --params-file`` takes.
-The plant starts the loop once the others subscribe, and ends it after its
-``duration``; then the others are stopped with SIGINT (the recorder finalises
+The plant is a managed node: ``avc run`` takes it through configure and
+activate (as ``ros2 lifecycle set`` would); it starts the loop once the others
+subscribe, and ends it after its ``duration``; then the others are stopped with SIGINT (the recorder finalises
 the bag) and the recording is analysed. A node that exits early, a run that
 does not finish in time, or Ctrl-C stops every process and ends non-zero.
 """
 
 from __future__ import annotations
 
+import copy
 import os
 import signal
 import subprocess
@@ -86,6 +88,11 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
+    # the plant's settings for the graph go into the file: a ``-p`` override on the command line would not beat
+    # the file's plant_node section (ROS 2 gives a node's own section precedence over ``-p``, which is ``/**``)
+    cfg = copy.deepcopy(cfg)
+    cfg.set("plant_node", "wait_for_subscribers", 3, "avc run")  # identifier, controller and recorder
+    cfg.set("plant_node", "autostart", False, "avc run")  # avc run performs configure and activate
     params = out / "params.yaml"
     params.write_text(params_file_text(cfg))
     run = GraphRun(out, bag_path)
@@ -104,7 +111,7 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
         ],
         "identifier_node": sim_time,
         "controller_node": sim_time,
-        "plant_node": ["-p", "wait_for_subscribers:=3"],
+        "plant_node": [],
     }
     env = graph_environment()
     procs: dict[str, subprocess.Popen] = {}
@@ -122,6 +129,14 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
                 env=env,
             )
         plant = procs["plant_node"]
+        from .nodes.lifecycle_client import LifecycleError, bring_up
+
+        try:  # the plant is a managed node: configure (opens the driver), activate (the run may start)
+            bring_up("plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout)
+        except LifecycleError as e:
+            dead = [n for n, p in procs.items() if p.poll() is not None]
+            tail = "".join(f"\n{n} exited with status {procs[n].returncode}:\n{_tail(run.logs[n])}" for n in dead)
+            raise GraphError(f"{e}{tail}") from None
         while True:
             status = plant.poll()
             if status is not None:

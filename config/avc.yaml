@@ -44,6 +44,7 @@ plant_node:
     udp_local_port: 47100            # udp driver: this node's port (the target sends states here)
     udp_force_gain: 1.0              # udp driver: target force units per N
     udp_timeout: 0.1                 # s, udp driver: no state packet for this long is a fault
+    autostart: true                  # configure + activate itself (a managed node; avc run performs them)
     publish_clock: true              # /clock = sample time, for use_sim_time
     clock_period: 0.01               # s of sample time between /clock messages (message stamps are exact)
 

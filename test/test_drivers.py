@@ -260,3 +260,79 @@ def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
     assert m["u_max_abs"] <= 50.0
     assert m["achieved_rate_hz"] == pytest.approx(1 / 0.000884, rel=0.1)
     assert not leftovers(str(tmp_path))
+
+
+# -- the plant as a managed node ----------------------------------------------------------------------
+def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
+    import rclpy
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from sensor_msgs.msg import JointState
+
+    from avc_ros.config import params_file_text
+    from avc_ros.nodes import common as c
+
+    params = tmp_path / "params.yaml"
+    cfg = load_config(
+        None, ["plant_node.autostart=false", "all.timing_mode=realtime", "plant_node.wait_for_subscribers=0"]
+    )
+    params.write_text(params_file_text(cfg))
+    plant = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("lifecycle_probe", context=context)
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    states = []
+    node.create_subscription(JointState, c.STATE_TOPIC, states.append, c.stream_qos(), raw=False)
+    get = node.create_client(GetState, "/plant_node/get_state")
+    change = node.create_client(ChangeState, "/plant_node/change_state")
+
+    def call(client, request):
+        future = client.call_async(request)
+        end = time.monotonic() + 10
+        while not future.done() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        return future.result()
+
+    def spin(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+
+    def transition(tid):
+        return call(change, ChangeState.Request(transition=Transition(id=tid))).success
+
+    try:
+        assert get.wait_for_service(timeout_sec=20) and change.wait_for_service(timeout_sec=5)
+        assert call(get, GetState.Request()).current_state.label == "unconfigured"
+        spin(0.5)
+        assert states == []  # nothing is driven before activation
+        assert transition(Transition.TRANSITION_CONFIGURE)
+        assert call(get, GetState.Request()).current_state.label == "inactive"
+        spin(0.5)
+        assert states == []
+        assert transition(Transition.TRANSITION_ACTIVATE)
+        spin(1.0)
+        assert len(states) > 300  # about 1131 per second once active
+        assert transition(Transition.TRANSITION_DEACTIVATE)
+        spin(0.3)
+        n = len(states)
+        spin(0.5)
+        assert len(states) == n  # inactive: no more samples, the actuator at zero
+        assert transition(Transition.TRANSITION_INACTIVE_SHUTDOWN)
+        out, _ = plant.communicate(timeout=20)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        if plant.poll() is None:
+            plant.kill()
+            plant.wait()
+    assert plant.returncode == 0, out
+    assert "inactive: zero force" in out and "shut down through the lifecycle interface" in out

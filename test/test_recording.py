@@ -117,8 +117,13 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
     source = _bag(lockstep_run)
     params = source.parent / "params.yaml"
     out = tmp_path / "estimates"
+    # not niced: the replay does not wait for it, and a reader more than its queue (100) behind loses samples
+    unniced = tmp_path / "unniced.yaml"
+    unniced.write_text("identifier_node:\n  ros__parameters:\n    niceness: 0\n")
     with processes() as procs:
-        ident = start_node(procs, "identifier_node", params, log=tmp_path / "identifier.log")
+        ident = start_node(
+            procs, "identifier_node", params, "--params-file", str(unniced), log=tmp_path / "identifier.log"
+        )
         rec = start_node(
             procs,
             "recorder_node",
@@ -129,9 +134,7 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
             "topics:=/avc/harmonic_estimate,/avc/disturbance_estimate",
             log=tmp_path / "recorder.log",
         )
-        r = avc(
-            "replay", str(source), "--topics", "/avc/state", "--wait-for-subscribers", "1", "--rate", "2", timeout=60
-        )
+        r = avc("replay", str(source), "--topics", "/avc/state", "--wait-for-subscribers", "1", timeout=60)
         assert r.returncode == 0, r.stderr
         assert f"sent /avc/state {len(bag.read_recording(source).messages['/avc/state'])}" in r.stderr
         time.sleep(0.5)  # the identifier's last answers reach the recorder

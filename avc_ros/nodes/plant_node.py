@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import time
 
+from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
+
 from .. import drivers
 from ..config import ConfigError
 from ..drivers.base import DriverError
@@ -46,22 +48,26 @@ from . import common as c
 from .base import AvcNode
 
 
-class PlantNode(AvcNode):
+class PlantNode(LifecycleNodeMixin, AvcNode):
+    """A managed (lifecycle) node: configure opens the driver, activate lets the run start (once the graph is
+    connected), deactivate, shutdown and errors command zero force. With ``autostart`` it takes the
+    configure and activate transitions itself; ``avc run`` sets it false and performs them."""
+
     def __init__(self):
-        super().__init__("plant_node")
+        AvcNode.__init__(self, "plant_node")
+        LifecycleNodeMixin.__init__(self)
         p = self.p
         self.realtime = p["timing_mode"] == "realtime"
         try:
             self.driver = drivers.load(p["driver"])
-            self.driver.configure(p)
         except DriverError as e:
             raise ConfigError(f"node plant_node: {e}") from None
         if not self.realtime and not self.driver.synchronous:
-            self.driver.shutdown()
             raise ConfigError(
                 f"node plant_node: driver = {p['driver']!r} runs on its own clock; timing_mode must be realtime"
             )
         self.safety = SafeActuator(self.driver, SafetyLimits.from_params(p))
+        self.active = False
         self.h = p["sample_period"]
         self.n_last = int(round(p["duration"] / self.h)) if p["duration"] > 0 else None
 
@@ -107,6 +113,55 @@ class PlantNode(AvcNode):
             f"{mode} plant, h = {self.h} s, driver {self.driver.name}, "
             f"duration {p['duration'] or 'unbounded'} s, executor {self.executor_kind}"
         )
+        if p["autostart"]:
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise ConfigError(f"node plant_node: driver {p['driver']!r}: {self.fault}")
+            self.trigger_activate()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        try:
+            if self.driver.state == "finalized":
+                self.driver = drivers.load(self.p["driver"])
+                self.safety = SafeActuator(self.driver, SafetyLimits.from_params(self.p))
+            self.driver.configure(self.p)
+        except DriverError as e:
+            self.fault = str(e)
+            self.get_logger().error(f"configure: {e}")
+            return TransitionCallbackReturn.FAILURE
+        self.fault = ""
+        self.get_logger().info(f"configured: driver {self.driver.name}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        self.active = True
+        self.get_logger().info("active: the run starts once the graph is connected")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        self.active = False
+        if self.tick_timer is not None:
+            self.tick_timer.cancel()
+        self.stop_actuator()
+        self.started = False
+        self.get_logger().info("inactive: zero force")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        self.driver.shutdown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        self.active = False
+        self.stop_actuator()
+        self.driver.shutdown()
+        self.finish(c.EXIT_OK, "shut down through the lifecycle interface")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state) -> TransitionCallbackReturn:
+        self.active = False
+        self.stop_actuator()
+        return TransitionCallbackReturn.SUCCESS
 
     # -- start -----------------------------------------------------------------------------
     def graph_ready(self) -> bool:
@@ -256,7 +311,7 @@ class PlantNode(AvcNode):
         if self.done.done():
             return
         if not self.started:
-            if self.graph_ready():
+            if self.active and self.graph_ready():
                 self.start()
             return
         if self.realtime:

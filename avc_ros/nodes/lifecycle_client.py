@@ -1,0 +1,52 @@
+"""Lifecycle transitions of a managed node, as ``ros2 lifecycle set`` performs them (used by ``avc run``)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+
+class LifecycleError(Exception):
+    """A transition was refused, or the node's lifecycle services did not answer in time."""
+
+
+def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0) -> None:
+    """configure, then activate ``node_name`` (its ``~/change_state`` service); ``alive()`` false aborts."""
+    import rclpy
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from rclpy.executors import SingleThreadedExecutor
+
+    from .common import localhost_default
+
+    localhost_default()
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("avc_run_lifecycle", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        client = node.create_client(ChangeState, f"/{node_name}/change_state")
+        deadline = time.monotonic() + timeout
+        while not client.wait_for_service(timeout_sec=0.2):
+            if not alive():
+                raise LifecycleError(f"{node_name} exited before its lifecycle services appeared")
+            if time.monotonic() > deadline:
+                raise LifecycleError(f"{node_name}/change_state did not appear within {timeout:.0f} s")
+        for transition, label in (
+            (Transition.TRANSITION_CONFIGURE, "configure"),
+            (Transition.TRANSITION_ACTIVATE, "activate"),
+        ):
+            future = client.call_async(ChangeState.Request(transition=Transition(id=transition)))
+            while not future.done():
+                executor.spin_once(timeout_sec=0.1)
+                if not alive():
+                    raise LifecycleError(f"{node_name} exited during {label}")
+                if time.monotonic() > deadline:
+                    raise LifecycleError(f"{node_name} did not answer {label} within {timeout:.0f} s")
+            if not future.result().success:
+                raise LifecycleError(f"{node_name} refused to {label} (its log says why)")
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
