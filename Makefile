@@ -10,7 +10,7 @@ OUT    ?= results/demo
 # DDS discovery stays on this machine unless the user chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo sim test lint bench bench-graph bench-recording msd clean
+.PHONY: demo sim test lint bench bench-graph bench-recording bench-udp msd clean
 
 $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -45,6 +45,9 @@ bench-graph: $(STAMP)
 
 bench-recording: $(STAMP)
 	$(PY) bench/recording_bench.py
+
+bench-udp: $(STAMP)
+	$(PY) bench/udp_bench.py
 
 clean:
 	rm -rf $(VENV) results build install log *.egg-info

@@ -336,3 +336,32 @@ def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
             plant.wait()
     assert plant.returncode == 0, out
     assert "inactive: zero force" in out and "shut down through the lifecycle interface" in out
+
+
+def test_a_target_that_goes_silent_ends_the_run_on_a_fault_with_zero_force(tmp_path):
+    from avc_ros.config import params_file_text
+
+    host_port, port = _free_ports()
+    target = _target(port, host_port, "--silent-after", "0.5")
+    cfg = load_config(
+        None,
+        [ECP_COUNTS, f"plant_node.udp_target_port={port}", f"plant_node.udp_local_port={host_port}",
+         "plant_node.driver=udp", "all.timing_mode=realtime", "plant_node.wait_for_subscribers=0"],
+    )  # fmt: skip
+    params = tmp_path / "params.yaml"
+    params.write_text(params_file_text(cfg))
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)],
+            capture_output=True, text=True, env=env(), cwd=ROOT, timeout=60,
+        )  # fmt: skip
+    finally:
+        target.terminate()
+        target.communicate(timeout=10)
+    assert r.returncode == 3, r.stderr
+    assert "no packet from 127.0.0.1" in r.stderr
+    # it ran until the target fell silent (0.5 s of samples), not longer
+    import re
+
+    samples = int(re.search(r"stopped at t = [\d.]+ s: (\d+) samples", r.stderr).group(1))
+    assert round(0.5 / 0.000884) - 5 <= samples <= round(0.5 / 0.000884) + 1
