@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -28,26 +27,17 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from avc_ros.drivers import udp  # noqa: E402
 from avc_ros.graph import graph_environment  # noqa: E402
 
 COUNTS = "plant_node.encoder_counts_per_meter=226630.0"
 CASES = [("sim", None), ("udp", 0.0), ("udp", 0.01), ("udp", 0.05)]
 
 
-def free_ports() -> tuple[int, int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = tuple(s.getsockname()[1] for s in socks)
-    for s in socks:
-        s.close()
-    return ports
-
-
 def case(driver: str, drop: float | None, seconds: float, work: Path) -> dict:
     name = driver if drop is None else f"udp-drop-{drop:g}"
     out = work / name
-    host_port, port = free_ports()
+    host_port, port = udp.free_ports()
     sets = [COUNTS, f"plant_node.driver={driver}", f"plant_node.udp_target_port={port}",
             f"plant_node.udp_local_port={host_port}"]  # fmt: skip
     target = None

@@ -25,16 +25,6 @@ def _plant(*overrides: str) -> dict:
     return load_config(None, list(overrides)).section("plant_node")
 
 
-def _free_ports() -> tuple[int, int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = tuple(s.getsockname()[1] for s in socks)
-    for s in socks:
-        s.close()
-    return ports
-
-
 # -- safety ---------------------------------------------------------------------------------------
 def _actuator(**limits) -> tuple[SafeActuator, SimDriver]:
     d = SimDriver()
@@ -87,7 +77,7 @@ def test_non_finite_commands_are_refused_and_travel_faults_latch_until_reset():
 
 # -- the UDP driver against hand-made packets -----------------------------------------------------
 def _udp_driver(timeout: float = 0.1):
-    local, target = _free_ports()
+    local, target = udp.free_ports()
     p = _plant(
         ECP_COUNTS,
         f"plant_node.udp_local_port={local}",
@@ -208,7 +198,7 @@ def _target(port: int, host_port: int, *args: str) -> subprocess.Popen:
 
 @pytest.mark.parametrize("faults", [(), ("--drop", "0.05", "--jitter", "0.0005", "--seed", "3")])
 def test_the_udp_driver_with_the_reference_target_passes_every_check(faults):
-    host_port, port = _free_ports()
+    host_port, port = udp.free_ports()
     target = _target(port, host_port, *faults)
     try:
         time.sleep(0.8)
@@ -225,7 +215,7 @@ def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure():
     ok = avc("conformance", "--driver", "sim", timeout=120)
     assert ok.returncode == 0 and "8 of 8 checks passed" in ok.stdout, ok.stdout + ok.stderr
     # no target listening: every check fails, by name, with the reason
-    host_port, port = _free_ports()
+    host_port, port = udp.free_ports()
     bad = avc(
         "conformance", "--driver", "udp", "--set", ECP_COUNTS,
         "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}",
@@ -239,7 +229,7 @@ def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure():
 # -- the graph over UDP ---------------------------------------------------------------------------
 @pytest.mark.parametrize("drop", ["0", "0.05"])
 def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
-    host_port, port = _free_ports()
+    host_port, port = udp.free_ports()
     target = _target(port, host_port, "--drop", drop)
     sets = [ECP_COUNTS, f"plant_node.udp_target_port={port}", f"plant_node.udp_local_port={host_port}"]
     try:
@@ -341,7 +331,7 @@ def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
 def test_a_target_that_goes_silent_ends_the_run_on_a_fault_with_zero_force(tmp_path):
     from avc_ros.config import params_file_text
 
-    host_port, port = _free_ports()
+    host_port, port = udp.free_ports()
     target = _target(port, host_port, "--silent-after", "0.5")
     cfg = load_config(
         None,

@@ -68,6 +68,18 @@ def unpack_command(data: bytes):
     return flags, seq, t_ns, force
 
 
+def free_ports(n: int = 2) -> tuple[int, ...]:
+    """``n`` UDP ports on 127.0.0.1 that were free a moment ago (for a target and a host in tests and benches)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return tuple(s.getsockname()[1] for s in socks)
+    finally:
+        for s in socks:
+            s.close()
+
+
 def loopback_address(host: str, port: int, what: str) -> tuple[str, int]:
     """Only loopback addresses: these tools never send anywhere else."""
     try:
