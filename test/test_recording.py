@@ -311,3 +311,47 @@ def test_the_shipped_recording_is_the_section6_run_of_the_current_code(tmp_path)
     assert r.returncode == 0, r.stderr
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["tracking_err_max_steady"] < 2e-6 and metrics["attenuation_db"] > 75
+
+
+# -- stopping the recorder ----------------------------------------------------------------------------
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGKILL"])
+def test_sigterm_finalises_the_bag_and_sigkill_leaves_a_recoverable_one(tmp_path, how):
+    import signal
+
+    from avc_ros.config import params_file_text
+
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        params_file_text(
+            load_config(
+                None, ["all.timing_mode=realtime", "plant_node.wait_for_subscribers=0", "plant_node.duration=8"]
+            )
+        )
+    )
+    out = tmp_path / "bag"
+    with processes() as procs:
+        rec = start_node(procs, "recorder_node", params, "-p", f"output:={out}", "-p", "topics:=/avc/state")
+        plant = start_node(procs, "plant_node", params, log=tmp_path / "plant.log")
+        deadline = time.monotonic() + 30
+        while "graph connected" not in (tmp_path / "plant.log").read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(4.0)  # about 4500 samples: a few 256 KiB chunks
+        rec.send_signal(getattr(signal, how))
+        rec.wait(timeout=20)
+        plant.wait(timeout=30)
+    if how == "SIGTERM":
+        assert rec.returncode == 0
+        got = bag.read_recording(out)
+        assert not got.truncated and (out / "metadata.yaml").is_file()
+        assert len(got.messages["/avc/state"]) > 3000
+        return
+    assert rec.returncode == -signal.SIGKILL
+    cut = bag.read_recording(out)  # no summary, no metadata.yaml: walked record by record
+    assert cut.truncated and not (out / "metadata.yaml").exists()
+    n = len(cut.messages["/avc/state"])
+    # at most the chunk being written is lost (256 KiB, about 1600 states of 132 bytes plus record headers)
+    assert n > 4000 - 1700
+    r = avc("bag", "recover", str(out), timeout=60)
+    assert r.returncode == 0 and "was cut short" in r.stdout, r.stderr
+    recovered = bag.read_recording(tmp_path / "bag-recovered")
+    assert not recovered.truncated and recovered.messages["/avc/state"] == cut.messages["/avc/state"]
