@@ -459,6 +459,7 @@ def cmd_conformance(args) -> int:
 
     cfg = load_config(args.params_file, args.set)
     plant = cfg.section("plant_node")
+    out = _out_dir(args)
     target = None
     if args.with_target:
         cmd = [sys.executable, "-m", "avc_ros.cli", "ecp-target", *shlex.split(args.target_args)]
@@ -489,10 +490,17 @@ def cmd_conformance(args) -> int:
     for chk in checks:
         table.add_row(chk.name, "pass" if chk.passed else "FAIL", chk.detail)
     Console(width=160).print(table)
+    out = _out_dir(args)
+    report = {
+        "driver": args.driver,
+        "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in checks],
+    }
+    (out / "conformance.json").write_text(json.dumps(report, indent=2) + "\n")
     failed = [c.name for c in checks if not c.passed]
     print(
         f"{len(checks) - len(failed)} of {len(checks)} checks passed"
         + (f"; failed: {', '.join(failed)}" if failed else "")
+        + f"; wrote {out}/conformance.json"
     )
     return EXIT_FAILURE if failed else 0
 

@@ -211,18 +211,22 @@ def test_the_udp_driver_with_the_reference_target_passes_every_check(faults):
     assert "states sent" in out, err
 
 
-def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure():
-    ok = avc("conformance", "--driver", "sim", timeout=120)
+def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure(tmp_path):
+    ok = avc("conformance", "--driver", "sim", "--out", str(tmp_path), timeout=120)
     assert ok.returncode == 0 and "8 of 8 checks passed" in ok.stdout, ok.stdout + ok.stderr
+    import json
+
+    report = json.loads((tmp_path / "conformance.json").read_text())
+    assert report["driver"] == "sim" and len(report["checks"]) == 8 and all(c["passed"] for c in report["checks"])
     # no target listening: every check fails, by name, with the reason
     host_port, port = udp.free_ports()
     bad = avc(
-        "conformance", "--driver", "udp", "--set", ECP_COUNTS,
+        "conformance", "--driver", "udp", "--out", str(tmp_path / "bad"), "--set", ECP_COUNTS,
         "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}",
         timeout=120,
     )  # fmt: skip
     assert bad.returncode == 1 and "0 of 8 checks passed" in bad.stdout and "no packet from" in bad.stdout
-    unknown = avc("conformance", "--driver", "ecp_usb", timeout=60)
+    unknown = avc("conformance", "--driver", "ecp_usb", "--out", str(tmp_path / "unknown"), timeout=60)
     assert unknown.returncode == 1 and "no such driver" in unknown.stdout
 
 
