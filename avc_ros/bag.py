@@ -423,6 +423,12 @@ def recover(src: str | Path, dst: str | Path, compression: str = "zstd") -> Reco
     (which is rewritten) are copied. Returns what was read from ``src``.
     """
     rec = read_recording(src)
+    write_copy(rec, dst, compression)
+    return rec
+
+
+def write_copy(rec: Recording, dst: str | Path, compression: str = "zstd") -> None:
+    """Write what ``rec`` holds as a new, finished bag ``dst`` (see :func:`recover`)."""
     dst = Path(dst)
     if dst.exists():
         raise BagError(f"{dst}: exists already; choose a new directory for the recovered bag")
@@ -441,4 +447,3 @@ def recover(src: str | Path, dst: str | Path, compression: str = "zstd") -> Reco
                 writer.add_metadata(name, values)
     finally:
         writer.close()
-    return rec

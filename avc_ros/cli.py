@@ -409,10 +409,8 @@ def cmd_bag_recover(args) -> int:
 def _target_faults(args):
     from .ecp_target import Faults
 
-    for name in ("drop",):
-        v = getattr(args, name)
-        if not 0.0 <= v <= 1.0:
-            raise UsageError(f"--{name} {v}: must be a probability between 0 and 1")
+    if not 0.0 <= args.drop <= 1.0:
+        raise UsageError(f"--drop {args.drop}: must be a probability between 0 and 1")
     for name in ("delay", "jitter", "silent_after", "duration"):
         v = getattr(args, name)
         if not (v >= 0 and math.isfinite(v)):
@@ -453,6 +451,7 @@ def cmd_ecp_target(args) -> int:
 def cmd_conformance(args) -> int:
     import shlex
     import subprocess
+    import time
 
     from .conformance import run_checks
     from .graph import graph_environment
@@ -470,8 +469,6 @@ def cmd_conformance(args) -> int:
         target = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=graph_environment()
         )
-        import time
-
         time.sleep(1.0)
         if target.poll() is not None:
             raise UsageError(f"--with-target: avc ecp-target exited: {target.stderr.read().strip()}")

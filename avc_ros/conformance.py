@@ -31,12 +31,10 @@ class Check:
 class Host:
     """The plant node's force path, without ROS: one driver, its safety layer, a record of what was written."""
 
-    def __init__(self, name: str, params: dict, limits: dict | None = None):
-        self.params = dict(params)
-        self.params.update(limits or {})
+    def __init__(self, name: str, params: dict):
         self.driver: Driver = drivers.load(name)
-        self.driver.configure(self.params)
-        self.safety = SafeActuator(self.driver, SafetyLimits.from_params(self.params))
+        self.driver.configure(params)
+        self.safety = SafeActuator(self.driver, SafetyLimits.from_params(params))
         self.written: list[float] = []
         original = self.driver.on_write
 

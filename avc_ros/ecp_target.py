@@ -23,7 +23,7 @@ import heapq
 import random
 import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from .core import scenario
 from .drivers import udp
@@ -48,7 +48,6 @@ class TargetStats:
     stale_commands: int = 0
     zero_force_samples: int = 0
     overruns: int = 0
-    applied: list = field(default_factory=list)
 
 
 class EcpTarget:

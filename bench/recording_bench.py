@@ -185,12 +185,7 @@ def sizes(path: Path, work: Path) -> dict:
     out["bag_bytes"]["as shipped"] = sum(f.stat().st_size for f in Path(path).iterdir())
     for comp in ("none", "lz4", "zstd"):
         dst = work / f"size-{comp}"
-        w = bag.BagWriter(dst, comp)
-        topics = {t: w.add_topic(t, rec.types[t], qos=rec.qos[t], definition=rec.definitions[t]) for t in rec.types}
-        for t in rec.types:
-            for log, pub, data in rec.messages[t]:
-                w.write(topics[t], log, data, pub)
-        w.close()
+        bag.write_copy(rec, dst, comp)
         out["bag_bytes"][comp] = sum(f.stat().st_size for f in dst.iterdir())
     out["recorded_wall_seconds"] = duration * 1e-9
     return out

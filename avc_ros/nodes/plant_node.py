@@ -92,6 +92,7 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
         self.started = False
         self.k = -1  # index of the newest sample (published)
         self.sample = None  # the newest sample
+        self.state_bytes = b""  # its serialized state message (re-sent as it is by the lockstep retry)
         self.published_ns = -1  # stamp of the newest published sample
         self.publish_wall = {}  # stamp ns -> monotonic publish time, for latency
         self.clock_every = max(1, int(round(p["clock_period"] / self.h)))
@@ -100,7 +101,7 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
         self.latency = c.LatencyStats()
         self.rate = c.RateMeter()
         self.counts = dict(samples=0, late_commands=0, rejected_commands=0, duplicate_commands=0, retransmits=0)
-        self.counts.update(states_published=0, commands_received=0, overruns=0)
+        self.counts.update(commands_received=0, overruns=0)
         self.fault = ""
         self.last_publish_wall = 0.0
         self.wait_since = None
@@ -192,10 +193,10 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
         self.sample = s
         self.safety.observe(s)
         applied = self.safety.applied if s.applied is None else s.applied
-        v1 = 0.0 if s.v1 is None else s.v1
-        v2 = 0.0 if s.v2 is None else s.v2
+        v1, v2 = (0.0 if v is None else v for v in (s.v1, s.v2))
+        self.state_bytes = self.state_shape.encode(sec, nsec, (s.x1, s.x2, v1, v2, 0.0, applied))
         # first: it is on the loop's critical path
-        self.send(self.pub_state, self.state_shape.encode(sec, nsec, (s.x1, s.x2, v1, v2, 0.0, applied)))
+        self.send(self.pub_state, self.state_bytes)
         if self.pub_clock is not None and self.k >= self.next_clock_k:
             self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
             self.next_clock_k = self.k + self.clock_every
@@ -208,18 +209,13 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
         self.published_ns = ns
         self.last_publish_wall = now
         self.wait_since = now
-        self.counts["states_published"] += 1
         self.rate.tick()
         if self.safety.fault and not self.fault:
             self.warn(self.get_logger().error, f"travel fault: {self.safety.fault}; zero force until ~/reset_fault")
 
     def republish(self) -> None:
         """Lockstep retry: the same sample again (the identifier and controller answer duplicates from cache)."""
-        s = self.sample
-        sec, nsec = c.stamp_of_ns(self.published_ns)
-        applied = self.safety.applied if s.applied is None else s.applied
-        v1, v2 = (0.0 if v is None else v for v in (s.v1, s.v2))
-        self.send(self.pub_state, self.state_shape.encode(sec, nsec, (s.x1, s.x2, v1, v2, 0.0, applied)))
+        self.send(self.pub_state, self.state_bytes)
         self.last_publish_wall = time.monotonic()
         self.counts["retransmits"] += 1
 
@@ -344,6 +340,7 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
             "loop_latency_p99": lat["p99"],
             "loop_latency_max": lat["max"],
             "late_command_fraction": self.counts["late_commands"] / samples if samples else None,
+            "states_published": self.k + 1,
             **self.counts,
             "stale_zero_force": self.safety.counts["watchdog_zero"],
             **{k: v for k, v in self.safety.counts.items() if k != "watchdog_zero"},
