@@ -65,7 +65,9 @@ def test_both_forms_meet_the_section6_accuracy(form, estimator):
 
 def test_trapezoidal_cascade_reproduces_the_notes_table():
     """The chapter's trapezoidal scheme: 6e-1, 2e-2, 4e-4 relative error at 20, 50, 100 ms (reading notes)."""
-    ident = HarmonicIdentifier(P, H, form="velocity", rule="trapezoidal", frequency_window=0.25, estimator="pointwise")
+    ident = HarmonicIdentifier(
+        P, H, form="velocity", weight_power=0, rule="trapezoidal", frequency_window=0.25, estimator="pointwise"
+    )
     trace = drive(ident, HarmonicDisturbance(2.0, 12.0), 0.11, every=1)
     errs = [abs(trace[round(round(s / H) * H, 6)] - 12.0) / 12.0 for s in (0.02, 0.05, 0.1)]
     for got, expected in zip(errs, (6e-1, 2e-2, 4e-4), strict=True):
@@ -118,7 +120,7 @@ def test_periodic_restart_follows_a_frequency_change():
 
 
 def test_a_missing_sample_restarts_identification():
-    ident = HarmonicIdentifier(P, H)
+    ident = HarmonicIdentifier(P, H, gap_fill=0)
     plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 12.0))
     for k in range(int(round(0.5 / H))):
         if k != 50:  # sample 50 is lost

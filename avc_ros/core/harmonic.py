@@ -54,51 +54,47 @@ Validity, latch and hold policy
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+from .estimator import AMPLITUDE, FREQUENCY, LOCKED, WAITING, Estimator, EstimatorStatus, HarmonicEstimate
+from .estimator import wrap_angle as wrap_angle
 from .integrals import RULES, derivative_terms, make_integrator
+from .params import Param
 from .plant import TwoDofParameters, spring_force_phi, spring_force_phi_rate
+from .state import CartState
 
 FORMS = ("position", "velocity")
 ESTIMATORS = ("least_squares", "pointwise")
-WAITING, FREQUENCY, AMPLITUDE, LOCKED = "waiting", "frequency", "amplitude", "locked"
 _MIN_SAMPLES = 6
 
+#: The algebraic identifier's parameters (identifier_node section), the one source of their defaults.
+PARAMS: dict[str, Param] = {
+    "form": Param("position", "eq. (19) from positions only, or the chapter's velocity form", "", FORMS),
+    "estimator": Param(
+        "least_squares", "omega and F0 from all samples so far, or eq. (19) at the newest", "", ESTIMATORS
+    ),
+    "weight_power": Param(5, "n = N of eq. (17); 0 = the form's minimum", "nonnegative"),
+    "quadrature": Param("product", "integration rule", "", tuple(RULES)),
+    "interpolation_degree": Param(5, "degree of the product rule's interpolation (1..7)", "positive", low=1, high=7),
+    "start_time": Param(0.0, "time of the first sample used (s)", "nonnegative"),
+    "frequency_window": Param(0.2, "omega is latched this long after start (s), delta_0", "positive"),
+    "amplitude_window": Param(0.1, "F0 and phase are latched this long after omega (s)", "positive"),
+    "validity_threshold": Param(1e-3, "relative denominator size below which a sample is invalid", "positive"),
+    "restart_period": Param(0.0, "re-identify every this many seconds (s); 0 = never", "nonnegative"),
+    "omega_min": Param(0.1, "smallest plausible omega (rad/s)", "positive"),
+    "omega_max": Param(1000.0, "largest plausible omega (rad/s)", "positive"),
+    "gap_fill": Param(
+        10, "missing samples (lost packets) filled by linear interpolation; longer gaps restart", "nonnegative"
+    ),
+}
 
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    a = math.fmod(a + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
+
+def minimum_weight_power(form: str) -> int:
+    """The smallest n = N of eq. (17) for which ``form`` removes every initial condition."""
+    return 4 if form == "position" else 3
 
 
-@dataclass(frozen=True)
-class HarmonicEstimate:
-    """f_e(t) = a sin(omega (t - t_ref)) + b cos(omega (t - t_ref)), in N, rad/s and s."""
-
-    omega: float
-    a: float
-    b: float
-    t_ref: float
-
-    @property
-    def amplitude(self) -> float:
-        """F0_e (N)."""
-        return math.hypot(self.a, self.b)
-
-    @property
-    def phase(self) -> float:
-        """Phase (rad) at t = 0, so that f_e(t) = F0_e sin(omega_e t + phase)."""
-        return wrap_angle(math.atan2(self.b, self.a) - self.omega * self.t_ref)
-
-    def derivatives(self, t: float) -> tuple[float, float, float]:
-        """f_e, f_e', f_e'' at time t (certainty-equivalence feed-forward of eq. 23)."""
-        w = self.omega
-        arg = w * (t - self.t_ref)
-        s, c = math.sin(arg), math.cos(arg)
-        f = self.a * s + self.b * c
-        return f, w * (self.a * c - self.b * s), -w * w * f
+def _default(name: str):
+    return PARAMS[name].default
 
 
 def _frequency_functionals(form: str, n: int, m1: float):
@@ -163,19 +159,19 @@ class HarmonicIdentifier:
         params: TwoDofParameters,
         sample_period: float,
         *,
-        form: str = "position",
-        weight_power: int = 0,
-        rule: str = "product",
-        degree: int = 5,
-        frequency_window: float = 0.1,
-        amplitude_window: float = 0.2,
-        validity_threshold: float = 1e-3,
-        restart_period: float = 0.0,
-        start_time: float = 0.0,
-        omega_min: float = 0.1,
-        omega_max: float = 1000.0,
-        estimator: str = "least_squares",
-        gap_fill: int = 0,
+        form: str = _default("form"),
+        weight_power: int = _default("weight_power"),
+        rule: str = _default("quadrature"),
+        degree: int = _default("interpolation_degree"),
+        frequency_window: float = _default("frequency_window"),
+        amplitude_window: float = _default("amplitude_window"),
+        validity_threshold: float = _default("validity_threshold"),
+        restart_period: float = _default("restart_period"),
+        start_time: float = _default("start_time"),
+        omega_min: float = _default("omega_min"),
+        omega_max: float = _default("omega_max"),
+        estimator: str = _default("estimator"),
+        gap_fill: int = _default("gap_fill"),
     ):
         if estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
@@ -184,7 +180,7 @@ class HarmonicIdentifier:
             raise ValueError(f"unknown identifier form {form!r}; choose one of {', '.join(FORMS)}")
         if rule not in RULES:
             raise ValueError(f"unknown quadrature rule {rule!r}; choose one of {', '.join(RULES)}")
-        minimum = 4 if form == "position" else 3
+        minimum = minimum_weight_power(form)
         n = weight_power or minimum
         if n < minimum:
             raise ValueError(f"weight_power {n} is below the {form} form's minimum of {minimum}")
@@ -242,7 +238,36 @@ class HarmonicIdentifier:
 
     # -- per sample ------------------------------------------------------------------------
     def update(self, t: float, x1: float, v1: float, x2: float, v2: float) -> None:
-        """Feed the measurement at time t (s): positions (m) and velocities (m/s)."""
+        """Feed the measurement at time t (s): positions (m) and velocities (m/s).
+
+        A gap of at most ``gap_fill`` missing samples is first filled with samples
+        interpolated between the last one and this one; a longer gap restarts.
+        """
+        sample = (t, x1, v1, x2, v2)
+        for s in self._with_filled_gap(sample):
+            self._take(*s)
+
+    def _with_filled_gap(self, new: tuple) -> list[tuple]:
+        """``new``, preceded by the samples interpolated into the gap before it (if it is short enough)."""
+        if self.stage not in (FREQUENCY, AMPLITUDE) or self._restart_requested or self._last is None:
+            return [new]
+        t = new[0]
+        bank = self._fbank if self.stage == FREQUENCY else self._abank
+        origin = self._t0 if self.stage == FREQUENCY else self._t1
+        expected = origin + (bank.k + 1) * self.h
+        missing = round((t - expected) / self.h)
+        if not (1 <= missing <= self.gap_fill and abs(t - expected - missing * self.h) < 0.25 * self.h):
+            return [new]
+        last = self._last
+        out = []
+        for j in range(1, missing + 1):
+            w = j / (missing + 1)
+            out.append((last[0] + j * self.h, *(a + w * (b - a) for a, b in zip(last[1:], new[1:], strict=True))))
+        self.filled += missing
+        return out + [new]
+
+    def _take(self, t: float, x1: float, v1: float, x2: float, v2: float) -> None:
+        """One sample on the grid (measured or interpolated)."""
         if self.stage == WAITING:
             if t < self.start_time - 0.5 * self.h:
                 return
@@ -253,23 +278,15 @@ class HarmonicIdentifier:
             self._cycle_start = t
             self._begin_frequency(t)
         elif self.stage == LOCKED:
-            if self.restart_period > 0.0 and t - self._cycle_start >= self.restart_period - 0.5 * self.h:
-                self.restart()
-                return self.update(t, x1, v1, x2, v2)
-            return
+            if not (self.restart_period > 0.0 and t - self._cycle_start >= self.restart_period - 0.5 * self.h):
+                return
+            self.restarts += 1
+            self._cycle_start = t
+            self._begin_frequency(t)
         else:
             bank = self._fbank if self.stage == FREQUENCY else self._abank
             origin = self._t0 if self.stage == FREQUENCY else self._t1
-            expected = origin + (bank.k + 1) * self.h
-            if abs(t - expected) > 0.25 * self.h:
-                missing = round((t - expected) / self.h)
-                if (
-                    1 <= missing <= self.gap_fill
-                    and self._last is not None
-                    and abs(t - expected - missing * self.h) < 0.25 * self.h
-                ):
-                    self._fill(missing, (t, x1, v1, x2, v2))
-                    return self.update(t, x1, v1, x2, v2)
+            if abs(t - (origin + (bank.k + 1) * self.h)) > 0.25 * self.h:
                 self.gaps += 1
                 self._cycle_start = t
                 self._begin_frequency(t)
@@ -279,23 +296,15 @@ class HarmonicIdentifier:
         else:
             self._amplitude_sample(t, x1, v1, x2, v2)
 
-    def _fill(self, missing: int, new: tuple) -> None:
-        """Feed ``missing`` samples interpolated linearly between the last one and ``new``."""
-        last = self._last
-        for j in range(1, missing + 1):
-            w = j / (missing + 1)
-            t = last[0] + j * self.h
-            self.filled += 1
-            self.update(t, *(a + w * (b - a) for a, b in zip(last[1:], new[1:], strict=True)))
-
-    def _publish(self, omega: float, amplitude: float, phase: float) -> None:
-        """Current best values: this cycle's, or the latched estimate while re-identifying."""
+    def _current(self, omega: float, amplitude: float, phase: float) -> None:
+        """Set the current best values: this cycle's, or the latched estimate's while re-identifying."""
         e = self.estimate
         if e is not None and self.stage != LOCKED:
             omega, amplitude, phase = e.omega, e.amplitude, e.phase
         self.omega_e, self.amplitude_e, self.phase_e = omega, amplitude, phase
 
     def _begin_frequency(self, t: float) -> None:
+        """A new frequency stage whose first sample is the one at t."""
         self._restart_requested = False
         self.stage = FREQUENCY
         self._t0 = t
@@ -330,7 +339,7 @@ class HarmonicIdentifier:
         self.running_valid = valid
         if valid:
             self.omega_running = math.sqrt(-num / den)
-        self._publish(self.omega_running, self.amplitude_e, self.phase_e)
+        self._current(self.omega_running, self.amplitude_e, self.phase_e)
         if t - self._t0 >= self.frequency_window - 0.5 * self.h:
             if valid and self.omega_min <= self.omega_running <= self.omega_max:
                 self._omega_latched = self.omega_running
@@ -340,9 +349,9 @@ class HarmonicIdentifier:
                 self._scale = 0.0
                 self._sums = [0.0] * 5
                 self._amplitude_sample(t, x1, v1, x2, v2)
-            else:
+            else:  # this sample is spent: the new cycle starts with the next one
                 self.restarts += 1
-                self._begin_frequency(t)
+                self._begin_frequency(t + self.h)
 
     def _amplitude_sample(self, t, x1, v1, x2, v2) -> None:
         p = self.p
@@ -376,13 +385,64 @@ class HarmonicIdentifier:
             trial = HarmonicEstimate(w, a, b, self._t1)
             self.amplitude_running = trial.amplitude
             self.phase_running = trial.phase
-        self._publish(w, self.amplitude_running, self.phase_running)
+        self._current(w, self.amplitude_running, self.phase_running)
         if t - self._t1 >= self.amplitude_window - 0.5 * self.h:
             if valid:
                 self.estimate = trial
                 self.latches += 1
                 self.stage = LOCKED
-                self._publish(w, trial.amplitude, trial.phase)
+                self._current(w, trial.amplitude, trial.phase)
             else:
                 self.restarts += 1
-                self._begin_frequency(t)
+                self._begin_frequency(t + self.h)
+
+
+class AlgebraicEstimator(Estimator):
+    """The chapter's section 4 identifier behind the estimator interface (method ``algebraic``, the default).
+
+    Parameters are :data:`PARAMS`; the velocity form needs measured (or estimated) velocities.
+    """
+
+    name = "algebraic"
+    PARAMS = PARAMS
+
+    def __init__(self, model: TwoDofParameters, sample_period: float, params: dict):
+        super().__init__(model, sample_period, params)
+        self.identifier = HarmonicIdentifier(
+            model,
+            sample_period,
+            form=params["form"],
+            weight_power=params["weight_power"],
+            rule=params["quadrature"],
+            degree=params["interpolation_degree"],
+            frequency_window=params["frequency_window"],
+            amplitude_window=params["amplitude_window"],
+            validity_threshold=params["validity_threshold"],
+            restart_period=params["restart_period"],
+            start_time=params["start_time"],
+            omega_min=params["omega_min"],
+            omega_max=params["omega_max"],
+            estimator=params["estimator"],
+            gap_fill=params["gap_fill"],
+        )
+
+    def update(self, t: float, state: CartState, applied: float | None = None) -> None:
+        x1, v1, x2, v2 = state.with_velocities()
+        self.identifier.update(t, x1, v1, x2, v2)
+
+    def status(self) -> EstimatorStatus:
+        i = self.identifier
+        return EstimatorStatus(
+            i.omega_e, i.amplitude_e, i.phase_e, i.running_valid, i.stage, i.estimate, i.restarts
+        )
+
+    def restart(self) -> None:
+        self.identifier.restart()
+
+    def feedforward(self, t: float) -> tuple[float, float, float]:
+        return self.identifier.feedforward(t)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        i = self.identifier
+        return {"latches": i.latches, "restarts": i.restarts, "gaps": i.gaps, "filled_samples": i.filled}

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 import random
 
+from .state import CartState
+
 
 class Sensor:
     """Measurement model for the two cart positions (m) and velocities (m/s).
@@ -61,12 +63,12 @@ class Sensor:
             x = round(x * self.counts_per_meter) / self.counts_per_meter
         return x
 
-    def measure(self, x1: float, v1: float, x2: float, v2: float) -> tuple[float, float, float, float]:
-        """Measured (x1, v1, x2, v2) for the true state at this sample."""
+    def measure(self, x1: float, v1: float, x2: float, v2: float) -> CartState:
+        """The measured state for the true state (x1, v1, x2, v2) at this sample."""
         m1 = self.position(x1)
         m2 = self.position(x2)
         if not self.velocity_from_positions:
-            return m1, v1, m2, v2
+            return CartState(m1, v1, m2, v2)
         if self._prev is None:
             d1 = d2 = 0.0
         else:
@@ -77,4 +79,4 @@ class Sensor:
         f1 = self._vel[0] + a * (d1 - self._vel[0])
         f2 = self._vel[1] + a * (d2 - self._vel[1])
         self._vel = (f1, f2)
-        return m1, f1, m2, f2
+        return CartState(m1, f1, m2, f2)

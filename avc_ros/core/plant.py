@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .state import CartState
+
 
 @dataclass(frozen=True)
 class TwoDofParameters:
@@ -80,7 +82,7 @@ class TwoDofPlant:
     def __init__(self, params: TwoDofParameters, disturbance=None, state=(0.0, 0.0, 0.0, 0.0), t0=0.0, substeps=1):
         self.p = params
         self.disturbance = disturbance if disturbance is not None else HarmonicDisturbance(0.0, 0.0, 0.0)
-        self.state = tuple(float(v) for v in state)
+        self.state = CartState(*(float(v) for v in state))
         self.t = float(t0)
         self.substeps = int(substeps)
 
@@ -91,7 +93,7 @@ class TwoDofPlant:
         coupling = p.k2 * r + p.k2p * r * r * r + p.c2 * (v2 - v1)
         return (coupling - p.k1 * x1 - p.k1p * x1 * x1 * x1 - p.c1 * v1 + f) / p.m1, (u - coupling) / p.m2
 
-    def step(self, u: float, h: float) -> tuple[float, float, float, float]:
+    def step(self, u: float, h: float) -> CartState:
         """Advance by one sample period ``h`` (s) under the held force ``u`` (N)."""
         x1, v1, x2, v2 = self.state
         t = self.t
@@ -115,7 +117,7 @@ class TwoDofPlant:
             x2 += dt / 6.0 * (v2 + 2.0 * w2 + 2.0 * y2 + z2)
             v1 += dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
             v2 += dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        self.state = (x1, v1, x2, v2)
+        self.state = CartState(x1, v1, x2, v2)
         self.t = t + h
         return self.state
 

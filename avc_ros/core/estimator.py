@@ -1,0 +1,180 @@
+"""The estimator interface: what the identifier node hosts, whichever method estimates the disturbance.
+
+In the manner of the plant drivers (:mod:`avc_ros.drivers.base`), a disturbance
+estimator is a small class with a fixed interface, its own parameters and a
+name under which it is registered::
+
+    est = load("algebraic")(model, sample_period, params)
+    for t, state, applied in samples:
+        est.update(t, state, applied)     # one sample: positions (m), velocities (m/s), force (N)
+        f, df, ddf = est.feedforward(t)   # certainty-equivalence feed-forward of eq. (23)
+        status = est.status()             # omega, F0, phase now; valid; stage; the latched estimate
+    est.restart()                         # identify afresh from the next sample
+
+``latched`` (in the status) is what a controller feeds forward: an estimate the
+method stands behind. ``omega``, ``amplitude`` and ``phase`` are its current
+best values, which may be running values that are not (yet) trusted; ``valid``
+says whether this sample's running value was valid. No method may return NaN or
+inf in either.
+
+Estimators are found by name: the built-in ``algebraic`` (the chapter's
+section 4 identifier, the default) and any installed package that registers a
+class in the entry-point group ``avc_ros.estimators``::
+
+    [project.entry-points."avc_ros.estimators"]
+    my_anf = "my_package.anf:AdaptiveNotch"
+
+A class declares its parameters in ``PARAMS`` (name -> :class:`~avc_ros.core.params.Param`);
+the identifier node declares them next to its own, and parameter files set them
+in the ``identifier_node`` section like any other.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+from .params import ConfigError, Param
+from .plant import TwoDofParameters
+from .state import CartState
+
+ENTRY_POINT_GROUP = "avc_ros.estimators"
+
+#: Stages an estimator reports, in the order of their codes on the wire (``stage`` field of the estimate).
+STAGES = ("waiting", "frequency", "amplitude", "locked", "tracking")
+WAITING, FREQUENCY, AMPLITUDE, LOCKED, TRACKING = STAGES
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+@dataclass(frozen=True)
+class HarmonicEstimate:
+    """f_e(t) = a sin(omega (t - t_ref)) + b cos(omega (t - t_ref)), in N, rad/s and s."""
+
+    omega: float
+    a: float
+    b: float
+    t_ref: float
+
+    @property
+    def amplitude(self) -> float:
+        """F0_e (N)."""
+        return math.hypot(self.a, self.b)
+
+    @property
+    def phase(self) -> float:
+        """Phase (rad) at t = 0, so that f_e(t) = F0_e sin(omega_e t + phase)."""
+        return wrap_angle(math.atan2(self.b, self.a) - self.omega * self.t_ref)
+
+    def derivatives(self, t: float) -> tuple[float, float, float]:
+        """f_e, f_e', f_e'' at time t (certainty-equivalence feed-forward of eq. 23)."""
+        w = self.omega
+        arg = w * (t - self.t_ref)
+        s, c = math.sin(arg), math.cos(arg)
+        f = self.a * s + self.b * c
+        return f, w * (self.a * c - self.b * s), -w * w * f
+
+
+@dataclass(frozen=True)
+class EstimatorStatus:
+    """What an estimator reports after a sample (the fields of the estimate message).
+
+    omega (rad/s), amplitude (N), phase (rad, at t = 0): current best values;
+    valid: this sample's running estimate was valid; stage: one of :data:`STAGES`;
+    latched: the estimate a controller feeds forward, or None; restarts: how
+    often identification started afresh.
+    """
+
+    omega: float = 0.0
+    amplitude: float = 0.0
+    phase: float = 0.0
+    valid: bool = False
+    stage: str = WAITING
+    latched: HarmonicEstimate | None = None
+    restarts: int = 0
+
+
+class Estimator:
+    """Base class of the disturbance estimators; subclasses implement ``update`` and ``status``.
+
+    Parameters
+    ----------
+    model:
+        The plant model the method may use (Table 1 values).
+    sample_period:
+        h (s); samples arrive on the grid t0 + k h, with possible gaps.
+    params:
+        The identifier node's parameters: at least every key of ``PARAMS``.
+    """
+
+    name: ClassVar[str] = "estimator"
+    #: The method's own parameters (declared on the identifier node).
+    PARAMS: ClassVar[dict[str, Param]] = {}
+
+    def __init__(self, model: TwoDofParameters, sample_period: float, params: dict):
+        self.model = model
+        self.h = float(sample_period)
+
+    def update(self, t: float, state: CartState, applied: float | None = None) -> None:
+        """Feed the measurement at time t (s) and the force (N) the actuator applied since the last one."""
+        raise NotImplementedError
+
+    def status(self) -> EstimatorStatus:
+        """The estimate after the last sample."""
+        raise NotImplementedError
+
+    def restart(self) -> None:
+        """Identify afresh from the next sample on (the latched estimate may be kept meanwhile)."""
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Event counts for the node's diagnostics (gaps, fills, latches, ...)."""
+        return {}
+
+    def feedforward(self, t: float) -> tuple[float, float, float]:
+        """f_e, f_e', f_e'' (N, N/s, N/s^2) at time t from the latched estimate; zeros before there is one."""
+        est = self.status().latched
+        return (0.0, 0.0, 0.0) if est is None else est.derivatives(t)
+
+
+def available() -> dict[str, object]:
+    """name -> entry point (or "module:Class") of every registered estimator."""
+    from importlib.metadata import entry_points
+
+    found: dict[str, object] = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    # the built-ins, also from a source tree that is not installed
+    found.setdefault("algebraic", "avc_ros.core.harmonic:AlgebraicEstimator")
+    return found
+
+
+def estimator_class(name: str) -> type[Estimator]:
+    """The class registered as ``name``; raises ConfigError naming the registered ones."""
+    known = available()
+    if name not in known:
+        raise ConfigError(f"method = {name!r}: no such estimator (registered: {', '.join(sorted(known))})")
+    ep = known[name]
+    try:
+        if isinstance(ep, str):
+            import importlib
+
+            module, _, attr = ep.partition(":")
+            cls = getattr(importlib.import_module(module), attr)
+        else:
+            cls = ep.load()
+    except Exception as e:  # a broken third-party package: say which and why
+        raise ConfigError(f"method = {name!r}: cannot load {ep}: {e}") from None
+    if not (isinstance(cls, type) and issubclass(cls, Estimator)):
+        raise ConfigError(f"method = {name!r}: {cls} is not an avc_ros.core.estimator.Estimator")
+    return cls
+
+
+def load(name: str, model: TwoDofParameters, sample_period: float, params: dict) -> Estimator:
+    """A new estimator of the method ``name``."""
+    return estimator_class(name)(model, sample_period, params)
