@@ -7,22 +7,25 @@ times); repeated stamps (lockstep retries, republished commands) count once.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
 from . import bag
+from . import interfaces as ifc
 from .config import Config, ConfigError
 from .core import scenario
 from .core.metrics import identification_metrics, tracking_metrics
 from .core.simulation import simulate_closed_loop
-from .nodes.common import ESTIMATE_FIELDS
+from .interfaces import ESTIMATE_FIELDS
 
-STATE = "/avc/state"
-COMMAND = "/avc/force_command"
-DISTURBANCE = "/avc/disturbance_true"
-ESTIMATE = "/avc/harmonic_estimate"
-DISTURBANCE_ESTIMATE = "/avc/disturbance_estimate"
-DIAGNOSTICS = "/diagnostics"
+# the graph's topics as recorded (resolved in the root namespace)
+STATE = ifc.absolute(ifc.STATE_TOPIC)
+COMMAND = ifc.absolute(ifc.COMMAND_TOPIC)
+DISTURBANCE = ifc.absolute(ifc.DISTURBANCE_TOPIC)
+ESTIMATE = ifc.absolute(ifc.ESTIMATE_TOPIC)
+DISTURBANCE_ESTIMATE = ifc.absolute(ifc.DISTURBANCE_ESTIMATE_TOPIC)
+DIAGNOSTICS = ifc.DIAGNOSTICS_TOPIC
 
 
 def _first_by_stamp(stamps: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -97,11 +100,16 @@ def config_of(rec: bag.Recording):
     """The run's Config from the parameters stored in the bag (defaults when it has none)."""
     stored = rec.parameters() or {}
     cfg = Config(str(rec.mcap_file))
+    where = f"{rec.mcap_file} (stored parameters)"
     try:
-        for section, values in stored.items():
-            for key, value in values.items():
-                if key != "use_sim_time":
-                    cfg.set(section, key, value, f"{rec.mcap_file} (stored parameters)")
+        if not isinstance(stored, dict) or not all(isinstance(v, dict) for v in stored.values()):
+            raise ConfigError(f"{where}: expected a mapping of node names to parameter mappings")
+        cfg.apply(
+            (section, key, value, where)
+            for section, values in stored.items()
+            for key, value in values.items()
+            if key != "use_sim_time"
+        )
         cfg.validate_cross()
     except ConfigError as e:
         raise bag.BagError(f"{rec.mcap_file}: stored parameters are not valid: {e}") from None
@@ -123,7 +131,7 @@ def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:
                     plant["disturbance_frequency"],
                     plant["disturbance_amplitude"],
                     plant["disturbance_phase"],
-                    ident["start_time"],
+                    ident.get("start_time", 0.0),
                 )
             )
     uncontrolled = None
@@ -164,3 +172,60 @@ def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
             done.add(pub)
             out.append((log - seen[pub]) * 1e-9)
     return np.array(out)
+
+
+def analyze(
+    path, out: Path, fallback_params: str | None = None, extra: dict | None = None, figures: bool = True
+) -> tuple[dict, list[str]]:
+    """``avc analyze``: read a bag, write metrics.json and the figures to ``out``; returns (metrics, the file
+    names written). Raises BagError (and ConfigError for a bad ``fallback_params``)."""
+    from .config import load_config
+    from .output import write_metrics
+
+    rec = bag.read_recording(path)
+    cfg, stored = config_of(rec)
+    if not stored and fallback_params:
+        cfg = load_config(fallback_params)
+    series = load_series(rec)
+    metrics, _uncontrolled = metrics_of(series, cfg)
+    stats = plant_statistics(rec)
+    for key in (
+        "achieved_rate_hz",
+        "loop_latency_p50",
+        "loop_latency_p99",
+        "loop_latency_max",
+        "late_command_fraction",
+    ):
+        metrics[key] = stats.get(key)
+    if rec.truncated:
+        metrics["truncated"] = True
+    metrics.update(extra or {})
+    metrics["bag"] = str(path)
+    write_metrics(out / "metrics.json", metrics)
+    written = ["metrics.json"]
+    if figures:
+        written += _figures(rec, series, cfg, out, Path(path).name)
+    return metrics, written
+
+
+def _figures(rec, series: dict, cfg, out: Path, name: str) -> list[str]:
+    """The figures of a recording, for the topics it has; returns the file names written."""
+    from . import plotting
+
+    plant = cfg.section("plant_node")
+    omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
+    written = []
+    if {"u", "f", "f_e", "omega_e"} <= set(series):
+        ctrl = cfg.section("controller_node")
+        series["reference"] = reference_of(series["t"], ctrl)
+        plotting.figure4(series, out / "fig4.png", omega, amp, title=f"Fig. 4 from {name}")
+        written.append("fig4.png")
+        plotting.identification_error(
+            series, out / "identification_error.png", omega, amp, cfg.section("identifier_node").get("start_time", 0.0)
+        )
+        written.append("identification_error.png")
+    latency = recorded_latency(rec)
+    if latency is not None and len(latency):
+        plotting.latency_histogram(latency, out / "latency.png")
+        written.append("latency.png")
+    return written

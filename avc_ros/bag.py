@@ -20,44 +20,17 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-#: The graph's topics and their types (relative names resolved in the root namespace).
-GRAPH_TOPICS = {
-    "/avc/state": "sensor_msgs/msg/JointState",
-    "/avc/force_command": "geometry_msgs/msg/WrenchStamped",
-    "/avc/disturbance_true": "geometry_msgs/msg/WrenchStamped",
-    "/avc/harmonic_estimate": "std_msgs/msg/Float64MultiArray",
-    "/avc/disturbance_estimate": "geometry_msgs/msg/WrenchStamped",
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-}
-#: Topics whose publishers offer TRANSIENT_LOCAL (all of the graph's); the recorder asks for it on these, so that
-#: what was published before it matched a publisher is recorded too.
-LATCHED_TOPICS = set(GRAPH_TOPICS)
-#: Types whose CDR payload begins with a builtin_interfaces/Time stamp (header first, or the time itself).
-STAMPED_TYPES = {
-    "sensor_msgs/msg/JointState",
-    "geometry_msgs/msg/WrenchStamped",
-    "diagnostic_msgs/msg/DiagnosticArray",
-    "rosgraph_msgs/msg/Clock",
-}
+from .interfaces import GRAPH_TOPICS as GRAPH_TOPICS
+from .interfaces import LATCHED_TOPICS as LATCHED_TOPICS
+from .interfaces import STAMPED_TYPES as STAMPED_TYPES
+from .msgtypes import typestore as typestore
+
 PARAMETERS_METADATA = "avc_parameters"  # MCAP metadata record: the run's effective parameters
 METADATA_FILE = "metadata.yaml"
 
 
 class BagError(Exception):
     """A recording that cannot be used; the message names the file and what is wrong."""
-
-
-_typestore = None
-
-
-def typestore():
-    """The rosbags type store of ROS 2 Jazzy (message definitions and fast CDR codecs)."""
-    global _typestore
-    if _typestore is None:
-        from rosbags.typesys import Stores, get_typestore
-
-        _typestore = get_typestore(Stores.ROS2_JAZZY)
-    return _typestore
 
 
 def message_definition(msgtype: str) -> str:

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, load_config
-
-EXIT_USAGE = 2
-EXIT_FAILURE = 1
+from .interfaces import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE
+from .output import write_metrics
+from .scenarios import run_identify_msd, run_sim
 
 
 class UsageError(Exception):
@@ -126,21 +126,6 @@ def _out_dir(args) -> Path:
     return out
 
 
-def _json_safe(value):
-    """NaN and inf have no JSON spelling; they become null."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    return value
-
-
-def write_metrics(path: Path, metrics: dict) -> None:
-    path.write_text(json.dumps(_json_safe(metrics), indent=2, sort_keys=False) + "\n")
-
-
 def _fmt(v) -> str:
     if v is None:
         return "-"
@@ -184,43 +169,6 @@ def _progress(quiet: bool, label: str):
     return callback, prog
 
 
-def run_sim(cfg, duration: float, progress=None) -> tuple[dict, object, object]:
-    """Closed-loop run plus the uncontrolled companion; returns (metrics, result, uncontrolled)."""
-    from .core import scenario as sc
-    from .core.metrics import identification_metrics, tracking_metrics
-    from .core.simulation import simulate_closed_loop
-
-    plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
-    h = plant["sample_period"]
-    result = simulate_closed_loop(
-        sc.build_plant(plant),
-        sc.build_sensor(plant),
-        sc.build_identifier(ident, h),
-        sc.build_controller(ctrl),
-        sc.build_trajectory(ctrl),
-        h,
-        duration,
-        feedforward=ctrl["feedforward"],
-        progress=progress,
-    )
-    uncontrolled = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), None, None, None, h, duration)
-    metrics = identification_metrics(
-        result.series,
-        plant["disturbance_frequency"],
-        plant["disturbance_amplitude"],
-        plant["disturbance_phase"],
-        ident["start_time"],
-    )
-    metrics.update(tracking_metrics(result.series, ctrl["reference_end"], uncontrolled.series["x1"]))
-    idf = result.identifier
-    metrics["identifier_stage"] = idf.stage
-    metrics["identifier_restarts"] = idf.restarts
-    metrics["realtime_factor"] = result.duration / result.wall_time
-    metrics["duration"] = result.duration
-    metrics["sample_period"] = h
-    return metrics, result, uncontrolled
-
-
 def cmd_sim(args) -> int:
     from . import plotting
 
@@ -238,7 +186,7 @@ def cmd_sim(args) -> int:
     omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
     plotting.figure4(series, out / "fig4.png", omega, amp)
     plotting.identification_error(
-        series, out / "identification_error.png", omega, amp, cfg.section("identifier_node")["start_time"]
+        series, out / "identification_error.png", omega, amp, cfg.section("identifier_node").get("start_time", 0.0)
     )
     print_table("avc sim: section 6 scenario", metrics)
     print(f"wrote {out}/metrics.json, timeseries.npz, fig4.png, identification_error.png")
@@ -248,67 +196,6 @@ def cmd_sim(args) -> int:
 def _positive(value: float, option: str) -> None:
     if not (value > 0 and math.isfinite(value)):
         raise UsageError(f"{option} {value}: must be a positive number of seconds")
-
-
-def analyze_recording(
-    path, out: Path, fallback_params: str | None = None, extra: dict | None = None, figures: bool = True
-) -> dict:
-    """Read a bag, write metrics.json and the figures to ``out``, print the table; returns the metrics."""
-    from . import analysis
-    from .bag import BagError, read_recording
-
-    try:
-        rec = read_recording(path)
-        cfg, stored = analysis.config_of(rec)
-        if not stored and fallback_params:
-            cfg = load_config(fallback_params)
-        series = analysis.load_series(rec)
-        metrics, uncontrolled = analysis.metrics_of(series, cfg)
-    except BagError as e:
-        raise UsageError(str(e)) from None
-    stats = analysis.plant_statistics(rec)
-    for key in (
-        "achieved_rate_hz",
-        "loop_latency_p50",
-        "loop_latency_p99",
-        "loop_latency_max",
-        "late_command_fraction",
-    ):
-        metrics[key] = stats.get(key)
-    if rec.truncated:
-        metrics["truncated"] = True
-    metrics.update(extra or {})
-    metrics["bag"] = str(path)
-    write_metrics(out / "metrics.json", metrics)
-    written = ["metrics.json"]
-    if figures:
-        written += _analysis_figures(rec, series, cfg, out, Path(path).name)
-    print_table(f"avc analyze: {path}", metrics)
-    print(f"wrote {out}/" + ", ".join(written))
-    return metrics
-
-
-def _analysis_figures(rec, series: dict, cfg, out: Path, name: str) -> list[str]:
-    """The figures of a recording, for the topics it has; returns the file names written."""
-    from . import analysis, plotting
-
-    plant = cfg.section("plant_node")
-    omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
-    written = []
-    if {"u", "f", "f_e", "omega_e"} <= set(series):
-        ctrl = cfg.section("controller_node")
-        series["reference"] = analysis.reference_of(series["t"], ctrl)
-        plotting.figure4(series, out / "fig4.png", omega, amp, title=f"Fig. 4 from {name}")
-        written.append("fig4.png")
-        plotting.identification_error(
-            series, out / "identification_error.png", omega, amp, cfg.section("identifier_node")["start_time"]
-        )
-        written.append("identification_error.png")
-    latency = analysis.recorded_latency(rec)
-    if latency is not None and len(latency):
-        plotting.latency_histogram(latency, out / "latency.png")
-        written.append("latency.png")
-    return written
 
 
 def cmd_run(args) -> int:
@@ -336,14 +223,28 @@ def cmd_run(args) -> int:
         "wall_time": run.wall_time,
         "mode": cfg.section("plant_node")["timing_mode"],
     }
-    analyze_recording(bag_path, out, extra=extra)
+    _analyze(bag_path, out, extra=extra)
     return 0
 
 
 def cmd_analyze(args) -> int:
     out = _out_dir(args)
-    analyze_recording(args.bag, out, args.params_file, figures=args.figures)
+    _analyze(args.bag, out, args.params_file, figures=args.figures)
     return 0
+
+
+def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True) -> dict:
+    """analysis.analyze, then the table and the list of files written."""
+    from .analysis import analyze
+    from .bag import BagError
+
+    try:
+        metrics, written = analyze(path, out, fallback_params, extra, figures)
+    except BagError as e:
+        raise UsageError(str(e)) from None
+    print_table(f"avc analyze: {path}", metrics)
+    print(f"wrote {out}/" + ", ".join(written))
+    return metrics
 
 
 def cmd_replay(args) -> int:
@@ -407,7 +308,7 @@ def cmd_bag_recover(args) -> int:
 
 
 def _target_faults(args):
-    from .ecp_target import Faults
+    from .drivers.ecp_target import Faults
 
     if not 0.0 <= args.drop <= 1.0:
         raise UsageError(f"--drop {args.drop}: must be a probability between 0 and 1")
@@ -420,10 +321,11 @@ def _target_faults(args):
 
 def cmd_ecp_target(args) -> int:
     from .drivers.base import DriverError
-    from .ecp_target import EcpTarget
+    from .drivers.ecp_target import EcpTarget
 
     faults = _target_faults(args)
-    plant = load_config(args.params_file, args.set).section("plant_node")
+    # the target speaks the udp driver's protocol: its addresses and ports are that driver's parameters
+    plant = load_config(args.params_file, ["plant_node.driver=udp", *args.set]).section("plant_node")
     try:
         target = EcpTarget(plant, plant["udp_target_port"], plant["udp_local_port"], faults)
     except DriverError as e:
@@ -456,7 +358,11 @@ def cmd_conformance(args) -> int:
     from .conformance import run_checks
     from .graph import graph_environment
 
-    cfg = load_config(args.params_file, args.set)
+    from .drivers import available
+
+    # the driver's own parameters join the plant section; an unknown driver fails its checks, by name
+    selected = [f"plant_node.driver={args.driver}"] if args.driver in available() else []
+    cfg = load_config(args.params_file, [*args.set, *selected])
     plant = cfg.section("plant_node")
     out = _out_dir(args)
     target = None
@@ -502,51 +408,6 @@ def cmd_conformance(args) -> int:
     return EXIT_FAILURE if failed else 0
 
 
-def run_identify_msd(msd: dict) -> tuple[dict, dict]:
-    """Section 2.2 scenario; returns (metrics, series)."""
-    from .core.measurement import Sensor
-    from .core.msd import MassSpringDamperIdentifier
-    from .core.plant import MassSpringDamper, MassSpringDamperParameters
-
-    h = msd["sample_period"]
-    true = MassSpringDamperParameters(msd["m"], msd["c"], msd["k"])
-    plant = MassSpringDamper(true)
-    sensor = Sensor(h, counts_per_meter=msd["encoder_counts_per_meter"])
-    ident = MassSpringDamperIdentifier(
-        h, msd["quadrature"], window=msd["window"], validity_threshold=msd["validity_threshold"]
-    )
-    u = msd["step_force"]
-    n = int(round(msd["duration"] / h))
-    rows = []
-    for k in range(n + 1):
-        t = k * h
-        x = sensor.position(plant.state[0])
-        ident.update(t, x, u)
-        rows.append((t, x, *ident.theta, ident.det, ident.valid))
-        if k < n:
-            plant.step(u, h)
-    data = np.array(rows, dtype=float)
-    series = {name: data[:, i] for i, name in enumerate(("t", "x", "m_e", "c_e", "k_e", "det", "valid"))}
-    t = series["t"]
-    metrics: dict = {}
-    final = ident.latched or ident.theta
-    for i, (name, value) in enumerate((("m", true.m), ("c", true.c), ("k", true.k))):
-        metrics[f"{name}_true"] = value
-        metrics[f"{name}_est"] = final[i]
-    for name, value in (("m", true.m), ("c", true.c), ("k", true.k)):
-        errs = {}
-        for s in (0.1, 0.2, 0.3):
-            idx = int(np.argmin(np.abs(t - s)))
-            errs[f"{s:g}"] = abs(series[f"{name}_e"][idx] - value) / value if s <= t[-1] + 1e-9 else None
-        metrics[f"{name}_rel_err"] = errs
-    # first zero of det A after the start-up (the chapter: about 1.02 s for Fig. 1)
-    det = series["det"]
-    later = np.where((t[1:] > 0.05) & (np.sign(det[1:]) != np.sign(det[:-1])))[0]
-    metrics["det_first_zero_time"] = float(t[later[0] + 1]) if len(later) else None
-    metrics["latched"] = ident.latched is not None
-    return metrics, series
-
-
 def cmd_identify_msd(args) -> int:
     from . import plotting
 
@@ -573,7 +434,7 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("avc: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -14,36 +14,29 @@ parameter file::
 A node's effective parameters are the schema defaults, overridden by the
 ``/**`` section, overridden by the node's own section, overridden by
 ``--set NODE.PARAM=VALUE`` on the command line.
+
+Two sections grow with a plug-in: ``plant_node`` takes the parameters of the
+driver it hosts (``driver``, :data:`avc_ros.drivers.base.Driver.PARAMS`), and
+``identifier_node`` those of its estimator (``method``,
+:data:`avc_ros.core.estimator.Estimator.PARAMS`). Keys of a registered plug-in
+that is not selected are checked against that plug-in's declarations and kept
+out of the section.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from . import interfaces as ifc
+from .core import harmonic
+from .core.params import ConfigError, Param, check_value
+
 WILDCARD = "/**"
 
-
-class ConfigError(Exception):
-    """A user mistake in a parameter file or an override; the message names file, key and value."""
-
-
-@dataclass(frozen=True)
-class Param:
-    """One parameter: its default (which fixes its type), unit and constraint."""
-
-    default: Any
-    description: str
-    check: str = ""  # "positive", "nonnegative", or "" (any finite value)
-    choices: tuple = ()
-
-    @property
-    def kind(self) -> type:
-        return type(self.default)
+__all__ = ["ConfigError", "Param", "SCHEMA", "Config", "load_config", "section_schema", "params_file_text"]
 
 
 def _model() -> dict[str, Param]:
@@ -73,7 +66,11 @@ def _graph() -> dict[str, Param]:
 
 
 def _sample_period() -> dict[str, Param]:
-    return {"sample_period": Param(0.000884, "servo sample period h (s); the chapter's 0.000884", "positive")}
+    return {
+        "sample_period": Param(
+            0.000884, "servo sample period h (s); the chapter's 0.000884", "positive", low=1e-6, high=1.0
+        )
+    }
 
 
 def _force_limit() -> dict[str, Param]:
@@ -119,11 +116,6 @@ SCHEMA: dict[str, dict[str, Param]] = {
             0.05, "|x1| beyond this latches a travel fault: zero force until reset (m); 0 = none", "nonnegative"
         ),
         "x2_limit": Param(0.1, "|x2| beyond this latches a travel fault (m); 0 = none", "nonnegative"),
-        "udp_target_host": Param("127.0.0.1", "udp driver: the real-time target's address (loopback only)"),
-        "udp_target_port": Param(47101, "udp driver: the target's UDP port", "positive"),
-        "udp_local_port": Param(47100, "udp driver: this node's UDP port, where the target sends states", "positive"),
-        "udp_force_gain": Param(1.0, "udp driver: target force units per N", "positive"),
-        "udp_timeout": Param(0.1, "udp driver: no state packet for this long (s) is a fault", "positive"),
         "autostart": Param(
             True, "take the lifecycle transitions configure and activate at start-up (avc run does them instead)"
         ),
@@ -138,27 +130,9 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **_model(),
         **_graph(),
         **_sample_period(),
-        "form": Param(
-            "position", "eq. (19) from positions only, or the chapter's velocity form", "", ("position", "velocity")
-        ),
-        "estimator": Param(
-            "least_squares",
-            "omega and F0 from all samples so far, or eq. (19) at the newest",
-            "",
-            ("least_squares", "pointwise"),
-        ),
-        "weight_power": Param(5, "n = N of eq. (17); 0 = the form's minimum", "nonnegative"),
-        "quadrature": Param("product", "integration rule", "", ("product", "simpson", "trapezoidal")),
-        "interpolation_degree": Param(5, "degree of the product rule's interpolation (1..7)", "positive"),
-        "start_time": Param(0.0, "time of the first sample used (s)", "nonnegative"),
-        "frequency_window": Param(0.2, "omega is latched this long after start (s), delta_0", "positive"),
-        "amplitude_window": Param(0.1, "F0 and phase are latched this long after omega (s)", "positive"),
-        "validity_threshold": Param(1e-3, "relative denominator size below which a sample is invalid", "positive"),
-        "restart_period": Param(0.0, "re-identify every this many seconds (s); 0 = never", "nonnegative"),
-        "omega_min": Param(0.1, "smallest plausible omega (rad/s)", "positive"),
-        "omega_max": Param(1000.0, "largest plausible omega (rad/s)", "positive"),
-        "gap_fill": Param(
-            10, "missing samples (lost packets) filled by linear interpolation; longer gaps restart", "nonnegative"
+        "method": Param(
+            "algebraic",
+            "disturbance estimator: algebraic (section 4, the chapter's) or one registered in avc_ros.estimators",
         ),
         "niceness": Param(
             5,
@@ -182,6 +156,31 @@ SCHEMA: dict[str, dict[str, Param]] = {
             0.5, "wall time (s) without a state after which the controller reports it and stops commanding", "positive"
         ),
     },
+    "recorder_node": {
+        "output": Param("", "bag directory to create; empty = bags/avc-YYYYmmdd-HHMMSS"),
+        "topics": Param(",".join(ifc.GRAPH_TOPICS), "comma-separated topics to record"),
+        "compression": Param("zstd", "chunk compression", "", ("zstd", "lz4", "none")),
+        "parameters_file": Param("", "effective parameter file of the run, stored in the bag"),
+        "executor": _graph()["executor"],
+        "subscribe_last": Param(
+            "",
+            "subscribe to this topic only once every other recorded topic has a connected publisher (or after "
+            "connect_timeout): a publisher that waits for its subscribers then waits for the whole recording",
+        ),
+        "connect_timeout": Param(10.0, "wall time (s) to wait for the other topics' publishers", "positive"),
+    },
+    "replay_node": {
+        "bag": Param("", "bag directory or .mcap file to replay"),
+        "rate": Param(1.0, "replay speed relative to the recording (2.0 = twice as fast)", "positive"),
+        "topics": Param("", "comma-separated topics to replay; empty = all"),
+        "remap": Param("", "comma-separated FROM:=TO topic renames"),
+        "clock": Param(False, "publish /clock from the recorded times"),
+        "clock_period": Param(0.01, "s of recorded time between /clock messages", "positive"),
+        "loop": Param(False, "start again at the end, until stopped"),
+        "wait_for_subscribers": Param(0, "start once this many nodes subscribe", "nonnegative"),
+        "wait_timeout": Param(30.0, "wall time (s) to wait for them before failing", "positive"),
+        "executor": _graph()["executor"],
+    },
     "msd": {
         "m": Param(2.2685, "mass (kg), section 2.2", "positive"),
         "c": Param(4.1241, "viscous damping (N s/m), section 2.2", "nonnegative"),
@@ -197,45 +196,61 @@ SCHEMA: dict[str, dict[str, Param]] = {
 }
 
 
-def _check(section: str, key: str, value: Any, where: str) -> Any:
-    """Validate one value against the schema; return it converted (int -> float where a float is expected)."""
-    spec = SCHEMA[section].get(key)
-    if spec is None:
-        known = ", ".join(sorted(SCHEMA[section]))
-        raise ConfigError(f"{where}: unknown parameter {section}.{key} (known: {known})")
-    kind = spec.kind
-    label = f"{where}: {section}.{key} = {value!r}"
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{label}: expected true or false")
-        return value
-    if kind is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{label}: expected a string")
-        if spec.choices and value not in spec.choices:
-            raise ConfigError(f"{label}: expected one of {', '.join(spec.choices)}")
-        return value
-    if isinstance(value, str):  # ROS reads 1e-3 as a double; PyYAML leaves it a string
+#: Sections that /** does not reach: offline scenarios, and the tools' nodes (they are not the graph's).
+OFFLINE_SECTIONS = ("msd", "recorder_node", "replay_node")
+
+#: Sections whose schema grows with a plug-in: section -> (selector parameter, its plug-in table).
+PLUGINS = {"plant_node": "driver", "identifier_node": "method"}
+
+
+def plugin_params(section: str, name: str) -> dict[str, Param]:
+    """The parameters the plug-in ``name`` of ``section`` declares; raises ConfigError for an unknown one."""
+    if section == "plant_node":
+        from .drivers.base import DriverError, driver_class
+
         try:
-            value = float(value) if kind is float else int(value)
-        except ValueError:
-            raise ConfigError(f"{label}: expected a number") from None
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{label}: expected a number")
-    if kind is int:
-        if isinstance(value, float):
-            if not value.is_integer():
-                raise ConfigError(f"{label}: expected an integer")
-            value = int(value)
-    else:
-        value = float(value)
-        if not math.isfinite(value):
-            raise ConfigError(f"{label}: must be finite")
-    if spec.check == "positive" and not value > 0:
-        raise ConfigError(f"{label}: must be > 0")
-    if spec.check == "nonnegative" and not value >= 0:
-        raise ConfigError(f"{label}: must be >= 0")
-    return value
+            return dict(driver_class(name).PARAMS)
+        except DriverError as e:
+            raise ConfigError(str(e)) from None
+    if section == "identifier_node":
+        from .core.estimator import estimator_class
+
+        return dict(estimator_class(name).PARAMS)
+    return {}
+
+
+def _registered(section: str) -> list[str]:
+    if section == "plant_node":
+        from .drivers.base import available
+
+        return sorted(available())
+    if section == "identifier_node":
+        from .core.estimator import available
+
+        return sorted(available())
+    return []
+
+
+def section_schema(section: str, plugin: str | None = None) -> dict[str, Param]:
+    """The parameters of ``section``: the schema's, plus those of its plug-in (default: the schema's default)."""
+    base = SCHEMA[section]
+    if section not in PLUGINS:
+        return dict(base)
+    selector = PLUGINS[section]
+    name = base[selector].default if plugin is None else plugin
+    return {**base, **plugin_params(section, name)}
+
+
+def _other_plugin_param(section: str, key: str, where: str) -> Param | None:
+    """The declaration of ``key`` by a registered plug-in of ``section`` that is not the selected one."""
+    for name in _registered(section):
+        try:
+            spec = plugin_params(section, name).get(key)
+        except ConfigError:
+            continue  # a broken third-party plug-in does not stop the others
+        if spec is not None:
+            return spec
+    return None
 
 
 class Config:
@@ -243,22 +258,63 @@ class Config:
 
     def __init__(self, source: str = "<defaults>"):
         self.source = source
-        self.values: dict[str, dict[str, Any]] = {s: {k: p.default for k, p in ps.items()} for s, ps in SCHEMA.items()}
+        self.values: dict[str, dict[str, Any]] = {}
+        for s in SCHEMA:
+            self.values[s] = {k: p.default for k, p in section_schema(s).items()}
 
     def section(self, name: str) -> dict[str, Any]:
         return dict(self.values[name])
 
+    def schema(self, section: str) -> dict[str, Param]:
+        """The parameters of ``section`` with its currently selected plug-in."""
+        selector = PLUGINS.get(section)
+        return section_schema(section, self.values[section][selector] if selector else None)
+
+    def _select(self, section: str, name: str, where: str) -> None:
+        """Switch the plug-in of ``section`` to ``name``: its parameters join the section at their defaults."""
+        try:
+            params = plugin_params(section, name)
+        except ConfigError as e:
+            raise ConfigError(f"{where}: {section}.{e}") from None
+        old = self.schema(section)
+        base = SCHEMA[section]
+        kept = {k: v for k, v in self.values[section].items() if k in base}
+        previous = {k: v for k, v in self.values[section].items() if k in params and k not in base and k in old}
+        kept.update({k: previous.get(k, p.default) for k, p in params.items()})
+        self.values[section] = kept
+
     def set(self, section: str, key: str, value: Any, where: str) -> None:
         if section == WILDCARD or section == "all":
-            owners = [s for s, ps in SCHEMA.items() if key in ps and s != "msd"]
+            owners = [s for s in SCHEMA if key in self.schema(s) and s not in OFFLINE_SECTIONS]
             if not owners:
                 raise ConfigError(f"{where}: unknown parameter {key!r} in section {WILDCARD}")
             for s in owners:
-                self.values[s][key] = _check(s, key, value, where)
+                self.set(s, key, value, where)
             return
         if section not in SCHEMA:
             raise ConfigError(f"{where}: unknown section {section!r} (known: {WILDCARD}, {', '.join(SCHEMA)})")
-        self.values[section][key] = _check(section, key, value, where)
+        schema = self.schema(section)
+        spec = schema.get(key)
+        if spec is None:
+            other = _other_plugin_param(section, key, where) if section in PLUGINS else None
+            if other is None:
+                known = ", ".join(sorted(schema))
+                raise ConfigError(f"{where}: unknown parameter {section}.{key} (known: {known})")
+            check_value(other, f"{section}.{key}", value, where)  # checked, but not this plug-in's: not kept
+            return
+        value = check_value(spec, f"{section}.{key}", value, where)
+        if PLUGINS.get(section) == key and value != self.values[section][key]:
+            self._select(section, value, where)
+        self.values[section][key] = value
+
+    def apply(self, entries) -> None:
+        """Set ``(section, key, value, where)`` entries: plug-in selectors first, so that the selected
+        plug-in's parameters are known whatever the order of the keys in a file."""
+        entries = list(entries)
+        selectors = set(PLUGINS.values())
+        first = [e for e in entries if e[1] in selectors and (PLUGINS.get(e[0]) == e[1] or e[0] in (WILDCARD, "all"))]
+        for entry in first + [e for e in entries if e not in first]:
+            self.set(*entry)
 
     def validate_cross(self) -> None:
         """Constraints that involve more than one parameter."""
@@ -269,38 +325,38 @@ class Config:
                 f"must be after reference_start = {c['reference_start']!r}"
             )
         i = self.values["identifier_node"]
-        if not i["omega_max"] > i["omega_min"]:
+        if "omega_max" in i and not i["omega_max"] > i["omega_min"]:
             raise ConfigError(f"{self.source}: identifier_node.omega_max = {i['omega_max']!r}: must exceed omega_min")
-        if not 1 <= i["interpolation_degree"] <= 7:
-            raise ConfigError(
-                f"{self.source}: identifier_node.interpolation_degree = {i['interpolation_degree']!r}: must be 1..7"
-            )
         h_plant, h_ident = self.values["plant_node"]["sample_period"], i["sample_period"]
         if h_plant != h_ident:
             raise ConfigError(
                 f"{self.source}: identifier_node.sample_period = {h_ident!r} differs from plant_node.sample_period = "
                 f"{h_plant!r}; set sample_period once, in the /** section"
             )
-        minimum = 4 if i["form"] == "position" else 3
-        if i["weight_power"] and i["weight_power"] < minimum:
-            raise ConfigError(
-                f"{self.source}: identifier_node.weight_power = {i['weight_power']!r}: "
-                f"the {i['form']} form needs at least {minimum} (or 0 for that minimum)"
-            )
+        if i["method"] == "algebraic":
+            minimum = harmonic.minimum_weight_power(i["form"])
+            if i["weight_power"] and i["weight_power"] < minimum:
+                raise ConfigError(
+                    f"{self.source}: identifier_node.weight_power = {i['weight_power']!r}: "
+                    f"the {i['form']} form needs at least {minimum} (or 0 for that minimum)"
+                )
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
     """Read a ROS 2 parameter file (or only the defaults) and apply ``NODE.PARAM=VALUE`` overrides."""
     cfg = Config(str(path) if path else "<defaults>")
+    entries = []
     if path is not None:
         path = Path(path)
         try:
             text = path.read_text()
         except OSError as e:
             raise ConfigError(f"{path}: cannot read parameter file: {e.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{path}: not a text file (a parameter file is YAML)") from None
         try:
             data = yaml.safe_load(text)
-        except yaml.YAMLError as e:
+        except (yaml.YAMLError, RecursionError) as e:
             raise ConfigError(f"{path}: not valid YAML: {e}") from None
         if data is None:
             data = {}
@@ -316,7 +372,9 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
             ):
                 raise ConfigError(f"{path}: section {section!r} must contain exactly one mapping 'ros__parameters'")
             for key, value in body["ros__parameters"].items():
-                cfg.set(str(section), str(key), value, str(path))
+                entries.append((str(section), str(key), value, str(path)))
+        cfg.apply(entries)
+    entries = []
     for item in overrides:
         name, sep, raw = item.partition("=")
         section, dot, key = name.rpartition(".")
@@ -328,7 +386,8 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
             value = yaml.safe_load(raw) if raw.strip() else raw
         except yaml.YAMLError:
             value = raw
-        cfg.set(section, key, value, f"--set {item}")
+        entries.append((section, key, value, f"--set {item}"))
+    cfg.apply(entries)
     cfg.validate_cross()
     return cfg
 

@@ -1,10 +1,11 @@
 """``avc conformance``: a fixed list of checks that any driver, hosted behind the safety limits, must pass.
 
-The checks drive the driver through :class:`avc_ros.drivers.safety.SafeActuator`
-exactly as the plant node does (read a sample, observe it, command, write), with
-no ROS involved, and judge it by what the driver itself reports: its sample
-times and the force it says the actuator applied. A driver that does not report
-the applied force is judged by what the host wrote to it.
+The checks drive the driver through :class:`avc_ros.drivers.host.HostLoop`, the
+host loop the plant node runs (read a sample, observe it, offer the command,
+step the actuator), with no ROS involved, and judge it by what the driver
+itself reports: its sample times and the force it says the actuator applied. A
+driver that does not report the applied force is judged by what the host wrote
+to it.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import numpy as np
 
 from . import drivers
 from .drivers.base import Driver, DriverError, Sample
-from .drivers.safety import SafeActuator, SafetyLimits
+from .drivers.host import HostLoop, stamp_ns
+from .drivers.safety import SafetyLimits
 
 
 @dataclass
@@ -29,12 +31,13 @@ class Check:
 
 
 class Host:
-    """The plant node's force path, without ROS: one driver, its safety layer, a record of what was written."""
+    """The plant node's host loop around one driver, with a record of what was written to it."""
 
     def __init__(self, name: str, params: dict):
         self.driver: Driver = drivers.load(name)
         self.driver.configure(params)
-        self.safety = SafeActuator(self.driver, SafetyLimits.from_params(params))
+        self.loop = HostLoop(self.driver, SafetyLimits.from_params(params))
+        self.safety = self.loop.safety
         self.written: list[float] = []
         original = self.driver.on_write
 
@@ -50,7 +53,7 @@ class Host:
         while True:
             s = self.driver.read(wait)
             if s is not None:
-                self.safety.observe(s)
+                self.loop.observe(s)
                 return s
             if time.monotonic() > deadline:
                 raise DriverError(f"driver {self.driver.name}: no sample within {max(wait, 1.0)} s")
@@ -62,8 +65,8 @@ class Host:
             s = self.next_sample()
             u = command(i, s)
             if u is not None:
-                self.safety.set_command(u, s.t)
-            out.append((s, self.safety.step(s.t)))
+                self.loop.command(u, stamp_ns(s.t))
+            out.append((s, self.loop.step()))
         return out
 
     def applied_after(self, rows, i: int) -> float:
@@ -71,9 +74,6 @@ class Host:
         what was written when it reports none."""
         later = [s.applied for s, _ in rows[i + 1 :] if s.applied is not None]
         return later[0] if later else rows[i][1]
-
-    def close(self) -> None:
-        self.driver.shutdown()
 
 
 def _rate(host: Host) -> Check:
@@ -156,7 +156,7 @@ def _deactivate(host: Host) -> Check:
     applied = [s.applied for s in later if s.applied is not None]
     ok = host.written[-1] == 0.0 and all(a == 0.0 for a in applied[2:])
     host.driver.activate()
-    host.safety.step(later[-1].t)  # the host's write that follows every read (zero: no command)
+    host.loop.step()  # the host's write that follows every read (zero: no command)
     return Check(
         "zero force on deactivate",
         ok,
@@ -181,8 +181,8 @@ def _travel(host: Host) -> Check:
         inside = False
         for _ in range(int(3.0 / h)):
             s = host.next_sample()
-            host.safety.set_command(0.0, s.t)
-            host.safety.step(s.t)
+            host.loop.command(0.0, stamp_ns(s.t))
+            host.loop.step()
             why = host.safety.reset()
             if why and not refused:
                 refused = why

@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import interfaces as ifc
 from .config import Config, params_file_text
 
 NODES = ("recorder_node", "identifier_node", "controller_node", "plant_node")
@@ -107,7 +108,7 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
             "-p",
             f"parameters_file:={params}",
             "-p",
-            "subscribe_last:=/avc/state",
+            f"subscribe_last:={ifc.absolute(ifc.STATE_TOPIC)}",
         ],
         "identifier_node": sim_time,
         "controller_node": sim_time,

@@ -51,10 +51,11 @@ CASES = [
 
 
 def _state_bytes(k: int) -> bytes:
-    from avc_ros.nodes import common as c
+    from avc_ros.core.state import CartState
+    from avc_ros.nodes import messages
 
-    sec, nsec = c.stamp_of_ns(k * 884_000)
-    return c.shape("state").encode(sec, nsec, (1e-3 * k, 2e-3, 0.1, 0.2, 0.0, 1.0))
+    sec, nsec = messages.stamp_of_ns(k * 884_000)
+    return messages.encode_state(sec, nsec, CartState(1e-3 * k, 0.1, 2e-3, 0.2), 1.0)
 
 
 def recorder_case(index: int, rate: float, depth: int, n_topics: int, seconds: float, work: Path) -> dict:
@@ -63,7 +64,8 @@ def recorder_case(index: int, rate: float, depth: int, n_topics: int, seconds: f
     import rclpy
     from sensor_msgs.msg import JointState
 
-    from avc_ros.nodes import common as c
+    from avc_ros.nodes.process import ack_timeout
+    from avc_ros.nodes.qos import stream_qos
 
     out = work / f"rec-{index}"
     topics = [f"{TOPIC}{i}" for i in range(n_topics)]
@@ -74,7 +76,7 @@ def recorder_case(index: int, rate: float, depth: int, n_topics: int, seconds: f
     )  # fmt: skip
     rclpy.init()
     node = rclpy.create_node("recording_bench")
-    pubs = [node.create_publisher(JointState, t, c.stream_qos(depth, transient_local=True)) for t in topics]
+    pubs = [node.create_publisher(JointState, t, stream_qos(depth, transient_local=True)) for t in topics]
     try:
         deadline = time.monotonic() + 30
         while any(p.get_subscription_count() == 0 for p in pubs) and time.monotonic() < deadline:
@@ -97,7 +99,7 @@ def recorder_case(index: int, rate: float, depth: int, n_topics: int, seconds: f
                 time.sleep(0.0005)
         elapsed = time.perf_counter() - start
         for p in pubs:
-            p.wait_for_all_acked(c.ack_timeout())
+            p.wait_for_all_acked(ack_timeout())
         time.sleep(1.0)
         cpu1 = cpu_seconds(proc.pid)
     finally:

@@ -26,8 +26,10 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "test"))
 
-from avc_ros.drivers import udp  # noqa: E402
+from helpers import free_ports  # noqa: E402  (test/helpers.py)
+
 from avc_ros.graph import graph_environment  # noqa: E402
 
 COUNTS = "plant_node.encoder_counts_per_meter=226630.0"
@@ -37,7 +39,7 @@ CASES = [("sim", None), ("udp", 0.0), ("udp", 0.01), ("udp", 0.05)]
 def case(driver: str, drop: float | None, seconds: float, work: Path) -> dict:
     name = driver if drop is None else f"udp-drop-{drop:g}"
     out = work / name
-    host_port, port = udp.free_ports()
+    host_port, port = free_ports()
     sets = [COUNTS, f"plant_node.driver={driver}", f"plant_node.udp_target_port={port}",
             f"plant_node.udp_local_port={host_port}"]  # fmt: skip
     target = None

@@ -11,6 +11,7 @@ Unlike `avc run`, it does not analyse the bag afterwards: run `avc analyze BAG`.
 import os
 
 from ament_index_python.packages import get_package_share_directory
+from avc_ros import interfaces
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
 from launch.conditions import IfCondition
@@ -40,7 +41,7 @@ def generate_launch_description():
             Node(
                 package="avc_ros",
                 executable="recorder_node",
-                parameters=[{"output": LaunchConfiguration("bag"), "subscribe_last": "/avc/state"}],
+                parameters=[{"output": LaunchConfiguration("bag"), "subscribe_last": interfaces.absolute(interfaces.STATE_TOPIC)}],
                 condition=IfCondition(record),
             ),
             Node(package="avc_ros", executable="identifier_node", parameters=[*common, sim_time]),

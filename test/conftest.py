@@ -12,7 +12,7 @@ DURATION = 1.0  # s of sample time of the shared graph run: identification (0.3 
 @pytest.fixture(scope="session")
 def lockstep_run(tmp_path_factory):
     """One ``avc run`` in lockstep (the recording several test modules read): (output dir, CompletedProcess)."""
-    from graph_helpers import avc
+    from helpers import avc
 
     out = tmp_path_factory.mktemp("lockstep")
     r = avc("run", "--duration", str(DURATION), "--out", str(out), timeout=180)

@@ -8,8 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from graph_helpers import ROOT, env, processes
-from test_graph import Probe, _params
+from helpers import ROOT, Probe, env, params_file, processes
 
 EXECUTABLES = ("plant_node", "identifier_node", "controller_node", "recorder_node", "avc")
 
@@ -49,7 +48,7 @@ def test_colcon_build_installs_ros2_run_executables(tmp_path):
     assert (share / "launch" / "avc.launch.py").is_file()
 
     # one of them starts from the install (not the source tree) and answers
-    params = _params(tmp_path, "all.timing_mode=realtime")
+    params = params_file(tmp_path, "all.timing_mode=realtime")
     with processes() as procs:
         log = open(tmp_path / "controller.log", "w")  # noqa: SIM115
         procs.append(

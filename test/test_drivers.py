@@ -9,10 +9,11 @@ import sys
 import time
 
 import pytest
-from graph_helpers import ROOT, avc, env, leftovers
+from helpers import ROOT, avc, env, free_ports, leftovers
 
 from avc_ros import conformance, drivers
 from avc_ros.config import load_config
+from avc_ros.core.state import CartState
 from avc_ros.drivers import udp
 from avc_ros.drivers.base import DriverError, Sample
 from avc_ros.drivers.safety import SafeActuator, SafetyLimits
@@ -23,6 +24,11 @@ ECP_COUNTS = "plant_node.encoder_counts_per_meter=226630.0"
 
 def _plant(*overrides: str) -> dict:
     return load_config(None, list(overrides)).section("plant_node")
+
+
+def _udp_plant(*overrides: str) -> dict:
+    """The plant section with the udp driver selected (its parameters are the udp driver's own)."""
+    return _plant("plant_node.driver=udp", *overrides)
 
 
 # -- safety ---------------------------------------------------------------------------------------
@@ -63,22 +69,22 @@ def test_non_finite_commands_are_refused_and_travel_faults_latch_until_reset():
     for bad in (math.nan, math.inf, -math.inf):
         assert not act.set_command(bad, s.t)
     assert act.counts["refused_commands"] == 3 and act.output(s.t) == 3.0  # the good command stands
-    act.observe(Sample(s.t, 0.002, 0.0))
+    act.observe(Sample(s.t, CartState(0.002, 0.0, 0.0, 0.0)))
     assert act.fault.startswith("x1 = 0.002000 m beyond")
     assert act.set_command(3.0, s.t) and act.output(s.t) == 0.0  # latched: zero force although commanded
     assert "still outside" in act.reset()
-    act.observe(Sample(s.t, 0.0005, 0.0))
+    act.observe(Sample(s.t, CartState(0.0005, 0.0, 0.0, 0.0)))
     assert act.fault and act.output(s.t) == 0.0  # back inside is not enough: it takes a reset
     assert act.reset() == "" and not act.fault
     assert act.output(s.t) == 0.0  # the reset also drops the old command
-    act.observe(Sample(s.t, math.nan, 0.0))
+    act.observe(Sample(s.t, CartState(math.nan, 0.0, 0.0, 0.0)))
     assert "not a finite position" in act.fault
 
 
 # -- the UDP driver against hand-made packets -----------------------------------------------------
 def _udp_driver(timeout: float = 0.1):
-    local, target = udp.free_ports()
-    p = _plant(
+    local, target = free_ports()
+    p = _udp_plant(
         ECP_COUNTS,
         f"plant_node.udp_local_port={local}",
         f"plant_node.udp_target_port={target}",
@@ -149,9 +155,9 @@ def test_udp_driver_reports_a_silent_target():
 
 def test_udp_driver_refuses_non_loopback_and_bad_settings():
     with pytest.raises(DriverError, match="only loopback"):
-        drivers.load("udp").configure(_plant(ECP_COUNTS, "plant_node.udp_target_host=8.8.8.8"))
+        drivers.load("udp").configure(_udp_plant(ECP_COUNTS, "plant_node.udp_target_host=8.8.8.8"))
     with pytest.raises(DriverError, match="encoder_counts_per_meter must be > 0"):
-        drivers.load("udp").configure(_plant())
+        drivers.load("udp").configure(_udp_plant())
     with pytest.raises(DriverError, match=r"no such driver \(registered: sim, udp"):
         drivers.load("ecp_usb")
 
@@ -177,7 +183,7 @@ class CarelessDriver(SimDriver):
         s = super().on_read(timeout)
         if s is not None and self.state == "inactive":
             self.plant.step(3.0, self.h)  # the actuator still on
-            s = Sample(s.t, s.x1, s.x2, s.v1, s.v2, 3.0)
+            s = Sample(s.t, s.state, 3.0)
         return s
 
 
@@ -198,11 +204,11 @@ def _target(port: int, host_port: int, *args: str) -> subprocess.Popen:
 
 @pytest.mark.parametrize("faults", [(), ("--drop", "0.05", "--jitter", "0.0005", "--seed", "3")])
 def test_the_udp_driver_with_the_reference_target_passes_every_check(faults):
-    host_port, port = udp.free_ports()
+    host_port, port = free_ports()
     target = _target(port, host_port, *faults)
     try:
         time.sleep(0.8)
-        plant = _plant(ECP_COUNTS, f"plant_node.udp_target_port={port}", f"plant_node.udp_local_port={host_port}")
+        plant = _udp_plant(ECP_COUNTS, f"plant_node.udp_target_port={port}", f"plant_node.udp_local_port={host_port}")
         checks = conformance.run_checks("udp", plant)
     finally:
         target.terminate()
@@ -219,7 +225,7 @@ def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure(tmp_path)
     report = json.loads((tmp_path / "conformance.json").read_text())
     assert report["driver"] == "sim" and len(report["checks"]) == 8 and all(c["passed"] for c in report["checks"])
     # no target listening: every check fails, by name, with the reason
-    host_port, port = udp.free_ports()
+    host_port, port = free_ports()
     bad = avc(
         "conformance", "--driver", "udp", "--out", str(tmp_path / "bad"), "--set", ECP_COUNTS,
         "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}",
@@ -233,7 +239,7 @@ def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure(tmp_path)
 # -- the graph over UDP ---------------------------------------------------------------------------
 @pytest.mark.parametrize("drop", ["0", "0.05"])
 def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
-    host_port, port = udp.free_ports()
+    host_port, port = free_ports()
     target = _target(port, host_port, "--drop", drop)
     sets = [ECP_COUNTS, f"plant_node.udp_target_port={port}", f"plant_node.udp_local_port={host_port}"]
     try:
@@ -265,8 +271,9 @@ def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
     from lifecycle_msgs.srv import ChangeState, GetState
     from sensor_msgs.msg import JointState
 
+    from avc_ros import interfaces as ifc
     from avc_ros.config import params_file_text
-    from avc_ros.nodes import common as c
+    from avc_ros.nodes.qos import stream_qos
 
     params = tmp_path / "params.yaml"
     cfg = load_config(
@@ -285,7 +292,7 @@ def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     states = []
-    node.create_subscription(JointState, c.STATE_TOPIC, states.append, c.stream_qos(), raw=False)
+    node.create_subscription(JointState, ifc.STATE_TOPIC, states.append, stream_qos(), raw=False)
     get = node.create_client(GetState, "/plant_node/get_state")
     change = node.create_client(ChangeState, "/plant_node/change_state")
 
@@ -337,7 +344,7 @@ def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
 def test_a_target_that_goes_silent_ends_the_run_on_a_fault_with_zero_force(tmp_path):
     from avc_ros.config import params_file_text
 
-    host_port, port = udp.free_ports()
+    host_port, port = free_ports()
     target = _target(port, host_port, "--silent-after", "0.5")
     cfg = load_config(
         None,

@@ -12,11 +12,12 @@ import time
 import numpy as np
 import pytest
 from conftest import DURATION
-from graph_helpers import ROOT, avc, env, leftovers, processes, start_node
+from helpers import ROOT, Probe, avc, env, leftovers, params_file, processes, start_node
 
 from avc_ros import analysis, bag
-from avc_ros.cli import run_sim
-from avc_ros.config import load_config, params_file_text
+from avc_ros.config import load_config
+from avc_ros.nodes.messages import stamp_ns
+from avc_ros.scenarios import run_sim
 
 
 def test_lockstep_graph_matches_the_offline_simulation(lockstep_run):
@@ -93,12 +94,6 @@ def test_killed_controller_makes_avc_run_fail_and_stop_everything(tmp_path):
     assert not leftovers(str(tmp_path))
 
 
-def _params(tmp_path, *overrides) -> object:
-    f = tmp_path / "params.yaml"
-    f.write_text(params_file_text(load_config(ROOT / "config" / "avc.yaml", list(overrides))))
-    return f
-
-
 def _run_plant(params, *extra: str) -> subprocess.CompletedProcess:
     """plant_node alone, to its exit."""
     return subprocess.run(
@@ -111,57 +106,15 @@ def _run_plant(params, *extra: str) -> subprocess.CompletedProcess:
 
 
 def test_invalid_parameter_exits_2_naming_it(tmp_path):
-    params = _params(tmp_path)
+    params = params_file(tmp_path)
     r = _run_plant(params, "-p", "sample_period:=-0.001")
     assert r.returncode == 2
     assert "plant_node.sample_period" in r.stderr and "must be > 0" in r.stderr
     assert "Traceback" not in r.stderr
 
 
-class Probe:
-    """An rclpy node in the test process that plays the plant: publishes states, collects commands and diagnostics."""
-
-    def __init__(self):
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import WrenchStamped
-        from sensor_msgs.msg import JointState
-
-        from avc_ros.nodes import common as c
-
-        rclpy.init()
-        self.rclpy, self.c = rclpy, c
-        self.node = rclpy.create_node("probe")
-        self.pub = self.node.create_publisher(JointState, c.STATE_TOPIC, c.stream_qos())
-        self.commands, self.diagnostics = [], {}
-        self.node.create_subscription(WrenchStamped, c.COMMAND_TOPIC, self.commands.append, c.stream_qos())
-
-        def diag(msg):
-            for s in msg.status:
-                self.diagnostics[s.name] = (s.level[0], s.message, {kv.key: kv.value for kv in s.values})
-
-        self.node.create_subscription(DiagnosticArray, c.DIAGNOSTICS_TOPIC, diag, 10)
-
-    def spin(self, seconds: float, until=None) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.rclpy.spin_once(self.node, timeout_sec=0.02)
-            if until is not None and until():
-                return
-
-    def state(self, k: int, x1=0.001, v1=0.0, x2=0.0, v2=0.0, names=None) -> None:
-        msg = self.c.joint_state(self.c.to_stamp(k * 0.000884), x1, v1, x2, v2)
-        if names is not None:
-            msg.name = names
-        self.pub.publish(msg)
-
-    def close(self) -> None:
-        self.node.destroy_node()
-        self.rclpy.shutdown()
-
-
 def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
-    params = _params(tmp_path, "all.timing_mode=realtime", "controller_node.state_timeout=0.3")
+    params = params_file(tmp_path, "all.timing_mode=realtime", "controller_node.state_timeout=0.3")
     with processes() as procs:
         ctrl = start_node(procs, "controller_node", params, "-p", "feedforward:=false", log=tmp_path / "c.log")
         probe = Probe()
@@ -178,7 +131,7 @@ def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
             probe.state(4)
             probe.spin(5, until=lambda: len(probe.commands) == 2)
             probe.spin(0.3)
-            stamps = [probe.c.stamp_ns(m.header.stamp) for m in probe.commands]
+            stamps = [stamp_ns(m.header.stamp) for m in probe.commands]
             assert stamps == [0, int(round(4 * 0.000884e9))]  # only the good states were answered
             assert all(math.isfinite(m.wrench.force.x) and abs(m.wrench.force.x) <= 50.0 for m in probe.commands)
             # states stop: after the timeout the controller reports it and sends nothing more
@@ -197,7 +150,7 @@ def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
 
 def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
     """Realtime plant with no controller: every command is missing, the applied force is zero."""
-    params = _params(
+    params = params_file(
         tmp_path, "all.timing_mode=realtime", "plant_node.duration=0.5", "plant_node.wait_for_subscribers=0"
     )
     r = _run_plant(params)
@@ -212,7 +165,7 @@ def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
 
 
 def test_lockstep_plant_without_controller_ends_on_a_fault(tmp_path):
-    params = _params(tmp_path, "plant_node.lockstep_timeout=1.0", "plant_node.wait_for_subscribers=0")
+    params = params_file(tmp_path, "plant_node.lockstep_timeout=1.0", "plant_node.wait_for_subscribers=0")
     r = _run_plant(params)
     assert r.returncode == 3
     assert "no force command for t = 0.000000 s" in r.stderr + r.stdout

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import DURATION
-from graph_helpers import ROOT, avc, leftovers, processes, start_node
+from helpers import ROOT, avc, leftovers, processes, start_node
 
 from avc_ros import analysis, bag, replay
-from avc_ros.cli import run_sim
 from avc_ros.config import load_config
+from avc_ros.scenarios import run_sim
 
 
 def _bag(lockstep_run) -> Path:

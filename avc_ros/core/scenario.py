@@ -6,6 +6,7 @@ parameter means the same thing everywhere.
 
 from __future__ import annotations
 
+from . import estimator
 from .flatness import FlatnessController
 from .harmonic import HarmonicIdentifier
 from .measurement import Sensor
@@ -66,6 +67,11 @@ def build_identifier(identifier: dict, sample_period: float) -> HarmonicIdentifi
         estimator=identifier["estimator"],
         gap_fill=identifier["gap_fill"],
     )
+
+
+def build_estimator(identifier: dict, sample_period: float) -> estimator.Estimator:
+    """The estimator the identifier section's ``method`` selects, with that section's parameters."""
+    return estimator.load(identifier["method"], model_parameters(identifier), sample_period, identifier)
 
 
 def build_controller(controller: dict) -> FlatnessController:

@@ -6,7 +6,8 @@ Per sample k, at t = t0 + k h:
 2. the controller computes u from the measurement, the reference and the
    latched disturbance estimate as it stood after sample k-1 (the controller
    node),
-3. the identifier takes the measurement (the identifier node, which in the
+3. the estimator takes the measurement and the force applied since the
+   previous sample (the identifier node, which in the
    graph runs in parallel with the controller, so its result for sample k
    reaches the controller in time for sample k+1),
 4. the plant advances one sample under u held (the plant node).
@@ -24,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .estimator import Estimator
 from .flatness import FlatnessController
-from .harmonic import HarmonicIdentifier
 from .trajectory import BezierTrajectory
 
 #: Columns of the logged time series, all SI.
@@ -63,14 +64,14 @@ class SimulationResult:
     series: dict[str, np.ndarray]
     wall_time: float
     duration: float
-    identifier: HarmonicIdentifier | None = None
+    estimator: Estimator | None = None
     meta: dict = field(default_factory=dict)
 
 
 def simulate_closed_loop(
     plant,
     sensor,
-    identifier: HarmonicIdentifier | None,
+    estimator: Estimator | None,
     controller: FlatnessController | None,
     trajectory: BezierTrajectory | None,
     sample_period: float,
@@ -78,7 +79,8 @@ def simulate_closed_loop(
     feedforward: bool = True,
     progress=None,
 ) -> SimulationResult:
-    """Run the loop for ``duration`` s; ``controller=None`` gives the uncontrolled plant (u = 0).
+    """Run the loop for ``duration`` s; ``controller=None`` gives the uncontrolled plant (u = 0), and
+    ``estimator=None`` the loop without identification (no feed-forward).
 
     ``progress(done, total)`` is called every 1000 samples when given.
     """
@@ -89,15 +91,17 @@ def simulate_closed_loop(
     append = rows.append
     zero = (0.0, 0.0, 0.0)
     dist = plant.disturbance.force
+    u = 0.0
     start = time.perf_counter()
     for k in range(n + 1):
         t = t0 + k * h
         x1t, v1t, x2t, v2t = plant.state
         meas = sensor.measure(x1t, v1t, x2t, v2t)
-        if identifier is not None:
-            ff = identifier.feedforward(t) if feedforward else zero
-            identifier.update(t, *meas)
-            ident = (identifier.omega_e, identifier.amplitude_e, identifier.phase_e)
+        if estimator is not None:
+            ff = estimator.feedforward(t) if feedforward else zero
+            estimator.update(t, meas, u)  # u: the force held since the previous sample
+            st = estimator.status()
+            ident = (st.omega, st.amplitude, st.phase)
         else:
             ff, ident = zero, zero
         if controller is not None:
@@ -114,4 +118,4 @@ def simulate_closed_loop(
     wall = time.perf_counter() - start
     data = np.array(rows)
     series = {name: data[:, i] for i, name in enumerate(COLUMNS)}
-    return SimulationResult(series, wall, n * h, identifier)
+    return SimulationResult(series, wall, n * h, estimator)

@@ -23,6 +23,10 @@ package that registers a class in the entry-point group ``avc_ros.drivers``::
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
+
+from ..core.params import Param
+from ..core.state import CartState
 
 ENTRY_POINT_GROUP = "avc_ros.drivers"
 
@@ -36,17 +40,30 @@ class Sample:
     """One measurement of the plant.
 
     t is the sample time (s) on the driver's clock (the target's sample clock for real
-    hardware); x1, x2 the cart positions (m); v1, v2 their velocities (m/s), or None
-    where the hardware does not measure them; ``applied`` the force (N) the actuator
-    was applying when the sample was taken, or None if the hardware does not report it.
+    hardware); ``state`` the cart positions (m) and velocities (m/s, None where the
+    hardware does not measure them); ``applied`` the force (N) the actuator was
+    applying when the sample was taken, or None if the hardware does not report it.
     """
 
     t: float
-    x1: float
-    x2: float
-    v1: float | None = None
-    v2: float | None = None
+    state: CartState
     applied: float | None = None
+
+    @property
+    def x1(self) -> float:
+        return self.state.x1
+
+    @property
+    def x2(self) -> float:
+        return self.state.x2
+
+    @property
+    def v1(self) -> float | None:
+        return self.state.v1
+
+    @property
+    def v2(self) -> float | None:
+        return self.state.v2
 
 
 class Driver:
@@ -61,6 +78,9 @@ class Driver:
 
     name = "driver"
     synchronous = False
+    #: The driver's own parameters (name -> Param), declared on the plant node next to its schema and
+    #: set in the ``plant_node`` section of a parameter file; ``configure`` receives them with the rest.
+    PARAMS: ClassVar[dict[str, Param]] = {}
 
     def __init__(self):
         self.state = "unconfigured"
@@ -115,23 +135,35 @@ class Driver:
         if self.state not in states:
             raise DriverError(f"driver {self.name}: cannot {action} while {self.state}")
 
-    # -- hooks ----------------------------------------------------------------------------------
+    # -- hooks: what a driver implements ------------------------------------------------------
     def on_configure(self, params: dict) -> None:
+        """Open the hardware; set ``sample_period`` (s) and, for a simulation, ``synchronous``.
+
+        ``params`` is the plant node's section: the schema's keys and this driver's
+        ``PARAMS``, already checked. Raise DriverError with a message naming the
+        parameter or the hardware fault.
+        """
         raise NotImplementedError
 
     def on_activate(self) -> None:
-        pass
+        """Enable the actuator (the host writes zero force until the first command)."""
 
     def on_deactivate(self) -> None:
+        """Command zero force and disable the actuator; must not fail silently."""
         raise NotImplementedError
 
     def on_shutdown(self) -> None:
-        pass
+        """Release the hardware (sockets, devices)."""
 
     def on_read(self, timeout: float) -> Sample | None:
+        """The next sample not delivered before, waiting up to ``timeout`` s; None if there is none.
+
+        Never return an old sample again: the host treats every sample as new.
+        """
         raise NotImplementedError
 
     def on_write(self, force: float) -> None:
+        """Apply ``force`` (N), already limited by the host, from the last sample read on."""
         raise NotImplementedError
 
 
@@ -146,8 +178,8 @@ def available() -> dict[str, object]:
     return found
 
 
-def load(name: str) -> Driver:
-    """A new, unconfigured driver registered under ``name``; raises DriverError naming the known ones."""
+def driver_class(name: str) -> type[Driver]:
+    """The class registered as ``name``; raises DriverError naming the known ones."""
     drivers = available()
     if name not in drivers:
         raise DriverError(f"driver = {name!r}: no such driver (registered: {', '.join(sorted(drivers))})")
@@ -160,9 +192,13 @@ def load(name: str) -> Driver:
             cls = getattr(importlib.import_module(module), attr)
         else:
             cls = ep.load()
-    except Exception as e:  # noqa: BLE001 -- a broken third-party package: say which and why
+    except Exception as e:  # a broken third-party package: say which and why
         raise DriverError(f"driver = {name!r}: cannot load {ep}: {e}") from None
-    driver = cls()
-    if not isinstance(driver, Driver):
+    if not (isinstance(cls, type) and issubclass(cls, Driver)):
         raise DriverError(f"driver = {name!r}: {cls} is not an avc_ros.drivers.base.Driver")
-    return driver
+    return cls
+
+
+def load(name: str) -> Driver:
+    """A new, unconfigured driver registered under ``name``; raises DriverError naming the known ones."""
+    return driver_class(name)()

@@ -39,8 +39,7 @@ class SimDriver(Driver):
         if not self.unread:
             return None
         self.unread = False
-        x1, v1, x2, v2 = self.sensor.measure(*self.plant.state)
-        return Sample(self.t, x1, x2, v1, v2, self.applied)
+        return Sample(self.t, self.sensor.measure(*self.plant.state), self.applied)
 
     def true_disturbance(self) -> float:
         """f(t) at the current sample (N); only a simulation knows it."""

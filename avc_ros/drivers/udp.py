@@ -26,6 +26,8 @@ import socket
 import struct
 import time
 
+from ..core.params import Param
+from ..core.state import CartState
 from .base import Driver, DriverError, Sample
 
 VERSION = 1
@@ -68,18 +70,6 @@ def unpack_command(data: bytes):
     return flags, seq, t_ns, force
 
 
-def free_ports(n: int = 2) -> tuple[int, ...]:
-    """``n`` UDP ports on 127.0.0.1 that were free a moment ago (for a target and a host in tests and benches)."""
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return tuple(s.getsockname()[1] for s in socks)
-    finally:
-        for s in socks:
-            s.close()
-
-
 def loopback_address(host: str, port: int, what: str) -> tuple[str, int]:
     """Only loopback addresses: these tools never send anywhere else."""
     try:
@@ -94,8 +84,19 @@ def loopback_address(host: str, port: int, what: str) -> tuple[str, int]:
 
 
 class UdpDriver(Driver):
+    """The host side of the UDP protocol (docs/udp-protocol.md); parameters in :attr:`PARAMS`."""
+
     name = "udp"
     synchronous = False
+    PARAMS = {
+        "udp_target_host": Param("127.0.0.1", "udp driver: the real-time target's address (loopback only)"),
+        "udp_target_port": Param(47101, "udp driver: the target's UDP port", "positive", high=65535),
+        "udp_local_port": Param(
+            47100, "udp driver: this node's UDP port, where the target sends states", "positive", high=65535
+        ),
+        "udp_force_gain": Param(1.0, "udp driver: target force units per N", "positive"),
+        "udp_timeout": Param(0.1, "udp driver: no state packet for this long (s) is a fault", "positive"),
+    }
 
     def on_configure(self, params: dict) -> None:
         self.sample_period = params["sample_period"]
@@ -188,4 +189,4 @@ class UdpDriver(Driver):
         self.last = (t, x1, x2)
         self.answer_ns = t_ns
         force = applied / self.gain if self.gain else math.nan
-        return Sample(t, x1, x2, v1, v2, force)
+        return Sample(t, CartState(x1, v1, x2, v2), force)

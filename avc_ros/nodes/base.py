@@ -5,13 +5,17 @@ from __future__ import annotations
 from rclpy.node import Node
 from rclpy.task import Future
 
-from . import common as c
+from .. import interfaces as ifc
+from .parameters import declare_section
+from .process import ack_timeout, spin_until_done, steady_clock
+from .qos import stream_qos
+from .stats import Throttle, diagnostic_array
 
 
 class AvcNode(Node):
     """A node whose parameters are the schema section of its name (:data:`avc_ros.config.SCHEMA`).
 
-    Provides what :func:`avc_ros.nodes.common.run_node` needs: ``executor_kind``,
+    Provides what :func:`avc_ros.nodes.process.run_node` needs: ``executor_kind``,
     ``done`` (completed with ``(status, reason)``), ``run`` and ``close``.
     ``publish_diagnostics`` (which subclasses implement) runs at 1 Hz on the
     wall clock and publishes through ``send_diagnostics``; subclasses add the
@@ -23,15 +27,15 @@ class AvcNode(Node):
 
     def __init__(self, name: str):
         super().__init__(name)
-        self.p = c.declare_section(self, name)
+        self.p = declare_section(self, name)
         self.executor_kind = self.p["executor"]
         self.done = Future()
-        self.warn = c.Throttle()
+        self.warn = Throttle()
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.sent: dict = {}
-        self.pub_diag = self.publisher(DiagnosticArray, c.DIAGNOSTICS_TOPIC, c.stream_qos(100, transient_local=True))
-        self.create_timer(1.0, self.publish_diagnostics, clock=c.steady_clock())
+        self.pub_diag = self.publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, stream_qos(100, transient_local=True))
+        self.create_timer(1.0, self.publish_diagnostics, clock=steady_clock())
         self.flush_publishers = [self.pub_diag]
 
     def publisher(self, cls, topic: str, qos):
@@ -48,10 +52,10 @@ class AvcNode(Node):
         """This node's status (named ``avc_ros: NODE``) with ``values`` and the per-topic sent counts."""
         self.sent[self.pub_diag] += 1
         values = {**values, **{f"sent {pub.topic_name}": n for pub, n in self.sent.items()}}
-        self.pub_diag.publish(c.diagnostic_array(self, f"avc_ros: {self.get_name()}", level, message, values))
+        self.pub_diag.publish(diagnostic_array(self, f"avc_ros: {self.get_name()}", level, message, values))
 
     def run(self, executor):
-        c.spin_until_done(executor, self.done)
+        spin_until_done(executor, self.done)
         return self.done.result()
 
     def close(self) -> None:
@@ -61,7 +65,7 @@ class AvcNode(Node):
 
     def flush(self) -> None:
         for pub in self.flush_publishers:
-            pub.wait_for_all_acked(c.ack_timeout())
+            pub.wait_for_all_acked(ack_timeout())
 
     def publish_diagnostics(self) -> None:  # pragma: no cover - every node overrides it
         raise NotImplementedError

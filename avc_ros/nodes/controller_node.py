@@ -26,11 +26,15 @@ import math
 import time
 from collections import deque
 
+from .. import interfaces as ifc
 from ..core import scenario
-from ..core.harmonic import HarmonicEstimate
+from ..core.estimator import HarmonicEstimate
 from ..core.simulation import control_step
-from . import common as c
+from . import messages as m
+from . import qos
 from .base import AvcNode
+from .process import steady_clock
+from .stats import RateMeter
 
 _ZERO = (0.0, 0.0, 0.0)
 
@@ -43,17 +47,17 @@ class ControllerNode(AvcNode):
         self.trajectory = scenario.build_trajectory(p)
         self.feedforward = p["feedforward"]
         self.sync = p["timing_mode"] == "lockstep" and self.feedforward
-        qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
+        sub_qos, pub_qos = qos.subscription_qos(p["timing_mode"]), qos.publisher_qos()
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        self.pub_command = self.publisher(WrenchStamped, c.COMMAND_TOPIC, pub_qos)
+        self.pub_command = self.publisher(WrenchStamped, ifc.COMMAND_TOPIC, pub_qos)
         self.flush_publishers += [self.pub_command]
-        self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
+        self.create_subscription(JointState, ifc.STATE_TOPIC, self.on_state, sub_qos, raw=True)
         if self.feedforward:
-            self.create_subscription(Float64MultiArray, c.ESTIMATE_TOPIC, self.on_estimate, qos, raw=True)
-        self.command_shape = c.shape("command")
+            self.create_subscription(Float64MultiArray, ifc.ESTIMATE_TOPIC, self.on_estimate, sub_qos, raw=True)
+        self.command_shape = m.shape("command")
         self.pending = None  # (stamp, t, measurement) waiting for the estimate of the previous sample
         self.previous_t = -math.inf  # sample time of the previous state
         self.estimates = deque(maxlen=64)  # (t, HarmonicEstimate or None), ascending t
@@ -62,18 +66,17 @@ class ControllerNode(AvcNode):
         self.last_command = None
         self.counts = dict(commands=0, rejected_states=0, rejected_estimates=0, duplicate_states=0)
         self.counts.update(saturated=0, nonfinite_forces=0)
-        self.rate = c.RateMeter()
+        self.rate = RateMeter()
         self.last_state_wall = None
         self.stale = False
-        steady = c.steady_clock()
-        self.create_timer(0.05, self.on_watch, clock=steady)
+        self.create_timer(0.05, self.on_watch, clock=steady_clock())
 
     # -- callbacks -------------------------------------------------------------------------
     def on_state(self, data: bytes) -> None:
-        state = c.take_state(self, data)
+        state = m.take_state(self, data)
         if state is None:
             return
-        sec, nsec, meas, ns = state
+        sec, nsec, meas, _applied, ns = state
         if ns <= self.last_ns:
             self.counts["duplicate_states"] += 1
             if ns == self.last_ns and self.last_command is not None:
@@ -87,7 +90,7 @@ class ControllerNode(AvcNode):
         self.try_command()
 
     def on_estimate(self, data: bytes) -> None:
-        est = c.read_estimate(data)
+        est = m.read_estimate(data)
         if isinstance(est, str):
             self.counts["rejected_estimates"] += 1
             self.warn(self.get_logger().warning, f"rejected an estimate message: {est}")
@@ -112,7 +115,7 @@ class ControllerNode(AvcNode):
         if self.pending is None:
             return
         sec, nsec, meas = self.pending
-        t = c.seconds_of(sec, nsec)
+        t = m.seconds_of(sec, nsec)
         if self.feedforward:
             te, latched = self.estimate_before(t)
             if self.sync and self.previous_t > -math.inf and (te is None or te < self.previous_t):
@@ -163,7 +166,9 @@ class ControllerNode(AvcNode):
 
 
 def main(argv=None) -> int:
-    return c.run_node(ControllerNode, argv)
+    from .process import run_node
+
+    return run_node(ControllerNode, argv)
 
 
 if __name__ == "__main__":

@@ -1,14 +1,16 @@
-"""identifier_node: on-line algebraic identification of the harmonic disturbance (section 4).
+"""identifier_node: estimation of the harmonic disturbance (section 4), by the estimator the ``method`` selects.
 
-Subscribes to ``avc/state``; per accepted sample makes one call into
-:class:`avc_ros.core.harmonic.HarmonicIdentifier` and publishes the estimate
-(``avc/harmonic_estimate``, fields in :data:`avc_ros.nodes.common.ESTIMATE_FIELDS`)
-and the reconstructed disturbance f_e(t_k) (``avc/disturbance_estimate``, from
-the estimate latched up to sample k-1: the feed-forward the controller uses at
-t_k), both stamped with the sample they answer.
+Subscribes to ``avc/state``; per accepted sample makes one call into the
+estimator (:mod:`avc_ros.core.estimator`; the default ``algebraic`` is the
+chapter's identifier, :class:`avc_ros.core.harmonic.AlgebraicEstimator`) and
+publishes the estimate (``avc/harmonic_estimate``, fields in
+:data:`avc_ros.interfaces.ESTIMATE_FIELDS`) and the reconstructed disturbance
+f_e(t_k) (``avc/disturbance_estimate``, from the estimate latched up to sample
+k-1: the feed-forward the controller uses at t_k), both stamped with the sample
+they answer.
 
 A state with non-finite values, the wrong joint names or the wrong number of
-entries is rejected and counted, never fed to the identifier. A repeated stamp
+entries is rejected and counted, never fed to the estimator. A repeated stamp
 (the lockstep plant's retry) is answered from cache; an older one is dropped.
 """
 
@@ -17,41 +19,64 @@ from __future__ import annotations
 import os
 import time
 
-from ..core import scenario
-from . import common as c
+from .. import interfaces as ifc
+from ..config import ConfigError
+from ..core import estimator, scenario
+from . import messages as m
+from . import qos
 from .base import AvcNode
+from .stats import RateMeter
+
+
+def estimate_values(t: float, status: estimator.EstimatorStatus) -> tuple[float, ...]:
+    """The estimate message's numbers (:data:`avc_ros.interfaces.ESTIMATE_FIELDS`) for a status at time t."""
+    est = status.latched
+    latched = (1.0, est.omega, est.a, est.b, est.t_ref) if est is not None else (0.0, 0.0, 0.0, 0.0, 0.0)
+    return (
+        t,
+        status.omega,
+        status.amplitude,
+        status.phase,
+        1.0 if status.valid else 0.0,
+        float(ifc.STAGES.index(status.stage)),
+        *latched,
+        float(status.restarts),
+    )
 
 
 class IdentifierNode(AvcNode):
     def __init__(self):
         super().__init__("identifier_node")
         p = self.p
-        self.identifier = scenario.build_identifier(p, p["sample_period"])
-        qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
+        try:
+            self.estimator = estimator.load(p["method"], scenario.model_parameters(p), p["sample_period"], p)
+        except (ValueError, TypeError) as e:
+            raise ConfigError(f"node identifier_node: method = {p['method']!r}: {e}") from None
+        sub_qos, pub_qos = qos.subscription_qos(p["timing_mode"]), qos.publisher_qos()
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        self.pub_estimate = self.publisher(Float64MultiArray, c.ESTIMATE_TOPIC, pub_qos)
-        self.pub_fe = self.publisher(WrenchStamped, c.DISTURBANCE_ESTIMATE_TOPIC, pub_qos)
+        self.pub_estimate = self.publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, pub_qos)
+        self.pub_fe = self.publisher(WrenchStamped, ifc.DISTURBANCE_ESTIMATE_TOPIC, pub_qos)
         self.flush_publishers += [self.pub_estimate, self.pub_fe]
-        self.create_subscription(JointState, c.STATE_TOPIC, self.on_state, qos, raw=True)
-        self.estimate_shape, self.force_shape = c.shape("estimate"), c.shape("disturbance")
+        self.create_subscription(JointState, ifc.STATE_TOPIC, self.on_state, sub_qos, raw=True)
+        self.estimate_shape, self.force_shape = m.shape("estimate"), m.shape("disturbance")
         self.last_ns = -1
         self.cache = None
         self.counts = dict(samples=0, rejected_states=0, duplicate_states=0, out_of_order_states=0)
-        self.rate = c.RateMeter()
+        self.rate = RateMeter()
         self.last_state_wall = None
 
     def on_state(self, data: bytes) -> None:
-        state = c.take_state(self, data)
+        state = m.take_state(self, data)
         if state is None:
             return
-        sec, nsec, meas, ns = state
+        sec, nsec, meas, applied, ns = state
         if ns == self.last_ns:
             self.counts["duplicate_states"] += 1
-            for pub, m in zip((self.pub_estimate, self.pub_fe), self.cache, strict=True):
-                self.send(pub, m)
+            for pub, msg in zip((self.pub_estimate, self.pub_fe), self.cache, strict=True):
+                self.send(pub, msg)
             return
         if ns < self.last_ns:
             self.counts["out_of_order_states"] += 1
@@ -61,22 +86,11 @@ class IdentifierNode(AvcNode):
             os.nice(self.p["niceness"])
         self.last_ns = ns
         self.last_state_wall = time.monotonic()
-        t = c.seconds_of(sec, nsec)
-        idf = self.identifier
-        f_e = idf.feedforward(t)[0]  # from the estimate as it stood before this sample: what the controller uses
-        idf.update(t, *meas)
-        est = idf.estimate
-        latched = (1.0, est.omega, est.a, est.b, est.t_ref) if est is not None else (0.0, 0.0, 0.0, 0.0, 0.0)
-        values = (
-            t,
-            idf.omega_e,
-            idf.amplitude_e,
-            idf.phase_e,
-            1.0 if idf.running_valid else 0.0,
-            float(c.STAGES.index(idf.stage)),
-            *latched,
-            float(idf.restarts),
-        )
+        t = m.seconds_of(sec, nsec)
+        est = self.estimator
+        f_e = est.feedforward(t)[0]  # from the estimate as it stood before this sample: what the controller uses
+        est.update(t, meas, applied)
+        values = estimate_values(t, est.status())
         self.cache = (self.estimate_shape.encode(0, 0, values), self.force_shape.encode(sec, nsec, (f_e,)))
         self.send(self.pub_estimate, self.cache[0])
         self.send(self.pub_fe, self.cache[1])
@@ -84,17 +98,15 @@ class IdentifierNode(AvcNode):
         self.rate.tick()
 
     def publish_diagnostics(self) -> None:
-        idf = self.identifier
+        status = self.estimator.status()
         silent = self.last_state_wall is not None and time.monotonic() - self.last_state_wall > 1.0
         values = {
-            "stage": idf.stage,
-            "omega_e": idf.omega_e,
-            "amplitude_e": idf.amplitude_e,
-            "phase_e": idf.phase_e,
-            "latches": idf.latches,
-            "restarts": idf.restarts,
-            "gaps": idf.gaps,
-            "filled_samples": idf.filled,
+            "method": self.p["method"],
+            "stage": status.stage,
+            "omega_e": status.omega,
+            "amplitude_e": status.amplitude,
+            "phase_e": status.phase,
+            **self.estimator.counters,
             "achieved_rate_hz": self.rate.overall(),
             "recent_rate_hz": self.rate.recent(),
             **self.counts,
@@ -104,12 +116,14 @@ class IdentifierNode(AvcNode):
         elif self.counts["rejected_states"]:
             level, text = 1, f"{self.counts['rejected_states']} state messages rejected"
         else:
-            level, text = 0, idf.stage
+            level, text = 0, status.stage
         self.send_diagnostics(level, text, values)
 
 
 def main(argv=None) -> int:
-    return c.run_node(IdentifierNode, argv)
+    from .process import run_node
+
+    return run_node(IdentifierNode, argv)
 
 
 if __name__ == "__main__":

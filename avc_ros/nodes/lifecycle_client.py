@@ -17,7 +17,7 @@ def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0) -
     from lifecycle_msgs.srv import ChangeState
     from rclpy.executors import SingleThreadedExecutor
 
-    from .common import localhost_default
+    from .process import localhost_default
 
     localhost_default()
     context = rclpy.Context()

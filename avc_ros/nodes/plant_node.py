@@ -41,11 +41,16 @@ import time
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
 
 from .. import drivers
+from .. import interfaces as ifc
 from ..config import ConfigError
 from ..drivers.base import DriverError
-from ..drivers.safety import SafeActuator, SafetyLimits
-from . import common as c
+from ..drivers.host import ACCEPTED, DUPLICATE, HostLoop
+from ..drivers.safety import SafetyLimits
+from . import messages as m
+from . import qos
 from .base import AvcNode
+from .process import steady_clock
+from .stats import LatencyStats, RateMeter
 
 
 class PlantNode(LifecycleNodeMixin, AvcNode):
@@ -66,12 +71,12 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
             raise ConfigError(
                 f"node plant_node: driver = {p['driver']!r} runs on its own clock; timing_mode must be realtime"
             )
-        self.safety = SafeActuator(self.driver, SafetyLimits.from_params(p))
+        self.host = HostLoop(self.driver, SafetyLimits.from_params(p))
         self.active = False
         self.h = p["sample_period"]
         self.n_last = int(round(p["duration"] / self.h)) if p["duration"] > 0 else None
 
-        qos, pub_qos = c.subscription_qos(p["timing_mode"]), c.publisher_qos()
+        sub_qos, pub_qos = qos.subscription_qos(p["timing_mode"]), qos.publisher_qos()
         from builtin_interfaces.msg import Time
         from geometry_msgs.msg import WrenchStamped
         from rosgraph_msgs.msg import Clock
@@ -80,34 +85,30 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
 
         self.Clock, self.Time = Clock, Time
 
-        self.pub_state = self.publisher(JointState, c.STATE_TOPIC, pub_qos)
-        self.pub_disturbance = self.publisher(WrenchStamped, c.DISTURBANCE_TOPIC, pub_qos)
-        self.pub_clock = self.publisher(Clock, c.CLOCK_TOPIC, pub_qos) if p["publish_clock"] else None
+        self.pub_state = self.publisher(JointState, ifc.STATE_TOPIC, pub_qos)
+        self.pub_disturbance = self.publisher(WrenchStamped, ifc.DISTURBANCE_TOPIC, pub_qos)
+        self.pub_clock = self.publisher(Clock, ifc.CLOCK_TOPIC, pub_qos) if p["publish_clock"] else None
         self.flush_publishers += [self.pub_state, self.pub_disturbance]
-        self.sub_command = self.create_subscription(WrenchStamped, c.COMMAND_TOPIC, self.on_command, qos, raw=True)
+        self.sub_command = self.create_subscription(
+            WrenchStamped, ifc.COMMAND_TOPIC, self.on_command, sub_qos, raw=True
+        )
         self.create_service(Trigger, "~/reset_fault", self.on_reset)
-        self.state_shape, self.force_shape = c.shape("state"), c.shape("disturbance")
+        self.force_shape = m.shape("disturbance")
 
-        # loop bookkeeping
+        # loop bookkeeping (the samples and commands themselves: self.host)
         self.started = False
-        self.k = -1  # index of the newest sample (published)
-        self.sample = None  # the newest sample
-        self.state_bytes = b""  # its serialized state message (re-sent as it is by the lockstep retry)
-        self.published_ns = -1  # stamp of the newest published sample
+        self.state_bytes = b""  # the newest sample's serialized state (re-sent as it is by the lockstep retry)
         self.publish_wall = {}  # stamp ns -> monotonic publish time, for latency
         self.clock_every = max(1, int(round(p["clock_period"] / self.h)))
         self.next_clock_k = 0
-        self.answered_ns = -1  # newest sample whose command has arrived
-        self.latency = c.LatencyStats()
-        self.rate = c.RateMeter()
-        self.counts = dict(samples=0, late_commands=0, rejected_commands=0, duplicate_commands=0, retransmits=0)
-        self.counts.update(commands_received=0, overruns=0)
+        self.latency = LatencyStats()
+        self.rate = RateMeter()
+        self.counts = dict(retransmits=0)
         self.fault = ""
         self.last_publish_wall = 0.0
         self.wait_since = None
 
-        steady = c.steady_clock()
-        self.create_timer(0.05, self.on_watch, clock=steady)
+        self.create_timer(0.05, self.on_watch, clock=steady_clock())
         self.tick_timer = None
         mode = p["timing_mode"]
         self.get_logger().info(
@@ -124,7 +125,7 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
         try:
             if self.driver.state == "finalized":
                 self.driver = drivers.load(self.p["driver"])
-                self.safety = SafeActuator(self.driver, SafetyLimits.from_params(self.p))
+                self.host = HostLoop(self.driver, SafetyLimits.from_params(self.p))
             self.driver.configure(self.p)
         except DriverError as e:
             self.fault = str(e)
@@ -156,7 +157,7 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
         self.active = False
         self.stop_actuator()
         self.driver.shutdown()
-        self.finish(c.EXIT_OK, "shut down through the lifecycle interface")
+        self.finish(ifc.EXIT_OK, "shut down through the lifecycle interface")
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state) -> TransitionCallbackReturn:
@@ -180,38 +181,35 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
             self.publish_sample(self.driver.read(0.0))
             if self.realtime:
                 self.rt_start = time.monotonic()
-                self.tick_timer = self.create_timer(self.h, self.on_tick, clock=c.steady_clock())
+                self.tick_timer = self.create_timer(self.h, self.on_tick, clock=steady_clock())
         else:
-            self.tick_timer = self.create_timer(self.h / 4, self.on_poll, clock=c.steady_clock())
+            self.tick_timer = self.create_timer(self.h / 4, self.on_poll, clock=steady_clock())
 
     # -- the sample ------------------------------------------------------------------------
     def publish_sample(self, s) -> None:
-        ns = int(round(s.t * 1e9))
-        sec, nsec = c.stamp_of_ns(ns)
+        host = self.host
+        host.observe(s)
+        ns = host.sample_ns
+        sec, nsec = m.stamp_of_ns(ns)
         now = time.monotonic()
-        self.k += 1
-        self.sample = s
-        self.safety.observe(s)
-        applied = self.safety.applied if s.applied is None else s.applied
-        v1, v2 = (0.0 if v is None else v for v in (s.v1, s.v2))
-        self.state_bytes = self.state_shape.encode(sec, nsec, (s.x1, s.x2, v1, v2, 0.0, applied))
+        applied = host.safety.applied if s.applied is None else s.applied
+        self.state_bytes = m.encode_state(sec, nsec, s.state, applied)
         # first: it is on the loop's critical path
         self.send(self.pub_state, self.state_bytes)
-        if self.pub_clock is not None and self.k >= self.next_clock_k:
+        if self.pub_clock is not None and host.k >= self.next_clock_k:
             self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
-            self.next_clock_k = self.k + self.clock_every
+            self.next_clock_k = host.k + self.clock_every
         f = self.driver.true_disturbance()
         if f is not None:
             self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (f,)))
         self.publish_wall[ns] = now
         if len(self.publish_wall) > 256:
             self.publish_wall.pop(next(iter(self.publish_wall)))
-        self.published_ns = ns
         self.last_publish_wall = now
         self.wait_since = now
         self.rate.tick()
-        if self.safety.fault and not self.fault:
-            self.warn(self.get_logger().error, f"travel fault: {self.safety.fault}; zero force until ~/reset_fault")
+        if host.safety.fault and not self.fault:
+            self.warn(self.get_logger().error, f"travel fault: {host.safety.fault}; zero force until ~/reset_fault")
 
     def republish(self) -> None:
         """Lockstep retry: the same sample again (the identifier and controller answer duplicates from cache)."""
@@ -219,62 +217,50 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
         self.last_publish_wall = time.monotonic()
         self.counts["retransmits"] += 1
 
-    def apply(self) -> None:
-        """Write the limited force for the interval that starts at the current sample (the driver advances)."""
-        self.safety.step(self.sample.t)
-        self.counts["samples"] += 1
-
     def finished(self) -> bool:
-        return self.n_last is not None and self.k >= self.n_last
+        return self.n_last is not None and self.host.k >= self.n_last
 
     # -- callbacks -------------------------------------------------------------------------
     def on_command(self, data: bytes) -> None:
         now = time.monotonic()
-        cmd = c.read_force(data)
+        cmd = m.read_force(data)
         if isinstance(cmd, str):
-            self.counts["rejected_commands"] += 1
+            self.host.counts["rejected_commands"] += 1
             self.warn(self.get_logger().warning, f"rejected a force command: {cmd}")
             return
         sec, nsec, u = cmd
         ns = sec * 1_000_000_000 + nsec
-        if ns <= self.answered_ns:
-            self.counts["duplicate_commands"] += 1
+        verdict = self.host.command(u, ns)
+        if verdict != ACCEPTED:
+            if verdict != DUPLICATE:
+                self.warn(self.get_logger().warning, f"rejected a command stamped {ns} ns: {verdict}")
             return
-        if ns > self.published_ns:
-            self.counts["rejected_commands"] += 1
-            self.warn(self.get_logger().warning, f"rejected a command stamped {ns} ns, ahead of the newest sample")
-            return
-        if not self.safety.set_command(u, c.seconds_of(sec, nsec)):
-            self.counts["rejected_commands"] += 1
-            return
-        self.counts["commands_received"] += 1
-        self.answered_ns = ns
         sent = self.publish_wall.get(ns)
         if sent is not None:
             self.latency.add(now - sent)
-        if ns != self.published_ns or self.done.done():
+        if ns != self.host.sample_ns or self.done.done():
             return
         if not self.driver.synchronous:  # the target applies it at its next tick
             self.write_or_fail()
         elif not self.realtime:  # lockstep: the command of the current sample has arrived
             if self.finished():
-                self.finish(c.EXIT_OK, "run complete")
+                self.finish(ifc.EXIT_OK, "run complete")
                 return
-            self.apply()
+            self.host.step()
             self.publish_sample(self.driver.read(0.0))
 
     def on_tick(self) -> None:
         """Realtime, synchronous driver: catch up with the wall clock, one sample per elapsed period."""
+        host = self.host
         due = int((time.monotonic() - self.rt_start) / self.h)
-        if due - self.k > 1:
-            self.counts["overruns"] += due - self.k - 1
-        while self.k < due and not self.done.done():
+        if due - host.k > 1:
+            host.counts["overruns"] += due - host.k - 1
+        while host.k < due and not self.done.done():
             if self.finished():
-                self.finish(c.EXIT_OK, "run complete")
+                self.finish(ifc.EXIT_OK, "run complete")
                 return
-            if self.answered_ns != self.published_ns:
-                self.counts["late_commands"] += 1
-            self.apply()
+            host.count_late()
+            host.step()
             self.publish_sample(self.driver.read(0.0))
 
     def on_poll(self) -> None:
@@ -288,18 +274,17 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
             return
         if s is None:
             return
-        if self.k >= 0 and self.answered_ns != self.published_ns:
-            self.counts["late_commands"] += 1
+        self.host.count_late()
         self.publish_sample(s)
-        self.counts["samples"] += 1
+        self.host.counts["samples"] += 1
         if self.finished():
-            self.finish(c.EXIT_OK, "run complete")
+            self.finish(ifc.EXIT_OK, "run complete")
             return
         self.write_or_fail()
 
     def write_or_fail(self) -> None:
         try:
-            self.safety.step(self.sample.t)
+            self.host.step(count=False)
         except DriverError as e:
             self.fail(str(e))
 
@@ -314,13 +299,13 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
             return
         now = time.monotonic()
         if now - self.wait_since > self.p["lockstep_timeout"]:
-            t = self.sample.t
+            t = self.host.sample.t
             self.fail(f"no force command for t = {t:.6f} s within {self.p['lockstep_timeout']} s; zero force")
         elif now - self.last_publish_wall > 0.2:
             self.republish()
 
     def on_reset(self, request, response):
-        why = self.safety.reset()
+        why = self.host.safety.reset()
         response.success = not why
         response.message = why or "travel fault cleared"
         self.get_logger().info(f"~/reset_fault: {response.message}")
@@ -329,23 +314,25 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
     # -- reporting -------------------------------------------------------------------------
     def statistics(self) -> dict:
         lat = self.latency.summary()
-        samples = self.counts["samples"]
+        host, safety = self.host, self.host.safety
+        counts = {**host.counts, **self.counts}
+        samples = counts["samples"]
         return {
             "timing_mode": self.p["timing_mode"],
             "driver": self.driver.name,
             "driver_state": self.driver.state,
-            "sample_time": self.sample.t if self.sample is not None else 0.0,
+            "sample_time": host.sample.t if host.sample is not None else 0.0,
             "achieved_rate_hz": self.rate.overall(),
             "loop_latency_p50": lat["p50"],
             "loop_latency_p99": lat["p99"],
             "loop_latency_max": lat["max"],
-            "late_command_fraction": self.counts["late_commands"] / samples if samples else None,
-            "states_published": self.k + 1,
-            **self.counts,
-            "stale_zero_force": self.safety.counts["watchdog_zero"],
-            **{k: v for k, v in self.safety.counts.items() if k != "watchdog_zero"},
+            "late_command_fraction": counts["late_commands"] / samples if samples else None,
+            "states_published": host.k + 1,
+            **counts,
+            "stale_zero_force": safety.counts["watchdog_zero"],
+            **{k: v for k, v in safety.counts.items() if k != "watchdog_zero"},
             **{f"driver_{k}": v for k, v in self.driver.counters.items()},
-            "travel_fault": self.safety.fault,
+            "travel_fault": safety.fault,
             "cpu_seconds": time.process_time(),
             "fault": self.fault,
         }
@@ -353,8 +340,8 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()
         stats["recent_rate_hz"] = self.rate.recent()
-        if self.fault or self.safety.fault:
-            level, text = 2, self.fault or f"travel fault: {self.safety.fault}"
+        if self.fault or self.host.safety.fault:
+            level, text = 2, self.fault or f"travel fault: {self.host.safety.fault}"
         elif not self.started:
             level, text = 1, "waiting for the graph"
         elif self.realtime and stats["late_command_fraction"] and stats["late_command_fraction"] > 0.01:
@@ -366,13 +353,13 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
     def fail(self, reason: str) -> None:
         self.fault = reason
         self.stop_actuator()
-        self.finish(c.EXIT_FAULT, reason)
+        self.finish(ifc.EXIT_FAULT, reason)
 
     def stop_actuator(self) -> None:
         """Zero force and deactivate; the driver is shut down in close()."""
         try:
             if self.driver.state == "active":
-                self.safety.zero()
+                self.host.zero()
             self.driver.deactivate()
         except DriverError as e:
             self.get_logger().error(f"while stopping the actuator: {e}")
@@ -401,7 +388,9 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
 
 
 def main(argv=None) -> int:
-    return c.run_node(PlantNode, argv)
+    from .process import run_node
+
+    return run_node(PlantNode, argv)
 
 
 if __name__ == "__main__":

@@ -16,8 +16,12 @@ from rclpy.node import Node
 from rclpy.task import Future
 
 from .. import bag
+from .. import interfaces as ifc
 from ..config import ConfigError
-from . import common as c
+from .messages import message_class
+from .parameters import declare_section
+from .process import spin_until_done, steady_clock
+from .qos import stream_qos
 
 
 def _qos_of(info) -> object:
@@ -46,26 +50,12 @@ def _qos_of(info) -> object:
 class RecorderNode(Node):
     def __init__(self):
         super().__init__("recorder_node")
-        from rcl_interfaces.msg import ParameterDescriptor
-
-        def param(name, default, text):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=text)).value
-
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        self.output = Path(param("output", f"bags/avc-{stamp}", "bag directory to create"))
-        topics = param("topics", ",".join(bag.GRAPH_TOPICS), "comma-separated topics to record")
-        compression = param("compression", "zstd", "chunk compression: zstd, lz4 or none")
-        params_file = param("parameters_file", "", "effective parameter file of the run, stored in the bag")
-        self.executor_kind = param("executor", "events", "events or single")
-        last = param(
-            "subscribe_last",
-            "",
-            "subscribe to this topic only once every other recorded topic has a connected publisher (or after "
-            "connect_timeout): a publisher that waits for its subscribers then waits for the whole recording",
-        )
-        self.connect_timeout = param("connect_timeout", 10.0, "s to wait for the other topics' publishers")
-        if compression not in ("zstd", "lz4", "none"):
-            raise ConfigError(f"node recorder_node: compression = {compression!r}: expected zstd, lz4 or none")
+        p = declare_section(self, "recorder_node")
+        self.output = Path(p["output"] or f"bags/avc-{time.strftime('%Y%m%d-%H%M%S')}")
+        topics, compression, params_file = p["topics"], p["compression"], p["parameters_file"]
+        self.executor_kind = p["executor"]
+        last = p["subscribe_last"]
+        self.connect_timeout = p["connect_timeout"]
         try:
             self.writer = bag.BagWriter(self.output, compression)
         except (bag.BagError, OSError) as e:
@@ -82,7 +72,7 @@ class RecorderNode(Node):
         self.wanted = {}
         for name in (t.strip() for t in topics.split(",")):
             if name:
-                self.wanted[self.resolve_topic_name(name)] = bag.GRAPH_TOPICS.get(name)
+                self.wanted[self.resolve_topic_name(name)] = ifc.GRAPH_TOPICS.get(name)
         for msgtype in {t for t in self.wanted.values() if t}:
             bag.message_definition(msgtype)  # load the type store now, not while the first messages arrive
         self.last = self.resolve_topic_name(last) if last else None
@@ -95,7 +85,7 @@ class RecorderNode(Node):
         sim = self.get_parameter("use_sim_time").value
         self.now_ns = (lambda: self.get_clock().now().nanoseconds) if sim else time.time_ns
         self.received = 0
-        self.discovery = self.create_timer(0.2, self.discover, clock=c.steady_clock())
+        self.discovery = self.create_timer(0.2, self.discover, clock=steady_clock())
         self.discover()
         self.get_logger().info(f"recording {len(self.wanted)} topics to {self.output}")
 
@@ -118,13 +108,13 @@ class RecorderNode(Node):
                 if not types:
                     continue
                 msgtype = types[0]
-            cls = c.message_class(msgtype)
+            cls = message_class(msgtype)
             slot = {"name": name, "type": msgtype, "topic": None}
             self.subs[name] = self.create_subscription(
                 cls,
                 name,
                 lambda data, s=slot: self.on_message(s, data),
-                c.stream_qos(10000, transient_local=name in bag.LATCHED_TOPICS),
+                stream_qos(10000, transient_local=name in ifc.LATCHED_TOPICS),
                 raw=True,
             )
 
@@ -152,7 +142,7 @@ class RecorderNode(Node):
         self.received += 1
 
     def run(self, executor):
-        c.spin_until_done(executor, self.done)
+        spin_until_done(executor, self.done)
         status, reason = self.done.result()
         # drain: keep taking queued messages until the graph has been quiet for 0.3 s
         quiet_since = time.monotonic()
@@ -170,7 +160,9 @@ class RecorderNode(Node):
 
 
 def main(argv=None) -> int:
-    return c.run_node(RecorderNode, argv)
+    from .process import run_node
+
+    return run_node(RecorderNode, argv)
 
 
 if __name__ == "__main__":

@@ -25,44 +25,23 @@ from rclpy.node import Node
 from rclpy.task import Future
 
 from .. import bag, replay
+from .. import interfaces as ifc
 from ..config import ConfigError
-from . import common as c
+from .messages import message_class, stamp_of_ns
+from .parameters import declare_section
+from .process import ack_timeout
+from .qos import stream_qos
 
 
 class ReplayNode(Node):
     def __init__(self, parameter_overrides=None):
         super().__init__("replay_node", parameter_overrides=parameter_overrides or [])
-        from rcl_interfaces.msg import ParameterDescriptor
-
-        def param(name, default, text):
-            desc = ParameterDescriptor(description=text, dynamic_typing=True)
-            return self.declare_parameter(name, default, desc).value
-
         where = "node replay_node"
-        path = str(param("bag", "", "bag directory or .mcap file to replay"))
-        self.rate = param("rate", 1.0, "replay speed relative to the recording (2.0 = twice as fast)")
-        topics = str(param("topics", "", "comma-separated topics to replay; empty = all"))
-        remaps = str(param("remap", "", "comma-separated FROM:=TO topic renames"))
-        self.clock = bool(param("clock", False, "publish /clock from the recorded times"))
-        self.clock_period = param("clock_period", 0.01, "s of recorded time between /clock messages")
-        self.loop = bool(param("loop", False, "start again at the end, until stopped"))
-        self.wait_subscribers = param("wait_for_subscribers", 0, "start once this many nodes subscribe")
-        self.wait_timeout = param("wait_timeout", 30.0, "s of wall time to wait for them before failing")
-        self.executor_kind = param("executor", "events", "events or single")
-        for name, value, check in (
-            ("rate", self.rate, lambda v: v > 0),
-            ("clock_period", self.clock_period, lambda v: v > 0),
-            ("wait_timeout", self.wait_timeout, lambda v: v > 0),
-        ):
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not np.isfinite(value)
-                or not check(value)
-            ):
-                raise ConfigError(f"{where}: {name} = {value!r}: must be a positive number")
-        if not isinstance(self.wait_subscribers, int) or self.wait_subscribers < 0:
-            raise ConfigError(f"{where}: wait_for_subscribers = {self.wait_subscribers!r}: must be an integer >= 0")
+        p = declare_section(self, "replay_node")
+        path, topics, remaps = p["bag"], p["topics"], p["remap"]
+        self.rate, self.clock, self.clock_period, self.loop = p["rate"], p["clock"], p["clock_period"], p["loop"]
+        self.wait_subscribers, self.wait_timeout = p["wait_for_subscribers"], p["wait_timeout"]
+        self.executor_kind = p["executor"]
         if not path:
             raise ConfigError(f"{where}: bag = '': name the bag directory or .mcap file to replay")
         try:
@@ -75,22 +54,22 @@ class ReplayNode(Node):
             raise ConfigError(str(e)) from None
         if rec.truncated:
             self.get_logger().warning(f"{rec.mcap_file} is cut short ({rec.error}); replaying what precedes it")
-        if self.clock and c.CLOCK_TOPIC in self.plan.topics:
-            raise ConfigError(f"{where}: clock = true, but {rec.mcap_file} has a {c.CLOCK_TOPIC} topic of its own")
+        if self.clock and ifc.CLOCK_TOPIC in self.plan.topics:
+            raise ConfigError(f"{where}: clock = true, but {rec.mcap_file} has a {ifc.CLOCK_TOPIC} topic of its own")
         self.pubs = []
         for name, msgtype, latched in zip(self.plan.topics, self.plan.types, self.plan.transient_local, strict=True):
             try:
-                cls = c.message_class(msgtype)
+                cls = message_class(msgtype)
             except (ImportError, AttributeError, ValueError):
                 raise ConfigError(
                     f"{rec.mcap_file}: topic {name} has the message type {msgtype!r}, which is not installed"
                 ) from None
-            self.pubs.append(self.create_publisher(cls, name, c.stream_qos(2000, transient_local=latched)))
+            self.pubs.append(self.create_publisher(cls, name, stream_qos(2000, transient_local=latched)))
         if self.clock:
             from builtin_interfaces.msg import Time
             from rosgraph_msgs.msg import Clock
 
-            self.pub_clock = self.create_publisher(Clock, c.CLOCK_TOPIC, c.stream_qos(10))
+            self.pub_clock = self.create_publisher(Clock, ifc.CLOCK_TOPIC, stream_qos(10))
             self.Clock, self.Time = Clock, Time
         self.sent = dict.fromkeys(self.plan.topics, 0)
         self.done = Future()
@@ -139,7 +118,7 @@ class ReplayNode(Node):
             j = int(np.searchsorted(due, now, side="right"))
             for k in range(i, j):
                 if self.clock and (next_clock is None or plan.log_ns[k] >= next_clock):
-                    sec, nsec = c.stamp_of_ns(int(plan.log_ns[k]))
+                    sec, nsec = stamp_of_ns(int(plan.log_ns[k]))
                     self.pub_clock.publish(self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
                     next_clock = int(plan.log_ns[k]) + clock_every
                 topic = plan.topic_index[k]
@@ -151,7 +130,7 @@ class ReplayNode(Node):
     def run(self, executor):
         why = self.wait_for_graph()
         if why:
-            return (c.EXIT_OK, why) if self.done.done() else (c.EXIT_FAULT, f"replay did not start: {why}")
+            return (ifc.EXIT_OK, why) if self.done.done() else (ifc.EXIT_FAULT, f"replay did not start: {why}")
         passes = 0
         while self.play_once():
             passes += 1
@@ -159,16 +138,18 @@ class ReplayNode(Node):
                 break
         if self.done.done():
             return self.done.result()
-        return c.EXIT_OK, f"replayed {self.plan.source} {passes} time(s)"
+        return ifc.EXIT_OK, f"replayed {self.plan.source} {passes} time(s)"
 
     def close(self) -> None:
         for pub in self.pubs:
-            pub.wait_for_all_acked(c.ack_timeout())
+            pub.wait_for_all_acked(ack_timeout())
         self.get_logger().info("sent " + ", ".join(f"{t} {n}" for t, n in self.sent.items()))
 
 
 def main(argv=None, parameter_overrides=None) -> int:
-    return c.run_node(lambda: ReplayNode(parameter_overrides), argv)
+    from .process import run_node
+
+    return run_node(lambda: ReplayNode(parameter_overrides), argv)
 
 
 if __name__ == "__main__":

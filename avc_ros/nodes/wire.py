@@ -125,7 +125,7 @@ def _zero_padding(msg_class, data: bytes) -> bytes:
     as such). Re-encoding through rosbags' serializer, which writes zeros,
     gives the same message with deterministic bytes.
     """
-    from ..bag import typestore
+    from ..msgtypes import typestore
 
     msgtype = f"{msg_class.__module__.split('.')[0]}/msg/{msg_class.__name__}"
     ts = typestore()

@@ -25,8 +25,8 @@ import socket
 import time
 from dataclasses import dataclass
 
-from .core import scenario
-from .drivers import udp
+from ..core import scenario
+from . import udp
 
 
 @dataclass

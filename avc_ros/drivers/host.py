@@ -1,0 +1,89 @@
+"""The host loop of a plant driver, without ROS: samples observed, commands accepted or refused, the actuator
+stepped, every event counted.
+
+The plant node (:mod:`avc_ros.nodes.plant_node`) and the conformance checks
+(:mod:`avc_ros.conformance`) both drive a driver through this class, so that a
+driver is checked exactly as it is run. Per sample::
+
+    host.observe(driver.read(timeout))      # the new sample: travel limits checked
+    verdict = host.command(u, stamp_ns)     # a controller's force for the sample stamped stamp_ns
+    host.step()                             # write the limited force for the interval from this sample
+
+A command is accepted only for the current sample (its stamp equals the current
+sample's) or for an earlier one not yet answered; one for a sample that has not
+been published yet is refused (``ahead``), one for a sample already answered is
+a ``duplicate``, and a non-finite force is ``refused`` by the safety layer.
+"""
+
+from __future__ import annotations
+
+from .base import Driver, Sample
+from .safety import SafeActuator, SafetyLimits
+
+ACCEPTED, DUPLICATE, AHEAD, REFUSED = "accepted", "duplicate", "ahead", "refused"
+
+
+def stamp_ns(t: float) -> int:
+    """A sample time (s) as the integer nanoseconds of its message stamp."""
+    return int(round(t * 1e9))
+
+
+class HostLoop:
+    """One driver behind the safety limits, with the sample and command bookkeeping of the plant."""
+
+    def __init__(self, driver: Driver, limits: SafetyLimits):
+        self.driver = driver
+        self.safety = SafeActuator(driver, limits)
+        self.k = -1  # index of the newest sample
+        self.sample: Sample | None = None  # the newest sample
+        self.sample_ns = -1  # its stamp
+        self.answered_ns = -1  # stamp of the newest sample whose command was accepted
+        self.counts = dict(
+            samples=0, late_commands=0, rejected_commands=0, duplicate_commands=0, commands_received=0, overruns=0
+        )
+
+    def observe(self, sample: Sample) -> None:
+        """A new sample from the driver: it becomes the current one; the travel limits are checked."""
+        self.k += 1
+        self.sample = sample
+        self.sample_ns = stamp_ns(sample.t)
+        self.safety.observe(sample)
+
+    @property
+    def answered(self) -> bool:
+        """Whether a command for the current sample has been accepted."""
+        return self.answered_ns == self.sample_ns
+
+    def command(self, force: float, answers_ns: int) -> str:
+        """Offer the controller's force (N) for the sample stamped ``answers_ns``; returns the verdict."""
+        if answers_ns <= self.answered_ns:
+            self.counts["duplicate_commands"] += 1
+            return DUPLICATE
+        if answers_ns > self.sample_ns:
+            self.counts["rejected_commands"] += 1
+            return AHEAD
+        if not self.safety.set_command(force, answers_ns * 1e-9):
+            self.counts["rejected_commands"] += 1
+            return REFUSED
+        self.counts["commands_received"] += 1
+        self.answered_ns = answers_ns
+        return ACCEPTED
+
+    def count_late(self) -> None:
+        """Before a new sample: the current one's command did not arrive in time (if it did not)."""
+        if self.k >= 0 and not self.answered:
+            self.counts["late_commands"] += 1
+
+    def step(self, count: bool = True) -> float:
+        """Write the limited force for the interval that starts at the current sample; returns it (N).
+
+        ``count``: this step advances a sample (False for a re-write within the same sample, which keeps a
+        target's watchdog fed or applies a command that arrived after the sample's first write)."""
+        u = self.safety.step(self.sample.t)
+        if count:
+            self.counts["samples"] += 1
+        return u
+
+    def zero(self) -> None:
+        """Zero force now (on errors, before deactivating)."""
+        self.safety.zero()

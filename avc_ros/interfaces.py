@@ -1,0 +1,98 @@
+"""The graph's contract in code: topic names and types, frames, the estimate's fields, exit statuses.
+
+Needs no rclpy, so that the nodes, the recorder, the offline analysis, ``avc run``
+and the launch file share one definition. docs/interfaces.md explains it (units,
+QoS, timing, faults); this module is its single source in code.
+"""
+
+from __future__ import annotations
+
+from .core.estimator import STAGES as STAGES
+from .core.state import CartState
+
+# -- topics: relative names, so that a namespace (``--ros-args -r __ns:=/lab1``) moves the whole graph ---------
+STATE_TOPIC = "avc/state"  # sensor_msgs/JointState, plant -> identifier, controller
+COMMAND_TOPIC = "avc/force_command"  # geometry_msgs/WrenchStamped, controller -> plant
+DISTURBANCE_TOPIC = "avc/disturbance_true"  # geometry_msgs/WrenchStamped, simulated plant only
+ESTIMATE_TOPIC = "avc/harmonic_estimate"  # std_msgs/Float64MultiArray, identifier -> controller
+DISTURBANCE_ESTIMATE_TOPIC = "avc/disturbance_estimate"  # geometry_msgs/WrenchStamped, identifier: f_e(t)
+CLOCK_TOPIC = "/clock"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
+STATE_TYPE = "sensor_msgs/msg/JointState"
+WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
+ESTIMATE_TYPE = "std_msgs/msg/Float64MultiArray"
+DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+
+
+def absolute(topic: str, namespace: str = "/") -> str:
+    """A topic name resolved in ``namespace`` (a relative name gets the namespace; an absolute one is kept)."""
+    if topic.startswith("/"):
+        return topic
+    ns = namespace.rstrip("/")
+    return f"{ns}/{topic}"
+
+
+#: The graph's recorded topics, resolved in the root namespace, and their types.
+GRAPH_TOPICS = {
+    absolute(STATE_TOPIC): STATE_TYPE,
+    absolute(COMMAND_TOPIC): WRENCH_TYPE,
+    absolute(DISTURBANCE_TOPIC): WRENCH_TYPE,
+    absolute(ESTIMATE_TOPIC): ESTIMATE_TYPE,
+    absolute(DISTURBANCE_ESTIMATE_TOPIC): WRENCH_TYPE,
+    DIAGNOSTICS_TOPIC: DIAGNOSTICS_TYPE,
+}
+#: Topics whose publishers offer TRANSIENT_LOCAL (all of the graph's): the recorder asks for it on these, so that
+#: what was published before it matched a publisher is recorded too.
+LATCHED_TOPICS = frozenset(GRAPH_TOPICS)
+#: Types whose CDR payload begins with a builtin_interfaces/Time stamp (header first, or the time itself).
+STAMPED_TYPES = frozenset({STATE_TYPE, WRENCH_TYPE, DIAGNOSTICS_TYPE, CLOCK_TYPE})
+
+# -- message contents ---------------------------------------------------------------------------------------
+#: JointState.name of the two carts, in this order.
+JOINT_NAMES = ("primary_cart", "absorber_cart")
+#: frame_id of the force messages: the absorber actuator acts between the carts, the disturbance on the primary.
+FORCE_FRAME = "absorber_cart"
+DISTURBANCE_FRAME = "primary_cart"
+
+#: Fields of the harmonic estimate (Float64MultiArray.data), in order; the layout's one dimension is labelled
+#: with them, comma-separated. Times in s, omega in rad/s, forces in N, phase in rad.
+ESTIMATE_FIELDS = (
+    "t",  # sample time the estimate answers (the state stamp, s)
+    "omega_e",  # current best omega (rad/s)
+    "amplitude_e",  # current best F0 (N)
+    "phase_e",  # current best phase at t = 0 (rad)
+    "running_valid",  # 1 if this sample's running estimate was valid, else 0
+    "stage",  # index in STAGES: 0 waiting, 1 frequency, 2 amplitude, 3 locked, 4 tracking
+    "latched",  # 1 if a latched estimate exists (the controller's feed-forward), else 0
+    "latched_omega",  # latched f_e(t) = a sin(omega (t - t_ref)) + b cos(omega (t - t_ref)); zeros if none
+    "latched_a",
+    "latched_b",
+    "latched_t_ref",
+    "restarts",  # identification restarts so far
+)
+
+#: The state message's numbers in wire (CDR) order: JointState keeps positions, velocities and efforts in three
+#: arrays. ``effort`` is [0, applied]: the force (N) the actuator between the carts was applying at the sample.
+STATE_WIRE_FIELDS = ("position[0]", "position[1]", "velocity[0]", "velocity[1]", "effort[0]", "effort[1]")
+
+
+def state_wire_values(state: CartState, applied: float) -> tuple[float, ...]:
+    """The state message's numbers in :data:`STATE_WIRE_FIELDS` order (a missing velocity is sent as 0)."""
+    s = state.with_velocities()
+    return (s.x1, s.x2, s.v1, s.v2, 0.0, applied)
+
+
+def state_from_wire(values) -> tuple[CartState, float]:
+    """(state, applied force) from the numbers in :data:`STATE_WIRE_FIELDS` order."""
+    x1, x2, v1, v2, _e0, applied = values
+    return CartState(x1, v1, x2, v2), applied
+
+
+# -- exit statuses of the nodes and of ``avc`` ----------------------------------------------------------------
+EXIT_OK = 0
+EXIT_FAILURE = 1  # avc run: a node died or the run did not complete
+EXIT_USAGE = 2  # a user mistake: invalid parameters, a bad path, an unreadable file
+EXIT_FAULT = 3  # the run ended on a fault (a watchdog fired, a peer vanished)
+EXIT_INTERRUPTED = 130  # Ctrl-C

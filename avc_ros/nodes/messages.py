@@ -1,0 +1,208 @@
+"""Building and reading the graph's messages: stamps, the state, forces, the estimate (fast CDR paths in wire.py).
+
+The numbers of each per-sample message are mapped by field name
+(:func:`avc_ros.interfaces.state_wire_values`), never shuffled by index.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from .. import interfaces as ifc
+from ..core.state import CartState
+
+
+def to_stamp(t: float):
+    """builtin_interfaces/Time for t (s), rounded to the nanosecond."""
+    from builtin_interfaces.msg import Time
+
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def joint_state(stamp, state: CartState, applied: float = 0.0):
+    """The state message: positions (m), velocities (m/s) of the carts (:data:`avc_ros.interfaces.JOINT_NAMES`).
+
+    ``effort`` is [0, applied]: the force (N) the actuator between the carts was
+    applying when the sample was taken (the command of the previous sample, as
+    clipped and held by the plant); the primary cart has no actuator.
+    """
+    from sensor_msgs.msg import JointState
+
+    s = state.with_velocities()
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(ifc.JOINT_NAMES)
+    msg.position = [s.x1, s.x2]
+    msg.velocity = [s.v1, s.v2]
+    msg.effort = [0.0, applied]
+    return msg
+
+
+def parse_joint_state(msg) -> tuple[CartState, float] | str:
+    """(state, applied force) from a state message, or the reason it is rejected."""
+    if tuple(msg.name) != ifc.JOINT_NAMES:
+        return f"joint names {list(msg.name)} (expected {list(ifc.JOINT_NAMES)})"
+    if len(msg.position) != 2 or len(msg.velocity) != 2:
+        return f"{len(msg.position)} positions and {len(msg.velocity)} velocities (expected 2 and 2)"
+    x1, x2 = msg.position
+    v1, v2 = msg.velocity
+    if not (math.isfinite(x1) and math.isfinite(x2) and math.isfinite(v1) and math.isfinite(v2)):
+        return "a non-finite position or velocity"
+    applied = msg.effort[1] if len(msg.effort) == 2 else math.nan
+    return CartState(x1, v1, x2, v2), applied
+
+
+def wrench(stamp, fx: float, frame: str):
+    """WrenchStamped with force.x = fx (N) at ``stamp`` (a builtin_interfaces/Time)."""
+    from geometry_msgs.msg import WrenchStamped
+
+    msg = WrenchStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame
+    msg.wrench.force.x = fx
+    return msg
+
+
+def estimate_message(values: Sequence[float]):
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=",".join(ifc.ESTIMATE_FIELDS), size=len(ifc.ESTIMATE_FIELDS), stride=1)]
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+def parse_estimate(msg) -> dict | str:
+    """The estimate's fields by name, or the reason it is rejected."""
+    if len(msg.data) != len(ifc.ESTIMATE_FIELDS):
+        return f"{len(msg.data)} values (expected {len(ifc.ESTIMATE_FIELDS)})"
+    if msg.layout.dim and msg.layout.dim[0].label != ",".join(ifc.ESTIMATE_FIELDS):
+        return f"layout label {msg.layout.dim[0].label!r}"
+    values = list(msg.data)
+    if not all(math.isfinite(v) for v in values):
+        return "a non-finite value"
+    return dict(zip(ifc.ESTIMATE_FIELDS, values, strict=True))
+
+
+def message_class(msgtype: str):
+    """The Python class of "pkg/msg/Type" (what rosidl_runtime_py.get_message does)."""
+    import importlib
+
+    package, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+# -- per-sample wire shapes (see wire.py) --------------------------------------------------------
+_shapes: dict = {}
+
+
+def shape(name: str):
+    """The fixed CDR shapes of the graph's per-sample messages, values in wire order.
+
+    ``state``: :data:`avc_ros.interfaces.STATE_WIRE_FIELDS`; ``command`` and
+    ``disturbance``, ``disturbance_estimate``: force.x; ``estimate``: ifc.ESTIMATE_FIELDS.
+    """
+    if name not in _shapes:
+        from geometry_msgs.msg import WrenchStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        from .wire import Shape
+
+        def state(stamp, v):
+            msg = joint_state(stamp, *ifc.state_from_wire(v))
+            msg.effort = [v[4], v[5]]
+            return msg
+
+        builders = {
+            "state": (JointState, state, 6, True),
+            "command": (WrenchStamped, lambda st, v: wrench(st, v[0], ifc.FORCE_FRAME), 1, True),
+            "disturbance": (WrenchStamped, lambda st, v: wrench(st, v[0], ifc.DISTURBANCE_FRAME), 1, True),
+            "estimate": (Float64MultiArray, lambda st, v: estimate_message(v), len(ifc.ESTIMATE_FIELDS), False),
+        }
+        cls, build, n, stamped = builders[name]
+        _shapes[name] = Shape(cls, build, n, stamped)
+    return _shapes[name]
+
+
+def _finite(values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def read_state(data: bytes):
+    """(stamp sec, nanosec, state, applied force) from a serialized state, or the reason it is rejected."""
+    sh = shape("state")
+    fast = sh.decode(data)
+    if fast is None:
+        msg = sh.deserialize(data)
+        parsed = parse_joint_state(msg)
+        if isinstance(parsed, str):
+            return parsed
+        return msg.header.stamp.sec, msg.header.stamp.nanosec, *parsed
+    sec, nsec, values = fast
+    state, applied = ifc.state_from_wire(values)
+    if not _finite(state):
+        return "a non-finite position or velocity"
+    return sec, nsec, state, applied
+
+
+def encode_state(sec: int, nanosec: int, state: CartState, applied: float) -> bytes:
+    """CDR bytes of the state message (the fast path)."""
+    return shape("state").encode(sec, nanosec, ifc.state_wire_values(state, applied))
+
+
+def read_force(data: bytes, name: str = "command"):
+    """(stamp sec, nanosec, force.x) from a serialized WrenchStamped, or the reason it is rejected."""
+    sh = shape(name)
+    fast = sh.decode(data)
+    if fast is None:
+        msg = sh.deserialize(data)
+        sec, nsec, fx = msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x
+    else:
+        sec, nsec, (fx,) = fast
+    if not math.isfinite(fx):
+        return "a non-finite force"
+    return sec, nsec, fx
+
+
+def read_estimate(data: bytes):
+    """The estimate's fields by name from a serialized message, or the reason it is rejected."""
+    sh = shape("estimate")
+    fast = sh.decode(data)
+    if fast is None:
+        return parse_estimate(sh.deserialize(data))
+    values = fast[2]
+    if not _finite(values):
+        return "a non-finite value"
+    return dict(zip(ifc.ESTIMATE_FIELDS, values, strict=True))
+
+
+def stamp_of_ns(ns: int):
+    """(sec, nanosec) of a time in ns."""
+    return divmod(ns, 1_000_000_000)
+
+
+def seconds_of(sec: int, nanosec: int) -> float:
+    """The core's float time (s) of a stamp."""
+    return sec + nanosec * 1e-9
+
+
+def take_state(node, data: bytes):
+    """(sec, nanosec, state, applied force, stamp ns) of a serialized state for ``node``, or None.
+
+    A rejected state is counted in ``node.counts["rejected_states"]`` and logged
+    through the node's throttle ``node.warn``.
+    """
+    state = read_state(data)
+    if isinstance(state, str):
+        node.counts["rejected_states"] += 1
+        node.warn(node.get_logger().warning, f"rejected a state message: {state}")
+        return None
+    sec, nsec, meas, applied = state
+    return sec, nsec, meas, applied, sec * 1_000_000_000 + nsec

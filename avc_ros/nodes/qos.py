@@ -1,0 +1,34 @@
+"""QoS profiles of the graph's topics (the rules are in docs/interfaces.md)."""
+
+from __future__ import annotations
+
+
+def stream_qos(depth: int = 100, transient_local: bool = False):
+    """Per-sample topics: reliable (a recording loses nothing), a deep queue for bursts.
+
+    Publishers (``publisher_qos``) keep 2000 samples (about 2 s) so that a reader
+    that falls behind for a moment is caught up instead of losing samples (reliable
+    KEEP_LAST drops what a slow reader has not acknowledged once the history is
+    full), and offer TRANSIENT_LOCAL: a recorder that asks for it gets the early
+    samples even if its reader matched the writer a little after the run began
+    (discovery is asynchronous). The identifier and the
+    controller subscribe VOLATILE and only see live samples.
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient_local else DurabilityPolicy.VOLATILE,
+    )
+
+
+def publisher_qos():
+    return stream_qos(2000, transient_local=True)
+
+
+def subscription_qos(timing_mode: str):
+    """Lockstep: TRANSIENT_LOCAL, so a reader that matched a moment late still gets sample 0 (every sample
+    counts, and the controller waits for the estimate of each one). Realtime: VOLATILE, live samples only."""
+    return stream_qos(100, transient_local=timing_mode == "lockstep")

@@ -1,0 +1,136 @@
+"""What the test modules share: starting and cleaning up node processes, a probe node, free UDP ports."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def env() -> dict:
+    e = dict(os.environ)
+    e.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    e["PYTHONUNBUFFERED"] = "1"
+    return e
+
+
+def leftovers(marker: str) -> list[int]:
+    """PIDs of processes whose command line contains ``marker`` (a test's tmp path)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if marker in cmd and "avc_ros" in cmd:
+            out.append(int(d.name))
+    return out
+
+
+@contextlib.contextmanager
+def processes():
+    """Yield a list to append Popen objects to; every one is stopped (SIGINT, then SIGKILL) afterwards."""
+    procs: list[subprocess.Popen] = []
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 5
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def start_node(procs, node: str, params: Path, *extra: str, log: Path | None = None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", f"avc_ros.nodes.{node}", "--ros-args", "--params-file", str(params), *extra]
+    out = open(log, "w") if log else subprocess.DEVNULL  # noqa: SIM115
+    p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env(), cwd=ROOT)
+    procs.append(p)
+    return p
+
+
+def avc(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "avc_ros.cli", *args], capture_output=True, text=True, env=env(), cwd=ROOT, **kw
+    )
+
+
+def free_ports(n: int = 2) -> tuple[int, ...]:
+    """``n`` UDP ports on 127.0.0.1 that were free a moment ago (for a target and a host)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return tuple(s.getsockname()[1] for s in socks)
+    finally:
+        for s in socks:
+            s.close()
+
+
+def params_file(tmp_path, *overrides) -> Path:
+    """The effective parameter file of config/avc.yaml with ``overrides`` (NODE.PARAM=VALUE), in tmp_path."""
+    from avc_ros.config import load_config, params_file_text
+
+    f = tmp_path / "params.yaml"
+    f.write_text(params_file_text(load_config(ROOT / "config" / "avc.yaml", list(overrides))))
+    return f
+
+
+class Probe:
+    """An rclpy node in the test process that plays the plant: publishes states, collects commands and diagnostics."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from sensor_msgs.msg import JointState
+
+        from avc_ros import interfaces as ifc
+        from avc_ros.nodes.qos import stream_qos
+
+        rclpy.init()
+        self.rclpy = rclpy
+        self.node = rclpy.create_node("probe")
+        self.pub = self.node.create_publisher(JointState, ifc.STATE_TOPIC, stream_qos())
+        self.commands, self.diagnostics = [], {}
+        self.node.create_subscription(WrenchStamped, ifc.COMMAND_TOPIC, self.commands.append, stream_qos())
+
+        def diag(msg):
+            for s in msg.status:
+                self.diagnostics[s.name] = (s.level[0], s.message, {kv.key: kv.value for kv in s.values})
+
+        self.node.create_subscription(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, diag, 10)
+
+    def spin(self, seconds: float, until=None) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.rclpy.spin_once(self.node, timeout_sec=0.02)
+            if until is not None and until():
+                return
+
+    def state(self, k: int, x1=0.001, v1=0.0, x2=0.0, v2=0.0, names=None) -> None:
+        from avc_ros.core.state import CartState
+        from avc_ros.nodes.messages import joint_state, to_stamp
+
+        msg = joint_state(to_stamp(k * 0.000884), CartState(x1, v1, x2, v2))
+        if names is not None:
+            msg.name = names
+        self.pub.publish(msg)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.shutdown()
