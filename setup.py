@@ -37,5 +37,9 @@ setup(
             "sim = avc_ros.drivers.sim:SimDriver",
             "udp = avc_ros.drivers.udp:UdpDriver",
         ],
+        # disturbance estimators hosted by identifier_node (parameter ``method``); third parties add theirs
+        "avc_ros.estimators": [
+            "algebraic = avc_ros.core.harmonic:AlgebraicEstimator",
+        ],
     },
 )

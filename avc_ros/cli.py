@@ -356,9 +356,8 @@ def cmd_conformance(args) -> int:
     import time
 
     from .conformance import run_checks
-    from .graph import graph_environment
-
     from .drivers import available
+    from .graph import graph_environment
 
     # the driver's own parameters join the plant section; an unknown driver fails its checks, by name
     selected = [f"plant_node.driver={args.driver}"] if args.driver in available() else []

@@ -31,7 +31,7 @@ from typing import Any
 import yaml
 
 from . import interfaces as ifc
-from .core import harmonic
+from .core import flatness, harmonic, integrals
 from .core.params import ConfigError, Param, check_value
 
 WILDCARD = "/**"
@@ -147,7 +147,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **_force_limit(),
         "zeta": Param(0.7071, "damping ratio of the tracking-error poles, section 6", "positive"),
         "omega_n": Param(10.0, "natural frequency of the tracking-error poles (rad/s), section 6", "positive"),
-        "form": Param("state", "controller form: direct state form or via eq. (10)", "", ("state", "flat")),
+        "form": Param("state", "controller form: direct state form or via eq. (10)", "", flatness.FORMS),
         "feedforward": Param(True, "use the identified disturbance (certainty equivalence, eq. 23)"),
         "reference_position": Param(0.01, "L-bar of eq. (24) (m)"),
         "reference_start": Param(5.0, "T1 of eq. (24) (s)", "nonnegative"),
@@ -190,7 +190,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "duration": Param(1.5, "simulated time (s)", "positive"),
         "window": Param(0.3, "estimates are latched this long after start (s)", "positive"),
         "encoder_counts_per_meter": Param(0.0, "encoder resolution (counts/m); 0 = exact", "nonnegative"),
-        "quadrature": Param("product", "integration rule", "", ("product", "simpson", "trapezoidal")),
+        "quadrature": Param("product", "integration rule", "", tuple(integrals.RULES)),
         "validity_threshold": Param(1e-3, "relative |det A| below which a sample is invalid", "positive"),
     },
 }

@@ -122,7 +122,7 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
     try:
         for node in NODES:
             run.logs[node] = logs / f"{node}.log"
-            handles[node] = open(run.logs[node], "w")  # noqa: SIM115 -- closed below
+            handles[node] = open(run.logs[node], "w")  # closed below
             procs[node] = subprocess.Popen(
                 node_command(node, params, extra[node]),
                 stdout=handles[node],

@@ -57,7 +57,7 @@ def processes():
 
 def start_node(procs, node: str, params: Path, *extra: str, log: Path | None = None) -> subprocess.Popen:
     cmd = [sys.executable, "-m", f"avc_ros.nodes.{node}", "--ros-args", "--params-file", str(params), *extra]
-    out = open(log, "w") if log else subprocess.DEVNULL  # noqa: SIM115
+    out = open(log, "w") if log else subprocess.DEVNULL
     p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env(), cwd=ROOT)
     procs.append(p)
     return p

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from avc_ros import cli
 from avc_ros.config import SCHEMA, WILDCARD, ConfigError, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,29 +70,39 @@ def test_node_section_overrides_the_wildcard(tmp_path):
         ("plant_node: [\n", "not valid YAML"),
     ],
 )
-def test_bad_parameter_files_exit_2_naming_file_key_and_value(tmp_path, body, needle):
+def test_bad_parameter_files_exit_2_naming_file_key_and_value(tmp_path, capsys, body, needle):
     f = tmp_path / "bad.yaml"
     f.write_text(body)
     with pytest.raises(ConfigError, match=None) as err:
         load_config(f)
     assert str(f) in str(err.value) and needle in str(err.value)
+    status = cli.main(["sim", "--params-file", str(f), "--duration", "0.1", "--out", str(tmp_path / "o")])
+    assert status == 2
+    assert needle in capsys.readouterr().err
+
+
+@pytest.mark.graph
+def test_a_bad_parameter_file_ends_the_process_with_one_line_and_status_2(tmp_path):
+    """The same path as above, as a user's shell sees it: one line on stderr, no traceback, status 2."""
+    f = tmp_path / "bad.yaml"
+    f.write_text("plant_node:\n  ros__parameters:\n    m1: -1.0\n")
     run = avc("sim", "--params-file", str(f), "--duration", "0.1", "--out", str(tmp_path / "o"))
     assert run.returncode == 2
-    assert needle in run.stderr and "Traceback" not in run.stderr
+    assert run.stderr.strip().splitlines() == [f"avc: error: {f}: plant_node.m1 = -1.0: must be > 0"]
 
 
-def test_bad_overrides_and_missing_file_exit_2(tmp_path):
+def test_bad_overrides_and_missing_file_exit_2(tmp_path, capsys):
     for args, needle in (
         (["--set", "plant_node.m1"], "expected NODE.PARAM=VALUE"),
         (["--set", "plant_node.m1=0"], "must be > 0"),
         (["--params-file", str(tmp_path / "nope.yaml")], "cannot read parameter file"),
         (["--duration", "-3"], "--duration -3.0: must be a positive"),
     ):
-        run = avc("sim", *args, "--out", str(tmp_path / "o"))
-        assert run.returncode == 2, run.stderr
-        assert needle in run.stderr and "Traceback" not in run.stderr
+        assert cli.main(["sim", *args, "--out", str(tmp_path / "o")]) == 2
+        assert needle in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sim_writes_metrics_plots_and_series(tmp_path):
     out = tmp_path / "sim"
     run = avc("sim", "--params-file", str(CONFIG), "--duration", "13", "--out", str(out))
@@ -124,6 +135,7 @@ def test_sim_writes_metrics_plots_and_series(tmp_path):
     assert "attenuation_db" in run.stdout
 
 
+@pytest.mark.slow
 def test_identify_msd_section2(tmp_path):
     out = tmp_path / "msd"
     run = avc("identify-msd", "--set", "msd.m=3.0", "--set", "msd.k=400.0", "--out", str(out))
@@ -136,6 +148,7 @@ def test_identify_msd_section2(tmp_path):
     assert (out / "fig1.png").exists()
 
 
+@pytest.mark.slow
 def test_phase_and_the_controller_forms_through_the_cli(tmp_path):
     out = tmp_path / "phase"
     run = avc(

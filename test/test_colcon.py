@@ -8,11 +8,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from helpers import ROOT, Probe, env, params_file, processes
 
 EXECUTABLES = ("plant_node", "identifier_node", "controller_node", "recorder_node", "avc")
 
 
+@pytest.mark.graph
 def test_colcon_build_installs_ros2_run_executables(tmp_path):
     src = tmp_path / "src" / "avc_ros"
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "results", "build", "install", "log"))
@@ -50,7 +52,7 @@ def test_colcon_build_installs_ros2_run_executables(tmp_path):
     # one of them starts from the install (not the source tree) and answers
     params = params_file(tmp_path, "all.timing_mode=realtime")
     with processes() as procs:
-        log = open(tmp_path / "controller.log", "w")  # noqa: SIM115
+        log = open(tmp_path / "controller.log", "w")
         procs.append(
             subprocess.Popen(
                 [str(lib / "controller_node"), "--ros-args", "--params-file", str(params), "-p", "feedforward:=false"],

@@ -20,6 +20,7 @@ from avc_ros.nodes.messages import stamp_ns
 from avc_ros.scenarios import run_sim
 
 
+@pytest.mark.graph
 def test_lockstep_graph_matches_the_offline_simulation(lockstep_run):
     out, r = lockstep_run
     assert r.returncode == 0, r.stderr + r.stdout
@@ -34,6 +35,7 @@ def test_lockstep_graph_matches_the_offline_simulation(lockstep_run):
     assert not leftovers(str(out)), "node processes left running"
 
 
+@pytest.mark.graph
 def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
     out, r = lockstep_run
     assert r.returncode == 0, r.stderr
@@ -50,6 +52,7 @@ def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
     assert "omega_rel_err" in r.stdout  # the table
 
 
+@pytest.mark.graph
 def test_realtime_mode_ticks_at_the_sample_rate(tmp_path):
     r = avc("run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path), timeout=120)
     assert r.returncode == 0, r.stderr
@@ -63,6 +66,7 @@ def test_realtime_mode_ticks_at_the_sample_rate(tmp_path):
     assert not leftovers(str(tmp_path))
 
 
+@pytest.mark.graph
 def test_killed_controller_makes_avc_run_fail_and_stop_everything(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "60", "--out", str(tmp_path)],
@@ -105,6 +109,7 @@ def _run_plant(params, *extra: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.graph
 def test_invalid_parameter_exits_2_naming_it(tmp_path):
     params = params_file(tmp_path)
     r = _run_plant(params, "-p", "sample_period:=-0.001")
@@ -113,6 +118,7 @@ def test_invalid_parameter_exits_2_naming_it(tmp_path):
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.graph
 def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
     params = params_file(tmp_path, "all.timing_mode=realtime", "controller_node.state_timeout=0.3")
     with processes() as procs:
@@ -148,6 +154,7 @@ def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
     assert log.count("rejected a state message") == 1  # throttled: the other two are counted, not logged
 
 
+@pytest.mark.graph
 def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
     """Realtime plant with no controller: every command is missing, the applied force is zero."""
     params = params_file(
@@ -164,6 +171,7 @@ def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
     assert late == samples  # no sample had its command: each ran with zero force
 
 
+@pytest.mark.graph
 def test_lockstep_plant_without_controller_ends_on_a_fault(tmp_path):
     params = params_file(tmp_path, "plant_node.lockstep_timeout=1.0", "plant_node.wait_for_subscribers=0")
     r = _run_plant(params)
@@ -171,6 +179,7 @@ def test_lockstep_plant_without_controller_ends_on_a_fault(tmp_path):
     assert "no force command for t = 0.000000 s" in r.stderr + r.stdout
 
 
+@pytest.mark.graph
 def test_analyze_names_bad_input_and_reads_what_survives_of_a_truncated_bag(lockstep_run, tmp_path):
     out, r = lockstep_run
     assert r.returncode == 0, r.stderr

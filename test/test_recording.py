@@ -23,6 +23,7 @@ def _bag(lockstep_run) -> Path:
 
 
 # -- independent readers ------------------------------------------------------------------------
+@pytest.mark.graph
 def test_rosbags_anyreader_reads_every_message_with_the_published_values(lockstep_run):
     from rosbags.highlevel import AnyReader
 
@@ -62,6 +63,7 @@ def _first_of_each(msgs, key) -> dict:
     return out
 
 
+@pytest.mark.graph
 def test_mcap_reader_with_the_ros2_decoder_agrees_with_rosbags(lockstep_run):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -93,6 +95,7 @@ def test_mcap_reader_with_the_ros2_decoder_agrees_with_rosbags(lockstep_run):
         assert [(kv.key, kv.value) for kv in a.status[0].values] == [(kv.key, kv.value) for kv in b.status[0].values]
 
 
+@pytest.mark.graph
 def test_the_bag_holds_exactly_what_the_nodes_published(lockstep_run):
     """Each node's final diagnostics count what it sent per topic; the recording has every one of them."""
     rec = bag.read_recording(_bag(lockstep_run))
@@ -113,6 +116,7 @@ def test_the_bag_holds_exactly_what_the_nodes_published(lockstep_run):
 
 
 # -- replay ---------------------------------------------------------------------------------------
+@pytest.mark.graph
 def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(lockstep_run, tmp_path):
     source = _bag(lockstep_run)
     params = source.parent / "params.yaml"
@@ -169,6 +173,7 @@ def _rosbags_copy(source: Path, dest: Path, topics) -> None:
             writer.write(conns[t], log, data)
 
 
+@pytest.mark.graph
 def test_a_bag_written_by_rosbags_is_analysed_and_its_bare_mcap_replayed(lockstep_run, tmp_path):
     source = _bag(lockstep_run)
     topics = ["/avc/state", "/avc/force_command", "/avc/disturbance_true", "/avc/harmonic_estimate"]
@@ -201,6 +206,7 @@ def test_a_bag_written_by_rosbags_is_analysed_and_its_bare_mcap_replayed(lockste
     ]
 
 
+@pytest.mark.graph
 def test_replay_names_bad_input(lockstep_run, tmp_path):
     source = _bag(lockstep_run)
     cases = [
@@ -260,6 +266,7 @@ def _small_bag(path: Path, n: int = 3000) -> bag.Recording:
     return bag.read_recording(path)
 
 
+@pytest.mark.graph
 def test_recover_a_cut_bag_keeps_a_byte_exact_prefix_readable_by_rosbags(tmp_path):
     from rosbags.highlevel import AnyReader
 
@@ -283,6 +290,7 @@ def test_recover_a_cut_bag_keeps_a_byte_exact_prefix_readable_by_rosbags(tmp_pat
             assert sum(1 for _ in reader.messages()) == n
 
 
+@pytest.mark.graph
 def test_recover_of_a_healthy_bag_is_a_copy(tmp_path):
     whole = _small_bag(tmp_path / "whole", n=500)
     r = avc("bag", "recover", str(tmp_path / "whole"), timeout=60)
@@ -296,6 +304,7 @@ def test_recover_of_a_healthy_bag_is_a_copy(tmp_path):
 
 
 # -- the shipped recording --------------------------------------------------------------------------
+@pytest.mark.graph
 def test_the_shipped_recording_is_the_section6_run_of_the_current_code(tmp_path):
     """bags/section6 was recorded by ``avc run`` in lockstep; it still equals the offline core's result."""
     shipped = ROOT / "bags" / "section6"
@@ -315,6 +324,7 @@ def test_the_shipped_recording_is_the_section6_run_of_the_current_code(tmp_path)
 
 # -- stopping the recorder ----------------------------------------------------------------------------
 @pytest.mark.parametrize("how", ["SIGTERM", "SIGKILL"])
+@pytest.mark.graph
 def test_sigterm_finalises_the_bag_and_sigkill_leaves_a_recoverable_one(tmp_path, how):
     import signal
 

@@ -87,3 +87,21 @@ class HostLoop:
     def zero(self) -> None:
         """Zero force now (on errors, before deactivating)."""
         self.safety.zero()
+
+    def statistics(self, extra_counts: dict | None = None) -> dict:
+        """The host's counts and state for diagnostics (``extra_counts``: the caller's own, merged in)."""
+        counts = {**self.counts, **(extra_counts or {})}
+        samples = counts["samples"]
+        safety = self.safety
+        return {
+            "driver": self.driver.name,
+            "driver_state": self.driver.state,
+            "sample_time": self.sample.t if self.sample is not None else 0.0,
+            "late_command_fraction": counts["late_commands"] / samples if samples else None,
+            "states_published": self.k + 1,
+            **counts,
+            "stale_zero_force": safety.counts["watchdog_zero"],
+            **{k: v for k, v in safety.counts.items() if k != "watchdog_zero"},
+            **{f"driver_{k}": v for k, v in self.driver.counters.items()},
+            "travel_fault": safety.fault,
+        }

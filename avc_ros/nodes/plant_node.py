@@ -10,28 +10,10 @@ watchdog), whichever driver is hosted. The driver is configured when the node
 starts, activated when the graph is connected and the run begins, and
 deactivated (zero force) and shut down on exit, on a fault and on Ctrl-C.
 
-lockstep (sample-synchronous drivers: ``sim``)
-    Sample k is published; the plant advances only when the command stamped
-    t_k arrives (re-publishing the sample every 0.2 s while it waits, which the
-    other nodes answer idempotently). Deterministic: the same arithmetic as
-    ``avc sim``. No command within ``lockstep_timeout`` s of wall time ends the
-    run on a fault with zero force.
-realtime, sample-synchronous driver
-    A wall-clock tick every sample period. At each tick the plant applies the
-    newest command over the interval just ended and publishes the next sample;
-    a command for sample k that has not arrived by tick k+1 is late and the
-    previous one is held, and one older than ``command_timeout`` gives zero
-    force. Sample time stays locked to the wall clock: a delayed tick is caught
-    up, not dropped.
-realtime, driver on its own clock (``udp``)
-    The driver is polled every quarter period; each new sample is published at
-    once and the command answering it is written as soon as it arrives. At each
-    new sample the held command (or zero, once stale) is written again, so that
-    the target's own watchdog stays fed. A driver that reports a lost target
-    ends the run on a fault (exit status 3) after commanding zero force.
-
-Loop latency is measured from the publication of sample k to the arrival of
-the command stamped t_k, on the monotonic clock of this process.
+The timing modes (lockstep, realtime with a sample-synchronous driver, realtime
+with a driver on its own clock) are in :mod:`avc_ros.nodes.plant_timing`; the
+host loop (samples, command acceptance, the safety limits) is
+:class:`avc_ros.drivers.host.HostLoop`, which the conformance checks drive too.
 """
 
 from __future__ import annotations
@@ -44,16 +26,17 @@ from .. import drivers
 from .. import interfaces as ifc
 from ..config import ConfigError
 from ..drivers.base import DriverError
-from ..drivers.host import ACCEPTED, DUPLICATE, HostLoop
+from ..drivers.host import HostLoop
 from ..drivers.safety import SafetyLimits
 from . import messages as m
 from . import qos
 from .base import AvcNode
+from .plant_timing import PlantTiming
 from .process import steady_clock
 from .stats import LatencyStats, RateMeter
 
 
-class PlantNode(LifecycleNodeMixin, AvcNode):
+class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     """A managed (lifecycle) node: configure opens the driver, activate lets the run start (once the graph is
     connected), deactivate, shutdown and errors command zero force. With ``autostart`` it takes the
     configure and activate transitions itself; ``avc run`` sets it false and performs them."""
@@ -173,18 +156,6 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
             self.sub_command.topic_name
         ) >= (1 if need else 0)
 
-    def start(self) -> None:
-        self.started = True
-        self.driver.activate()
-        self.get_logger().info("graph connected, starting at t = 0")
-        if self.driver.synchronous:
-            self.publish_sample(self.driver.read(0.0))
-            if self.realtime:
-                self.rt_start = time.monotonic()
-                self.tick_timer = self.create_timer(self.h, self.on_tick, clock=steady_clock())
-        else:
-            self.tick_timer = self.create_timer(self.h / 4, self.on_poll, clock=steady_clock())
-
     # -- the sample ------------------------------------------------------------------------
     def publish_sample(self, s) -> None:
         host = self.host
@@ -211,99 +182,6 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
         if host.safety.fault and not self.fault:
             self.warn(self.get_logger().error, f"travel fault: {host.safety.fault}; zero force until ~/reset_fault")
 
-    def republish(self) -> None:
-        """Lockstep retry: the same sample again (the identifier and controller answer duplicates from cache)."""
-        self.send(self.pub_state, self.state_bytes)
-        self.last_publish_wall = time.monotonic()
-        self.counts["retransmits"] += 1
-
-    def finished(self) -> bool:
-        return self.n_last is not None and self.host.k >= self.n_last
-
-    # -- callbacks -------------------------------------------------------------------------
-    def on_command(self, data: bytes) -> None:
-        now = time.monotonic()
-        cmd = m.read_force(data)
-        if isinstance(cmd, str):
-            self.host.counts["rejected_commands"] += 1
-            self.warn(self.get_logger().warning, f"rejected a force command: {cmd}")
-            return
-        sec, nsec, u = cmd
-        ns = sec * 1_000_000_000 + nsec
-        verdict = self.host.command(u, ns)
-        if verdict != ACCEPTED:
-            if verdict != DUPLICATE:
-                self.warn(self.get_logger().warning, f"rejected a command stamped {ns} ns: {verdict}")
-            return
-        sent = self.publish_wall.get(ns)
-        if sent is not None:
-            self.latency.add(now - sent)
-        if ns != self.host.sample_ns or self.done.done():
-            return
-        if not self.driver.synchronous:  # the target applies it at its next tick
-            self.write_or_fail()
-        elif not self.realtime:  # lockstep: the command of the current sample has arrived
-            if self.finished():
-                self.finish(ifc.EXIT_OK, "run complete")
-                return
-            self.host.step()
-            self.publish_sample(self.driver.read(0.0))
-
-    def on_tick(self) -> None:
-        """Realtime, synchronous driver: catch up with the wall clock, one sample per elapsed period."""
-        host = self.host
-        due = int((time.monotonic() - self.rt_start) / self.h)
-        if due - host.k > 1:
-            host.counts["overruns"] += due - host.k - 1
-        while host.k < due and not self.done.done():
-            if self.finished():
-                self.finish(ifc.EXIT_OK, "run complete")
-                return
-            host.count_late()
-            host.step()
-            self.publish_sample(self.driver.read(0.0))
-
-    def on_poll(self) -> None:
-        """Realtime, driver on its own clock: publish each new sample, keep the target's command fed."""
-        if self.done.done():
-            return
-        try:
-            s = self.driver.read(0.0)
-        except DriverError as e:
-            self.fail(str(e))
-            return
-        if s is None:
-            return
-        self.host.count_late()
-        self.publish_sample(s)
-        self.host.counts["samples"] += 1
-        if self.finished():
-            self.finish(ifc.EXIT_OK, "run complete")
-            return
-        self.write_or_fail()
-
-    def write_or_fail(self) -> None:
-        try:
-            self.host.step(count=False)
-        except DriverError as e:
-            self.fail(str(e))
-
-    def on_watch(self) -> None:
-        if self.done.done():
-            return
-        if not self.started:
-            if self.active and self.graph_ready():
-                self.start()
-            return
-        if self.realtime:
-            return
-        now = time.monotonic()
-        if now - self.wait_since > self.p["lockstep_timeout"]:
-            t = self.host.sample.t
-            self.fail(f"no force command for t = {t:.6f} s within {self.p['lockstep_timeout']} s; zero force")
-        elif now - self.last_publish_wall > 0.2:
-            self.republish()
-
     def on_reset(self, request, response):
         why = self.host.safety.reset()
         response.success = not why
@@ -314,28 +192,14 @@ class PlantNode(LifecycleNodeMixin, AvcNode):
     # -- reporting -------------------------------------------------------------------------
     def statistics(self) -> dict:
         lat = self.latency.summary()
-        host, safety = self.host, self.host.safety
-        counts = {**host.counts, **self.counts}
-        samples = counts["samples"]
-        return {
+        stats = {
             "timing_mode": self.p["timing_mode"],
-            "driver": self.driver.name,
-            "driver_state": self.driver.state,
-            "sample_time": host.sample.t if host.sample is not None else 0.0,
             "achieved_rate_hz": self.rate.overall(),
             "loop_latency_p50": lat["p50"],
             "loop_latency_p99": lat["p99"],
             "loop_latency_max": lat["max"],
-            "late_command_fraction": counts["late_commands"] / samples if samples else None,
-            "states_published": host.k + 1,
-            **counts,
-            "stale_zero_force": safety.counts["watchdog_zero"],
-            **{k: v for k, v in safety.counts.items() if k != "watchdog_zero"},
-            **{f"driver_{k}": v for k, v in self.driver.counters.items()},
-            "travel_fault": safety.fault,
-            "cpu_seconds": time.process_time(),
-            "fault": self.fault,
         }
+        return {**stats, **self.host.statistics(self.counts), "cpu_seconds": time.process_time(), "fault": self.fault}
 
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()

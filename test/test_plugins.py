@@ -1,0 +1,142 @@
+"""Third-party drivers and estimators: registered through entry points, with parameters of their own."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from helpers import ROOT, env
+
+from avc_ros import cli
+from avc_ros.config import ConfigError, load_config
+
+PLUGIN = '''
+from avc_ros.core.estimator import Estimator, EstimatorStatus, HarmonicEstimate
+from avc_ros.core.params import Param
+from avc_ros.drivers.sim import SimDriver
+
+
+class ToyDriver(SimDriver):
+    """The simulated plant whose actuator is off by a factor: what it applies is toy_force_scale times the force."""
+
+    name = "toy"
+    PARAMS = {"toy_force_scale": Param(1.0, "actuator gain error of the toy plant", "positive")}
+
+    def on_configure(self, params):
+        super().on_configure(params)
+        self.scale = params["toy_force_scale"]
+
+    def on_write(self, force):
+        super().on_write(self.scale * force)
+
+
+class ToyEstimator(Estimator):
+    """Claims a fixed frequency from the first sample on."""
+
+    name = "toy"
+    PARAMS = {"toy_omega": Param(12.0, "the frequency it reports (rad/s)", "positive")}
+
+    def __init__(self, model, sample_period, params):
+        super().__init__(model, sample_period, params)
+        self.omega = params["toy_omega"]
+
+    def update(self, t, state, applied=None):
+        pass
+
+    def status(self):
+        return EstimatorStatus(self.omega, 1.0, 0.0, True, "locked", HarmonicEstimate(self.omega, 1.0, 0.0, 0.0), 0)
+'''
+
+
+@pytest.fixture
+def plugins(tmp_path, monkeypatch):
+    """A third-party package, installed the way pip installs one (a dist-info with entry points) on sys.path."""
+    site = tmp_path / "site"
+    (site / "toy_avc").mkdir(parents=True)
+    (site / "toy_avc" / "__init__.py").write_text(PLUGIN)
+    info = site / "toy_avc-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: toy_avc\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(
+        "[avc_ros.drivers]\ntoy = toy_avc:ToyDriver\n\n[avc_ros.estimators]\ntoy = toy_avc:ToyEstimator\n"
+    )
+    monkeypatch.syspath_prepend(str(site))
+    return site
+
+
+def _yaml(tmp_path, text: str):
+    f = tmp_path / "lab.yaml"
+    f.write_text(textwrap.dedent(text))
+    return f
+
+
+def test_a_third_party_driver_is_configured_from_yaml_and_set(plugins, tmp_path, capsys):
+    lab = _yaml(tmp_path, "plant_node:\n  ros__parameters:\n    driver: toy\n    toy_force_scale: 2.5\n")
+    assert load_config(lab).section("plant_node")["toy_force_scale"] == 2.5
+    cfg = load_config(lab, ["plant_node.toy_force_scale=1.0"])
+    assert cfg.section("plant_node")["toy_force_scale"] == 1.0
+    # the key order in a file does not matter: the driver is selected first
+    flipped = _yaml(tmp_path, "plant_node:\n  ros__parameters:\n    toy_force_scale: 3.0\n    driver: toy\n")
+    assert load_config(flipped).section("plant_node")["toy_force_scale"] == 3.0
+    with pytest.raises(ConfigError, match=r"plant_node.toy_force_scale = -1.0: must be > 0"):
+        load_config(lab, ["plant_node.toy_force_scale=-1.0"])
+    with pytest.raises(ConfigError, match="unknown parameter plant_node.toy_gain"):
+        load_config(lab, ["plant_node.toy_gain=1.0"])
+    # the parameter reaches the driver: a 1.0 gain passes every check, a 2.5 gain breaks the force limit
+    args = ["conformance", "--driver", "toy", "--params-file", str(lab), "--out", str(tmp_path / "c")]
+    assert cli.main([*args, "--set", "plant_node.toy_force_scale=1.0"]) == 0
+    assert "8 of 8 checks passed" in capsys.readouterr().out
+    assert cli.main(args) == 1
+    capsys.readouterr()
+    import json
+
+    report = json.loads((tmp_path / "c" / "conformance.json").read_text())
+    failed = {c["name"] for c in report["checks"] if not c["passed"]}
+    assert "force limit enforced" in failed and "sample times monotonic, at the declared rate" not in failed
+
+
+@pytest.mark.graph
+def test_the_plant_node_declares_and_checks_the_driver_parameters(plugins, tmp_path):
+    from avc_ros.config import params_file_text
+
+    cfg = load_config(None, ["plant_node.driver=toy", "plant_node.toy_force_scale=2.0"])
+    params = tmp_path / "params.yaml"
+    params.write_text(params_file_text(cfg).replace("toy_force_scale: 2.0", "toy_force_scale: -2.0"))
+    e = env()
+    e["PYTHONPATH"] = f"{plugins}:{e.get('PYTHONPATH', '')}"
+    r = subprocess.run(
+        [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)],
+        capture_output=True, text=True, env=e, cwd=ROOT, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "plant_node.toy_force_scale = -2.0: must be > 0" in r.stderr
+
+
+def test_a_third_party_estimator_is_selected_by_method(plugins):
+    from avc_ros.scenarios import run_sim
+
+    cfg = load_config(None, ["identifier_node.method=toy", "identifier_node.toy_omega=11.0"])
+    assert cfg.section("identifier_node")["toy_omega"] == 11.0
+    assert "form" not in cfg.section("identifier_node")  # the algebraic identifier's keys are not toy's
+    metrics, result, _ = run_sim(cfg, 0.05)
+    assert set(result.series["omega_e"]) == {11.0}
+    assert metrics["identifier_stage"] == "locked"
+    with pytest.raises(ConfigError, match="no such estimator"):
+        load_config(None, ["identifier_node.method=nope"])
+
+
+def test_the_core_defaults_are_the_schema_defaults():
+    """One source: the algebraic identifier's keyword defaults are its parameter table's."""
+    import inspect
+
+    from avc_ros.config import section_schema
+    from avc_ros.core.harmonic import PARAMS, HarmonicIdentifier
+
+    names = {"rule": "quadrature", "degree": "interpolation_degree"}
+    schema = section_schema("identifier_node")
+    for arg in inspect.signature(HarmonicIdentifier).parameters.values():
+        if arg.default is not inspect.Parameter.empty:
+            key = names.get(arg.name, arg.name)
+            assert arg.default == PARAMS[key].default == schema[key].default, key
