@@ -39,6 +39,7 @@ plant_node:
     slew_limit: 20000.0              # N/s, largest force change per second; 0 = none
     x1_limit: 0.05                   # m, |x1| beyond latches a travel fault (zero force until reset); 0 = none
     x2_limit: 0.1                    # m, the same for the absorber cart
+    # the udp driver's own parameters (they apply while driver: udp is selected)
     udp_target_host: 127.0.0.1       # udp driver: the real-time target (loopback only)
     udp_target_port: 47101           # udp driver: the target's port
     udp_local_port: 47100            # udp driver: this node's port (the target sends states here)
