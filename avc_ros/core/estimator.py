@@ -37,6 +37,7 @@ from typing import ClassVar
 
 from .params import ConfigError, Param
 from .plant import TwoDofParameters
+from .plugins import Registry
 from .state import CartState
 
 ENTRY_POINT_GROUP = "avc_ros.estimators"
@@ -144,35 +145,19 @@ class Estimator:
         return (0.0, 0.0, 0.0) if est is None else est.derivatives(t)
 
 
+#: The built-in estimators (``method`` -> "module:Class").
+BUILTINS = {"algebraic": "avc_ros.core.harmonic:AlgebraicEstimator"}
+_registry = Registry(ENTRY_POINT_GROUP, "estimator", "method", Estimator, BUILTINS, ConfigError)
+
+
 def available() -> dict[str, object]:
     """name -> entry point (or "module:Class") of every registered estimator."""
-    from importlib.metadata import entry_points
-
-    found: dict[str, object] = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
-    # the built-ins, also from a source tree that is not installed
-    found.setdefault("algebraic", "avc_ros.core.harmonic:AlgebraicEstimator")
-    return found
+    return _registry.available()
 
 
 def estimator_class(name: str) -> type[Estimator]:
     """The class registered as ``name``; raises ConfigError naming the registered ones."""
-    known = available()
-    if name not in known:
-        raise ConfigError(f"method = {name!r}: no such estimator (registered: {', '.join(sorted(known))})")
-    ep = known[name]
-    try:
-        if isinstance(ep, str):
-            import importlib
-
-            module, _, attr = ep.partition(":")
-            cls = getattr(importlib.import_module(module), attr)
-        else:
-            cls = ep.load()
-    except Exception as e:  # a broken third-party package: say which and why
-        raise ConfigError(f"method = {name!r}: cannot load {ep}: {e}") from None
-    if not (isinstance(cls, type) and issubclass(cls, Estimator)):
-        raise ConfigError(f"method = {name!r}: {cls} is not an avc_ros.core.estimator.Estimator")
-    return cls
+    return _registry.get(name)
 
 
 def load(name: str, model: TwoDofParameters, sample_period: float, params: dict) -> Estimator:

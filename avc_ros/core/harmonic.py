@@ -397,6 +397,27 @@ class HarmonicIdentifier:
                 self._begin_frequency(t + self.h)
 
 
+def identifier_from_params(model: TwoDofParameters, sample_period: float, params: dict) -> HarmonicIdentifier:
+    """The identifier configured by an ``identifier_node`` section (the keys of :data:`PARAMS`)."""
+    return HarmonicIdentifier(
+        model,
+        sample_period,
+        form=params["form"],
+        weight_power=params["weight_power"],
+        rule=params["quadrature"],
+        degree=params["interpolation_degree"],
+        frequency_window=params["frequency_window"],
+        amplitude_window=params["amplitude_window"],
+        validity_threshold=params["validity_threshold"],
+        restart_period=params["restart_period"],
+        start_time=params["start_time"],
+        omega_min=params["omega_min"],
+        omega_max=params["omega_max"],
+        estimator=params["estimator"],
+        gap_fill=params["gap_fill"],
+    )
+
+
 class AlgebraicEstimator(Estimator):
     """The chapter's section 4 identifier behind the estimator interface (method ``algebraic``, the default).
 
@@ -408,23 +429,7 @@ class AlgebraicEstimator(Estimator):
 
     def __init__(self, model: TwoDofParameters, sample_period: float, params: dict):
         super().__init__(model, sample_period, params)
-        self.identifier = HarmonicIdentifier(
-            model,
-            sample_period,
-            form=params["form"],
-            weight_power=params["weight_power"],
-            rule=params["quadrature"],
-            degree=params["interpolation_degree"],
-            frequency_window=params["frequency_window"],
-            amplitude_window=params["amplitude_window"],
-            validity_threshold=params["validity_threshold"],
-            restart_period=params["restart_period"],
-            start_time=params["start_time"],
-            omega_min=params["omega_min"],
-            omega_max=params["omega_max"],
-            estimator=params["estimator"],
-            gap_fill=params["gap_fill"],
-        )
+        self.identifier = identifier_from_params(model, sample_period, params)
 
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
         x1, v1, x2, v2 = state.with_velocities()

@@ -6,7 +6,7 @@ parameter means the same thing everywhere.
 
 from __future__ import annotations
 
-from . import estimator
+from . import estimator, harmonic
 from .flatness import FlatnessController
 from .harmonic import HarmonicIdentifier
 from .measurement import Sensor
@@ -50,23 +50,8 @@ def build_sensor(plant: dict) -> Sensor:
 
 
 def build_identifier(identifier: dict, sample_period: float) -> HarmonicIdentifier:
-    return HarmonicIdentifier(
-        model_parameters(identifier),
-        sample_period,
-        form=identifier["form"],
-        weight_power=identifier["weight_power"],
-        rule=identifier["quadrature"],
-        degree=identifier["interpolation_degree"],
-        frequency_window=identifier["frequency_window"],
-        amplitude_window=identifier["amplitude_window"],
-        validity_threshold=identifier["validity_threshold"],
-        restart_period=identifier["restart_period"],
-        start_time=identifier["start_time"],
-        omega_min=identifier["omega_min"],
-        omega_max=identifier["omega_max"],
-        estimator=identifier["estimator"],
-        gap_fill=identifier["gap_fill"],
-    )
+    """The chapter's identifier (the ``algebraic`` method's core) from an identifier section."""
+    return harmonic.identifier_from_params(model_parameters(identifier), sample_period, identifier)
 
 
 def build_estimator(identifier: dict, sample_period: float) -> estimator.Estimator:

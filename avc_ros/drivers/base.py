@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from ..core.params import Param
+from ..core.plugins import Registry
 from ..core.state import CartState
 
 ENTRY_POINT_GROUP = "avc_ros.drivers"
@@ -167,36 +168,19 @@ class Driver:
         raise NotImplementedError
 
 
-def available() -> dict[str, object]:
-    """name -> entry point of every registered driver (the built-ins are registered by this package)."""
-    from importlib.metadata import entry_points
+#: The built-in drivers (``driver`` -> "module:Class").
+BUILTINS = {"sim": "avc_ros.drivers.sim:SimDriver", "udp": "avc_ros.drivers.udp:UdpDriver"}
+_registry = Registry(ENTRY_POINT_GROUP, "driver", "driver", Driver, BUILTINS, DriverError)
 
-    found = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
-    # the built-ins, also when the package is used from a source tree without being installed
-    found.setdefault("sim", "avc_ros.drivers.sim:SimDriver")
-    found.setdefault("udp", "avc_ros.drivers.udp:UdpDriver")
-    return found
+
+def available() -> dict[str, object]:
+    """name -> entry point (or "module:Class") of every registered driver."""
+    return _registry.available()
 
 
 def driver_class(name: str) -> type[Driver]:
     """The class registered as ``name``; raises DriverError naming the known ones."""
-    drivers = available()
-    if name not in drivers:
-        raise DriverError(f"driver = {name!r}: no such driver (registered: {', '.join(sorted(drivers))})")
-    ep = drivers[name]
-    try:
-        if isinstance(ep, str):
-            import importlib
-
-            module, _, attr = ep.partition(":")
-            cls = getattr(importlib.import_module(module), attr)
-        else:
-            cls = ep.load()
-    except Exception as e:  # a broken third-party package: say which and why
-        raise DriverError(f"driver = {name!r}: cannot load {ep}: {e}") from None
-    if not (isinstance(cls, type) and issubclass(cls, Driver)):
-        raise DriverError(f"driver = {name!r}: {cls} is not an avc_ros.drivers.base.Driver")
-    return cls
+    return _registry.get(name)
 
 
 def load(name: str) -> Driver:
