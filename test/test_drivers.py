@@ -189,8 +189,7 @@ class CarelessDriver(SimDriver):
 
 @pytest.mark.slow
 def test_conformance_fails_a_careless_driver(monkeypatch):
-    real = drivers.base.available
-    monkeypatch.setattr(drivers.base, "available", lambda: {**real(), "careless": "test_drivers:CarelessDriver"})
+    monkeypatch.setitem(drivers.base.BUILTINS, "careless", "test_drivers:CarelessDriver")
     failed = {c.name for c in conformance.run_checks("careless", _plant()) if not c.passed}
     assert failed == {"sample times monotonic, at the declared rate", "zero force on deactivate"}
 
