@@ -144,6 +144,15 @@ class Estimator:
         return (0.0, 0.0, 0.0) if est is None else est.derivatives(t)
 
 
+#: Built-in peer methods (issue 16): name -> "module:Class".
+PEERS = {
+    "anf": "avc_ros.core.peers.anf:AdaptiveNotchEstimator",
+    "rls_ar": "avc_ros.core.peers.rls_ar:RlsArEstimator",
+    "sdft": "avc_ros.core.peers.sdft:SlidingDftEstimator",
+    "ekf": "avc_ros.core.peers.ekf:ExtendedKalmanEstimator",
+}
+
+
 def available() -> dict[str, object]:
     """name -> entry point (or "module:Class") of every registered estimator."""
     from importlib.metadata import entry_points
@@ -151,6 +160,8 @@ def available() -> dict[str, object]:
     found: dict[str, object] = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
     # the built-ins, also from a source tree that is not installed
     found.setdefault("algebraic", "avc_ros.core.harmonic:AlgebraicEstimator")
+    for name, target in PEERS.items():  # the peers of issue 16 (avc_ros.core.peers)
+        found.setdefault(name, target)
     return found
 
 
