@@ -71,7 +71,37 @@ def score(name, overrides, sets) -> float:
     return float(np.mean(scores))
 
 
+def cancellers() -> None:
+    """AFC and FxLMS time constant: steady rms tracking error in the closed loop on the development set."""
+    from avc_ros.core.flatness import FlatnessController
+    from avc_ros.core.peers.cancellers import AdaptiveFeedforward, FilteredXLms
+    from avc_ros.core.peers.closed_loop import simulate_with_canceller
+    from avc_ros.core.trajectory import BezierTrajectory
+
+    for cls in (AdaptiveFeedforward, FilteredXLms):
+        for tau in (0.5, 1.0, 2.0, 4.0):
+            rms = []
+            for omega, amplitude, phase in DEV:
+                plant = TwoDofPlant(P, HarmonicDisturbance(amplitude, omega, phase))
+                sensor = Sensor(H, counts_per_meter=226630.0, velocity_from_positions=True, seed=100)
+                c = cls(P, H, omega=omega, time_constant=tau)
+                s = simulate_with_canceller(
+                    plant, sensor, c, FlatnessController(P), BezierTrajectory(0.01, 1.0, 3.0), H, 10.0
+                )
+                e = (s["x1_true"] - s["reference"])[s["t"] >= 5.0]
+                rms.append(float(np.sqrt(np.mean(e**2))))
+            print(
+                cls.name,
+                f"tau {tau:g} s: rms",
+                " ".join(f"{v:.2e}" for v in rms),
+                f"score {np.mean(np.log10(rms)):.2f}",
+            )
+
+
 def main(argv) -> int:
+    if argv == ["cancellers"]:
+        cancellers()
+        return 0
     methods = argv or ["anf", "rls_ar", "sdft", "ekf"]
     sets = [(d, dev_data(*d)) for d in DEV]
     for name in methods:

@@ -21,9 +21,12 @@ algebraic estimate; only how f_e is formed differs:
     feed-forward error to e at omega (:func:`secondary_path`). This is a
     resonant internal model 1/(s^2 + omega^2) in the loop. Averaging gives
     a' = (g |G| / 2) (a* - a): the rule g = 2 / (tau |G(j omega)|) sets the
-    convergence time constant tau (``time_constant``); tau = 0.5 s, 3.5x the
-    feedback loop's 1 / (zeta omega_n) = 0.14 s, keeps the averaging (slow
-    adaptation) assumption of the papers.
+    convergence time constant tau (``time_constant``). The averaging (slow
+    adaptation) assumption of the papers needs tau long against the feedback
+    loop's 1 / (zeta omega_n) = 0.14 s; a development sweep (bench/peers_tune.py
+    ``cancellers``: closed loop, omega = 8 and 18 rad/s, F0 = 1 N, encoders, not
+    the benchmark's data) over tau in {0.5, 1, 2, 4} s picked tau = 1 s for both
+    AFC and FxLMS (0.5 s goes unstable at 18 rad/s; 2 s is slower).
 :class:`FilteredXLms`
     narrowband filtered-x LMS (Kuo & Morgan, "Active noise control systems",
     1996, ch. 3 and 4): weights w on the quadrature reference x = (sin theta, cos theta),
@@ -152,7 +155,7 @@ class AdaptiveFeedforward(_HarmonicCanceller):
 
     name = "afc"
 
-    def __init__(self, model, sample_period, zeta=0.7071, omega_n=10.0, time_constant=0.5, omega=None, estimator=None):
+    def __init__(self, model, sample_period, zeta=0.7071, omega_n=10.0, time_constant=1.0, omega=None, estimator=None):
         super().__init__(sample_period, omega, estimator)
         self.num, self.den = secondary_path(model, zeta, omega_n)
         self.tau = float(time_constant)
@@ -204,7 +207,7 @@ class FilteredXLms(_HarmonicCanceller):
 
     name = "fxlms"
 
-    def __init__(self, model, sample_period, zeta=0.7071, omega_n=10.0, time_constant=0.5, omega=None, estimator=None):
+    def __init__(self, model, sample_period, zeta=0.7071, omega_n=10.0, time_constant=1.0, omega=None, estimator=None):
         super().__init__(sample_period, omega, estimator)
         b, a = tustin(*secondary_path(model, zeta, omega_n), self.h)
         self.fs, self.fc = _Iir(b, a), _Iir(b, a)
