@@ -40,6 +40,10 @@ setup(
         # disturbance estimators hosted by identifier_node (parameter ``method``); third parties add theirs
         "avc_ros.estimators": [
             "algebraic = avc_ros.core.harmonic:AlgebraicEstimator",
+            "anf = avc_ros.core.peers.anf:AdaptiveNotchEstimator",
+            "rls_ar = avc_ros.core.peers.rls_ar:RlsArEstimator",
+            "sdft = avc_ros.core.peers.sdft:SlidingDftEstimator",
+            "ekf = avc_ros.core.peers.ekf:ExtendedKalmanEstimator",
         ],
     },
 )

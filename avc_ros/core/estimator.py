@@ -145,8 +145,14 @@ class Estimator:
         return (0.0, 0.0, 0.0) if est is None else est.derivatives(t)
 
 
-#: The built-in estimators (``method`` -> "module:Class").
-BUILTINS = {"algebraic": "avc_ros.core.harmonic:AlgebraicEstimator"}
+#: The built-in estimators (``method`` -> "module:Class"): the chapter's, and the peers of docs/peers.md.
+BUILTINS = {
+    "algebraic": "avc_ros.core.harmonic:AlgebraicEstimator",
+    "anf": "avc_ros.core.peers.anf:AdaptiveNotchEstimator",
+    "rls_ar": "avc_ros.core.peers.rls_ar:RlsArEstimator",
+    "sdft": "avc_ros.core.peers.sdft:SlidingDftEstimator",
+    "ekf": "avc_ros.core.peers.ekf:ExtendedKalmanEstimator",
+}
 _registry = Registry(ENTRY_POINT_GROUP, "estimator", "method", Estimator, BUILTINS, ConfigError)
 
 
