@@ -432,9 +432,7 @@ class AlgebraicEstimator(Estimator):
 
     def status(self) -> EstimatorStatus:
         i = self.identifier
-        return EstimatorStatus(
-            i.omega_e, i.amplitude_e, i.phase_e, i.running_valid, i.stage, i.estimate, i.restarts
-        )
+        return EstimatorStatus(i.omega_e, i.amplitude_e, i.phase_e, i.running_valid, i.stage, i.estimate, i.restarts)
 
     def restart(self) -> None:
         self.identifier.restart()

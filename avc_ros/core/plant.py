@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .params import Param
 from .state import CartState
 
 
@@ -67,6 +68,137 @@ class HarmonicDisturbance:
         c = math.cos(self.omega * t + self.phase)
         a, w = self.amplitude, self.omega
         return a * s, a * w * c, -a * w * w * s
+
+    def true_omega(self, t: float) -> float:
+        """Instantaneous frequency (rad/s) at time t: constant here."""
+        return self.omega
+
+    def true_amplitude(self, t: float) -> float:
+        """Amplitude F0 (N) at time t: constant here."""
+        return self.amplitude
+
+    @property
+    def change_time(self) -> float | None:
+        """Time (s) at which the disturbance changes, or None for a stationary one."""
+        return None
+
+
+PROFILES = ("constant", "step", "chirp")
+
+#: Plant-side parameters of a time-varying disturbance (plant_node section), for the lead to merge into the
+#: schema; :func:`avc_ros.core.scenario.build_disturbance` reads them with these defaults.
+DISTURBANCE_PARAMS: dict[str, Param] = {
+    "disturbance_profile": Param(
+        "constant",
+        "constant | step (frequency and amplitude jump at disturbance_change_time, phase-continuous) | "
+        "chirp (frequency and amplitude linear from t = 0 to disturbance_change_time, then constant)",
+        "",
+        PROFILES,
+    ),
+    "disturbance_change_time": Param(12.0, "s: when a step happens, or when a chirp ends", "positive"),
+    "disturbance_frequency_final": Param(
+        -1.0, "rad/s, frequency after the step / at the chirp's end; < 0 = disturbance_frequency"
+    ),
+    "disturbance_amplitude_final": Param(
+        -1.0, "N, amplitude after the step / at the chirp's end; < 0 = disturbance_amplitude"
+    ),
+    "disturbance_second_amplitude": Param(
+        0.0, "N, amplitude of a second harmonic added to the first (the honest failure case); 0 = none"
+    ),
+    "disturbance_second_frequency": Param(0.0, "rad/s, frequency of the second harmonic", "nonnegative"),
+    "disturbance_second_phase": Param(0.0, "rad, phase of the second harmonic at t = 0"),
+}
+
+
+@dataclass(frozen=True)
+class VaryingDisturbance:
+    """A phase-continuous time-varying harmonic disturbance f(t) = A(t) sin(theta(t)) + A2 sin(omega2 t + phase2), N.
+
+    ``profile``:
+
+    ``constant``
+        A = ``amplitude``, theta = ``omega`` t + ``phase`` (the same numbers as :class:`HarmonicDisturbance`).
+    ``step``
+        Before ``change_time`` T as constant; from T on, amplitude ``amplitude_final`` and frequency
+        ``omega_final``, theta(t) = omega T + phase + omega_final (t - T): the phase is continuous.
+    ``chirp``
+        For 0 <= t < T, omega(t) = omega + (omega_final - omega) t / T and A(t) = amplitude +
+        (amplitude_final - amplitude) t / T (linear), theta = phase + integral of omega(t); after T constant at
+        the final values, phase-continuous.
+
+    ``second_amplitude`` (N), ``second_omega`` (rad/s), ``second_phase`` (rad) add a second, stationary
+    harmonic: a disturbance outside the single-harmonic model of eq. (16).
+    """
+
+    amplitude: float = 2.0
+    omega: float = 12.0
+    phase: float = 0.0
+    profile: str = "constant"
+    change_time: float | None = None
+    omega_final: float = 12.0
+    amplitude_final: float = 2.0
+    second_amplitude: float = 0.0
+    second_omega: float = 0.0
+    second_phase: float = 0.0
+
+    def __post_init__(self):
+        if self.profile not in PROFILES:
+            raise ValueError(f"unknown disturbance profile {self.profile!r}; choose one of {', '.join(PROFILES)}")
+        if self.profile != "constant" and not (self.change_time is not None and self.change_time > 0.0):
+            raise ValueError(f"a {self.profile} disturbance needs change_time > 0 (s)")
+
+    def _theta(self, t: float) -> tuple[float, float, float, float, float]:
+        """(A, A', theta, theta', theta'') of the first harmonic at t."""
+        a0, w0 = self.amplitude, self.omega
+        if self.profile == "constant":
+            return a0, 0.0, w0 * t + self.phase, w0, 0.0
+        tc = self.change_time
+        a1, w1 = self.amplitude_final, self.omega_final
+        if self.profile == "step":
+            if t < tc:
+                return a0, 0.0, w0 * t + self.phase, w0, 0.0
+            return a1, 0.0, w0 * tc + self.phase + w1 * (t - tc), w1, 0.0
+        # chirp
+        rate = (w1 - w0) / tc
+        da = (a1 - a0) / tc
+        if t < tc:
+            return a0 + da * t, da, self.phase + w0 * t + 0.5 * rate * t * t, w0 + rate * t, rate
+        return a1, 0.0, self.phase + w0 * tc + 0.5 * rate * tc * tc + w1 * (t - tc), w1, 0.0
+
+    def force(self, t: float) -> float:
+        a, _, th, _, _ = self._theta(t)
+        f = a * math.sin(th)
+        if self.second_amplitude != 0.0:
+            f += self.second_amplitude * math.sin(self.second_omega * t + self.second_phase)
+        return f
+
+    def derivatives(self, t: float) -> tuple[float, float, float]:
+        """f, f', f'' at time t (exact; a step is differentiated on its current side)."""
+        a, da, th, w, dw = self._theta(t)
+        s, c = math.sin(th), math.cos(th)
+        f = a * s
+        df = da * s + a * w * c
+        ddf = 2.0 * da * w * c + a * dw * c - a * w * w * s
+        if self.second_amplitude != 0.0:
+            a2, w2 = self.second_amplitude, self.second_omega
+            s2, c2 = math.sin(w2 * t + self.second_phase), math.cos(w2 * t + self.second_phase)
+            f += a2 * s2
+            df += a2 * w2 * c2
+            ddf -= a2 * w2 * w2 * s2
+        return f, df, ddf
+
+    def true_omega(self, t: float) -> float:
+        """Instantaneous frequency theta'(t) (rad/s) of the first (main) harmonic."""
+        return self._theta(t)[3]
+
+    def true_amplitude(self, t: float) -> float:
+        """Amplitude A(t) (N) of the first (main) harmonic."""
+        return self._theta(t)[0]
+
+    def phase_at(self, t: float) -> float:
+        """theta(t) - theta'(t) t (rad): the phase at t = 0 of the harmonic that matches f near t."""
+        _, _, th, w, _ = self._theta(t)
+        return th - w * t
 
 
 class TwoDofPlant:

@@ -9,7 +9,7 @@ from __future__ import annotations
 from .flatness import FlatnessController
 from .harmonic import HarmonicIdentifier
 from .measurement import Sensor
-from .plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant
+from .plant import DISTURBANCE_PARAMS, HarmonicDisturbance, TwoDofParameters, TwoDofPlant, VaryingDisturbance
 from .trajectory import BezierTrajectory
 
 
@@ -27,9 +27,34 @@ def model_parameters(section: dict) -> TwoDofParameters:
     )
 
 
-def build_disturbance(plant: dict) -> HarmonicDisturbance:
-    return HarmonicDisturbance(
-        plant["disturbance_amplitude"], plant["disturbance_frequency"], plant["disturbance_phase"]
+def _get(section: dict, key: str):
+    return section.get(key, DISTURBANCE_PARAMS[key].default)
+
+
+def build_disturbance(plant: dict) -> HarmonicDisturbance | VaryingDisturbance:
+    """The plant's disturbance: today's :class:`HarmonicDisturbance` unless a profile or a second harmonic is set.
+
+    The keys of :data:`~avc_ros.core.plant.DISTURBANCE_PARAMS` are optional (their defaults apply), so a
+    stationary scenario builds exactly the object it always did.
+    """
+    a, w, ph = plant["disturbance_amplitude"], plant["disturbance_frequency"], plant["disturbance_phase"]
+    profile = _get(plant, "disturbance_profile")
+    a2 = _get(plant, "disturbance_second_amplitude")
+    if profile == "constant" and a2 == 0.0:
+        return HarmonicDisturbance(a, w, ph)
+    w1 = _get(plant, "disturbance_frequency_final")
+    a1 = _get(plant, "disturbance_amplitude_final")
+    return VaryingDisturbance(
+        a,
+        w,
+        ph,
+        profile=profile,
+        change_time=None if profile == "constant" else _get(plant, "disturbance_change_time"),
+        omega_final=w if w1 < 0.0 else w1,
+        amplitude_final=a if a1 < 0.0 else a1,
+        second_amplitude=a2,
+        second_omega=_get(plant, "disturbance_second_frequency"),
+        second_phase=_get(plant, "disturbance_second_phase"),
     )
 
 
