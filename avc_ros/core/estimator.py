@@ -17,8 +17,10 @@ best values, which may be running values that are not (yet) trusted; ``valid``
 says whether this sample's running value was valid. No method may return NaN or
 inf in either.
 
-Estimators are found by name: the built-in ``algebraic`` (the chapter's
-section 4 identifier, the default) and any installed package that registers a
+Estimators are found by name: the built-ins ``algebraic`` (the chapter's
+section 4 identifier, the default) and ``algebraic_tracking`` (that identifier for
+acquisition, then a receding-window algebraic tracker on a disturbance observer's
+force estimate: :mod:`avc_ros.core.tracking`), and any installed package that registers a
 class in the entry-point group ``avc_ros.estimators``::
 
     [project.entry-points."avc_ros.estimators"]
@@ -151,6 +153,7 @@ def available() -> dict[str, object]:
     found: dict[str, object] = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
     # the built-ins, also from a source tree that is not installed
     found.setdefault("algebraic", "avc_ros.core.harmonic:AlgebraicEstimator")
+    found.setdefault("algebraic_tracking", "avc_ros.core.tracking:AlgebraicTrackingEstimator")
     return found
 
 

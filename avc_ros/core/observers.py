@@ -1,0 +1,208 @@
+"""Disturbance observers on each mass: GPI / extended-state observers from positions only.
+
+For either cart, Newton's law with the model's known forces reads
+
+    x'' = a_known + d(t),
+
+where a_known is the acceleration the model explains (primary: -phi(x1, x2) / m1 of eq. 14; absorber:
+(u - k2 (x2 - x1) - k2p (x2 - x1)^3) / m2) and d is the *lumped* unknown acceleration: the
+disturbance plus every model error (wrong mass, stiffness, unmodelled damping). The observer models d
+with a constant plus a harmonic at omega_e (the internal model):
+
+    d = c + p,   c' = 0,   p' = q,   q' = -omega_e^2 p,
+
+so the observer's state is xi = (x, v, c, p, q) (m, m/s, m/s^2, m/s^2, m/s^3) and its output the
+measured position x. The plant model is discretised exactly for a known acceleration varying linearly
+over each sample (first-order hold: the spring forces change within a sample, the held u does not
+matter), the disturbance states evolving continuously inside each sample, and the observer runs in
+predictor-corrector form:
+
+    xi- = A_d xi + B_d a_prev + G_1 (a_now - a_prev),     xi = xi- + L (x_measured - xi-[0]),
+
+with every estimation-error pole at z = exp(-bandwidth h) (:func:`~avc_ros.core.linsys.current_observer_gain`).
+A sinusoidal lumped acceleration at omega_e, plus a constant, is estimated with zero steady-state error
+(the discrete internal-model principle); one at another frequency comes out at *its own* frequency, with
+an error that grows with the mismatch -- which is why a frequency tracker refreshes omega_e.
+
+The lumped force on the cart is m (c + p), with derivatives m q and -m omega_e^2 p: what the flatness law
+of eq. (23) takes as f, f', f''.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .linsys import current_observer_gain, discretize, foh_input_matrix
+from .params import Param
+from .plant import TwoDofParameters, spring_force_phi
+
+#: Parameters of the observers (controller_node section; the tracking estimator uses the primary one too).
+PARAMS: dict[str, Param] = {
+    "observer_bandwidth_primary": Param(40.0, "rad/s, pole (5-fold) of the primary-mass observer's error", "positive"),
+    "observer_bandwidth_absorber": Param(
+        40.0, "rad/s, pole (5-fold) of the absorber-mass observer's error", "positive"
+    ),
+    "observer_omega_initial": Param(
+        10.0, "rad/s, internal-model frequency before an estimate of omega is available", "positive"
+    ),
+    "observer_refresh_samples": Param(
+        20, "samples between refreshes of the internal model from the estimated omega", "positive"
+    ),
+}
+
+
+def extended_model(omega: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the extended state (x, v, c, p, q) with internal model at omega (rad/s); input a_known."""
+    a = np.zeros((5, 5))
+    a[0, 1] = 1.0
+    a[1, 2] = 1.0
+    a[1, 3] = 1.0
+    a[3, 4] = 1.0
+    a[4, 3] = -omega * omega
+    b = np.zeros((5, 1))
+    b[1, 0] = 1.0
+    return a, b
+
+
+class LumpedForceObserver:
+    """The extended-state observer of one cart (module docstring).
+
+    Parameters
+    ----------
+    mass:
+        The model's mass of this cart (kg): scales the lumped acceleration to a force.
+    sample_period:
+        h (s).
+    bandwidth:
+        rad/s, the observer's (5-fold) error pole.
+    omega:
+        rad/s, initial internal-model frequency.
+    """
+
+    def __init__(self, mass: float, sample_period: float, bandwidth: float, omega: float):
+        self.mass = float(mass)
+        self.h = float(sample_period)
+        self.bandwidth = float(bandwidth)
+        self.omega = 0.0
+        self.xi = [0.0] * 5
+        self._started = False
+        self.set_omega(omega)
+
+    def set_omega(self, omega: float) -> None:
+        """Re-design for the internal model at omega (rad/s); the estimate carries over (amplitude-preserving)."""
+        if not (math.isfinite(omega) and omega > 0.0) or omega == self.omega:
+            return
+        if self.omega > 0.0:  # keep the harmonic's amplitude and phase: q scales with omega
+            self.xi[4] *= omega / self.omega
+        self.omega = float(omega)
+        a, b = extended_model(self.omega)
+        ad, bd, _ = discretize(a, b, self.h)
+        gain = current_observer_gain(a, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), self.h, self.bandwidth)
+        self._ad = tuple(tuple(r) for r in ad.tolist())
+        self._bd = tuple(bd[:, 0].tolist())
+        self._g1 = tuple(foh_input_matrix(a, b, self.h)[:, 0].tolist())
+        self._l = tuple(gain[:, 0].tolist())
+
+    def reset(self) -> None:
+        self.xi = [0.0] * 5
+        self._started = False
+
+    def update(self, x: float, a_prev: float, a_now: float) -> None:
+        """One sample: the position x (m) measured now; the known acceleration (m/s^2) at the previous sample
+        and now (linear in between)."""
+        if not self._started:
+            self.xi = [x, 0.0, 0.0, 0.0, 0.0]
+            self._started = True
+            return
+        ad, bd, g1, gl = self._ad, self._bd, self._g1, self._l
+        xi = self.xi
+        da = a_now - a_prev
+        pred = [
+            ad[i][0] * xi[0]
+            + ad[i][1] * xi[1]
+            + ad[i][2] * xi[2]
+            + ad[i][3] * xi[3]
+            + ad[i][4] * xi[4]
+            + bd[i] * a_prev
+            + g1[i] * da
+            for i in range(5)
+        ]
+        e = x - pred[0]
+        new = [pred[i] + gl[i] * e for i in range(5)]
+        if all(math.isfinite(v) for v in new):
+            self.xi = new
+
+    @property
+    def velocity(self) -> float:
+        """Estimated velocity (m/s)."""
+        return self.xi[1]
+
+    def lumped_force(self) -> tuple[float, float, float]:
+        """m d, m d', m d'' (N, N/s, N/s^2) of the lumped unknown acceleration d = c + p."""
+        m, xi = self.mass, self.xi
+        return m * (xi[2] + xi[3]), m * xi[4], -m * self.omega * self.omega * xi[3]
+
+    def harmonic_force(self) -> tuple[float, float]:
+        """(F_s, F_c) (N) with the harmonic part m p = F_s at this sample and m q / omega = F_c."""
+        return self.mass * self.xi[3], self.mass * self.xi[4] / self.omega
+
+
+def primary_known_acceleration(p: TwoDofParameters, x1: float, x2: float) -> float:
+    """-phi(x1, x2) / m1 (m/s^2): what the model explains of the primary cart's acceleration (eq. 14)."""
+    return -spring_force_phi(p, x1, x2) / p.m1
+
+
+def absorber_known_acceleration(p: TwoDofParameters, x1: float, x2: float, u: float) -> float:
+    """(u - k2 r - k2p r^3) / m2 with r = x2 - x1 (m/s^2): the absorber cart's modelled acceleration (eq. 8)."""
+    r = x2 - x1
+    return (u - p.k2 * r - p.k2p * r * r * r) / p.m2
+
+
+class CartObservers:
+    """The two observers together, fed in the order the controller sees its samples.
+
+    ``update(x1, x2, applied)``: positions (m) measured now and the force (N) held on m2 since the last
+    sample. The known accelerations are evaluated at the previous and at this sample's positions
+    (first-order hold), with the held force.
+    """
+
+    def __init__(self, model: TwoDofParameters, sample_period: float, params: dict, absorber: bool = True):
+        def get(key):
+            return params.get(key, PARAMS[key].default)
+
+        self.p = model
+        w0 = get("observer_omega_initial")
+        self.primary = LumpedForceObserver(model.m1, sample_period, get("observer_bandwidth_primary"), w0)
+        self.absorber = (
+            LumpedForceObserver(model.m2, sample_period, get("observer_bandwidth_absorber"), w0) if absorber else None
+        )
+        self.refresh = int(get("observer_refresh_samples"))
+        self._count = 0
+        self._prev: tuple[float, float] | None = None
+        self.omega_model = w0
+
+    def set_omega(self, omega: float | None) -> None:
+        """Offer the current omega estimate (rad/s); the internal models follow it every ``refresh`` samples."""
+        self._count += 1
+        if omega is None or not (math.isfinite(omega) and omega > 0.0):
+            return
+        if self._count >= self.refresh:
+            self._count = 0
+            self.omega_model = omega
+            self.primary.set_omega(omega)
+            if self.absorber is not None:
+                self.absorber.set_omega(omega)
+
+    def update(self, x1: float, x2: float, applied: float) -> None:
+        prev = self._prev if self._prev is not None else (x1, x2)
+        p = self.p
+        self.primary.update(x1, primary_known_acceleration(p, prev[0], prev[1]), primary_known_acceleration(p, x1, x2))
+        if self.absorber is not None:
+            self.absorber.update(
+                x2,
+                absorber_known_acceleration(p, prev[0], prev[1], applied),
+                absorber_known_acceleration(p, x1, x2, applied),
+            )
+        self._prev = (x1, x2)
