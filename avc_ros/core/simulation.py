@@ -115,3 +115,64 @@ def simulate_closed_loop(
     data = np.array(rows)
     series = {name: data[:, i] for i, name in enumerate(COLUMNS)}
     return SimulationResult(series, wall, n * h, identifier)
+
+
+def simulate_estimated_loop(
+    plant,
+    sensor,
+    estimator,
+    controller,
+    trajectory: BezierTrajectory | None,
+    sample_period: float,
+    duration: float,
+    progress=None,
+) -> SimulationResult:
+    """The loop of :func:`simulate_closed_loop` for an :class:`~avc_ros.core.estimator.Estimator` and a
+    controller with the per-sample call ``controller.force(t, state, reference, status, applied)``
+    (:class:`~avc_ros.core.robust.RobustController`).
+
+    Same order as the nodes: the controller sees the estimator's status after sample k-1 and the force
+    applied since sample k-1 (what the plant node reports); then the estimator takes sample k with that
+    force. ``estimator=None`` runs the controller without one; ``controller=None`` gives u = 0.
+    The time series have the columns of :data:`COLUMNS`; ``f_e`` is the controller's feed-forward when it
+    has one (its ``law``), else the estimate's.
+    """
+    h = float(sample_period)
+    n = int(round(duration / h))
+    t0 = plant.t
+    rows = []
+    append = rows.append
+    dist = plant.disturbance.force
+    status = estimator.status() if estimator is not None else None
+    applied = 0.0
+    start = time.perf_counter()
+    for k in range(n + 1):
+        t = t0 + k * h
+        x1t, v1t, x2t, v2t = plant.state
+        meas = sensor.measure(x1t, v1t, x2t, v2t)
+        if controller is not None:
+            reference = trajectory.evaluate(t)
+            u = controller.force(t, meas, reference, status, applied)
+            ref = reference[0]
+        else:
+            u, ref = 0.0, 0.0
+        if estimator is not None:
+            estimator.update(t, meas, applied)
+            status = estimator.status()
+            ident = (status.omega, status.amplitude, status.phase)
+            fe = status.latched.derivatives(t)[0] if status.latched is not None else 0.0
+        else:
+            ident, fe = (0.0, 0.0, 0.0), 0.0
+        obs = getattr(controller, "observers", None)
+        if obs is not None:
+            fe = obs.primary.lumped_force()[0]
+        append((t, *meas.with_velocities(), u, dist(t), fe, *ident, ref, x1t))
+        if progress is not None and k % 1000 == 0:
+            progress(k, n + 1)
+        if k < n:
+            plant.step(u, h)
+            applied = u
+    wall = time.perf_counter() - start
+    data = np.array(rows)
+    series = {name: data[:, i] for i, name in enumerate(COLUMNS)}
+    return SimulationResult(series, wall, n * h, None, meta={"estimator": estimator, "controller": controller})

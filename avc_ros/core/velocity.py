@@ -16,8 +16,8 @@ The ECP measures the two cart positions only. Three estimators, selected by name
     with the applied force u on m2 and a disturbance estimate f_e on m1 as known inputs, and the cubic
     spring forces of the model added as known accelerations evaluated at the estimate. Process noise:
     independent accelerations of standard deviation ``accel_std`` (m/s^2), held over each sample, on
-    each mass (what the known inputs miss); measurement noise ``position_std`` (m) on each position (an encoder quantum q
-    gives q / sqrt(12)).
+    each mass (what the known inputs miss); measurement noise ``position_std`` (m) on each position
+    (an encoder quantum q gives q / sqrt(12)).
 
 Each estimator's ``update(x1, x2, applied, f)`` takes the positions (m) measured at this sample, the
 force (N) held on m2 since the previous sample and the disturbance estimate (N) on m1 over it, and
