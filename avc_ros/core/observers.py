@@ -50,6 +50,9 @@ PARAMS: dict[str, Param] = {
     "observer_refresh_samples": Param(
         20, "samples between refreshes of the internal model from the estimated omega", "positive"
     ),
+    "observer_refresh_tolerance": Param(
+        1e-4, "relative omega change below which a refresh keeps the current design", "nonnegative"
+    ),
 }
 
 
@@ -100,6 +103,8 @@ class LumpedForceObserver:
         a, b = extended_model(self.omega)
         ad, bd, _ = discretize(a, b, self.h)
         gain = current_observer_gain(a, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), self.h, self.bandwidth)
+        # the structure update() relies on: c constant, (p, q) driven by nothing else, no input into c, p, q
+        assert np.all(ad[2] == np.eye(5)[2]) and not ad[3:, :3].any() and not bd[2:].any()
         self._ad = tuple(tuple(r) for r in ad.tolist())
         self._bd = tuple(bd[:, 0].tolist())
         self._g1 = tuple(foh_input_matrix(a, b, self.h)[:, 0].tolist())
@@ -116,22 +121,19 @@ class LumpedForceObserver:
             self.xi = [x, 0.0, 0.0, 0.0, 0.0]
             self._started = True
             return
-        ad, bd, g1, gl = self._ad, self._bd, self._g1, self._l
         xi = self.xi
+        x0, x1, x2, x3, x4 = xi
         da = a_now - a_prev
-        pred = [
-            ad[i][0] * xi[0]
-            + ad[i][1] * xi[1]
-            + ad[i][2] * xi[2]
-            + ad[i][3] * xi[3]
-            + ad[i][4] * xi[4]
-            + bd[i] * a_prev
-            + g1[i] * da
-            for i in range(5)
-        ]
-        e = x - pred[0]
-        new = [pred[i] + gl[i] * e for i in range(5)]
-        if all(math.isfinite(v) for v in new):
+        # rows of A_d: x and v couple to everything; c is constant; (p, q) rotate among themselves
+        (a00, a01, a02, a03, a04), (a10, a11, a12, a13, a14), _, (_, _, _, a33, a34), (_, _, _, a43, a44) = self._ad
+        bd, g1, gl = self._bd, self._g1, self._l
+        p0 = a00 * x0 + a01 * x1 + a02 * x2 + a03 * x3 + a04 * x4 + bd[0] * a_prev + g1[0] * da
+        p1 = a10 * x0 + a11 * x1 + a12 * x2 + a13 * x3 + a14 * x4 + bd[1] * a_prev + g1[1] * da
+        p3 = a33 * x3 + a34 * x4
+        p4 = a43 * x3 + a44 * x4
+        e = x - p0
+        new = [p0 + gl[0] * e, p1 + gl[1] * e, x2 + gl[2] * e, p3 + gl[3] * e, p4 + gl[4] * e]
+        if math.isfinite(new[0] + new[1] + new[2] + new[3] + new[4]):
             self.xi = new
 
     @property
@@ -179,6 +181,7 @@ class CartObservers:
             LumpedForceObserver(model.m2, sample_period, get("observer_bandwidth_absorber"), w0) if absorber else None
         )
         self.refresh = int(get("observer_refresh_samples"))
+        self.tolerance = get("observer_refresh_tolerance")
         self._count = 0
         self._prev: tuple[float, float] | None = None
         self.omega_model = w0
@@ -190,6 +193,8 @@ class CartObservers:
             return
         if self._count >= self.refresh:
             self._count = 0
+            if abs(omega - self.omega_model) <= self.tolerance * self.omega_model:
+                return
             self.omega_model = omega
             self.primary.set_omega(omega)
             if self.absorber is not None:

@@ -46,6 +46,12 @@ PARAMS: dict[str, Param] = {
         "",
         FEEDFORWARD_SOURCES,
     ),
+    "feedforward_after_acquisition": Param(
+        True,
+        "no disturbance feed-forward until the estimator has an estimate (the primary cart then still moves "
+        "with the disturbance for the identifier's 0.3 s, as in the chapter; cancelling it at once leaves "
+        "the identifier only encoder quantization to work with)",
+    ),
     "absorber_observer": Param(True, "subtract the absorber observer's lumped force from u"),
     "resonant_gain": Param(0.0, "N/m, gain of the gated resonant refinement at omega_e; 0 = off", "nonnegative"),
     "resonant_gate": Param(2e-5, "m, the resonant term adapts only while |x1 - L*| is below this", "positive"),
@@ -106,6 +112,7 @@ class RobustController:
         self.velocity_source = get("velocity")
         self.feedforward_source = get("disturbance_feedforward")
         self.use_absorber = bool(get("absorber_observer"))
+        self.wait_for_estimate = bool(get("feedforward_after_acquisition"))
         self.observers = CartObservers(model, sample_period, params, absorber=True)
         self.velocity = (
             make_velocity_estimator(self.velocity_source, model, sample_period, params)
@@ -133,7 +140,10 @@ class RobustController:
             v1, v2 = m.v1, m.v2
         else:
             v1, v2 = self.velocity.update(x1, x2, applied, self._f_prev)
-        if self.feedforward_source == "observer":
+        acquired = estimate is not None and estimate.latched is not None
+        if self.wait_for_estimate and not acquired:
+            f = df = ddf = 0.0
+        elif self.feedforward_source == "observer":
             f, df, ddf = obs.primary.lumped_force()
         elif self.feedforward_source == "estimate" and estimate is not None and estimate.latched is not None:
             f, df, ddf = estimate.latched.derivatives(t)
@@ -142,7 +152,7 @@ class RobustController:
         self._f_prev = f
         self.law.force(x1, v1, x2, v2, reference, f, df, ddf)
         u = self.law.unclipped
-        if self.use_absorber:
+        if self.use_absorber and (acquired or not self.wait_for_estimate):
             u -= obs.absorber.lumped_force()[0]
         if self.resonant is not None and omega is not None:
             u += self.resonant.force(t, x1 - reference[0], omega)
