@@ -1,0 +1,196 @@
+"""Issue 11's core numerics, each against an independent expectation (closed form, second method, bound)."""
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from avc_ros.core import scenario as sc
+from avc_ros.core.linsys import current_observer_gain, dare_filter, discretize, foh_input_matrix
+from avc_ros.core.measurement import Sensor
+from avc_ros.core.metrics import truth_metrics
+from avc_ros.core.observers import CartObservers, extended_model
+from avc_ros.core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant, VaryingDisturbance
+from avc_ros.core.tracking import AlgebraicTrackingEstimator, window_weights
+from avc_ros.core.velocity import AlgebraicVelocity, KalmanVelocity, algebraic_derivative_weights, linear_model
+
+H = 0.000884
+P = TwoDofParameters()
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+
+
+# -- disturbances ---------------------------------------------------------------------------------
+def test_constant_profile_builds_todays_disturbance_and_agrees_bit_for_bit():
+    sec = {"disturbance_amplitude": 2.0, "disturbance_frequency": 12.0, "disturbance_phase": 0.3}
+    assert type(sc.build_disturbance(sec)) is HarmonicDisturbance
+    v = VaryingDisturbance(2.0, 12.0, 0.3)
+    h = HarmonicDisturbance(2.0, 12.0, 0.3)
+    assert all(v.force(t) == h.force(t) for t in np.linspace(0, 20, 101))
+
+
+def test_step_is_phase_continuous_and_chirp_derivatives_match_finite_differences():
+    d = VaryingDisturbance(2.0, 12.0, 0.0, "step", 12.0, 15.0, 3.0)
+    theta = 12.0 * 12.0
+    assert d.force(12.0) == pytest.approx(3.0 * math.sin(theta))  # the amplitude jumps, the phase does not
+    assert d.force(12.0 - 1e-12) == pytest.approx(2.0 * math.sin(theta))
+    assert d.true_omega(11.9) == 12.0 and d.true_omega(12.1) == 15.0
+    c = VaryingDisturbance(2.0, 10.0, 0.4, "chirp", 20.0, 14.0, 3.0)
+    assert c.true_omega(10.0) == pytest.approx(12.0) and c.true_amplitude(10.0) == pytest.approx(2.5)
+    for t in (1.0, 7.3, 19.0):
+        e = 1e-5
+        f, df, ddf = c.derivatives(t)
+        assert df == pytest.approx((c.force(t + e) - c.force(t - e)) / (2 * e), rel=1e-6)
+        assert ddf == pytest.approx((c.derivatives(t + e)[1] - c.derivatives(t - e)[1]) / (2 * e), rel=1e-5)
+
+
+# -- linear-systems helpers -----------------------------------------------------------------------
+def test_discretization_and_observer_poles_against_scipy():
+    scipy_linalg = pytest.importorskip("scipy.linalg")
+    a, b = extended_model(12.0)
+    ad, bd, _ = discretize(a, b, H)
+    big = scipy_linalg.expm(np.block([[a, b], [np.zeros((1, 6))]]) * H)
+    assert np.allclose(ad, big[:5, :5], rtol=0, atol=1e-14) and np.allclose(bd, big[:5, 5:], rtol=0, atol=1e-16)
+    # first-order hold: compare with a fine quadrature of int expm(A (h - s)) B s / h ds
+    s = np.linspace(0, H, 2001)
+    vals = np.array([scipy_linalg.expm(a * (H - si)) @ b[:, 0] * si / H for si in s])
+    assert np.allclose(foh_input_matrix(a, b, H)[:, 0], np.trapezoid(vals, s, axis=0), rtol=1e-6, atol=1e-16)
+    c = np.array([1.0, 0, 0, 0, 0])
+    gain = current_observer_gain(a, c, H, 40.0)
+    err = (np.eye(5) - gain @ c[None, :]) @ ad
+    # all five poles at exp(-40 h): the characteristic polynomial is (z - z0)^5
+    assert np.allclose(np.poly(err), np.poly([math.exp(-40 * H)] * 5), rtol=0, atol=1e-9)
+
+
+def test_doubling_dare_matches_scipy():
+    scipy_linalg = pytest.importorskip("scipy.linalg")
+    a, b = linear_model(P)
+    ad, bd, _ = discretize(a, b, H)
+    c = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
+    q = bd @ bd.T * 0.05**2
+    r = np.eye(2) * 1.3e-6**2
+    mine = dare_filter(ad, c, q, r)
+    ref = scipy_linalg.solve_discrete_are(ad.T, c.T, q, r)
+    scale = float(np.max(np.abs(ref)))
+    assert np.allclose(mine, ref, rtol=0, atol=1e-6 * scale)
+
+    def residual(x):
+        s = c @ x @ c.T + r
+        return ad @ x @ ad.T - ad @ x @ c.T @ np.linalg.solve(s, c @ x @ ad.T) + q - x
+
+    assert float(np.max(np.abs(residual(mine)))) < 1e-9 * scale
+
+
+# -- velocity ------------------------------------------------------------------------------------------
+def test_algebraic_derivative_is_exact_for_quadratics_and_has_the_moment_conditions():
+    w = algebraic_derivative_weights(12, 2, H)
+    s = (np.arange(12) - 11) * H
+    assert abs(w.sum()) < 1e-9 / H and w @ s == pytest.approx(1.0) and abs(w @ s**2) < 1e-12
+    est = AlgebraicVelocity(H, 12, 2)
+    for k in range(30):
+        t = k * H
+        v1, v2 = est.update(0.3 + 2.0 * t - 7.0 * t * t, -1.0 * t + 4.0 * t * t)
+    assert v1 == pytest.approx(2.0 - 14.0 * t, rel=1e-9) and v2 == pytest.approx(-1.0 + 8.0 * t, rel=1e-9)
+
+
+def test_kalman_velocity_converges_on_the_linear_plant_with_known_inputs():
+    lin = TwoDofParameters(k1p=0.0, k2p=0.0)
+    plant = TwoDofPlant(lin, HarmonicDisturbance(2.0, 12.0, 0.0), state=(0.002, 0.05, -0.001, 0.0))
+    kf = KalmanVelocity(lin, H)
+    applied = 0.0
+    for k in range(int(1.0 / H)):
+        t = k * H
+        x1, v1, x2, v2 = plant.state
+        e1, e2 = kf.update(x1, x2, applied, plant.disturbance.force(t - H) if k else 0.0)
+        u = math.sin(5 * t)
+        plant.step(u, H)
+        applied = u
+    # exact positions and exactly known inputs (f held is the only model error): the error is tiny
+    assert abs(e1 - v1) < 1e-5 and abs(e2 - v2) < 1e-5
+
+
+# -- observers -------------------------------------------------------------------------------------
+def _observer_error(true: TwoDofParameters, c1: float):
+    plant = TwoDofPlant(true, HarmonicDisturbance(2.0, 12.0, 0.7))
+    obs = CartObservers(P, H, {"observer_omega_initial": 12.0})
+    worst = damping = 0.0
+    for k in range(int(2.0 / H)):
+        t = k * H
+        x1, v1, x2, v2 = plant.state
+        u = 0.5 * math.sin(7.0 * t)
+        obs.update(x1, x2, 0.5 * math.sin(7.0 * (t - H)) if k else 0.0)
+        if t > 1.0:
+            worst = max(worst, abs(obs.primary.lumped_force()[0] - (plant.disturbance.force(t) - c1 * v1)))
+            damping = max(damping, abs(c1 * v1))
+        plant.step(u, H)
+    return worst, damping
+
+
+def test_lumped_force_observer_recovers_the_disturbance_and_a_model_error():
+    worst, _ = _observer_error(P, 0.0)
+    assert worst < 5e-4  # of a 2 N disturbance: exact model, exact positions
+    # unmodelled damping: the lumped force is f - c1 v1 (v1 also carries the plant's own modes, which the
+    # internal model does not have, so the bound is relative to the damping force it must absorb)
+    worst, damping = _observer_error(TwoDofParameters(c1=1.5), 1.5)
+    assert damping > 0.05 and worst < 0.05 * damping
+
+
+# -- the tracking estimator -----------------------------------------------------------------------------
+def test_tracker_window_equation_recovers_omega_of_constant_plus_harmonic():
+    n = int(round(0.3 / H)) + 1
+    w, w1, w3 = window_weights(n)
+    tau = np.arange(n) * H
+    T = (n - 1) * H
+    for om in (8.0, 12.0, 16.0):
+        y = 0.4 + np.sin(om * tau + 0.7)
+        assert math.sqrt(-(w3 @ y / T**3) / (w1 @ y / T)) == pytest.approx(om, rel=1e-6)
+
+
+def test_tracking_estimator_refines_and_follows_a_frequency_step():
+    d = VaryingDisturbance(2.0, 12.0, 0.3, "step", 3.0, 15.0, 2.0)
+    plant = TwoDofPlant(P, d)
+    sensor = Sensor(H)
+    est = AlgebraicTrackingEstimator(P, H, AlgebraicTrackingEstimator.PARAMS and {})
+    seen = {}
+    for k in range(int(5.5 / H)):
+        t = k * H
+        est.update(t, sensor.measure(*plant.state), 0.0)
+        for mark in (0.31, 2.5, 5.4):
+            if abs(t - mark) < H / 2:
+                seen[mark] = est.status()
+        plant.step(0.0, H)
+    assert seen[0.31].omega == pytest.approx(12.0, rel=1e-6)  # the chapter's latch
+    assert seen[2.5].valid and seen[2.5].omega == pytest.approx(12.0, rel=1e-4)
+    assert seen[2.5].amplitude == pytest.approx(2.0, rel=1e-3)
+    assert est.counters["changes"] >= 1 and seen[5.4].omega == pytest.approx(15.0, rel=1e-3)
+
+
+# -- metrics ---------------------------------------------------------------------------------------------
+def test_truth_metrics_reconvergence_times():
+    t = np.arange(0, 22, 0.01)
+    d = VaryingDisturbance(2.0, 12.0, 0.0, "step", 12.0, 15.0, 2.0)
+    err = np.where(t < 12.0, 1e-6, 1e-3 * np.exp(-(t - 12.0) / 0.2))
+    series = {
+        "t": t,
+        "x1_true": err,
+        "reference": np.zeros_like(t),
+        "omega_e": np.full_like(t, 12.0),
+        "amplitude_e": np.full_like(t, 2.0),
+    }
+    m = truth_metrics(series, 10.0, d)
+    assert m["reconverge_time_50um"] == pytest.approx(0.2 * math.log(1e-3 / 50e-6), abs=0.011)
+    assert m["reconverge_time_10um"] == pytest.approx(0.2 * math.log(1e-3 / 10e-6), abs=0.011)
+    assert m["omega_rel_err"]["1.0"] == 0.0 and m["omega_rel_err"]["end"] == pytest.approx(0.2)
+
+
+# -- the chapter's reproduction and the new default, nominal ---------------------------------------------
+def test_chapter_reproduction_unchanged_and_new_default_nominal():
+    from robustness_bench import run_case
+
+    chapter = run_case({"scheme": "chapter", "plant": {}})["metrics"]
+    assert chapter["omega_rel_err"]["0.05"] < 2e-10
+    assert chapter["tracking_err_max_steady"] == pytest.approx(1.51e-6, abs=0.01e-6)
+    assert chapter["attenuation_db"] == pytest.approx(78.9, abs=0.05)
+    robust = run_case({"scheme": "robust", "plant": {}})["metrics"]
+    assert robust["tracking_err_max_steady_true"] <= 1.6e-6 and robust["attenuation_db_true"] >= 78.0
