@@ -19,14 +19,27 @@ import numpy as np
 def phi_series(a: np.ndarray, h: float) -> np.ndarray:
     """Psi(A h) = sum_k (A h)^k / (k + 1)!, so that expm(A h) = I + h A Psi and int_0^h expm(A s) ds = h Psi.
 
-    The Taylor series converges for any A; it is used with ||A h|| <= 2, where it is accurate to rounding.
+    Taylor series for ||A h|| <= 0.5; beyond, scaling and squaring of the augmented matrix
+    [[A h, I], [0, 0]], whose exponential is [[expm(A h), Psi], [0, I]].
     """
     a = np.asarray(a, dtype=float)
     n = a.shape[0]
     ah = a * h
     norm = float(np.max(np.sum(np.abs(ah), axis=0))) if n else 0.0
-    if norm > 2.0:
-        raise ValueError(f"||A h||_1 = {norm:.3g} > 2: the sample period is too long for these dynamics")
+    if norm > 0.5:
+        squarings = int(math.ceil(math.log2(norm / 0.5)))
+        m = np.zeros((2 * n, 2 * n))
+        m[:n, :n] = ah
+        m[:n, n:] = np.eye(n)
+        m /= 2.0**squarings
+        term = np.eye(2 * n)
+        e = np.eye(2 * n)
+        for k in range(1, 30):
+            term = term @ m / k
+            e = e + term
+        for _ in range(squarings):
+            e = e @ e
+        return e[:n, n:]
     term = np.eye(n)
     out = np.eye(n)
     for k in range(1, 40):

@@ -97,17 +97,23 @@ class LumpedForceObserver:
         """Re-design for the internal model at omega (rad/s); the estimate carries over (amplitude-preserving)."""
         if not (math.isfinite(omega) and omega > 0.0) or omega == self.omega:
             return
+        a, b = extended_model(float(omega))
+        try:
+            ad, bd, _ = discretize(a, b, self.h)
+            gain = current_observer_gain(a, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), self.h, self.bandwidth)
+            g1 = foh_input_matrix(a, b, self.h)
+        except (ValueError, np.linalg.LinAlgError):
+            return  # keep the current design (never a NaN in the loop)
+        if not (np.all(np.isfinite(ad)) and np.all(np.isfinite(gain)) and np.all(np.isfinite(g1))):
+            return
+        # the structure update() relies on: c constant, (p, q) driven by nothing else, no input into c, p, q
+        assert np.all(ad[2] == np.eye(5)[2]) and not ad[3:, :3].any() and not bd[2:].any()
         if self.omega > 0.0:  # keep the harmonic's amplitude and phase: q scales with omega
             self.xi[4] *= omega / self.omega
         self.omega = float(omega)
-        a, b = extended_model(self.omega)
-        ad, bd, _ = discretize(a, b, self.h)
-        gain = current_observer_gain(a, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), self.h, self.bandwidth)
-        # the structure update() relies on: c constant, (p, q) driven by nothing else, no input into c, p, q
-        assert np.all(ad[2] == np.eye(5)[2]) and not ad[3:, :3].any() and not bd[2:].any()
         self._ad = tuple(tuple(r) for r in ad.tolist())
         self._bd = tuple(bd[:, 0].tolist())
-        self._g1 = tuple(foh_input_matrix(a, b, self.h)[:, 0].tolist())
+        self._g1 = tuple(g1[:, 0].tolist())
         self._l = tuple(gain[:, 0].tolist())
 
     def reset(self) -> None:
