@@ -17,8 +17,10 @@ best values, which may be running values that are not (yet) trusted; ``valid``
 says whether this sample's running value was valid. No method may return NaN or
 inf in either.
 
-Estimators are found by name: the built-in ``algebraic`` (the chapter's
-section 4 identifier, the default) and any installed package that registers a
+Estimators are found by name: the built-ins ``algebraic`` (the chapter's
+section 4 identifier, the default) and ``algebraic_tracking`` (that identifier for
+acquisition, then a receding-window algebraic tracker on a disturbance observer's
+force estimate: :mod:`avc_ros.core.tracking`), and any installed package that registers a
 class in the entry-point group ``avc_ros.estimators``::
 
     [project.entry-points."avc_ros.estimators"]
@@ -145,9 +147,11 @@ class Estimator:
         return (0.0, 0.0, 0.0) if est is None else est.derivatives(t)
 
 
-#: The built-in estimators (``method`` -> "module:Class"): the chapter's, and the peers of docs/peers.md.
+#: The built-in estimators (``method`` -> "module:Class"): the chapter's, its tracking refinement
+#: (:mod:`avc_ros.core.tracking`) and the peers of docs/peers.md.
 BUILTINS = {
     "algebraic": "avc_ros.core.harmonic:AlgebraicEstimator",
+    "algebraic_tracking": "avc_ros.core.tracking:AlgebraicTrackingEstimator",
     "anf": "avc_ros.core.peers.anf:AdaptiveNotchEstimator",
     "rls_ar": "avc_ros.core.peers.rls_ar:RlsArEstimator",
     "sdft": "avc_ros.core.peers.sdft:SlidingDftEstimator",

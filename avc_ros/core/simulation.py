@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .control import CertaintyEquivalence, ControlLaw
 from .estimator import Estimator
 from .flatness import FlatnessController
 from .trajectory import BezierTrajectory
@@ -48,7 +49,7 @@ COLUMNS = (
 
 
 def control_step(controller: FlatnessController, reference, feedforward, measurement) -> float:
-    """The controller node's one call: u (N) for a measurement.
+    """u (N) of the flatness law for a measurement.
 
     ``reference`` is L* and its four derivatives at the measurement's time,
     ``feedforward`` is ``(f_e, f_e', f_e'')`` there, or zeros when the
@@ -65,6 +66,7 @@ class SimulationResult:
     wall_time: float
     duration: float
     estimator: Estimator | None = None
+    controller: ControlLaw | None = None
     meta: dict = field(default_factory=dict)
 
 
@@ -72,50 +74,62 @@ def simulate_closed_loop(
     plant,
     sensor,
     estimator: Estimator | None,
-    controller: FlatnessController | None,
+    controller: ControlLaw | FlatnessController | None,
     trajectory: BezierTrajectory | None,
     sample_period: float,
     duration: float,
     feedforward: bool = True,
     progress=None,
+    record_cost: bool = False,
 ) -> SimulationResult:
-    """Run the loop for ``duration`` s; ``controller=None`` gives the uncontrolled plant (u = 0), and
-    ``estimator=None`` the loop without identification (no feed-forward).
+    """Run the loop for ``duration`` s, in the order of the module docstring.
 
-    ``progress(done, total)`` is called every 1000 samples when given.
+    ``controller`` is a :class:`~avc_ros.core.control.ControlLaw`; a bare
+    :class:`~avc_ros.core.flatness.FlatnessController` is run as the chapter's certainty-equivalence law
+    (with ``feedforward``). ``controller=None`` gives the uncontrolled plant (u = 0); ``estimator=None`` the
+    loop without identification. The series have the columns of :data:`COLUMNS` (``f_e`` is what the
+    controller fed forward). ``progress(done, total)`` is called every 1000 samples when given;
+    ``record_cost`` keeps the controller's and estimator's wall time per sample (s) in ``meta["cost"]``.
     """
+    if isinstance(controller, FlatnessController):
+        controller = CertaintyEquivalence(controller, feedforward)
     h = float(sample_period)
     n = int(round(duration / h))
     t0 = plant.t
     rows = []
     append = rows.append
-    zero = (0.0, 0.0, 0.0)
+    cost = []
+    clock = time.perf_counter
     dist = plant.disturbance.force
-    u = 0.0
-    start = time.perf_counter()
+    status = estimator.status() if estimator is not None else None
+    ident = (0.0, 0.0, 0.0)
+    applied = 0.0  # the force held since the previous sample
+    start = clock()
     for k in range(n + 1):
         t = t0 + k * h
         x1t, v1t, x2t, v2t = plant.state
         meas = sensor.measure(x1t, v1t, x2t, v2t)
-        if estimator is not None:
-            ff = estimator.feedforward(t) if feedforward else zero
-            estimator.update(t, meas, u)  # u: the force held since the previous sample
-            st = estimator.status()
-            ident = (st.omega, st.amplitude, st.phase)
-        else:
-            ff, ident = zero, zero
+        c0 = clock() if record_cost else 0.0
         if controller is not None:
             reference = trajectory.evaluate(t)
-            u = control_step(controller, reference, ff, meas)
-            ref = reference[0]
+            u = controller.force(t, meas, reference, status, applied)
+            ref, fe = reference[0], controller.feedforward_used
         else:
-            u, ref = 0.0, 0.0
-        append((t, *meas, u, dist(t), ff[0], *ident, ref, x1t))
+            u, ref, fe = 0.0, 0.0, 0.0
+        if estimator is not None:
+            estimator.update(t, meas, applied)
+            status = estimator.status()
+            ident = (status.omega, status.amplitude, status.phase)
+        if record_cost:
+            cost.append(clock() - c0)
+        append((t, *meas.with_velocities(), u, dist(t), fe, *ident, ref, x1t))
         if progress is not None and k % 1000 == 0:
             progress(k, n + 1)
         if k < n:
             plant.step(u, h)
-    wall = time.perf_counter() - start
+            applied = u
+    wall = clock() - start
     data = np.array(rows)
     series = {name: data[:, i] for i, name in enumerate(COLUMNS)}
-    return SimulationResult(series, wall, n * h, estimator)
+    meta = {"cost": np.array(cost)} if record_cost else {}
+    return SimulationResult(series, wall, n * h, estimator, controller, meta)
