@@ -1,0 +1,126 @@
+"""Writing a rosbag2 MCAP bag (the recorder's and recovery's writer).
+
+The file layout is what ``ros2 bag record -s mcap`` writes: profile ``ros2``;
+one ``ros2msg`` schema per type (the full definition with its dependencies,
+from the rosbags Jazzy type store); ``cdr`` messages; each channel's
+``offered_qos_profiles``; a ``rosbag2`` metadata record with the serialized
+metadata.yaml; chunk indexes and statistics (the mcap library's writer); and
+metadata.yaml beside the file. Log time is the recorder's receive time;
+publish time is the message's own stamp where it has one.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from .errors import BagError
+from .metadata import METADATA_FILE, bagfile_information
+from .profile import PARAMETERS_METADATA, message_definition, qos_yaml, source_time_ns
+
+COMPRESSIONS = ("zstd", "lz4", "none")
+
+
+@dataclass
+class Topic:
+    """One channel of a bag being written, and how many messages it has so far."""
+
+    name: str
+    msgtype: str
+    channel: int
+    qos: str
+    count: int = 0
+
+
+_Topic = Topic  # the name before the package split
+
+
+class BagWriter:
+    """Write one rosbag2 MCAP bag: ``BAG/BAG.mcap`` (the name of the directory) plus metadata.yaml.
+
+    Chunks are 256 KiB before compression, about 0.4 s of the graph at 1131 Hz: a
+    recorder killed outright loses at most that much (the chunk being written).
+    A context manager: leaving the ``with`` block finishes the bag, also on an
+    exception, so that what was written is kept::
+
+        with BagWriter(path) as w:
+            topic = w.add_topic("/avc/state", "sensor_msgs/msg/JointState")
+            w.write(topic, log_ns, data)
+    """
+
+    def __init__(self, path: str | Path, compression: str = "zstd", chunk_size: int = 1 << 18):
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        if compression not in COMPRESSIONS:
+            raise BagError(f"{self.path}: compression {compression!r}: expected one of {', '.join(COMPRESSIONS)}")
+        if self.path.exists() and any(self.path.iterdir()):
+            raise BagError(f"{self.path}: the bag directory exists and is not empty")
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.file_name = self.path.name + ".mcap"
+        self._fh = open(self.path / self.file_name, "wb")  # noqa: SIM115 -- closed in close()
+        kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=kind)
+        self._writer.start(profile="ros2", library="avc_ros recorder (mcap-python)")
+        self.compression = compression
+        self._schemas: dict[str, int] = {}
+        self.topics: dict[str, Topic] = {}
+        self.custom: dict[str, str] = {}
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.closed = False
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def add_topic(self, name: str, msgtype: str, qos_profiles=(), qos: str | None = None, definition=None) -> Topic:
+        """A channel for ``name``; ``qos`` (YAML text) and ``definition`` (ros2msg bytes) copy another bag's."""
+        sid = self._schemas.get(msgtype)
+        if sid is None:
+            text = definition if definition is not None else message_definition(msgtype).encode()
+            sid = self._writer.register_schema(msgtype, "ros2msg", text)
+            self._schemas[msgtype] = sid
+        if qos is None:
+            qos = qos_yaml(qos_profiles)
+        channel = self._writer.register_channel(name, "cdr", sid, {"offered_qos_profiles": qos})
+        topic = Topic(name, msgtype, channel, qos)
+        self.topics[name] = topic
+        return topic
+
+    def write(self, topic: Topic, log_ns: int, data: bytes, publish_ns: int | None = None) -> None:
+        if publish_ns is None:
+            publish_ns = source_time_ns(topic.msgtype, data)
+        self._writer.add_message(topic.channel, log_ns, data, log_ns if publish_ns is None else publish_ns, topic.count)
+        topic.count += 1
+        if self.first_ns is None:
+            self.first_ns = log_ns
+        self.last_ns = log_ns if self.last_ns is None else max(self.last_ns, log_ns)
+
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        self._writer.add_metadata(name, values)
+
+    def add_parameters(self, params: dict) -> None:
+        """The run's effective parameters, as JSON per section (read back by ``Recording.parameters``)."""
+        self.add_metadata(PARAMETERS_METADATA, {k: json.dumps(v) for k, v in params.items()})
+
+    def _metadata(self) -> dict:
+        start = self.first_ns or 0
+        topics = [(t.name, t.msgtype, t.qos, t.count) for t in self.topics.values()]
+        return bagfile_information(self.file_name, topics, start, (self.last_ns or 0) - start, self.custom)
+
+    def close(self) -> None:
+        """Finish the MCAP file (summary, indexes, statistics) and write metadata.yaml."""
+        if self.closed:
+            return
+        self.closed = True
+        text = yaml.safe_dump(self._metadata(), sort_keys=False)
+        self._writer.add_metadata("rosbag2", {"serialized_metadata": text})
+        self._writer.finish()
+        self._fh.close()
+        (self.path / METADATA_FILE).write_text(text)
