@@ -53,6 +53,56 @@ def bagfile_information(
     }
 
 
+def _value(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def read_information(meta: Path) -> tuple[str, list[str]]:
+    """The storage identifier and the file names of a metadata.yaml; BagError naming the key and value if wrong."""
+    try:
+        text = meta.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise BagError(f"{meta}: not UTF-8 text (byte {e.start}); not a rosbag2 metadata file") from None
+    except OSError as e:
+        raise BagError(f"{meta}: cannot read: {e.strerror or e}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        where = getattr(e, "problem_mark", None)
+        at = f" (line {where.line + 1})" if where is not None else ""
+        raise BagError(f"{meta}: not valid YAML{at}; not a rosbag2 metadata file") from None
+    except RecursionError:
+        raise BagError(f"{meta}: nested too deeply; not a rosbag2 metadata file") from None
+    key = "rosbag2_bagfile_information"
+    if not isinstance(doc, dict) or key not in doc:
+        raise BagError(f"{meta}: expected a mapping with the key {key}; not a rosbag2 metadata file")
+    info = doc[key]
+    if not isinstance(info, dict):
+        raise BagError(f"{meta}: {key} = {_value(info)}: expected a mapping")
+    storage = info.get("storage_identifier")
+    if storage != "mcap":
+        raise BagError(f"{meta}: storage {storage!r}; only mcap bags are supported")
+    names = info.get("relative_file_paths")
+    if names:
+        if not isinstance(names, list):
+            raise BagError(f"{meta}: relative_file_paths = {_value(names)}: expected a list of file names")
+        for i, name in enumerate(names):
+            if not isinstance(name, str) or not name:
+                raise BagError(f"{meta}: relative_file_paths[{i}] = {_value(name)}: expected a file name")
+        return storage, names
+    files = info.get("files") or []
+    if not isinstance(files, list):
+        raise BagError(f"{meta}: files = {_value(files)}: expected a list of mappings with a path")
+    names = []
+    for i, entry in enumerate(files):
+        name = entry.get("path") if isinstance(entry, dict) else None
+        if not isinstance(name, str) or not name:
+            raise BagError(f"{meta}: files[{i}] = {_value(entry)}: expected a mapping with a path (a file name)")
+        names.append(name)
+    return storage, names
+
+
 def find_mcap(path: str | Path) -> Path:
     """The .mcap file of a bag directory (via metadata.yaml when present) or a bare .mcap file."""
     path = Path(path)
@@ -62,13 +112,7 @@ def find_mcap(path: str | Path) -> Path:
         return path
     meta = path / METADATA_FILE
     if meta.is_file():
-        try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-            files = info.get("relative_file_paths") or [f["path"] for f in info.get("files", [])]
-        except (yaml.YAMLError, KeyError, TypeError):
-            raise BagError(f"{meta}: not a rosbag2 metadata file") from None
-        if info.get("storage_identifier") != "mcap":
-            raise BagError(f"{meta}: storage {info.get('storage_identifier')!r}; only mcap bags are supported")
+        _, files = read_information(meta)
         for name in files:
             if (path / name).is_file():
                 return path / name

@@ -1,0 +1,113 @@
+"""Issue 13, items 14-17 and 19: hostile and damaged files, outlier stamps, full disks.
+
+Each test reproduces one defect as it was reported (a traceback, a silent loss,
+an allocation that scales with a stamp's value, exit 1 instead of 2) and checks
+the repaired behaviour: one line naming the file and what is wrong with exit
+status 2 for a user's file, everything readable kept and the loss reported for
+a damaged one. Everything runs in-process on small bags written in tmp_path.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from avc_ros import bag
+from avc_ros.cli import main
+
+H_NS = 884_000  # the sample period of the graph, ns
+
+
+def _state(k: int, stamp_ns: int | None = None) -> bytes:
+    ts = bag.typestore()
+    JointState = ts.types["sensor_msgs/msg/JointState"]
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    stamp = k * H_NS if stamp_ns is None else stamp_ns
+    msg = JointState(
+        Header(Time(stamp // 10**9, stamp % 10**9), ""),
+        ["primary_cart", "absorber_cart"],
+        np.array([1e-3 * np.sin(k * 1e-2), -1e-3 * k]),
+        np.array([0.5, -0.5]),
+        np.array([0.0, float(k)]),
+    )
+    return bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+
+
+def _command(k: int) -> bytes:
+    ts = bag.typestore()
+    W, Header, Time = (ts.types[n] for n in ("geometry_msgs/msg/WrenchStamped", "std_msgs/msg/Header",
+                                            "builtin_interfaces/msg/Time"))  # fmt: skip
+    V, Wrench = ts.types["geometry_msgs/msg/Vector3"], ts.types["geometry_msgs/msg/Wrench"]
+    stamp = k * H_NS
+    msg = W(Header(Time(stamp // 10**9, stamp % 10**9), "primary_cart"), Wrench(V(0.1, 0, 0), V(0, 0, 0)))
+    return bytes(ts.serialize_cdr(msg, "geometry_msgs/msg/WrenchStamped"))
+
+
+def _small_bag(path: Path, n: int = 3000, compression: str = "zstd", stamps: dict | None = None, commands=False):
+    """States (and commands) in 16 KiB chunks; ``stamps`` replaces the stamps of some states (index -> ns)."""
+    stamps = stamps or {}
+    with bag.BagWriter(path, compression, chunk_size=1 << 14) as w:
+        state = w.add_topic("/avc/state", "sensor_msgs/msg/JointState")
+        command = w.add_topic("/avc/force_command", "geometry_msgs/msg/WrenchStamped") if commands else None
+        for k in range(n):
+            log = 1_000_000_000 + k * H_NS
+            w.write(state, log, _state(k, stamps.get(k)))
+            if command is not None:
+                w.write(command, log + 100_000, _command(k))
+        w.add_parameters({"plant_node": {"m1": 10.0}})
+    return path / f"{path.name}.mcap"
+
+
+def _chunks(mcap_file: Path) -> list:
+    """The file's chunk indexes (offset, length, log-time range), in file order, from the mcap library."""
+    from mcap.reader import make_reader
+
+    with open(mcap_file, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    return sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+def _run(capsys, *argv) -> tuple[int, str, str]:
+    code = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+# -- 14: a bad metadata.yaml ---------------------------------------------------------------------
+METADATA_CASES = {
+    "binary": (bytes(range(256)) * 8, "not UTF-8 text"),
+    "not yaml": (b"rosbag2_bagfile_information: [unclosed\n", "not valid YAML"),
+    "a list": (b"- 1\n- 2\n", "expected a mapping with the key rosbag2_bagfile_information"),
+    "scalar information": (b"rosbag2_bagfile_information: 5\n", "rosbag2_bagfile_information = 5"),
+    "integer file name": (
+        b"rosbag2_bagfile_information:\n  storage_identifier: mcap\n  relative_file_paths: [5]\n",
+        "relative_file_paths[0] = 5",
+    ),
+    "paths not a list": (
+        b"rosbag2_bagfile_information:\n  storage_identifier: mcap\n  relative_file_paths: x.mcap\n",
+        "relative_file_paths = 'x.mcap'",
+    ),
+    "integer in files": (
+        b"rosbag2_bagfile_information:\n  storage_identifier: mcap\n  files: [5]\n",
+        "files[0] = 5",
+    ),
+    "deeply nested": (b"rosbag2_bagfile_information: " + b"[" * 5000 + b"]" * 5000 + b"\n", "nested too deeply"),
+    "storage": (
+        b"rosbag2_bagfile_information:\n  storage_identifier: sqlite3\n  relative_file_paths: [b.db3]\n",
+        "only mcap bags are supported",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(METADATA_CASES))
+def test_a_bad_metadata_yaml_is_named_with_its_key_and_value(tmp_path, capsys, case):
+    text, expected = METADATA_CASES[case]
+    _small_bag(tmp_path / "b", n=50)
+    (tmp_path / "b" / "metadata.yaml").write_bytes(text)
+    for argv in (("bag", "info", tmp_path / "b"), ("bag", "recover", tmp_path / "b", "--out", tmp_path / "r")):
+        code, out, err = _run(capsys, *argv)
+        assert code == 2, (case, out, err)
+        assert err.startswith(f"avc: error: {tmp_path / 'b' / 'metadata.yaml'}: ") and expected in err, (case, err)
+        assert len(err.splitlines()) == 1, err
