@@ -138,7 +138,13 @@ def _json_safe(value):
 
 
 def write_metrics(path: Path, metrics: dict) -> None:
-    path.write_text(json.dumps(_json_safe(metrics), indent=2, sort_keys=False) + "\n")
+    from .bag import OutputError, writing
+
+    try:
+        with writing(path):
+            path.write_text(json.dumps(_json_safe(metrics), indent=2, sort_keys=False) + "\n")
+    except OutputError as e:
+        raise UsageError(str(e)) from None
 
 
 def _fmt(v) -> str:
@@ -282,7 +288,7 @@ def analyze_recording(
     write_metrics(out / "metrics.json", metrics)
     written = ["metrics.json"]
     if figures:
-        written += _analysis_figures(rec, series, cfg, out, Path(path).name)
+        written += _bag_error(_analysis_figures, rec, series, cfg, out, Path(path).name)
     print_table(f"avc analyze: {path}", metrics)
     print(f"wrote {out}/" + ", ".join(written))
     return metrics

@@ -10,6 +10,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .bag.errors import writing  # noqa: E402
+
+
+def _save(fig, path: Path) -> None:
+    """Write the PNG and close the figure; a full disk is an OutputError naming ``path``."""
+    try:
+        with writing(path):
+            fig.savefig(path, dpi=110)
+    finally:
+        plt.close(fig)
+
 
 def figure4(series: dict, path: Path, omega: float, amplitude: float, title: str = "") -> Path:
     """Fig. 4's panels: x1 with L*, x2, u, omega_e, F0_e, and f with f_e."""
@@ -52,8 +63,7 @@ def figure4(series: dict, path: Path, omega: float, amplitude: float, title: str
         a.grid(alpha=0.3)
     fig.suptitle(title or "Active vibration control with on-line algebraic identification (Fig. 4)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -73,8 +83,7 @@ def identification_error(series: dict, path: Path, omega: float, amplitude: floa
     ax.grid(alpha=0.3, which="both")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -98,8 +107,7 @@ def figure1(t, theta, det, true, path: Path) -> Path:
         a.grid(alpha=0.3)
     fig.suptitle("Algebraic identification of m, c, k (Fig. 1)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -126,6 +134,5 @@ def latency_histogram(latency_s: np.ndarray, path: Path) -> Path:
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return path

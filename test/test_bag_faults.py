@@ -111,3 +111,45 @@ def test_a_bad_metadata_yaml_is_named_with_its_key_and_value(tmp_path, capsys, c
         assert code == 2, (case, out, err)
         assert err.startswith(f"avc: error: {tmp_path / 'b' / 'metadata.yaml'}: ") and expected in err, (case, err)
         assert len(err.splitlines()) == 1, err
+
+
+# -- 19: a full disk -------------------------------------------------------------------------------------
+def test_a_full_disk_under_metrics_json_ends_with_exit_2(tmp_path, capsys):
+    _small_bag(tmp_path / "b", n=500, commands=True)
+    out = tmp_path / "a"
+    out.mkdir()
+    (out / "metrics.json").symlink_to("/dev/full")
+    code, _, err = _run(capsys, "analyze", tmp_path / "b", "--out", out, "--no-figures")
+    assert code == 2 and f"{out / 'metrics.json'}: cannot write: No space left on device" in err, err
+    assert len(err.splitlines()) == 1
+
+
+def test_a_full_disk_under_a_figure_ends_with_exit_2(tmp_path, capsys):
+    _small_bag(tmp_path / "b", n=500, commands=True)
+    out = tmp_path / "a"
+    out.mkdir()
+    (out / "latency.png").symlink_to("/dev/full")
+    code, _, err = _run(capsys, "analyze", tmp_path / "b", "--out", out)
+    assert code == 2 and f"{out / 'latency.png'}: cannot write: No space left on device" in err, err
+
+
+def test_a_full_disk_under_the_recovered_bag_ends_with_exit_2(tmp_path, capsys, monkeypatch):
+    from avc_ros.bag import writer
+
+    _small_bag(tmp_path / "b", n=3000)
+
+    def full(path, mode="r", *a, **k):  # the recovered file lands on a full disk
+        return open("/dev/full", mode, *a, **k) if str(path).endswith(".mcap") and "w" in mode else open(path, mode)
+
+    monkeypatch.setattr(writer, "open", full, raising=False)
+    code, _, err = _run(capsys, "bag", "recover", tmp_path / "b", "--out", tmp_path / "r")
+    assert code == 2 and f"{tmp_path / 'r' / 'r.mcap'}: cannot write: No space left on device" in err, err
+
+
+def test_the_writer_finishes_the_bag_when_the_block_raises(tmp_path):
+    with pytest.raises(RuntimeError), bag.BagWriter(tmp_path / "b") as w:
+        topic = w.add_topic("/avc/state", "sensor_msgs/msg/JointState")
+        w.write(topic, 1, _state(0))
+        raise RuntimeError("the recorder fails")
+    rec = bag.read_recording(tmp_path / "b")
+    assert not rec.truncated and (tmp_path / "b" / "metadata.yaml").is_file() and len(rec.messages["/avc/state"]) == 1

@@ -8,11 +8,11 @@ Needs no rclpy. One module per job, in the manner of the mcap library:
 - :mod:`.recover`  -- :func:`recover`, :func:`write_copy`
 - :mod:`.metadata` -- metadata.yaml (:func:`find_mcap`)
 - :mod:`.profile`  -- the graph's topics and types, schema text, stamps, QoS
-- :mod:`.errors`   -- :class:`BagError`
+- :mod:`.errors`   -- :class:`BagError`; :class:`OutputError` (a file the library could not write)
 """
 
 from .columns import columns, field_value, fixed_columns
-from .errors import BagError
+from .errors import BagError, OutputError, writing
 from .metadata import METADATA_FILE, find_mcap
 from .profile import (
     GRAPH_TOPICS,
@@ -36,6 +36,7 @@ __all__ = [
     "STAMPED_TYPES",
     "BagError",
     "BagWriter",
+    "OutputError",
     "Recording",
     "Topic",
     "columns",
@@ -49,4 +50,5 @@ __all__ = [
     "source_time_ns",
     "typestore",
     "write_copy",
+    "writing",
 ]

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import yaml
 
-from .errors import BagError
+from .errors import BagError, OutputError, writing
 from .metadata import METADATA_FILE, bagfile_information
 from .profile import PARAMETERS_METADATA, message_definition, qos_yaml, source_time_ns
 
@@ -57,14 +57,17 @@ class BagWriter:
         self.path = Path(path)
         if compression not in COMPRESSIONS:
             raise BagError(f"{self.path}: compression {compression!r}: expected one of {', '.join(COMPRESSIONS)}")
-        if self.path.exists() and any(self.path.iterdir()):
-            raise BagError(f"{self.path}: the bag directory exists and is not empty")
-        self.path.mkdir(parents=True, exist_ok=True)
+        with writing(self.path):
+            if self.path.exists() and any(self.path.iterdir()):
+                raise BagError(f"{self.path}: the bag directory exists and is not empty")
+            self.path.mkdir(parents=True, exist_ok=True)
         self.file_name = self.path.name + ".mcap"
-        self._fh = open(self.path / self.file_name, "wb")  # noqa: SIM115 -- closed in close()
-        kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=kind)
-        self._writer.start(profile="ros2", library="avc_ros recorder (mcap-python)")
+        self.file = self.path / self.file_name
+        with writing(self.file):
+            self._fh = open(self.file, "wb")  # noqa: SIM115 -- closed in close()
+            kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+            self._writer = Writer(self._fh, chunk_size=chunk_size, compression=kind[compression])
+            self._writer.start(profile="ros2", library="avc_ros recorder (mcap-python)")
         self.compression = compression
         self._schemas: dict[str, int] = {}
         self.topics: dict[str, Topic] = {}
@@ -84,11 +87,13 @@ class BagWriter:
         sid = self._schemas.get(msgtype)
         if sid is None:
             text = definition if definition is not None else message_definition(msgtype).encode()
-            sid = self._writer.register_schema(msgtype, "ros2msg", text)
+            with writing(self.file):
+                sid = self._writer.register_schema(msgtype, "ros2msg", text)
             self._schemas[msgtype] = sid
         if qos is None:
             qos = qos_yaml(qos_profiles)
-        channel = self._writer.register_channel(name, "cdr", sid, {"offered_qos_profiles": qos})
+        with writing(self.file):
+            channel = self._writer.register_channel(name, "cdr", sid, {"offered_qos_profiles": qos})
         topic = Topic(name, msgtype, channel, qos)
         self.topics[name] = topic
         return topic
@@ -96,14 +101,20 @@ class BagWriter:
     def write(self, topic: Topic, log_ns: int, data: bytes, publish_ns: int | None = None) -> None:
         if publish_ns is None:
             publish_ns = source_time_ns(topic.msgtype, data)
-        self._writer.add_message(topic.channel, log_ns, data, log_ns if publish_ns is None else publish_ns, topic.count)
+        try:
+            self._writer.add_message(
+                topic.channel, log_ns, data, log_ns if publish_ns is None else publish_ns, topic.count
+            )
+        except OSError as e:  # a full disk: a chunk is written out when it fills
+            raise OutputError(self.file, e) from None
         topic.count += 1
         if self.first_ns is None:
             self.first_ns = log_ns
         self.last_ns = log_ns if self.last_ns is None else max(self.last_ns, log_ns)
 
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
-        self._writer.add_metadata(name, values)
+        with writing(self.file):
+            self._writer.add_metadata(name, values)
 
     def add_parameters(self, params: dict) -> None:
         """The run's effective parameters, as JSON per section (read back by ``Recording.parameters``)."""
@@ -115,12 +126,20 @@ class BagWriter:
         return bagfile_information(self.file_name, topics, start, (self.last_ns or 0) - start, self.custom)
 
     def close(self) -> None:
-        """Finish the MCAP file (summary, indexes, statistics) and write metadata.yaml."""
+        """Finish the MCAP file (summary, indexes, statistics) and write metadata.yaml.
+
+        Raises :class:`OutputError` (naming the file) when the disk is full; the
+        file is closed in any case.
+        """
         if self.closed:
             return
         self.closed = True
         text = yaml.safe_dump(self._metadata(), sort_keys=False)
-        self._writer.add_metadata("rosbag2", {"serialized_metadata": text})
-        self._writer.finish()
-        self._fh.close()
-        (self.path / METADATA_FILE).write_text(text)
+        with writing(self.file):
+            try:
+                self._writer.add_metadata("rosbag2", {"serialized_metadata": text})
+                self._writer.finish()
+            finally:
+                self._fh.close()
+        with writing(self.path / METADATA_FILE):
+            (self.path / METADATA_FILE).write_text(text)
