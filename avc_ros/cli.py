@@ -283,6 +283,10 @@ def analyze_recording(
         metrics[key] = stats.get(key)
     if rec.truncated:
         metrics["truncated"] = True
+    if rec.damage:
+        metrics["messages_lost"] = rec.messages_lost
+        for d in rec.damage:
+            print(f"avc analyze: {rec.mcap_file}: damaged: {d.describe()}", file=sys.stderr)
     metrics.update(extra or {})
     metrics["bag"] = str(path)
     write_metrics(out / "metrics.json", metrics)
@@ -383,32 +387,21 @@ def _bag_error(fn, *a):
 
 
 def cmd_bag_info(args) -> int:
-    from .bag import read_recording
+    from .bag import bag_info
 
-    rec = _bag_error(read_recording, args.bag)
-    rows = [(t, rec.types[t], len(rec.messages[t])) for t in sorted(rec.types)]
-    logs = [r[0] for t in rec.messages for r in rec.messages[t]]
-    span = (max(logs) - min(logs)) * 1e-9 if logs else 0.0
-    print(f"file:      {rec.mcap_file}")
-    print(f"duration:  {span:.3f} s (receive times)")
-    print(f"messages:  {sum(r[2] for r in rows)}" + ("  (cut short: " + rec.error + ")" if rec.truncated else ""))
-    width = max((len(t) for t, _, _ in rows), default=5)
-    for topic, msgtype, n in rows:
-        print(f"  {topic:<{width}}  {n:>8}  {msgtype}")
+    for line in _bag_error(bag_info, args.bag).lines():
+        print(line)
     return 0
 
 
 def cmd_bag_recover(args) -> int:
-    from .bag import recover
+    from .bag import recover, recovery_report
 
     src = Path(args.bag)
     dst = Path(args.out) if args.out else src.with_name(src.stem + "-recovered")
     rec = _bag_error(recover, src, dst)
-    n = sum(len(m) for m in rec.messages.values())
-    if rec.truncated:
-        print(f"{rec.mcap_file} was cut short ({rec.error}); recovered {n} messages into {dst}")
-    else:
-        print(f"{rec.mcap_file} is complete; nothing to recover: copied all {n} messages into {dst}")
+    for line in recovery_report(rec, dst):
+        print(line)
     return 0
 
 

@@ -9,6 +9,8 @@ a damaged one. Everything runs in-process on small bags written in tmp_path.
 
 from __future__ import annotations
 
+import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -111,6 +113,102 @@ def test_a_bad_metadata_yaml_is_named_with_its_key_and_value(tmp_path, capsys, c
         assert code == 2, (case, out, err)
         assert err.startswith(f"avc: error: {tmp_path / 'b' / 'metadata.yaml'}: ") and expected in err, (case, err)
         assert len(err.splitlines()) == 1, err
+
+
+# -- 15: a damaged chunk in the middle --------------------------------------------------------------
+def _lost_and_kept(whole: bag.Recording, chunk) -> tuple[list, list]:
+    rows = whole.messages["/avc/state"]
+    inside = [r for r in rows if chunk.message_start_time <= r[0] <= chunk.message_end_time]
+    return inside, [r for r in rows if not chunk.message_start_time <= r[0] <= chunk.message_end_time]
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_recover_skips_a_chunk_with_flipped_bytes_and_keeps_what_is_before_and_after(tmp_path, capsys, compression):
+    f = _small_bag(tmp_path / "b", compression=compression)
+    whole = bag.read_recording(tmp_path / "b")
+    chunks = _chunks(f)
+    middle = chunks[len(chunks) // 2]
+    data = bytearray(f.read_bytes())
+    at = middle.chunk_start_offset + middle.chunk_length // 2
+    data[at : at + 16] = bytes(b ^ 0xFF for b in data[at : at + 16])
+    f.write_bytes(bytes(data))
+    lost, kept = _lost_and_kept(whole, middle)
+    assert 100 < len(lost) < 300 and kept[0][0] < middle.message_start_time < kept[-1][0]
+    code, out, err = _run(capsys, "bag", "recover", tmp_path / "b", "--out", tmp_path / "r")
+    assert code == 0, err
+    assert f"lost {len(lost)} messages (/avc/state {len(lost)})" in out and "nothing to recover" not in out, out
+    got = bag.read_recording(tmp_path / "r")
+    assert got.messages["/avc/state"] == kept  # everything before and after the bad chunk, byte for byte
+    assert got.parameters() == {"plant_node": {"m1": 10.0}}  # written after the damage: kept too
+    # the recovered bag says what its source lost
+    recovery = json.loads(got.metadata["avc_recovery"]["damage"])
+    assert recovery[0]["lost"] == {"/avc/state": len(lost)}
+
+
+@pytest.mark.parametrize(
+    "field, offset",
+    [("record length", 1), ("data length", None), ("uncompressed size", 9 + 16)],
+)
+def test_a_chunk_with_a_huge_length_is_reported_not_allocated(tmp_path, capsys, field, offset):
+    """``bag info`` and ``bag recover`` on a chunk whose length fields say 2**40 bytes: no MemoryError.
+
+    A wrong uncompressed size alone loses nothing: the data decompresses (to no
+    more than the real size) and its CRC vouches for it; the flaw is reported.
+    """
+    f = _small_bag(tmp_path / "b")
+    whole = bag.read_recording(tmp_path / "b")
+    chunks = _chunks(f)
+    middle = chunks[len(chunks) // 2]
+    data = bytearray(f.read_bytes())
+    start = middle.chunk_start_offset
+    if offset is None:  # after start, end, size, crc and the compression name
+        (clen,) = struct.unpack_from("<I", data, start + 9 + 28)
+        offset = 9 + 32 + clen
+    struct.pack_into("<Q", data, start + offset, 1 << 40)
+    f.write_bytes(bytes(data))
+    lost, kept = _lost_and_kept(whole, middle)
+    if field == "uncompressed size":
+        lost, kept = [], whole.messages["/avc/state"]
+    code, out, err = _run(capsys, "bag", "info", tmp_path / "b")
+    assert code == 0, err
+    assert f"messages:  {len(kept)}" in out and "damaged:" in out and f"at byte {start}" in out, out
+    assert (f"lost {len(lost)} messages" if lost else "(CRC verified); its messages are kept") in out, out
+    code, out, err = _run(capsys, "bag", "recover", tmp_path / "b", "--out", tmp_path / "r")
+    assert code == 0, err
+    assert bag.read_recording(tmp_path / "r").messages["/avc/state"] == kept
+
+
+# -- 16: a chunk with an unknown compression ---------------------------------------------------------
+def test_a_chunk_with_an_unknown_compression_is_reported_with_its_messages(tmp_path, capsys):
+    f = _small_bag(tmp_path / "b")
+    whole = bag.read_recording(tmp_path / "b")
+    middle = _chunks(f)[5]
+    data = bytearray(f.read_bytes())
+    name_at = middle.chunk_start_offset + 9 + 32
+    assert data[name_at : name_at + 4] == b"zstd"
+    data[name_at : name_at + 4] = b"zzzz"
+    f.write_bytes(bytes(data))
+    lost, kept = _lost_and_kept(whole, middle)
+    code, out, err = _run(capsys, "bag", "recover", tmp_path / "b", "--out", tmp_path / "r")
+    assert code == 0, err
+    assert "is complete" not in out and "unknown compression 'zzzz'" in out, out
+    assert f"lost {len(lost)} messages (/avc/state {len(lost)})" in out, out
+    assert bag.read_recording(tmp_path / "r").messages["/avc/state"] == kept
+    rec = bag.read_recording(tmp_path / "b")
+    assert rec.messages_lost == len(lost) and not rec.truncated
+
+
+def test_a_shortfall_against_the_statistics_is_reported(tmp_path):
+    """Messages missing without a trace in the data section are still caught by the file's statistics."""
+    f = _small_bag(tmp_path / "b")
+    middle = _chunks(f)[3]
+    data = bytearray(f.read_bytes())
+    # the chunk becomes a private record (opcode 0x80), which every reader skips by the MCAP specification
+    struct.pack_into("<B", data, middle.chunk_start_offset, 0x80)
+    f.write_bytes(bytes(data))
+    rec = bag.read_recording(tmp_path / "b")
+    assert any("statistics count 3000 messages" in d.reason for d in rec.damage), [d.reason for d in rec.damage]
+    assert rec.messages_lost == 3000 - len(rec.messages["/avc/state"])
 
 
 # -- 19: a full disk -------------------------------------------------------------------------------------

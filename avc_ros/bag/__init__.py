@@ -3,16 +3,19 @@
 Needs no rclpy. One module per job, in the manner of the mcap library:
 
 - :mod:`.writer`   -- :class:`BagWriter`, a context manager that finishes the bag on leaving
-- :mod:`.reader`   -- :class:`Recording`, :func:`read_recording` (finished or cut-short files)
+- :mod:`.reader`   -- :class:`Recording`, :func:`read_recording` (finished, cut-short or damaged files)
+- :mod:`.records`  -- the bounded, damage-tolerant walk over an MCAP file's records under the reader
 - :mod:`.columns`  -- the fixed-column decoder (:func:`columns`, :func:`fixed_columns`)
-- :mod:`.recover`  -- :func:`recover`, :func:`write_copy`
-- :mod:`.metadata` -- metadata.yaml (:func:`find_mcap`)
+- :mod:`.recover`  -- :func:`recover`, :func:`recovery_report`, :func:`write_copy`
+- :mod:`.info`     -- :func:`bag_info` (what ``avc bag info`` prints, as data)
+- :mod:`.metadata` -- metadata.yaml (:func:`find_mcap`, with every key checked)
 - :mod:`.profile`  -- the graph's topics and types, schema text, stamps, QoS
 - :mod:`.errors`   -- :class:`BagError`; :class:`OutputError` (a file the library could not write)
 """
 
 from .columns import columns, field_value, fixed_columns
 from .errors import BagError, OutputError, writing
+from .info import BagInfo, TopicInfo, bag_info
 from .metadata import METADATA_FILE, find_mcap
 from .profile import (
     GRAPH_TOPICS,
@@ -24,8 +27,8 @@ from .profile import (
     source_time_ns,
     typestore,
 )
-from .reader import Recording, read_recording
-from .recover import recover, write_copy
+from .reader import Loss, Recording, read_recording
+from .recover import RECOVERY_METADATA, recover, recovery_report, write_copy
 from .writer import BagWriter, Topic
 
 __all__ = [
@@ -34,11 +37,16 @@ __all__ = [
     "METADATA_FILE",
     "PARAMETERS_METADATA",
     "STAMPED_TYPES",
+    "RECOVERY_METADATA",
     "BagError",
+    "BagInfo",
     "BagWriter",
+    "Loss",
     "OutputError",
     "Recording",
     "Topic",
+    "TopicInfo",
+    "bag_info",
     "columns",
     "field_value",
     "find_mcap",
@@ -47,6 +55,7 @@ __all__ = [
     "qos_yaml",
     "read_recording",
     "recover",
+    "recovery_report",
     "source_time_ns",
     "typestore",
     "write_copy",

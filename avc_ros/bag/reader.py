@@ -3,13 +3,44 @@
 from __future__ import annotations
 
 import json
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import BagError
 from .metadata import find_mcap
 from .profile import PARAMETERS_METADATA, typestore
+from .records import scan_file
+
+
+@dataclass
+class Loss:
+    """A part of a recording that could not be read: where, why, and the messages per topic it held."""
+
+    offset: int | None  # byte offset in the file (None: found by a count, not at a place)
+    length: int
+    reason: str
+    start_ns: int | None = None  # log-time range of a lost chunk
+    end_ns: int | None = None
+    lost: dict[str, int] = field(default_factory=dict)
+    kept: bool = False  # a flaw that lost nothing (the chunk's CRC vouches for its content)
+
+    @property
+    def messages_lost(self) -> int:
+        return sum(self.lost.values())
+
+    def describe(self) -> str:
+        """One line: where, why, what was lost."""
+        where = f"bytes {self.offset}..{self.offset + self.length}: " if self.offset is not None else ""
+        span = ""
+        if self.start_ns is not None and self.end_ns is not None:
+            span = f", log time {self.start_ns * 1e-9:.6f}..{self.end_ns * 1e-9:.6f} s"
+        if self.kept:
+            what = "its messages are kept"
+        elif self.lost:
+            what = f"lost {self.messages_lost} messages (" + ", ".join(f"{t} {n}" for t, n in self.lost.items()) + ")"
+        else:
+            what = "lost an unknown number of messages"
+        return f"{where}{self.reason}; {what}{span}"
 
 
 @dataclass
@@ -23,8 +54,14 @@ class Recording:
     qos: dict[str, str] = field(default_factory=dict)  # offered_qos_profiles YAML of each channel
     definitions: dict[str, bytes] = field(default_factory=dict)  # schema text of each topic's type
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    truncated: bool = False
-    error: str = ""
+    truncated: bool = False  # the file ends early (a recorder killed): everything before the cut is here
+    error: str = ""  # how it ends, when truncated
+    damage: list[Loss] = field(default_factory=list)  # parts of the file that could not be read
+
+    @property
+    def messages_lost(self) -> int:
+        """Messages known to be lost in damaged parts of the file (not counting a cut-off end)."""
+        return sum(d.messages_lost for d in self.damage)
 
     def parameters(self) -> dict | None:
         meta = self.metadata.get(PARAMETERS_METADATA)
@@ -42,52 +79,71 @@ class Recording:
 
 
 def read_recording(path: str | Path, topics=None) -> Recording:
-    """Read every message (or those of ``topics``) of a bag, tolerating a truncated file.
+    """Read every message (or those of ``topics``) of a bag, tolerating a truncated or damaged file.
 
-    A finished file is read through its summary; an unfinished one (recorder
-    killed) is walked record by record with the mcap stream reader, keeping
-    everything before the damage (``Recording.truncated`` is then true).
+    The file is walked record by record (:mod:`.records`), with every length
+    checked. A file cut short (recorder killed) keeps everything before the cut
+    (``Recording.truncated``); a damaged chunk in the middle is skipped and
+    reported in ``Recording.damage`` with the messages it held, and everything
+    before and after it is kept. A finished file's statistics are checked
+    against what was read: a shortfall is reported as damage too.
     """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-
     mcap_file = find_mcap(path)
-    rec = Recording(Path(path), mcap_file)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, str] = {}
-    with open(mcap_file, "rb") as fh:
-        head = fh.read(8)
-        if head != b"\x89MCAP0\r\n":
-            raise BagError(f"{mcap_file}: not an MCAP file")
-        fh.seek(0)
-        reader = StreamReader(fh, skip_magic=False)
-        try:
-            for record in reader.records:
-                if isinstance(record, Message):
-                    topic = channels.get(record.channel_id)
-                    if topic is not None:
-                        rec.messages[topic].append((record.log_time, record.publish_time, record.data))
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    if record.topic in rec.types or (topics is not None and record.topic not in topics):
-                        continue
-                    if record.message_encoding != "cdr":
-                        continue
-                    schema = schemas.get(record.schema_id)
-                    rec.types[record.topic] = schema.name if schema else ""
-                    rec.definitions[record.topic] = schema.data if schema else b""
-                    rec.qos[record.topic] = record.metadata.get("offered_qos_profiles", "")
-                    rec.messages[record.topic] = []
-                    channels[record.id] = record.topic
-                elif isinstance(record, Metadata):
-                    rec.metadata[record.name] = dict(record.metadata)
-        except (McapError, struct.error, EOFError, ValueError) as e:
-            rec.truncated = True
-            rec.error = str(e) or f"{type(e).__name__}: the file ends inside a record"
-    if rec.truncated and not rec.messages:
-        raise BagError(f"{mcap_file}: truncated or damaged before the first message ({rec.error})")
+    try:
+        scan = scan_file(mcap_file)
+    except ValueError:
+        raise BagError(f"{mcap_file}: not an MCAP file") from None
+    except OSError as e:
+        raise BagError(f"{mcap_file}: cannot read: {e.strerror or e}") from None
+    rec = Recording(Path(path), mcap_file, truncated=scan.truncated, error=scan.error)
+    chosen: dict[int, str] = {}
+    for cid, (topic, encoding, schema_id, meta) in scan.channels.items():
+        if topic in rec.types or (topics is not None and topic not in topics) or encoding != "cdr":
+            continue
+        schema = scan.schemas.get(schema_id)
+        rec.types[topic] = schema[0] if schema else ""
+        rec.definitions[topic] = schema[2] if schema else b""
+        rec.qos[topic] = meta.get("offered_qos_profiles", "")
+        rec.messages[topic] = scan.rows.get(cid, [])
+        chosen[cid] = topic
+    for name, values in scan.metadata:
+        rec.metadata[name] = values
+
+    def named(counts: dict[int, int]) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for cid, n in counts.items():
+            channel = scan.channels.get(cid)
+            key = channel[0] if channel else f"channel {cid}"
+            out[key] = out.get(key, 0) + n
+        return out
+
+    for d in scan.damage:
+        rec.damage.append(Loss(d.offset, d.length, d.reason, d.start_ns, d.end_ns, named(d.lost), d.kept))
+    orphans = {cid: len(rows) for cid, rows in scan.rows.items() if cid not in scan.channels and rows}
+    if orphans:
+        rec.damage.append(
+            Loss(None, 0, "messages whose channel record was in a damaged part of the file", lost=named(orphans))
+        )
+    if scan.statistics is not None:
+        total, per_channel = scan.statistics
+        accounted = {cid: len(rows) for cid, rows in scan.rows.items()}
+        for d in scan.damage:
+            for cid, n in d.lost.items():
+                accounted[cid] = accounted.get(cid, 0) + n
+        if total > sum(accounted.values()):
+            missing = {cid: n - accounted.get(cid, 0) for cid, n in per_channel.items() if n > accounted.get(cid, 0)}
+            rec.damage.append(
+                Loss(
+                    None,
+                    0,
+                    f"the file's statistics count {total} messages; {sum(accounted.values())} are read or "
+                    "accounted for in damaged chunks",
+                    lost=named(missing),
+                )
+            )
+    if (rec.truncated or rec.damage) and not rec.messages:
+        what = "; ".join([d.describe() for d in rec.damage] + ([rec.error] if rec.error else []))
+        raise BagError(f"{mcap_file}: truncated or damaged before the first message ({what})")
     for rows in rec.messages.values():
         rows.sort(key=lambda r: r[0])
     return rec
