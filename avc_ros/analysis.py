@@ -37,8 +37,44 @@ def _first_by_stamp(stamps: np.ndarray, values: np.ndarray, at: np.ndarray) -> n
     return out
 
 
-def load_series(rec: bag.Recording) -> dict[str, np.ndarray]:
-    """Columns t, x1, v1, x2, v2, u_applied and, where recorded, u, f, f_e, omega_e, amplitude_e, phase_e."""
+class Series(dict):
+    """The columns of :func:`load_series` (a dict of arrays) and the state stamps it refused as outliers."""
+
+    outliers: np.ndarray  # int64 ns, in receive order
+
+
+#: A state stamp farther than this from the median of its neighbours (5 received before it, 5 after), and more
+#: than OUTLIER_STEPS sample steps, is an outlier: a clock jump or a forged sample, not part of the stream (which is
+#: sorted, with gaps only where samples were lost; a stalled recorder loses seconds, not more).
+OUTLIER_S = 10.0
+OUTLIER_STEPS = 1000
+
+
+def stamp_outliers(stamps: np.ndarray) -> np.ndarray:
+    """Which ``stamps`` (ns, in receive order) are isolated outliers: bool per stamp.
+
+    The median of each stamp's 11-neighbourhood in receive order equals the
+    stamp itself in a sorted stream, gaps and repeats included; a stamp far from
+    it is one that does not belong (runs of more than 5 such stamps are not
+    isolated and stay; their allocation is bounded in :func:`metrics_of`).
+    """
+    n = len(stamps)
+    if n < 3:
+        return np.zeros(n, dtype=bool)
+    half = min(5, (n - 1) // 2)
+    full = np.median(np.lib.stride_tricks.sliding_window_view(stamps, 2 * half + 1), axis=1)
+    median = np.concatenate([np.full(half, full[0]), full, np.full(half, full[-1])])  # edges: the nearest window
+    steps = np.diff(np.unique(stamps))
+    step = float(np.median(steps)) if len(steps) else 0.0
+    return np.abs(stamps - median) > max(OUTLIER_S * 1e9, OUTLIER_STEPS * step)
+
+
+def load_series(rec: bag.Recording) -> Series:
+    """Columns t, x1, v1, x2, v2, u_applied and, where recorded, u, f, f_e, omega_e, amplitude_e, phase_e.
+
+    State stamps far from their neighbours' (:func:`stamp_outliers`) are refused;
+    they are in ``series.outliers``.
+    """
     if STATE not in rec.types or not rec.messages[STATE]:
         raise bag.BagError(
             f"{rec.mcap_file}: no {STATE} messages; this recording has {sorted(rec.types) or 'no topics'}"
@@ -46,16 +82,20 @@ def load_series(rec: bag.Recording) -> dict[str, np.ndarray]:
     paths = ["position[0]", "velocity[0]", "position[1]", "velocity[1]", "effort[1]"]
     cols = bag.columns(rec, STATE, paths)
     ok = np.isfinite(np.column_stack([cols[p] for p in paths[:4]])).all(axis=1)  # both carts, both quantities
+    far = stamp_outliers(cols["stamp_ns"])
+    outliers = cols["stamp_ns"][far]
+    ok &= ~far
     raw = cols["stamp_ns"][ok]
     stamps = np.unique(raw)  # sorted; a repeated stamp (lockstep retry) counts once
     rows = _first_by_stamp(raw, np.column_stack([cols[p][ok] for p in paths]), stamps)
-    series = {
+    series = Series({
         "t": stamps.astype(float) * 1e-9,
         "x1": rows[:, 0],
         "v1": rows[:, 1],
         "x2": rows[:, 2],
         "v2": rows[:, 3],
-    }
+    })  # fmt: skip
+    series.outliers = outliers
     # the effort of sample k is the force held over [t_{k-1}, t_k]: shift it back to the interval's start
     applied = np.full(len(stamps), math.nan)
     applied[:-1] = rows[1:, 4]
@@ -129,7 +169,8 @@ def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:
     uncontrolled = None
     if "u" in series and len(t) > 1:
         h = plant["sample_period"]
-        duration = float(t[-1] - t[0])
+        # compared sample by sample below: never more samples than were recorded, whatever the stamps' span
+        duration = min(float(t[-1] - t[0]), (len(t) - 1) * h)
         unc = simulate_closed_loop(
             scenario.build_plant(plant, t0=float(t[0])), scenario.build_sensor(plant), None, None, None, h, duration
         )
@@ -141,6 +182,9 @@ def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:
         metrics.update(tracking_metrics(tr, ctrl["reference_end"], uncontrolled))
     metrics["duration"] = float(t[-1] - t[0]) if len(t) else 0.0
     metrics["sample_period"] = plant["sample_period"]
+    outliers = getattr(series, "outliers", ())
+    if len(outliers):
+        metrics["stamp_outliers"] = len(outliers)
     return metrics, uncontrolled
 
 

@@ -287,6 +287,9 @@ def analyze_recording(
         metrics["messages_lost"] = rec.messages_lost
         for d in rec.damage:
             print(f"avc analyze: {rec.mcap_file}: damaged: {d.describe()}", file=sys.stderr)
+    if len(series.outliers):
+        print(f"avc analyze: refused {len(series.outliers)} state(s) whose stamp is far from its neighbours': "
+              + ", ".join(f"{s * 1e-9:.3f} s" for s in series.outliers[:5].tolist()), file=sys.stderr)  # fmt: skip
     metrics.update(extra or {})
     metrics["bag"] = str(path)
     write_metrics(out / "metrics.json", metrics)

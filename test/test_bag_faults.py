@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from avc_ros import bag
+from avc_ros import analysis, bag
 from avc_ros.cli import main
 
 H_NS = 884_000  # the sample period of the graph, ns
@@ -209,6 +209,47 @@ def test_a_shortfall_against_the_statistics_is_reported(tmp_path):
     rec = bag.read_recording(tmp_path / "b")
     assert any("statistics count 3000 messages" in d.reason for d in rec.damage), [d.reason for d in rec.damage]
     assert rec.messages_lost == 3000 - len(rec.messages["/avc/state"])
+
+
+# -- 17: an outlier stamp ------------------------------------------------------------------------------
+def _guard_companion(monkeypatch):
+    """Fail at once if the analysis asks for an uncontrolled companion longer than 60 s (it allocates per sample)."""
+    real = analysis.simulate_closed_loop
+    asked = []
+
+    def guarded(plant, sensor, identifier, controller, trajectory, h, duration, *a, **k):
+        asked.append(duration)
+        assert duration < 60.0, f"the companion simulation would run {duration:.3g} s"
+        return real(plant, sensor, identifier, controller, trajectory, h, duration, *a, **k)
+
+    monkeypatch.setattr(analysis, "simulate_closed_loop", guarded)
+    return asked
+
+
+def test_one_outlier_stamp_is_refused_and_reported(tmp_path, capsys, monkeypatch):
+    n = 2000
+    _small_bag(tmp_path / "b", n=n, commands=True, stamps={1000: 10**9 * 10**9})  # one state at +1e9 s
+    asked = _guard_companion(monkeypatch)
+    code, out, err = _run(capsys, "analyze", tmp_path / "b", "--out", tmp_path / "a", "--no-figures")
+    assert code == 0, err
+    metrics = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert metrics["stamp_outliers"] == 1
+    assert metrics["duration"] == pytest.approx((n - 1) * H_NS * 1e-9)
+    assert "1 state" in err and "1000000000" in err, err
+    assert asked and max(asked) < 2.0
+    series = analysis.load_series(bag.read_recording(tmp_path / "b"))
+    assert len(series["t"]) == n - 1 and series.outliers.tolist() == [10**18]
+
+
+def test_allocation_does_not_scale_with_a_burst_of_far_stamps(tmp_path, capsys, monkeypatch):
+    """Twenty states stamped +1e9 s in a row are not isolated outliers; the analysis still works per sample."""
+    n = 2000
+    far = {k: 10**18 + k * H_NS for k in range(1000, 1020)}
+    _small_bag(tmp_path / "b", n=n, commands=True, stamps=far)
+    asked = _guard_companion(monkeypatch)
+    code, out, err = _run(capsys, "analyze", tmp_path / "b", "--out", tmp_path / "a", "--no-figures")
+    assert code == 0, err
+    assert asked and max(asked) <= (n - 1) * H_NS * 1e-9 + 1e-9
 
 
 # -- 19: a full disk -------------------------------------------------------------------------------------
