@@ -124,12 +124,11 @@ def recorder_case(index: int, rate: float, depth: int, n_topics: int, seconds: f
 def writer_only(n: int, work: Path) -> dict:
     """BagWriter alone: messages per second it writes (zstd), no ROS."""
     payload = [_state_bytes(k) for k in range(1000)]
-    w = bag.BagWriter(work / "writer-only")
-    topic = w.add_topic(TOPIC, "sensor_msgs/msg/JointState")
-    start = time.perf_counter()
-    for k in range(n):
-        w.write(topic, 1_000_000_000 + k * 884_000, payload[k % 1000])
-    w.close()
+    with bag.BagWriter(work / "writer-only") as w:
+        topic = w.add_topic(TOPIC, "sensor_msgs/msg/JointState")
+        start = time.perf_counter()
+        for k in range(n):
+            w.write(topic, 1_000_000_000 + k * 884_000, payload[k % 1000])
     return {"messages": n, "messages_per_s": n / (time.perf_counter() - start)}
 
 
