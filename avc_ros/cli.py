@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bag import BagError, writing
 from .config import ConfigError, load_config
 from .interfaces import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE
 from .output import write_metrics
@@ -181,7 +182,8 @@ def cmd_sim(args) -> int:
     plant = cfg.section("plant_node")
     series = dict(result.series)
     series["x1_uncontrolled"] = uncontrolled.series["x1"]
-    np.savez_compressed(out / "timeseries.npz", **series)
+    with writing(out / "timeseries.npz"):
+        np.savez_compressed(out / "timeseries.npz", **series)
     write_metrics(out / "metrics.json", metrics)
     omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
     plotting.figure4(series, out / "fig4.png", omega, amp)
@@ -239,9 +241,11 @@ def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True) ->
     from .bag import BagError
 
     try:
-        metrics, written = analyze(path, out, fallback_params, extra, figures)
+        metrics, written, warnings = analyze(path, out, fallback_params, extra, figures)
     except BagError as e:
         raise UsageError(str(e)) from None
+    for line in warnings:
+        print(f"avc analyze: {line}", file=sys.stderr)
     print_table(f"avc analyze: {path}", metrics)
     print(f"wrote {out}/" + ", ".join(written))
     return metrics
@@ -278,32 +282,21 @@ def _bag_error(fn, *a):
 
 
 def cmd_bag_info(args) -> int:
-    from .bag import read_recording
+    from .bag import bag_info
 
-    rec = _bag_error(read_recording, args.bag)
-    rows = [(t, rec.types[t], len(rec.messages[t])) for t in sorted(rec.types)]
-    logs = [r[0] for t in rec.messages for r in rec.messages[t]]
-    span = (max(logs) - min(logs)) * 1e-9 if logs else 0.0
-    print(f"file:      {rec.mcap_file}")
-    print(f"duration:  {span:.3f} s (receive times)")
-    print(f"messages:  {sum(r[2] for r in rows)}" + ("  (cut short: " + rec.error + ")" if rec.truncated else ""))
-    width = max((len(t) for t, _, _ in rows), default=5)
-    for topic, msgtype, n in rows:
-        print(f"  {topic:<{width}}  {n:>8}  {msgtype}")
+    for line in _bag_error(bag_info, args.bag).lines():
+        print(line)
     return 0
 
 
 def cmd_bag_recover(args) -> int:
-    from .bag import recover
+    from .bag import recover, recovery_report
 
     src = Path(args.bag)
     dst = Path(args.out) if args.out else src.with_name(src.stem + "-recovered")
     rec = _bag_error(recover, src, dst)
-    n = sum(len(m) for m in rec.messages.values())
-    if rec.truncated:
-        print(f"{rec.mcap_file} was cut short ({rec.error}); recovered {n} messages into {dst}")
-    else:
-        print(f"{rec.mcap_file} is complete; nothing to recover: copied all {n} messages into {dst}")
+    for line in recovery_report(rec, dst):
+        print(line)
     return 0
 
 
@@ -414,7 +407,8 @@ def cmd_identify_msd(args) -> int:
     out = _out_dir(args)
     msd = cfg.section("msd")
     metrics, series = run_identify_msd(msd)
-    np.savez_compressed(out / "timeseries.npz", **series)
+    with writing(out / "timeseries.npz"):
+        np.savez_compressed(out / "timeseries.npz", **series)
     write_metrics(out / "metrics.json", metrics)
     theta = np.column_stack((series["m_e"], series["c_e"], series["k_e"]))
     plotting.figure1(series["t"], theta, series["det"], (msd["m"], msd["c"], msd["k"]), out / "fig1.png")
@@ -428,7 +422,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, UsageError) as e:
+    except (ConfigError, UsageError, BagError) as e:  # BagError includes OutputError (a full disk, a bad path)
         print(f"avc: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

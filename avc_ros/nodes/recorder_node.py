@@ -134,11 +134,17 @@ class RecorderNode(Node):
         return False
 
     def on_message(self, slot: dict, data: bytes) -> None:
+        if self.done.done():
+            return
         topic = slot["topic"]
-        if topic is None:  # the channel is written at the first message, when the publishers' QoS is known
-            pubs = self.get_publishers_info_by_topic(slot["name"])
-            topic = slot["topic"] = self.writer.add_topic(slot["name"], slot["type"], [_qos_of(p) for p in pubs])
-        self.writer.write(topic, self.now_ns(), data)
+        try:
+            if topic is None:  # the channel is written at the first message, when the publishers' QoS is known
+                pubs = self.get_publishers_info_by_topic(slot["name"])
+                topic = slot["topic"] = self.writer.add_topic(slot["name"], slot["type"], [_qos_of(p) for p in pubs])
+            self.writer.write(topic, self.now_ns(), data)
+        except bag.OutputError as e:  # a full disk: say where, end with the documented status
+            self.done.set_result((ifc.EXIT_USAGE, str(e)))
+            return
         self.received += 1
 
     def run(self, executor):
@@ -154,7 +160,10 @@ class RecorderNode(Node):
         return status, reason
 
     def close(self) -> None:
-        self.writer.close()
+        try:
+            self.writer.close()
+        except bag.OutputError as e:
+            self.get_logger().error(str(e))
         counts = ", ".join(f"{t.name} {t.count}" for t in self.writer.topics.values())
         self.get_logger().info(f"wrote {self.output} ({counts})")
 

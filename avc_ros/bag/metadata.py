@@ -1,0 +1,123 @@
+"""metadata.yaml, the rosbag2 bag's description beside the .mcap file: writing it, and finding the file it names."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from .errors import BagError
+
+METADATA_FILE = "metadata.yaml"
+
+
+def bagfile_information(
+    file_name: str, topics: list[tuple[str, str, str, int]], start_ns: int, duration_ns: int, custom: dict | None
+) -> dict:
+    """metadata.yaml's content (rosbag2 Jazzy, version 9) for one file; ``topics``: (name, type, qos YAML, count)."""
+    count = sum(t[3] for t in topics)
+    return {
+        "rosbag2_bagfile_information": {
+            "version": 9,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration_ns},
+            "starting_time": {"nanoseconds_since_epoch": start_ns},
+            "message_count": count,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": name,
+                        "type": msgtype,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": yaml.safe_load(qos) if qos else [],
+                        "type_description_hash": "",
+                    },
+                    "message_count": n,
+                }
+                for name, msgtype, qos, n in topics
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [file_name],
+            "files": [
+                {
+                    "path": file_name,
+                    "starting_time": {"nanoseconds_since_epoch": start_ns},
+                    "duration": {"nanoseconds": duration_ns},
+                    "message_count": count,
+                }
+            ],
+            "custom_data": custom or None,
+            "ros_distro": "jazzy",
+        }
+    }
+
+
+def _value(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def read_information(meta: Path) -> tuple[str, list[str]]:
+    """The storage identifier and the file names of a metadata.yaml; BagError naming the key and value if wrong."""
+    try:
+        text = meta.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise BagError(f"{meta}: not UTF-8 text (byte {e.start}); not a rosbag2 metadata file") from None
+    except OSError as e:
+        raise BagError(f"{meta}: cannot read: {e.strerror or e}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        where = getattr(e, "problem_mark", None)
+        at = f" (line {where.line + 1})" if where is not None else ""
+        raise BagError(f"{meta}: not valid YAML{at}; not a rosbag2 metadata file") from None
+    except RecursionError:
+        raise BagError(f"{meta}: nested too deeply; not a rosbag2 metadata file") from None
+    key = "rosbag2_bagfile_information"
+    if not isinstance(doc, dict) or key not in doc:
+        raise BagError(f"{meta}: expected a mapping with the key {key}; not a rosbag2 metadata file")
+    info = doc[key]
+    if not isinstance(info, dict):
+        raise BagError(f"{meta}: {key} = {_value(info)}: expected a mapping")
+    storage = info.get("storage_identifier")
+    if storage != "mcap":
+        raise BagError(f"{meta}: storage {storage!r}; only mcap bags are supported")
+    names = info.get("relative_file_paths")
+    if names:
+        if not isinstance(names, list):
+            raise BagError(f"{meta}: relative_file_paths = {_value(names)}: expected a list of file names")
+        for i, name in enumerate(names):
+            if not isinstance(name, str) or not name:
+                raise BagError(f"{meta}: relative_file_paths[{i}] = {_value(name)}: expected a file name")
+        return storage, names
+    files = info.get("files") or []
+    if not isinstance(files, list):
+        raise BagError(f"{meta}: files = {_value(files)}: expected a list of mappings with a path")
+    names = []
+    for i, entry in enumerate(files):
+        name = entry.get("path") if isinstance(entry, dict) else None
+        if not isinstance(name, str) or not name:
+            raise BagError(f"{meta}: files[{i}] = {_value(entry)}: expected a mapping with a path (a file name)")
+        names.append(name)
+    return storage, names
+
+
+def find_mcap(path: str | Path) -> Path:
+    """The .mcap file of a bag directory (via metadata.yaml when present) or a bare .mcap file."""
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f"{path}: no such bag or file")
+    if path.is_file():
+        return path
+    meta = path / METADATA_FILE
+    if meta.is_file():
+        _, files = read_information(meta)
+        for name in files:
+            if (path / name).is_file():
+                return path / name
+        raise BagError(f"{meta}: lists {files}, none of which exists in {path}")
+    found = sorted(path.glob("*.mcap"))
+    if not found:
+        raise BagError(f"{path}: no metadata.yaml and no .mcap file in the directory")
+    return found[0]

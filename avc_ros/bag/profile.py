@@ -1,0 +1,43 @@
+"""The ros2 profile of the graph's bags: topics, types, schema text, stamps and QoS (no file I/O).
+
+Needs no rclpy: message definitions and codecs come from the rosbags Jazzy type store.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import yaml
+
+from ..interfaces import GRAPH_TOPICS as GRAPH_TOPICS
+from ..interfaces import LATCHED_TOPICS as LATCHED_TOPICS
+from ..interfaces import STAMPED_TYPES as STAMPED_TYPES
+from ..msgtypes import typestore as typestore
+from .errors import BagError
+
+PARAMETERS_METADATA = "avc_parameters"  # MCAP metadata record: the run's effective parameters
+
+
+def message_definition(msgtype: str) -> str:
+    """The ros2msg schema text of ``msgtype`` with its dependencies, as rosbag2 stores it."""
+    try:
+        text, _ = typestore().generate_msgdef(msgtype, ros_version=2)
+    except Exception as e:  # rosbags raises its own TypesysError subclasses
+        raise BagError(f"unknown message type {msgtype!r}: {e}") from None
+    return text
+
+
+def source_time_ns(msgtype: str, data: bytes) -> int | None:
+    """The stamp at the start of a stamped CDR message (ns), or None for unstamped types."""
+    if msgtype not in STAMPED_TYPES or len(data) < 12:
+        return None
+    little = data[1] == 1
+    sec, nsec = struct.unpack_from("<iI" if little else ">iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def qos_yaml(profiles) -> str:
+    """offered_qos_profiles as rosbag2 (Jazzy, metadata version 9) writes them; ``profiles`` are rosbags Qos."""
+    from rosbags.rosbag2.metadata import dump_qos_v9
+
+    return yaml.safe_dump(dump_qos_v9(list(profiles)), sort_keys=False).strip() if profiles else ""
