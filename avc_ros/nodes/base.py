@@ -6,14 +6,17 @@ from rclpy.node import Node
 from rclpy.task import Future
 
 from .. import interfaces as ifc
-from .parameters import declare_section
+from .parameters import SchemaParameters, declare_section
 from .process import ack_timeout, spin_until_done, steady_clock
 from .qos import stream_qos
 from .stats import Throttle, diagnostic_array
 
 
-class AvcNode(Node):
+class AvcNode(SchemaParameters, Node):
     """A node whose parameters are the schema section of its name (:data:`avc_ros.config.SCHEMA`).
+
+    Parameters in ``RUNTIME`` may be set while the node runs (``ros2 param set``): they are checked by the
+    schema, ``self.p`` is updated and ``apply_parameters`` makes them take effect; the others are read-only.
 
     Provides what :func:`avc_ros.nodes.process.run_node` needs: ``executor_kind``,
     ``done`` (completed with ``(status, reason)``), ``run`` and ``close``.
@@ -25,9 +28,12 @@ class AvcNode(Node):
     checked for loss against what was published.
     """
 
+    RUNTIME: frozenset = frozenset()
+
     def __init__(self, name: str):
         super().__init__(name)
-        self.p = declare_section(self, name)
+        self.p = declare_section(self, name, self.RUNTIME)
+        self.watch_parameters(name, self.p)
         self.executor_kind = self.p["executor"]
         self.done = Future()
         self.warn = Throttle()

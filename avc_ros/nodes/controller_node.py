@@ -40,13 +40,16 @@ _ZERO = (0.0, 0.0, 0.0)
 
 
 class ControllerNode(AvcNode):
+    #: set at run time: ``feedforward`` from the next state on, ``force_limit`` the controller's clipping
+    RUNTIME = frozenset(("feedforward", "force_limit", "state_timeout"))
+
     def __init__(self):
         super().__init__("controller_node")
         p = self.p
         self.controller = scenario.build_controller(p)
         self.trajectory = scenario.build_trajectory(p)
         self.feedforward = p["feedforward"]
-        self.sync = p["timing_mode"] == "lockstep" and self.feedforward
+        self.lockstep = p["timing_mode"] == "lockstep"
         sub_qos, pub_qos = qos.subscription_qos(p["timing_mode"]), qos.publisher_qos()
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
@@ -55,8 +58,8 @@ class ControllerNode(AvcNode):
         self.pub_command = self.publisher(WrenchStamped, ifc.COMMAND_TOPIC, pub_qos)
         self.flush_publishers += [self.pub_command]
         self.create_subscription(JointState, ifc.STATE_TOPIC, self.on_state, sub_qos, raw=True)
-        if self.feedforward:
-            self.create_subscription(Float64MultiArray, ifc.ESTIMATE_TOPIC, self.on_estimate, sub_qos, raw=True)
+        # always: feedforward may be switched on at run time
+        self.create_subscription(Float64MultiArray, ifc.ESTIMATE_TOPIC, self.on_estimate, sub_qos, raw=True)
         self.command_shape = m.shape("command")
         self.pending = None  # (stamp, t, measurement) waiting for the estimate of the previous sample
         self.previous_t = -math.inf  # sample time of the previous state
@@ -118,7 +121,7 @@ class ControllerNode(AvcNode):
         t = m.seconds_of(sec, nsec)
         if self.feedforward:
             te, latched = self.estimate_before(t)
-            if self.sync and self.previous_t > -math.inf and (te is None or te < self.previous_t):
+            if self.lockstep and self.previous_t > -math.inf and (te is None or te < self.previous_t):
                 return  # lockstep: the estimate of the previous sample is on its way
             if te is not None:
                 self.latched = latched
@@ -146,12 +149,19 @@ class ControllerNode(AvcNode):
             self.pending = None
             self.get_logger().error(f"no state for {self.p['state_timeout']} s: not commanding until states return")
 
+    def apply_parameters(self, changed: dict) -> None:
+        if "feedforward" in changed:
+            self.feedforward = changed["feedforward"]
+        if "force_limit" in changed:
+            self.controller.force_limit = changed["force_limit"]
+
     # -- reporting -------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
         values = {
             "achieved_rate_hz": self.rate.overall(),
             "recent_rate_hz": self.rate.recent(),
             "feedforward": self.feedforward,
+            "force_limit": self.controller.force_limit,
             "estimate_latched": self.latched is not None,
             "omega_used": self.latched.omega if self.latched else None,
             **self.counts,

@@ -12,6 +12,10 @@ they answer.
 A state with non-finite values, the wrong joint names or the wrong number of
 entries is rejected and counted, never fed to the estimator. A repeated stamp
 (the lockstep plant's retry) is answered from cache; an older one is dropped.
+
+``~/restart`` (std_srvs/Trigger) restarts the identification at the next sample (the
+estimator's ``restart``), as ``restart_period`` does on its own; the estimate's
+``restarts`` field and the diagnostics count it.
 """
 
 from __future__ import annotations
@@ -61,10 +65,14 @@ class IdentifierNode(AvcNode):
         self.pub_fe = self.publisher(WrenchStamped, ifc.DISTURBANCE_ESTIMATE_TOPIC, pub_qos)
         self.flush_publishers += [self.pub_estimate, self.pub_fe]
         self.create_subscription(JointState, ifc.STATE_TOPIC, self.on_state, sub_qos, raw=True)
+        from std_srvs.srv import Trigger
+
+        self.create_service(Trigger, "~/restart", self.on_restart)
         self.estimate_shape, self.force_shape = m.shape("estimate"), m.shape("disturbance")
         self.last_ns = -1
         self.cache = None
         self.counts = dict(samples=0, rejected_states=0, duplicate_states=0, out_of_order_states=0)
+        self.counts["restart_requests"] = 0
         self.rate = RateMeter()
         self.last_state_wall = None
 
@@ -96,6 +104,14 @@ class IdentifierNode(AvcNode):
         self.send(self.pub_fe, self.cache[1])
         self.counts["samples"] += 1
         self.rate.tick()
+
+    def on_restart(self, request, response):
+        self.estimator.restart()
+        self.counts["restart_requests"] += 1
+        response.success = True
+        response.message = f"identification restarts at the next sample (after {self.counts['samples']} samples)"
+        self.get_logger().info(f"~/restart: {response.message}")
+        return response
 
     def publish_diagnostics(self) -> None:
         status = self.estimator.status()

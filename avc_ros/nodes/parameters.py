@@ -1,39 +1,179 @@
-"""Declaring a node's parameters from the schema (:data:`avc_ros.config.SCHEMA`), its plug-in's included."""
+"""A node's parameters from the schema (:data:`avc_ros.config.SCHEMA`), its plug-in's included.
+
+Each parameter is declared with a full ``ParameterDescriptor``: its type (fixed
+by the schema's default), the description with its unit, the rule in words
+(``additional_constraints``), a floating-point or integer range where the schema
+bounds the value, and ``read_only`` unless the node applies a change at run
+time (the node's ``RUNTIME`` keys).
+
+One validator, :func:`avc_ros.core.params.check_value`, checks the start-up
+values (parameter files, ``-p``) and every run-time set: :class:`SchemaParameters`
+answers a bad ``set_parameters`` request (what ``ros2 param set`` sends) with
+``successful=false`` and a reason naming the node, the parameter, the value and
+the rule, before rclpy's own descriptor checks (whose messages name neither the
+value nor the rule); it converts an integer to a double where the schema wants
+one (``ros2 param set /plant_node force_limit 5`` sends an integer), and the same
+check runs again in an on-set callback for sets that do not come through the
+services. An accepted set updates ``node.p`` and calls
+``node.apply_parameters(changed)``.
+"""
 
 from __future__ import annotations
+
+import math
 
 from ..config import PLUGINS, SCHEMA, ConfigError, plugin_params
 from ..core.params import Param, check_value
 
+_INT64_MAX = 2**63 - 1
 
-def descriptor(spec: Param):
-    """The ParameterDescriptor of one parameter: its description (with the unit) and its rule."""
-    from rcl_interfaces.msg import ParameterDescriptor
 
+def descriptor(spec: Param, name: str = "", read_only: bool = True):
+    """The ParameterDescriptor of one parameter: type, description (with the unit), rule, range, read_only."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+
+    types = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER}
+    types.update({float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING})
     rule = spec.rule()
-    text = spec.description + (f"; {rule}" if rule else "")
-    # dynamic typing, so that a wrong type in a parameter file reaches check_value, whose message names the
-    # parameter and the value
-    return ParameterDescriptor(description=text, dynamic_typing=True)
+    d = ParameterDescriptor(
+        name=name,
+        type=types[spec.kind],
+        description=spec.description + (f"; {rule}" if rule else ""),
+        additional_constraints=rule,
+        read_only=read_only,
+    )
+    low, high = bounds(spec)
+    if spec.kind is float and (low is not None or high is not None):
+        d.floating_point_range = [
+            FloatingPointRange(
+                from_value=-math.inf if low is None else float(low),
+                to_value=math.inf if high is None else float(high),
+                step=0.0,
+            )
+        ]
+    elif spec.kind is int and (low is not None or high is not None):
+        d.integer_range = [
+            IntegerRange(
+                from_value=-_INT64_MAX - 1 if low is None else math.ceil(low),
+                to_value=_INT64_MAX if high is None else math.floor(high),
+                step=0,
+            )
+        ]
+    return d
 
 
-def declare_section(node, section: str) -> dict:
+def bounds(spec: Param) -> tuple[float | None, float | None]:
+    """The inclusive range of a number the schema constrains (``positive`` is ``> 0``: an integer's range
+    starts at 1, a double's at 0, whose exclusion the validator and the rule text state)."""
+    low = spec.low
+    if spec.check in ("positive", "nonnegative"):
+        floor = 1 if (spec.check == "positive" and spec.kind is int) else 0
+        low = floor if low is None else max(low, floor)
+    return low, spec.high
+
+
+def section_params(node, section: str, values: dict | None = None) -> dict[str, Param]:
+    """The parameters of ``section``, with those of the plug-in its selector names (from ``values``)."""
+    table = dict(SCHEMA[section])
+    selector = PLUGINS.get(section)
+    if selector and values is not None:
+        try:
+            extra = plugin_params(section, values[selector])
+        except ConfigError as e:
+            raise ConfigError(f"node {node.get_name()}: {e}") from None
+        table.update({k: v for k, v in extra.items() if k not in table})
+    return table
+
+
+def declare_section(node, section: str, runtime=frozenset()) -> dict:
     """Declare every parameter of ``section`` (and of the plug-in it selects) on ``node``; return the checked
-    values. Raises ConfigError naming the node, the parameter and the value."""
+    values. Raises ConfigError naming the node, the parameter and the value. ``runtime``: the keys the node
+    applies at run time (the others are read-only)."""
     where = f"node {node.get_name()}"
     values = {}
+    # the start-up value (parameter file, -p) is checked by the schema before rclpy sees it, so that an integer
+    # where a double is wanted is taken and a wrong type is reported naming the parameter and the value
+    overrides = getattr(node, "_parameter_overrides", {})
 
     def declare(table: dict[str, Param]) -> None:
         for key, spec in table.items():
-            value = node.declare_parameter(key, spec.default, descriptor(spec)).value
-            values[key] = check_value(spec, f"{section}.{key}", value, where)
+            raw = overrides[key].value if key in overrides else spec.default
+            value = check_value(spec, f"{section}.{key}", raw, where)
+            d = descriptor(spec, key, read_only=key not in runtime)
+            node.declare_parameter(key, value, d, ignore_override=True)
+            values[key] = value
 
     declare(SCHEMA[section])
     selector = PLUGINS.get(section)
     if selector:
-        try:
-            extra = plugin_params(section, values[selector])
-        except ConfigError as e:
-            raise ConfigError(f"{where}: {e}") from None
-        declare({k: v for k, v in extra.items() if k not in SCHEMA[section]})
+        declare({k: v for k, v in section_params(node, section, values).items() if k not in SCHEMA[section]})
     return values
+
+
+class SchemaParameters:
+    """Mix-in for an rclpy Node whose parameters were declared by :func:`declare_section`: run-time sets are
+    checked by the schema, converted to its types and applied (see the module docstring).
+
+    Call :meth:`watch_parameters` after ``declare_section``; override :meth:`apply_parameters`.
+    """
+
+    def watch_parameters(self, section: str, values: dict) -> None:
+        self._section = section
+        self._specs = section_params(self, section, values)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
+
+    def check_parameter(self, name: str, value):
+        """(checked value, "") or (None, reason) for a run-time set of ``name``."""
+        spec = self._specs.get(name)
+        if spec is None:
+            return value, ""  # not the schema's (use_sim_time): rclpy's rules
+        where = f"node {self.get_name()}"
+        try:
+            value = check_value(spec, f"{self._section}.{name}", value, where)
+        except ConfigError as e:
+            return None, str(e)
+        if self.describe_parameter(name).read_only and value != self.get_parameter(name).value:
+            return None, f"{where}: {self._section}.{name} = {value!r}: read-only (takes effect at start-up only)"
+        return value, ""
+
+    def set_parameters_atomically(self, parameter_list):
+        """What the ``set_parameters`` and ``set_parameters_atomically`` services call."""
+        from rcl_interfaces.msg import SetParametersResult
+        from rclpy.parameter import Parameter
+
+        checked = []
+        for p in parameter_list:
+            if p.type_ == Parameter.Type.NOT_SET or not self.has_parameter(p.name):
+                checked.append(p)  # rclpy answers these (undeclared, cannot be undeclared)
+                continue
+            value, why = self.check_parameter(p.name, p.value)
+            if why:
+                self.get_logger().warning(f"refused: {why}")
+                return SetParametersResult(successful=False, reason=why)
+            checked.append(Parameter(p.name, value=value) if value is not p.value else p)
+        return super().set_parameters_atomically(checked)
+
+    def set_parameters(self, parameter_list):
+        return [self.set_parameters_atomically([p]) for p in parameter_list]
+
+    def _on_set(self, parameter_list):
+        from rcl_interfaces.msg import SetParametersResult
+
+        for p in parameter_list:
+            if p.name in self._specs:
+                _, why = self.check_parameter(p.name, p.value)
+                if why:
+                    return SetParametersResult(successful=False, reason=why)
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, parameter_list) -> None:
+        changed = {p.name: p.value for p in parameter_list if p.name in self._specs and p.value != self.p.get(p.name)}
+        if not changed:
+            return
+        self.p.update(changed)
+        self.get_logger().info("parameters set: " + ", ".join(f"{k} = {v!r}" for k, v in changed.items()))
+        self.apply_parameters(changed)
+
+    def apply_parameters(self, changed: dict) -> None:
+        """Make the changed run-time parameters (already in ``self.p``) take effect."""

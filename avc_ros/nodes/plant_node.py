@@ -18,6 +18,7 @@ host loop (samples, command acceptance, the safety limits) is
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
@@ -39,7 +40,15 @@ from .stats import LatencyStats, RateMeter
 class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     """A managed (lifecycle) node: configure opens the driver, activate lets the run start (once the graph is
     connected), deactivate, shutdown and errors command zero force. With ``autostart`` it takes the
-    configure and activate transitions itself; ``avc run`` sets it false and performs them."""
+    configure and activate transitions itself; ``avc run`` sets it false and performs them.
+
+    The safety limits, the lockstep timeout and ``wait_for_subscribers`` may be set at run time
+    (``ros2 param set``); a new limit applies from the next sample on."""
+
+    RUNTIME = frozenset(
+        ("force_limit", "slew_limit", "x1_limit", "x2_limit", "command_timeout", "lockstep_timeout")
+        + ("wait_for_subscribers",)
+    )
 
     def __init__(self):
         AvcNode.__init__(self, "plant_node")
@@ -189,6 +198,10 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.get_logger().info(f"~/reset_fault: {response.message}")
         return response
 
+    def apply_parameters(self, changed: dict) -> None:
+        """The safety limits are a frozen value: a new one replaces it (from the next sample on)."""
+        self.host.safety.limits = SafetyLimits.from_params(self.p)
+
     # -- reporting -------------------------------------------------------------------------
     def statistics(self) -> dict:
         lat = self.latency.summary()
@@ -204,6 +217,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()
         stats["recent_rate_hz"] = self.rate.recent()
+        stats.update(dataclasses.asdict(self.host.safety.limits))  # the limits in force (set at run time too)
         if self.fault or self.host.safety.fault:
             level, text = 2, self.fault or f"travel fault: {self.host.safety.fault}"
         elif not self.started:
