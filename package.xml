@@ -21,15 +21,18 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
-  <!-- mcap and rosbags (recording, analysis) have no rosdep keys: pip install -r requirements.txt -->
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- mcap and rosbags (recording, analysis) have no rosdep keys: pip install -r requirements.txt;
+       mcap-ros2-support (tests only) neither: pip install -r requirements-dev.txt.
+       test/test_package_metadata.py checks these lists against the imports. -->
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-rich</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-scipy</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
