@@ -119,6 +119,11 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "autostart": Param(
             True, "take the lifecycle transitions configure and activate at start-up (avc run does them instead)"
         ),
+        "exit_on_fault": Param(
+            False,
+            "a fault (lockstep timeout, lost target) ends the process with status 3 after on_error (avc run sets "
+            "it); false: the node stays up, unconfigured with zero force, until configure and activate",
+        ),
         "publish_clock": Param(True, "publish /clock with the sample time (use_sim_time for the other nodes)"),
         "clock_period": Param(
             0.01,

@@ -94,6 +94,7 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
     cfg = copy.deepcopy(cfg)
     cfg.set("plant_node", "wait_for_subscribers", 3, "avc run")  # identifier, controller and recorder
     cfg.set("plant_node", "autostart", False, "avc run")  # avc run performs configure and activate
+    cfg.set("plant_node", "exit_on_fault", True, "avc run")  # a fault ends the run with status 3
     params = out / "params.yaml"
     params.write_text(params_file_text(cfg))
     run = GraphRun(out, bag_path)

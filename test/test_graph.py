@@ -173,9 +173,15 @@ def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
 
 @pytest.mark.graph
 def test_lockstep_plant_without_controller_ends_on_a_fault(tmp_path):
-    params = params_file(tmp_path, "plant_node.lockstep_timeout=1.0", "plant_node.wait_for_subscribers=0")
+    params = params_file(
+        tmp_path,
+        "plant_node.lockstep_timeout=1.0",
+        "plant_node.wait_for_subscribers=0",
+        "plant_node.exit_on_fault=true",
+    )
     r = _run_plant(params)
     assert r.returncode == 3
+    assert "error processing" in r.stderr + r.stdout  # through on_error first
     assert "no force command for t = 0.000000 s" in r.stderr + r.stdout
 
 

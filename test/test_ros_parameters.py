@@ -308,3 +308,53 @@ def test_identifier_restart_service_restarts_the_identification(tmp_path):
             assert ctl.states
         finally:
             client.close()
+
+
+def lifecycle(client: Client, node: str, transition=None, label: str = ""):
+    """ros2 lifecycle set NODE LABEL (or a raw transition id); without a transition: ros2 lifecycle get."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    if transition is None and not label:
+        return client.call(GetState, f"{node}/get_state", GetState.Request()).current_state.label
+    req = ChangeState.Request(transition=Transition(id=transition or 0, label=label))
+    return client.call(ChangeState, f"{node}/change_state", req).success
+
+
+@pytest.mark.graph
+def test_plant_lifecycle_refuses_invalid_transitions_and_recovers_from_a_fault(tmp_path):
+    """An invalid transition is answered success=false and the plant lives; a fault (no command within the
+    lockstep timeout) goes through on_error to unconfigured with zero force; configure and activate start a new
+    run in the same process."""
+    from sensor_msgs.msg import JointState
+
+    from avc_ros.nodes.qos import subscription_qos
+
+    params = params_file(tmp_path, "plant_node.wait_for_subscribers=0", "plant_node.lockstep_timeout=1.0")
+    with processes() as procs:
+        plant = start_node(procs, "plant_node", params, log=tmp_path / "plant.log")
+        client = Client()
+        try:
+            stamps = []
+            take = lambda m: stamps.append(m.header.stamp.nanosec)  # noqa: E731
+            client.node.create_subscription(JointState, ifc.STATE_TOPIC, take, subscription_qos("lockstep"))
+            assert lifecycle(client, "/plant_node") == "active"
+            assert lifecycle(client, "/plant_node", transition=99) is False  # no such transition
+            assert lifecycle(client, "/plant_node", label="configure") is False  # not from active
+            assert plant.poll() is None and lifecycle(client, "/plant_node") == "active"
+            # no controller: the lockstep timeout fires after 1 s, on_error, unconfigured, the process lives
+            assert client.spin(20, until=lambda: lifecycle(client, "/plant_node") == "unconfigured")
+            assert plant.poll() is None
+            log = (tmp_path / "plant.log").read_text()
+            assert "no force command for t = 0.000000 s" in log and "error processing" in log
+            assert lifecycle(client, "/plant_node", label="activate") is False  # not from unconfigured
+            # recovery without a restart
+            n = len(stamps)
+            assert lifecycle(client, "/plant_node", label="configure")
+            assert lifecycle(client, "/plant_node", label="activate")
+            assert client.spin(10, until=lambda: len(stamps) > n), "no state after the new activation"
+            assert stamps[n] == 0  # a new run, from sample 0
+            assert client.spin(20, until=lambda: lifecycle(client, "/plant_node") == "unconfigured")
+            assert plant.poll() is None
+        finally:
+            client.close()

@@ -53,6 +53,8 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     def __init__(self):
         AvcNode.__init__(self, "plant_node")
         LifecycleNodeMixin.__init__(self)
+        self.guard_change_state()
+        self.fault_pending = False
         p = self.p
         self.realtime = p["timing_mode"] == "realtime"
         try:
@@ -113,11 +115,39 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             self.trigger_activate()
 
     # -- lifecycle ---------------------------------------------------------------------------
+    def lifecycle_state(self) -> str:
+        return self._state_machine.current_state[1]
+
+    def guard_change_state(self) -> None:
+        """``~/change_state`` answers a transition that is not available from the current state with
+        success=false, as rclcpp does; rclpy in these wheels raises inside the service callback instead, which
+        ends the process."""
+        service = self._service_change_state
+        inner = service.callback
+
+        def guarded(request, response):
+            t = request.transition
+            available = self._state_machine.available_transitions
+            if not any((t.label and t.label == a[1]) or (not t.label and t.id == a[0]) for a in available):
+                names = ", ".join(a[1] for a in available)
+                self.get_logger().warning(
+                    f"~/change_state: transition {t.label or t.id} is not available in state "
+                    f"{self.lifecycle_state()} (available: {names}); refused"
+                )
+                response.success = False
+                return response
+            return inner(request, response)
+
+        service.callback = guarded
+
     def on_configure(self, state) -> TransitionCallbackReturn:
         try:
-            if self.driver.state == "finalized":
+            if self.driver.state == "finalized":  # after cleanup or an error: a new run
                 self.driver = drivers.load(self.p["driver"])
                 self.host = HostLoop(self.driver, SafetyLimits.from_params(self.p))
+                self.publish_wall.clear()
+                self.next_clock_k = 0
+                self.started = False
             self.driver.configure(self.p)
         except DriverError as e:
             self.fault = str(e)
@@ -138,6 +168,8 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             self.tick_timer.cancel()
         self.stop_actuator()
         self.started = False
+        if self.fault_pending:  # a fault: deactivating fails, into error processing (on_error)
+            return TransitionCallbackReturn.ERROR
         self.get_logger().info("inactive: zero force")
         return super().on_deactivate(state)
 
@@ -153,8 +185,22 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state) -> TransitionCallbackReturn:
+        """Error processing (a fault, or a transition callback that failed): zero force, the driver shut down;
+        the node ends unconfigured, from which configure and activate start a new run."""
         self.active = False
+        self.started = False
+        if self.tick_timer is not None:
+            self.tick_timer.cancel()
         self.stop_actuator()
+        try:
+            self.driver.shutdown()
+        except DriverError as e:
+            self.get_logger().error(f"driver shutdown: {e}")
+        self.fault_pending = False
+        self.get_logger().error(
+            f"error processing: {self.fault or 'a transition failed'}; zero force, unconfigured "
+            "(configure and activate start a new run)"
+        )
         return TransitionCallbackReturn.SUCCESS
 
     # -- start -----------------------------------------------------------------------------
@@ -229,9 +275,17 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.send_diagnostics(level, text, stats)
 
     def fail(self, reason: str) -> None:
+        """A fault ends the run: zero force at once, then the error-processing transition (deactivate fails,
+        on_error shuts the driver down); with ``exit_on_fault`` the process then ends with status 3."""
         self.fault = reason
         self.stop_actuator()
-        self.finish(ifc.EXIT_FAULT, reason)
+        if self.tick_timer is not None:
+            self.tick_timer.cancel()
+        if self.lifecycle_state() == "active":
+            self.fault_pending = True
+            self.trigger_deactivate()
+        if self.p["exit_on_fault"]:
+            self.finish(ifc.EXIT_FAULT, reason)
 
     def stop_actuator(self) -> None:
         """Zero force and deactivate; the driver is shut down in close()."""
