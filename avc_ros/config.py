@@ -37,6 +37,7 @@ from .core.params import ConfigError, Param, check_value
 WILDCARD = "/**"
 
 __all__ = ["ConfigError", "Param", "SCHEMA", "Config", "load_config", "section_schema", "params_file_text"]
+__all__ += ["section_of"]
 
 
 def _model() -> dict[str, Param]:
@@ -163,7 +164,13 @@ SCHEMA: dict[str, dict[str, Param]] = {
     },
     "recorder_node": {
         "output": Param("", "bag directory to create; empty = bags/avc-YYYYmmdd-HHMMSS"),
-        "topics": Param(",".join(ifc.GRAPH_TOPICS), "comma-separated topics to record"),
+        "topics": Param(
+            ",".join(
+                (ifc.STATE_TOPIC, ifc.COMMAND_TOPIC, ifc.DISTURBANCE_TOPIC, ifc.ESTIMATE_TOPIC)
+                + (ifc.DISTURBANCE_ESTIMATE_TOPIC, ifc.DIAGNOSTICS_TOPIC)
+            ),
+            "comma-separated topics to record; relative names resolve in the recorder's namespace",
+        ),
         "compression": Param("zstd", "chunk compression", "", ("zstd", "lz4", "none")),
         "parameters_file": Param("", "effective parameter file of the run, stored in the bag"),
         "executor": _graph()["executor"],
@@ -347,6 +354,15 @@ class Config:
                 )
 
 
+def section_of(key: str) -> str:
+    """The schema section a parameter-file key addresses, as ROS 2 matches node names: ``/**`` (and ``/ns/**``)
+    every node; ``plant_node``, ``/plant_node``, ``/**/plant_node`` (any namespace) or ``/lab1/plant_node`` the
+    node ``plant_node``."""
+    if key == WILDCARD or key.endswith("/**"):
+        return WILDCARD
+    return key.rsplit("/", 1)[-1] if key.startswith("/") else key
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
     """Read a ROS 2 parameter file (or only the defaults) and apply ``NODE.PARAM=VALUE`` overrides."""
     cfg = Config(str(path) if path else "<defaults>")
@@ -368,14 +384,15 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
         if not isinstance(data, dict):
             raise ConfigError(f"{path}: expected a mapping of node names to sections")
         # the wildcard first, so that node sections override it
-        for section in sorted(data, key=lambda s: s != WILDCARD):
-            body = data[section]
+        for key in sorted(data, key=lambda s: section_of(str(s)) != WILDCARD):
+            body = data[key]
+            section = section_of(str(key))
             if (
                 not isinstance(body, dict)
                 or set(body) != {"ros__parameters"}
                 or not isinstance(body["ros__parameters"], dict)
             ):
-                raise ConfigError(f"{path}: section {section!r} must contain exactly one mapping 'ros__parameters'")
+                raise ConfigError(f"{path}: section {key!r} must contain exactly one mapping 'ros__parameters'")
             for key, value in body["ros__parameters"].items():
                 entries.append((str(section), str(key), value, str(path)))
         cfg.apply(entries)
@@ -402,7 +419,8 @@ NODE_SECTIONS = ("plant_node", "identifier_node", "controller_node")
 
 
 def params_file_text(cfg: Config, sections=NODE_SECTIONS) -> str:
-    """The effective parameters of ``sections`` as a ROS 2 parameter file, every value explicit."""
-    data = {s: {"ros__parameters": cfg.section(s)} for s in sections}
+    """The effective parameters of ``sections`` as a ROS 2 parameter file, every value explicit. The keys are
+    ``/**/NODE``, so that the file still applies when the nodes run in a namespace (``-r __ns:=/lab1``)."""
+    data = {f"{WILDCARD}/{s}": {"ros__parameters": cfg.section(s)} for s in sections}
     header = f"# effective parameters written by avc_ros from {cfg.source}\n"
     return header + yaml.safe_dump(data, sort_keys=False, default_flow_style=False)

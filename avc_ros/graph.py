@@ -109,7 +109,7 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
             "-p",
             f"parameters_file:={params}",
             "-p",
-            f"subscribe_last:={ifc.absolute(ifc.STATE_TOPIC)}",
+            f"subscribe_last:={ifc.STATE_TOPIC}",
         ],
         "identifier_node": sim_time,
         "controller_node": sim_time,

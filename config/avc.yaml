@@ -18,7 +18,7 @@
     timing_mode: lockstep    # lockstep (plant waits for each command, publishes /clock) | realtime (wall clock)
     executor: events         # events (rclpy.experimental.EventsExecutor) | single (SingleThreadedExecutor)
 
-plant_node:
+/**/plant_node:
   ros__parameters:
     c1: 0.0                          # primary viscous damping of the simulated plant, N s/m
     c2: 0.0                          # absorber (relative) viscous damping, N s/m
@@ -48,7 +48,7 @@ plant_node:
     publish_clock: true              # /clock = sample time, for use_sim_time
     clock_period: 0.01               # s of sample time between /clock messages (message stamps are exact)
 
-identifier_node:
+/**/identifier_node:
   ros__parameters:
     form: position            # position (positions only) | velocity (the chapter's eq. 18)
     estimator: least_squares  # least_squares over the window | pointwise (eq. 19 at the newest sample)
@@ -65,7 +65,7 @@ identifier_node:
     gap_fill: 10              # samples: a gap this short (lost packets) is interpolated; longer restarts
     niceness: 5               # Linux nice increment taken at the first state (not before: niced, it discovers peers slowly)
 
-controller_node:
+/**/controller_node:
   ros__parameters:
     zeta: 0.7071              # tracking-error poles (s^2 + 2 zeta wn s + wn^2)^2, section 6
     omega_n: 10.0             # rad/s

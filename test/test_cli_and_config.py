@@ -35,13 +35,26 @@ def test_shipped_parameter_file_equals_the_schema_defaults():
         for key, spec in params.items():
             assert cfg.values[section][key] == spec.default, f"{section}.{key}"
     # every section is a valid ROS 2 parameter-file section
-    assert set(data) == {WILDCARD, "plant_node", "identifier_node", "controller_node", "msd"}
+    # the node sections match in any namespace (-r __ns:=/lab1), as ROS 2 matches /**/NODE
+    assert set(data) == {WILDCARD, "/**/plant_node", "/**/identifier_node", "/**/controller_node", "msd"}
     for name in ("disturbance_amplitude", "disturbance_frequency", "disturbance_phase"):
-        assert name in data["plant_node"]["ros__parameters"]
+        assert name in data["/**/plant_node"]["ros__parameters"]
     for name in ("sample_period", "force_limit", "timing_mode"):  # shared, so that the nodes cannot disagree
         assert name in data[WILDCARD]["ros__parameters"]
     for name in ("encoder_counts_per_meter", "position_noise_std", "velocity_from_positions"):
-        assert name in data["plant_node"]["ros__parameters"]
+        assert name in data["/**/plant_node"]["ros__parameters"]
+
+
+def test_parameter_file_keys_match_the_node_in_any_namespace(tmp_path):
+    from avc_ros.config import params_file_text, section_of
+
+    for key in ("plant_node", "/plant_node", "/**/plant_node", "/lab1/plant_node"):
+        f = tmp_path / "p.yaml"
+        f.write_text(f"{key}:\n  ros__parameters:\n    disturbance_amplitude: 3.0\n")
+        assert load_config(f).values["plant_node"]["disturbance_amplitude"] == 3.0, key
+    assert section_of("/lab1/**") == WILDCARD
+    written = yaml.safe_load(params_file_text(load_config(CONFIG)))
+    assert set(written) == {"/**/plant_node", "/**/identifier_node", "/**/controller_node"}
 
 
 def test_node_section_overrides_the_wildcard(tmp_path):

@@ -32,3 +32,20 @@ def subscription_qos(timing_mode: str):
     """Lockstep: TRANSIENT_LOCAL, so a reader that matched a moment late still gets sample 0 (every sample
     counts, and the controller waits for the estimate of each one). Realtime: VOLATILE, live samples only."""
     return stream_qos(100, transient_local=timing_mode == "lockstep")
+
+
+def adapted_qos(offered, depth: int = 10000):
+    """A subscription that matches every publisher in ``offered`` (their QoS profiles), as ``ros2 bag record``
+    adapts its own: reliable only if every publisher is, TRANSIENT_LOCAL only if every publisher offers it
+    (so a late-matched recorder still gets their history), otherwise best effort and volatile."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    offered = list(offered)
+    reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )

@@ -1,7 +1,11 @@
 """recorder_node: records the graph's topics, serialized, into a rosbag2 MCAP bag (see :mod:`avc_ros.bag`).
 
-Subscriptions are raw (no deserialization), reliable and deep, so the recorder
-keeps up with the sample rate. Log time is the receive time on this node's
+Subscriptions are raw (no deserialization) and deep, so the recorder keeps up
+with the sample rate. Each topic is subscribed once a publisher is seen, with a
+profile adapted to what its publishers offer (:func:`avc_ros.nodes.qos.adapted_qos`,
+as ``ros2 bag record`` does): a driver's ``create_publisher(JointState, 'avc/state', 10)``
+(reliable, volatile) and a sensor-data publisher (best effort) are recorded as
+well as the graph's own reliable TRANSIENT_LOCAL streams. Log time is the receive time on this node's
 clock (the system clock unless use_sim_time is set); publish time is the
 message's stamp. SIGINT/SIGTERM drain what is still queued and finalise the
 file; the parameters of the run (``parameters_file``) are stored in the bag.
@@ -17,11 +21,11 @@ from rclpy.task import Future
 
 from .. import bag
 from .. import interfaces as ifc
-from ..config import ConfigError
+from ..config import ConfigError, section_of
 from .messages import message_class
 from .parameters import declare_section
 from .process import spin_until_done, steady_clock
-from .qos import stream_qos
+from .qos import adapted_qos
 
 
 def _qos_of(info) -> object:
@@ -67,12 +71,12 @@ class RecorderNode(Node):
                 data = yaml.safe_load(Path(params_file).read_text())
             except (OSError, yaml.YAMLError) as e:
                 raise ConfigError(f"node recorder_node: parameters_file = {params_file!r}: {e}") from None
-            self.writer.add_parameters({k: v["ros__parameters"] for k, v in data.items()})
+            self.writer.add_parameters({section_of(str(k)): v["ros__parameters"] for k, v in data.items()})
         self.done = Future()
         self.wanted = {}
         for name in (t.strip() for t in topics.split(",")):
             if name:
-                self.wanted[self.resolve_topic_name(name)] = ifc.GRAPH_TOPICS.get(name)
+                self.wanted[self.resolve_topic_name(name)] = ifc.GRAPH_TOPICS.get(ifc.absolute(name))
         for msgtype in {t for t in self.wanted.values() if t}:
             bag.message_definition(msgtype)  # load the type store now, not while the first messages arrive
         self.last = self.resolve_topic_name(last) if last else None
@@ -99,22 +103,21 @@ class RecorderNode(Node):
         if len(self.subs) == len(self.wanted):
             self.discovery.cancel()
             return
-        graph = dict(self.get_topic_names_and_types())
         for name, msgtype in self.wanted.items():
             if name in self.subs or (name == self.last and not self.others_connected()):
                 continue
+            pubs = self.get_publishers_info_by_topic(name)
+            if not pubs:
+                continue  # the subscription's profile follows the publishers' offers: wait for one
             if msgtype is None:
-                types = graph.get(name)
-                if not types:
-                    continue
-                msgtype = types[0]
+                msgtype = pubs[0].topic_type
             cls = message_class(msgtype)
             slot = {"name": name, "type": msgtype, "topic": None}
             self.subs[name] = self.create_subscription(
                 cls,
                 name,
                 lambda data, s=slot: self.on_message(s, data),
-                stream_qos(10000, transient_local=name in ifc.LATCHED_TOPICS),
+                adapted_qos([p.qos_profile for p in pubs], 10000),
                 raw=True,
             )
 
