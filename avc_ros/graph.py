@@ -21,8 +21,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import interfaces as ifc
 from .config import Config, params_file_text
+from .graph_plan import graph_nodes
 
 NODES = ("recorder_node", "identifier_node", "controller_node", "plant_node")
 
@@ -43,6 +43,29 @@ class GraphRun:
 
 def node_command(node: str, params_file: Path, extra: list[str] = ()) -> list[str]:
     return [sys.executable, "-m", f"avc_ros.nodes.{node}", "--ros-args", "--params-file", str(params_file), *extra]
+
+
+def run_specs(params: Path, bag_path: Path, lockstep: bool):
+    """The nodes ``avc run`` starts (the launch file's, with the plant's lifecycle managed by avc run)."""
+    return graph_nodes(str(params), str(bag_path), lockstep, managed=True)
+
+
+def node_commands(specs, out: Path) -> dict[str, list[str]]:
+    """The command line of each node of ``specs`` (:func:`avc_ros.graph_plan.graph_nodes`): its parameter files,
+    then its overrides in a file of their own under ``/**/NODE`` (written to ``out``), which the later file
+    makes win over the shared file's node section."""
+    import yaml
+
+    commands = {}
+    for spec in specs:
+        files = list(spec.params_files)
+        if spec.overrides:
+            f = out / f"{spec.name}.overrides.yaml"
+            f.write_text(yaml.safe_dump({f"/**/{spec.name}": {"ros__parameters": spec.overrides}}, sort_keys=False))
+            files.append(str(f))
+        extra = [a for path in files[1:] for a in ("--params-file", path)]
+        commands[spec.name] = node_command(spec.name, Path(files[0]), extra)
+    return commands
 
 
 def graph_environment() -> dict:
@@ -89,32 +112,18 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
-    # the plant's settings for the graph go into the file: a ``-p`` override on the command line would not beat
-    # the file's plant_node section (ROS 2 gives a node's own section precedence over ``-p``, which is ``/**``)
-    cfg = copy.deepcopy(cfg)
-    cfg.set("plant_node", "wait_for_subscribers", 3, "avc run")  # identifier, controller and recorder
-    cfg.set("plant_node", "autostart", False, "avc run")  # avc run performs configure and activate
-    cfg.set("plant_node", "exit_on_fault", True, "avc run")  # a fault ends the run with status 3
+    # the graph's nodes and their overrides: one definition with the launch file (avc_ros.graph_plan)
     params = out / "params.yaml"
-    params.write_text(params_file_text(cfg))
-    run = GraphRun(out, bag_path)
     lockstep = cfg.section("plant_node")["timing_mode"] == "lockstep"
-    sim_time = ["-p", "use_sim_time:=true"] if lockstep else []
-    extra = {
-        # the plant starts once the recorder takes the state, and the recorder takes it once it is connected to
-        # every other publisher: nothing is published before the recording can hold it
-        "recorder_node": [
-            "-p",
-            f"output:={bag_path}",
-            "-p",
-            f"parameters_file:={params}",
-            "-p",
-            f"subscribe_last:={ifc.STATE_TOPIC}",
-        ],
-        "identifier_node": sim_time,
-        "controller_node": sim_time,
-        "plant_node": [],
-    }
+    specs = run_specs(params, bag_path, lockstep)
+    cfg = copy.deepcopy(cfg)
+    for spec in specs:  # the effective file (stored in the bag) shows the overrides too
+        for key, value in spec.overrides.items():
+            if key in cfg.schema(spec.name) and spec.name != "recorder_node":
+                cfg.set(spec.name, key, value, "avc run")
+    params.write_text(params_file_text(cfg))
+    commands = node_commands(specs, out)
+    run = GraphRun(out, bag_path)
     env = graph_environment()
     procs: dict[str, subprocess.Popen] = {}
     handles = {}
@@ -125,7 +134,7 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
             run.logs[node] = logs / f"{node}.log"
             handles[node] = open(run.logs[node], "w")  # closed below
             procs[node] = subprocess.Popen(
-                node_command(node, params, extra[node]),
+                commands[node],
                 stdout=handles[node],
                 stderr=subprocess.STDOUT,
                 env=env,

@@ -3,30 +3,48 @@
     ros2 launch avc_ros avc.launch.py mode:=lockstep duration:=20.0 bag:=bags/run1
     ros2 launch avc_ros avc.launch.py params_file:=/path/to/my.yaml record:=false
 
-Mirrors avc_ros.graph: the same four nodes, one parameter file, use_sim_time in
-lockstep, and the plant waiting for three subscribers (two without the recorder).
+The nodes, their names, parameter files and overrides come from avc_ros.graph_plan.graph_nodes, the
+definition `avc run` uses too (test/test_launch.py checks that they agree). Each Node has name=, so
+launch_ros writes its overrides under the node's name, where they beat the shared file's node section.
 Unlike `avc run`, it does not analyse the bag afterwards: run `avc analyze BAG`.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from avc_ros import interfaces
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
-from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
+from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+
+def nodes(context):
+    """The Node actions, from the launch arguments' values (plain strings)."""
+    from avc_ros.graph_plan import graph_nodes
+
+    arg = {k: LaunchConfiguration(k).perform(context) for k in ("params_file", "mode", "duration", "record", "bag")}
+    specs = graph_nodes(
+        arg["params_file"],
+        arg["bag"],
+        lockstep=arg["mode"] == "lockstep",
+        record=arg["record"].lower() == "true",
+        duration=float(arg["duration"]),
+    )
+    common = {"timing_mode": arg["mode"]}
+    return [
+        Node(
+            package="avc_ros",
+            executable=spec.executable,
+            name=spec.name,
+            parameters=[*spec.params_files, {**(common if spec.name != "recorder_node" else {}), **spec.overrides}],
+            output="screen",
+        )
+        for spec in specs
+    ]
 
 
 def generate_launch_description():
     default_params = os.path.join(get_package_share_directory("avc_ros"), "config", "avc.yaml")
-    params = LaunchConfiguration("params_file")
-    mode = LaunchConfiguration("mode")
-    record = LaunchConfiguration("record")
-    lockstep = PythonExpression(["'", mode, "' == 'lockstep'"])
-    common = [params, {"timing_mode": mode}]
-    sim_time = {"use_sim_time": lockstep}
     return LaunchDescription(
         [
             # DDS discovery stays on this machine unless the user chose otherwise
@@ -38,24 +56,6 @@ def generate_launch_description():
             DeclareLaunchArgument("duration", default_value="20.0", description="s of sample time; 0 = unbounded"),
             DeclareLaunchArgument("record", default_value="true"),
             DeclareLaunchArgument("bag", default_value="bags/avc-launch"),
-            Node(
-                package="avc_ros",
-                executable="recorder_node",
-                parameters=[{"output": LaunchConfiguration("bag"), "subscribe_last": interfaces.absolute(interfaces.STATE_TOPIC)}],
-                condition=IfCondition(record),
-            ),
-            Node(package="avc_ros", executable="identifier_node", parameters=[*common, sim_time]),
-            Node(package="avc_ros", executable="controller_node", parameters=[*common, sim_time]),
-            Node(
-                package="avc_ros",
-                executable="plant_node",
-                parameters=[
-                    *common,
-                    {
-                        "duration": LaunchConfiguration("duration"),
-                        "wait_for_subscribers": PythonExpression(["3 if '", record, "' == 'true' else 2"]),
-                    },
-                ],
-            ),
+            OpaqueFunction(function=nodes),
         ]
     )

@@ -1,0 +1,52 @@
+"""The node graph as plain data: which nodes, their names, parameter files and overrides (no rclpy, no launch).
+
+``avc run`` (:mod:`avc_ros.graph`) and ``launch/avc.launch.py`` both build their processes from
+:func:`graph_nodes`, so they cannot disagree. The overrides of a node are its own parameters (the launch file
+passes them as a dict to a ``Node`` with ``name=``, which launch_ros writes under the node's name; ``avc run``
+writes them into a second parameter file under ``/**/NODE``): a later file beats the shared one, whereas a
+plain ``-p`` (``/**``) would lose against the file's node section.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from . import interfaces as ifc
+
+
+@dataclass
+class NodeSpec:
+    name: str  # node name (also the executable)
+    params_files: list[str]
+    overrides: dict = field(default_factory=dict)
+
+    @property
+    def executable(self) -> str:
+        return self.name
+
+
+def graph_nodes(
+    params_file: str,
+    bag: str,
+    lockstep: bool,
+    record: bool = True,
+    duration: float | None = None,
+    managed: bool = False,
+) -> list[NodeSpec]:
+    """The graph's nodes in start order. ``managed``: the caller performs the plant's lifecycle transitions and
+    a fault ends the plant's process (``avc run``); otherwise the plant configures and activates itself.
+    ``duration`` (s; None = the parameter file's) bounds the run."""
+    sim_time = {"use_sim_time": True} if lockstep else {}
+    nodes = []
+    if record:
+        overrides = {"output": bag, "subscribe_last": ifc.STATE_TOPIC, "parameters_file": params_file}
+        nodes.append(NodeSpec("recorder_node", [params_file], overrides))
+    nodes.append(NodeSpec("identifier_node", [params_file], dict(sim_time)))
+    nodes.append(NodeSpec("controller_node", [params_file], dict(sim_time)))
+    # the plant starts once the identifier, the controller (and the recorder) take its state; the recorder
+    # subscribes to the state last, once it has every other publisher: nothing is published unrecorded
+    plant = {"wait_for_subscribers": 3 if record else 2, "autostart": not managed, "exit_on_fault": managed}
+    if duration is not None:
+        plant["duration"] = float(duration)
+    nodes.append(NodeSpec("plant_node", [params_file], plant))
+    return nodes
