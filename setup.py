@@ -16,7 +16,7 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
-    install_requires=["setuptools", "numpy", "PyYAML", "matplotlib", "rich", "mcap", "rosbags"],
+    install_requires=["setuptools", "numpy", "PyYAML", "matplotlib", "rich", "mcap", "rosbags", "zstandard", "lz4"],
     zip_safe=True,
     maintainer="avc_ros maintainers",
     maintainer_email="maintainers@avc-ros.org",

@@ -22,8 +22,15 @@ ROSDEP = {
     "hypothesis": "python3-hypothesis",
 }
 #: Python module -> pip distribution, for libraries without a rosdep key (pip install -r requirements*.txt).
-PIP_ONLY = {"mcap": "mcap", "rosbags": "rosbags", "mcap_ros2": "mcap-ros2-support"}
-LOCAL = {"avc_ros", "helpers", "conftest"}
+PIP_ONLY = {
+    "mcap": "mcap",
+    "rosbags": "rosbags",
+    "mcap_ros2": "mcap-ros2-support",
+    "zstandard": "zstandard",
+    "lz4": "lz4",
+}
+# the package, the test helpers, and the benchmarks (tests run their table functions on short runs)
+LOCAL = {"avc_ros", "helpers", "conftest"} | {p.stem for p in (ROOT / "bench").glob("*.py")}
 
 
 def imported(paths) -> dict[str, str]:

@@ -46,6 +46,7 @@ import math
 import numpy as np
 
 from ..estimator import LOCKED, TRACKING, WAITING, Estimator, EstimatorStatus, HarmonicEstimate
+from ..linsys import discretize, foh_input_matrix
 from ..params import Param
 from ..plant import TwoDofParameters, spring_force_phi
 from ..state import CartState
@@ -64,17 +65,12 @@ COMMON_PARAMS: dict[str, Param] = {
 
 
 def _foh_matrices(w: float, h: float):
-    """Phi, Gamma0, Gamma1 of x' = A x + B u for w^3/(s+w)^3, u linear on each sample (first-order hold)."""
-    from scipy.linalg import expm
-
+    """Phi, Gamma0, Gamma1 of x' = A x + B u for w^3/(s+w)^3, u linear on each sample (first-order hold):
+    x_{k+1} = Phi x_k + Gamma0 u_k + Gamma1 (u_{k+1} - u_k) (:mod:`avc_ros.core.linsys`, exact)."""
     a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-(w**3), -3.0 * w**2, -3.0 * w]])
-    m = np.zeros((5, 5))
-    m[:3, :3] = a
-    m[2, 3] = w**3
-    m[3, 4] = 1.0
-    e = expm(m * h)
-    # x_{k+1} = Phi x_k + G0 u_k + (G1 / h) (u_{k+1} - u_k)
-    return e[:3, :3], e[:3, 3], e[:3, 4] / h
+    b = np.array([0.0, 0.0, w**3])
+    phi, gamma0, _ = discretize(a, b, h)
+    return phi, gamma0, foh_input_matrix(a, b, h)
 
 
 class StateVariableFilter:
