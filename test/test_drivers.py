@@ -354,7 +354,8 @@ def test_a_target_that_goes_silent_ends_the_run_on_a_fault_with_zero_force(tmp_p
     cfg = load_config(
         None,
         [ECP_COUNTS, f"plant_node.udp_target_port={port}", f"plant_node.udp_local_port={host_port}",
-         "plant_node.driver=udp", "all.timing_mode=realtime", "plant_node.wait_for_subscribers=0"],
+         "plant_node.driver=udp", "all.timing_mode=realtime", "plant_node.wait_for_subscribers=0",
+         "plant_node.exit_on_fault=true"],
     )  # fmt: skip
     params = tmp_path / "params.yaml"
     params.write_text(params_file_text(cfg))

@@ -299,9 +299,10 @@ def test_identifier_restart_service_restarts_the_identification(tmp_path):
             assert estimates[-1][restarts_at] == 0.0
             r = client.call(Trigger, "/identifier_node/restart", Trigger.Request())
             assert r.success, r.message
-            n = len(estimates)
-            assert client.spin(30, until=lambda: len(estimates) > n + 50)
-            assert estimates[-1][restarts_at] == 1.0
+            # the test's subscription may still hold a backlog of estimates from before the restart (a loaded
+            # machine: the identifier ran 5352 samples ahead once): wait for the first one that counts it
+            assert client.spin(30, until=lambda: estimates[-1][restarts_at] == 1.0), estimates[-1]
+            assert {e[restarts_at] for e in estimates} == {0.0, 1.0}
             assert client.spin(
                 5, until=lambda: client.diagnostics.get("avc_ros: identifier_node", {}).get("restart_requests") == "1"
             )
