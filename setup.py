@@ -31,6 +31,7 @@ setup(
             "controller_node = avc_ros.nodes.controller_node:main",
             "recorder_node = avc_ros.nodes.recorder_node:main",
             "replay_node = avc_ros.nodes.replay_node:main",
+            "loop_container = avc_ros.nodes.container:main",
         ],
         # plant drivers; third-party packages add theirs to the same group
         "avc_ros.drivers": [

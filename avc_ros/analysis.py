@@ -26,6 +26,7 @@ DISTURBANCE = ifc.absolute(ifc.DISTURBANCE_TOPIC)
 ESTIMATE = ifc.absolute(ifc.ESTIMATE_TOPIC)
 DISTURBANCE_ESTIMATE = ifc.absolute(ifc.DISTURBANCE_ESTIMATE_TOPIC)
 DIAGNOSTICS = ifc.DIAGNOSTICS_TOPIC
+LATENCY = ifc.absolute(ifc.LATENCY_TOPIC)
 
 
 def _first_by_stamp(stamps: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -158,8 +159,33 @@ def reference_of(t: np.ndarray, controller: dict) -> np.ndarray:
     return np.array([traj.evaluate(float(x))[0] for x in t])
 
 
+def recording_gaps(rec: bag.Recording) -> dict[str, int]:
+    """topic -> messages its publishers sent that the recording misses (the recorder's count at its end)."""
+    out = {}
+    for topic, n in rec.metadata.get(bag.GAPS_METADATA, {}).items():
+        try:
+            out[topic] = int(n)
+        except (TypeError, ValueError):
+            continue
+    return {t: n for t, n in out.items() if n > 0}
+
+
+def plant_latency(rec: bag.Recording) -> np.ndarray | None:
+    """The plant's own per-sample loop latency (s) from ``avc/loop_latency``: state publication to command
+    arrival on the plant's monotonic clock, one value per answered sample (the first, for a retried one)."""
+    if LATENCY not in rec.messages or rec.types.get(LATENCY) != ifc.ESTIMATE_TYPE:
+        return None
+    width = len(ifc.LATENCY_FIELDS)
+    rows = [np.asarray(m.data, dtype=float) for m in rec.decode(LATENCY)]
+    rows = [r for r in rows if r.size % width == 0]
+    if not rows:
+        return np.empty(0)
+    return np.concatenate(rows).reshape(-1, width)[:, 1]
+
+
 def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
-    """Per sample: receive time of the command minus that of its state at the recorder (s)."""
+    """Per sample: receive time of the command minus that of its state at the recorder (s). A different
+    clock and a different path from the plant's measurement (it can be negative); for bags without it."""
     if STATE not in rec.messages or COMMAND not in rec.messages:
         return None
     seen: dict[int, int] = {}
@@ -199,6 +225,12 @@ def analyze(
         metrics[key] = stats.get(key)
     if rec.truncated:
         metrics["truncated"] = True
+    gaps = recording_gaps(rec)
+    if gaps:
+        metrics["recording_gaps"] = gaps
+    for key in ("realtime_priority", "cpu_affinity", "lock_memory"):
+        if stats.get(key) is not None:
+            metrics[key] = stats[key]
     metrics.update(extra or {})
     metrics["bag"] = str(path)
     write_metrics(out / "metrics.json", metrics)
@@ -224,8 +256,10 @@ def _figures(rec, series: dict, cfg, out: Path, name: str) -> list[str]:
             series, out / "identification_error.png", omega, amp, cfg.section("identifier_node").get("start_time", 0.0)
         )
         written.append("identification_error.png")
-    latency = recorded_latency(rec)
+    latency, at_plant = plant_latency(rec), True
+    if latency is None or not len(latency):
+        latency, at_plant = recorded_latency(rec), False
     if latency is not None and len(latency):
-        plotting.latency_histogram(latency, out / "latency.png")
+        plotting.latency_histogram(latency, out / "latency.png", at_plant=at_plant)
         written.append("latency.png")
     return written

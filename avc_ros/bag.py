@@ -26,6 +26,7 @@ from .interfaces import STAMPED_TYPES as STAMPED_TYPES
 from .msgtypes import typestore as typestore
 
 PARAMETERS_METADATA = "avc_parameters"  # MCAP metadata record: the run's effective parameters
+GAPS_METADATA = "avc_recording_gaps"  # MCAP metadata record: topic -> messages sent but not recorded
 METADATA_FILE = "metadata.yaml"
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, load_config
-from .interfaces import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE
+from .interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
 from .output import write_metrics
 from .scenarios import run_identify_msd, run_sim
 
@@ -63,6 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=20.0, metavar="S", help="simulated time in s (default 20)")
     p.add_argument("--bag", metavar="DIR", help="bag directory to record (default: OUT/bag)")
     p.add_argument("--timeout", type=float, metavar="S", help="give up after this much wall time (default: generous)")
+    p.add_argument(
+        "--layout",
+        choices=("composed", "processes"),
+        help="composed: plant and controller in one process (loop_container), the default; processes: one each",
+    )
     p.set_defaults(func=cmd_run, out_default="results/run")
     p = sub.add_parser("analyze", help="metrics and figures of a recording (no ROS needed)")
     p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
@@ -199,7 +204,7 @@ def _positive(value: float, option: str) -> None:
 
 
 def cmd_run(args) -> int:
-    from .graph import GraphError, run_graph
+    from .graph import GraphBusy, GraphError, run_graph
 
     _positive(args.duration, "--duration")
     overrides = list(args.set) + [f"plant_node.duration={args.duration}"]
@@ -212,7 +217,12 @@ def cmd_run(args) -> int:
         raise UsageError(f"--bag {bag_path}: exists already; choose a new bag directory or remove it")
     timeout = args.timeout or 60.0 + 10.0 * args.duration
     try:
-        run = run_graph(cfg, out, bag_path, timeout)
+        run = run_graph(
+            cfg, out, bag_path, timeout, layout=args.layout, announce=lambda text: print(f"avc run: {text}")
+        )
+    except GraphBusy as e:
+        print(f"avc run: cannot start: {e}", file=sys.stderr)
+        return EXIT_USAGE
     except GraphError as e:
         print(f"avc run: failed: {e}", file=sys.stderr)
         if bag_path.exists():
@@ -222,8 +232,15 @@ def cmd_run(args) -> int:
         "realtime_factor": args.duration / run.wall_time,
         "wall_time": run.wall_time,
         "mode": cfg.section("plant_node")["timing_mode"],
+        "layout": run.layout,
+        "domain_id": run.domain_id,
     }
-    _analyze(bag_path, out, extra=extra)
+    metrics = _analyze(bag_path, out, extra=extra)
+    gaps = metrics.get("recording_gaps")
+    if gaps:
+        lost = ", ".join(f"{topic} {n}" for topic, n in gaps.items())
+        print(f"avc run: WARNING: the recording misses messages the nodes sent: {lost}", file=sys.stderr)
+        return EXIT_FAULT
     return 0
 
 

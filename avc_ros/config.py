@@ -156,6 +156,18 @@ SCHEMA: dict[str, dict[str, Param]] = {
             0.5, "wall time (s) without a state after which the controller reports it and stops commanding", "positive"
         ),
     },
+    "loop_container": {
+        "nodes": Param(
+            "plant_node,controller_node",
+            "comma-separated nodes this process hosts on one executor (plant_node, controller_node, identifier_node)",
+        ),
+        "executor": _graph()["executor"],
+        "realtime_priority": Param(
+            0, "SCHED_FIFO priority of the loop process (1-98); 0 = normal scheduling", "nonnegative", high=98
+        ),
+        "cpu_affinity": Param("", "cores the loop process runs on, e.g. 1 or 0,1 or 0-1; empty = any"),
+        "lock_memory": Param(False, "lock the process's pages in memory (mlockall)"),
+    },
     "recorder_node": {
         "output": Param("", "bag directory to create; empty = bags/avc-YYYYmmdd-HHMMSS"),
         "topics": Param(",".join(ifc.GRAPH_TOPICS), "comma-separated topics to record"),

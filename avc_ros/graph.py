@@ -1,34 +1,154 @@
-"""``avc run``: the node graph as separate processes, started, watched and stopped.
+"""``avc run``: the node graph as processes, started, watched and stopped.
 
-The recorder, the identifier, the controller and the plant each run as
-``python -m avc_ros.nodes.<node>`` with one effective parameter file (written
+Two layouts (``layout``). ``processes``: the recorder, the identifier, the
+controller and the plant each run as ``python -m avc_ros.nodes.<node>``.
+``composed`` (the default in real time): the plant and the controller run in
+one process, ``loop_container`` (:mod:`avc_ros.nodes.container`), on one
+executor, with the identifier and the recorder in processes of their own, off
+the critical path. Every process takes one effective parameter file (written
 to the output directory), the same file ``ros2 run ... --params-file`` takes.
 The plant is a managed node: ``avc run`` takes it through configure and
 activate (as ``ros2 lifecycle set`` would); it starts the loop once the others
-subscribe, and ends it after its ``duration``; then the others are stopped with SIGINT (the recorder finalises
-the bag) and the recording is analysed. A node that exits early, a run that
+subscribe, and ends it after its ``duration``; then the others are stopped with SIGINT (the recorder last:
+it finalises the bag) and the recording is analysed. A node that exits early, a run that
 does not finish in time, or Ctrl-C stops every process and ends non-zero.
+
+Process faults: the children run in a process group of their own (a terminal's
+Ctrl-C reaches ``avc run`` only, which stops them in order; a second Ctrl-C
+hurries the nodes but still lets the recorder finish the bag), and each is
+started with PR_SET_PDEATHSIG = SIGTERM, so that if ``avc run`` itself is
+killed they stop too (the recorder finalising the bag). Two runs never share a
+ROS domain: a run claims its domain with a lock (per network namespace) and
+checks that none of its node names exists there; with ROS_DOMAIN_ID set it
+refuses to start when either is taken, without it it takes the first free
+domain from 0.
 """
 
 from __future__ import annotations
 
 import copy
+import ctypes
+import fcntl
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import interfaces as ifc
-from .config import Config, params_file_text
+from .config import NODE_SECTIONS, Config, params_file_text
 
 NODES = ("recorder_node", "identifier_node", "controller_node", "plant_node")
+LAYOUTS = ("composed", "processes")
+#: the nodes the loop_container hosts in the composed layout
+COMPOSED_NODES = ("plant_node", "controller_node")
+LOOP = "loop_container"
+#: every node name a run needs on its domain (``avc run``'s own lifecycle client included)
+RUN_NAMES = ("/plant_node", "/controller_node", "/identifier_node", "/recorder_node", f"/{LOOP}", "/avc_run_lifecycle")
+
+PR_SET_PDEATHSIG = 1
+MAX_DOMAIN_ID = 101  # the ROS 2 domain ids safe on every platform
 
 
 class GraphError(Exception):
     """The graph did not complete: a node died, a watchdog fired or the run timed out."""
+
+
+class GraphBusy(GraphError):
+    """The run cannot start: its ROS domain, or a node name it needs there, is taken (another run)."""
+
+
+def default_layout(timing_mode: str) -> str:
+    """composed in real time (the loop crosses no process boundary); the same in lockstep."""
+    return "composed"
+
+
+def _die_with_parent(parent: int):
+    """preexec_fn of the children: SIGTERM when ``avc run`` dies (even by SIGKILL); a process group of their own."""
+
+    def setup():
+        os.setpgid(0, 0)
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # the parent died before the prctl
+            os._exit(1)
+
+    return setup
+
+
+class DomainLock:
+    """An exclusive lock on a ROS domain id for this network namespace (a file lock: released when the
+    holder exits, however it exits)."""
+
+    def __init__(self, domain_id: int):
+        self.domain_id = domain_id
+        try:
+            net = os.stat("/proc/self/ns/net").st_ino
+        except OSError:
+            net = 0
+        self.path = Path(tempfile.gettempdir()) / f"avc_ros-net{net}-domain{domain_id}.lock"
+        self.fd = None
+
+    def acquire(self) -> bool:
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            return False
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.fd = fd
+        return True
+
+    def holder(self) -> str:
+        try:
+            return self.path.read_text().strip() or "?"
+        except OSError:
+            return "?"
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+def claim_domain(env: dict, names=RUN_NAMES, wait: float = 1.0) -> DomainLock:
+    """The ROS domain of a run, locked. ``ROS_DOMAIN_ID`` in ``env``: that domain, or GraphBusy if another run
+    holds it or one of ``names`` is there. Without it: the first domain from 0 that is free of both."""
+    from .nodes.lifecycle_client import nodes_present
+
+    given = env.get("ROS_DOMAIN_ID", "").strip()
+    if given:
+        try:
+            domain = int(given)
+        except ValueError:
+            raise GraphBusy(f"ROS_DOMAIN_ID = {given!r}: not an integer") from None
+        candidates = [domain]
+    else:
+        candidates = list(range(MAX_DOMAIN_ID + 1))
+    for domain in candidates:
+        lock = DomainLock(domain)
+        if not lock.acquire():
+            if given:
+                raise GraphBusy(
+                    f"ROS domain {domain} is in use by another avc run (pid {lock.holder()}); "
+                    "set another ROS_DOMAIN_ID, or unset it to take a free one"
+                )
+            continue
+        taken = nodes_present(names, domain, wait)
+        if not taken:
+            return lock
+        lock.release()
+        if given:
+            raise GraphBusy(
+                f"ROS domain {domain} already has {', '.join(taken)} (another graph?); "
+                "set another ROS_DOMAIN_ID, or unset it to take a free one"
+            )
+    raise GraphBusy(f"no free ROS domain in 0..{MAX_DOMAIN_ID}")
 
 
 @dataclass
@@ -37,12 +157,16 @@ class GraphRun:
     bag: Path
     wall_time: float = 0.0
     statuses: dict = field(default_factory=dict)
-    cpu_seconds: dict = field(default_factory=dict)  # user + system CPU of the nodes but the plant (Linux)
+    cpu_seconds: dict = field(default_factory=dict)  # user + system CPU of the processes but the plant's (Linux)
     logs: dict = field(default_factory=dict)
+    layout: str = "processes"
+    domain_id: int | None = None
+    interrupts: int = 0  # Ctrl-C (SIGINT/SIGTERM) received while stopping
 
 
 def node_command(node: str, params_file: Path, extra: list[str] = ()) -> list[str]:
-    return [sys.executable, "-m", f"avc_ros.nodes.{node}", "--ros-args", "--params-file", str(params_file), *extra]
+    module = "container" if node == LOOP else node
+    return [sys.executable, "-m", f"avc_ros.nodes.{module}", "--ros-args", "--params-file", str(params_file), *extra]
 
 
 def graph_environment() -> dict:
@@ -53,18 +177,21 @@ def graph_environment() -> dict:
     return env
 
 
-def _stop(procs: dict[str, subprocess.Popen], names, grace: float = 5.0) -> None:
-    """SIGINT ``names`` (those still running), wait up to ``grace`` s, then SIGKILL."""
+def _stop(procs: dict[str, subprocess.Popen], names, grace: float = 5.0, hurry=None) -> None:
+    """SIGINT ``names`` (those still running), wait up to ``grace`` s, then SIGKILL; ``hurry()`` true (a
+    second Ctrl-C) cuts the wait to 0.5 s."""
     live = [n for n in names if procs.get(n) is not None and procs[n].poll() is None]
     for n in live:
         procs[n].send_signal(signal.SIGINT)
-    deadline = time.monotonic() + grace
+    start = time.monotonic()
     for n in live:
-        try:
-            procs[n].wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            procs[n].kill()
-            procs[n].wait()
+        while procs[n].poll() is None:
+            limit = 0.5 if hurry is not None and hurry() else grace
+            if time.monotonic() - start > limit:
+                procs[n].kill()
+                procs[n].wait()
+                break
+            time.sleep(0.02)
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -84,56 +211,91 @@ def _tail(path: Path, lines: int = 3) -> str:
     return "\n".join("    " + line for line in text[-lines:])
 
 
-def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=None) -> GraphRun:
-    """Run the configured scenario through the node graph; raises GraphError when it does not complete."""
+def _params_text(cfg: Config, layout: str, lockstep: bool, hosted: tuple) -> str:
+    """The run's parameter file: the nodes' sections (and the container's), use_sim_time where it applies."""
+    import yaml
+
+    sections = NODE_SECTIONS + ((LOOP,) if layout == "composed" else ())
+    data = yaml.safe_load(params_file_text(cfg, sections))
+    if lockstep:  # the nodes but the plant (which publishes /clock) run on the sample time
+        for node in ("identifier_node", "controller_node"):
+            data[node]["ros__parameters"]["use_sim_time"] = True
+    if layout == "composed":
+        data[LOOP]["ros__parameters"]["nodes"] = ",".join(hosted)
+    header = f"# effective parameters written by avc_ros from {cfg.source} (layout {layout})\n"
+    return header + yaml.safe_dump(data, sort_keys=False, default_flow_style=False)
+
+
+def run_graph(
+    cfg: Config, out: Path, bag_path: Path, timeout: float, progress=None, layout: str | None = None, announce=None
+) -> GraphRun:
+    """Run the configured scenario through the node graph; raises GraphError when it does not complete
+    (GraphBusy when it cannot start on its domain). ``announce(text)`` is told the domain when one was chosen."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     # the plant's settings for the graph go into the file: a ``-p`` override on the command line would not beat
     # the file's plant_node section (ROS 2 gives a node's own section precedence over ``-p``, which is ``/**``)
     cfg = copy.deepcopy(cfg)
+    timing_mode = cfg.section("plant_node")["timing_mode"]
+    lockstep = timing_mode == "lockstep"
+    layout = layout or default_layout(timing_mode)
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
+    hosted = tuple(COMPOSED_NODES) if layout == "composed" else ()
+    if "identifier_node" in hosted:
+        cfg.set("identifier_node", "niceness", 0, "avc run")  # it would nice the loop's process
     cfg.set("plant_node", "wait_for_subscribers", 3, "avc run")  # identifier, controller and recorder
     cfg.set("plant_node", "autostart", False, "avc run")  # avc run performs configure and activate
     params = out / "params.yaml"
-    params.write_text(params_file_text(cfg))
-    run = GraphRun(out, bag_path)
-    lockstep = cfg.section("plant_node")["timing_mode"] == "lockstep"
-    sim_time = ["-p", "use_sim_time:=true"] if lockstep else []
-    extra = {
-        # the plant starts once the recorder takes the state, and the recorder takes it once it is connected to
-        # every other publisher: nothing is published before the recording can hold it
-        "recorder_node": [
-            "-p",
-            f"output:={bag_path}",
-            "-p",
-            f"parameters_file:={params}",
-            "-p",
-            f"subscribe_last:={ifc.absolute(ifc.STATE_TOPIC)}",
-        ],
-        "identifier_node": sim_time,
-        "controller_node": sim_time,
-        "plant_node": [],
-    }
+    params.write_text(_params_text(cfg, layout, lockstep, hosted))
+    run = GraphRun(out, bag_path, layout=layout)
+    # the plant starts once the recorder takes the state, and the recorder takes it once it is connected to
+    # every other publisher: nothing is published before the recording can hold it
+    recorder = [
+        "-p",
+        f"output:={bag_path}",
+        "-p",
+        f"parameters_file:={params}",
+        "-p",
+        f"subscribe_last:={ifc.absolute(ifc.STATE_TOPIC)}",
+    ]
+    loop = LOOP if layout == "composed" else "plant_node"
+    order = ["recorder_node"] + [n for n in ("identifier_node", "controller_node") if n not in hosted] + [loop]
     env = graph_environment()
+    lock = claim_domain(env)
+    run.domain_id = lock.domain_id
+    env["ROS_DOMAIN_ID"] = str(lock.domain_id)
+    if announce is not None and not os.environ.get("ROS_DOMAIN_ID", "").strip():
+        announce(f"ROS domain {lock.domain_id} (ROS_DOMAIN_ID={lock.domain_id} to watch the run)")
     procs: dict[str, subprocess.Popen] = {}
     handles = {}
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    state = {"stopping": False}
+
+    def on_interrupt(signum, frame):
+        if state["stopping"]:
+            run.interrupts += 1  # stopping already: hurry, but the recorder still finishes the bag
+            return
+        raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, on_interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     start = time.monotonic()
     try:
-        for node in NODES:
+        for node in order:
             run.logs[node] = logs / f"{node}.log"
             handles[node] = open(run.logs[node], "w")  # closed below
             procs[node] = subprocess.Popen(
-                node_command(node, params, extra[node]),
+                node_command(node, params, recorder if node == "recorder_node" else []),
                 stdout=handles[node],
                 stderr=subprocess.STDOUT,
                 env=env,
+                preexec_fn=_die_with_parent(os.getpid()),
             )
-        plant = procs["plant_node"]
+        plant = procs[loop]
         from .nodes.lifecycle_client import LifecycleError, bring_up
 
         try:  # the plant is a managed node: configure (opens the driver), activate (the run may start)
-            bring_up("plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout)
+            bring_up("plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout, lock.domain_id)
         except LifecycleError as e:
             dead = [n for n, p in procs.items() if p.poll() is not None]
             tail = "".join(f"\n{n} exited with status {procs[n].returncode}:\n{_tail(run.logs[n])}" for n in dead)
@@ -143,7 +305,7 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
             if status is not None:
                 break
             for node, proc in procs.items():
-                if node != "plant_node" and proc.poll() is not None:
+                if node != loop and proc.poll() is not None:
                     raise GraphError(
                         f"{node} exited with status {proc.returncode} before the run finished:\n{_tail(run.logs[node])}"
                     )
@@ -154,10 +316,11 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
             time.sleep(0.05)
         run.wall_time = time.monotonic() - start
         # the plant has exited (it reports its own CPU time in its final diagnostics); the others are sampled now
-        run.cpu_seconds = {n: cpu_seconds(p.pid) for n, p in procs.items() if n != "plant_node"}
+        run.cpu_seconds = {n: cpu_seconds(p.pid) for n, p in procs.items() if n != loop}
         if status != 0:
-            raise GraphError(f"plant_node ended with status {status}:\n{_tail(run.logs['plant_node'])}")
-        _stop(procs, ("identifier_node", "controller_node"))
+            raise GraphError(f"{loop} ended with status {status}:\n{_tail(run.logs[loop])}")
+        state["stopping"] = True
+        _stop(procs, [n for n in order if n != "recorder_node"], hurry=lambda: run.interrupts > 0)
         _stop(procs, ("recorder_node",), grace=15.0)
         run.statuses = {n: p.returncode for n, p in procs.items()}
         if run.statuses["recorder_node"] != 0:
@@ -166,12 +329,12 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
             )
         return run
     finally:
-        _stop(procs, ("plant_node", "controller_node", "identifier_node"))
+        # from here on an interrupt only hurries the nodes; the recorder is stopped last and finishes the bag
+        state["stopping"] = True
+        _stop(procs, [n for n in reversed(order) if n != "recorder_node"], hurry=lambda: run.interrupts > 0)
         _stop(procs, ("recorder_node",), grace=15.0)
         for h in handles.values():
             h.close()
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
+        lock.release()
+        for s, h in previous.items():
+            signal.signal(s, h)

@@ -16,6 +16,7 @@ COMMAND_TOPIC = "avc/force_command"  # geometry_msgs/WrenchStamped, controller -
 DISTURBANCE_TOPIC = "avc/disturbance_true"  # geometry_msgs/WrenchStamped, simulated plant only
 ESTIMATE_TOPIC = "avc/harmonic_estimate"  # std_msgs/Float64MultiArray, identifier -> controller
 DISTURBANCE_ESTIMATE_TOPIC = "avc/disturbance_estimate"  # geometry_msgs/WrenchStamped, identifier: f_e(t)
+LATENCY_TOPIC = "avc/loop_latency"  # std_msgs/Float64MultiArray, plant: per-sample loop latency (LATENCY_FIELDS)
 CLOCK_TOPIC = "/clock"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 
@@ -42,6 +43,7 @@ GRAPH_TOPICS = {
     absolute(ESTIMATE_TOPIC): ESTIMATE_TYPE,
     absolute(DISTURBANCE_ESTIMATE_TOPIC): WRENCH_TYPE,
     DIAGNOSTICS_TOPIC: DIAGNOSTICS_TYPE,
+    absolute(LATENCY_TOPIC): ESTIMATE_TYPE,
 }
 #: Topics whose publishers offer TRANSIENT_LOCAL (all of the graph's): the recorder asks for it on these, so that
 #: what was published before it matched a publisher is recorded too.
@@ -72,6 +74,11 @@ ESTIMATE_FIELDS = (
     "latched_t_ref",
     "restarts",  # identification restarts so far
 )
+
+#: Fields of the loop-latency message (Float64MultiArray.data), repeated per sample, a batch about every 0.1 s:
+#: the sample time (s, the state's stamp) and the plant's own measurement (s, monotonic clock) from the
+#: publication of that state to the arrival of the command stamped with it.
+LATENCY_FIELDS = ("t", "latency")
 
 #: The state message's numbers in wire (CDR) order: JointState keeps positions, velocities and efforts in three
 #: arrays. ``effort`` is [0, applied]: the force (N) the actuator between the carts was applying at the sample.

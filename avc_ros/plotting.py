@@ -103,8 +103,9 @@ def figure1(t, theta, det, true, path: Path) -> Path:
     return path
 
 
-def latency_histogram(latency_s: np.ndarray, path: Path) -> Path:
-    """Histogram of the state-to-command latency (ms) as seen by the recorder, with its percentiles."""
+def latency_histogram(latency_s: np.ndarray, path: Path, at_plant: bool = False) -> Path:
+    """Histogram of the state-to-command latency (ms) with its percentiles: the plant's own measurement
+    (``at_plant``) or, for a bag without it, as seen by the recorder."""
     ms = np.asarray(latency_s) * 1e3
     fig, ax = plt.subplots(figsize=(7, 4))
     positive = ms[ms > 0]
@@ -121,7 +122,8 @@ def latency_histogram(latency_s: np.ndarray, path: Path) -> Path:
         ax.axvline(v, color="k", ls=style, lw=0.8, label=f"p{q} = {v:.3f} ms")
     ax.axvline(ms.max(), color="C3", ls=":", lw=0.8, label=f"max = {ms.max():.3f} ms")
     ax.set_yscale("log")
-    ax.set_xlabel("state -> command latency at the recorder [ms]")
+    where = "plant (state published -> command received)" if at_plant else "recorder"
+    ax.set_xlabel(f"state -> command latency at the {where} [ms]")
     ax.set_ylabel("samples")
     ax.legend()
     ax.grid(alpha=0.3)

@@ -69,7 +69,18 @@ def test_realtime_mode_ticks_at_the_sample_rate(tmp_path):
 @pytest.mark.graph
 def test_killed_controller_makes_avc_run_fail_and_stop_everything(tmp_path):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "60", "--out", str(tmp_path)],
+        [
+            sys.executable,
+            "-m",
+            "avc_ros.cli",
+            "run",
+            "--duration",
+            "60",
+            "--layout",
+            "processes",
+            "--out",
+            str(tmp_path),
+        ],  # noqa: E501
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

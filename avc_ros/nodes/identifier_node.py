@@ -52,7 +52,7 @@ class IdentifierNode(AvcNode):
             self.estimator = estimator.load(p["method"], scenario.model_parameters(p), p["sample_period"], p)
         except (ValueError, TypeError) as e:
             raise ConfigError(f"node identifier_node: method = {p['method']!r}: {e}") from None
-        sub_qos, pub_qos = qos.subscription_qos(p["timing_mode"]), qos.publisher_qos()
+        sub_qos, pub_qos = qos.subscription_qos(p["timing_mode"], critical=False), qos.publisher_qos()
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray

@@ -10,7 +10,31 @@ class LifecycleError(Exception):
     """A transition was refused, or the node's lifecycle services did not answer in time."""
 
 
-def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0) -> None:
+def nodes_present(names, domain_id: int | None = None, wait: float = 0.7) -> list[str]:
+    """Which of the fully qualified node ``names`` exist on the ROS domain (after ``wait`` s of discovery)."""
+    import rclpy
+
+    from .process import localhost_default
+
+    localhost_default()
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node("avc_run_probe", context=context)
+    try:
+        wanted = set(names)
+        end = time.monotonic() + wait
+        found: set = set()
+        while time.monotonic() < end:
+            seen = {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}
+            found = wanted & seen
+            time.sleep(0.05)
+        return sorted(found)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0, domain_id: int | None = None) -> None:
     """configure, then activate ``node_name`` (its ``~/change_state`` service); ``alive()`` false aborts."""
     import rclpy
     from lifecycle_msgs.msg import Transition
@@ -21,7 +45,7 @@ def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0) -
 
     localhost_default()
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=domain_id)
     node = rclpy.create_node("avc_run_lifecycle", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)

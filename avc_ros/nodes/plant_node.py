@@ -29,7 +29,7 @@ from ..drivers.base import DriverError
 from ..drivers.host import HostLoop
 from ..drivers.safety import SafetyLimits
 from . import messages as m
-from . import qos
+from . import qos, realtime
 from .base import AvcNode
 from .plant_timing import PlantTiming
 from .process import steady_clock
@@ -44,6 +44,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     def __init__(self):
         AvcNode.__init__(self, "plant_node")
         LifecycleNodeMixin.__init__(self)
+        self._guard_change_state()
         p = self.p
         self.realtime = p["timing_mode"] == "realtime"
         try:
@@ -71,7 +72,14 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.pub_state = self.publisher(JointState, ifc.STATE_TOPIC, pub_qos)
         self.pub_disturbance = self.publisher(WrenchStamped, ifc.DISTURBANCE_TOPIC, pub_qos)
         self.pub_clock = self.publisher(Clock, ifc.CLOCK_TOPIC, pub_qos) if p["publish_clock"] else None
-        self.flush_publishers += [self.pub_state, self.pub_disturbance]
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+        self.pub_latency = self.publisher(Float64MultiArray, ifc.LATENCY_TOPIC, pub_qos)
+        self.latency_msg = Float64MultiArray()
+        self.latency_msg.layout.dim = [MultiArrayDimension(label=",".join(ifc.LATENCY_FIELDS), size=2, stride=2)]
+        self.latency_batch = []  # (sample time, latency) pairs since the last latency message
+        self.latency_sent = 0.0
+        self.flush_publishers += [self.pub_state, self.pub_disturbance, self.pub_latency]
         self.sub_command = self.create_subscription(
             WrenchStamped, ifc.COMMAND_TOPIC, self.on_command, sub_qos, raw=True
         )
@@ -86,7 +94,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.next_clock_k = 0
         self.latency = LatencyStats()
         self.rate = RateMeter()
-        self.counts = dict(retransmits=0)
+        self.counts = dict(retransmits=0, refused_transitions=0)
         self.fault = ""
         self.last_publish_wall = 0.0
         self.wait_since = None
@@ -104,6 +112,30 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             self.trigger_activate()
 
     # -- lifecycle ---------------------------------------------------------------------------
+    def _guard_change_state(self) -> None:
+        """An invalid request on ``~/change_state`` (configure while active, an unknown id: another client's
+        mistake) is refused with success = false and logged; rclpy would raise and end the node."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        service = self._service_change_state
+        inner = service.callback
+
+        def guarded(request, response):
+            try:
+                return inner(request, response)
+            except (_rclpy.RCLError, RuntimeError) as e:
+                state = self._state_machine.current_state[1]
+                self.warn(
+                    self.get_logger().warning,
+                    f"refused lifecycle transition {request.transition.id} {request.transition.label!r} "
+                    f"in state {state}: {str(e).splitlines()[0] if str(e) else 'invalid'}",
+                )
+                self.counts["refused_transitions"] += 1
+                response.success = False
+                return response
+
+        service.callback = guarded
+
     def on_configure(self, state) -> TransitionCallbackReturn:
         try:
             if self.driver.state == "finalized":
@@ -199,7 +231,10 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             "loop_latency_p99": lat["p99"],
             "loop_latency_max": lat["max"],
         }
-        return {**stats, **self.host.statistics(self.counts), "cpu_seconds": time.process_time(), "fault": self.fault}
+        stats.update(self.host.statistics(self.counts))
+        # the process's real-time settings, when a loop_container applied them (nodes/realtime.py)
+        stats.update(realtime.status)
+        return {**stats, "cpu_seconds": time.process_time(), "fault": self.fault}
 
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()
@@ -241,6 +276,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             self.driver.shutdown()
         except DriverError as e:
             self.get_logger().error(f"driver shutdown: {e}")
+        self.publish_latency()
         self.publish_diagnostics(final=True)
         s = self.statistics()
         self.get_logger().info(

@@ -21,10 +21,9 @@ realtime, driver on its own clock (``udp``)
     ends the run on a fault (exit status 3) after commanding zero force.
 
 Loop latency is measured from the publication of sample k to the arrival of
-the command stamped t_k, on the monotonic clock of this process.
-
-Loop latency is measured from the publication of sample k to the arrival of
-the command stamped t_k, on the monotonic clock of this process.
+the command stamped t_k, on the monotonic clock of this process (the
+plant publishes each sample's latency on ``avc/loop_latency``, so that the
+recording holds the authoritative distribution).
 """
 
 from __future__ import annotations
@@ -49,7 +48,8 @@ class PlantTiming:
         if self.driver.synchronous:
             self.publish_sample(self.driver.read(0.0))
             if self.realtime:
-                self.rt_start = time.monotonic()
+                # the tick base continues the sample count: after a deactivation the loop resumes at its rate
+                self.rt_start = time.monotonic() - self.host.k * self.h
                 self.tick_timer = self.create_timer(self.h, self.on_tick, clock=steady_clock())
         else:
             self.tick_timer = self.create_timer(self.h / 4, self.on_poll, clock=steady_clock())
@@ -81,6 +81,7 @@ class PlantTiming:
         sent = self.publish_wall.get(ns)
         if sent is not None:
             self.latency.add(now - sent)
+            self.latency_batch += (ns * 1e-9, now - sent)
         if ns != self.host.sample_ns or self.done.done():
             return
         if not self.driver.synchronous:  # the target applies it at its next tick
@@ -131,9 +132,19 @@ class PlantTiming:
         except DriverError as e:
             self.fail(str(e))
 
+    def publish_latency(self) -> None:
+        """The per-sample latencies measured since the last call, as (sample time, latency) pairs."""
+        if self.latency_batch:
+            self.latency_msg.data = self.latency_batch
+            self.latency_batch = []
+            self.send(self.pub_latency, self.latency_msg)
+        self.latency_sent = time.monotonic()
+
     def on_watch(self) -> None:
         if self.done.done():
             return
+        if time.monotonic() - self.latency_sent >= 0.1:
+            self.publish_latency()
         if not self.started:
             if self.active and self.graph_ready():
                 self.start()

@@ -27,13 +27,13 @@ def make_executor(kind: str):
     return SingleThreadedExecutor()
 
 
-def spin_until_done(executor, done) -> None:
-    """Spin until the Future ``done`` completes.
+def spin_until_done(executor, done, until: Callable[[], bool] | None = None) -> None:
+    """Spin until the Future ``done`` completes (or ``until()`` is true, checked every 0.5 s).
 
     Always with a finite timeout: in these rclpy wheels the EventsExecutor's
     spin_until_future_complete without one busy-waits and never dispatches.
     """
-    while not done.done():
+    while not done.done() and not (until is not None and until()):
         executor.spin_until_future_complete(done, timeout_sec=0.5)
 
 
@@ -47,6 +47,24 @@ def run_node(factory: Callable[[], object], argv: list[str] | None = None) -> in
     (final diagnostics, zero force). An invalid parameter ends with one line
     naming it and status 2.
     """
+
+    def build():
+        node = factory()
+        return [node], node.executor_kind, node.run
+
+    return run_nodes(build, argv)
+
+
+def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
+    """Several nodes in one process on one executor (:func:`run_node` is the case of one).
+
+    ``build()`` creates the nodes and returns ``(nodes, executor_kind, run)``,
+    ``run(executor)`` spinning until the process should end and returning
+    ``(status, reason)``; the first node is the primary (its ``done`` and log
+    carry the process's outcome). Every node provides ``done`` and ``close()``;
+    they are closed in order, the primary first. A ConfigError from ``build``
+    ends with one line naming the parameter and status 2.
+    """
     localhost_default()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -54,35 +72,42 @@ def run_node(factory: Callable[[], object], argv: list[str] | None = None) -> in
     argv = sys.argv if argv is None else argv
     prog = os.path.basename(argv[0]) if argv else "avc_ros"
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    holder = {}
+    holder: dict = {"nodes": []}
 
     def on_signal(signum, _frame):
-        node = holder.get("node")
-        if node is not None and not node.done.done():
-            node.done.set_result((ifc.EXIT_OK, f"stopped by {signal.Signals(signum).name}"))
-        elif node is None:
+        nodes = holder["nodes"]
+        if not nodes:
             raise KeyboardInterrupt
+        for node in nodes:
+            if not node.done.done():
+                node.done.set_result((ifc.EXIT_OK, f"stopped by {signal.Signals(signum).name}"))
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     status = ifc.EXIT_OK
     try:
         try:
-            node = factory()
+            nodes, executor_kind, run = build()
         except ConfigError as e:
             print(f"{prog}: error: {e}", file=sys.stderr)
             return ifc.EXIT_USAGE
-        holder["node"] = node
+        holder["nodes"] = nodes
         # Python runs signal handlers between callbacks; this timer guarantees there is one every 0.1 s.
-        node.create_timer(0.1, lambda: None, clock=steady_clock())
+        nodes[0].create_timer(0.1, lambda: None, clock=steady_clock())
         try:
-            executor = make_executor(node.executor_kind)
-            executor.add_node(node)
-            status, reason = node.run(executor)
+            executor = make_executor(executor_kind)
+            for node in nodes:
+                executor.add_node(node)
+            status, reason = run(executor)
             if reason:
-                (node.get_logger().error if status else node.get_logger().info)(reason)
+                (nodes[0].get_logger().error if status else nodes[0].get_logger().info)(reason)
         finally:
-            node.close()
-            node.destroy_node()
+            for node in nodes:
+                if not node.done.done():
+                    node.done.set_result((ifc.EXIT_OK, "stopped with its process"))
+            for node in nodes:
+                node.close()
+            for node in nodes:
+                node.destroy_node()
     except KeyboardInterrupt:
         status = ifc.EXIT_INTERRUPTED
     finally:

@@ -28,7 +28,28 @@ def publisher_qos():
     return stream_qos(2000, transient_local=True)
 
 
-def subscription_qos(timing_mode: str):
-    """Lockstep: TRANSIENT_LOCAL, so a reader that matched a moment late still gets sample 0 (every sample
-    counts, and the controller waits for the estimate of each one). Realtime: VOLATILE, live samples only."""
-    return stream_qos(100, transient_local=timing_mode == "lockstep")
+#: depth of the real-time per-sample subscriptions on the critical path (REP 2003 sensor data: 5)
+REALTIME_DEPTH = 5
+
+
+def subscription_qos(timing_mode: str, critical: bool = True):
+    """The per-sample subscriptions (state, command, estimate) of the graph's nodes.
+
+    Lockstep: reliable and TRANSIENT_LOCAL, so a reader that matched a moment late still gets sample 0 (every
+    sample counts, and the controller waits for the estimate of each one). Realtime: best effort and volatile
+    (REP 2003 sensor-data style): with reliable delivery a lost or delayed sample holds back every later one,
+    while a late sample is worth nothing to the loop. On the critical path (``critical``: the controller's
+    state and estimate, the plant's command) the queue is shallow (:data:`REALTIME_DEPTH`), so that a reader
+    that fell behind takes the newest samples, not a backlog; the identifier (off the critical path, and every
+    sample counts for its integrals) keeps a deep queue to catch up after a pause.
+    """
+    if timing_mode == "lockstep":
+        return stream_qos(100, transient_local=True)
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=REALTIME_DEPTH if critical else 100,
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )

@@ -85,6 +85,7 @@ class RecorderNode(Node):
         sim = self.get_parameter("use_sim_time").value
         self.now_ns = (lambda: self.get_clock().now().nanoseconds) if sim else time.time_ns
         self.received = 0
+        self.sent = {}  # (diagnostics status name, topic) -> the newest "sent TOPIC" count it reported
         self.discovery = self.create_timer(0.2, self.discover, clock=steady_clock())
         self.discover()
         self.get_logger().info(f"recording {len(self.wanted)} topics to {self.output}")
@@ -140,6 +141,36 @@ class RecorderNode(Node):
             topic = slot["topic"] = self.writer.add_topic(slot["name"], slot["type"], [_qos_of(p) for p in pubs])
         self.writer.write(topic, self.now_ns(), data)
         self.received += 1
+        if slot["name"] == ifc.DIAGNOSTICS_TOPIC:
+            self.take_sent_counts(data)
+
+    def take_sent_counts(self, data: bytes) -> None:
+        """The publishers' ``sent TOPIC`` counts from their diagnostics: what the recording should hold."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.serialization import deserialize_message
+
+        try:
+            msg = deserialize_message(data, DiagnosticArray)
+        except Exception:  # a malformed message is recorded as it came; it just reports nothing
+            return
+        for status in msg.status:
+            for kv in status.values:
+                if kv.key.startswith("sent ") and kv.value.isdigit():
+                    key = (status.name, kv.key[5:])
+                    self.sent[key] = max(self.sent.get(key, 0), int(kv.value))
+
+    def gaps(self) -> dict:
+        """topic -> (sent, recorded) for every topic the publishers report sending more of than was recorded."""
+        sent: dict = {}
+        for (_name, topic), n in self.sent.items():
+            sent[topic] = sent.get(topic, 0) + n
+        out = {}
+        for topic, n in sent.items():
+            t = self.writer.topics.get(topic)
+            recorded = t.count if t is not None else 0
+            if topic in self.wanted and recorded < n:
+                out[topic] = (n, recorded)
+        return out
 
     def run(self, executor):
         spin_until_done(executor, self.done)
@@ -154,6 +185,12 @@ class RecorderNode(Node):
         return status, reason
 
     def close(self) -> None:
+        gaps = self.gaps()
+        self.writer.add_metadata(
+            bag.GAPS_METADATA, {topic: str(sent - recorded) for topic, (sent, recorded) in gaps.items()}
+        )
+        for topic, (sent, recorded) in gaps.items():
+            self.get_logger().error(f"{topic}: {sent - recorded} of the {sent} messages sent are not in the bag")
         self.writer.close()
         counts = ", ".join(f"{t.name} {t.count}" for t in self.writer.topics.values())
         self.get_logger().info(f"wrote {self.output} ({counts})")

@@ -1,0 +1,275 @@
+"""The composed layout (loop_container) and the process faults of avc run: kills, Ctrl-C twice, SIGKILL of
+avc run itself, a stalled recorder, two runs on one domain, invalid lifecycle requests, re-activation."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from conftest import DURATION
+from helpers import ROOT, avc, env, leftovers, params_file, processes, start_node
+
+from avc_ros import analysis, bag
+from avc_ros.config import load_config
+from avc_ros.scenarios import run_sim
+
+H = 0.000884
+
+
+def _start_run(out, *args, environ=None):
+    return subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "run", "--out", str(out), "--quiet", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=environ or env(),
+        cwd=ROOT,
+    )
+
+
+def _wait_connected(out, proc, node="loop_container", timeout=90.0):
+    log = out / "logs" / f"{node}.log"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        if log.exists() and "graph connected" in log.read_text():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"the run did not connect: {log.read_text() if log.exists() else 'no log'}")
+
+
+def _pid_of(out, module: str) -> int:
+    for pid in leftovers(str(out)):
+        with contextlib.suppress(OSError):
+            if f"avc_ros.nodes.{module}" in open(f"/proc/{pid}/cmdline").read():
+                return pid
+    raise AssertionError(f"no {module} process")
+
+
+def _gone(out, timeout=30.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and leftovers(str(out)):
+        time.sleep(0.1)
+    return leftovers(str(out))
+
+
+@contextlib.contextmanager
+def _cleanup(proc, out):
+    try:
+        yield
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in leftovers(str(out)):  # only the processes of this test's run (its tmp path)
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.graph
+def test_the_processes_layout_in_lockstep_also_equals_the_offline_simulation(lockstep_run, tmp_path):
+    """The shared lockstep run is composed (the default); the process layout computes the same to 1e-9."""
+    out, r = lockstep_run
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "metrics.json").read_text())["layout"] == "composed"
+    r = avc("run", "--duration", str(DURATION), "--layout", "processes", "--out", str(tmp_path), timeout=180)
+    assert r.returncode == 0, r.stderr
+    composed = analysis.load_series(bag.read_recording(out / "bag"))
+    procs = analysis.load_series(bag.read_recording(tmp_path / "bag"))
+    _, offline, _ = run_sim(load_config(ROOT / "config" / "avc.yaml"), DURATION)
+    for name in ("t", "x1", "v1", "x2", "v2", "u", "f_e", "omega_e"):
+        np.testing.assert_allclose(procs[name], offline.series[name], rtol=0, atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(composed[name], offline.series[name], rtol=0, atol=1e-9, err_msg=name)
+    assert not leftovers(str(tmp_path))
+
+
+@pytest.mark.graph
+def test_a_short_realtime_composed_run_answers_every_sample(tmp_path):
+    """Composed, SCHED_FIFO (bounded: see nodes/realtime.py), 2 s: every state answered by a command but those
+    the plant counted late (after a stall the plant catches up with the wall clock, and the controller's
+    shallow best-effort queue keeps only the newest states: by design), nothing non-finite, the plant's own
+    latency in the bag for every answered sample, the late fraction reported, no process left."""
+    r = avc(
+        "run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path),
+        "--set", "loop_container.realtime_priority=20", "--quiet", timeout=180,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["layout"] == "composed" and m["mode"] == "realtime"
+    print("late fraction", m["late_command_fraction"], "p99", m["loop_latency_p99"], m["realtime_priority"])
+    assert m["realtime_priority"].startswith(("SCHED_FIFO 20", "refused"))
+    assert 0.0 <= m["late_command_fraction"] <= 1.0
+    assert "recording_gaps" not in m
+    rec = bag.read_recording(tmp_path / "bag")
+    series = analysis.load_series(rec)
+    n = int(round(2.0 / H)) + 1
+    assert len(series["t"]) == n
+    for name in ("x1", "x2", "v1", "v2"):
+        assert np.isfinite(series[name]).all(), name
+    assert np.isfinite(series["u_applied"][:-1]).all()  # the force over each interval (the last has none)
+    commanded = series["u"][np.isfinite(series["u"])]
+    assert len(commanded) and (np.abs(commanded) <= 50.0).all()
+    states = {pub for _, pub, _ in rec.messages[analysis.STATE]}
+    commands = {pub for _, pub, _ in rec.messages[analysis.COMMAND]}
+    stats = analysis.plant_statistics(rec)
+    unanswered = len(states - commands)
+    print("unanswered", unanswered, "late", stats["late_commands"], "overruns", stats["overruns"])
+    assert commands <= states
+    assert unanswered <= stats["late_commands"], f"{unanswered} samples not answered, {stats['late_commands']} late"
+    assert stats["commands_received"] == len(commands)
+    latency = analysis.plant_latency(rec)
+    assert latency is not None and len(latency) == len(commands) and (latency > 0).all()
+    assert "latency.png" in r.stdout
+    assert not leftovers(str(tmp_path))
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize("victim", ["container", "recorder_node"])
+def test_killing_the_loop_process_or_the_recorder_stops_everything_and_leaves_a_readable_bag(tmp_path, victim):
+    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "60")
+    with _cleanup(proc, tmp_path):
+        _wait_connected(tmp_path, proc)
+        time.sleep(0.5)
+        os.kill(_pid_of(tmp_path, victim), signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=60)
+    name = "loop_container" if victim == "container" else victim
+    assert proc.returncode == 1
+    assert name in stderr
+    assert not _gone(tmp_path)
+    rec = bag.read_recording(tmp_path / "bag")  # finished by the recorder, or what survives of a killed one
+    assert len(rec.messages[analysis.STATE]) > 100
+    assert rec.truncated == (victim == "recorder_node")
+
+
+@pytest.mark.graph
+def test_a_second_ctrl_c_still_stops_every_child_and_the_bag_is_finished(tmp_path):
+    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "60")
+    with _cleanup(proc, tmp_path):
+        _wait_connected(tmp_path, proc)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert not _gone(tmp_path, 5.0)
+    rec = bag.read_recording(tmp_path / "bag")
+    assert not rec.truncated and len(rec.messages[analysis.STATE]) > 100
+
+
+@pytest.mark.graph
+def test_sigkill_of_avc_run_leaves_no_child_and_the_recorder_finishes_the_bag(tmp_path):
+    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "60")
+    with _cleanup(proc, tmp_path):
+        _wait_connected(tmp_path, proc)
+        time.sleep(0.5)
+        proc.kill()
+        proc.wait()
+        assert not _gone(tmp_path), "children outlived avc run"
+    rec = bag.read_recording(tmp_path / "bag")
+    assert not rec.truncated and len(rec.messages[analysis.STATE]) > 100
+
+
+@pytest.mark.graph
+def test_two_runs_on_one_domain_do_not_interfere(tmp_path):
+    """A second avc run on the domain of a running one refuses to start (exit 2, one line) and the first run
+    completes; a foreign plant_node on the domain is refused too, and survives it."""
+    first = _start_run(tmp_path / "a", "--mode", "realtime", "--duration", "6")
+    with _cleanup(first, tmp_path / "a"):
+        _wait_connected(tmp_path / "a", first)
+        second = avc("run", "--mode", "realtime", "--duration", "1", "--out", str(tmp_path / "b"), timeout=60)
+        assert second.returncode == 2, second.stderr
+        assert "in use by another avc run" in second.stderr and "Traceback" not in second.stderr
+        out, err = first.communicate(timeout=120)
+    assert first.returncode == 0, err
+    m = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert m["duration"] == pytest.approx(6.0, abs=0.001)
+    assert not leftovers(str(tmp_path))
+    # a plant of someone else's on the domain (not an avc run): refused by name, and left alone
+    params = params_file(tmp_path, "plant_node.autostart=false")
+    with processes() as procs:
+        foreign = start_node(procs, "plant_node", params, log=tmp_path / "foreign.log")
+        time.sleep(2.0)
+        r = avc("run", "--duration", "1", "--out", str(tmp_path / "c"), timeout=60)
+        assert r.returncode == 2 and "already has /plant_node" in r.stderr, r.stderr
+        assert foreign.poll() is None
+    assert not leftovers(str(tmp_path / "c"))
+
+
+def _lifecycle(node, name: str, transition: int, timeout=10.0) -> bool:
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    client = node.create_client(ChangeState, f"/{name}/change_state")
+    assert client.wait_for_service(timeout_sec=timeout)
+    import rclpy
+
+    future = client.call_async(ChangeState.Request(transition=Transition(id=transition)))
+    rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
+    assert future.done(), "no answer"
+    node.destroy_client(client)
+    return future.result().success
+
+
+@pytest.mark.graph
+def test_realtime_plant_resumes_its_rate_after_reactivation_and_survives_invalid_requests(tmp_path):
+    import rclpy
+    from lifecycle_msgs.msg import Transition
+    from sensor_msgs.msg import JointState
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import stamp_ns
+    from avc_ros.nodes.qos import subscription_qos
+
+    params = params_file(tmp_path, "all.timing_mode=realtime", "plant_node.wait_for_subscribers=0")
+    with processes() as procs:
+        plant = start_node(procs, "plant_node", params, log=tmp_path / "plant.log")
+        rclpy.init()
+        node = rclpy.create_node("reactivation_probe")
+        stamps = []
+        node.create_subscription(
+            JointState, ifc.STATE_TOPIC, lambda m: stamps.append(stamp_ns(m.header.stamp)), subscription_qos("realtime")
+        )
+
+        def spin(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                rclpy.spin_once(node, timeout_sec=0.01)
+
+        try:
+            deadline = time.monotonic() + 30
+            while not stamps and time.monotonic() < deadline:
+                spin(0.1)
+            assert stamps, "no state from the plant"
+            spin(2.0)  # 2 s of samples before the deactivation
+            # invalid requests: configure while active, an unknown transition id; the plant refuses and goes on
+            assert _lifecycle(node, "plant_node", Transition.TRANSITION_CONFIGURE) is False
+            assert _lifecycle(node, "plant_node", 250) is False
+            assert plant.poll() is None
+            assert _lifecycle(node, "plant_node", Transition.TRANSITION_DEACTIVATE)
+            spin(0.5)
+            assert _lifecycle(node, "plant_node", Transition.TRANSITION_ACTIVATE)
+            spin(0.3)  # the restart
+            stamps.clear()
+            t0 = time.monotonic()
+            spin(1.0)
+            wall = time.monotonic() - t0
+        finally:
+            node.destroy_node()
+            rclpy.shutdown()
+        assert plant.poll() is None
+    advanced = (max(stamps) - min(stamps)) * 1e-9 if stamps else 0.0
+    # sample time is locked to the wall clock again (before the fix: it stood still for the 2 s it had run)
+    assert advanced > 0.5 * wall, f"{len(stamps)} samples, {advanced:.3f} s of sample time in {wall:.3f} s"
+    log = (tmp_path / "plant.log").read_text()
+    assert "refused lifecycle transition" in log and "Traceback" not in log
+    assert math.isfinite(advanced)
