@@ -1,86 +1,149 @@
-"""Benchmark of the node graph: real-time loop latency, lockstep speed, and the executors compared.
+"""Benchmark of the node graph: real-time loop latency per layout and scheduling, lockstep speed.
 
-Runs the four processes (recorder, identifier, controller, plant) through
-avc_ros.graph.run_graph, once per case, all in one session so that the cases
-share the machine's conditions. Prints a table and writes
-bench/results/graph_bench.json. One run on a noisy machine: compare the cases
-with each other; do not read the absolute numbers as guarantees.
+The cases of the real-time issue, all in one session so that they share the
+machine's conditions: composed (plant and controller in loop_container) without
+and with SCHED_FIFO, composed with SCHED_FIFO while a CPU hog (a bounded busy
+loop per core, started and stopped by the bench) runs, the process layout for
+comparison, and lockstep composed against the offline simulation. Prints a
+table and writes bench/results/graph_bench.json. Numbers on a loaded machine are
+not the targets' numbers: compare the cases with each other.
 
-    .venv/bin/python bench/graph_bench.py [--realtime-seconds 60] [--lockstep-seconds 20]
+    .venv/bin/python bench/graph_bench.py [--seconds 60] [--lockstep-seconds 20] [--priority 50]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
 
 from avc_ros import analysis, bag  # noqa: E402
 from avc_ros.config import load_config  # noqa: E402
 from avc_ros.graph import run_graph  # noqa: E402
 
+TARGETS = {
+    "composed": "p99 <= 0.30 ms, late <= 0.01 %, max <= 1 ms",
+    "composed-fifo": "p99 <= 0.25 ms, at most 1 late sample in 67,860",
+    "composed-fifo-hog": "late <= 0.1 %, the recorder loses nothing",
+    "processes": "reported",
+    "lockstep-composed": ">= 5x faster than real time, = offline to 1e-9",
+}
 
-def case(name, mode, executor, duration, workdir):
-    cfg = load_config(None, [f"all.timing_mode={mode}", f"all.executor={executor}", f"plant_node.duration={duration}"])
+HOG = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
+
+
+@contextlib.contextmanager
+def cpu_hog(seconds: float, n: int | None = None):
+    """One busy loop per core at normal priority, each ending by itself after ``seconds`` (and stopped at the
+    end of the block in any case)."""
+    n = n or os.cpu_count() or 1
+    procs = [subprocess.Popen([sys.executable, "-c", HOG.format(seconds=seconds)]) for _ in range(n)]
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def case(name, mode, layout, duration, workdir, priority=0, hog=False):
+    overrides = [f"all.timing_mode={mode}", f"plant_node.duration={duration}"]
+    if priority:
+        overrides.append(f"loop_container.realtime_priority={priority}")
+    cfg = load_config(None, overrides)
     out = Path(workdir) / name
-    run = run_graph(cfg, out, out / "bag", timeout=120 + 20 * duration)
+    timeout = 120 + 20 * duration
+    if hog:
+        with cpu_hog(timeout):
+            run = run_graph(cfg, out, out / "bag", timeout=timeout, layout=layout)
+    else:
+        run = run_graph(cfg, out, out / "bag", timeout=timeout, layout=layout)
     rec = bag.read_recording(out / "bag")
     stats = analysis.plant_statistics(rec)
     series = analysis.load_series(rec)
     metrics, _ = analysis.metrics_of(series, cfg)
     wall = run.wall_time
+    loop = "loop_container" if layout == "composed" else "plant_node"
     cpu = {n: (s / wall if s is not None else None) for n, s in run.cpu_seconds.items()}
-    cpu["plant_node"] = stats["cpu_seconds"] / wall if stats.get("cpu_seconds") is not None else None
-    return {
+    cpu[loop] = stats["cpu_seconds"] / wall if stats.get("cpu_seconds") is not None else None
+    latency = analysis.plant_latency(rec)
+    result = {
         "case": name,
+        "target": TARGETS[name],
         "mode": mode,
-        "executor": executor,
+        "layout": layout,
+        "executor": cfg.section("plant_node")["executor"],
+        "realtime_priority": stats.get("realtime_priority"),
+        "cpu_hog": hog,
         "sim_seconds": duration,
         "wall_seconds": wall,
         "wall_over_sim": wall / duration,
         "achieved_rate_hz": stats.get("achieved_rate_hz"),
+        # the loop's own speed (start-up excluded): sample time per wall time while it ran
+        "speed_over_realtime": (stats["achieved_rate_hz"] or 0) * cfg.section("plant_node")["sample_period"],
         "latency_p50_ms": 1e3 * stats["loop_latency_p50"],
         "latency_p99_ms": 1e3 * stats["loop_latency_p99"],
         "latency_max_ms": 1e3 * stats["loop_latency_max"],
+        "late_commands": stats.get("late_commands"),
+        "samples": stats.get("samples"),
         "late_command_fraction": stats.get("late_command_fraction"),
         "stale_zero_force": stats.get("stale_zero_force"),
+        "recorded_latencies": None if latency is None else int(len(latency)),
+        "recording_gaps": analysis.recording_gaps(rec),
         "cpu_fraction": cpu,
         "omega_rel_err_0.2": metrics.get("omega_rel_err", {}).get("0.2"),
-        "tracking_err_max_steady": metrics.get("tracking_err_max_steady"),
         "recorded_messages": sum(len(v) for v in rec.messages.values()),
     }
+    if mode == "lockstep":
+        from avc_ros.scenarios import run_sim
+
+        _, offline, _ = run_sim(load_config(None), duration)
+        o = offline.series
+        n = min(len(o["t"]), len(series["t"]))
+        result["max_abs_diff_vs_offline"] = max(
+            float(np.nanmax(np.abs(series[k][:n] - o[k][:n]))) for k in ("x1", "x2", "v1", "v2", "u", "omega_e")
+        )
+        result["same_length_as_offline"] = len(o["t"]) == len(series["t"])
+    return result
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--realtime-seconds", type=float, default=60.0)
+    ap.add_argument("--seconds", type=float, default=60.0, help="sample time of each real-time case (s)")
     ap.add_argument("--lockstep-seconds", type=float, default=20.0)
-    ap.add_argument("--short-seconds", type=float, default=5.0, help="duration of the single-executor cases")
+    ap.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of the FIFO cases")
     args = ap.parse_args()
     cases = [
-        ("realtime-events", "realtime", "events", args.realtime_seconds),
-        ("realtime-single", "realtime", "single", args.short_seconds),
-        ("lockstep-events", "lockstep", "events", args.lockstep_seconds),
-        ("lockstep-single", "lockstep", "single", args.short_seconds),
+        ("composed", "realtime", "composed", args.seconds, 0, False),
+        ("composed-fifo", "realtime", "composed", args.seconds, args.priority, False),
+        ("composed-fifo-hog", "realtime", "composed", args.seconds, args.priority, True),
+        ("processes", "realtime", "processes", args.seconds, 0, False),
+        ("lockstep-composed", "lockstep", "composed", args.lockstep_seconds, 0, False),
     ]
     results = []
     with tempfile.TemporaryDirectory(prefix="avc-graph-bench-") as work:
-        for name, mode, executor, duration in cases:
+        for name, mode, layout, duration, priority, hog in cases:
             print(f"running {name} ({duration:g} s of sample time) ...", flush=True)
-            results.append(case(name, mode, executor, duration, work))
+            results.append(case(name, mode, layout, duration, work, priority, hog))
 
     from rich.console import Console
     from rich.table import Table
 
     table = Table(title="node graph benchmark (one run; h = 0.000884 s, 1131 Hz)")
-    cols = ("case", "wall/sim", "rate Hz", "p50 ms", "p99 ms", "max ms", "late", "CPU plant/ident/ctrl/rec")
+    cols = ("case", "target", "wall/sim", "x real time", "p50 ms", "p99 ms", "max ms", "late", "gaps")
+    cols += ("CPU loop/ident/rec",)
     for col in cols:
         table.add_column(col, justify="right")
 
@@ -89,19 +152,24 @@ def main() -> int:
 
     for r in results:
         cpu = r["cpu_fraction"]
+        loop = "loop_container" if r["layout"] == "composed" else "plant_node"
+        late = f"{f(r['late_command_fraction'], '.3%')} ({f(r['late_commands'], '.0f')})"
+        if r["mode"] == "lockstep":
+            late = f"diff {r['max_abs_diff_vs_offline']:.1e}"
+        gaps = sum(r["recording_gaps"].values()) if r["recording_gaps"] else 0
         table.add_row(
             r["case"],
+            r["target"],
             f(r["wall_over_sim"], ".2f"),
-            f(r["achieved_rate_hz"], ".0f"),
+            f(r["speed_over_realtime"], ".2f"),
             f(r["latency_p50_ms"], ".3f"),
             f(r["latency_p99_ms"], ".3f"),
             f(r["latency_max_ms"], ".2f"),
-            f(r["late_command_fraction"], ".2%"),
-            "/".join(
-                f(cpu.get(n), ".0%") for n in ("plant_node", "identifier_node", "controller_node", "recorder_node")
-            ),
+            late,
+            str(gaps),
+            "/".join(f(cpu.get(n), ".0%") for n in (loop, "identifier_node", "recorder_node")),
         )
-    Console(width=140).print(table)
+    Console(width=160).print(table)
     out = Path(__file__).resolve().parent / "results"
     out.mkdir(exist_ok=True)
     (out / "graph_bench.json").write_text(json.dumps(results, indent=2) + "\n")

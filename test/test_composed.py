@@ -273,3 +273,31 @@ def test_realtime_plant_resumes_its_rate_after_reactivation_and_survives_invalid
     log = (tmp_path / "plant.log").read_text()
     assert "refused lifecycle transition" in log and "Traceback" not in log
     assert math.isfinite(advanced)
+
+
+@pytest.mark.graph
+def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
+    """The recorder stopped (SIGSTOP) for 3 s of a real-time run: more than the publishers' 2000-sample history.
+    The bag says what it misses (metadata), avc analyze reports it, avc run warns and exits 3."""
+    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "8")
+    with _cleanup(proc, tmp_path):
+        _wait_connected(tmp_path, proc)
+        time.sleep(1.0)
+        recorder = _pid_of(tmp_path, "recorder_node")
+        os.kill(recorder, signal.SIGSTOP)
+        try:
+            time.sleep(3.0)
+        finally:
+            os.kill(recorder, signal.SIGCONT)
+        _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 3, stderr
+    assert "WARNING: the recording misses messages" in stderr and "/avc/state" in stderr
+    rec = bag.read_recording(tmp_path / "bag")
+    gaps = analysis.recording_gaps(rec)
+    stats = analysis.plant_statistics(rec)
+    assert gaps["/avc/state"] == stats["states_published"] - len(rec.messages[analysis.STATE]) > 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["recording_gaps"] == gaps
+    again = avc("analyze", str(tmp_path / "bag"), "--out", str(tmp_path / "again"), "--no-figures")
+    assert again.returncode == 0 and "recording_gaps" in again.stdout
+    assert not leftovers(str(tmp_path))
