@@ -13,16 +13,33 @@ from dataclasses import dataclass, field
 
 from . import interfaces as ifc
 
+#: The graph's two layouts: every node a process of its own, or the loop's nodes composed in one.
+LAYOUTS = ("composed", "processes")
+#: The process that hosts the loop's nodes in the composed layout, and the nodes it hosts.
+LOOP = "loop_container"
+COMPOSED_NODES = ("plant_node", "controller_node")
+
 
 @dataclass
 class NodeSpec:
+    """One process of the graph: its node (or, for the container, the nodes it hosts, each with its own
+    overrides), its parameter files, and its executable (``ros2 run avc_ros EXECUTABLE``)."""
+
     name: str  # node name (also the executable)
     params_files: list[str]
     overrides: dict = field(default_factory=dict)
+    hosted: list[NodeSpec] = field(default_factory=list)
 
     @property
     def executable(self) -> str:
         return self.name
+
+    def node_overrides(self) -> dict[str, dict]:
+        """node name -> overrides, for this process's node and the nodes it hosts."""
+        out = {self.name: dict(self.overrides)} if self.overrides else {}
+        for h in self.hosted:
+            out.update(h.node_overrides())
+        return out
 
 
 def graph_nodes(
@@ -32,10 +49,15 @@ def graph_nodes(
     record: bool = True,
     duration: float | None = None,
     managed: bool = False,
+    layout: str = "processes",
 ) -> list[NodeSpec]:
-    """The graph's nodes in start order. ``managed``: the caller performs the plant's lifecycle transitions and
-    a fault ends the plant's process (``avc run``); otherwise the plant configures and activates itself.
-    ``duration`` (s; None = the parameter file's) bounds the run."""
+    """The graph's processes in start order. ``managed``: the caller performs the plant's lifecycle transitions
+    and a fault ends the plant's process (``avc run``); otherwise the plant configures and activates itself.
+    ``duration`` (s; None = the parameter file's) bounds the run. ``layout``: :data:`LAYOUTS`; ``composed``
+    puts the plant and the controller into one process, :data:`LOOP` (the identifier and the recorder stay
+    off the critical path, in processes of their own)."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
     sim_time = {"use_sim_time": True} if lockstep else {}
     nodes = []
     if record:
@@ -49,4 +71,8 @@ def graph_nodes(
     if duration is not None:
         plant["duration"] = float(duration)
     nodes.append(NodeSpec("plant_node", [params_file], plant))
+    if layout == "composed":
+        hosted = [n for n in nodes if n.name in COMPOSED_NODES]
+        loop = NodeSpec(LOOP, [params_file], {"nodes": ",".join(COMPOSED_NODES)}, hosted)
+        nodes = [n for n in nodes if n.name not in COMPOSED_NODES] + [loop]
     return nodes

@@ -18,6 +18,7 @@ from .errors import BagError, OutputError, writing
 from .info import BagInfo, TopicInfo, bag_info
 from .metadata import METADATA_FILE, find_mcap
 from .profile import (
+    GAPS_METADATA,
     GRAPH_TOPICS,
     LATCHED_TOPICS,
     PARAMETERS_METADATA,
@@ -35,6 +36,7 @@ __all__ = [
     "GRAPH_TOPICS",
     "LATCHED_TOPICS",
     "METADATA_FILE",
+    "GAPS_METADATA",
     "PARAMETERS_METADATA",
     "STAMPED_TYPES",
     "RECOVERY_METADATA",

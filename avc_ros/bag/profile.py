@@ -16,6 +16,7 @@ from ..msgtypes import typestore as typestore
 from .errors import BagError
 
 PARAMETERS_METADATA = "avc_parameters"  # MCAP metadata record: the run's effective parameters
+GAPS_METADATA = "avc_recording_gaps"  # MCAP metadata record: topic -> messages sent but not recorded
 
 
 def message_definition(msgtype: str) -> str:

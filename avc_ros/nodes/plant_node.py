@@ -30,7 +30,7 @@ from ..drivers.base import DriverError
 from ..drivers.host import HostLoop
 from ..drivers.safety import SafetyLimits
 from . import messages as m
-from . import qos
+from . import qos, realtime
 from .base import AvcNode
 from .plant_timing import PlantTiming
 from .process import steady_clock
@@ -82,7 +82,14 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.pub_state = self.publisher(JointState, ifc.STATE_TOPIC, pub_qos)
         self.pub_disturbance = self.publisher(WrenchStamped, ifc.DISTURBANCE_TOPIC, pub_qos)
         self.pub_clock = self.publisher(Clock, ifc.CLOCK_TOPIC, pub_qos) if p["publish_clock"] else None
-        self.flush_publishers += [self.pub_state, self.pub_disturbance]
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+        self.pub_latency = self.publisher(Float64MultiArray, ifc.LATENCY_TOPIC, pub_qos)
+        self.latency_msg = Float64MultiArray()
+        self.latency_msg.layout.dim = [MultiArrayDimension(label=",".join(ifc.LATENCY_FIELDS), size=2, stride=2)]
+        self.latency_batch = []  # (sample time, latency) pairs since the last latency message
+        self.latency_sent = 0.0
+        self.flush_publishers += [self.pub_state, self.pub_disturbance, self.pub_latency]
         self.sub_command = self.create_subscription(
             WrenchStamped, ifc.COMMAND_TOPIC, self.on_command, sub_qos, raw=True
         )
@@ -97,7 +104,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.next_clock_k = 0
         self.latency = LatencyStats()
         self.rate = RateMeter()
-        self.counts = dict(retransmits=0)
+        self.counts = dict(retransmits=0, refused_transitions=0)
         self.fault = ""
         self.last_publish_wall = 0.0
         self.wait_since = None
@@ -121,7 +128,9 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     def guard_change_state(self) -> None:
         """``~/change_state`` answers a transition that is not available from the current state with
         success=false, as rclcpp does; rclpy in these wheels raises inside the service callback instead, which
-        ends the process."""
+        ends the process. Refusals are counted (``refused_transitions``)."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
         service = self._service_change_state
         inner = service.callback
 
@@ -130,13 +139,21 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             available = self._state_machine.available_transitions
             if not any((t.label and t.label == a[1]) or (not t.label and t.id == a[0]) for a in available):
                 names = ", ".join(a[1] for a in available)
-                self.get_logger().warning(
+                self.warn(
+                    self.get_logger().warning,
                     f"~/change_state: transition {t.label or t.id} is not available in state "
-                    f"{self.lifecycle_state()} (available: {names}); refused"
+                    f"{self.lifecycle_state()} (available: {names}); refused",
                 )
+                self.counts["refused_transitions"] += 1
                 response.success = False
                 return response
-            return inner(request, response)
+            try:
+                return inner(request, response)
+            except (_rclpy.RCLError, RuntimeError) as e:  # a transition refused inside rcl: the node lives on
+                self.warn(self.get_logger().warning, f"~/change_state: {t.label or t.id} refused: {e}")
+                self.counts["refused_transitions"] += 1
+                response.success = False
+                return response
 
         service.callback = guarded
 
@@ -258,7 +275,10 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             "loop_latency_p99": lat["p99"],
             "loop_latency_max": lat["max"],
         }
-        return {**stats, **self.host.statistics(self.counts), "cpu_seconds": time.process_time(), "fault": self.fault}
+        stats.update(self.host.statistics(self.counts))
+        # the process's real-time settings, when a loop_container applied them (nodes/realtime.py)
+        stats.update(realtime.status)
+        return {**stats, "cpu_seconds": time.process_time(), "fault": self.fault}
 
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()
@@ -309,6 +329,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             self.driver.shutdown()
         except DriverError as e:
             self.get_logger().error(f"driver shutdown: {e}")
+        self.publish_latency()
         self.publish_diagnostics(final=True)
         s = self.statistics()
         self.get_logger().info(
