@@ -177,10 +177,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
     "recorder_node": {
         "output": Param("", "bag directory to create; empty = bags/avc-YYYYmmdd-HHMMSS"),
         "topics": Param(
-            ",".join(
-                (ifc.STATE_TOPIC, ifc.COMMAND_TOPIC, ifc.DISTURBANCE_TOPIC, ifc.ESTIMATE_TOPIC)
-                + (ifc.DISTURBANCE_ESTIMATE_TOPIC, ifc.DIAGNOSTICS_TOPIC)
-            ),
+            ",".join(ifc.RECORDED_TOPICS),
             "comma-separated topics to record; relative names resolve in the recorder's namespace",
         ),
         "compression": Param("zstd", "chunk compression", "", ("zstd", "lz4", "none")),

@@ -35,16 +35,18 @@ def absolute(topic: str, namespace: str = "/") -> str:
     return f"{ns}/{topic}"
 
 
-#: The graph's recorded topics, resolved in the root namespace, and their types.
-GRAPH_TOPICS = {
-    absolute(STATE_TOPIC): STATE_TYPE,
-    absolute(COMMAND_TOPIC): WRENCH_TYPE,
-    absolute(DISTURBANCE_TOPIC): WRENCH_TYPE,
-    absolute(ESTIMATE_TOPIC): ESTIMATE_TYPE,
-    absolute(DISTURBANCE_ESTIMATE_TOPIC): WRENCH_TYPE,
+#: The graph's recorded topics (names as the nodes use them) and their types.
+RECORDED_TOPICS = {
+    STATE_TOPIC: STATE_TYPE,
+    COMMAND_TOPIC: WRENCH_TYPE,
+    DISTURBANCE_TOPIC: WRENCH_TYPE,
+    ESTIMATE_TOPIC: ESTIMATE_TYPE,
+    DISTURBANCE_ESTIMATE_TOPIC: WRENCH_TYPE,
     DIAGNOSTICS_TOPIC: DIAGNOSTICS_TYPE,
-    absolute(LATENCY_TOPIC): ESTIMATE_TYPE,
+    LATENCY_TOPIC: ESTIMATE_TYPE,
 }
+#: The same, resolved in the root namespace (as a bag of a graph in the root namespace holds them).
+GRAPH_TOPICS = {absolute(name): msgtype for name, msgtype in RECORDED_TOPICS.items()}
 #: Topics whose publishers offer TRANSIENT_LOCAL (all of the graph's): the recorder asks for it on these, so that
 #: what was published before it matched a publisher is recorded too.
 LATCHED_TOPICS = frozenset(GRAPH_TOPICS)

@@ -103,7 +103,8 @@ def test_the_bag_holds_exactly_what_the_nodes_published(lockstep_run):
     for m in rec.decode("/diagnostics"):
         for s in m.status:
             last[s.name] = {kv.key: kv.value for kv in s.values}
-    assert set(last) == {"avc_ros: plant_node", "avc_ros: identifier_node", "avc_ros: controller_node"}
+    nodes = {"avc_ros: plant_node", "avc_ros: identifier_node", "avc_ros: controller_node"}
+    assert set(last) == nodes | {"avc_ros: loop_container"}  # the composed layout's process reports too
     sent: dict[str, int] = {}
     for values in last.values():
         for key, value in values.items():

@@ -141,8 +141,8 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
                 names = ", ".join(a[1] for a in available)
                 self.warn(
                     self.get_logger().warning,
-                    f"~/change_state: transition {t.label or t.id} is not available in state "
-                    f"{self.lifecycle_state()} (available: {names}); refused",
+                    f"refused lifecycle transition {t.label or t.id}: not available in state "
+                    f"{self.lifecycle_state()} (available: {names})",
                 )
                 self.counts["refused_transitions"] += 1
                 response.success = False
@@ -150,7 +150,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             try:
                 return inner(request, response)
             except (_rclpy.RCLError, RuntimeError) as e:  # a transition refused inside rcl: the node lives on
-                self.warn(self.get_logger().warning, f"~/change_state: {t.label or t.id} refused: {e}")
+                self.warn(self.get_logger().warning, f"refused lifecycle transition {t.label or t.id}: {e}")
                 self.counts["refused_transitions"] += 1
                 response.success = False
                 return response
