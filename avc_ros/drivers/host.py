@@ -10,9 +10,13 @@ driver is checked exactly as it is run. Per sample::
     host.step()                             # write the limited force for the interval from this sample
 
 A command is accepted only for the current sample (its stamp equals the current
-sample's) or for an earlier one not yet answered; one for a sample that has not
-been published yet is refused (``ahead``), one for a sample already answered is
-a ``duplicate``, and a non-finite force is ``refused`` by the safety layer.
+sample's) or for the previous one (a late command) when that is not yet
+answered. Every other stamp is refused and counted: one for a sample that has
+not been published (a stamp from the future, or one between samples) is
+``ahead``, one for a sample older than the previous is ``old``, one for a sample
+already answered is a ``duplicate``, and a non-finite force is ``refused`` by the
+safety layer. The safety layer's watchdog then ages the accepted command from
+the plant's own sample time it answers, never from a time the command claims.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from __future__ import annotations
 from .base import Driver, Sample
 from .safety import SafeActuator, SafetyLimits
 
-ACCEPTED, DUPLICATE, AHEAD, REFUSED = "accepted", "duplicate", "ahead", "refused"
+ACCEPTED, DUPLICATE, AHEAD, OLD, REFUSED = "accepted", "duplicate", "ahead", "old", "refused"
 
 
 def stamp_ns(t: float) -> int:
@@ -37,14 +41,19 @@ class HostLoop:
         self.k = -1  # index of the newest sample
         self.sample: Sample | None = None  # the newest sample
         self.sample_ns = -1  # its stamp
+        self.previous: tuple[int, float] | None = None  # (stamp ns, sample time s) of the sample before it
         self.answered_ns = -1  # stamp of the newest sample whose command was accepted
         self.counts = dict(
             samples=0, late_commands=0, rejected_commands=0, duplicate_commands=0, commands_received=0, overruns=0
         )
+        # refused for their stamp (also in rejected_commands): a sample not published; one older than the previous
+        self.counts.update(ahead_commands=0, old_commands=0)
 
     def observe(self, sample: Sample) -> None:
         """A new sample from the driver: it becomes the current one; the travel limits are checked."""
         self.k += 1
+        if self.sample is not None:
+            self.previous = (self.sample_ns, self.sample.t)
         self.sample = sample
         self.sample_ns = stamp_ns(sample.t)
         self.safety.observe(sample)
@@ -56,13 +65,25 @@ class HostLoop:
 
     def command(self, force: float, answers_ns: int) -> str:
         """Offer the controller's force (N) for the sample stamped ``answers_ns``; returns the verdict."""
+        if answers_ns == self.sample_ns:
+            answers_t = self.sample.t
+        elif self.previous is not None and answers_ns == self.previous[0]:
+            answers_t = self.previous[1]
+        elif answers_ns > self.sample_ns or self.previous is None or answers_ns > self.previous[0]:
+            self.counts["rejected_commands"] += 1
+            self.counts["ahead_commands"] += 1
+            return AHEAD
+        elif answers_ns <= self.answered_ns:
+            self.counts["duplicate_commands"] += 1
+            return DUPLICATE
+        else:
+            self.counts["old_commands"] += 1
+            return OLD
         if answers_ns <= self.answered_ns:
             self.counts["duplicate_commands"] += 1
             return DUPLICATE
-        if answers_ns > self.sample_ns:
-            self.counts["rejected_commands"] += 1
-            return AHEAD
-        if not self.safety.set_command(force, answers_ns * 1e-9):
+        # the sample's own time, not the command's: the watchdog ages it in the plant's clock
+        if not self.safety.set_command(force, answers_t):
             self.counts["rejected_commands"] += 1
             return REFUSED
         self.counts["commands_received"] += 1

@@ -6,7 +6,9 @@
 * Travel limits: |x1| > x1_limit or |x2| > x2_limit (m) latches a fault; the force
   is zero until an explicit :meth:`SafeActuator.reset` with both carts back inside.
 * Command watchdog: a command older than command_timeout (s of sample time) is
-  stale and zero force is applied.
+  stale and zero force is applied. Its age is the plant's current sample time
+  minus the sample time it answers; a command that claims to answer a sample
+  after the newest one observed is refused (it would never grow old).
 * A command that is not a finite number is refused (counted, never applied).
 
 Pure Python, no rclpy: the plant node and ``avc conformance`` use the same class.
@@ -67,6 +69,9 @@ class SafeActuator:
         if not (isinstance(force, (int, float)) and math.isfinite(force)):
             self.counts["refused_commands"] += 1
             return False
+        if not math.isfinite(answers_t) or (self.last_sample is not None and answers_t > self.last_sample.t):
+            self.counts["refused_commands"] += 1  # from the future: the watchdog could never age it
+            return False
         limit = self.limits.force_limit
         if abs(force) > limit:
             self.counts["clipped_commands"] += 1
@@ -79,7 +84,8 @@ class SafeActuator:
         if self.fault:
             return 0.0
         cmd = self.command
-        if cmd is None or t - cmd[0] > self.limits.command_timeout + 1e-12:
+        age = t - cmd[0] if cmd is not None else math.inf
+        if not (0.0 <= age <= self.limits.command_timeout + 1e-12):
             if cmd is not None:
                 self.counts["watchdog_zero"] += 1
             return 0.0
