@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from avc_ros.config import load_config
 from avc_ros.drivers.host import ACCEPTED, AHEAD, DUPLICATE, OLD, HostLoop, stamp_ns
 from avc_ros.drivers.safety import SafeActuator, SafetyLimits
@@ -70,3 +72,57 @@ def test_only_the_current_or_previous_sample_can_be_answered_and_the_watchdog_ag
         n += 1
     assert host.safety.counts["watchdog_zero"] == 1
     assert n == int(math.floor((0.01 + 1e-12) / h))  # held while within command_timeout of t_{k-1}
+
+
+# -- item 2: a state far ahead of the stream ------------------------------------------------------
+def test_a_state_far_ahead_is_refused_not_adopted_as_the_time_base():
+    from avc_ros import stamps
+
+    h = 884_000
+    gate = stamps.StampGate()
+    assert [gate.classify(k * h) for k in range(3)] == ["new"] * 3
+    assert gate.classify(2 * h + 1000 * 10**9) == "ahead"  # one state stamped +1000 s
+    assert [gate.classify(k * h) for k in range(3, 6)] == ["new"] * 3  # the real stream goes on
+    assert gate.classify(5 * h) == "duplicate" and gate.classify(4 * h) == "old"
+    assert gate.counts == dict(ahead=1, old=1, rebased=0)
+    # a time base that moves for good (a target restarted at t = 0) is taken after REBASE_AFTER states
+    assert all(gate.classify(k * h) == "new" for k in range(6, 100))
+    verdicts = [gate.classify(k * h) for k in range(stamps.REBASE_AFTER)]
+    assert verdicts[:-1] == ["old"] * (stamps.REBASE_AFTER - 1) and verdicts[-1] == "rebased"
+    assert gate.classify(stamps.REBASE_AFTER * h) == "new"
+
+
+@pytest.mark.graph
+def test_one_state_stamped_1000_s_ahead_does_not_silence_the_controller_and_the_identifier(tmp_path):
+    from helpers import Probe, params_file, processes, start_node
+    from std_msgs.msg import Float64MultiArray
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import stamp_ns
+    from avc_ros.nodes.qos import stream_qos
+
+    params = params_file(tmp_path, "all.timing_mode=realtime", "identifier_node.niceness=0")
+    with processes() as procs:
+        start_node(procs, "controller_node", params, "-p", "feedforward:=false", log=tmp_path / "c.log")
+        start_node(procs, "identifier_node", params, log=tmp_path / "i.log")
+        probe = Probe()
+        estimates = []
+        probe.node.create_subscription(Float64MultiArray, ifc.ESTIMATE_TOPIC, estimates.append, stream_qos())
+        try:
+            probe.spin(30, until=lambda: probe.pub.get_subscription_count() >= 2)
+            assert probe.pub.get_subscription_count() >= 2
+            probe.spin(0.5)
+            probe.state(0)
+            probe.spin(5, until=lambda: len(probe.commands) == 1 and len(estimates) == 1)
+            probe.state(int(1000.0 / 0.000884))  # one state stamped about 1000 s ahead
+            for k in range(1, 4):
+                probe.state(k)
+            probe.spin(5, until=lambda: len(probe.commands) >= 4 and len(estimates) >= 4)
+            probe.spin(1.2)  # the diagnostics
+        finally:
+            probe.close()
+    h_ns = 0.000884e9
+    assert [stamp_ns(c.header.stamp) for c in probe.commands] == [int(round(k * h_ns)) for k in range(4)]
+    assert [e.data[0] for e in estimates] == pytest.approx([k * 0.000884 for k in range(4)])
+    assert probe.diagnostics["avc_ros: controller_node"][2]["ahead_states"] == "1"
+    assert probe.diagnostics["avc_ros: identifier_node"][2]["ahead_states"] == "1"

@@ -15,7 +15,9 @@ estimate older than the sample.
 
 Rejected and counted, never fed to the controller: states with non-finite
 values, wrong joint names or entry counts; estimates with non-finite values or
-the wrong layout. A command is never non-finite and is clipped to
+the wrong layout; a state (or estimate) stamped more than a second after the
+stream's newest (:mod:`avc_ros.stamps`: a forged or corrupted stamp, which would
+otherwise become the time base and make every real state look old). A command is never non-finite and is clipped to
 ``force_limit``. With no state for ``state_timeout`` s (wall clock) the
 controller reports it and commands nothing until states return.
 """
@@ -27,6 +29,7 @@ import time
 from collections import deque
 
 from .. import interfaces as ifc
+from .. import stamps
 from ..core import scenario
 from ..core.estimator import HarmonicEstimate
 from ..core.simulation import control_step
@@ -64,7 +67,9 @@ class ControllerNode(AvcNode):
         self.latched = None  # HarmonicEstimate in use
         self.last_ns = -1
         self.last_command = None
+        self.state_gate, self.estimate_gate = stamps.StampGate(), stamps.StampGate()
         self.counts = dict(commands=0, rejected_states=0, rejected_estimates=0, duplicate_states=0)
+        self.counts.update(ahead_states=0, ahead_estimates=0, out_of_order_states=0, rebased=0)
         self.counts.update(saturated=0, nonfinite_forces=0)
         self.rate = RateMeter()
         self.last_state_wall = None
@@ -77,11 +82,25 @@ class ControllerNode(AvcNode):
         if state is None:
             return
         sec, nsec, meas, _applied, ns = state
-        if ns <= self.last_ns:
+        verdict = self.state_gate.classify(ns)
+        if verdict == stamps.AHEAD:
+            self.counts["ahead_states"] += 1
+            self.warn(self.get_logger().warning, f"refused a state stamped {ns} ns: far ahead of the stream")
+            return
+        if verdict == stamps.OLD:
+            self.counts["out_of_order_states"] += 1
+            return
+        if verdict == stamps.DUPLICATE and ns == self.last_ns:
             self.counts["duplicate_states"] += 1
-            if ns == self.last_ns and self.last_command is not None:
+            if self.last_command is not None:
                 self.send(self.pub_command, self.last_command)
             return
+        if verdict == stamps.REBASED:
+            self.counts["rebased"] += 1
+            self.get_logger().warning(f"the state stream's time base moved to {ns} ns; feed-forward dropped")
+            self.estimates.clear()
+            self.estimate_gate = stamps.StampGate()
+            self.previous_t, self.latched = -math.inf, None
         self.last_state_wall = time.monotonic()
         if self.stale:
             self.stale = False
@@ -96,7 +115,14 @@ class ControllerNode(AvcNode):
             self.warn(self.get_logger().warning, f"rejected an estimate message: {est}")
             return
         t = est["t"]
-        if self.estimates and t <= self.estimates[-1][0]:
+        verdict = self.estimate_gate.classify(int(round(t * 1e9)))
+        if verdict == stamps.AHEAD:
+            self.counts["ahead_estimates"] += 1
+            self.warn(self.get_logger().warning, f"refused an estimate for t = {t} s: far ahead of the stream")
+            return
+        if verdict == stamps.REBASED:
+            self.estimates.clear()
+        elif verdict != stamps.NEW:
             return  # a repeat (lockstep retry) or out of order
         latched = None
         if est["latched"] and est["latched_omega"] > 0.0:
@@ -158,7 +184,7 @@ class ControllerNode(AvcNode):
         }
         if self.stale:
             level, text = 2, f"no state for more than {self.p['state_timeout']} s; not commanding"
-        elif self.counts["rejected_states"] or self.counts["rejected_estimates"]:
+        elif any(self.counts[k] for k in ("rejected_states", "rejected_estimates", "ahead_states", "ahead_estimates")):
             level, text = 1, "rejected input"
         else:
             level, text = 0, "commanding" if self.last_state_wall else "waiting for states"

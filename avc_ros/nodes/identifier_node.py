@@ -11,7 +11,9 @@ they answer.
 
 A state with non-finite values, the wrong joint names or the wrong number of
 entries is rejected and counted, never fed to the estimator. A repeated stamp
-(the lockstep plant's retry) is answered from cache; an older one is dropped.
+(the lockstep plant's retry) is answered from cache; an older one is dropped; one
+more than a second after the stream's newest is refused and counted
+(:mod:`avc_ros.stamps`), never adopted as the time base.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import os
 import time
 
 from .. import interfaces as ifc
+from .. import stamps
 from ..config import ConfigError
 from ..core import estimator, scenario
 from . import messages as m
@@ -64,7 +67,9 @@ class IdentifierNode(AvcNode):
         self.estimate_shape, self.force_shape = m.shape("estimate"), m.shape("disturbance")
         self.last_ns = -1
         self.cache = None
+        self.gate = stamps.StampGate()
         self.counts = dict(samples=0, rejected_states=0, duplicate_states=0, out_of_order_states=0)
+        self.counts.update(ahead_states=0, rebased=0)
         self.rate = RateMeter()
         self.last_state_wall = None
 
@@ -73,14 +78,23 @@ class IdentifierNode(AvcNode):
         if state is None:
             return
         sec, nsec, meas, applied, ns = state
-        if ns == self.last_ns:
+        verdict = self.gate.classify(ns)
+        if verdict == stamps.DUPLICATE:
             self.counts["duplicate_states"] += 1
             for pub, msg in zip((self.pub_estimate, self.pub_fe), self.cache, strict=True):
                 self.send(pub, msg)
             return
-        if ns < self.last_ns:
+        if verdict == stamps.OLD:
             self.counts["out_of_order_states"] += 1
             return
+        if verdict == stamps.AHEAD:
+            self.counts["ahead_states"] += 1
+            self.warn(self.get_logger().warning, f"refused a state stamped {ns} ns: far ahead of the stream")
+            return
+        if verdict == stamps.REBASED:
+            self.counts["rebased"] += 1
+            self.get_logger().warning(f"the state stream's time base moved to {ns} ns; identification restarts")
+            self.estimator.restart()
         if self.last_ns < 0 and self.p["niceness"]:
             # only now: a process niced from its start is slow to discover its peers (seconds, on a busy machine)
             os.nice(self.p["niceness"])
@@ -113,8 +127,9 @@ class IdentifierNode(AvcNode):
         }
         if silent:
             level, text = 2, "no state for more than 1 s"
-        elif self.counts["rejected_states"]:
-            level, text = 1, f"{self.counts['rejected_states']} state messages rejected"
+        elif self.counts["rejected_states"] or self.counts["ahead_states"]:
+            n = self.counts["rejected_states"] + self.counts["ahead_states"]
+            level, text = 1, f"{n} state messages rejected"
         else:
             level, text = 0, status.stage
         self.send_diagnostics(level, text, values)
