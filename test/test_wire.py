@@ -69,7 +69,9 @@ def test_other_shapes_take_the_slow_path_with_the_same_rules():
         assert "non-finite" in c.read_state(serialize_message(c.joint_state(stamp, CartState(bad, 0.0, 0.0, 0.0))))
         assert "non-finite" in c.read_force(serialize_message(c.wrench(stamp, bad, ifc.FORCE_FRAME)))
     other_frame = serialize_message(c.wrench(stamp, 1.5, "world"))
-    assert c.shape("command").decode(other_frame) is None and c.read_force(other_frame) == (3, 5, 1.5)
+    assert c.shape("command").decode(other_frame) is None
+    assert c.read_force(other_frame) == "frame_id 'world' (expected 'absorber_cart')"  # issue 13.3: not applied
+    assert c.read_force(serialize_message(c.wrench(stamp, 1.5, ifc.FORCE_FRAME))) == (3, 5, 1.5)
 
 
 @settings(max_examples=50, deadline=None)

@@ -157,12 +157,22 @@ def encode_state(sec: int, nanosec: int, state: CartState, applied: float) -> by
     return shape("state").encode(sec, nanosec, ifc.state_wire_values(state, applied))
 
 
+#: frame_id of each force shape (the contract: :mod:`avc_ros.interfaces`)
+_FORCE_FRAMES = {"command": ifc.FORCE_FRAME, "disturbance": ifc.DISTURBANCE_FRAME}
+
+
 def read_force(data: bytes, name: str = "command"):
-    """(stamp sec, nanosec, force.x) from a serialized WrenchStamped, or the reason it is rejected."""
+    """(stamp sec, nanosec, force.x) from a serialized WrenchStamped, or the reason it is rejected.
+
+    A force in another frame than the contract's (a command not in ``absorber_cart``) is rejected: the fast
+    path matches the frame in its template, the slow path checks it."""
     sh = shape(name)
     fast = sh.decode(data)
     if fast is None:
         msg = sh.deserialize(data)
+        frame = _FORCE_FRAMES[name]
+        if msg.header.frame_id != frame:
+            return f"frame_id {msg.header.frame_id!r} (expected {frame!r})"
         sec, nsec, fx = msg.header.stamp.sec, msg.header.stamp.nanosec, msg.wrench.force.x
     else:
         sec, nsec, (fx,) = fast
