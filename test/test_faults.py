@@ -6,6 +6,7 @@ Each test reproduces one defect found by attacking the running graph (it failed 
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -126,3 +127,74 @@ def test_one_state_stamped_1000_s_ahead_does_not_silence_the_controller_and_the_
     assert [e.data[0] for e in estimates] == pytest.approx([k * 0.000884 for k in range(4)])
     assert probe.diagnostics["avc_ros: controller_node"][2]["ahead_states"] == "1"
     assert probe.diagnostics["avc_ros: identifier_node"][2]["ahead_states"] == "1"
+
+
+# -- item 5: spoofed UDP state --------------------------------------------------------------------
+def _udp_driver(timeout: float = 0.1):
+    import socket
+
+    from helpers import free_ports
+
+    from avc_ros import drivers
+
+    local, target = free_ports()
+    p = _plant(
+        "plant_node.driver=udp",
+        "plant_node.encoder_counts_per_meter=226630.0",
+        f"plant_node.udp_local_port={local}",
+        f"plant_node.udp_target_port={target}",
+        f"plant_node.udp_timeout={timeout}",
+    )
+    d = drivers.load("udp")
+    d.configure(p)
+    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fake.bind(("127.0.0.1", target))
+    fake.settimeout(1.0)
+    return d, fake, ("127.0.0.1", local)
+
+
+def test_the_udp_driver_refuses_spoofed_and_implausible_state():
+    """No sender check, sequence numbers up to 2^31 ahead, time and positions unchecked: a sequence jump
+    ended the run with a false 'no packet' message, a huge time crashed the plant, a 9475 m sample latched a
+    travel fault, a NaN effort was accepted."""
+    import socket
+
+    from avc_ros.drivers import udp
+    from avc_ros.drivers.base import DriverError
+
+    d, fake, host = _udp_driver(timeout=0.3)
+    spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spoof.bind(("127.0.0.1", 0))
+    h = 884_000
+    try:
+        d.activate()
+        fake.recv(64)
+
+        def send(sock, seq, t_ns, e1=0, applied=0.0):
+            sock.sendto(udp.pack_state(seq, t_ns, e1, 0, applied, 0), host)
+
+        send(fake, 1, h)
+        assert d.read(0.5).t == pytest.approx(884e-6)
+        send(spoof, 2, 2 * h, e1=226630 // 100)  # another sender: not the target
+        send(fake, 2 + 2**31 - 2, 3 * h)  # a sequence number 2^31 ahead
+        send(fake, 2, 2**62)  # a huge time
+        send(fake, 2, 2 * h + 5 * 10**9)  # seq + 1 but 5 s later
+        send(fake, 2, 2 * h, e1=9475 * 226630)  # 9475 m
+        send(fake, 2, 2 * h, applied=math.nan)  # NaN effort
+        send(fake, 2, 2 * h, applied=1e9)  # an implausible force
+        time.sleep(0.05)
+        assert d.read(0.05) is None
+        c = d.counters
+        assert c["foreign"] == 1 and c["implausible"] == 6 and c["lost"] == 0
+        send(fake, 2, 2 * h, e1=2266)  # the real next sample is still taken
+        s = d.read(0.5)
+        assert s.t == pytest.approx(2 * 884e-6) and s.x1 == pytest.approx(0.01, rel=1e-3)
+        # a stream of refused packets is not silence: the fault says what was refused
+        with pytest.raises(DriverError, match=r"no acceptable state .* [1-9][0-9]* refused \(the last: .*sequence"):
+            for _ in range(40):
+                send(fake, 2**20, 3 * h)
+                d.read(0.02)
+    finally:
+        d.shutdown()
+        fake.close()
+        spoof.close()

@@ -12,9 +12,18 @@ newer than the last accepted one is dropped (counted as ``duplicate_or_late``),
 a jump in sequence counts the missing ones as ``lost``, a malformed packet is
 counted and dropped, and samples are delivered once each, in sequence order,
 with their own sample times: the host never sees an old sample as a new one. No
-packet for ``udp_timeout`` s raises DriverError (the host then commands zero
-force and reports the fault); the target, for its part, applies zero force when
-its commands stop.
+acceptable packet for ``udp_timeout`` s raises DriverError (the host then
+commands zero force and reports the fault); the target, for its part, applies
+zero force when its commands stop.
+
+Spoofed and implausible state is refused and counted, never delivered: a
+datagram from any other address or port than the configured target's
+(``foreign``); and (``implausible``) a sequence number more than
+``udp_timeout / h`` + 16 ahead (no target loses more without the driver timing
+out), a sample time that is not the expected one (the last accepted time plus
+the sequence step times h, within h / 4) or is beyond the stamp's range, a
+position beyond ``udp_max_position``, an applied force that is not finite or is
+beyond twice ``force_limit`` (the host never commands more than the limit).
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ STATE = struct.Struct("<4sHHIqiifI")
 COMMAND = struct.Struct("<4sHHIqf")
 FLAG_ENABLE = 1  # command: actuator enabled; without it the target applies zero force
 FLAG_FAULT = 1  # state: the target is in a fault (e-stop, amplifier fault) and applies zero force
+MAX_T_NS = 2**31 * 10**9  # a sample time must fit the message stamp (int32 seconds)
 
 
 def pack_state(seq: int, t_ns: int, enc1: int, enc2: int, applied: float, cmd_seq: int, flags: int = 0) -> bytes:
@@ -95,7 +105,16 @@ class UdpDriver(Driver):
             47100, "udp driver: this node's UDP port, where the target sends states", "positive", high=65535
         ),
         "udp_force_gain": Param(1.0, "udp driver: target force units per N", "positive"),
-        "udp_timeout": Param(0.1, "udp driver: no state packet for this long (s) is a fault", "positive"),
+        "udp_timeout": Param(
+            0.5,
+            "udp driver: no acceptable state packet for this long (s) is a fault (and ends the run); the "
+            "target's own watchdog zeroes the force much sooner",
+            "positive",
+            high=10.0,
+        ),
+        "udp_max_position": Param(
+            1.0, "udp driver: a cart position beyond this (m) is implausible: the packet is refused", "positive"
+        ),
     }
 
     def on_configure(self, params: dict) -> None:
@@ -105,6 +124,10 @@ class UdpDriver(Driver):
             raise DriverError("driver udp: encoder_counts_per_meter must be > 0 (the ECP's encoders: 226630.0)")
         self.gain = params["udp_force_gain"]
         self.timeout = params["udp_timeout"]
+        self.max_position = params["udp_max_position"]
+        self.max_force = 2.0 * params["force_limit"]
+        self.h_ns = int(round(self.sample_period * 1e9))
+        self.window = int(math.ceil(self.timeout / self.sample_period)) + 16  # largest plausible sequence step
         self.target = loopback_address(params["udp_target_host"], params["udp_target_port"], "udp_target_host")
         local = loopback_address(params["udp_target_host"], params["udp_local_port"], "udp_local_port")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -120,6 +143,10 @@ class UdpDriver(Driver):
         self.answer_ns = 0  # sample time of the last delivered sample
         self.heard = time.monotonic()
         self.counters = dict(packets=0, lost=0, duplicate_or_late=0, malformed=0, target_faults=0)
+        self.counters.update(foreign=0, implausible=0)
+        self.last_t_ns = None  # sample time of the last accepted state
+        self.refused = 0  # refused since the last accepted state
+        self.refusal = ""  # why the last one was refused
         self.queue: collections.deque = collections.deque()
         self.target_fault = False
 
@@ -148,24 +175,58 @@ class UdpDriver(Driver):
         """Take every packet waiting on the socket; queue the acceptable states in sequence order."""
         while True:
             try:
-                data = self.sock.recv(2048)
+                data, sender = self.sock.recvfrom(2048)
             except (BlockingIOError, OSError):
                 return
+            if sender != self.target:
+                self._refuse("foreign", f"a datagram from {sender[0]}:{sender[1]}, not the target")
+                continue
             packet = unpack_state(data)
             if packet is None:
                 self.counters["malformed"] += 1
                 continue
             flags, seq, t_ns, e1, e2, applied, _cmd_seq = packet
             self.counters["packets"] += 1
+            ahead = 1
             if self.seq is not None:
                 ahead = (seq - self.seq) & 0xFFFFFFFF
                 if ahead == 0 or ahead >= 0x80000000:
                     self.counters["duplicate_or_late"] += 1
                     continue
+            why = self._implausible(ahead, t_ns, e1, e2, applied)
+            if why:
+                self._refuse("implausible", why)
+                continue
+            if self.seq is not None:
                 self.counters["lost"] += ahead - 1
             self.seq = seq
+            self.last_t_ns = t_ns
+            self.refused = 0
             self.heard = time.monotonic()
             self.queue.append((flags, t_ns, e1, e2, applied))
+
+    def _refuse(self, counter: str, why: str) -> None:
+        self.counters[counter] += 1
+        self.refused += 1
+        self.refusal = why
+
+    def _implausible(self, ahead: int, t_ns: int, e1: int, e2: int, applied: float) -> str:
+        """Why a state packet cannot be the target's next sample ("" if it can)."""
+        if ahead > self.window:
+            return f"a sequence jump of {ahead} (at most {self.window} plausible)"
+        if not 0 <= t_ns < MAX_T_NS:
+            return f"sample time {t_ns} ns out of range"
+        if self.last_t_ns is not None:
+            expected = self.last_t_ns + ahead * self.h_ns
+            if abs(t_ns - expected) > self.h_ns // 4:
+                return f"sample time {t_ns} ns, expected {expected} ns"
+        for name, counts in (("x1", e1), ("x2", e2)):
+            if abs(counts / self.counts_per_meter) > self.max_position:
+                return f"{name} = {counts / self.counts_per_meter:.4g} m beyond udp_max_position"
+        force = applied / self.gain
+        if not (math.isfinite(force) and abs(force) <= self.max_force):
+            return f"applied force {force} N"
+        return ""
 
     def on_read(self, timeout: float) -> Sample | None:
         self._drain()
@@ -174,7 +235,13 @@ class UdpDriver(Driver):
             self._drain()
         if not self.queue:
             if time.monotonic() - self.heard > self.timeout:
-                raise DriverError(f"driver udp: no packet from {self.target[0]}:{self.target[1]} for {self.timeout} s")
+                where = f"{self.target[0]}:{self.target[1]}"
+                if self.refused:
+                    raise DriverError(
+                        f"driver udp: no acceptable state from {where} for {self.timeout} s: "
+                        f"{self.refused} refused (the last: {self.refusal})"
+                    )
+                raise DriverError(f"driver udp: no packet from {where} for {self.timeout} s")
             return None
         flags, t_ns, e1, e2, applied = self.queue.popleft()
         if flags & FLAG_FAULT and not self.target_fault:
