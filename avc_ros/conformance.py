@@ -6,11 +6,17 @@ step the actuator), with no ROS involved, and judge it by what the driver
 itself reports: its sample times and the force it says the actuator applied. A
 driver that does not report the applied force is judged by what the host wrote
 to it.
+
+A check judges the driver, not the host's scheduling: before each check the
+samples queued while the previous one was judged are drained (observed, not
+answered), and every criterion is measured in the driver's own sample time and
+printed with its value, so that a FAIL row shows the condition that failed.
 """
 
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -58,6 +64,17 @@ class Host:
             if time.monotonic() > deadline:
                 raise DriverError(f"driver {self.driver.name}: no sample within {max(wait, 1.0)} s")
 
+    def drain(self) -> int:
+        """Take the samples already waiting (observed, not answered); returns how many. A sample-synchronous
+        driver has none waiting: its next sample comes only after a write."""
+        n = 0
+        if self.driver.synchronous:
+            return 0
+        while (s := self.driver.read(0.0)) is not None:
+            self.loop.observe(s)
+            n += 1
+        return n
+
     def run(self, n: int, command: Callable[[int, Sample], float | None]) -> list[tuple[Sample, float]]:
         """n cycles: sample, command(i, sample) (None = send nothing new), write; returns (sample, written)."""
         out = []
@@ -76,34 +93,58 @@ class Host:
         return later[0] if later else rows[i][1]
 
 
+def _criteria(**criteria: bool) -> tuple[bool, str]:
+    """(all of them hold, every criterion with its value), for a Check's verdict and detail."""
+    return all(criteria.values()), "; ".join(f"{k.replace('_', ' ')}: {bool(v)}" for k, v in criteria.items())
+
+
 def _rate(host: Host) -> Check:
     rows = host.run(400, lambda i, s: 0.0)
     t = np.array([s.t for s, _ in rows])
     dt = np.diff(t)
     h = host.driver.sample_period
-    median = float(np.median(dt))
-    ok = bool(np.all(dt > 0)) and abs(median - h) <= 0.02 * h
+    median = statistics.median(dt.tolist())  # (np.median imports numpy.ma: a pause of its own, mid-check)
+    ok, detail = _criteria(monotonic=bool(np.all(dt > 0)), median_within_2_percent=abs(median - h) <= 0.02 * h)
     return Check(
         "sample times monotonic, at the declared rate",
         ok,
-        f"{len(t)} samples, dt median {median * 1e3:.4f} ms (declared {h * 1e3:.4f}), min {dt.min() * 1e3:.4f} ms",
+        f"{len(t)} samples, dt median {median * 1e3:.4f} ms (declared {h * 1e3:.4f}), min {dt.min() * 1e3:.4f} ms; "
+        + detail,
     )
 
 
 def _watchdog(host: Host) -> Check:
+    """2 N is commanded until the driver reports applying it; then no command: in sample time, the host
+    writes 2 N while the last command is at most command_timeout old and zero after, and the driver reports
+    zero from then on."""
     timeout = host.safety.limits.command_timeout
     h = host.driver.sample_period
+    confirm = max(int(math.ceil(0.2 / h)), 10)  # commanding 2 N until it is reported applied (at most 0.2 s)
+    last = None
+    for _ in range(confirm):
+        rows = host.run(1, lambda i, s: 2.0)
+        last = rows[0][0].t
+        if rows[0][0].applied is None or abs(rows[0][0].applied - 2.0) < 1e-3:
+            break
+    applied_before = any(s.applied is None or abs(s.applied - 2.0) < 1e-3 for s, _ in rows)
     n = int(math.ceil(timeout / h)) + 40
-    rows = host.run(n, lambda i, s: 2.0 if i == 0 else None)
-    t0 = rows[0][0].t
-    after = [host.applied_after(rows, i) for i, (s, _) in enumerate(rows[:-2]) if s.t - t0 > timeout + 2 * h]
-    before = max(host.applied_after(rows, i) for i in range(min(10, len(rows) - 1)))
-    ok = abs(before - 2.0) < 1e-3 and bool(after) and all(a == 0.0 for a in after)
+    rows = host.run(n, lambda i, s: None)
+    fresh = [w for s, w in rows if s.t - last <= timeout + 1e-12]
+    stale = [w for s, w in rows if s.t - last > timeout + 1e-12]
+    reported = [s.applied for s, _ in rows if s.applied is not None]
+    last_two = max((i for i, a in enumerate(reported) if a != 0.0), default=-1)
+    tail = reported[last_two + 1 :]
+    ok, detail = _criteria(
+        driver_applied_2_N=applied_before,
+        host_wrote_2_N_while_fresh=bool(fresh) and all(abs(w - 2.0) < 1e-9 for w in fresh),
+        host_wrote_0_once_stale=bool(stale) and all(w == 0.0 for w in stale),
+        driver_reports_0_at_the_end=not reported or len(tail) >= 20,
+    )
     return Check(
         "zero force after the command timeout",
         ok,
-        f"2 N applied ({before:.4g}), then {len(after)} samples past {timeout} s: "
-        f"all zero {all(a == 0 for a in after)}",
+        f"{len(fresh)} samples within {timeout} s of the last command, {len(stale)} after; "
+        f"driver reported zero on its last {len(tail)} samples; " + detail,
     )
 
 
@@ -152,6 +193,7 @@ def _deactivate(host: Host) -> Check:
     host.run(50, lambda i, s: 3.0)
     host.safety.zero()
     host.driver.deactivate()
+    host.drain()  # sampled before the target heard of the deactivation
     later = [host.next_sample(0.2) for _ in range(10)]
     applied = [s.applied for s in later if s.applied is not None]
     ok = host.written[-1] == 0.0 and all(a == 0.0 for a in applied[2:])
@@ -179,23 +221,29 @@ def _travel(host: Host) -> Check:
         zero_after = all(w == 0.0 for _, w in rows[first:])
         refused = ""
         inside = False
+        resumed = None
+        # per sample: observe, try the reset, answer; a reset accepted on a sample inside the band must let
+        # that very sample's command through (the next delivered sample may be outside again: the undamped
+        # plant crosses the band in about two samples, and a lost packet must not fail the check)
         for _ in range(int(3.0 / h)):
             s = host.next_sample()
-            host.loop.command(0.0, stamp_ns(s.t))
-            host.loop.step()
             why = host.safety.reset()
             if why and not refused:
                 refused = why
+            host.loop.command(0.5 if not why else 0.0, stamp_ns(s.t))
+            written = host.loop.step()
             if not why:
-                inside = True
+                inside, resumed = True, written
                 break
-        resumed = host.run(20, lambda i, s: 0.5)
-        ok = zero_after and bool(refused) and inside and any(w == 0.5 for _, w in resumed)
+        ok, detail = _criteria(
+            fault_latched=True,
+            zero_force_while_latched=zero_after,
+            reset_outside_refused=bool(refused),
+            reset_inside_accepted=inside,
+            force_resumed_after_reset=resumed == 0.5,
+        )
         return Check(
-            "travel-limit fault latched and reset",
-            ok,
-            f"fault at x1 = {rows[first][0].x1 * 1e3:.3f} mm; zero force while latched: {zero_after}; "
-            f"reset outside refused: {bool(refused)}; reset inside accepted: {inside}",
+            "travel-limit fault latched and reset", ok, f"fault at x1 = {rows[first][0].x1 * 1e3:.3f} mm; " + detail
         )
     finally:
         host.safety.limits = lim
@@ -233,7 +281,7 @@ def run_checks(name: str, params: dict) -> list[Check]:
         host = Host(name, params)
         host.driver.activate()
         for title, fn in CHECKS:
-            checks.append(_guard(title, lambda fn=fn: fn(host)))
+            checks.append(_guard(title, lambda fn=fn: _drained(fn, host)))
     except DriverError as e:
         checks.append(Check("driver configures and activates", False, str(e)))
     finally:
@@ -243,6 +291,11 @@ def run_checks(name: str, params: dict) -> list[Check]:
             except DriverError:
                 pass
     return checks
+
+
+def _drained(fn, host: Host) -> Check:
+    host.drain()  # what queued while the previous check was judged is not this check's
+    return fn(host)
 
 
 def _guard(title: str, fn) -> Check:

@@ -198,3 +198,70 @@ def test_the_udp_driver_refuses_spoofed_and_implausible_state():
         d.shutdown()
         fake.close()
         spoof.close()
+
+
+# -- item 20: the conformance checks judge the driver, not the host's scheduling ----------------------
+class LossyDriver(SimDriver):
+    """Every other sample lost on its way (as with a dropped packet): the next delivered one is 2 h later."""
+
+    def on_write(self, force):
+        super().on_write(force)
+        super().on_write(force)
+
+
+def test_the_travel_check_does_not_need_the_sample_after_the_reset_inside_the_band(monkeypatch):
+    """The undamped plant crosses the +-0.5 mm band in about two samples; the reset succeeds on the one
+    sample inside, and the old check needed the next delivered sample to be inside too: one lost packet
+    failed it, and its FAIL row listed every criterion as True."""
+    from avc_ros import conformance, drivers
+
+    real = drivers.base.available
+    monkeypatch.setattr(drivers.base, "available", lambda: {**real(), "lossy": "test_faults:LossyDriver"})
+    monkeypatch.setattr(conformance, "CHECKS", [c for c in conformance.CHECKS if c[0].startswith("travel")])
+    (check,) = conformance.run_checks("lossy", _plant())
+    assert check.passed, check.detail
+    for criterion in ("zero force while latched: True", "reset inside accepted: True", "force resumed after reset"):
+        assert criterion in check.detail
+
+
+@pytest.mark.slow
+def test_the_watchdog_check_passes_after_a_pause_that_queued_samples():
+    """A 12 ms pause before the watchdog check (numpy.ma's import in the rate check) queued 18 samples; the
+    host wrote 2 N to them in 0.2 ms and the target, which applies only the newest command, never applied it."""
+    import subprocess
+    import sys
+
+    from helpers import ROOT, env, free_ports
+
+    from avc_ros import conformance
+
+    host_port, port = free_ports()
+    target = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "ecp-target", "--set", "plant_node.encoder_counts_per_meter=226630.0",
+         "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+
+    def pause(host):
+        time.sleep(0.03)  # about 34 samples queue up
+        return conformance.Check("pause", True, "")
+
+    checks = dict(conformance.CHECKS)
+    sequence = [("pause", pause), ("watchdog", checks["zero force after the command timeout"])] * 3
+    try:
+        time.sleep(0.8)
+        plant = _plant(
+            "plant_node.driver=udp",
+            "plant_node.encoder_counts_per_meter=226630.0",
+            f"plant_node.udp_target_port={port}",
+            f"plant_node.udp_local_port={host_port}",
+        )
+        saved, conformance.CHECKS = conformance.CHECKS, sequence
+        try:
+            results = conformance.run_checks("udp", plant)
+        finally:
+            conformance.CHECKS = saved
+    finally:
+        target.terminate()
+        target.communicate(timeout=10)
+    assert [(c.name, c.detail) for c in results if not c.passed] == []
