@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jitter", type=float, default=0.0, metavar="S", help="add a uniform 0..S s delay (reorders)")
     p.add_argument("--silent-after", type=float, default=0.0, metavar="S", help="stop sending after S s; 0 = never")
     p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.add_argument(
+        "--pair",
+        choices=("configured", "first"),
+        default="configured",
+        help="take commands only from the configured host address (default) or from the first enabling sender",
+    )
     p.set_defaults(func=cmd_ecp_target, out_default="results/ecp-target")
     p = sub.add_parser("conformance", help="check a plant driver against the interface and the safety rules")
     _common(p)
@@ -327,7 +333,7 @@ def cmd_ecp_target(args) -> int:
     # the target speaks the udp driver's protocol: its addresses and ports are that driver's parameters
     plant = load_config(args.params_file, ["plant_node.driver=udp", *args.set]).section("plant_node")
     try:
-        target = EcpTarget(plant, plant["udp_target_port"], plant["udp_local_port"], faults)
+        target = EcpTarget(plant, plant["udp_target_port"], plant["udp_local_port"], faults, pair=args.pair)
     except DriverError as e:
         raise UsageError(str(e)) from None
     print(
@@ -343,7 +349,8 @@ def cmd_ecp_target(args) -> int:
     stats = target.run(args.duration, should_stop=lambda: bool(stop))
     print(
         f"ecp-target: {stats.samples} samples, {stats.sent} states sent ({stats.dropped_states} dropped), "
-        f"{stats.commands} commands ({stats.dropped_commands} dropped, {stats.stale_commands} stale), "
+        f"{stats.commands} commands ({stats.dropped_commands} dropped, {stats.stale_commands} stale, "
+        f"{stats.foreign_commands} from another sender refused), "
         f"{stats.zero_force_samples} samples at zero force, {stats.overruns} overruns",
         flush=True,
     )

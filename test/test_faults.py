@@ -265,3 +265,42 @@ def test_the_watchdog_check_passes_after_a_pause_that_queued_samples():
         target.terminate()
         target.communicate(timeout=10)
     assert [(c.name, c.detail) for c in results if not c.passed] == []
+
+
+# -- item 6: the reference target and forged commands -------------------------------------------------
+@pytest.mark.parametrize("pair", ["configured", "first"])
+def test_the_reference_target_takes_commands_only_from_its_paired_host(pair):
+    """avc ecp-target applied 50 N for 1.05 s from a forged sender, 944 ms of it after the host had
+    latched a travel fault."""
+    import socket
+    import threading
+
+    from helpers import free_ports
+
+    from avc_ros.drivers import udp
+    from avc_ros.drivers.ecp_target import EcpTarget
+
+    host_port, port = free_ports()
+    params = _plant("plant_node.driver=udp", "plant_node.encoder_counts_per_meter=226630.0")
+    target = EcpTarget(params, port, host_port, pair=pair)
+    host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    host.bind(("127.0.0.1", host_port))
+    forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    forger.bind(("127.0.0.1", 0))
+    if pair == "first":  # the forger is first -- but without the enable bit it does not pair
+        forger.sendto(udp.pack_command(1, 0, 50.0, enable=False), ("127.0.0.1", port))
+        time.sleep(0.01)
+    host.sendto(udp.pack_command(1, 0, 0.0), ("127.0.0.1", port))  # the host enables the actuator at 0 N
+    runner = threading.Thread(target=target.run, args=(0.5,))
+    runner.start()
+    try:
+        for seq in range(2, 40):
+            forger.sendto(udp.pack_command(10_000 + seq, 0, 50.0), ("127.0.0.1", port))
+            host.sendto(udp.pack_command(seq, 0, 0.0), ("127.0.0.1", port))
+            time.sleep(0.002)
+    finally:
+        runner.join(timeout=10)
+        host.close()
+        forger.close()
+    assert target.stats.foreign_commands >= 20 and target.stats.commands >= 20
+    assert target.stats.zero_force_samples == target.stats.samples  # the forged 50 N was never applied

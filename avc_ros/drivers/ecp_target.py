@@ -11,6 +11,12 @@ enabling command (the driver's activation); then, every sample period, it:
    positions to encoder counts;
 4. sends a state packet.
 
+Commands are taken only from the host it is paired with: by default the
+configured host address (``udp_target_host``:``udp_local_port``, where it sends
+its states and from where the ``udp`` driver sends its commands); with
+``pair="first"``, the address and port of the first enabling command. Any other
+sender's datagrams are counted (``foreign_commands``) and ignored.
+
 Fault injection for tests: each packet (both directions) is dropped with
 probability ``drop``; state packets are delayed by ``delay`` plus a uniform
 ``jitter`` (which reorders them); after ``silent_after`` s the target stops
@@ -46,12 +52,21 @@ class TargetStats:
     commands: int = 0
     dropped_commands: int = 0
     stale_commands: int = 0
+    foreign_commands: int = 0
     zero_force_samples: int = 0
     overruns: int = 0
 
 
 class EcpTarget:
-    def __init__(self, params: dict, port: int, host_port: int, faults: Faults | None = None, target_timeout=0.05):
+    def __init__(
+        self,
+        params: dict,
+        port: int,
+        host_port: int,
+        faults: Faults | None = None,
+        target_timeout=0.05,
+        pair: str = "configured",
+    ):
         self.h = params["sample_period"]
         self.cpm = params["encoder_counts_per_meter"]
         if not self.cpm > 0:
@@ -72,6 +87,9 @@ class EcpTarget:
             self.sock.close()
             raise udp.DriverError(f"ecp-target: cannot bind {self.local[0]}:{self.local[1]}: {e.strerror}") from None
         self.sock.setblocking(False)
+        if pair not in ("configured", "first"):
+            raise udp.DriverError(f"ecp-target: pair = {pair!r}: expected configured or first")
+        self.peer = self.host if pair == "configured" else None  # the only sender whose commands are taken
         self.stats = TargetStats()
         self.cmd_seq = None
         self.force = 0.0  # target units
@@ -82,7 +100,7 @@ class EcpTarget:
     def _receive(self, now_t: float) -> None:
         while True:
             try:
-                data = self.sock.recv(2048)
+                data, sender = self.sock.recvfrom(2048)
             except (BlockingIOError, OSError):
                 return
             if self.faults.drop and self.rng.random() < self.faults.drop:
@@ -92,6 +110,11 @@ class EcpTarget:
             if cmd is None:
                 continue
             flags, seq, _t_ns, force = cmd
+            if self.peer is None and flags & udp.FLAG_ENABLE:
+                self.peer = sender  # paired with the first enabling command's sender
+            if sender != self.peer:
+                self.stats.foreign_commands += 1
+                continue
             if self.cmd_seq is not None and ((seq - self.cmd_seq) & 0xFFFFFFFF) >= 0x80000000:
                 self.stats.stale_commands += 1
                 continue
