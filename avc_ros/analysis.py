@@ -96,6 +96,41 @@ def plant_statistics(rec: bag.Recording) -> dict:
     return out
 
 
+#: What the plant's final diagnostics count that makes a run a faulted one: (fault, statistic, what it counts).
+FAULT_COUNTS = (
+    ("travel_limit", "travel_faults", "travel faults latched (zero force until ~/reset_fault)"),
+    ("command_watchdog", "stale_zero_force", "samples at zero force because the last command was stale"),
+    ("refused_commands", "refused_commands", "non-finite force commands refused"),
+    ("rejected_commands", "rejected_commands", "commands rejected: malformed, wrong frame_id or misstamped"),
+    ("second_command_publisher", "command_publishers_max", "publishers on the command topic (one expected)"),
+    ("foreign_states", "driver_foreign", "udp datagrams from another sender than the target"),
+    ("implausible_states", "driver_implausible", "udp states refused as implausible (spoofed or corrupted)"),
+)
+
+
+def faults_of(stats: dict) -> list[dict]:
+    """The faults of a run from the plant's final diagnostics: ``{"fault", "count", "detail"}`` each, in
+    :data:`FAULT_COUNTS` order, then the plant's own fault (a lost target) if it ended on one."""
+    out = []
+    for name, key, what in FAULT_COUNTS:
+        n = stats.get(key)
+        if not isinstance(n, float) or not math.isfinite(n):
+            continue
+        if name == "second_command_publisher":
+            if n > 1:
+                out.append(
+                    dict(fault=name, count=int(n), detail=f"{int(n)} {what}: {stats.get('command_publisher_nodes')}")
+                )
+        elif n > 0:
+            detail = what
+            if name == "travel_limit" and isinstance(stats.get("travel_fault"), str):
+                detail += f"; the last: {stats['travel_fault']}"
+            out.append(dict(fault=name, count=int(n), detail=detail))
+    if isinstance(stats.get("fault"), str) and stats["fault"]:
+        out.append(dict(fault="plant", count=1, detail=stats["fault"]))
+    return out
+
+
 def config_of(rec: bag.Recording):
     """The run's Config from the parameters stored in the bag (defaults when it has none)."""
     stored = rec.parameters() or {}
@@ -197,6 +232,10 @@ def analyze(
         "late_command_fraction",
     ):
         metrics[key] = stats.get(key)
+    if "u_applied" in series and np.isfinite(series["u_applied"]).any():
+        # the force the plant applied (the state's effort), whoever commanded it: a rogue publisher's too
+        metrics["u_applied_max_abs"] = float(np.nanmax(np.abs(series["u_applied"])))
+    metrics["faults"] = faults_of(stats) if stats else []
     if rec.truncated:
         metrics["truncated"] = True
     metrics.update(extra or {})

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, load_config
-from .interfaces import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE
+from .interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
 from .output import write_metrics
 from .scenarios import run_identify_msd, run_sim
 
@@ -229,7 +229,15 @@ def cmd_run(args) -> int:
         "wall_time": run.wall_time,
         "mode": cfg.section("plant_node")["timing_mode"],
     }
-    _analyze(bag_path, out, extra=extra)
+    metrics = _analyze(bag_path, out, extra=extra)
+    if metrics.get("faults"):
+        for f in metrics["faults"]:
+            print(f"avc run: fault: {f['fault']} x {f['count']}: {f['detail']}", file=sys.stderr)
+        print(
+            f"avc run: the run completed with faults (exit status {EXIT_FAULT}); see {out}/metrics.json",
+            file=sys.stderr,
+        )
+        return EXIT_FAULT
     return 0
 
 

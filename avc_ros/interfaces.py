@@ -94,5 +94,7 @@ def state_from_wire(values) -> tuple[CartState, float]:
 EXIT_OK = 0
 EXIT_FAILURE = 1  # avc run: a node died or the run did not complete
 EXIT_USAGE = 2  # a user mistake: invalid parameters, a bad path, an unreadable file
-EXIT_FAULT = 3  # the run ended on a fault (a watchdog fired, a peer vanished)
+EXIT_FAULT = 3  # the run ended on a fault (a watchdog fired, a peer vanished); avc run: it completed with faults
+#                (metrics.json "faults": a travel fault, a command-watchdog zero, refused or rejected commands, a
+#                second command publisher, refused udp states)
 EXIT_INTERRUPTED = 130  # Ctrl-C

@@ -304,3 +304,71 @@ def test_the_reference_target_takes_commands_only_from_its_paired_host(pair):
         forger.close()
     assert target.stats.foreign_commands >= 20 and target.stats.commands >= 20
     assert target.stats.zero_force_samples == target.stats.samples  # the forged 50 N was never applied
+
+
+# -- items 4 and 7: a second command publisher; a faulted run's metrics and exit status --------------------
+def test_the_faults_of_a_run_come_from_the_plants_final_diagnostics():
+    from avc_ros.analysis import faults_of
+
+    clean = dict(travel_faults=0.0, stale_zero_force=0.0, refused_commands=0.0, rejected_commands=0.0)
+    assert faults_of({**clean, "command_publishers_max": 1.0, "fault": ""}) == []
+    faults = faults_of(
+        {**clean, "travel_faults": 1.0, "travel_fault": "x1 = 0.06 m beyond", "stale_zero_force": 12.0}
+        | {"command_publishers_max": 2.0, "command_publisher_nodes": "/controller_node, /rogue"}
+    )
+    assert [(f["fault"], f["count"]) for f in faults] == [
+        ("travel_limit", 1),
+        ("command_watchdog", 12),
+        ("second_command_publisher", 2),
+    ]
+    assert "x1 = 0.06 m beyond" in faults[0]["detail"] and "/rogue" in faults[2]["detail"]
+
+
+@pytest.mark.graph
+def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_reported(tmp_path):
+    """A travel fault exited 0 and metrics.json did not mention it; a second command publisher went
+    unnoticed (its 50 N were applied while no recorded command exceeded 8 N)."""
+    import json
+    import subprocess
+    import sys
+    import threading
+
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from helpers import ROOT, env
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp, wrench
+
+    run = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(tmp_path / "out"),
+         "--set", "plant_node.x1_limit=0.0001"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+    rclpy.init()
+    rogue = rclpy.create_node("rogue")
+    pub = rogue.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)  # volatile: the recorder cannot match it
+    stop = threading.Event()
+    try:
+
+        def publish():
+            while not stop.is_set():
+                pub.publish(wrench(to_stamp(0.0), 50.0, ifc.FORCE_FRAME))
+                stop.wait(0.01)
+
+        threading.Thread(target=publish, daemon=True).start()
+        out, err = run.communicate(timeout=300)
+    finally:
+        stop.set()
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        rogue.destroy_node()
+        rclpy.shutdown()
+    assert run.returncode == 3, err
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    faults = {f["fault"]: f for f in metrics["faults"]}
+    assert faults.get("travel_limit", {}).get("count") == 1, (metrics["faults"], err)
+    second = faults.get("second_command_publisher", {})
+    assert second.get("count") == 2 and "/rogue" in second["detail"], (metrics["faults"], err)
+    assert "fault: travel_limit" in err and "exit status 3" in err

@@ -90,6 +90,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.fault = ""
         self.last_publish_wall = 0.0
         self.wait_since = None
+        self.most_command_publishers = (0, "")  # (count, their nodes) at the most seen during the run
 
         self.create_timer(0.05, self.on_watch, clock=steady_clock())
         self.tick_timer = None
@@ -201,11 +202,26 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         }
         return {**stats, **self.host.statistics(self.counts), "cpu_seconds": time.process_time(), "fault": self.fault}
 
+    def command_publishers(self) -> tuple[int, str]:
+        """How many publishers the command topic has now, and their nodes; the most seen is kept for the run."""
+        infos = self.get_publishers_info_by_topic(self.sub_command.topic_name)
+        names = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
+        if len(infos) > self.most_command_publishers[0]:
+            self.most_command_publishers = (len(infos), ", ".join(names))
+        return len(infos), ", ".join(names)
+
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()
         stats["recent_rate_hz"] = self.rate.recent()
+        n_pub, pub_nodes = self.command_publishers()
+        stats["command_publishers"] = n_pub
+        stats["command_publishers_max"], stats["command_publisher_nodes"] = self.most_command_publishers
         if self.fault or self.host.safety.fault:
             level, text = 2, self.fault or f"travel fault: {self.host.safety.fault}"
+        elif n_pub > 1:  # a second controller, or a rogue publisher: the plant applies whichever answers first
+            level, text = 2, f"{n_pub} publishers on {self.sub_command.topic_name} (expected one): {pub_nodes}"
+        elif self.most_command_publishers[0] > 1:
+            level, text = 2, f"there were {self.most_command_publishers[0]} command publishers during the run"
         elif not self.started:
             level, text = 1, "waiting for the graph"
         elif self.realtime and stats["late_command_fraction"] and stats["late_command_fraction"] > 0.01:
