@@ -372,3 +372,36 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
     second = faults.get("second_command_publisher", {})
     assert second.get("count") == 2 and "/rogue" in second["detail"], (metrics["faults"], err)
     assert "fault: travel_limit" in err and "exit status 3" in err
+
+
+# -- item 13: a zero or vanishing disturbance ------------------------------------------------------------
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["plant_node.disturbance_amplitude=0"],
+        ["plant_node.k1=1100", "identifier_node.restart_period=1"],
+    ],
+)
+def test_a_zero_disturbance_or_a_mismatched_model_with_restarts_runs_to_the_end(overrides):
+    """Both ended in a RecursionError: a failed latch restarted the cycle on a sample already used, the next
+    sample looked like a gap, and gap filling recursed without end."""
+    from avc_ros.scenarios import run_sim
+
+    metrics, result, _ = run_sim(load_config(None, overrides), 1.5)
+    assert len(result.series["t"]) == round(1.5 / 0.000884) + 1 or len(result.series["t"]) > 1600
+    assert all(math.isfinite(u) for u in result.series["u"])
+
+
+def test_no_disturbance_is_a_valid_outcome_and_latches_no_spurious_omega():
+    """With F0 = 0 and 2 um of position noise a spurious omega was latched (amplitudes of 0.01-0.06 N)."""
+    from avc_ros.scenarios import run_sim
+
+    noisy = ["plant_node.position_noise_std=2e-6", "identifier_node.restart_period=0.35"]
+    for seed in range(3):
+        overrides = ["plant_node.disturbance_amplitude=0", f"plant_node.noise_seed={seed}", *noisy]
+        _, result, _ = run_sim(load_config(None, overrides), 1.5)
+        est = result.estimator
+        assert est.status().latched is None and est.counters["no_disturbance"] >= 1
+        assert est.feedforward(1.0) == (0.0, 0.0, 0.0)  # the controller runs with no feed-forward
+    _, result, _ = run_sim(load_config(None, ["plant_node.disturbance_amplitude=2", *noisy]), 1.0)
+    assert result.estimator.status().latched is not None  # a real disturbance still latches

@@ -46,6 +46,13 @@ Validity, latch and hold policy
 * omega is latched ``frequency_window`` seconds after t0 and amplitude/phase
   ``amplitude_window`` seconds after that; an invalid or implausible value
   (outside [omega_min, omega_max]) at a latch time restarts identification.
+* A latch needs a minimum excitation: an amplitude below ``min_amplitude`` (N)
+  at the amplitude latch is "no disturbance", a valid outcome: nothing is
+  latched (a previously latched estimate is dropped, so the controller runs with
+  no feed-forward), it is counted (``no_disturbance``) and identification
+  restarts from the next sample. Without it, position noise alone latches a
+  spurious omega when F0 = 0 (measured: noise of std s fakes amplitudes up to
+  about 3e4 N/m * s, 0.09 N at 3 um; an ECP encoder count is 4.4 um).
 * The latched :class:`HarmonicEstimate` is what a controller uses. It is kept
   while a restart (``restart()``, every ``restart_period`` seconds, or after a
   gap in the samples) identifies afresh, and replaced when the new one latches.
@@ -82,6 +89,12 @@ PARAMS: dict[str, Param] = {
     "restart_period": Param(0.0, "re-identify every this many seconds (s); 0 = never", "nonnegative"),
     "omega_min": Param(0.1, "smallest plausible omega (rad/s)", "positive"),
     "omega_max": Param(1000.0, "largest plausible omega (rad/s)", "positive"),
+    "min_amplitude": Param(
+        0.1,
+        "an amplitude below this (N) at the latch is no disturbance: nothing latched, no feed-forward "
+        "(position noise of std s fakes up to about 3e4 N/m * s when F0 = 0)",
+        "nonnegative",
+    ),
     "gap_fill": Param(
         10, "missing samples (lost packets) filled by linear interpolation; longer gaps restart", "nonnegative"
     ),
@@ -172,6 +185,7 @@ class HarmonicIdentifier:
         omega_max: float = _default("omega_max"),
         estimator: str = _default("estimator"),
         gap_fill: int = _default("gap_fill"),
+        min_amplitude: float = _default("min_amplitude"),
     ):
         if estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
@@ -195,6 +209,8 @@ class HarmonicIdentifier:
         self.start_time = float(start_time)
         self.omega_min = float(omega_min)
         self.omega_max = float(omega_max)
+        self.min_amplitude = float(min_amplitude)
+        self.no_disturbance = 0  # amplitude latches below min_amplitude
 
         n_freq_channels = 2 if form == "position" else 3
         ffun = _frequency_functionals(form, n, params.m1)
@@ -387,7 +403,12 @@ class HarmonicIdentifier:
             self.phase_running = trial.phase
         self._current(w, self.amplitude_running, self.phase_running)
         if t - self._t1 >= self.amplitude_window - 0.5 * self.h:
-            if valid:
+            if valid and trial.amplitude < self.min_amplitude:  # no disturbance: no feed-forward
+                self.no_disturbance += 1
+                self.estimate = None
+                self.restarts += 1
+                self._begin_frequency(t + self.h)
+            elif valid:
                 self.estimate = trial
                 self.latches += 1
                 self.stage = LOCKED
@@ -424,6 +445,7 @@ class AlgebraicEstimator(Estimator):
             omega_max=params["omega_max"],
             estimator=params["estimator"],
             gap_fill=params["gap_fill"],
+            min_amplitude=params["min_amplitude"],
         )
 
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
@@ -443,4 +465,10 @@ class AlgebraicEstimator(Estimator):
     @property
     def counters(self) -> dict[str, int]:
         i = self.identifier
-        return {"latches": i.latches, "restarts": i.restarts, "gaps": i.gaps, "filled_samples": i.filled}
+        return {
+            "latches": i.latches,
+            "restarts": i.restarts,
+            "gaps": i.gaps,
+            "filled_samples": i.filled,
+            "no_disturbance": i.no_disturbance,
+        }
