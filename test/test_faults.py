@@ -405,3 +405,24 @@ def test_no_disturbance_is_a_valid_outcome_and_latches_no_spurious_omega():
         assert est.feedforward(1.0) == (0.0, 0.0, 0.0)  # the controller runs with no feed-forward
     _, result, _ = run_sim(load_config(None, ["plant_node.disturbance_amplitude=2", *noisy]), 1.0)
     assert result.estimator.status().latched is not None  # a real disturbance still latches
+
+
+# -- item 8: the travel limit only zeroes the force; an optional brake in the sim --------------------------
+@pytest.mark.parametrize("brake", [0.0, 500.0])
+def test_the_sim_travel_brake_limits_the_overshoot_past_the_travel_limit(brake):
+    limits = SafetyLimits(force_limit=50.0, slew_limit=0.0, x1_limit=0.005, x2_limit=0.0, command_timeout=0.01)
+    d = SimDriver()
+    d.configure(_plant("plant_node.x1_limit=0.005", f"plant_node.sim_travel_brake={brake}"))
+    d.activate()
+    host = HostLoop(d, limits)
+    host.observe(d.read(0.0))
+    peak = 0.0
+    for _ in range(int(1.0 / d.sample_period)):
+        host.command(20.0, host.sample_ns)
+        _advance(host)
+        peak = max(peak, abs(host.sample.x1))
+    assert host.safety.fault  # latched: zero force from then on
+    if brake == 0.0:  # the default, as on the real ECP: zero force only, the cart coasts on
+        assert peak > 0.005 + 0.025 and d.counters["braked_samples"] == 0  # measured: 61 mm for a 5 mm limit
+    else:
+        assert peak < 0.005 + 0.010 and d.counters["braked_samples"] > 0  # measured: 10.7 mm

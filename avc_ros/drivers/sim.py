@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from ..core import scenario
+from ..core.params import Param
 from .base import Driver, Sample
 
 
@@ -13,10 +16,25 @@ class SimDriver(Driver):
     ``write(u)`` holds the force u (N) over one sample period and advances to
     the next sample, exactly as :func:`avc_ros.core.simulation.simulate_closed_loop`.
     Inactive (actuator off), each further ``read()`` lets one period pass at zero force.
+
+    ``sim_travel_brake`` (N s/m, default 0 = none): a cart beyond its travel limit
+    (``x1_limit``, ``x2_limit``) is braked by viscous damping against the ground,
+    as end-stop dampers or a brake would. The real ECP has neither: on a travel
+    fault the host commands zero force and the carts coast (30-80 mm past the
+    limit in the section 6 scenario), which is why zero force is the default.
+    The primary cart's brake is part of the model's damping over the sample; the
+    absorber's is a force held over the sample (stable for brake < 2 m2 / h).
     """
 
     name = "sim"
     synchronous = True
+    PARAMS = {
+        "sim_travel_brake": Param(
+            0.0,
+            "sim driver: viscous brake (N s/m) on a cart beyond its travel limit; 0 = none (the real ECP coasts)",
+            "nonnegative",
+        )
+    }
 
     def on_configure(self, params: dict) -> None:
         self.h = self.sample_period = params["sample_period"]
@@ -27,6 +45,10 @@ class SimDriver(Driver):
         self.t0 = self.plant.t
         self.applied = 0.0
         self.unread = True
+        self.brake = params.get("sim_travel_brake", 0.0)
+        self.limits = (params["x1_limit"], params["x2_limit"])
+        self.damping = self.plant.p
+        self.counters = dict(braked_samples=0)
 
     @property
     def t(self) -> float:
@@ -47,10 +69,22 @@ class SimDriver(Driver):
 
     def on_write(self, force: float) -> None:
         """Apply u (N) zero-order-hold over [t, t + h] and advance one sample."""
+        if self.brake > 0:
+            force = self._braked(force)
         self.plant.step(force, self.h)
         self.applied = force
         self.k += 1
         self.unread = True
+
+    def _braked(self, force: float) -> float:
+        """The plant's damping and the absorber's force for this sample, with the travel brake."""
+        x1, _v1, x2, v2 = self.plant.state
+        (l1, l2), b = self.limits, self.brake
+        out1, out2 = l1 > 0 and abs(x1) > l1, l2 > 0 and abs(x2) > l2
+        self.plant.p = dataclasses.replace(self.damping, c1=self.damping.c1 + b) if out1 else self.damping
+        if out1 or out2:
+            self.counters["braked_samples"] += 1
+        return force - b * v2 if out2 else force
 
     def on_deactivate(self) -> None:
         self.applied = 0.0
