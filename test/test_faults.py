@@ -426,3 +426,32 @@ def test_the_sim_travel_brake_limits_the_overshoot_past_the_travel_limit(brake):
         assert peak > 0.005 + 0.025 and d.counters["braked_samples"] == 0  # measured: 61 mm for a 5 mm limit
     else:
         assert peak < 0.005 + 0.010 and d.counters["braked_samples"] > 0  # measured: 10.7 mm
+
+
+# -- item 18 and minor: bad configuration is one line and exit 2 -------------------------------------------
+@pytest.mark.parametrize(
+    "content, args, expected",
+    [
+        (bytes(range(256)) * 2, ["sim"], "not a text file"),
+        (("a: " + "[" * 5000 + "]" * 5000).encode(), ["sim"], "not valid YAML"),
+        (b"/**:\n  ros__parameters:\n    sample_period: 1.0e-300\n", ["sim"], "must be >= 1e-06"),
+        (b"msd:\n  ros__parameters:\n    sample_period: 1.0e-300\n", ["identify-msd"], "must be >= 1e-06"),  # hung
+        (b"plant_node:\n  ros__parameters:\n    integration_substeps: 1000000000\n", ["sim"], "must be <= 1000"),
+        (b"plant_node:\n  ros__parameters:\n    udp_target_port: 99999\n", ["ecp-target"], "must be <= 65535"),
+        (
+            b"plant_node:\n  ros__parameters:\n    udp_local_port: 99999\n",
+            ["conformance", "--driver", "udp"],
+            "<= 65535",
+        ),
+    ],
+)
+def test_bad_parameter_files_give_one_line_and_exit_2(tmp_path, capsys, content, args, expected):
+    from avc_ros import cli
+
+    f = tmp_path / "bad.yaml"
+    f.write_bytes(content)
+    if args[0] in ("ecp-target", "conformance"):
+        f.write_bytes(b"plant_node:\n  ros__parameters:\n    driver: udp\n" + content.split(b"ros__parameters:\n")[1])
+    status = cli.main([*args, "--params-file", str(f), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert status == 2 and len(err.strip().splitlines()) == 1 and expected in err and "Traceback" not in err
