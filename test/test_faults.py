@@ -372,6 +372,10 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
     second = faults.get("second_command_publisher", {})
     assert second.get("count") == 2 and "/rogue" in second["detail"], (metrics["faults"], err)
     assert "fault: travel_limit" in err and "exit status 3" in err
+    # the controller's and the identifier's logs were empty: they now say what they did
+    logs = tmp_path / "out" / "logs"
+    assert "stopped: commands" in (logs / "controller_node.log").read_text()
+    assert "stopped at stage" in (logs / "identifier_node.log").read_text()
 
 
 # -- item 13: a zero or vanishing disturbance ------------------------------------------------------------

@@ -75,6 +75,7 @@ class ControllerNode(AvcNode):
         self.last_state_wall = None
         self.stale = False
         self.create_timer(0.05, self.on_watch, clock=steady_clock())
+        self.get_logger().info(f"controller: feed-forward {self.feedforward}, timing {p['timing_mode']}")
 
     # -- callbacks -------------------------------------------------------------------------
     def on_state(self, data: bytes) -> None:
@@ -173,6 +174,12 @@ class ControllerNode(AvcNode):
             self.get_logger().error(f"no state for {self.p['state_timeout']} s: not commanding until states return")
 
     # -- reporting -------------------------------------------------------------------------
+    def close(self) -> None:
+        """The run's counts in the log too (a log is not empty when the diagnostics could not be recorded)."""
+        counts = ", ".join(f"{k} {v}" for k, v in self.counts.items())
+        self.get_logger().info(f"stopped: {counts}; feed-forward latched: {self.latched is not None}")
+        super().close()
+
     def publish_diagnostics(self) -> None:
         values = {
             "achieved_rate_hz": self.rate.overall(),

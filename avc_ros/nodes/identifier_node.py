@@ -72,6 +72,7 @@ class IdentifierNode(AvcNode):
         self.counts.update(ahead_states=0, rebased=0)
         self.rate = RateMeter()
         self.last_state_wall = None
+        self.get_logger().info(f"identifier: method {p['method']}, h = {p['sample_period']} s")
 
     def on_state(self, data: bytes) -> None:
         state = m.take_state(self, data)
@@ -110,6 +111,15 @@ class IdentifierNode(AvcNode):
         self.send(self.pub_fe, self.cache[1])
         self.counts["samples"] += 1
         self.rate.tick()
+
+    def close(self) -> None:
+        """The run's counts in the log too (a log is not empty when the diagnostics could not be recorded)."""
+        counters = {**self.counts, **self.estimator.counters}
+        status = self.estimator.status()
+        self.get_logger().info(
+            f"stopped at stage {status.stage}: " + ", ".join(f"{k} {v}" for k, v in counters.items())
+        )
+        super().close()
 
     def publish_diagnostics(self) -> None:
         status = self.estimator.status()
