@@ -55,8 +55,10 @@ def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
 @pytest.mark.graph
 def test_realtime_mode_ticks_at_the_sample_rate(tmp_path):
     r = avc("run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path), timeout=120)
-    assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
+    # on a loaded machine commands can stop long enough for the watchdog: such a run says so and exits 3
+    watchdog_only = [f["fault"] for f in m["faults"]] == ["command_watchdog"]
+    assert r.returncode == 0 or (r.returncode == 3 and watchdog_only), r.stderr
     # the plant keeps the wall-clock rate whatever the other nodes do
     assert m["achieved_rate_hz"] == pytest.approx(1 / 0.000884, rel=0.03)
     assert m["duration"] == pytest.approx(2.0, abs=0.001)

@@ -1,0 +1,357 @@
+"""The attack list of issue 13 in one go: each attack, what must happen, what happened, pass or fail.
+
+Attacks on the host loop, the codec, the udp driver, the reference target, the identifier and the
+parameter files run in this process (no ROS); ``--graph`` adds one ``avc run`` attacked by a rogue
+command publisher with a travel fault latched; ``--conformance N`` runs every conformance check N times
+against the reference target without and with 5 % loss. Prints a table and writes
+bench/results/faults_bench.json. Exit status 1 if any attack did not hold.
+
+    .venv/bin/python bench/faults_bench.py [--graph] [--conformance 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "test"))
+
+from helpers import env, free_ports  # noqa: E402  (test/helpers.py)
+
+from avc_ros import conformance, stamps  # noqa: E402
+from avc_ros.config import load_config  # noqa: E402
+from avc_ros.drivers import udp  # noqa: E402
+from avc_ros.drivers.ecp_target import EcpTarget  # noqa: E402
+from avc_ros.drivers.host import HostLoop, stamp_ns  # noqa: E402
+from avc_ros.drivers.safety import SafetyLimits  # noqa: E402
+from avc_ros.drivers.sim import SimDriver  # noqa: E402
+
+COUNTS = "plant_node.encoder_counts_per_meter=226630.0"
+ROWS: list[tuple[str, str, str, bool]] = []
+
+
+def row(attack: str, expected: str, observed: str, ok: bool) -> None:
+    ROWS.append((attack, expected, observed, bool(ok)))
+
+
+def plant(*overrides: str) -> dict:
+    return load_config(None, list(overrides)).section("plant_node")
+
+
+def sim_host(*overrides: str, **limits) -> HostLoop:
+    base = dict(force_limit=50.0, slew_limit=0.0, x1_limit=0.0, x2_limit=0.0, command_timeout=0.01)
+    d = SimDriver()
+    d.configure(plant(*overrides))
+    d.activate()
+    host = HostLoop(d, SafetyLimits(**{**base, **limits}))
+    host.observe(d.read(0.0))
+    return host
+
+
+def advance(host: HostLoop) -> float:
+    u = host.step()
+    host.observe(host.driver.read(0.0))
+    return u
+
+
+# -- the attacks -----------------------------------------------------------------------------------------
+def watchdog() -> None:
+    host = sim_host()
+    verdict = host.command(11.6, stamp_ns(host.sample.t + 3000.0))
+    forces = [advance(host) for _ in range(300)]
+    row(
+        "command stamped +3000 s (13.1)",
+        "refused, counted; zero force",
+        f"{verdict}; ahead_commands {host.counts['ahead_commands']}; max force {max(forces)} N",
+        verdict == "ahead" and max(forces) == 0.0,
+    )
+    host.command(3.0, host.sample_ns)
+    n = 0
+    while advance(host) == 3.0:
+        n += 1
+    row(
+        "controller stops after one command (13.1)",
+        "held while <= 10 ms old (plant time), then zero",
+        f"held {n} samples = {n * host.driver.sample_period * 1e3:.2f} ms, then zero",
+        n == math.floor(0.01 / host.driver.sample_period) + 1,  # ages 0, h, ..., <= 10 ms
+    )
+
+
+def stamp_ahead() -> None:
+    gate = stamps.StampGate()
+    h = 884_000
+    verdicts = [gate.classify(k * h) for k in range(3)] + [gate.classify(2 * h + 1000 * 10**9)]
+    verdicts += [gate.classify(k * h) for k in range(3, 10)]
+    taken = verdicts.count("new")
+    row(
+        "state stamped +1000 s to controller/identifier (13.2)",
+        "refused and counted; later states taken",
+        f"ahead {gate.counts['ahead']}; {taken} of 10 real states taken (graph test: test_faults.py)",
+        gate.counts["ahead"] == 1 and taken == 10,
+    )
+
+
+def wrong_frame() -> None:
+    from rclpy.serialization import serialize_message
+
+    from avc_ros.nodes import messages as m
+
+    verdict = m.read_force(serialize_message(m.wrench(m.to_stamp(0.0), 40.0, "world")))
+    row("40 N command in frame 'world' (13.3)", "rejected, counted", str(verdict), isinstance(verdict, str))
+
+
+def udp_spoof() -> None:
+    local, target = free_ports()
+    p = plant(
+        "plant_node.driver=udp", COUNTS, f"plant_node.udp_local_port={local}", f"plant_node.udp_target_port={target}"
+    )
+    d = udp.UdpDriver()
+    d.configure(p)
+    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fake.bind(("127.0.0.1", target))
+    spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spoof.bind(("127.0.0.1", 0))
+    host, h = ("127.0.0.1", local), 884_000
+    try:
+        d.activate()
+        fake.sendto(udp.pack_state(1, h, 0, 0, 0.0, 0), host)
+        d.read(0.5)
+        attacks = [
+            ("another sender", spoof, 2, 2 * h, 0, 0.0),
+            ("seq 2^31 ahead", fake, 2**31, 2 * h, 0, 0.0),
+            ("huge time", fake, 2, 2**62, 0, 0.0),
+            ("9475 m", fake, 2, 2 * h, 9475 * 226630, 0.0),
+            ("NaN effort", fake, 2, 2 * h, 0, math.nan),
+        ]
+        for what, sock, seq, t_ns, e1, applied in attacks:
+            sock.sendto(udp.pack_state(seq, t_ns, e1, 0, applied, 0), host)
+            time.sleep(0.01)
+            s = d.read(0.02)
+            row(
+                f"udp state: {what} (13.5)",
+                "refused, counted",
+                f"delivered: {s is not None}; foreign {d.counters['foreign']}, implausible {d.counters['implausible']}",
+                s is None,
+            )
+    finally:
+        d.shutdown()
+        fake.close()
+        spoof.close()
+
+
+def forged_target() -> None:
+    host_port, port = free_ports()
+    target = EcpTarget(plant("plant_node.driver=udp", COUNTS), port, host_port)
+    hs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    hs.bind(("127.0.0.1", host_port))
+    forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    hs.sendto(udp.pack_command(1, 0, 0.0), ("127.0.0.1", port))
+    runner = threading.Thread(target=target.run, args=(0.5,))
+    runner.start()
+    for seq in range(2, 40):
+        forger.sendto(udp.pack_command(10_000 + seq, 0, 50.0), ("127.0.0.1", port))
+        hs.sendto(udp.pack_command(seq, 0, 0.0), ("127.0.0.1", port))
+        time.sleep(0.002)
+    runner.join(timeout=10)
+    hs.close()
+    forger.close()
+    st = target.stats
+    row(
+        "forged 50 N commands to avc ecp-target (13.6)",
+        "ignored: zero force on every sample",
+        f"{st.foreign_commands} foreign refused; {st.zero_force_samples}/{st.samples} samples at 0 N",
+        st.zero_force_samples == st.samples and st.foreign_commands > 0,
+    )
+
+
+def travel_brake() -> None:
+    peaks = {}
+    for brake in (0.0, 500.0):
+        host = sim_host("plant_node.x1_limit=0.005", f"plant_node.sim_travel_brake={brake}", x1_limit=0.005)
+        peak = 0.0
+        for _ in range(int(1.0 / host.driver.sample_period)):
+            host.command(20.0, host.sample_ns)
+            advance(host)
+            peak = max(peak, abs(host.sample.x1))
+        peaks[brake] = peak
+    row(
+        "travel limit 5 mm under 20 N (13.8)",
+        "zero force (default: carts coast); sim brake option limits it",
+        f"peak x1 {peaks[0.0] * 1e3:.1f} mm without brake, {peaks[500.0] * 1e3:.1f} mm with 500 N s/m",
+        peaks[500.0] < peaks[0.0],
+    )
+
+
+def disturbance() -> None:
+    from avc_ros.scenarios import run_sim
+
+    for label, overrides in (
+        ("F0 = 0", ["plant_node.disturbance_amplitude=0"]),
+        ("k1 = 1100, restart_period = 1", ["plant_node.k1=1100", "identifier_node.restart_period=1"]),
+    ):
+        try:
+            _, result, _ = run_sim(load_config(None, overrides), 2.0)
+            observed, ok = f"ran to t = {result.series['t'][-1]:.3f} s, stage {result.estimator.status().stage}", True
+        except RecursionError as e:  # the defect
+            observed, ok = f"RecursionError: {e}", False
+        row(f"avc sim with {label} (13.13)", "runs to the end", observed, ok)
+    overrides = ["plant_node.disturbance_amplitude=0", "plant_node.position_noise_std=2e-6"]
+    _, result, _ = run_sim(load_config(None, [*overrides, "identifier_node.restart_period=0.35"]), 1.5)
+    est = result.estimator
+    row(
+        "F0 = 0 with 2 um position noise (13.13)",
+        "no omega latched; no feed-forward",
+        f"latched {est.status().latched}; no_disturbance {est.counters['no_disturbance']}",
+        est.status().latched is None,
+    )
+
+
+def bad_files() -> None:
+    from avc_ros import cli
+
+    cases = [
+        ("binary parameter file", bytes(range(256)), ["sim"]),
+        ("YAML nested 5000 deep", ("a: " + "[" * 5000 + "]" * 5000).encode(), ["sim"]),
+        ("sample_period 1e-300", b"/**:\n  ros__parameters:\n    sample_period: 1.0e-300\n", ["sim"]),
+        ("msd sample_period 1e-300", b"msd:\n  ros__parameters:\n    sample_period: 1.0e-300\n", ["identify-msd"]),
+        ("udp_target_port 99999", b"plant_node:\n  ros__parameters:\n    driver: udp\n    udp_target_port: 99999\n",
+         ["ecp-target"]),
+    ]  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, content, args in cases:
+            f = Path(tmp) / "bad.yaml"
+            f.write_bytes(content)
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err):
+                status = cli.main([*args, "--params-file", str(f), "--out", str(Path(tmp) / "out")])
+            lines = err.getvalue().strip().splitlines()
+            row(f"{label} (13.18)", "one line, exit 2", f"exit {status}: {lines[-1][:70] if lines else ''}",
+                status == 2 and len(lines) == 1)  # fmt: skip
+
+
+def graph_attack() -> None:
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp, wrench
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        run = subprocess.Popen(
+            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out),
+             "--set", "plant_node.x1_limit=0.0001"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+        )  # fmt: skip
+        rclpy.init()
+        node = rclpy.create_node("rogue")
+        pub = node.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)
+        stop = threading.Event()
+
+        def publish():
+            while not stop.is_set():
+                pub.publish(wrench(to_stamp(0.0), 50.0, ifc.FORCE_FRAME))
+                stop.wait(0.01)
+
+        threading.Thread(target=publish, daemon=True).start()
+        try:
+            _, err = run.communicate(timeout=600)
+        finally:
+            stop.set()
+            if run.poll() is None:
+                run.kill()
+                run.wait()
+            node.destroy_node()
+            rclpy.shutdown()
+        try:
+            faults = {f["fault"]: f["count"] for f in json.loads((out / "metrics.json").read_text())["faults"]}
+        except (OSError, ValueError, KeyError):
+            faults = {}
+    row(
+        "avc run with a travel fault (13.7)",
+        "metrics faults list; exit 3",
+        f"exit {run.returncode}; travel_limit {faults.get('travel_limit')}",
+        run.returncode == 3 and faults.get("travel_limit") == 1,
+    )
+    row(
+        "rogue volatile command publisher (13.4)",
+        "plant reports 2 publishers at ERROR",
+        f"second_command_publisher {faults.get('second_command_publisher')}",
+        faults.get("second_command_publisher") == 2,
+    )
+
+
+def conformance_runs(n: int) -> None:
+    for label, args in (("no loss", []), ("5 % drop, 0.5 ms jitter", ["--drop", "0.05", "--jitter", "0.0005"])):
+        passed: dict[str, int] = {}
+        failures: list[str] = []
+        for i in range(n):
+            host_port, port = free_ports()
+            target = subprocess.Popen(
+                [sys.executable, "-m", "avc_ros.cli", "ecp-target", "--set", COUNTS,
+                 "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}",
+                 "--seed", str(i), *args],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env(), cwd=ROOT,
+            )  # fmt: skip
+            try:
+                time.sleep(0.8)
+                p = plant("plant_node.driver=udp", COUNTS, f"plant_node.udp_target_port={port}",
+                          f"plant_node.udp_local_port={host_port}")  # fmt: skip
+                checks = conformance.run_checks("udp", p)
+            finally:
+                target.terminate()
+                target.wait(timeout=10)
+            for c in checks:
+                passed[c.name] = passed.get(c.name, 0) + c.passed
+                if not c.passed:
+                    failures.append(f"{c.name}: {c.detail}")
+        for name, k in passed.items():
+            row(f"conformance x{n}, {label}: {name} (13.20)", f"{n}/{n}", f"{k}/{n}", k == n)
+        for f in failures[:5]:
+            print("  failed:", f)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--graph", action="store_true", help="also attack one avc run (rogue publisher, travel fault)")
+    ap.add_argument("--conformance", type=int, default=0, metavar="N", help="run the conformance checks N times")
+    args = ap.parse_args()
+    for attack in (watchdog, stamp_ahead, wrong_frame, udp_spoof, forged_target, travel_brake, disturbance, bad_files):
+        attack()
+    if args.graph:
+        graph_attack()
+    if args.conformance:
+        conformance_runs(args.conformance)
+    width = max(len(r[0]) for r in ROWS)
+    print(f"| {'attack':<{width}} | expected | observed | result |")
+    print(f"|{'-' * (width + 2)}|---|---|---|")
+    for attack, expected, observed, ok in ROWS:
+        print(f"| {attack:<{width}} | {expected} | {observed} | {'pass' if ok else 'FAIL'} |")
+    failed = sum(not r[3] for r in ROWS)
+    print(f"{len(ROWS) - failed} of {len(ROWS)} attacks held")
+    results = ROOT / "bench" / "results"
+    results.mkdir(exist_ok=True)
+    (results / "faults_bench.json").write_text(
+        json.dumps([dict(attack=a, expected=e, observed=o, passed=p) for a, e, o, p in ROWS], indent=2) + "\n"
+    )
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
