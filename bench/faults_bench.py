@@ -241,8 +241,8 @@ def bad_files() -> None:
             with contextlib.redirect_stderr(err):
                 status = cli.main([*args, "--params-file", str(f), "--out", str(Path(tmp) / "out")])
             lines = err.getvalue().strip().splitlines()
-            row(f"{label} (13.18)", "one line, exit 2", f"exit {status}: {lines[-1].split(': ', 2)[-1] if lines else ''}",
-                status == 2 and len(lines) == 1)  # fmt: skip
+            said = lines[-1].split(": ", 2)[-1] if lines else ""
+            row(f"{label} (13.18)", "one line, exit 2", f"exit {status}: {said}", status == 2 and len(lines) == 1)
 
 
 def graph_attack() -> None:
