@@ -106,6 +106,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jitter", type=float, default=0.0, metavar="S", help="add a uniform 0..S s delay (reorders)")
     p.add_argument("--silent-after", type=float, default=0.0, metavar="S", help="stop sending after S s; 0 = never")
     p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.add_argument(
+        "--pair",
+        choices=("configured", "first"),
+        default="configured",
+        help="take commands only from the configured host address (default) or from the first enabling sender",
+    )
     p.set_defaults(func=cmd_ecp_target, out_default="results/ecp-target")
     p = sub.add_parser("conformance", help="check a plant driver against the interface and the safety rules")
     _common(p)
@@ -242,6 +248,14 @@ def cmd_run(args) -> int:
     if gaps:
         lost = ", ".join(f"{topic} {n}" for topic, n in gaps.items())
         print(f"avc run: WARNING: the recording misses messages the nodes sent: {lost}", file=sys.stderr)
+    if metrics.get("faults"):
+        for f in metrics["faults"]:
+            print(f"avc run: fault: {f['fault']} x {f['count']}: {f['detail']}", file=sys.stderr)
+    if gaps or metrics.get("faults"):
+        print(
+            f"avc run: the run completed with faults (exit status {EXIT_FAULT}); see {out}/metrics.json",
+            file=sys.stderr,
+        )
         return EXIT_FAULT
     return 0
 
@@ -337,7 +351,7 @@ def cmd_ecp_target(args) -> int:
     # the target speaks the udp driver's protocol: its addresses and ports are that driver's parameters
     plant = load_config(args.params_file, ["plant_node.driver=udp", *args.set]).section("plant_node")
     try:
-        target = EcpTarget(plant, plant["udp_target_port"], plant["udp_local_port"], faults)
+        target = EcpTarget(plant, plant["udp_target_port"], plant["udp_local_port"], faults, pair=args.pair)
     except DriverError as e:
         raise UsageError(str(e)) from None
     print(
@@ -353,7 +367,8 @@ def cmd_ecp_target(args) -> int:
     stats = target.run(args.duration, should_stop=lambda: bool(stop))
     print(
         f"ecp-target: {stats.samples} samples, {stats.sent} states sent ({stats.dropped_states} dropped), "
-        f"{stats.commands} commands ({stats.dropped_commands} dropped, {stats.stale_commands} stale), "
+        f"{stats.commands} commands ({stats.dropped_commands} dropped, {stats.stale_commands} stale, "
+        f"{stats.foreign_commands} from another sender refused), "
         f"{stats.zero_force_samples} samples at zero force, {stats.overruns} overruns",
         flush=True,
     )

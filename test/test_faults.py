@@ -1,0 +1,460 @@
+"""Issue 13: the graph attacked -- forged stamps, wrong frames, spoofed datagrams, vanishing disturbances.
+
+Each test reproduces one defect found by attacking the running graph (it failed before the fix).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from avc_ros.config import load_config
+from avc_ros.drivers.host import ACCEPTED, AHEAD, DUPLICATE, OLD, HostLoop, stamp_ns
+from avc_ros.drivers.safety import SafeActuator, SafetyLimits
+from avc_ros.drivers.sim import SimDriver
+
+LIMITS = SafetyLimits(force_limit=50.0, slew_limit=0.0, x1_limit=0.0, x2_limit=0.0, command_timeout=0.01)
+
+
+def _plant(*overrides: str) -> dict:
+    return load_config(None, list(overrides)).section("plant_node")
+
+
+def _host(limits: SafetyLimits = LIMITS) -> HostLoop:
+    d = SimDriver()
+    d.configure(_plant())
+    d.activate()
+    host = HostLoop(d, limits)
+    host.observe(d.read(0.0))
+    return host
+
+
+def _advance(host: HostLoop) -> float:
+    """Write the force for the current sample, observe the next; returns the force written."""
+    u = host.step()
+    host.observe(host.driver.read(0.0))
+    return u
+
+
+# -- item 1: the command watchdog -----------------------------------------------------------------
+def test_a_future_stamped_command_cannot_defeat_the_watchdog():
+    """One command stamped 3000 s ahead held 11.6 N until the travel limit latched: the safety layer's age
+    check caught positive ages only, so a command from the future was never stale."""
+    host = _host()
+    act: SafeActuator = host.safety
+    t = host.sample.t
+    assert not act.set_command(11.6, t + 3000.0)  # the safety layer itself refuses a command from the future
+    assert act.counts["refused_commands"] == 1 and act.output(t) == 0.0
+    # and through the host loop: refused and counted, and later good commands are still taken (not duplicates)
+    assert host.command(11.6, stamp_ns(t + 3000.0)) == AHEAD
+    assert host.counts["ahead_commands"] == 1
+    assert host.command(1.0, host.sample_ns) == ACCEPTED
+    assert _advance(host) == 1.0
+    assert host.command(2.0, host.sample_ns) == ACCEPTED
+
+
+def test_only_the_current_or_previous_sample_can_be_answered_and_the_watchdog_ages_in_plant_time():
+    host = _host()
+    stamps = []
+    for _ in range(20):
+        stamps.append(host.sample_ns)
+        _advance(host)
+    assert host.command(3.0, stamps[-5]) == OLD  # an older sample's command: refused and counted
+    assert host.counts["old_commands"] == 1 and host.safety.command is None
+    assert host.command(3.0, stamps[-1]) == ACCEPTED  # the previous sample's (a late command): taken
+    assert host.command(3.0, stamps[-1]) == DUPLICATE
+    assert host.command(3.0, stamp_ns(host.sample.t + 1e-9 * 7)) == AHEAD  # no sample has this stamp
+    # the watchdog: the accepted command's age counts from the plant's own sample it answered
+    h = host.driver.sample_period
+    n = 0
+    while _advance(host) == 3.0:
+        n += 1
+    assert host.safety.counts["watchdog_zero"] == 1
+    assert n == int(math.floor((0.01 + 1e-12) / h))  # held while within command_timeout of t_{k-1}
+
+
+# -- item 2: a state far ahead of the stream ------------------------------------------------------
+def test_a_state_far_ahead_is_refused_not_adopted_as_the_time_base():
+    from avc_ros import stamps
+
+    h = 884_000
+    gate = stamps.StampGate()
+    assert [gate.classify(k * h) for k in range(3)] == ["new"] * 3
+    assert gate.classify(2 * h + 1000 * 10**9) == "ahead"  # one state stamped +1000 s
+    assert [gate.classify(k * h) for k in range(3, 6)] == ["new"] * 3  # the real stream goes on
+    assert gate.classify(5 * h) == "duplicate" and gate.classify(4 * h) == "old"
+    assert gate.counts == dict(ahead=1, old=1, rebased=0)
+    # a time base that moves for good (a target restarted at t = 0) is taken after REBASE_AFTER states
+    assert all(gate.classify(k * h) == "new" for k in range(6, 100))
+    verdicts = [gate.classify(k * h) for k in range(stamps.REBASE_AFTER)]
+    assert verdicts[:-1] == ["old"] * (stamps.REBASE_AFTER - 1) and verdicts[-1] == "rebased"
+    assert gate.classify(stamps.REBASE_AFTER * h) == "new"
+
+
+@pytest.mark.graph
+def test_one_state_stamped_1000_s_ahead_does_not_silence_the_controller_and_the_identifier(tmp_path):
+    from helpers import Probe, params_file, processes, start_node
+    from std_msgs.msg import Float64MultiArray
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import stamp_ns
+    from avc_ros.nodes.qos import stream_qos
+
+    params = params_file(tmp_path, "all.timing_mode=realtime", "identifier_node.niceness=0")
+    with processes() as procs:
+        start_node(procs, "controller_node", params, "-p", "feedforward:=false", log=tmp_path / "c.log")
+        start_node(procs, "identifier_node", params, log=tmp_path / "i.log")
+        probe = Probe()
+        estimates = []
+        probe.node.create_subscription(Float64MultiArray, ifc.ESTIMATE_TOPIC, estimates.append, stream_qos())
+        try:
+            probe.spin(30, until=lambda: probe.pub.get_subscription_count() >= 2)
+            assert probe.pub.get_subscription_count() >= 2
+            probe.spin(0.5)
+            probe.state(0)
+            probe.spin(5, until=lambda: len(probe.commands) == 1 and len(estimates) == 1)
+            probe.state(int(1000.0 / 0.000884))  # one state stamped about 1000 s ahead
+            for k in range(1, 4):
+                probe.state(k)
+            probe.spin(5, until=lambda: len(probe.commands) >= 4 and len(estimates) >= 4)
+            probe.spin(1.2)  # the diagnostics
+        finally:
+            probe.close()
+    h_ns = 0.000884e9
+    assert [stamp_ns(c.header.stamp) for c in probe.commands] == [int(round(k * h_ns)) for k in range(4)]
+    assert [e.data[0] for e in estimates] == pytest.approx([k * 0.000884 for k in range(4)])
+    assert probe.diagnostics["avc_ros: controller_node"][2]["ahead_states"] == "1"
+    assert probe.diagnostics["avc_ros: identifier_node"][2]["ahead_states"] == "1"
+
+
+# -- item 5: spoofed UDP state --------------------------------------------------------------------
+def _udp_driver(timeout: float = 0.1):
+    import socket
+
+    from helpers import free_ports
+
+    from avc_ros import drivers
+
+    local, target = free_ports()
+    p = _plant(
+        "plant_node.driver=udp",
+        "plant_node.encoder_counts_per_meter=226630.0",
+        f"plant_node.udp_local_port={local}",
+        f"plant_node.udp_target_port={target}",
+        f"plant_node.udp_timeout={timeout}",
+    )
+    d = drivers.load("udp")
+    d.configure(p)
+    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fake.bind(("127.0.0.1", target))
+    fake.settimeout(1.0)
+    return d, fake, ("127.0.0.1", local)
+
+
+def test_the_udp_driver_refuses_spoofed_and_implausible_state():
+    """No sender check, sequence numbers up to 2^31 ahead, time and positions unchecked: a sequence jump
+    ended the run with a false 'no packet' message, a huge time crashed the plant, a 9475 m sample latched a
+    travel fault, a NaN effort was accepted."""
+    import socket
+
+    from avc_ros.drivers import udp
+    from avc_ros.drivers.base import DriverError
+
+    d, fake, host = _udp_driver(timeout=0.3)
+    spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spoof.bind(("127.0.0.1", 0))
+    h = 884_000
+    try:
+        d.activate()
+        fake.recv(64)
+
+        def send(sock, seq, t_ns, e1=0, applied=0.0):
+            sock.sendto(udp.pack_state(seq, t_ns, e1, 0, applied, 0), host)
+
+        send(fake, 1, h)
+        assert d.read(0.5).t == pytest.approx(884e-6)
+        send(spoof, 2, 2 * h, e1=226630 // 100)  # another sender: not the target
+        send(fake, 2 + 2**31 - 2, 3 * h)  # a sequence number 2^31 ahead
+        send(fake, 2, 2**62)  # a huge time
+        send(fake, 2, 2 * h + 5 * 10**9)  # seq + 1 but 5 s later
+        send(fake, 2, 2 * h, e1=9475 * 226630)  # 9475 m
+        send(fake, 2, 2 * h, applied=math.nan)  # NaN effort
+        send(fake, 2, 2 * h, applied=1e9)  # an implausible force
+        time.sleep(0.05)
+        assert d.read(0.05) is None
+        c = d.counters
+        assert c["foreign"] == 1 and c["implausible"] == 6 and c["lost"] == 0
+        send(fake, 2, 2 * h, e1=2266)  # the real next sample is still taken
+        s = d.read(0.5)
+        assert s.t == pytest.approx(2 * 884e-6) and s.x1 == pytest.approx(0.01, rel=1e-3)
+        # a stream of refused packets is not silence: the fault says what was refused
+        with pytest.raises(DriverError, match=r"no acceptable state .* [1-9][0-9]* refused \(the last: .*sequence"):
+            for _ in range(40):
+                send(fake, 2**20, 3 * h)
+                d.read(0.02)
+    finally:
+        d.shutdown()
+        fake.close()
+        spoof.close()
+
+
+# -- item 20: the conformance checks judge the driver, not the host's scheduling ----------------------
+class LossyDriver(SimDriver):
+    """Every other sample lost on its way (as with a dropped packet): the next delivered one is 2 h later."""
+
+    def on_write(self, force):
+        super().on_write(force)
+        super().on_write(force)
+
+
+def test_the_travel_check_does_not_need_the_sample_after_the_reset_inside_the_band(monkeypatch):
+    """The undamped plant crosses the +-0.5 mm band in about two samples; the reset succeeds on the one
+    sample inside, and the old check needed the next delivered sample to be inside too: one lost packet
+    failed it, and its FAIL row listed every criterion as True."""
+    from avc_ros import conformance, drivers
+
+    monkeypatch.setitem(drivers.base.BUILTINS, "lossy", "test_faults:LossyDriver")
+    monkeypatch.setattr(conformance, "CHECKS", [c for c in conformance.CHECKS if c[0].startswith("travel")])
+    (check,) = conformance.run_checks("lossy", _plant())
+    assert check.passed, check.detail
+    for criterion in ("zero force while latched: True", "reset inside accepted: True", "force resumed after reset"):
+        assert criterion in check.detail
+
+
+@pytest.mark.slow
+def test_the_watchdog_check_passes_after_a_pause_that_queued_samples():
+    """A 12 ms pause before the watchdog check (numpy.ma's import in the rate check) queued 18 samples; the
+    host wrote 2 N to them in 0.2 ms and the target, which applies only the newest command, never applied it."""
+    import subprocess
+    import sys
+
+    from helpers import ROOT, env, free_ports
+
+    from avc_ros import conformance
+
+    host_port, port = free_ports()
+    target = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "ecp-target", "--set", "plant_node.encoder_counts_per_meter=226630.0",
+         "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+
+    def pause(host):
+        time.sleep(0.03)  # about 34 samples queue up
+        return conformance.Check("pause", True, "")
+
+    checks = dict(conformance.CHECKS)
+    sequence = [("pause", pause), ("watchdog", checks["zero force after the command timeout"])] * 3
+    try:
+        time.sleep(0.8)
+        plant = _plant(
+            "plant_node.driver=udp",
+            "plant_node.encoder_counts_per_meter=226630.0",
+            f"plant_node.udp_target_port={port}",
+            f"plant_node.udp_local_port={host_port}",
+        )
+        saved, conformance.CHECKS = conformance.CHECKS, sequence
+        try:
+            results = conformance.run_checks("udp", plant)
+        finally:
+            conformance.CHECKS = saved
+    finally:
+        target.terminate()
+        target.communicate(timeout=10)
+    assert [(c.name, c.detail) for c in results if not c.passed] == []
+
+
+# -- item 6: the reference target and forged commands -------------------------------------------------
+@pytest.mark.parametrize("pair", ["configured", "first"])
+def test_the_reference_target_takes_commands_only_from_its_paired_host(pair):
+    """avc ecp-target applied 50 N for 1.05 s from a forged sender, 944 ms of it after the host had
+    latched a travel fault."""
+    import socket
+    import threading
+
+    from helpers import free_ports
+
+    from avc_ros.drivers import udp
+    from avc_ros.drivers.ecp_target import EcpTarget
+
+    host_port, port = free_ports()
+    params = _plant("plant_node.driver=udp", "plant_node.encoder_counts_per_meter=226630.0")
+    target = EcpTarget(params, port, host_port, pair=pair)
+    host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    host.bind(("127.0.0.1", host_port))
+    forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    forger.bind(("127.0.0.1", 0))
+    if pair == "first":  # the forger is first -- but without the enable bit it does not pair
+        forger.sendto(udp.pack_command(1, 0, 50.0, enable=False), ("127.0.0.1", port))
+        time.sleep(0.01)
+    host.sendto(udp.pack_command(1, 0, 0.0), ("127.0.0.1", port))  # the host enables the actuator at 0 N
+    runner = threading.Thread(target=target.run, args=(0.5,))
+    runner.start()
+    try:
+        for seq in range(2, 40):
+            forger.sendto(udp.pack_command(10_000 + seq, 0, 50.0), ("127.0.0.1", port))
+            host.sendto(udp.pack_command(seq, 0, 0.0), ("127.0.0.1", port))
+            time.sleep(0.002)
+    finally:
+        runner.join(timeout=10)
+        host.close()
+        forger.close()
+    assert target.stats.foreign_commands >= 20 and target.stats.commands >= 20
+    assert target.stats.zero_force_samples == target.stats.samples  # the forged 50 N was never applied
+
+
+# -- items 4 and 7: a second command publisher; a faulted run's metrics and exit status --------------------
+def test_the_faults_of_a_run_come_from_the_plants_final_diagnostics():
+    from avc_ros.analysis import faults_of
+
+    clean = dict(travel_faults=0.0, stale_zero_force=0.0, refused_commands=0.0, rejected_commands=0.0)
+    assert faults_of({**clean, "command_publishers_max": 1.0, "fault": ""}) == []
+    faults = faults_of(
+        {**clean, "travel_faults": 1.0, "travel_fault": "x1 = 0.06 m beyond", "stale_zero_force": 12.0}
+        | {"command_publishers_max": 2.0, "command_publisher_nodes": "/controller_node, /rogue"}
+    )
+    assert [(f["fault"], f["count"]) for f in faults] == [
+        ("travel_limit", 1),
+        ("command_watchdog", 12),
+        ("second_command_publisher", 2),
+    ]
+    assert "x1 = 0.06 m beyond" in faults[0]["detail"] and "/rogue" in faults[2]["detail"]
+
+
+@pytest.mark.graph
+def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_reported(tmp_path):
+    """A travel fault exited 0 and metrics.json did not mention it; a second command publisher went
+    unnoticed (its 50 N were applied while no recorded command exceeded 8 N)."""
+    import json
+    import subprocess
+    import sys
+    import threading
+
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from helpers import ROOT, env
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp, wrench
+
+    run = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(tmp_path / "out"),
+         "--set", "plant_node.x1_limit=0.0001"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+    rclpy.init()
+    rogue = rclpy.create_node("rogue")
+    pub = rogue.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)  # volatile: the recorder cannot match it
+    stop = threading.Event()
+    try:
+
+        def publish():
+            while not stop.is_set():
+                pub.publish(wrench(to_stamp(0.0), 50.0, ifc.FORCE_FRAME))
+                stop.wait(0.01)
+
+        threading.Thread(target=publish, daemon=True).start()
+        out, err = run.communicate(timeout=300)
+    finally:
+        stop.set()
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        rogue.destroy_node()
+        rclpy.shutdown()
+    assert run.returncode == 3, err
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    faults = {f["fault"]: f for f in metrics["faults"]}
+    assert faults.get("travel_limit", {}).get("count") == 1, (metrics["faults"], err)
+    second = faults.get("second_command_publisher", {})
+    assert second.get("count") == 2 and "/rogue" in second["detail"], (metrics["faults"], err)
+    assert "fault: travel_limit" in err and "exit status 3" in err
+    # the controller's and the identifier's logs were empty: they now say what they did
+    logs = tmp_path / "out" / "logs"
+    assert "stopped: commands" in (logs / "controller_node.log").read_text()
+    assert "stopped at stage" in (logs / "identifier_node.log").read_text()
+
+
+# -- item 13: a zero or vanishing disturbance ------------------------------------------------------------
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["plant_node.disturbance_amplitude=0"],
+        ["plant_node.k1=1100", "identifier_node.restart_period=1"],
+    ],
+)
+def test_a_zero_disturbance_or_a_mismatched_model_with_restarts_runs_to_the_end(overrides):
+    """Both ended in a RecursionError: a failed latch restarted the cycle on a sample already used, the next
+    sample looked like a gap, and gap filling recursed without end."""
+    from avc_ros.scenarios import run_sim
+
+    metrics, result, _ = run_sim(load_config(None, overrides), 1.5)
+    assert len(result.series["t"]) == round(1.5 / 0.000884) + 1 or len(result.series["t"]) > 1600
+    assert all(math.isfinite(u) for u in result.series["u"])
+
+
+def test_no_disturbance_is_a_valid_outcome_and_latches_no_spurious_omega():
+    """With F0 = 0 and 2 um of position noise a spurious omega was latched (amplitudes of 0.01-0.06 N)."""
+    from avc_ros.scenarios import run_sim
+
+    noisy = ["plant_node.position_noise_std=2e-6", "identifier_node.restart_period=0.35"]
+    for seed in range(3):
+        overrides = ["plant_node.disturbance_amplitude=0", f"plant_node.noise_seed={seed}", *noisy]
+        _, result, _ = run_sim(load_config(None, overrides), 1.5)
+        est = result.estimator
+        assert est.status().latched is None and est.counters["no_disturbance"] >= 1
+        assert est.feedforward(1.0) == (0.0, 0.0, 0.0)  # the controller runs with no feed-forward
+    _, result, _ = run_sim(load_config(None, ["plant_node.disturbance_amplitude=2", *noisy]), 1.0)
+    assert result.estimator.status().latched is not None  # a real disturbance still latches
+
+
+# -- item 8: the travel limit only zeroes the force; an optional brake in the sim --------------------------
+@pytest.mark.parametrize("brake", [0.0, 500.0])
+def test_the_sim_travel_brake_limits_the_overshoot_past_the_travel_limit(brake):
+    limits = SafetyLimits(force_limit=50.0, slew_limit=0.0, x1_limit=0.005, x2_limit=0.0, command_timeout=0.01)
+    d = SimDriver()
+    d.configure(_plant("plant_node.x1_limit=0.005", f"plant_node.sim_travel_brake={brake}"))
+    d.activate()
+    host = HostLoop(d, limits)
+    host.observe(d.read(0.0))
+    peak = 0.0
+    for _ in range(int(1.0 / d.sample_period)):
+        host.command(20.0, host.sample_ns)
+        _advance(host)
+        peak = max(peak, abs(host.sample.x1))
+    assert host.safety.fault  # latched: zero force from then on
+    if brake == 0.0:  # the default, as on the real ECP: zero force only, the cart coasts on
+        assert peak > 0.005 + 0.025 and d.counters["braked_samples"] == 0  # measured: 61 mm for a 5 mm limit
+    else:
+        assert peak < 0.005 + 0.010 and d.counters["braked_samples"] > 0  # measured: 10.7 mm
+
+
+# -- item 18 and minor: bad configuration is one line and exit 2 -------------------------------------------
+@pytest.mark.parametrize(
+    "content, args, expected",
+    [
+        (bytes(range(256)) * 2, ["sim"], "not a text file"),
+        (("a: " + "[" * 5000 + "]" * 5000).encode(), ["sim"], "not valid YAML"),
+        (b"/**:\n  ros__parameters:\n    sample_period: 1.0e-300\n", ["sim"], "must be >= 1e-06"),
+        (b"msd:\n  ros__parameters:\n    sample_period: 1.0e-300\n", ["identify-msd"], "must be >= 1e-06"),  # hung
+        (b"plant_node:\n  ros__parameters:\n    integration_substeps: 1000000000\n", ["sim"], "must be <= 1000"),
+        (b"plant_node:\n  ros__parameters:\n    udp_target_port: 99999\n", ["ecp-target"], "must be <= 65535"),
+        (
+            b"plant_node:\n  ros__parameters:\n    udp_local_port: 99999\n",
+            ["conformance", "--driver", "udp"],
+            "<= 65535",
+        ),
+    ],
+)
+def test_bad_parameter_files_give_one_line_and_exit_2(tmp_path, capsys, content, args, expected):
+    from avc_ros import cli
+
+    f = tmp_path / "bad.yaml"
+    f.write_bytes(content)
+    if args[0] in ("ecp-target", "conformance"):
+        f.write_bytes(b"plant_node:\n  ros__parameters:\n    driver: udp\n" + content.split(b"ros__parameters:\n")[1])
+    status = cli.main([*args, "--params-file", str(f), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert status == 2 and len(err.strip().splitlines()) == 1 and expected in err and "Traceback" not in err
