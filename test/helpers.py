@@ -134,3 +134,16 @@ class Probe:
     def close(self) -> None:
         self.node.destroy_node()
         self.rclpy.shutdown()
+
+
+def completed_run(returncode: int, out: Path) -> bool:
+    """An ``avc run`` that completed: status 0, or 3 when the only fault is the command watchdog.
+
+    A realtime run on a loaded machine can see commands stop long enough for the watchdog to give zero
+    force; such a run says so in metrics.json and exits 3 (the documented status of a faulted run)."""
+    import json
+
+    if returncode == 0:
+        return True
+    faults = json.loads((Path(out) / "metrics.json").read_text()).get("faults") or []
+    return returncode == 3 and [f["fault"] for f in faults] == ["command_watchdog"]

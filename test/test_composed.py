@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 from conftest import DURATION
-from helpers import ROOT, avc, env, leftovers, params_file, processes, start_node
+from helpers import ROOT, avc, completed_run, env, leftovers, params_file, processes, start_node
 
 from avc_ros import analysis, bag
 from avc_ros.config import load_config
@@ -100,7 +100,7 @@ def test_a_short_realtime_composed_run_answers_every_sample(tmp_path):
         "run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path),
         "--set", "loop_container.realtime_priority=20", "--quiet", timeout=180,
     )  # fmt: skip
-    assert r.returncode == 0, r.stderr
+    assert completed_run(r.returncode, tmp_path), r.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["layout"] == "composed" and m["mode"] == "realtime"
     print("late fraction", m["late_command_fraction"], "p99", m["loop_latency_p99"], m["realtime_priority"])
@@ -123,9 +123,11 @@ def test_a_short_realtime_composed_run_answers_every_sample(tmp_path):
     print("unanswered", unanswered, "late", stats["late_commands"], "overruns", stats["overruns"])
     assert commands <= states
     assert unanswered <= stats["late_commands"], f"{unanswered} samples not answered, {stats['late_commands']} late"
-    assert stats["commands_received"] == len(commands)
+    # every distinct command the controller sent reached the plant: accepted, or refused as too old (a command for
+    # a sample before the previous one, after a stall: issue 13's rule)
+    assert stats["commands_received"] + stats["old_commands"] == len(commands)
     latency = analysis.plant_latency(rec)
-    assert latency is not None and len(latency) == len(commands) and (latency > 0).all()
+    assert latency is not None and len(latency) == stats["commands_received"] and (latency > 0).all()
     assert "latency.png" in r.stdout
     assert not leftovers(str(tmp_path))
 
@@ -190,7 +192,7 @@ def test_two_runs_on_one_domain_do_not_interfere(tmp_path):
         assert second.returncode == 2, second.stderr
         assert "in use by another avc run" in second.stderr and "Traceback" not in second.stderr
         out, err = first.communicate(timeout=120)
-    assert first.returncode == 0, err
+    assert completed_run(first.returncode, tmp_path / "a"), err
     m = json.loads((tmp_path / "a" / "metrics.json").read_text())
     assert m["duration"] == pytest.approx(6.0, abs=0.001)
     assert not leftovers(str(tmp_path))

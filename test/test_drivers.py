@@ -9,7 +9,7 @@ import sys
 import time
 
 import pytest
-from helpers import ROOT, avc, env, free_ports, leftovers
+from helpers import ROOT, avc, completed_run, env, free_ports, leftovers
 
 from avc_ros import conformance, drivers
 from avc_ros.config import load_config
@@ -257,9 +257,7 @@ def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
     import json
 
     m = json.loads((tmp_path / "metrics.json").read_text())
-    # on a loaded machine commands can stop long enough for the watchdog: such a run says so and exits 3
-    watchdog_only = [f["fault"] for f in m["faults"]] == ["command_watchdog"]
-    assert r.returncode == 0 or (r.returncode == 3 and watchdog_only), r.stderr + r.stdout
+    assert completed_run(r.returncode, tmp_path), r.stderr + r.stdout
     # encoder quantization and a real transport: offline, `avc sim` with these encoders gives 9.9e-3 at 0.2 s; over
     # UDP the loss and the realtime loop give another noise realisation (measured 3e-3 to 2e-2): within 5 %, and
     # every force finite and limited

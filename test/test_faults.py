@@ -339,15 +339,13 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
     from avc_ros import interfaces as ifc
     from avc_ros.nodes.messages import to_stamp, wrench
 
-    run = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(tmp_path / "out"),
-         "--set", "plant_node.x1_limit=0.0001"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
-    )  # fmt: skip
+    # the rogue exists before the run, as a forgotten controller would: a run (0.5 s of wall time in the composed
+    # layout) can end before DDS discovers a participant that appears after it started
     rclpy.init()
     rogue = rclpy.create_node("rogue")
     pub = rogue.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)  # volatile: the recorder cannot match it
     stop = threading.Event()
+    run = None
     try:
 
         def publish():
@@ -356,10 +354,15 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
                 stop.wait(0.01)
 
         threading.Thread(target=publish, daemon=True).start()
+        run = subprocess.Popen(
+            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(tmp_path / "out"),
+             "--set", "plant_node.x1_limit=0.0001"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+        )  # fmt: skip
         out, err = run.communicate(timeout=300)
     finally:
         stop.set()
-        if run.poll() is None:
+        if run is not None and run.poll() is None:
             run.kill()
             run.wait()
         rogue.destroy_node()
@@ -372,9 +375,10 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
     assert second.get("count") == 2 and "/rogue" in second["detail"], (metrics["faults"], err)
     assert "fault: travel_limit" in err and "exit status 3" in err
     # the controller's and the identifier's logs were empty: they now say what they did
-    logs = tmp_path / "out" / "logs"
-    assert "stopped: commands" in (logs / "controller_node.log").read_text()
-    assert "stopped at stage" in (logs / "identifier_node.log").read_text()
+    # (in the composed layout the controller logs into the loop container's log)
+    logs = "".join(f.read_text() for f in (tmp_path / "out" / "logs").glob("*.log"))
+    assert "[controller_node]: stopped: commands" in logs
+    assert "[identifier_node]: stopped at stage" in logs
 
 
 # -- item 13: a zero or vanishing disturbance ------------------------------------------------------------

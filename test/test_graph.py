@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 from conftest import DURATION
-from helpers import ROOT, Probe, avc, env, leftovers, params_file, processes, start_node
+from helpers import ROOT, Probe, avc, completed_run, env, leftovers, params_file, processes, start_node
 
 from avc_ros import analysis, bag
 from avc_ros.config import load_config
@@ -56,9 +56,7 @@ def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
 def test_realtime_mode_ticks_at_the_sample_rate(tmp_path):
     r = avc("run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path), timeout=120)
     m = json.loads((tmp_path / "metrics.json").read_text())
-    # on a loaded machine commands can stop long enough for the watchdog: such a run says so and exits 3
-    watchdog_only = [f["fault"] for f in m["faults"]] == ["command_watchdog"]
-    assert r.returncode == 0 or (r.returncode == 3 and watchdog_only), r.stderr
+    assert completed_run(r.returncode, tmp_path), r.stderr
     # the plant keeps the wall-clock rate whatever the other nodes do
     assert m["achieved_rate_hz"] == pytest.approx(1 / 0.000884, rel=0.03)
     assert m["duration"] == pytest.approx(2.0, abs=0.001)

@@ -107,9 +107,9 @@ def test_two_graphs_in_two_namespaces_each_record_their_own_bag(tmp_path):
     for ns, f0 in amplitude.items():
         r = bag.read_recording(tmp_path / ns)
         mine = {t for t in r.messages if t.startswith(f"/{ns}/")}
-        assert mine == {f"/{ns}/{t}" for t in ("avc/state", "avc/force_command", "avc/disturbance_true")} | {
-            f"/{ns}/{t}" for t in ("avc/harmonic_estimate", "avc/disturbance_estimate")
-        }, sorted(r.messages)
+        # every relative topic of the graph, in its own namespace (/diagnostics is global)
+        relative = {t for t in ifc.RECORDED_TOPICS if not t.startswith("/")}
+        assert mine == {f"/{ns}/{t}" for t in relative}, sorted(r.messages)
         assert not [t for t in r.messages if t.startswith("/lab") and not t.startswith(f"/{ns}/")]
         assert len(r.messages[f"/{ns}/avc/state"]) == n
         assert len(r.messages[f"/{ns}/avc/force_command"]) == n
