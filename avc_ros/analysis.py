@@ -7,6 +7,7 @@ times); repeated stamps (lockstep retries, republished commands) count once.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,8 @@ DISTURBANCE = ifc.absolute(ifc.DISTURBANCE_TOPIC)
 ESTIMATE = ifc.absolute(ifc.ESTIMATE_TOPIC)
 DISTURBANCE_ESTIMATE = ifc.absolute(ifc.DISTURBANCE_ESTIMATE_TOPIC)
 DIAGNOSTICS = ifc.DIAGNOSTICS_TOPIC
+#: What :func:`analyze` reads of a recording (the other topics are skipped unread).
+ANALYSIS_TOPICS = frozenset({STATE, COMMAND, DISTURBANCE, ESTIMATE, DISTURBANCE_ESTIMATE, DIAGNOSTICS})
 
 
 def _first_by_stamp(stamps: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -179,14 +182,27 @@ def analyze(
 ) -> tuple[dict, list[str]]:
     """``avc analyze``: read a bag, write metrics.json and the figures to ``out``; returns (metrics, the file
     names written). Raises BagError (and ConfigError for a bad ``fallback_params``)."""
+    from . import bagscan
+
+    drawer = FigureProcess() if figures else None  # imports matplotlib while the bag is read
+    try:
+        return _analyze(bagscan.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer)
+    finally:
+        if drawer is not None:
+            drawer.close()
+
+
+def _analyze(rec, path, out: Path, fallback_params, extra, drawer) -> tuple[dict, list[str]]:
     from .config import load_config
     from .output import write_metrics
 
-    rec = bag.read_recording(path)
     cfg, stored = config_of(rec)
     if not stored and fallback_params:
         cfg = load_config(fallback_params)
     series = load_series(rec)
+    jobs = [] if drawer is None else figure_jobs(rec, series, cfg, out, Path(path).name)
+    if drawer is not None:
+        drawer.submit(jobs)  # drawn in the other process while the metrics are computed here
     metrics, _uncontrolled = metrics_of(series, cfg)
     stats = plant_statistics(rec)
     for key in (
@@ -202,30 +218,104 @@ def analyze(
     metrics.update(extra or {})
     metrics["bag"] = str(path)
     write_metrics(out / "metrics.json", metrics)
-    written = ["metrics.json"]
-    if figures:
-        written += _figures(rec, series, cfg, out, Path(path).name)
-    return metrics, written
+    if drawer is not None:
+        drawer.wait()
+    return metrics, ["metrics.json"] + [Path(args[1]).name for _, args, _ in jobs]
+
+
+def figure_jobs(rec, series: dict, cfg, out: Path, name: str) -> list[tuple]:
+    """The figures of a recording, for the topics it has: (plotting function, args, kwargs) each."""
+    plant = cfg.section("plant_node")
+    omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
+    jobs = []
+    if {"u", "f", "f_e", "omega_e"} <= set(series):
+        fig = {k: series[k] for k in ("t", "x1", "x2", "u", "f", "f_e", "omega_e", "amplitude_e")}
+        fig["reference"] = reference_of(series["t"], cfg.section("controller_node"))
+        jobs.append(("figure4", (fig, out / "fig4.png", omega, amp), {"title": f"Fig. 4 from {name}"}))
+        start = cfg.section("identifier_node").get("start_time", 0.0)
+        jobs.append(("identification_error", (fig, out / "identification_error.png", omega, amp, start), {}))
+    latency = recorded_latency(rec)
+    if latency is not None and len(latency):
+        jobs.append(("latency_histogram", (latency, out / "latency.png"), {}))
+    return jobs
 
 
 def _figures(rec, series: dict, cfg, out: Path, name: str) -> list[str]:
-    """The figures of a recording, for the topics it has; returns the file names written."""
+    """The figures of a recording drawn in this process; returns the file names written."""
     from . import plotting
 
-    plant = cfg.section("plant_node")
-    omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
-    written = []
-    if {"u", "f", "f_e", "omega_e"} <= set(series):
-        ctrl = cfg.section("controller_node")
-        series["reference"] = reference_of(series["t"], ctrl)
-        plotting.figure4(series, out / "fig4.png", omega, amp, title=f"Fig. 4 from {name}")
-        written.append("fig4.png")
-        plotting.identification_error(
-            series, out / "identification_error.png", omega, amp, cfg.section("identifier_node").get("start_time", 0.0)
-        )
-        written.append("identification_error.png")
-    latency = recorded_latency(rec)
-    if latency is not None and len(latency):
-        plotting.latency_histogram(latency, out / "latency.png")
-        written.append("latency.png")
-    return written
+    jobs = figure_jobs(rec, series, cfg, out, name)
+    for fn, args, kwargs in jobs:
+        getattr(plotting, fn)(*args, **kwargs)
+    return [Path(args[1]).name for _, args, _ in jobs]
+
+
+class FigureProcess:
+    """:mod:`avc_ros.plot_worker` as a child process: started at once, sent its figures later.
+
+    Where it cannot be started, or dies, the figures are drawn in this process
+    instead; an error while drawing is raised here.
+    """
+
+    def __init__(self):
+        import subprocess
+        import sys
+
+        root = str(Path(__file__).resolve().parents[1])
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        self.jobs: list = []
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "avc_ros.plot_worker"],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                env=env,
+            )
+        except OSError:
+            self.proc = None
+
+    def submit(self, jobs: list) -> None:
+        import pickle
+
+        self.jobs = jobs
+        if self.proc is None:
+            return
+        try:
+            pickle.dump(jobs, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self.proc.stdin.close()
+        except OSError:  # it died: draw here
+            self.close()
+
+    def wait(self) -> None:
+        """Until the figures are written; raises what stopped the drawing."""
+        import pickle
+
+        result, here = None, self.proc is None
+        if not here:
+            try:
+                result = pickle.load(self.proc.stdout)
+            except (EOFError, pickle.UnpicklingError, OSError):
+                here = True  # it died before answering
+            self.close()
+        if here:
+            from . import plotting
+
+            for fn, args, kwargs in self.jobs:
+                getattr(plotting, fn)(*args, **kwargs)
+        elif result is not None:
+            raise result
+
+    def close(self) -> None:
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return
+        for stream in (proc.stdin, proc.stdout):
+            try:
+                stream.close()
+            except OSError:
+                pass
+        try:
+            proc.wait(timeout=30)
+        except Exception:  # noqa: BLE001 -- never leave it behind
+            proc.kill()
+            proc.wait()

@@ -203,8 +203,23 @@ OFFLINE_SECTIONS = ("msd", "recorder_node", "replay_node")
 PLUGINS = {"plant_node": "driver", "identifier_node": "method"}
 
 
+_PLUGIN_PARAMS: dict[tuple, dict[str, Param]] = {}
+
+
 def plugin_params(section: str, name: str) -> dict[str, Param]:
-    """The parameters the plug-in ``name`` of ``section`` declares; raises ConfigError for an unknown one."""
+    """The parameters the plug-in ``name`` of ``section`` declares; raises ConfigError for an unknown one.
+
+    Remembered per ``sys.path`` (the entry points are looked up there; each look-up scans every installed
+    distribution, and loading one configuration asks about fifty times)."""
+    import sys
+
+    key = (section, name, tuple(sys.path))
+    if key not in _PLUGIN_PARAMS:
+        _PLUGIN_PARAMS[key] = _plugin_params(section, name)
+    return dict(_PLUGIN_PARAMS[key])
+
+
+def _plugin_params(section: str, name: str) -> dict[str, Param]:
     if section == "plant_node":
         from .drivers.base import DriverError, driver_class
 

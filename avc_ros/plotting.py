@@ -10,49 +10,89 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+DPI = 110
+
+
+def decimate(t: np.ndarray, y: np.ndarray, columns: int) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to what a line of ``columns`` pixel columns can show (M4: first, min, max, last).
+
+    The span of ``t`` (sorted) is cut into ``columns`` equal bins; each bin keeps its first and last samples
+    and those at its minimum and maximum, in time order, so the drawn line has the same extent in every
+    column as the full series (extrema are kept). The first sample of each run of NaN is kept, so that the
+    line breaks where the data do. Series of at most 4 samples per column are returned as they are.
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    n = len(t)
+    if columns < 1 or n <= 4 * columns or not t[-1] > t[0]:
+        return t, y
+    bins = np.minimum(((t - t[0]) * (columns / (t[-1] - t[0]))).astype(np.int64), columns - 1)
+    starts = np.flatnonzero(np.r_[True, bins[1:] != bins[:-1]])
+    ends = np.r_[starts[1:], n] - 1
+    nan = np.isnan(y)
+    finite = np.where(nan, np.inf, y)  # NaN never wins a minimum (nor, below, a maximum)
+    order = np.lexsort((finite, bins))  # by bin, then by value: a bin's first is its minimum
+    lo = order[starts]
+    order = np.lexsort((np.where(nan, -np.inf, y), bins))
+    hi = order[ends]
+    breaks = np.flatnonzero(nan & ~np.r_[False, nan[:-1]])
+    keep = np.unique(np.concatenate([starts, ends, lo, hi, breaks]))
+    return t[keep], y[keep]
+
+
+def _columns(ax) -> int:
+    """Width of the axes in pixels (the layout is fixed before anything is drawn)."""
+    return max(1, int(np.ceil(ax.get_position().width * ax.figure.get_figwidth() * DPI)))
+
+
+def _plot(ax, t, y, *args, **kwargs):
+    """``ax.plot`` of a series decimated to the axes' pixel columns (:func:`decimate`)."""
+    td, yd = decimate(t, y, _columns(ax))
+    return ax.plot(td, yd, *args, **kwargs)
+
 
 def figure4(series: dict, path: Path, omega: float, amplitude: float, title: str = "") -> Path:
     """Fig. 4's panels: x1 with L*, x2, u, omega_e, F0_e, and f with f_e."""
     t = series["t"]
     fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex="col")
+    # a fixed layout (tight_layout renders the figure once more to measure it), known before plotting
+    fig.subplots_adjust(left=0.07, right=0.985, bottom=0.06, top=0.94, wspace=0.2, hspace=0.1)
     ax = axes[0, 0]
-    ax.plot(t, series["x1"] * 1e3, label="$x_1$")
-    ax.plot(t, series["reference"] * 1e3, "--", label="$L^*$")
+    _plot(ax, t, series["x1"] * 1e3, label="x₁")
+    _plot(ax, t, series["reference"] * 1e3, "--", label="L*")
     ax.set_ylabel("primary position [mm]")
     ax.legend(loc="lower right")
     ax = axes[1, 0]
-    ax.plot(t, series["x2"] * 1e3, color="C2")
-    ax.set_ylabel("absorber position $x_2$ [mm]")
+    _plot(ax, t, series["x2"] * 1e3, color="C2")
+    ax.set_ylabel("absorber position x₂ [mm]")
     ax = axes[2, 0]
-    ax.plot(t, series["u"], color="C3")
-    ax.set_ylabel("control force $u$ [N]")
+    _plot(ax, t, series["u"], color="C3")
+    ax.set_ylabel("control force u [N]")
     ax.set_xlabel("t [s]")
 
     # identification panels: the first second, where it happens
     sel = t <= min(t[-1], 1.0)
     ax = axes[0, 1]
-    ax.plot(t[sel], series["omega_e"][sel], label=r"$\omega_e$")
-    ax.axhline(omega, color="k", lw=0.8, ls=":", label=r"$\omega$")
+    _plot(ax, t[sel], series["omega_e"][sel], label="ωₑ")
+    ax.axhline(omega, color="k", lw=0.8, ls=":", label="ω")
     ax.set_ylabel("frequency [rad/s]")
     ax.set_ylim(0, 2 * max(omega, 1e-9))
     ax.legend(loc="lower right")
     ax = axes[1, 1]
-    ax.plot(t[sel], series["amplitude_e"][sel], label="$F_{0e}$")
-    ax.axhline(amplitude, color="k", lw=0.8, ls=":", label="$F_0$")
+    _plot(ax, t[sel], series["amplitude_e"][sel], label="F₀ₑ")
+    ax.axhline(amplitude, color="k", lw=0.8, ls=":", label="F₀")
     ax.set_ylabel("amplitude [N]")
     ax.set_ylim(0, 2 * max(amplitude, 1e-9))
     ax.legend(loc="lower right")
     ax = axes[2, 1]
-    ax.plot(t[sel], series["f"][sel], label="$f$")
-    ax.plot(t[sel], series["f_e"][sel], "--", label="$f_e$ (used by the controller)")
+    _plot(ax, t[sel], series["f"][sel], label="f")
+    _plot(ax, t[sel], series["f_e"][sel], "--", label="fₑ (used by the controller)")
     ax.set_ylabel("disturbance [N]")
     ax.set_xlabel("t [s]")
     ax.legend(loc="lower right", fontsize=8)
     for a in axes.flat:
         a.grid(alpha=0.3)
     fig.suptitle(title or "Active vibration control with on-line algebraic identification (Fig. 4)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
 
@@ -62,18 +102,18 @@ def identification_error(series: dict, path: Path, omega: float, amplitude: floa
     t = series["t"]
     sel = (t > start_time) & (t <= start_time + 1.0)
     fig, ax = plt.subplots(figsize=(7, 4))
+    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.13, top=0.96)
     floor = 1e-16
-    ax.semilogy(t[sel] - start_time, np.abs(series["omega_e"][sel] - omega) / omega + floor, label=r"$\omega_e$")
+    ax.set_yscale("log")
+    _plot(ax, t[sel] - start_time, np.abs(series["omega_e"][sel] - omega) / omega + floor, label="ωₑ")
     if amplitude > 0:
-        ax.semilogy(
-            t[sel] - start_time, np.abs(series["amplitude_e"][sel] - amplitude) / amplitude + floor, label="$F_{0e}$"
-        )
+        _plot(ax, t[sel] - start_time, np.abs(series["amplitude_e"][sel] - amplitude) / amplitude + floor,
+              label="F₀ₑ")  # fmt: skip
     ax.set_xlabel("time since the identifier started [s]")
     ax.set_ylabel("relative error")
     ax.grid(alpha=0.3, which="both")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
 
@@ -125,7 +165,7 @@ def latency_histogram(latency_s: np.ndarray, path: Path) -> Path:
     ax.set_ylabel("samples")
     ax.legend()
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.13, top=0.92)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path

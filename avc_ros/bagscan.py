@@ -1,0 +1,117 @@
+"""Fast reading of a finished rosbag2 MCAP file through its summary (for ``avc analyze``).
+
+The mcap library parses every record in Python objects (about 1 s for the
+113,000 messages of a 20 s recording). A finished file has a summary: its
+schemas, channels, metadata index and one index entry per chunk. This reader
+takes those from the summary (with the mcap library), then decompresses each
+chunk and walks its records with ``struct.unpack_from``, keeping only the
+messages of the wanted channels. It returns the same :class:`avc_ros.bag.Recording`
+as :func:`avc_ros.bag.read_recording` (a test compares them), and ``None``
+for a file it does not handle (no summary, no chunk index, a chunk it cannot
+decompress or that does not parse, unknown compression): the caller then uses
+:func:`avc_ros.bag.read_recording`, which also handles files cut short.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+from . import bag
+
+_MESSAGE = 0x05
+_RECORD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes | None:
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(data)
+    return None
+
+
+def _messages(chunk: bytes, wanted: dict[int, list]) -> bool:
+    """Append (log ns, publish ns, bytes) of the wanted channels' messages in ``chunk``; False if it does not
+    parse."""
+    unpack_record, unpack_head = _RECORD.unpack_from, _MESSAGE_HEAD.unpack_from
+    pos, end = 0, len(chunk)
+    get = wanted.get
+    while pos < end:
+        if pos + 9 > end:
+            return False
+        op, length = unpack_record(chunk, pos)
+        body = pos + 9
+        pos = body + length
+        if pos > end:
+            return False
+        if op == _MESSAGE:
+            channel, _seq, log, pub = unpack_head(chunk, body)
+            rows = get(channel)
+            if rows is not None:
+                rows.append((log, pub, chunk[body + 22 : pos]))
+    return True
+
+
+def read_finished(path: str | Path, topics=None) -> bag.Recording | None:
+    """The bag at ``path`` (only ``topics`` if given) read through its summary, or None where this reader
+    does not apply (see the module's docstring). Raises BagError as :func:`avc_ros.bag.find_mcap` does."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    mcap_file = bag.find_mcap(path)
+    rec = bag.Recording(Path(path), mcap_file)
+    try:
+        with open(mcap_file, "rb") as fh:
+            if fh.read(8) != b"\x89MCAP0\r\n":
+                return None
+            fh.seek(0)
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            if summary is None or not summary.chunk_indexes:
+                return None
+            wanted: dict[int, list] = {}
+            for cid in sorted(summary.channels):
+                ch = summary.channels[cid]
+                if ch.message_encoding != "cdr" or ch.topic in rec.types:
+                    continue
+                if topics is not None and ch.topic not in topics:
+                    continue
+                schema = summary.schemas.get(ch.schema_id)
+                rec.types[ch.topic] = schema.name if schema else ""
+                rec.definitions[ch.topic] = schema.data if schema else b""
+                rec.qos[ch.topic] = ch.metadata.get("offered_qos_profiles", "")
+                rec.messages[ch.topic] = wanted[cid] = []
+            for meta in reader.iter_metadata():
+                rec.metadata[meta.name] = dict(meta.metadata)
+            for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                # the chunk record ends with its (compressed) records
+                fh.seek(index.chunk_start_offset + index.chunk_length - index.compressed_size)
+                raw = fh.read(index.compressed_size)
+                if len(raw) != index.compressed_size:
+                    return None
+                data = _decompress(index.compression, raw, index.uncompressed_size)
+                if data is None or len(data) != index.uncompressed_size or not _messages(data, wanted):
+                    return None
+    except (McapError, struct.error, EOFError, ValueError, OSError):
+        return None
+    except Exception as e:  # noqa: BLE001 -- a decompressor's own error: the stream reader decides
+        if type(e).__module__.split(".")[0] in ("zstandard", "_lz4", "lz4"):
+            return None
+        raise
+    for rows in rec.messages.values():
+        rows.sort(key=lambda r: r[0])
+    return rec
+
+
+def read(path: str | Path, topics=None) -> bag.Recording:
+    """:func:`read_finished`, else :func:`avc_ros.bag.read_recording`."""
+    rec = read_finished(path, topics)
+    return rec if rec is not None else bag.read_recording(path, topics)
