@@ -16,7 +16,7 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
-    install_requires=["setuptools", "numpy", "PyYAML", "matplotlib", "rich", "mcap", "rosbags"],
+    install_requires=["setuptools", "numpy", "PyYAML", "matplotlib", "rich", "mcap", "rosbags", "foxglove-sdk"],
     zip_safe=True,
     maintainer="avc_ros maintainers",
     maintainer_email="maintainers@avc-ros.org",
@@ -31,6 +31,7 @@ setup(
             "controller_node = avc_ros.nodes.controller_node:main",
             "recorder_node = avc_ros.nodes.recorder_node:main",
             "replay_node = avc_ros.nodes.replay_node:main",
+            "live_node = avc_ros.nodes.live_node:main",
         ],
         # plant drivers; third-party packages add theirs to the same group
         "avc_ros.drivers": [

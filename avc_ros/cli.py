@@ -63,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=20.0, metavar="S", help="simulated time in s (default 20)")
     p.add_argument("--bag", metavar="DIR", help="bag directory to record (default: OUT/bag)")
     p.add_argument("--timeout", type=float, metavar="S", help="give up after this much wall time (default: generous)")
+    _live_options(p, "also run live_node: the graph on a Foxglove WebSocket server")
     p.set_defaults(func=cmd_run, out_default="results/run")
     p = sub.add_parser("analyze", help="metrics and figures of a recording (no ROS needed)")
     p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
@@ -82,6 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--wait-for-subscribers", type=int, default=0, metavar="N", help="start once N nodes subscribe (default 0)"
     )
+    _live_options(p, "serve the recording to Foxglove (WebSocket) with its recorded timing, instead of publishing")
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("bag", help="inspect or recover a recording")
     bag_sub = p.add_subparsers(dest="bag_command", required=True, metavar="ACTION")
@@ -212,7 +214,7 @@ def cmd_run(args) -> int:
         raise UsageError(f"--bag {bag_path}: exists already; choose a new bag directory or remove it")
     timeout = args.timeout or 60.0 + 10.0 * args.duration
     try:
-        run = run_graph(cfg, out, bag_path, timeout)
+        run = run_graph(cfg, out, bag_path, timeout, live_port=args.live_port if args.live else None)
     except GraphError as e:
         print(f"avc run: failed: {e}", file=sys.stderr)
         if bag_path.exists():
@@ -247,6 +249,11 @@ def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True) ->
     return metrics
 
 
+def _live_options(p, text: str) -> None:
+    p.add_argument("--live", action="store_true", help=text)
+    p.add_argument("--live-port", type=int, default=8765, metavar="P", help="its TCP port (default 8765; 0 = any)")
+
+
 def cmd_replay(args) -> int:
     from rclpy.parameter import Parameter
 
@@ -254,6 +261,8 @@ def cmd_replay(args) -> int:
 
     if not (args.rate > 0 and math.isfinite(args.rate)):
         raise UsageError(f"--rate {args.rate}: must be a positive number")
+    if args.live:
+        return _replay_live(args)
     if args.wait_for_subscribers < 0:
         raise UsageError(f"--wait-for-subscribers {args.wait_for_subscribers}: must be >= 0")
     overrides = [
@@ -266,6 +275,38 @@ def cmd_replay(args) -> int:
         Parameter("wait_for_subscribers", value=int(args.wait_for_subscribers)),
     ]
     return replay_node.main(["avc replay"], overrides)
+
+
+def _replay_live(args) -> int:
+    """``avc replay --live``: the recording's messages to Foxglove on their recorded receive times (no ROS)."""
+    from . import live
+    from .analysis import config_of
+    from .bag import read_recording
+
+    if args.topics or args.remap or args.clock or args.wait_for_subscribers:
+        raise UsageError("--live serves every recorded topic as recorded: --topics, --remap, --clock and "
+                         "--wait-for-subscribers apply to publishing into a graph")  # fmt: skip
+    rec = _bag_error(read_recording, args.bag)
+    try:
+        cfg, stored = config_of(rec)
+    except Exception:  # noqa: BLE001 -- no reference channel without valid stored parameters
+        stored = False
+    try:
+        bridge = live.LiveBridge(port=args.live_port, reference=live.reference_of_config(cfg) if stored else None)
+    except live.LiveError as e:
+        raise UsageError(f"--live-port {args.live_port}: {e}") from None
+    print(f"avc replay: serving {args.bag} on ws://127.0.0.1:{bridge.bound_port} (Foxglove, {live.SUBPROTOCOL})")
+    sys.stdout.flush()
+    try:
+        passes = live.serve_recording(bridge, rec, args.rate, args.loop)
+    except KeyboardInterrupt:
+        passes = None
+    finally:
+        counts = bridge.counts()
+        bridge.close()
+    print("avc replay: " + ("stopped" if passes is None else f"served {passes} time(s)") + "; " +
+          ", ".join(f"{k} {v}" for k, v in counts.items() if k.startswith("forwarded")))  # fmt: skip
+    return EXIT_INTERRUPTED if passes is None else 0
 
 
 def _bag_error(fn, *a):

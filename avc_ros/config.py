@@ -181,6 +181,19 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "wait_timeout": Param(30.0, "wall time (s) to wait for them before failing", "positive"),
         "executor": _graph()["executor"],
     },
+    "live_node": {
+        "host": Param("127.0.0.1", "address the Foxglove WebSocket server binds (0.0.0.0 = every interface)"),
+        "port": Param(8765, "TCP port of the Foxglove WebSocket server; 0 = any free one", "nonnegative", high=65535),
+        "topics": Param(",".join(ifc.GRAPH_TOPICS), "comma-separated topics to serve"),
+        "rate_limits": Param(
+            "", "comma-separated TOPIC=HZ: at most HZ messages per second of that topic, e.g. /avc/state=100"
+        ),
+        "backlog": Param(1024, "messages queued per client; a slower client loses its oldest ones", "positive"),
+        "parameters_file": Param(
+            "", "effective parameter file of the run: serves /avc/live/reference (L*, omega, F0); empty = none"
+        ),
+        "executor": _graph()["executor"],
+    },
     "msd": {
         "m": Param(2.2685, "mass (kg), section 2.2", "positive"),
         "c": Param(4.1241, "viscous damping (N s/m), section 2.2", "nonnegative"),
@@ -197,7 +210,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
 
 
 #: Sections that /** does not reach: offline scenarios, and the tools' nodes (they are not the graph's).
-OFFLINE_SECTIONS = ("msd", "recorder_node", "replay_node")
+OFFLINE_SECTIONS = ("msd", "recorder_node", "replay_node", "live_node")
 
 #: Sections whose schema grows with a plug-in: section -> (selector parameter, its plug-in table).
 PLUGINS = {"plant_node": "driver", "identifier_node": "method"}

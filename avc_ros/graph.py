@@ -84,15 +84,20 @@ def _tail(path: Path, lines: int = 3) -> str:
     return "\n".join("    " + line for line in text[-lines:])
 
 
-def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=None) -> GraphRun:
-    """Run the configured scenario through the node graph; raises GraphError when it does not complete."""
+def run_graph(
+    cfg: Config, out: Path, bag_path: Path, timeout: float, progress=None, live_port: int | None = None
+) -> GraphRun:
+    """Run the configured scenario through the node graph; raises GraphError when it does not complete.
+
+    ``live_port``: also run ``live_node``, serving the graph to Foxglove on that port (see avc_ros.live)."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     # the plant's settings for the graph go into the file: a ``-p`` override on the command line would not beat
     # the file's plant_node section (ROS 2 gives a node's own section precedence over ``-p``, which is ``/**``)
     cfg = copy.deepcopy(cfg)
-    cfg.set("plant_node", "wait_for_subscribers", 3, "avc run")  # identifier, controller and recorder
+    # identifier, controller and recorder (and the live node, so that it cannot stand in for the recorder)
+    cfg.set("plant_node", "wait_for_subscribers", 3 if live_port is None else 4, "avc run")
     cfg.set("plant_node", "autostart", False, "avc run")  # avc run performs configure and activate
     params = out / "params.yaml"
     params.write_text(params_file_text(cfg))
@@ -114,13 +119,21 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
         "controller_node": sim_time,
         "plant_node": [],
     }
+    nodes = NODES
+    if live_port is not None:  # its own file: a -p would not beat the file's live_node section
+        nodes = ("live_node", *NODES)
+        cfg.set("live_node", "port", live_port, "avc run --live-port")
+        cfg.set("live_node", "parameters_file", str(params), "avc run")
+        live_params = out / "live_params.yaml"
+        live_params.write_text(params_file_text(cfg, ("live_node",)))
+        extra["live_node"] = ["--params-file", str(live_params)]
     env = graph_environment()
     procs: dict[str, subprocess.Popen] = {}
     handles = {}
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     start = time.monotonic()
     try:
-        for node in NODES:
+        for node in nodes:
             run.logs[node] = logs / f"{node}.log"
             handles[node] = open(run.logs[node], "w")  # closed below
             procs[node] = subprocess.Popen(
@@ -157,7 +170,7 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
         run.cpu_seconds = {n: cpu_seconds(p.pid) for n, p in procs.items() if n != "plant_node"}
         if status != 0:
             raise GraphError(f"plant_node ended with status {status}:\n{_tail(run.logs['plant_node'])}")
-        _stop(procs, ("identifier_node", "controller_node"))
+        _stop(procs, ("identifier_node", "controller_node", "live_node"))
         _stop(procs, ("recorder_node",), grace=15.0)
         run.statuses = {n: p.returncode for n, p in procs.items()}
         if run.statuses["recorder_node"] != 0:
@@ -166,7 +179,7 @@ def run_graph(cfg: Config, out: Path, bag_path: Path, timeout: float, progress=N
             )
         return run
     finally:
-        _stop(procs, ("plant_node", "controller_node", "identifier_node"))
+        _stop(procs, ("plant_node", "controller_node", "identifier_node", "live_node"))
         _stop(procs, ("recorder_node",), grace=15.0)
         for h in handles.values():
             h.close()

@@ -1,0 +1,279 @@
+"""The live view (issue 15, part 1): the graph on a Foxglove WebSocket server, decoded as the app decodes it."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from helpers import ROOT, avc, env, leftovers
+
+from avc_ros import bag, live
+
+pytest.importorskip("foxglove")
+websockets = pytest.importorskip("websockets")
+
+STATE, COMMAND = "/avc/state", "/avc/force_command"
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Client(threading.Thread):
+    """A Foxglove WebSocket client (websockets) in a thread: serverInfo, advertisements, subscriptions, frames.
+
+    ``read=False``: after subscribing it stops reading (its socket's receive buffer is small), as a
+    client that hangs does.
+    """
+
+    def __init__(self, port: int, topics, read: bool = True, timeout: float = 60.0):
+        super().__init__(daemon=True)
+        self.port, self.topics, self.read, self.timeout = port, set(topics), read, timeout
+        self.subprotocol = None
+        self.server_info = None
+        self.channels: dict[int, dict] = {}  # channel id -> advertised channel
+        self.frames: list[tuple[int, int, bytes]] = []  # (subscription id, log ns, payload)
+        self.subscriptions: dict[int, str] = {}  # subscription id -> topic
+        self.subscribed = threading.Event()
+        self.stop = threading.Event()
+        self.error = None
+
+    def run(self):
+        try:
+            asyncio.run(self.main())
+        except Exception as e:  # noqa: BLE001 -- reported by the test
+            self.error = e
+
+    async def connect(self):
+        deadline = time.monotonic() + self.timeout
+        while True:
+            try:
+                sock = socket.socket()
+                if not self.read:
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+                sock.settimeout(1.0)
+                sock.connect(("127.0.0.1", self.port))
+                sock.setblocking(False)
+                return await websockets.connect(
+                    f"ws://127.0.0.1:{self.port}", sock=sock, subprotocols=[live.SUBPROTOCOL], max_size=None
+                )
+            except OSError:
+                sock.close()
+                if time.monotonic() > deadline or self.stop.is_set():
+                    raise
+                await asyncio.sleep(0.05)
+
+    async def main(self):
+        ws = await self.connect()
+        self.subprotocol = ws.subprotocol
+        try:
+            while not self.subscribed.is_set():
+                msg = json.loads(await asyncio.wait_for(ws.recv(), self.timeout))
+                if msg["op"] == "serverInfo":
+                    self.server_info = msg
+                elif msg["op"] == "advertise":
+                    for ch in msg["channels"]:
+                        self.channels[ch["id"]] = ch
+                    wanted = [c for c in self.channels.values() if c["topic"] in self.topics]
+                    if len(wanted) == len(self.topics):
+                        subs = [{"id": i + 1, "channelId": c["id"]} for i, c in enumerate(wanted)]
+                        self.subscriptions = {i + 1: c["topic"] for i, c in enumerate(wanted)}
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        self.subscribed.set()
+            if not self.read:
+                ws.transport.pause_reading()
+                while not self.stop.is_set():
+                    await asyncio.sleep(0.05)
+                return
+            while not self.stop.is_set():
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.1)
+                except asyncio.TimeoutError:
+                    continue
+                if isinstance(frame, bytes) and frame[:1] == b"\x01":
+                    self.frames.append(live.message_frame(frame))
+                elif isinstance(frame, str):
+                    msg = json.loads(frame)
+                    for ch in msg.get("channels", []) if msg["op"] == "advertise" else []:
+                        self.channels[ch["id"]] = ch
+        except websockets.ConnectionClosed:
+            pass
+        finally:
+            ws.transport.abort() if not self.read else await ws.close()
+
+
+def _typestore_of(channel: dict):
+    """A rosbags type store built from the advertised schema alone (what the app has)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    assert channel["encoding"] == "cdr" and channel["schemaEncoding"] == "ros2msg"
+    ts = get_typestore(Stores.EMPTY)
+    ts.register(get_types_from_msg(channel["schema"], channel["schemaName"]))
+    return ts
+
+
+def _live_diagnostics(rec: bag.Recording) -> dict:
+    last = {}
+    for m in rec.decode("/diagnostics"):
+        for status in m.status:
+            if status.name == "avc_ros: live_node":
+                last = {kv.key: kv.value for kv in status.values}
+    return last
+
+
+@pytest.mark.graph
+def test_a_foxglove_client_sees_the_lockstep_run_as_the_bag_holds_it(tmp_path):
+    port = free_tcp_port()
+    client = Client(port, [STATE, COMMAND])
+    stalled = Client(port, [STATE, COMMAND], read=False)
+    client.start()
+    stalled.start()
+    try:
+        # the live view gets a tiny per-client queue, so that the client that stops reading overflows it
+        r = avc("run", "--duration", "1.0", "--out", str(tmp_path), "--live", "--live-port", str(port),
+                "--set", "live_node.backlog=8", timeout=240)  # fmt: skip
+    finally:
+        client.stop.set()
+        stalled.stop.set()
+        client.join(10)
+        stalled.join(10)
+    assert r.returncode == 0, r.stderr + r.stdout
+    assert client.error is None and stalled.error is None, (client.error, stalled.error)
+    assert client.subprotocol == "foxglove.sdk.v1"
+    assert client.server_info is not None and client.server_info["name"] == "avc_ros"
+    topics = {c["topic"] for c in client.channels.values()}
+    assert {STATE, COMMAND, "/avc/harmonic_estimate", "/avc/disturbance_true", live.REFERENCE_TOPIC} <= topics
+    rec = bag.read_recording(tmp_path / "bag")
+    by_topic = {t: {} for t in (STATE, COMMAND)}
+    for sub, log_ns, payload in client.frames:
+        by_topic[client.subscriptions[sub]][log_ns] = payload
+    channel = {c["topic"]: c for c in client.channels.values()}
+    n_samples = int(round(1.0 / 0.000884)) + 1
+    for topic, field in ((STATE, "position"), (COMMAND, "wrench")):
+        got = list(by_topic[topic].values())
+        assert len(got) > n_samples // 2, f"{topic}: {len(got)} frames"  # best effort, unthrottled: most of them
+        ts = _typestore_of(channel[topic])
+        recorded = {bag.source_time_ns(rec.types[topic], d): d for _, _, d in rec.messages[topic]}
+        for payload in got:
+            msg = ts.deserialize_cdr(payload, channel[topic]["schemaName"])
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            want = bag.typestore().deserialize_cdr(recorded[stamp], rec.types[topic])
+            if field == "position":
+                np.testing.assert_array_equal(msg.position, want.position)
+                np.testing.assert_array_equal(msg.velocity, want.velocity)
+                np.testing.assert_array_equal(msg.effort, want.effort)
+            else:
+                assert msg.wrench.force.x == want.wrench.force.x
+    # the client that stopped reading did not stall the run: every sample is in the bag
+    assert len({bag.source_time_ns(rec.types[STATE], d) for _, _, d in rec.messages[STATE]}) == n_samples
+    diag = _live_diagnostics(rec)
+    assert int(diag["client_queue_overflows"]) + int(diag["clients_disconnected_slow"]) >= 1, diag
+    assert float(diag["cpu_per_message_us"]) > 0
+    assert not leftovers(str(tmp_path))
+
+
+def _small_graph_bag(path, n: int = 400) -> bag.Recording:
+    from avc_ros.core.state import CartState
+    from avc_ros.nodes import messages
+
+    w = bag.BagWriter(path)
+    state = w.add_topic(STATE, "sensor_msgs/msg/JointState")
+    for k in range(n):
+        sec, nsec = messages.stamp_of_ns(k * 884_000)
+        data = messages.encode_state(sec, nsec, CartState(1e-3 * k, 0.5, -1e-3 * k, 0.25), 0.1 * k)
+        w.write(state, 1_000_000_000 + k * 2_500_000, data)  # 2.5 ms apart: 1 s in all
+    w.close()
+    return bag.read_recording(path)
+
+
+def test_replay_live_serves_a_recording_on_its_recorded_times_with_a_rate_limit(tmp_path):
+    rec = _small_graph_bag(tmp_path / "b")
+    port = free_tcp_port()
+    client = Client(port, [STATE], timeout=30)
+    client.start()
+    bridge = live.LiveBridge(port=port, rate_limits={STATE: 100.0})
+    bridge.add_topic(STATE, rec.types[STATE], rec.definitions[STATE])  # advertised now, served below
+    try:
+        assert client.subscribed.wait(30), client.error
+        time.sleep(0.2)  # the subscription reaches the server
+        start = time.monotonic()
+        assert live.serve_recording(bridge, rec) == 1
+        elapsed = time.monotonic() - start
+        time.sleep(0.3)
+        counts = bridge.counts()
+    finally:
+        client.stop.set()
+        client.join(10)
+        bridge.close()
+    assert elapsed > 0.99  # 1 s of recorded time at rate 1, never faster
+    # 400 messages 2.5 ms apart, at most 100 Hz: every 4th, on the recorded receive times
+    logs = [log for _, log, _ in client.frames]
+    assert counts[f"forwarded {STATE}"] == len(logs) == 100
+    assert counts[f"rate_limited {STATE}"] == 300
+    recorded = {log: d for log, _, d in rec.messages[STATE]}
+    assert all(recorded[log] == payload for _, log, payload in client.frames)
+    assert np.all(np.diff(logs) >= 10_000_000)
+
+
+def test_the_live_node_refuses_a_bad_rate_limit_and_a_taken_port_in_one_line(tmp_path):
+    bad = subprocess.run(
+        [sys.executable, "-m", "avc_ros.nodes.live_node", "--ros-args", "-p", "rate_limits:=/avc/state=fast"],
+        capture_output=True, text=True, env=env(), cwd=ROOT, timeout=60,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "rate_limits item '/avc/state=fast'" in bad.stderr, bad.stderr
+    assert "Traceback" not in bad.stderr
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        busy = subprocess.run(
+            [sys.executable, "-m", "avc_ros.nodes.live_node", "--ros-args", "-p", f"port:={port}"],
+            capture_output=True, text=True, env=env(), cwd=ROOT, timeout=60,
+        )  # fmt: skip
+    assert busy.returncode == 2 and f"cannot serve on 127.0.0.1:{port}" in busy.stderr, busy.stderr
+    assert "Traceback" not in busy.stderr
+
+
+def test_the_layout_file_has_the_panels_of_fig4():
+    layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    paths = json.dumps(layout["configById"])
+    for path in (
+        "/avc/state.position[0]",  # x1
+        "/avc/live/reference.L_star",
+        "/avc/state.position[1]",  # x2
+        "/avc/force_command.wrench.force.x",  # u
+        "/avc/harmonic_estimate.data[1]",  # omega_e
+        "/avc/live/reference.omega",
+        "/avc/harmonic_estimate.data[2]",  # F0_e
+        "/avc/live/reference.F0",
+        "/avc/disturbance_true.wrench.force.x",  # f
+        "/avc/disturbance_estimate.wrench.force.x",  # f_e
+    ):
+        assert path in paths, path
+    plots = [k for k in layout["configById"] if k.startswith("Plot!")]
+    assert len(plots) == 6
+
+
+def test_the_server_speaks_foxglove_sdk_v1_and_refuses_the_legacy_subprotocol():
+    bridge = live.LiveBridge(port=0)
+    url = f"ws://127.0.0.1:{bridge.bound_port}"
+
+    async def handshake(protocol: str):
+        async with websockets.connect(url, subprotocols=[protocol], open_timeout=10) as ws:
+            return ws.subprotocol, json.loads(await asyncio.wait_for(ws.recv(), 10))["op"]
+
+    try:
+        assert asyncio.run(handshake("foxglove.sdk.v1")) == ("foxglove.sdk.v1", "serverInfo")
+        with pytest.raises((websockets.InvalidHandshake, websockets.ConnectionClosed)):
+            asyncio.run(handshake("foxglove.websocket.v1"))
+    finally:
+        bridge.close()
