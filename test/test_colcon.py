@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from helpers import ROOT, Probe, env, params_file, processes
 
-EXECUTABLES = ("plant_node", "identifier_node", "controller_node", "recorder_node", "avc")
+EXECUTABLES = ("plant_node", "identifier_node", "controller_node", "recorder_node", "live_node", "avc")
 
 
 @pytest.mark.graph
