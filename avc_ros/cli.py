@@ -64,6 +64,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bag", metavar="DIR", help="bag directory to record (default: OUT/bag)")
     p.add_argument("--timeout", type=float, metavar="S", help="give up after this much wall time (default: generous)")
     _live_options(p, "also run live_node: the graph on a Foxglove WebSocket server")
+    p.add_argument(
+        "--place",
+        action="append",
+        default=[],
+        metavar="NODE=NETNS",
+        help="start NODE (plant, identifier, controller, recorder, live or *_node) inside that network namespace "
+        "(ip netns exec; repeatable or comma-separated); see the README's multi-host section",
+    )
     p.set_defaults(func=cmd_run, out_default="results/run")
     p = sub.add_parser("analyze", help="metrics and figures of a recording (no ROS needed)")
     p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
@@ -214,7 +222,9 @@ def cmd_run(args) -> int:
         raise UsageError(f"--bag {bag_path}: exists already; choose a new bag directory or remove it")
     timeout = args.timeout or 60.0 + 10.0 * args.duration
     try:
-        run = run_graph(cfg, out, bag_path, timeout, live_port=args.live_port if args.live else None)
+        run = run_graph(
+            cfg, out, bag_path, timeout, live_port=args.live_port if args.live else None, place=_placement(args.place)
+        )
     except GraphError as e:
         print(f"avc run: failed: {e}", file=sys.stderr)
         if bag_path.exists():
@@ -247,6 +257,28 @@ def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True) ->
     print_table(f"avc analyze: {path}", metrics)
     print(f"wrote {out}/" + ", ".join(written))
     return metrics
+
+
+def _placement(items) -> dict[str, str]:
+    """``["plant=A,controller=B"]`` -> {"plant_node": "A", "controller_node": "B"}; a bad item is a UsageError."""
+    import re
+
+    from .graph import NODES
+
+    known = (*NODES, "live_node")
+    out = {}
+    for item in (i.strip() for text in items for i in text.split(",")):
+        if not item:
+            continue
+        node, sep, ns = item.partition("=")
+        node = node.strip() if node.strip().endswith("_node") else node.strip() + "_node"
+        if not sep or node not in known or not re.fullmatch(r"[A-Za-z0-9_.-]+", ns.strip()):
+            raise UsageError(
+                f"--place {item!r}: expected NODE=NETNS with NODE one of {', '.join(n[:-5] for n in known)} "
+                "and the name of a network namespace (ip netns list)"
+            )
+        out[node] = ns.strip()
+    return out
 
 
 def _live_options(p, text: str) -> None:

@@ -85,11 +85,19 @@ def _tail(path: Path, lines: int = 3) -> str:
 
 
 def run_graph(
-    cfg: Config, out: Path, bag_path: Path, timeout: float, progress=None, live_port: int | None = None
+    cfg: Config,
+    out: Path,
+    bag_path: Path,
+    timeout: float,
+    progress=None,
+    live_port: int | None = None,
+    place: dict[str, str] | None = None,
 ) -> GraphRun:
     """Run the configured scenario through the node graph; raises GraphError when it does not complete.
 
-    ``live_port``: also run ``live_node``, serving the graph to Foxglove on that port (see avc_ros.live)."""
+    ``live_port``: also run ``live_node``, serving the graph to Foxglove on that port (see avc_ros.live).
+    ``place``: node -> network namespace to start it in (``ip netns exec NS``; the others start where
+    ``avc run`` runs, which also takes the plant through its lifecycle, so it must reach the plant)."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -136,8 +144,9 @@ def run_graph(
         for node in nodes:
             run.logs[node] = logs / f"{node}.log"
             handles[node] = open(run.logs[node], "w")  # closed below
+            prefix = ["ip", "netns", "exec", place[node]] if place and node in place else []
             procs[node] = subprocess.Popen(
-                node_command(node, params, extra[node]),
+                prefix + node_command(node, params, extra[node]),
                 stdout=handles[node],
                 stderr=subprocess.STDOUT,
                 env=env,
