@@ -135,23 +135,49 @@ def writer_only(n: int, work: Path) -> dict:
     return {"messages": n, "messages_per_s": n / (time.perf_counter() - start)}
 
 
-def analysis_times(path: Path, repeats: int, work: Path) -> dict:
-    """``avc analyze`` as a new process ``repeats`` times, and one in-process breakdown."""
-    walls = []
+#: The code before the analysis was made fast (issue 15): the baseline ``avc analyze`` is timed beside this one.
+BASELINE = "91b0175"
+
+
+def _baseline_tree(rev: str, work: Path) -> Path | None:
+    """The avc_ros package of ``rev`` unpacked into ``work`` (git archive), or None where git cannot."""
+    dst = work / "baseline"
+    dst.mkdir()
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "avc_ros"], capture_output=True)
+    if archive.returncode:
+        return None
+    subprocess.run(["tar", "-x", "-C", str(dst)], input=archive.stdout, check=True)
+    return dst
+
+
+def _analyze_wall(tree: Path, path: Path, out: Path) -> float:
+    env = {**graph_environment(), "PYTHONPATH": str(tree)}
+    start = time.perf_counter()
+    r = subprocess.run(
+        [sys.executable, "-m", "avc_ros.cli", "analyze", str(path), "--out", str(out)],
+        capture_output=True, text=True, env=env, cwd=tree,
+    )  # fmt: skip
+    wall = time.perf_counter() - start
+    if r.returncode:
+        raise SystemExit(f"avc analyze ({tree}) failed: {r.stderr}")
+    return wall
+
+
+def analysis_times(path: Path, repeats: int, work: Path, baseline: str = BASELINE) -> dict:
+    """``avc analyze`` as a new process ``repeats`` times, alternating with the ``baseline`` revision's (the
+    same bag, the same machine, the same minutes), and one in-process breakdown."""
+    path = path.resolve()
+    old_tree = _baseline_tree(baseline, work)
+    walls, old_walls = [], []
     for i in range(repeats):
-        start = time.perf_counter()
-        r = subprocess.run(
-            [sys.executable, "-m", "avc_ros.cli", "analyze", str(path), "--out", str(work / f"analyze-{i}")],
-            capture_output=True, text=True, env=graph_environment(), cwd=ROOT,
-        )  # fmt: skip
-        walls.append(time.perf_counter() - start)
-        if r.returncode:
-            raise SystemExit(f"avc analyze failed: {r.stderr}")
-    from avc_ros import analysis, plotting
+        walls.append(_analyze_wall(ROOT, path, work / f"analyze-{i}"))
+        if old_tree is not None:
+            old_walls.append(_analyze_wall(old_tree, path, work / f"analyze-old-{i}"))
+    from avc_ros import analysis, bagscan, plotting
 
     laps = {}
     t = time.perf_counter()
-    rec = bag.read_recording(path)
+    rec = bagscan.read(path, topics=analysis.ANALYSIS_TOPICS)
     laps["read"] = time.perf_counter() - t
     t = time.perf_counter()
     series = analysis.load_series(rec)
@@ -174,6 +200,9 @@ def analysis_times(path: Path, repeats: int, work: Path) -> dict:
         "messages": messages,
         "avc_analyze_seconds": walls,
         "avc_analyze_median": statistics.median(walls),
+        "baseline": baseline if old_walls else None,
+        "baseline_avc_analyze_seconds": old_walls,
+        "baseline_avc_analyze_median": statistics.median(old_walls) if old_walls else None,
         "recording_over_analysis": metrics["duration"] / statistics.median(walls),
         "in_process": laps,
     }
@@ -198,6 +227,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=3.0, help="publishing time per rate")
     ap.add_argument("--repeats", type=int, default=5, help="avc analyze runs")
     ap.add_argument("--bag", type=Path, default=ROOT / "bags" / "section6")
+    ap.add_argument("--baseline", default=BASELINE, help="git revision whose avc analyze is timed alongside")
+    ap.add_argument("--analysis-only", action="store_true", help="skip the recorder and size parts")
     args = ap.parse_args()
     from rich.console import Console
     from rich.table import Table
@@ -207,12 +238,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="avc-recording-bench-") as tmp:
         work = Path(tmp)
         result["recorder"] = []
-        for i, (rate, depth, n_topics) in enumerate(CASES):
+        for i, (rate, depth, n_topics) in enumerate([] if args.analysis_only else CASES):
             print(f"recorder at {rate or 'max'} msg/s, depth {depth}, {n_topics} topic(s) ...", flush=True)
             result["recorder"].append(recorder_case(i, rate, depth, n_topics, args.seconds, work))
-        result["writer_only"] = writer_only(200_000, work)
+        result["writer_only"] = writer_only(200_000 if not args.analysis_only else 1000, work)
         print("analysis ...", flush=True)
-        result["analysis"] = analysis_times(args.bag, args.repeats, work)
+        result["analysis"] = analysis_times(args.bag, args.repeats, work, args.baseline)
         result["size"] = sizes(args.bag, work)
 
     t = Table(title=f"recorder: JointState (132 B), reliable, {args.seconds:g} s per case")
@@ -242,8 +273,14 @@ def main() -> int:
     console.print(
         f"avc analyze of {a['bag']} ({a['recorded_seconds']:.0f} s, {a['messages']} messages), {len(walls)} runs: "
         f"median {a['avc_analyze_median']:.2f} s, min {min(walls):.2f}, max {max(walls):.2f} "
-        f"(target 2 s); {a['recording_over_analysis']:.1f}x faster than the recording"
+        f"(target 1.5 s); {a['recording_over_analysis']:.1f}x faster than the recording"
     )
+    if a["baseline_avc_analyze_median"] is not None:
+        old = a["baseline_avc_analyze_seconds"]
+        console.print(
+            f"  before (revision {a['baseline']}), runs interleaved: median {a['baseline_avc_analyze_median']:.2f} s, "
+            f"min {min(old):.2f}, max {max(old):.2f}"
+        )
     console.print(
         "  in process: " + ", ".join(f"{k} {v:.2f} s" for k, v in a["in_process"].items()) + " (plus start-up)"
     )
