@@ -16,7 +16,9 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
-    install_requires=["setuptools", "numpy", "PyYAML", "matplotlib", "rich", "mcap", "rosbags", "zstandard", "lz4"],
+    install_requires=[
+        "setuptools", "numpy", "PyYAML", "matplotlib", "rich", "mcap", "rosbags", "zstandard", "lz4", "foxglove-sdk"
+    ],
     zip_safe=True,
     maintainer="avc_ros maintainers",
     maintainer_email="maintainers@avc-ros.org",
@@ -32,6 +34,7 @@ setup(
             "recorder_node = avc_ros.nodes.recorder_node:main",
             "replay_node = avc_ros.nodes.replay_node:main",
             "loop_container = avc_ros.nodes.container:main",
+            "live_node = avc_ros.nodes.live_node:main",
         ],
         # plant drivers; third-party packages add theirs to the same group
         "avc_ros.drivers": [

@@ -69,6 +69,15 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("composed", "processes"),
         help="composed: plant and controller in one process (loop_container), the default; processes: one each",
     )
+    _live_options(p, "also run live_node: the graph on a Foxglove WebSocket server")
+    p.add_argument(
+        "--place",
+        action="append",
+        default=[],
+        metavar="NODE=NETNS",
+        help="start NODE (plant, identifier, controller, recorder, live or *_node) inside that network namespace "
+        "(ip netns exec; repeatable or comma-separated); see the README's multi-host section",
+    )
     p.set_defaults(func=cmd_run, out_default="results/run")
     p = sub.add_parser("analyze", help="metrics and figures of a recording (no ROS needed)")
     p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
@@ -88,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--wait-for-subscribers", type=int, default=0, metavar="N", help="start once N nodes subscribe (default 0)"
     )
+    _live_options(p, "serve the recording to Foxglove (WebSocket) with its recorded timing, instead of publishing")
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("bag", help="inspect or recover a recording")
     bag_sub = p.add_subparsers(dest="bag_command", required=True, metavar="ACTION")
@@ -226,7 +236,14 @@ def cmd_run(args) -> int:
     timeout = args.timeout or 60.0 + 10.0 * args.duration
     try:
         run = run_graph(
-            cfg, out, bag_path, timeout, layout=args.layout, announce=lambda text: print(f"avc run: {text}")
+            cfg,
+            out,
+            bag_path,
+            timeout,
+            layout=args.layout or ("processes" if args.place else None),  # placed nodes: a process each
+            announce=lambda text: print(f"avc run: {text}"),
+            live_port=args.live_port if args.live else None,
+            place=_placement(args.place),
         )
     except GraphBusy as e:
         print(f"avc run: cannot start: {e}", file=sys.stderr)
@@ -282,6 +299,31 @@ def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True) ->
     return metrics
 
 
+def _placement(items) -> dict[str, str]:
+    """``["plant=A,controller=B"]`` -> {"plant_node": "A", "controller_node": "B"}; a bad item is a UsageError."""
+    import re
+
+    known = ("recorder_node", "identifier_node", "controller_node", "plant_node", "live_node")
+    out = {}
+    for item in (i.strip() for text in items for i in text.split(",")):
+        if not item:
+            continue
+        node, sep, ns = item.partition("=")
+        node = node.strip() if node.strip().endswith("_node") else node.strip() + "_node"
+        if not sep or node not in known or not re.fullmatch(r"[A-Za-z0-9_.-]+", ns.strip()):
+            raise UsageError(
+                f"--place {item!r}: expected NODE=NETNS with NODE one of {', '.join(n[:-5] for n in known)} "
+                "and the name of a network namespace (ip netns list)"
+            )
+        out[node] = ns.strip()
+    return out
+
+
+def _live_options(p, text: str) -> None:
+    p.add_argument("--live", action="store_true", help=text)
+    p.add_argument("--live-port", type=int, default=8765, metavar="P", help="its TCP port (default 8765; 0 = any)")
+
+
 def cmd_replay(args) -> int:
     from rclpy.parameter import Parameter
 
@@ -289,6 +331,8 @@ def cmd_replay(args) -> int:
 
     if not (args.rate > 0 and math.isfinite(args.rate)):
         raise UsageError(f"--rate {args.rate}: must be a positive number")
+    if args.live:
+        return _replay_live(args)
     if args.wait_for_subscribers < 0:
         raise UsageError(f"--wait-for-subscribers {args.wait_for_subscribers}: must be >= 0")
     overrides = [
@@ -301,6 +345,38 @@ def cmd_replay(args) -> int:
         Parameter("wait_for_subscribers", value=int(args.wait_for_subscribers)),
     ]
     return replay_node.main(["avc replay"], overrides)
+
+
+def _replay_live(args) -> int:
+    """``avc replay --live``: the recording's messages to Foxglove on their recorded receive times (no ROS)."""
+    from . import live
+    from .analysis import config_of
+    from .bag import read_recording
+
+    if args.topics or args.remap or args.clock or args.wait_for_subscribers:
+        raise UsageError("--live serves every recorded topic as recorded: --topics, --remap, --clock and "
+                         "--wait-for-subscribers apply to publishing into a graph")  # fmt: skip
+    rec = _bag_error(read_recording, args.bag)
+    try:
+        cfg, stored = config_of(rec)
+    except Exception:  # noqa: BLE001 -- no reference channel without valid stored parameters
+        stored = False
+    try:
+        bridge = live.LiveBridge(port=args.live_port, reference=live.reference_of_config(cfg) if stored else None)
+    except live.LiveError as e:
+        raise UsageError(f"--live-port {args.live_port}: {e}") from None
+    print(f"avc replay: serving {args.bag} on ws://127.0.0.1:{bridge.bound_port} (Foxglove, {live.SUBPROTOCOL})")
+    sys.stdout.flush()
+    try:
+        passes = live.serve_recording(bridge, rec, args.rate, args.loop)
+    except KeyboardInterrupt:
+        passes = None
+    finally:
+        counts = bridge.counts()
+        bridge.close()
+    print("avc replay: " + ("stopped" if passes is None else f"served {passes} time(s)") + "; " +
+          ", ".join(f"{k} {v}" for k, v in counts.items() if k.startswith("forwarded")))  # fmt: skip
+    return EXIT_INTERRUPTED if passes is None else 0
 
 
 def _bag_error(fn, *a):

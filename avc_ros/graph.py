@@ -164,9 +164,30 @@ def node_command(node: str, params_file: Path, extra: list[str] = ()) -> list[st
     return [sys.executable, "-m", f"avc_ros.nodes.{module}", "--ros-args", "--params-file", str(params_file), *extra]
 
 
-def run_specs(params: Path, bag_path: Path, lockstep: bool, layout: str = "processes"):
+def run_specs(params: Path, bag_path: Path, lockstep: bool, layout: str = "processes", live_port: int | None = None):
     """The processes ``avc run`` starts (the launch file's, with the plant's lifecycle managed by avc run)."""
-    return graph_nodes(str(params), str(bag_path), lockstep, managed=True, layout=layout)
+    return graph_nodes(str(params), str(bag_path), lockstep, managed=True, layout=layout, live_port=live_port)
+
+
+def _placement_prefixes(specs, place: dict[str, str]) -> dict[str, list[str]]:
+    """process -> the ``ip netns exec NS`` prefix of its network namespace (``place``: node -> namespace); the
+    nodes one process hosts must be placed together."""
+    known = {spec.name for spec in specs} | {h.name for spec in specs for h in spec.hosted}
+    unknown = sorted(set(place) - known)
+    if unknown:
+        raise GraphError(
+            f"--place {', '.join(unknown)}: not a node of this run (its nodes: {', '.join(sorted(known))})"
+        )
+    prefixes = {}
+    for spec in specs:
+        names = {place[n] for n in [spec.name, *(h.name for h in spec.hosted)] if n in place}
+        if len(names) > 1:
+            hosted = ", ".join(h.name for h in spec.hosted)
+            raise GraphError(
+                f"--place: {hosted} share the process {spec.name}; place them together or use --layout processes"
+            )
+        prefixes[spec.name] = ["ip", "netns", "exec", names.pop()] if names else []
+    return prefixes
 
 
 def node_commands(specs, out: Path) -> dict[str, list[str]]:
@@ -232,10 +253,22 @@ def _tail(path: Path, lines: int = 3) -> str:
 
 
 def run_graph(
-    cfg: Config, out: Path, bag_path: Path, timeout: float, progress=None, layout: str | None = None, announce=None
+    cfg: Config,
+    out: Path,
+    bag_path: Path,
+    timeout: float,
+    progress=None,
+    layout: str | None = None,
+    announce=None,
+    live_port: int | None = None,
+    place: dict[str, str] | None = None,
 ) -> GraphRun:
     """Run the configured scenario through the node graph; raises GraphError when it does not complete
-    (GraphBusy when it cannot start on its domain). ``announce(text)`` is told the domain when one was chosen."""
+    (GraphBusy when it cannot start on its domain). ``announce(text)`` is told the domain when one was chosen.
+
+    ``live_port``: also run ``live_node``, serving the graph to Foxglove on that port (see avc_ros.live).
+    ``place``: node -> network namespace to start it in (``ip netns exec NS``; the others start where
+    ``avc run`` runs, which also takes the plant through its lifecycle, so it must reach the plant)."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -247,11 +280,12 @@ def run_graph(
         raise ValueError(f"layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
     # the graph's processes and their nodes' overrides: one definition with the launch file (graph_plan)
     params = out / "params.yaml"
-    specs = run_specs(params, bag_path, lockstep, layout)
+    specs = run_specs(params, bag_path, lockstep, layout, live_port)
+    prefixes = _placement_prefixes(specs, place or {})
     for spec in specs:  # the effective file (stored in the bag) shows the overrides too
         for node, values in spec.node_overrides().items():
             for key, value in values.items():
-                if node in cfg.values and key in cfg.schema(node) and node != "recorder_node":
+                if node in cfg.values and key in cfg.schema(node) and node not in ("recorder_node", "live_node"):
                     cfg.set(node, key, value, "avc run")
     sections = NODE_SECTIONS + ((LOOP,) if layout == "composed" else ())
     params.write_text(params_file_text(cfg, sections))
@@ -282,7 +316,7 @@ def run_graph(
             run.logs[node] = logs / f"{node}.log"
             handles[node] = open(run.logs[node], "w")  # closed below
             procs[node] = subprocess.Popen(
-                commands[node],
+                prefixes[node] + commands[node],
                 stdout=handles[node],
                 stderr=subprocess.STDOUT,
                 env=env,

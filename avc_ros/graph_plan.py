@@ -50,16 +50,20 @@ def graph_nodes(
     duration: float | None = None,
     managed: bool = False,
     layout: str = "processes",
+    live_port: int | None = None,
 ) -> list[NodeSpec]:
     """The graph's processes in start order. ``managed``: the caller performs the plant's lifecycle transitions
     and a fault ends the plant's process (``avc run``); otherwise the plant configures and activates itself.
     ``duration`` (s; None = the parameter file's) bounds the run. ``layout``: :data:`LAYOUTS`; ``composed``
     puts the plant and the controller into one process, :data:`LOOP` (the identifier and the recorder stay
-    off the critical path, in processes of their own)."""
+    off the critical path, in processes of their own). ``live_port``: also ``live_node`` (Foxglove), on that
+    port."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
     sim_time = {"use_sim_time": True} if lockstep else {}
     nodes = []
+    if live_port is not None:
+        nodes.append(NodeSpec("live_node", [params_file], {"port": int(live_port), "parameters_file": params_file}))
     if record:
         overrides = {"output": bag, "subscribe_last": ifc.STATE_TOPIC, "parameters_file": params_file}
         nodes.append(NodeSpec("recorder_node", [params_file], overrides))
@@ -67,7 +71,9 @@ def graph_nodes(
     nodes.append(NodeSpec("controller_node", [params_file], dict(sim_time)))
     # the plant starts once the identifier, the controller (and the recorder) take its state; the recorder
     # subscribes to the state last, once it has every other publisher: nothing is published unrecorded
-    plant = {"wait_for_subscribers": 3 if record else 2, "autostart": not managed, "exit_on_fault": managed}
+    # (the live node subscribes too: it must not stand in for the recorder)
+    waits = 2 + (1 if record else 0) + (1 if live_port is not None else 0)
+    plant = {"wait_for_subscribers": waits, "autostart": not managed, "exit_on_fault": managed}
     if duration is not None:
         plant["duration"] = float(duration)
     nodes.append(NodeSpec("plant_node", [params_file], plant))

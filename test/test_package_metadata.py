@@ -28,6 +28,7 @@ PIP_ONLY = {
     "mcap_ros2": "mcap-ros2-support",
     "zstandard": "zstandard",
     "lz4": "lz4",
+    "foxglove": "foxglove-sdk",
 }
 # the package, the test helpers, and the benchmarks (tests run their table functions on short runs)
 LOCAL = {"avc_ros", "helpers", "conftest"} | {p.stem for p in (ROOT / "bench").glob("*.py")}

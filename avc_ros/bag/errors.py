@@ -24,6 +24,11 @@ class OutputError(BagError, OSError):
     def __str__(self) -> str:
         return f"{self.filename}: cannot write: {self.strerror}"
 
+    def __reduce__(self):
+        # picklable (a figure drawn in a child process raises it in the parent): rebuilt from the path and
+        # an OSError with the same errno and text
+        return (OutputError, (self.filename, OSError(self.errno, self.strerror)))
+
 
 @contextmanager
 def writing(path: str | Path):
