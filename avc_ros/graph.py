@@ -111,9 +111,13 @@ class DomainLock:
             self.fd = None
 
 
-def claim_domain(env: dict, names=RUN_NAMES, wait: float = 1.0) -> DomainLock:
+def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0) -> DomainLock:
     """The ROS domain of a run, locked. ``ROS_DOMAIN_ID`` in ``env``: that domain, or GraphBusy if another run
-    holds it or one of ``names`` is there. Without it: the first domain from 0 that is free of both."""
+    holds it or one of ``names`` is there. Without it: the first domain from 0 that is free of both.
+
+    ``wait``: how long a fresh participant listens for the domain's nodes. Discovery is quick on an idle
+    machine (0.1-0.3 s); 1 s missed a running plant_node on a loaded one, and the run then hung on the
+    other plant's lifecycle."""
     from .nodes.lifecycle_client import nodes_present
 
     given = env.get("ROS_DOMAIN_ID", "").strip()

@@ -115,6 +115,10 @@ class LiveBridge:
 
         foxglove.set_log_level("INFO")  # the SDK's reports reach Python logging, where _overflows counts them
         sdk_log = logging.getLogger("foxglove")
+        # its INFO reports must pass the logger itself, whatever the root logger's level (WARNING by default:
+        # the records never reached the handler, and no drop was ever counted)
+        if sdk_log.getEffectiveLevel() > logging.INFO:
+            sdk_log.setLevel(logging.INFO)
         if _overflows not in sdk_log.handlers:
             sdk_log.addHandler(_overflows)
         self._base = (_overflows.overflows, _overflows.disconnected)

@@ -200,7 +200,11 @@ def test_two_runs_on_one_domain_do_not_interfere(tmp_path):
     params = params_file(tmp_path, "plant_node.autostart=false")
     with processes() as procs:
         foreign = start_node(procs, "plant_node", params, log=tmp_path / "foreign.log")
-        time.sleep(2.0)
+        from avc_ros.nodes.lifecycle_client import nodes_present
+
+        deadline = time.monotonic() + 30  # it is up and discoverable (its process may start slowly)
+        while not nodes_present(["/plant_node"], int(os.environ["ROS_DOMAIN_ID"]), 0.5) and time.monotonic() < deadline:
+            pass
         r = avc("run", "--duration", "1", "--out", str(tmp_path / "c"), timeout=60)
         assert r.returncode == 2 and "already has /plant_node" in r.stderr, r.stderr
         assert foreign.poll() is None

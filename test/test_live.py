@@ -28,6 +28,9 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+DURATION = 1.0  # s of sample time of the live run
+
+
 class Client(threading.Thread):
     """A Foxglove WebSocket client (websockets) in a thread: serverInfo, advertisements, subscriptions, frames.
 
@@ -139,7 +142,7 @@ def test_a_foxglove_client_sees_the_lockstep_run_as_the_bag_holds_it(tmp_path):
     stalled.start()
     try:
         # the live view gets a tiny per-client queue, so that the client that stops reading overflows it
-        r = avc("run", "--duration", "1.0", "--out", str(tmp_path), "--live", "--live-port", str(port),
+        r = avc("run", "--duration", str(DURATION), "--out", str(tmp_path), "--live", "--live-port", str(port),
                 "--set", "live_node.backlog=8", timeout=240)  # fmt: skip
     finally:
         client.stop.set()
@@ -157,7 +160,7 @@ def test_a_foxglove_client_sees_the_lockstep_run_as_the_bag_holds_it(tmp_path):
     for sub, log_ns, payload in client.frames:
         by_topic[client.subscriptions[sub]][log_ns] = payload
     channel = {c["topic"]: c for c in client.channels.values()}
-    n_samples = int(round(1.0 / 0.000884)) + 1
+    n_samples = int(round(DURATION / 0.000884)) + 1
     for topic, field in ((STATE, "position"), (COMMAND, "wrench")):
         got = list(by_topic[topic].values())
         assert len(got) > n_samples // 2, f"{topic}: {len(got)} frames"  # best effort, unthrottled: most of them
@@ -176,7 +179,8 @@ def test_a_foxglove_client_sees_the_lockstep_run_as_the_bag_holds_it(tmp_path):
     # the client that stopped reading did not stall the run: every sample is in the bag
     assert len({bag.source_time_ns(rec.types[STATE], d) for _, _, d in rec.messages[STATE]}) == n_samples
     diag = _live_diagnostics(rec)
-    assert int(diag["client_queue_overflows"]) + int(diag["clients_disconnected_slow"]) >= 1, diag
+    # (whether the stalled client's outbox overflows here depends on the kernel's socket buffers: 2,264 messages,
+    # about 0.3 MB, can all fit; the drop count is tested where the overflow is certain, below)
     assert float(diag["cpu_per_message_us"]) > 0
     assert not leftovers(str(tmp_path))
 
@@ -276,4 +280,29 @@ def test_the_server_speaks_foxglove_sdk_v1_and_refuses_the_legacy_subprotocol():
         with pytest.raises((websockets.InvalidHandshake, websockets.ConnectionClosed)):
             asyncio.run(handshake("foxglove.websocket.v1"))
     finally:
+        bridge.close()
+
+
+def test_a_stalled_client_overflows_its_outbox_and_the_bridge_counts_it():
+    """The drop count comes from the SDK's own report ("outbox ... full"): a client that stops reading, and more
+    than its queue and the socket buffers hold, sent through the bridge's hot path."""
+    bridge = live.LiveBridge(port=0, backlog=8)
+    try:
+        topic = bridge.add_topic(STATE, "sensor_msgs/msg/JointState")
+        stalled = Client(bridge.bound_port, [STATE], read=False)
+        stalled.start()
+        assert stalled.subscribed.wait(30), stalled.error
+        time.sleep(0.2)  # the subscription reaches the server
+        payload = bytes(200)
+        deadline = time.monotonic() + 20
+        k = 0
+        while bridge.counts()["client_queue_overflows"] == 0 and time.monotonic() < deadline:
+            for _ in range(1000):
+                bridge.forward(topic, payload, k)
+                k += 1
+            time.sleep(0.01)
+        assert bridge.counts()["client_queue_overflows"] >= 1, (k, bridge.counts())
+    finally:
+        stalled.stop.set()
+        stalled.join(10)
         bridge.close()

@@ -9,7 +9,7 @@ import subprocess
 import sys
 
 import pytest
-from helpers import ROOT, leftovers
+from helpers import ROOT, completed_run, leftovers
 
 from avc_ros import bag, netns
 
@@ -35,7 +35,7 @@ def test_plant_and_recorder_on_one_host_identifier_and_controller_on_the_other(t
         r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
         sent_a, sent_b = h.packets(h.a), h.packets(h.b)
     assert not subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.count(h.a)
-    assert r.returncode == 0, r.stderr + r.stdout
+    assert completed_run(r.returncode, tmp_path), r.stderr + r.stdout
     # the loop closed across the pair: the states went out of A, the estimates and commands out of B
     assert sent_a > SAMPLES and sent_b > SAMPLES, (sent_a, sent_b)
     rec = bag.read_recording(tmp_path / "bag")
