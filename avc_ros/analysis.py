@@ -15,7 +15,7 @@ from . import bag
 from . import interfaces as ifc
 from .config import Config, ConfigError
 from .core import scenario
-from .core.metrics import identification_metrics, tracking_metrics
+from .core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
 from .core.simulation import simulate_closed_loop
 from .interfaces import ESTIMATE_FIELDS
 
@@ -157,11 +157,54 @@ def config_of(rec: bag.Recording):
     return cfg, bool(stored)
 
 
+#: A replayed measurement farther than this from the recorded one (m) means the replay is not the recorded run.
+REPLAY_TOLERANCE = 1e-9
+
+
+def true_x1(series: dict, plant: dict) -> tuple[np.ndarray | None, str]:
+    """The true x1 of a recording of the simulated plant, and where it comes from (or why there is none).
+
+    The ``sim`` driver is deterministic: its true state follows from its parameters (stored in the bag) and the
+    force it applied (the state's effort). The run is replayed through the same plant and sensor, from rest at
+    t = 0, and accepted only if every replayed measurement equals the recorded one (to
+    :data:`REPLAY_TOLERANCE`); a real plant's true state is unknown, and a recording with samples missing cannot
+    be replayed. Returns (x1_true per sample or None, "replayed" or "unavailable: why").
+    """
+    if plant.get("driver", "sim") != "sim":
+        return None, f"unavailable: driver {plant['driver']!r} (only the simulated plant's true state is known)"
+    t, h = series["t"], plant["sample_period"]
+    n = len(t)
+    k = np.arange(n)
+    if n < 2 or np.max(np.abs(t - k * h)) > 0.25 * h:
+        return None, "unavailable: the recording does not hold every sample from t = 0"
+    applied = series["u_applied"]
+    if not np.isfinite(applied[:-1]).all():
+        return None, "unavailable: the applied force of some sample is missing"
+    sim = scenario.build_plant(plant)
+    sensor = scenario.build_sensor(plant)
+    x1t = np.empty(n)
+    meas = np.empty((n, 2))
+    for i in range(n):
+        state = sim.state
+        m = sensor.measure(*state)
+        x1t[i] = state.x1
+        meas[i] = m.x1, m.x2
+        if i < n - 1:
+            sim.step(float(applied[i]), h)
+    recorded = np.column_stack((series["x1"], series["x2"]))
+    if not np.max(np.abs(meas - recorded)) <= REPLAY_TOLERANCE:
+        return None, "unavailable: replaying the recorded force does not give the recorded positions"
+    return x1t, "replayed"
+
+
 def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:
     """The ``avc sim`` metrics for which the series has data; also returns the uncontrolled companion x1."""
     plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
     metrics: dict = {}
     t = series["t"]
+    start_time = ident.get("start_time", 0.0)
+    disturbance = scenario.build_disturbance(plant)
+    change = getattr(disturbance, "change_time", None)
     if "omega_e" in series:
         ok = np.isfinite(series["omega_e"])
         sub = {k: series[k][ok] for k in ("t", "omega_e", "amplitude_e", "phase_e")}
@@ -172,9 +215,13 @@ def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:
                     plant["disturbance_frequency"],
                     plant["disturbance_amplitude"],
                     plant["disturbance_phase"],
-                    ident.get("start_time", 0.0),
+                    start_time,
                 )
             )
+            # against the true disturbance at each time; the tracking keys of the true x1 follow below
+            sub["reference"] = np.zeros(len(sub["t"]))
+            truth = truth_metrics(sub, ctrl["reference_end"], disturbance, None, start_time)
+            merge_metrics(metrics, {k: truth[k] for k in ("omega_rel_err", "amplitude_rel_err")})
     uncontrolled = None
     if "u" in series and len(t) > 1:
         h = plant["sample_period"]
@@ -188,7 +235,17 @@ def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:
         tr = {k: v[:n] for k, v in series.items()}
         tr["reference"] = reference_of(tr["t"], ctrl)
         tr["u"] = np.nan_to_num(tr["u"], nan=0.0)
-        metrics.update(tracking_metrics(tr, ctrl["reference_end"], uncontrolled))
+        metrics.update(tracking_metrics(tr, ctrl["reference_end"], uncontrolled, change_time=change))
+        x1t, source = true_x1(tr, plant)
+        if x1t is not None:
+            tr["x1_true"] = x1t
+        tr.setdefault("omega_e", np.full(n, math.nan))
+        tr.setdefault("amplitude_e", np.full(n, math.nan))
+        truth = truth_metrics(tr, ctrl["reference_end"], disturbance, unc.series["x1_true"][:n], start_time)
+        for key in ("omega_rel_err", "amplitude_rel_err"):
+            truth.pop(key)  # from the estimates above
+        metrics.update(truth)
+        metrics["x1_true_source"] = source
     metrics["duration"] = float(t[-1] - t[0]) if len(t) else 0.0
     metrics["sample_period"] = plant["sample_period"]
     outliers = getattr(series, "outliers", ())

@@ -151,7 +151,11 @@ def print_table(title: str, metrics: dict) -> None:
     for key, value in metrics.items():
         if isinstance(value, dict):
             for sub, v in value.items():
-                table.add_row(f"{key} {sub}" if key == "recording_gaps" else f"{key} @ {sub} s", _fmt(v))
+                if key == "recording_gaps":
+                    label = f"{key} {sub}"
+                else:
+                    label = f"{key} @ {sub}" + ("" if sub == "end" else " s")
+                table.add_row(label, _fmt(v))
         else:
             table.add_row(key, _fmt(value))
     Console(width=100).print(table)

@@ -33,6 +33,7 @@ import yaml
 from . import interfaces as ifc
 from .core import flatness, harmonic, integrals
 from .core.params import ConfigError, Param, check_value
+from .core.plant import DISTURBANCE_PARAMS
 
 WILDCARD = "/**"
 
@@ -91,6 +92,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "disturbance_amplitude": Param(2.0, "F0 of f = F0 sin(omega t + phase) (N), section 6", "nonnegative"),
         "disturbance_frequency": Param(12.0, "omega of the disturbance (rad/s), section 6", "nonnegative"),
         "disturbance_phase": Param(0.0, "phase of the disturbance at t = 0 (rad)"),
+        **DISTURBANCE_PARAMS,  # a changing disturbance (step, chirp) and a second harmonic, issue 11
         "integration_substeps": Param(1, "RK4 steps per sample period", "positive"),
         "encoder_counts_per_meter": Param(0.0, "encoder resolution (counts/m); 0 = exact positions", "nonnegative"),
         "position_noise_std": Param(0.0, "Gaussian position noise (m)", "nonnegative"),

@@ -10,7 +10,7 @@ import numpy as np
 from .config import Config
 from .core import scenario as sc
 from .core.measurement import Sensor
-from .core.metrics import identification_metrics, tracking_metrics
+from .core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
 from .core.msd import MassSpringDamperIdentifier
 from .core.plant import MassSpringDamper, MassSpringDamperParameters
 from .core.simulation import SimulationResult, simulate_closed_loop
@@ -35,14 +35,22 @@ def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, Simulati
         progress=progress,
     )
     uncontrolled = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), None, None, None, h, duration)
+    start = ident.get("start_time", 0.0)
     metrics = identification_metrics(
         result.series,
         plant["disturbance_frequency"],
         plant["disturbance_amplitude"],
         plant["disturbance_phase"],
-        ident.get("start_time", 0.0),
+        start,
     )
-    metrics.update(tracking_metrics(result.series, ctrl["reference_end"], uncontrolled.series["x1"]))
+    disturbance = sc.build_disturbance(plant)
+    change = getattr(disturbance, "change_time", None)
+    metrics.update(
+        tracking_metrics(result.series, ctrl["reference_end"], uncontrolled.series["x1"], change_time=change)
+    )
+    # the same from the true x1, and the estimates against the true disturbance at each time (issue 11)
+    truth = truth_metrics(result.series, ctrl["reference_end"], disturbance, uncontrolled.series["x1_true"], start)
+    merge_metrics(metrics, truth)
     status = result.estimator.status()
     metrics["identifier_stage"] = status.stage
     metrics["identifier_restarts"] = status.restarts

@@ -4,7 +4,8 @@
 
 # Shared by every node: the plant model of Table 1 (the plant simulates it, the
 # identifier and the controller assume it). Override one node's copy in its own
-# section to study a model mismatch, e.g. plant_node: {m1: 11.0}.
+# section to study a model mismatch, e.g. plant_node: {m1: 10.5} makes the true
+# plant 5 % heavier than the model the identifier and the controller keep.
 /**:
   ros__parameters:
     m1: 10.0        # primary mass, kg
@@ -25,6 +26,14 @@
     disturbance_amplitude: 2.0       # F0, N (section 6: f = 2 sin(12 t))
     disturbance_frequency: 12.0      # omega, rad/s
     disturbance_phase: 0.0           # rad, f = F0 sin(omega t + phase)
+    # a changing disturbance, phase-continuous (the defaults keep the constant one above)
+    disturbance_profile: constant    # constant | step (jump at disturbance_change_time) | chirp (linear from t = 0)
+    disturbance_change_time: 12.0    # s, when a step happens, or when a chirp ends
+    disturbance_frequency_final: -1.0  # rad/s after the step / at the chirp's end; < 0 = disturbance_frequency
+    disturbance_amplitude_final: -1.0  # N after the step / at the chirp's end; < 0 = disturbance_amplitude
+    disturbance_second_amplitude: 0.0  # N, a second stationary harmonic added to f (outside the model); 0 = none
+    disturbance_second_frequency: 0.0  # rad/s, its frequency
+    disturbance_second_phase: 0.0      # rad, its phase at t = 0
     integration_substeps: 1          # RK4 steps per sample
     encoder_counts_per_meter: 0.0    # 0 = exact positions; ECP Model 210: 226630.0
     position_noise_std: 0.0          # m

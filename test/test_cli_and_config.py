@@ -134,10 +134,14 @@ def test_sim_writes_metrics_plots_and_series(tmp_path):
         "attenuation_db",
         "u_max_abs",
         "realtime_factor",
+        "tracking_err_max_steady_true",
+        "tracking_err_rms_steady_true",
+        "attenuation_db_true",
     ):
         assert key in metrics
-    assert set(metrics["omega_rel_err"]) == {"0.02", "0.05", "0.1", "0.2"}
-    assert set(metrics["amplitude_rel_err"]) == {"0.2", "0.3", "0.5"}
+    # issue 11 added entries against the true value at each time; the earlier ones stay
+    assert set(metrics["omega_rel_err"]) == {"0.02", "0.05", "0.1", "0.2", "0.3", "1.0", "2.0", "5.0", "end"}
+    assert set(metrics["amplitude_rel_err"]) == {"0.2", "0.3", "0.5", "1.0", "end"}
     # section 6: fast identification, micrometre tracking, > 60 dB attenuation
     assert metrics["omega_rel_err"]["0.05"] < 1e-4 and metrics["omega_rel_err"]["0.1"] < 1e-6
     assert metrics["amplitude_rel_err"]["0.3"] < 1e-4

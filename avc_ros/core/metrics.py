@@ -109,21 +109,25 @@ def truth_metrics(
 ) -> dict:
     """Metrics from the true x1 and against the true disturbance at each time (issue 11's contract).
 
-    ``series`` needs t, x1_true, reference, omega_e, amplitude_e; ``disturbance`` provides
-    ``true_omega(t)``, ``true_amplitude(t)`` and ``change_time``. Returns the *_true tracking keys,
-    attenuation_db_true, omega_rel_err / amplitude_rel_err entries ("0.3", "1.0", "2.0", "5.0", "end" /
-    "1.0", "end"), and with a change reconverge_time_50um and reconverge_time_10um (s after the change).
+    ``series`` needs t, reference, omega_e, amplitude_e and, where the true x1 is known, x1_true (without it
+    the keys of the true x1 are None); ``disturbance`` provides ``true_omega(t)``, ``true_amplitude(t)`` and
+    ``change_time``. Returns the *_true tracking keys, attenuation_db_true, omega_rel_err / amplitude_rel_err
+    entries ("0.3", "1.0", "2.0", "5.0", "end" / "1.0", "end"), and with a change reconverge_time_50um and
+    reconverge_time_10um (s after the change).
     """
     t = series["t"]
     change = getattr(disturbance, "change_time", None)
     start = steady_start(reference_end, change)
     sel = t >= start
-    err = series["x1_true"] - series["reference"]
+    known = "x1_true" in series  # a recording of a real plant has no true x1: those keys are None
+    err = series["x1_true"] - series["reference"] if known else None
     out: dict = {
-        "tracking_err_max_steady_true": float(np.max(np.abs(err[sel]))) if sel.any() else None,
-        "tracking_err_rms_steady_true": float(np.sqrt(np.mean(err[sel] ** 2))) if sel.any() else None,
+        "tracking_err_max_steady_true": float(np.max(np.abs(err[sel]))) if known and sel.any() else None,
+        "tracking_err_rms_steady_true": float(np.sqrt(np.mean(err[sel] ** 2))) if known and sel.any() else None,
     }
-    if x1_true_uncontrolled is not None:
+    if not known:
+        out["attenuation_db_true"] = None
+    elif x1_true_uncontrolled is not None:
         controlled = oscillation_rms(t, series["x1_true"], start)
         uncontrolled = oscillation_rms(t, x1_true_uncontrolled, start)
         out["x1_oscillation_rms_controlled_true"] = controlled
@@ -142,8 +146,8 @@ def truth_metrics(
     out["omega_rel_err"] = omega
     out["amplitude_rel_err"] = amp
     if change is not None:
-        out["reconverge_time_50um"] = _settle_time(t, err, change, 50e-6)
-        out["reconverge_time_10um"] = _settle_time(t, err, change, 10e-6)
+        out["reconverge_time_50um"] = _settle_time(t, err, change, 50e-6) if known else None
+        out["reconverge_time_10um"] = _settle_time(t, err, change, 10e-6) if known else None
     return out
 
 
