@@ -14,9 +14,12 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/config/scenarios", glob("config/scenarios/*")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
     install_requires=["setuptools", "numpy", "PyYAML", "matplotlib", "rich", "mcap", "rosbags", "zstandard", "lz4"],
+    # avc sweep --scheduler ADDRESS: the cases on a Dask distributed cluster
+    extras_require={"dask": ["dask[distributed]"]},
     zip_safe=True,
     maintainer="avc_ros maintainers",
     maintainer_email="maintainers@avc-ros.org",

@@ -8,6 +8,7 @@
     avc ecp-target     the reference real-time target (the simulated plant behind UDP)
     avc conformance    check a plant driver against the interface and the safety rules
     avc identify-msd   section 2: algebraic identification of m, c, k (Fig. 1)
+    avc sweep FILE     a scenario library's cases in parallel: worst / median per set, JSON
 
 User mistakes (bad parameter files, bad --set values, unwritable output) end
 with one line naming what is wrong and exit status 2.
@@ -117,6 +118,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--target-args", default="", metavar="ARGS", help='e.g. "--drop 0.01 --jitter 0.0005"')
     p.set_defaults(func=cmd_conformance, out_default="results/conformance")
+    p = sub.add_parser("sweep", help="run a sweep spec's cases (avc sim each) in parallel; worst / median per set")
+    p.add_argument("spec", metavar="FILE", help="sweep spec, e.g. config/scenarios/all.yaml")
+    _common(p)
+    p.add_argument("--duration", type=float, metavar="S", help="simulated time of every case (default: the spec's)")
+    p.add_argument("--workers", type=int, metavar="N", help="process-pool size (default: the CPUs)")
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS", help="run on this Dask distributed scheduler (pip install avc_ros[dask])"
+    )
+    p.set_defaults(func=cmd_sweep, out_default="results/sweep")
     p = sub.add_parser("identify-msd", help="algebraic identification of m, c, k of section 2 (Fig. 1)")
     _common(p)
     p.set_defaults(func=cmd_identify_msd, out_default="results/identify-msd")
@@ -418,6 +428,62 @@ def cmd_conformance(args) -> int:
         + (f"; failed: {', '.join(failed)}" if failed else "")
         + f"; wrote {out}/conformance.json"
     )
+    return EXIT_FAILURE if failed else 0
+
+
+def sweep_tables(doc: dict) -> str:
+    """The worst / median table of each set of a sweep's report, as text."""
+    import io
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from .sweep import NEVER, label_of
+
+    console = Console(file=io.StringIO(), width=120)
+    for name, body in doc["sets"].items():
+        n = len(body["cases"])
+        title = f"{name}: {n} case{'s' if n != 1 else ''}"
+        if body["description"]:
+            title += f" ({body['description']})"
+        table = Table(title=title)
+        for col, justify in (("metric", "left"), ("worst", "right"), ("median", "right"), ("worst case", "left")):
+            table.add_column(col, justify=justify)
+        for key, row in body["summary"].items():
+            if key == "failed":
+                continue
+            never = row["worst"] is None and row["none"] and key in NEVER
+            worst = "never" if never else _fmt(row["worst"])
+            table.add_row(label_of(key), worst, _fmt(row["median"]), row["worst_case"] or "-")
+        console.print(table)
+    return console.file.getvalue()
+
+
+def cmd_sweep(args) -> int:
+    from . import sweep
+
+    if args.duration is not None:
+        _positive(args.duration, "--duration")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: must be at least 1")
+    try:
+        sets = sweep.load_spec(args.spec, args.params_file, args.set, args.duration)
+        out = _out_dir(args)
+        total = sum(len(s.cases) for s in sets)
+        with sweep.executor(args.scheduler, args.workers) as (pool, where):
+            print(f"avc sweep: {total} cases in {len(sets)} sets from {args.spec}, on a {where}", flush=True)
+            callback, ctx = _progress(args.quiet, "sweeping")
+            with ctx:
+                by_set, wall = sweep.run_sweep(sets, pool, callback)
+    except sweep.SweepError as e:
+        raise UsageError(str(e)) from None
+    doc = sweep.report(sets, by_set, {"spec": str(args.spec), "executor": where, "wall_time": wall})
+    print(sweep_tables(doc), end="")
+    failed = [(name, r) for name, rs in by_set.items() for r in rs if "error" in r]
+    for name, r in failed:
+        print(f"avc sweep: {name} / {r['name']} failed: {r['error']}", file=sys.stderr)
+    write_metrics(out / "sweep.json", doc)
+    print(f"{total - len(failed)} of {total} cases in {wall:.1f} s; wrote {out}/sweep.json")
     return EXIT_FAILURE if failed else 0
 
 
