@@ -223,3 +223,18 @@ def test_analyze_without_a_true_state_reports_null_truth_and_keeps_the_estimate_
     assert all(got[k] is None for k in TRUE_KEYS)
     assert got["tracking_err_max_steady"] == pytest.approx(sim["tracking_err_max_steady"], rel=1e-12)
     assert got["omega_rel_err"]["end"] == pytest.approx(sim["omega_rel_err"]["end"], rel=1e-12)
+
+
+@pytest.mark.slow
+def test_the_shipped_graph_recording_replays_to_its_own_positions():
+    """bags/section6 was recorded from the node graph (lockstep, exact sensors): its true x1 replays, and with
+    exact sensors it is the measured one, so the *_true keys equal the measured keys."""
+    from pathlib import Path
+
+    rec = bag.read_recording(Path(__file__).resolve().parents[1] / "bags" / "section6")
+    series = analysis.load_series(rec)
+    got, _ = analysis.metrics_of(series, analysis.config_of(rec)[0])
+    assert got["x1_true_source"] == "replayed"
+    for key in ("tracking_err_max_steady", "tracking_err_rms_steady", "attenuation_db"):
+        assert got[f"{key}_true"] == got[key]
+    assert got["attenuation_db_true"] > 75
