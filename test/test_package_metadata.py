@@ -29,6 +29,9 @@ PIP_ONLY = {
     "zstandard": "zstandard",
     "lz4": "lz4",
 }
+#: Python module -> the setup.py extra that installs it: optional at run time (the code says what to install when
+#: it is missing), so not an exec_depend; the tests use it, so it is pinned in requirements-dev.txt.
+OPTIONAL = {"distributed": "dask"}
 # the package, the test helpers, and the benchmarks (tests run their table functions on short runs)
 LOCAL = {"avc_ros", "helpers", "conftest"} | {p.stem for p in (ROOT / "bench").glob("*.py")}
 
@@ -46,7 +49,7 @@ def imported(paths) -> dict[str, str]:
                 continue
             for name in names:
                 top = name.split(".")[0]
-                if top not in sys.stdlib_module_names and top not in LOCAL:
+                if top not in sys.stdlib_module_names and top not in LOCAL and top not in OPTIONAL:
                     found.setdefault(top, str(path.relative_to(ROOT)))
     return found
 
@@ -91,3 +94,6 @@ def test_package_xml_declares_exactly_what_is_imported():
     setup = (ROOT / "setup.py").read_text()
     for dist in run_pip:
         assert f'"{dist}"' in setup, f"{dist} is imported at run time and missing from setup.py install_requires"
+    for module, extra in OPTIONAL.items():
+        assert re.search(rf'"{extra}": \[[^]]*{module}', setup), f"{module}: no setup.py extra {extra!r} installs it"
+        assert any(module in line for line in (ROOT / "requirements-dev.txt").read_text().splitlines()), module
