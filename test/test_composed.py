@@ -196,18 +196,39 @@ def test_two_runs_on_one_domain_do_not_interfere(tmp_path):
     m = json.loads((tmp_path / "a" / "metrics.json").read_text())
     assert m["duration"] == pytest.approx(6.0, abs=0.001)
     assert not leftovers(str(tmp_path))
-    # a plant of someone else's on the domain (not an avc run): refused by name, and left alone
+
+
+@pytest.mark.graph
+def test_a_foreign_plant_node_on_the_domain_is_refused_by_name_and_left_alone(tmp_path):
+    """A plant of someone else's on the domain (not an avc run): refused by name, and left alone. On a domain of
+    its own: after other runs on the same domain (the test above), the fresh participant of the check did not
+    discover the running plant within 2 s in two suite runs out of two, and the run then drove that plant."""
+    domain = str((int(os.environ["ROS_DOMAIN_ID"]) + 37) % 101)
+    e = {**env(), "ROS_DOMAIN_ID": domain}
     params = params_file(tmp_path, "plant_node.autostart=false")
-    with processes() as procs:
-        foreign = start_node(procs, "plant_node", params, log=tmp_path / "foreign.log")
+    cmd = [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)]
+    log = open(tmp_path / "foreign.log", "w")
+    foreign = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=e, cwd=ROOT)
+    try:
         from avc_ros.nodes.lifecycle_client import nodes_present
 
         deadline = time.monotonic() + 30  # it is up and discoverable (its process may start slowly)
-        while not nodes_present(["/plant_node"], int(os.environ["ROS_DOMAIN_ID"]), 0.5) and time.monotonic() < deadline:
+        while not nodes_present(["/plant_node"], int(domain), 0.5) and time.monotonic() < deadline:
             pass
-        r = avc("run", "--duration", "1", "--out", str(tmp_path / "c"), timeout=60)
+        r = subprocess.run(
+            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "1", "--out", str(tmp_path / "c")],
+            capture_output=True, text=True, env=e, cwd=ROOT, timeout=60,
+        )  # fmt: skip
         assert r.returncode == 2 and "already has /plant_node" in r.stderr, r.stderr
         assert foreign.poll() is None
+    finally:
+        foreign.send_signal(signal.SIGINT)
+        try:
+            foreign.wait(10)
+        except subprocess.TimeoutExpired:
+            foreign.kill()
+            foreign.wait()
+        log.close()
     assert not leftovers(str(tmp_path / "c"))
 
 
