@@ -53,7 +53,85 @@ PARAMS: dict[str, Param] = {
     "observer_refresh_tolerance": Param(
         1e-4, "relative omega change below which a refresh keeps the current design", "nonnegative"
     ),
+    "observer_table_min": Param(
+        4.0,
+        "rad/s, lowest omega of the precomputed observer designs (outside the table: designed on the spot)",
+        "positive",
+    ),
+    "observer_table_max": Param(40.0, "rad/s, highest omega of the precomputed observer designs", "positive"),
+    "observer_table_step": Param(
+        0.1, "rad/s, spacing of the precomputed designs (cubic interpolation in between)", "positive"
+    ),
 }
+
+
+def exact_design(omega: float, h: float, bandwidth: float) -> tuple[float, ...] | None:
+    """The 29 numbers update() needs: rows 0 and 1 of A_d, its (p, q) block, B_d, Gamma_1 and L (or None)."""
+    a, b = extended_model(float(omega))
+    try:
+        ad, bd, _ = discretize(a, b, h)
+        gain = current_observer_gain(a, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), h, bandwidth)
+        g1 = foh_input_matrix(a, b, h)
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    if not (np.all(np.isfinite(ad)) and np.all(np.isfinite(gain)) and np.all(np.isfinite(g1))):
+        return None
+    # the structure update() relies on: c constant, (p, q) driven by nothing else, no input into c, p, q
+    assert np.all(ad[2] == np.eye(5)[2]) and not ad[3:, :3].any() and not bd[2:].any()
+    return (
+        *ad[0].tolist(),
+        *ad[1].tolist(),
+        ad[3, 3],
+        ad[3, 4],
+        ad[4, 3],
+        ad[4, 4],
+        *bd[:, 0].tolist(),
+        *g1[:, 0].tolist(),
+        *gain[:, 0].tolist(),
+    )
+
+
+_TABLES: dict[tuple, DesignTable] = {}
+
+
+class DesignTable:
+    """Observer designs on an omega grid, interpolated with a cubic (4-point Lagrange) rule in plain floats.
+
+    The designs are smooth in omega, so the interpolation error is O(step^4): at 0.1 rad/s it is far below
+    what the internal model needs (test_robust checks it against the exact design). Tables are built once
+    per process for each (h, bandwidth, grid) and shared.
+    """
+
+    def __init__(self, h: float, bandwidth: float, low: float, high: float, step: float):
+        self.low, self.step = float(low), float(step)
+        count = max(4, int(math.ceil((high - low) / step)) + 1)
+        self.high = self.low + (count - 1) * self.step
+        rows = [exact_design(self.low + k * self.step, h, bandwidth) for k in range(count)]
+        if any(r is None for r in rows):
+            raise ValueError("observer design failed on the table's grid")
+        self.rows = rows
+
+    @classmethod
+    def get(cls, h: float, bandwidth: float, low: float, high: float, step: float) -> DesignTable:
+        key = (float(h), float(bandwidth), float(low), float(high), float(step))
+        table = _TABLES.get(key)
+        if table is None:
+            table = _TABLES[key] = cls(*key)
+        return table
+
+    def design(self, omega: float) -> tuple[float, ...] | None:
+        """The interpolated design at omega, or None outside [low + step, high - step]."""
+        u = (omega - self.low) / self.step
+        k = int(u) - 1  # the four points k .. k + 3 bracket omega in their middle interval
+        if k < 0 or k + 3 >= len(self.rows):
+            return None
+        x = u - (k + 1)  # in [0, 1)
+        c0 = -x * (x - 1.0) * (x - 2.0) / 6.0
+        c1 = (x + 1.0) * (x - 1.0) * (x - 2.0) / 2.0
+        c2 = -(x + 1.0) * x * (x - 2.0) / 2.0
+        c3 = (x + 1.0) * x * (x - 1.0) / 6.0
+        r0, r1, r2, r3 = self.rows[k], self.rows[k + 1], self.rows[k + 2], self.rows[k + 3]
+        return tuple(c0 * a + c1 * b + c2 * c + c3 * d for a, b, c, d in zip(r0, r1, r2, r3, strict=True))
 
 
 def extended_model(omega: float) -> tuple[np.ndarray, np.ndarray]:
@@ -84,37 +162,36 @@ class LumpedForceObserver:
         rad/s, initial internal-model frequency.
     """
 
-    def __init__(self, mass: float, sample_period: float, bandwidth: float, omega: float):
+    def __init__(self, mass: float, sample_period: float, bandwidth: float, omega: float, table=None):
         self.mass = float(mass)
         self.h = float(sample_period)
         self.bandwidth = float(bandwidth)
+        self.table: DesignTable | None = table
         self.omega = 0.0
         self.xi = [0.0] * 5
         self._started = False
+        self.exact_designs = 0  # designs computed on the spot (omega outside the table)
         self.set_omega(omega)
 
     def set_omega(self, omega: float) -> None:
-        """Re-design for the internal model at omega (rad/s); the estimate carries over (amplitude-preserving)."""
+        """Re-design for the internal model at omega (rad/s); the estimate carries over (amplitude-preserving).
+
+        From the precomputed table when omega lies in it (plain floats), else designed on the spot."""
         if not (math.isfinite(omega) and omega > 0.0) or omega == self.omega:
             return
-        a, b = extended_model(float(omega))
-        try:
-            ad, bd, _ = discretize(a, b, self.h)
-            gain = current_observer_gain(a, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), self.h, self.bandwidth)
-            g1 = foh_input_matrix(a, b, self.h)
-        except (ValueError, np.linalg.LinAlgError):
-            return  # keep the current design (never a NaN in the loop)
-        if not (np.all(np.isfinite(ad)) and np.all(np.isfinite(gain)) and np.all(np.isfinite(g1))):
-            return
-        # the structure update() relies on: c constant, (p, q) driven by nothing else, no input into c, p, q
-        assert np.all(ad[2] == np.eye(5)[2]) and not ad[3:, :3].any() and not bd[2:].any()
+        d = self.table.design(omega) if self.table is not None else None
+        if d is None:
+            d = exact_design(omega, self.h, self.bandwidth)
+            self.exact_designs += 1
+            if d is None:
+                return  # keep the current design (never a NaN in the loop)
         if self.omega > 0.0:  # keep the harmonic's amplitude and phase: q scales with omega
             self.xi[4] *= omega / self.omega
         self.omega = float(omega)
-        self._ad = tuple(tuple(r) for r in ad.tolist())
-        self._bd = tuple(bd[:, 0].tolist())
-        self._g1 = tuple(g1[:, 0].tolist())
-        self._l = tuple(gain[:, 0].tolist())
+        self._ad = (d[0:5], d[5:10], None, (0.0, 0.0, 0.0, d[10], d[11]), (0.0, 0.0, 0.0, d[12], d[13]))
+        self._bd = d[14:19]
+        self._g1 = d[19:24]
+        self._l = d[24:29]
 
     def reset(self) -> None:
         self.xi = [0.0] * 5
@@ -182,10 +259,14 @@ class CartObservers:
 
         self.p = model
         w0 = get("observer_omega_initial")
-        self.primary = LumpedForceObserver(model.m1, sample_period, get("observer_bandwidth_primary"), w0)
-        self.absorber = (
-            LumpedForceObserver(model.m2, sample_period, get("observer_bandwidth_absorber"), w0) if absorber else None
-        )
+        grid = (get("observer_table_min"), get("observer_table_max"), get("observer_table_step"))
+
+        def make(mass, bandwidth):
+            table = DesignTable.get(sample_period, bandwidth, *grid)
+            return LumpedForceObserver(mass, sample_period, bandwidth, w0, table)
+
+        self.primary = make(model.m1, get("observer_bandwidth_primary"))
+        self.absorber = make(model.m2, get("observer_bandwidth_absorber")) if absorber else None
         self.refresh = int(get("observer_refresh_samples"))
         self.tolerance = get("observer_refresh_tolerance")
         self._count = 0
