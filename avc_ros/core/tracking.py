@@ -4,30 +4,46 @@ Stages:
 
 1. **Acquisition** (``frequency``, ``amplitude``): the chapter's algebraic identifier of section 4
    (:class:`~avc_ros.core.harmonic.HarmonicIdentifier`, position form, its own parameters) gives the
-   first omega, F0 and phase ``frequency_window + amplitude_window`` (0.3 s) after the start.
-2. **Tracking** (``tracking``): a primary-mass disturbance observer
-   (:class:`~avc_ros.core.observers.LumpedForceObserver`, positions only) estimates the lumped
-   acceleration y(t) = d on the primary cart (the disturbance plus every model error). The observer
-   does not change the frequency of the signal it tracks, so the frequency estimated from y is unbiased
-   even when the model is wrong (the identifier's own f = m1 x1'' + phi is not). On a receding window
-   of length T = ``tracker_window`` the annihilator s (s^2 + omega^2) of "constant + harmonic",
-   weighted by w(s) = s^5 (1 - s)^5, s = (tau - t + T) / T (w and its first four derivatives vanish at
-   both window ends, so integration by parts leaves no boundary terms and the plain sample sum is an
-   accurate quadrature), gives one linear equation per window
+   first omega, F0 and phase ``frequency_window + amplitude_window`` (0.3 s) after the start. An
+   estimate whose F0 is below ``min_amplitude`` is not latched (no disturbance: nothing spurious is fed
+   forward, ``valid`` stays false); the identifier starts afresh instead.
+2. **Tracking** (``tracking``): on receding windows of length T the annihilator s (s^2 + omega^2) of
+   "constant + harmonic" is applied to the lumped primary force y = m1 x1'' + phi(x1, x2) of the model
+   (eq. 14): the disturbance plus every model error, all at the disturbance's frequency once the loop is
+   periodic, so omega is unbiased with a wrong model. In the chapter's position form the derivatives
+   are moved onto the weight w(s) = s^n (1 - s)^n, s = (tau - t + T) / T, n = ``tracker_weight_power``
+   (w and its first n - 1 derivatives vanish at both ends: no boundary terms, and the plain sample sum
+   is an accurate quadrature), so only measured positions enter; one linear equation per window
 
-       omega^2 P + Q = 0,   P = int w'(s) y ds / T,  Q = int w'''(s) y ds / T^3,
+       omega^2 P + Q = 0,   P = [m1 / T^2 int w(3) x1 ds + int w(1) phi ds] / T,
+                            Q = [m1 / T^2 int w(5) x1 ds + int w(3) phi ds] / T^3
 
-   solved in the least-squares sense over past windows with exponential forgetting (time constant
-   ``tracker_forgetting``): omega^2 = -S_PQ / S_PP. Amplitude and phase come from the weighted
-   least-squares fit y ~ c + a sin(omega (t - t_s)) + b cos(omega (t - t_s)) on the window (t_s its
-   start), times m1. The estimate is published continuously, with ``valid`` the quality flag.
-3. **Re-acquisition** after a detected change: when the single-window estimate differs from the
-   tracked omega by more than ``change_threshold`` (relative) for ``change_samples`` consecutive
-   evaluations, the least-squares sums are dropped, the stage becomes ``frequency`` (valid = False)
-   and the single-window estimate is published (so that observers follow at once) until one full
-   window of data after the change is in; then tracking resumes from fresh sums.
+   (w(k) the k-th derivative), solved in the least-squares sense over successive windows with
+   exponential forgetting (``tracker_forgetting``). The x1'' term amplifies encoder quantization steeply
+   as T shrinks (about T^-8), hence two lengths: ``tracker_short_window`` (0.5 s) until a
+   ``tracker_window`` (1 s) holds only samples of the current disturbance, then the long one. The first
+   refined value may step by at most ``first_jump_limit`` from the latch; afterwards omega moves at most
+   ``omega_rate_limit`` rad/s per s, and the published omega is extrapolated over the windows' delay at
+   its filtered rate of change (``omega_prediction``: chirps). Amplitude and phase come from the weighted
+   least-squares fit y ~ c + a sin(omega (tau - t_s)) + b cos(omega (tau - t_s)) on the current window
+   (t_s its start; the test functions' second derivatives carry m1 x1'' onto x1). ``latched`` is the
+   newest fit, ``valid`` the quality flag.
+3. **Periodic or not**: a transient of the loop under model error (the feed-forward starting, the
+   set-point moving) makes y aperiodic and biases every window. The rms of phi beyond a constant, a
+   ramp and the harmonic at the short window's own frequency, on ``quiet_window`` (uniform weights),
+   relative to F0, tells: omega is refined only while it is below ``quiet_residual`` (or from every
+   window once it has been above for ``quiet_timeout``, so that a wrong latch cannot freeze omega).
+4. **Re-acquisition** after a change: once the loop has been periodic for ``arm_time``, a residual
+   above ``change_residual`` for ``change_samples`` evaluations (a new frequency or amplitude) withdraws
+   the estimate (``latched`` = None: a controller feeds nothing forward rather than a harmonic at the
+   old frequency), counts a restart and lets a second instance of the chapter's identifier, with the
+   short windows ``reacquire_frequency_window`` + ``reacquire_amplitude_window``, identify afresh from
+   that sample; only samples from then on enter the windows.
 
-No value is ever NaN or inf: invalid evaluations hold the previous values.
+No value is ever NaN or inf: invalid evaluations hold the previous values. Per sample: a ring-buffer
+write (and the identifier while it acquires); every ``tracker_stride`` samples a dozen dot products over
+the windows, and a new fit or residual basis only when omega moved by more than ``fit_tolerance``.
+This runs in the identifier node, off the controller's critical path.
 """
 
 from __future__ import annotations
@@ -36,55 +52,151 @@ import math
 
 import numpy as np
 
-from .estimator import FREQUENCY, LOCKED, TRACKING, WAITING, Estimator, EstimatorStatus, HarmonicEstimate
+from .estimator import AMPLITUDE, FREQUENCY, TRACKING, WAITING, Estimator, EstimatorStatus, HarmonicEstimate
 from .harmonic import PARAMS as ALGEBRAIC_PARAMS
 from .harmonic import HarmonicIdentifier
-from .observers import PARAMS as OBSERVER_PARAMS
-from .observers import LumpedForceObserver, primary_known_acceleration
 from .params import Param
-from .plant import TwoDofParameters
+from .plant import TwoDofParameters, spring_force_phi
 from .state import CartState
 
 TRACKER_PARAMS: dict[str, Param] = {
-    "tracker_window": Param(0.3, "s, receding window of the algebraic frequency tracker", "positive"),
-    "tracker_forgetting": Param(0.2, "s, time constant of the least-squares forgetting", "positive"),
+    "tracker_window": Param(1.0, "s, long receding window: omega refinement and the amplitude/phase fit", "positive"),
+    "tracker_short_window": Param(
+        0.5, "s, short receding window: change detection, and refinement until a long window is clean", "positive"
+    ),
+    "tracker_weight_power": Param(
+        7, "n of the window weight s^n (1 - s)^n (>= 6, so that w^(5) vanishes at the ends)", "positive", low=6
+    ),
+    "tracker_forgetting": Param(0.5, "s, time constant of the least-squares forgetting over windows", "positive"),
     "tracker_stride": Param(4, "samples between tracker evaluations", "positive"),
-    "tracker_settle": Param(
-        0.1,
-        "s for the tracker's observer to settle after a re-design; only windows starting later are used",
-        "nonnegative",
+    "omega_rate_limit": Param(
+        0.5, "rad/s per s, fastest the refined omega moves (the first window after an acquisition may jump)", "positive"
     ),
-    "change_threshold": Param(
-        0.01, "relative omega jump of the single-window estimate that signals a change", "positive"
+    "first_jump_limit": Param(
+        0.03,
+        "relative step the first refined omega may take from the acquisition's latch (after a change: no limit)",
+        "positive",
     ),
-    "change_samples": Param(8, "consecutive evaluations beyond change_threshold that confirm a change", "positive"),
-    "min_amplitude": Param(0.02, "N, smallest harmonic amplitude the tracker reports as valid", "positive"),
-    "tracker_observer_bandwidth": Param(
-        80.0, "rad/s, pole (5-fold) of the tracker's own primary-mass observer (settled by the latch)", "positive"
+    "omega_prediction": Param(
+        True, "publish omega extrapolated over the windows' delay at its filtered rate of change (chirps)"
     ),
-    "tracker_refresh_tolerance": Param(
-        0.02,
-        "relative omega change before the tracker's observer is re-designed (each re-design is a transient)",
-        "nonnegative",
+    "omega_rate_filter": Param(1.0, "s, time constant of the filter on omega's rate of change", "positive"),
+    "fit_tolerance": Param(
+        1e-4, "relative omega change before the amplitude/phase fit matrix is recomputed", "nonnegative"
     ),
-    "observer_omega_initial": OBSERVER_PARAMS["observer_omega_initial"],
-    "observer_refresh_samples": OBSERVER_PARAMS["observer_refresh_samples"],
+    "quiet_window": Param(0.3, "s, window of the phi residual that tells a periodic loop from a transient", "positive"),
+    "quiet_residual": Param(
+        6e-3,
+        "rms of phi(x1, x2) beyond a constant, a ramp and the harmonic at omega, relative to F0, below which the "
+        "loop is periodic (only windows covered by periodic ones refine omega)",
+        "positive",
+    ),
+    "change_residual": Param(
+        0.015,
+        "the same phi residual (relative to F0) above which, once the loop was periodic, the disturbance has changed",
+        "positive",
+    ),
+    "change_samples": Param(6, "consecutive evaluations beyond change_residual that confirm a change", "positive"),
+    "quiet_timeout": Param(
+        1.5, "s after which omega is refined from every clean window even if the loop never became periodic", "positive"
+    ),
+    "arm_time": Param(0.2, "s the loop must stay periodic after a latch before a change can be detected", "positive"),
+    "reacquire_frequency_window": Param(
+        0.1, "s, the re-acquiring identifier latches omega this long after a detected change", "positive"
+    ),
+    "reacquire_amplitude_window": Param(0.05, "s, and F0 and phase this long after that", "positive"),
+    "min_amplitude": Param(0.02, "N, smallest harmonic amplitude the estimator latches and reports valid", "positive"),
 }
 
 #: Parameters of ``algebraic_tracking`` (identifier_node section): the chapter identifier's plus the tracker's.
 PARAMS: dict[str, Param] = {**ALGEBRAIC_PARAMS, **TRACKER_PARAMS}
 
-_WEIGHT_POWER = 5
+
+def _weight(power: int):
+    return np.polynomial.Polynomial([0.0, 1.0]) ** power * np.polynomial.Polynomial([1.0, -1.0]) ** power
 
 
-def window_weights(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(w, w', w''') of w(s) = s^5 (1 - s)^5 on n samples s_j = j / (n - 1), each times ds = 1 / (n - 1)."""
+def position_window_weights(n: int, power: int, window: float, m1: float):
+    """FIR rows (each on n samples, oldest first) of P and Q of the position form (module docstring).
+
+    Returns (px, pp, qx, qp) with P = px . x1 + pp . phi and Q = qx . x1 + qp . phi.
+    """
+    if power < 6:
+        raise ValueError(f"tracker_weight_power {power} is below the position form's minimum of 6")
     s = np.linspace(0.0, 1.0, n)
-    poly = (
-        np.polynomial.Polynomial([0.0, 1.0]) ** _WEIGHT_POWER * np.polynomial.Polynomial([1.0, -1.0]) ** _WEIGHT_POWER
-    )
+    poly = _weight(power)
     ds = 1.0 / (n - 1)
-    return poly(s) * ds, poly.deriv(1)(s) * ds, poly.deriv(3)(s) * ds
+    t = float(window)
+    d1, d3, d5 = (poly.deriv(k)(s) * ds for k in (1, 3, 5))
+    return (m1 / t**2 * d3 / t, d1 / t, m1 / t**2 * d5 / t**3, d3 / t**3)
+
+
+def position_fit_matrices(n: int, power: int, window: float, h: float, m1: float, omega: float):
+    """(Mx, Mp), each 3 x n: (c, a, b) = Mx . x1 + Mp . phi, the weighted fit of y = m1 x1'' + phi on
+    (1, sin(omega tau), cos(omega tau)), tau = 0 .. window, with the test functions w(s) (1, sin, cos) whose
+    second derivatives carry m1 x1'' onto the positions (w and w' vanish at the window ends)."""
+    tau = np.arange(n) * h
+    s = tau / window
+    poly = _weight(power)
+    w0, w1, w2 = poly(s), poly.deriv(1)(s) / window, poly.deriv(2)(s) / window**2
+    sn, cs = np.sin(omega * tau), np.cos(omega * tau)
+    basis = np.vstack((np.ones(n), sn, cs))
+    g = basis * w0
+    g2 = np.vstack(
+        (
+            w2,
+            w2 * sn + 2.0 * omega * w1 * cs - omega * omega * w0 * sn,  # (w sin)'' in tau
+            w2 * cs - 2.0 * omega * w1 * sn - omega * omega * w0 * cs,
+        )
+    )
+    inv = np.linalg.inv(g @ basis.T)
+    return inv @ (m1 * g2), inv @ g
+
+
+class _Window:
+    """The frequency equation and the fit of one receding window length (n samples, oldest first)."""
+
+    def __init__(self, n: int, power: int, h: float, m1: float):
+        self.n = n
+        self.length = (n - 1) * h
+        self.px, self.pp, self.qx, self.qp = position_window_weights(n, power, self.length, m1)
+        self.power, self.h, self.m1 = power, h, m1
+        self.fit_omega = 0.0
+
+    def equation(self, x: np.ndarray, phi: np.ndarray) -> tuple[float, float]:
+        return float(self.px @ x) + float(self.pp @ phi), float(self.qx @ x) + float(self.qp @ phi)
+
+    def fit(self, x: np.ndarray, phi: np.ndarray, omega: float, tolerance: float):
+        """(a, b) in N of the weighted fit at omega (see :func:`position_fit_matrices`), or None."""
+        if abs(omega - self.fit_omega) > tolerance * omega:
+            try:
+                mx, mp = position_fit_matrices(self.n, self.power, self.length, self.h, self.m1, omega)
+            except np.linalg.LinAlgError:
+                return None
+            if not (np.all(np.isfinite(mx)) and np.all(np.isfinite(mp))):
+                return None
+            self.mx, self.mp = mx[1:], mp[1:]
+            self.fit_omega = omega
+        a, b = (self.mx @ x + self.mp @ phi).tolist()
+        return (a, b) if math.isfinite(a) and math.isfinite(b) else None
+
+
+class _Residual:
+    """rms (m) of x1 on a uniformly weighted window beyond its projection on (1, r, sin(omega tau), cos(omega tau))."""
+
+    def __init__(self, n: int, h: float):
+        self.n, self.h = n, h
+        self.omega = 0.0
+
+    def rms(self, x: np.ndarray, omega: float) -> float:
+        if abs(omega - self.omega) > 3e-4 * omega:
+            tau = np.arange(self.n) * self.h
+            b = np.vstack((np.ones(self.n), tau - tau[-1] / 2, np.sin(omega * tau), np.cos(omega * tau)))
+            self.b, self.ginv, self.omega = b, np.linalg.inv(b @ b.T), omega
+        d = x - x[-1]
+        p = self.b @ d
+        r2 = (float(d @ d) - float(p @ self.ginv @ p)) / self.n
+        return math.sqrt(r2) if r2 > 0.0 else 0.0
 
 
 class AlgebraicTrackingEstimator(Estimator):
@@ -99,54 +211,71 @@ class AlgebraicTrackingEstimator(Estimator):
         def get(key):
             return params.get(key, PARAMS[key].default)
 
-        self.identifier = HarmonicIdentifier(
-            model,
-            sample_period,
-            form=get("form"),
-            weight_power=get("weight_power"),
-            rule=get("quadrature"),
-            degree=get("interpolation_degree"),
-            frequency_window=get("frequency_window"),
-            amplitude_window=get("amplitude_window"),
-            validity_threshold=get("validity_threshold"),
-            restart_period=0.0,
-            start_time=get("start_time"),
-            omega_min=get("omega_min"),
-            omega_max=get("omega_max"),
-            estimator=get("estimator"),
-            gap_fill=get("gap_fill"),
-        )
+        def identifier(frequency_window, amplitude_window, start_time):
+            return HarmonicIdentifier(
+                model,
+                sample_period,
+                form=get("form"),
+                weight_power=get("weight_power"),
+                rule=get("quadrature"),
+                degree=get("interpolation_degree"),
+                frequency_window=frequency_window,
+                amplitude_window=amplitude_window,
+                validity_threshold=get("validity_threshold"),
+                restart_period=0.0,
+                start_time=start_time,
+                omega_min=get("omega_min"),
+                omega_max=get("omega_max"),
+                estimator=get("estimator"),
+                gap_fill=get("gap_fill"),
+            )
+
+        self._acquirer = identifier(get("frequency_window"), get("amplitude_window"), get("start_time"))
+        self._reacquirer = identifier(get("reacquire_frequency_window"), get("reacquire_amplitude_window"), 0.0)
+        self.identifier = self._acquirer
         self.omega_min, self.omega_max = get("omega_min"), get("omega_max")
-        self.observer = LumpedForceObserver(
-            model.m1, self.h, get("tracker_observer_bandwidth"), get("observer_omega_initial")
-        )
-        self.refresh = int(get("observer_refresh_samples"))
-        self.refresh_tolerance = get("tracker_refresh_tolerance")
-        self.n = max(16, int(round(get("tracker_window") / self.h)) + 1)
-        self.window = (self.n - 1) * self.h
+        self.power = int(get("tracker_weight_power"))
+        n_long = max(16, int(round(get("tracker_window") / self.h)) + 1)
+        n_short = min(n_long, max(16, int(round(get("tracker_short_window") / self.h)) + 1))
+        self.long = _Window(n_long, self.power, self.h, model.m1)
+        self.short = _Window(n_short, self.power, self.h, model.m1)
+        self.n = n_long
         self.stride = int(get("tracker_stride"))
         self.forget = math.exp(-self.stride * self.h / get("tracker_forgetting"))
-        self.settle = get("tracker_settle")
-        self.change_threshold = get("change_threshold")
+        self.forget_time = get("tracker_forgetting")
+        self.predict = bool(get("omega_prediction"))
+        self.first_jump = get("first_jump_limit")
+        self._rho_gain = 1.0 - math.exp(-self.stride * self.h / get("omega_rate_filter"))
+        self.rate = get("omega_rate_limit") * self.stride * self.h  # rad/s per evaluation
+        self.fit_tolerance = get("fit_tolerance")
+        n_quiet = min(n_long, max(16, int(round(get("quiet_window") / self.h)) + 1))
+        self.residual = _Residual(n_quiet, self.h)
+        self.quiet_residual = get("quiet_residual")
+        self.change_residual = get("change_residual")
         self.change_samples = int(get("change_samples"))
+        self.arm_time = get("arm_time")
+        self.quiet_timeout = get("quiet_timeout")
         self.min_amplitude = get("min_amplitude")
-        self._w, self._w1, self._w3 = window_weights(self.n)
-        self._buf = np.zeros(2 * self.n)
-        self._fit_omega = 0.0
+        self._x = np.zeros(2 * n_long)  # x1, doubled ring (a contiguous view of the last n at any position)
+        self._phi = np.zeros(2 * n_long)
         self.reset_state()
 
     def reset_state(self) -> None:
         self._filled = 0
         self._pos = 0
         self._k = 0
-        self._prev: tuple[float, float] | None = None
-        self._spp = 0.0
-        self._spq = 0.0
-        self._prms = 0.0
-        self._tracking_from: float | None = None
+        self._spp = self._spq = self._prms = 0.0
         self._acquiring = True
-        self._reacquire_until: float | None = None
-        self._ignore_until = self.settle + self.window
+        self._data_from = -math.inf  # samples from this time on belong to the current disturbance
+        self._quiet_since = math.inf  # the x1 residual has been below quiet_residual since this time
+        self._armed = False
+        self._loud_since = math.inf
+        self._latched_at = 0.0
+        self._current: _Window | None = None
+        self._jump = True
+        self._jump_limit = math.inf
+        self._omega_ls = 0.0
+        self._rho = 0.0
         self._beyond = 0
         self.omega = 0.0
         self.amplitude = 0.0
@@ -157,130 +286,158 @@ class AlgebraicTrackingEstimator(Estimator):
         self.restarts = 0
         self.changes = 0
         self.evaluations = 0
+        self.rejected = 0
+        self.point = None
+        self.residual_rms = 0.0
+        self.phi_residual = 0.0
 
     # -- interface ---------------------------------------------------------------------------
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
         x1, v1, x2, v2 = state.with_velocities()
-        idf = self.identifier
         if self._acquiring:
-            latches = idf.latches
-            idf.update(t, x1, v1, x2, v2)
-            if idf.latches > latches and idf.estimate is not None:
-                e = idf.estimate
-                self._acquiring = False
-                self.estimate = e
-                self.omega, self.amplitude, self.phase = e.omega, e.amplitude, e.phase
-                self.valid, self.stage = True, TRACKING
-                self._tracking_from = t
-                self._reacquire_until = None
-                self._redesign(t, e.omega)
-            elif self._tracking_from is None:
-                self.stage = idf.stage if idf.stage != LOCKED else FREQUENCY
-                self.valid = idf.running_valid
-                self.omega, self.amplitude, self.phase = idf.omega_e, idf.amplitude_e, idf.phase_e
-        # the primary observer, positions only (first-order hold on the spring forces)
-        prev = self._prev if self._prev is not None else (x1, x2)
-        p = self.model
-        self.observer.update(x1, primary_known_acceleration(p, prev[0], prev[1]), primary_known_acceleration(p, x1, x2))
-        self._prev = (x1, x2)
-        xi = self.observer.xi
-        y = xi[2] + xi[3]
+            self._acquire(t, x1, v1, x2, v2)
         n, pos = self.n, self._pos
-        self._buf[pos] = y
-        self._buf[pos + n] = y
+        self._x[pos] = self._x[pos + n] = x1
+        self._phi[pos] = self._phi[pos + n] = spring_force_phi(self.model, x1, x2)
         self._pos = (pos + 1) % n
-        self._filled = min(self._filled + 1, n)
+        if self._filled < n:
+            self._filled += 1
         self._k += 1
-        if (
-            self._k % self.refresh == 0
-            and self.omega > 0.0
-            and self._tracking_from is not None
-            and abs(self.omega - self.observer.omega) > self.refresh_tolerance * self.observer.omega
-        ):
-            self._redesign(t, self.omega)
-        if self._tracking_from is not None and self._filled == n and self._k % self.stride == 0:
+        if not self._acquiring and self._k % self.stride == 0:
             self._evaluate(t)
 
-    def _redesign(self, t: float, omega: float) -> None:
-        """Move the observer's internal model to omega; windows holding its transient are not used."""
-        self.observer.set_omega(omega)
-        self._spp = self._spq = 0.0
-        self._ignore_until = t + self.settle + self.window
+    def _acquire(self, t, x1, v1, x2, v2) -> None:
+        idf = self.identifier
+        latches = idf.latches
+        idf.update(t, x1, v1, x2, v2)
+        if idf.latches > latches and idf.estimate is not None:
+            e = idf.estimate
+            if e.amplitude < self.min_amplitude:  # nothing to cancel: do not latch, look again
+                self.rejected += 1
+                idf.restart()
+                return
+            self._acquiring = False
+            self.estimate = e
+            self.omega, self.amplitude, self.phase = e.omega, e.amplitude, e.phase
+            self._omega_ls, self._rho = e.omega, 0.0
+            self._jump_limit = self.first_jump if self.changes == 0 else math.inf
+            self.valid, self.stage = True, TRACKING
+            self._latched_at = t
+            self._armed = False
+            self._quiet_since = math.inf
+            self._loud_since = t
+            self._current = None
+            self._beyond = 0
+            return
+        if self.estimate is None:
+            self.stage = idf.stage if idf.stage in (FREQUENCY, AMPLITUDE) else FREQUENCY
+            self.valid = False  # a running value of the identifier: nothing the estimator stands behind yet
+            self.omega, self.amplitude, self.phase = idf.omega_e, idf.amplitude_e, idf.phase_e
+
+    def _view(self, w: _Window) -> tuple[np.ndarray, np.ndarray]:
+        b = self._pos + self.n
+        return self._x[b - w.n : b], self._phi[b - w.n : b]
+
+    def _clean(self, w: _Window, t: float, since: float) -> bool:
+        """The window ending at t holds only samples from ``since`` on (and the ring has them)."""
+        return self._filled >= w.n and t - w.length >= since - 0.5 * self.h
 
     def _evaluate(self, t: float) -> None:
         self.evaluations += 1
-        view = self._buf[self._pos : self._pos + self.n]  # oldest first
-        big_p = float(np.dot(self._w1, view)) / self.window
-        big_q = float(np.dot(self._w3, view)) / self.window**3
+        # is the loop periodic? (x1 beyond a constant, a ramp and the harmonic at omega)
+        rq = self.residual
+        short = self.short
+        short_eq = None
+        if self._filled >= rq.n and t - rq.n * self.h >= self._data_from:
+            b = self._pos + self.n
+            local = self.omega
+            if self._clean(short, t, self._data_from):  # the residual beyond the window's own frequency
+                sp, sq = short_eq = short.equation(*self._view(short))
+                if sp != 0.0 and -sq / sp > 0.0:
+                    local = math.sqrt(-sq / sp)
+                    if not self.omega_min <= local <= self.omega_max:
+                        local = self.omega
+            self.phi_residual = rq.rms(self._phi[b - rq.n : b], local) / max(self.amplitude, self.min_amplitude)
+            if self.phi_residual <= self.quiet_residual:
+                if self._quiet_since == math.inf:
+                    self._quiet_since = t
+                if t - self._quiet_since >= self.arm_time:
+                    self._armed = True
+            else:
+                self._quiet_since = math.inf
+                if self._loud_since == math.inf:
+                    self._loud_since = t
+            if self._quiet_since < math.inf:
+                self._loud_since = math.inf
+            if self._armed and self.phi_residual > self.change_residual:
+                self._beyond += 1
+                if self._beyond >= self.change_samples:
+                    self._change(t)
+                    return
+            else:
+                self._beyond = 0
+        # refinement on the longest clean window while the loop is periodic (or on every clean window once it has
+        # been aperiodic for quiet_timeout: never stuck at a wrong omega)
+        if not (self._quiet_since < math.inf or t - self._loud_since >= self.quiet_timeout):
+            return
+        w = self.long if self._clean(self.long, t, self._data_from) else None
+        if w is None and self._current is not self.long and self._clean(short, t, self._data_from):
+            w = short  # (once the long window has been used, the short one is not used again until a change)
+        if w is None:
+            return
+        x, phi = self._view(w)
+        big_p, big_q = short_eq if w is short and short_eq is not None else w.equation(x, phi)
         if not (math.isfinite(big_p) and math.isfinite(big_q)):
             return
+        if w is not self._current:  # a longer (or the first) window: fresh sums; the first one may step freely
+            self._jump = self._current is None
+            self._current = w
+            self._spp = self._spq = 0.0
         lam = self.forget
-        self._prms = lam * self._prms + (1.0 - lam) * big_p * big_p
-        # the single-window estimate (change detection, re-acquisition)
-        point = None
-        if big_p * big_p > 0.25 * self._prms and -big_q / big_p > 0.0:
-            point = math.sqrt(-big_q / big_p)
-            if not self.omega_min <= point <= self.omega_max:
-                point = None
-        if self._reacquire_until is not None:
-            if point is not None:
-                self.omega = point
-            if t >= self._reacquire_until and t >= self._ignore_until:  # a clean window after the change
-                self._reacquire_until = None
-                self._spp, self._spq = big_p * big_p, big_p * big_q
-            self._publish(t, FREQUENCY, False)
-            return
-        if t < self._ignore_until:  # the window holds an observer transient: keep the published values
-            return
         self._spp = lam * self._spp + big_p * big_p
         self._spq = lam * self._spq + big_p * big_q
-        if point is not None and self.omega > 0.0 and abs(point - self.omega) > self.change_threshold * self.omega:
-            self._beyond += 1
-        else:
-            self._beyond = 0
-        if self._beyond >= self.change_samples:  # a change: re-acquire from single windows
-            self._beyond = 0
-            self.changes += 1
-            self.restarts += 1
-            self._reacquire_until = t + self.window
-            self._spp = self._spq = 0.0
-            self.omega = point
-            self._publish(t, FREQUENCY, False)
-            return
         ok = self._spp > 0.0 and -self._spq / self._spp > 0.0
         if ok:
             ls = math.sqrt(-self._spq / self._spp)
             ok = self.omega_min <= ls <= self.omega_max
             if ok:
-                self.omega = ls
-        self._publish(t, TRACKING, ok)
-
-    def _publish(self, t: float, stage: str, ok: bool) -> None:
-        fit = self._fit(t, self.omega) if self.omega > 0.0 else None
-        if fit is not None:
-            self.estimate = fit
+                self.point = ls
+                prev = self._omega_ls
+                step = ls - prev
+                r = (self._jump_limit * prev) if self._jump else self.rate
+                self._omega_ls = prev + (r if step > r else (-r if step < -r else step))
+                if self._jump:
+                    self._rho = 0.0
+                else:  # the filtered rate of change (rad/s^2) and the windows' delay it is extrapolated over
+                    self._rho += self._rho_gain * ((self._omega_ls - prev) / (self.stride * self.h) - self._rho)
+                self._jump = False
+                lead = 0.5 * w.length + self.forget_time if self.predict else 0.0
+                self.omega = self._omega_ls + self._rho * lead
+        ab = w.fit(x, phi, self.omega, self.fit_tolerance)
+        if ab is not None:
+            fit = HarmonicEstimate(w.fit_omega, ab[0], ab[1], t - w.length)
             self.amplitude, self.phase = fit.amplitude, fit.phase
-        self.stage = stage
-        self.valid = bool(ok and fit is not None and fit.amplitude >= self.min_amplitude)
+            if fit.amplitude >= self.min_amplitude:
+                self.estimate = fit
+        self.stage = TRACKING
+        self.valid = bool(ok and ab is not None and self.amplitude >= self.min_amplitude)
 
-    def _fit(self, t: float, omega: float) -> HarmonicEstimate | None:
-        """Weighted least squares of y on (1, sin, cos) at omega over the window; forces in N."""
-        if omega != self._fit_omega:
-            tau = np.arange(self.n) * self.h
-            s, c = np.sin(omega * tau), np.cos(omega * tau)
-            basis = np.vstack((np.ones(self.n), s, c)) * self._w
-            gram = basis @ np.vstack((np.ones(self.n), s, c)).T
-            try:
-                self._solve = np.linalg.solve(gram, basis)  # 3 x n: coefficients = solve @ y
-            except np.linalg.LinAlgError:
-                return None
-            self._fit_omega = omega
-        view = self._buf[self._pos : self._pos + self.n]
-        coef = self._solve @ view
-        a, b = float(coef[1]) * self.model.m1, float(coef[2]) * self.model.m1
-        if not (math.isfinite(a) and math.isfinite(b)):
-            return None
-        return HarmonicEstimate(omega, a, b, t - (self.n - 1) * self.h)
+    def _change(self, t: float) -> None:
+        """A change of the disturbance: withdraw the estimate and identify afresh with short windows."""
+        self._beyond = 0
+        self.changes += 1
+        self.restarts += 1
+        self.estimate = None
+        self.valid = False
+        self.stage = FREQUENCY
+        self._acquiring = True
+        self._data_from = t
+        self._quiet_since = math.inf
+        self._loud_since = math.inf
+        self._armed = False
+        self._current = None
+        self.identifier = self._reacquirer
+        self.identifier.restart()
 
     def status(self) -> EstimatorStatus:
         return EstimatorStatus(
@@ -289,15 +446,18 @@ class AlgebraicTrackingEstimator(Estimator):
 
     def restart(self) -> None:
         """Acquire afresh with the chapter's identifier (the published estimate is kept meanwhile)."""
-        self.identifier.restart()
-        self._acquiring = True
         self.restarts += 1
+        self._acquiring = True
+        self._armed = False
+        self.identifier = self._acquirer
+        self.identifier.restart()
 
     @property
     def counters(self) -> dict[str, int]:
         return {
-            "latches": self.identifier.latches,
+            "latches": self._acquirer.latches + self._reacquirer.latches,
             "restarts": self.restarts,
             "changes": self.changes,
             "evaluations": self.evaluations,
+            "rejected_latches": self.rejected,
         }
