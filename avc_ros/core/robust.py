@@ -1,22 +1,34 @@
-"""The robust control path of issue 11: velocity estimation, disturbance observers and the flatness law.
+"""The robust control path of issue 11 (control law ``scheme: robust``): disturbance observers, velocity
+estimation and the flatness law, with the estimator's refined omega as the observers' internal model.
 
-Per sample, in the controller's own process (it needs the force of the current sample's predecessor):
+Per sample, in the controller's own process (it needs the force held since the previous sample):
 
-1. velocities from the measured positions (:mod:`~avc_ros.core.velocity`, or the observers' own, or the
-   measured ones), ``velocity``;
-2. the lumped-force observers on both carts (:mod:`~avc_ros.core.observers`), their internal model at
-   the estimator's published omega (refreshed every ``observer_refresh_samples``);
-3. the flatness law of eq. (23) (:class:`~avc_ros.core.flatness.FlatnessController`, state form) with
-   the primary observer's lumped force m1 (c + p) and its derivatives as f, f', f'' (``feedforward =
-   observer``), or the estimator's harmonic estimate (``estimate``, certainty equivalence as in the
-   chapter), or none; the absorber observer's lumped force is subtracted from u (it cancels absorber-side
-   model error, which identification cannot fix);
-4. optionally (``resonant_gain`` > 0) a resonant refinement on the tracking error e = x1 - L*: a
-   harmonic force at the tracked omega whose two coefficients integrate e demodulated, only while
-   |e| < ``resonant_gate`` and gain-scheduled as gain / omega^2... see :class:`ResonantRefinement`.
+1. the lumped-force observers on both carts (:mod:`~avc_ros.core.observers`, positions only, internal
+   model constant + harmonic at the estimator's published omega, refreshed every
+   ``observer_refresh_samples`` from a precomputed design table: plain floats);
+2. velocities, ``velocity``: ``observer`` (default: the observers' own), ``kalman`` (a fixed-gain Kalman
+   filter on the model with u and the fed-forward disturbance as known inputs,
+   :mod:`~avc_ros.core.velocity`), ``algebraic`` (a receding-window algebraic differentiator),
+   ``difference`` or ``measured`` (the sensor's);
+3. the feed-forward f, f', f'' of eq. (23), ``disturbance_feedforward``: ``observer`` (default: the
+   primary observer's lumped force m1 (c + p), i.e. the disturbance plus the primary-side model error,
+   what the model-based law must cancel), ``estimate`` (the estimator's published harmonic: the chapter's
+   certainty equivalence with a refined estimate), ``adaptive`` (a resonant harmonic seeded by each new
+   estimate and adapted on the tracking error) or ``none``; nothing before the first estimate with
+   ``feedforward_after_acquisition``;
+4. optionally (``resonant``) the resonant refinement :class:`ResonantRefinement` added to the
+   feed-forward: a harmonic at omega whose two coefficients integrate the tracking error e = x1 - L*
+   demodulated with the phase of the closed loop's path from a feed-forward error to e (Bodson's
+   adaptive feed-forward cancellation; gain 2 / (tau |G(j omega)|), i.e. gain-scheduled by omega), plus
+   an integral action on e (``integral_time``); it adapts only while |e| < ``resonant_gate``, not during
+   ``resonant_holdoff`` after a new estimate, not while u saturates, and restarts from zero after a
+   change or ``saturation_reset_time`` of saturation;
+5. the flatness law (:class:`~avc_ros.core.flatness.FlatnessController`, state form), minus the absorber
+   observer's lumped force with ``absorber_observer`` (default: it cancels absorber-side model error,
+   which identification cannot fix); u clipped to the force limit.
 
-The chapter's scheme (flatness law with the latched estimate, measured velocities) is not this class:
-it stays :class:`~avc_ros.core.flatness.FlatnessController` driven as in :mod:`~avc_ros.core.simulation`.
+The chapter's scheme (flatness law with the latched estimate and the measured velocities) is
+:class:`~avc_ros.core.control.CertaintyEquivalence`, unchanged.
 """
 
 from __future__ import annotations
@@ -25,7 +37,7 @@ import math
 
 from .control import ControlLaw
 from .estimator import EstimatorStatus
-from .flatness import FlatnessController
+from .flatness import FlatnessController, beta_coefficients
 from .observers import PARAMS as OBSERVER_PARAMS
 from .observers import CartObservers
 from .params import Param
@@ -35,57 +47,119 @@ from .velocity import METHODS as VELOCITY_METHODS
 from .velocity import PARAMS as VELOCITY_PARAMS
 from .velocity import make_velocity_estimator
 
-VELOCITY_SOURCES = ("observer", *VELOCITY_METHODS, "measured")
-FEEDFORWARD_SOURCES = ("observer", "estimate", "none")
+VELOCITY_SOURCES = (*VELOCITY_METHODS, "observer", "measured")
+FEEDFORWARD_SOURCES = ("adaptive", "estimate", "observer", "none")
 
 #: Parameters of the robust control path (controller_node section).
 PARAMS: dict[str, Param] = {
     "velocity": Param("observer", "velocity source of the control law", "", VELOCITY_SOURCES),
     "disturbance_feedforward": Param(
         "observer",
-        "f, f', f'' of eq. (23): the observer's lumped force, the estimate, or none",
+        "f, f', f'' of eq. (23): the resonant (AFC) harmonic seeded by each new estimate, the estimator's "
+        "harmonic (plus the resonant term if on), the primary observer's lumped force, or none",
         "",
         FEEDFORWARD_SOURCES,
     ),
     "feedforward_after_acquisition": Param(
         True,
-        "no disturbance feed-forward until the estimator has an estimate (the primary cart then still moves "
-        "with the disturbance for the identifier's 0.3 s, as in the chapter; cancelling it at once leaves "
-        "the identifier only encoder quantization to work with)",
+        "no disturbance feed-forward (nor absorber compensation) until the estimator has an estimate",
     ),
     "absorber_observer": Param(True, "subtract the absorber observer's lumped force from u"),
-    "resonant_gain": Param(0.0, "N/m, gain of the gated resonant refinement at omega_e; 0 = off", "nonnegative"),
-    "resonant_gate": Param(2e-5, "m, the resonant term adapts only while |x1 - L*| is below this", "positive"),
+    "resonant": Param(False, "the resonant (AFC) refinement at the estimated omega on the tracking error"),
+    "resonant_time_constant": Param(
+        1.0, "s, convergence time constant of the resonant refinement (at every omega)", "positive"
+    ),
+    "resonant_gate": Param(1e-3, "m, the resonant term adapts only while |x1 - L*| is below this", "positive"),
+    "integral_time": Param(
+        0.3,
+        "s, time constant of the integral action on the tracking error (a constant in the resonant term's "
+        "internal model: static model error at the set-point); 0 = off",
+        "nonnegative",
+    ),
+    "resonant_holdoff": Param(
+        0.3, "s after each new estimate before the resonant term and the integral adapt", "nonnegative"
+    ),
+    "saturation_reset_time": Param(
+        0.05, "s of continuous saturation after which the resonant term restarts from zero", "positive"
+    ),
     **OBSERVER_PARAMS,
     **VELOCITY_PARAMS,
 }
 
 
-class ResonantRefinement:
-    """u_r = a sin(omega t) + b cos(omega t), with a' = -g e sin(omega t), b' = -g e cos(omega t) (N/s).
+def feedforward_error_path(model: TwoDofParameters, zeta: float, omega_n: float, omega: float) -> complex:
+    """G(j omega) = e / delta of the linearised flatness loop for a feed-forward error delta = f - f_e.
 
-    A slowly adapting internal model of the residual harmonic on the tracking error e (m), adapting
-    only while |e| < gate (so it does not wind up during transients) and with g = gain * (12 / omega)^2
-    (gain-scheduled so that its loop gain stays about the same across omega).
+    e'''' + b3 e''' + b2 e'' + b1 e' + b0 e = [delta'' + b3 delta' + (b2 - (k1 + k2) / m1) delta] / m1
+    (the derivation and a check against the nonlinear loop: :func:`avc_ros.core.peers.cancellers.secondary_path`).
+    """
+    b0, b1, b2, b3 = beta_coefficients(zeta, omega_n)
+    s = 1j * omega
+    num = (s * s + b3 * s + b2 - (model.k1 + model.k2) / model.m1) / model.m1
+    den = s**4 + b3 * s**3 + b2 * s * s + b1 * s + b0
+    return num / den
+
+
+class ResonantRefinement:
+    """f_r = a sin(theta) + b cos(theta), theta' = omega, with Bodson's AFC update (module docstring).
+
+    ``force(e, omega, adapt)`` advances theta by omega h, adapts (a, b) from the tracking error e (m) when
+    ``adapt``, and returns (f_r, f_r', f_r'') in N, N/s, N/s^2.
     """
 
-    def __init__(self, gain: float, gate: float, sample_period: float):
-        self.gain, self.gate, self.h = float(gain), float(gate), float(sample_period)
+    def __init__(
+        self, model: TwoDofParameters, sample_period: float, time_constant: float, zeta, omega_n, integral_time=0.0
+    ):
+        self.model, self.h, self.tau = model, float(sample_period), float(time_constant)
+        self.zeta, self.omega_n = zeta, omega_n
+        self.a = self.b = self.c = 0.0
+        g0 = feedforward_error_path(model, zeta, omega_n, 0.0).real
+        self._gain0 = 1.0 / (integral_time * g0) if integral_time > 0.0 and g0 > 0.0 else 0.0
+        self.theta = 0.0
+        self._omega = 0.0
+        self._gain = self._phase = 0.0
+
+    def reset(self) -> None:
         self.a = self.b = 0.0
 
-    def force(self, t: float, e: float, omega: float) -> float:
-        if not (omega > 0.0 and math.isfinite(e)):
-            return 0.0
-        s, c = math.sin(omega * t), math.cos(omega * t)
-        if abs(e) < self.gate:
-            g = self.gain * (12.0 / omega) ** 2 * self.h
-            self.a -= g * e * s
-            self.b -= g * e * c
-        return self.a * s + self.b * c
+    def reset_all(self) -> None:
+        self.a = self.b = self.c = 0.0
+
+    def seed(self, estimate, t: float) -> None:
+        """Start the harmonic from an estimate f_e(t) (a :class:`~avc_ros.core.estimator.HarmonicEstimate`)."""
+        amp = estimate.amplitude
+        psi = estimate.omega * (t - estimate.t_ref) + math.atan2(estimate.b, estimate.a) - self.theta
+        self.a, self.b = amp * math.cos(psi), amp * math.sin(psi)
+
+    def _design(self, omega: float) -> None:
+        g = feedforward_error_path(self.model, self.zeta, self.omega_n, omega)
+        mag = abs(g)
+        self._gain = 2.0 / (self.tau * mag) if mag > 0.0 else 0.0
+        self._phase = math.atan2(g.imag, g.real)
+        self._omega = omega
+
+    def force(self, e: float, omega: float, adapt: bool, integrate: bool = True) -> tuple[float, float, float]:
+        if omega != self._omega:
+            self._design(omega)
+        th = self.theta + omega * self.h
+        if th > math.pi:
+            th -= 2.0 * math.pi
+        self.theta = th
+        if not math.isfinite(e):
+            adapt = integrate = False
+        if adapt:
+            k = self.h * self._gain * e
+            self.a += k * math.sin(th + self._phase)
+            self.b += k * math.cos(th + self._phase)
+        if integrate:
+            self.c += self.h * self._gain0 * e
+        s, c = math.sin(th), math.cos(th)
+        f = self.a * s + self.b * c
+        return f + self.c, omega * (self.a * c - self.b * s), -omega * omega * f
 
 
 class RobustController(ControlLaw):
-    """Velocity estimation + lumped-force observers + the flatness law (module docstring).
+    """Velocity estimation + refined feed-forward + resonant refinement + the flatness law (module docstring).
 
     ``force(t, state, reference, estimate, applied)``: the measured state (positions in m; velocities
     used only with ``velocity = measured``), L* and its four derivatives, the estimator's last
@@ -106,6 +180,10 @@ class RobustController(ControlLaw):
         def get(key):
             return params.get(key, PARAMS[key].default)
 
+        for key in ("velocity", "disturbance_feedforward"):
+            choices = PARAMS[key].choices
+            if get(key) not in choices:
+                raise ValueError(f"{key} = {get(key)!r}: choose one of {', '.join(choices)}")
         self.p = model
         self.h = float(sample_period)
         self.law = FlatnessController(model, zeta=zeta, omega_n=omega_n, force_limit=force_limit, form="state")
@@ -114,25 +192,39 @@ class RobustController(ControlLaw):
         self.feedforward_source = get("disturbance_feedforward")
         self.use_absorber = bool(get("absorber_observer"))
         self.wait_for_estimate = bool(get("feedforward_after_acquisition"))
-        self.observers = CartObservers(model, sample_period, params, absorber=True)
+        need_observers = self.use_absorber or "observer" in (self.velocity_source, self.feedforward_source)
+        self.observers = CartObservers(model, sample_period, params, absorber=True) if need_observers else None
         self.velocity = (
             make_velocity_estimator(self.velocity_source, model, sample_period, params)
             if self.velocity_source in VELOCITY_METHODS
             else None
         )
-        gain = get("resonant_gain")
-        self.resonant = ResonantRefinement(gain, get("resonant_gate"), sample_period) if gain > 0.0 else None
+        if self.feedforward_source == "adaptive" and not get("resonant"):
+            raise ValueError("disturbance_feedforward = adaptive needs resonant = true")
+        self.resonant = (
+            ResonantRefinement(model, sample_period, get("resonant_time_constant"), zeta, omega_n, get("integral_time"))
+            if get("resonant")
+            else None
+        )
+        self.gate = get("resonant_gate")
+        self._reset_samples = max(1, int(round(get("saturation_reset_time") / self.h)))
+        self._saturated_for = 0
+        self._restarts = 0
+        self._had_estimate = False
+        self._since = 0
+        self._holdoff = int(round(get("resonant_holdoff") / self.h))
         self._f_prev = 0.0
         self.saturated = False
+        self.resonant_force = 0.0
 
     def force(self, t: float, state: CartState, reference, estimate: EstimatorStatus | None, applied: float) -> float:
         x1, x2 = state.x1, state.x2
+        acquired = estimate is not None and estimate.latched is not None
+        omega = estimate.latched.omega if acquired else None
         obs = self.observers
-        omega = None
-        if estimate is not None and estimate.latched is not None:
-            omega = estimate.omega
-        obs.set_omega(omega)
-        obs.update(x1, x2, applied)
+        if obs is not None:
+            obs.set_omega(omega)
+            obs.update(x1, x2, applied)
         src = self.velocity_source
         if src == "observer":
             v1, v2 = obs.primary.velocity, obs.absorber.velocity
@@ -141,24 +233,49 @@ class RobustController(ControlLaw):
             v1, v2 = m.v1, m.v2
         else:
             v1, v2 = self.velocity.update(x1, x2, applied, self._f_prev)
-        acquired = estimate is not None and estimate.latched is not None
-        if self.wait_for_estimate and not acquired:
+        active = acquired or not self.wait_for_estimate
+        source = self.feedforward_source
+        if not active or source in ("none", "adaptive"):
             f = df = ddf = 0.0
-        elif self.feedforward_source == "observer":
-            f, df, ddf = obs.primary.lumped_force()
-        elif self.feedforward_source == "estimate" and estimate is not None and estimate.latched is not None:
-            f, df, ddf = estimate.latched.derivatives(t)
+        elif source == "estimate":
+            f, df, ddf = estimate.latched.derivatives(t) if acquired else (0.0, 0.0, 0.0)
         else:
-            f = df = ddf = 0.0
+            f, df, ddf = obs.primary.lumped_force()
+        res = self.resonant
+        if res is not None:
+            if not acquired:
+                if self._had_estimate:  # the estimate was withdrawn (a change): nothing adapted at the old omega
+                    res.reset()
+                    self._had_estimate = False
+            else:
+                fresh = not self._had_estimate or estimate.restarts != self._restarts
+                self._had_estimate = True
+                self._restarts = estimate.restarts
+                if fresh:
+                    self._since = 0
+                    if source == "adaptive":
+                        res.seed(estimate.latched, t)
+                    else:
+                        res.reset()
+                self._since += 1
+                if self._saturated_for >= self._reset_samples:
+                    res.reset_all()
+                    if source == "adaptive":
+                        res.seed(estimate.latched, t)
+                e = x1 - reference[0]
+                free = self._saturated_for == 0 and self._since > self._holdoff
+                w = estimate.omega if estimate.omega > 0.0 else estimate.latched.omega
+                fr, dfr, ddfr = res.force(e, w, free and abs(e) < self.gate, free)
+                f, df, ddf = f + fr, df + dfr, ddf + ddfr
+                self.resonant_force = fr
         self._f_prev = self.feedforward_used = f
         self.law.force(x1, v1, x2, v2, reference, f, df, ddf)
         u = self.law.unclipped
-        if self.use_absorber and (acquired or not self.wait_for_estimate):
+        if self.use_absorber and active:
             u -= obs.absorber.lumped_force()[0]
-        if self.resonant is not None and omega is not None:
-            u += self.resonant.force(t, x1 - reference[0], omega)
         if not math.isfinite(u):
             u = applied if math.isfinite(applied) else 0.0
         lim = self.force_limit
         self.saturated = abs(u) > lim
+        self._saturated_for = self._saturated_for + 1 if self.saturated else 0
         return max(-lim, min(lim, u))
