@@ -1,11 +1,15 @@
-"""Robustness bench of issue 11: the sets of "What it must reach", for the chapter's scheme and the new default.
+"""Robustness bench of issue 11: the sets of "What it must reach", for the chapter's scheme, the new default and
+the options that matter.
 
-    PYTHONPATH=. OPENBLAS_NUM_THREADS=1 python bench/robustness_bench.py [--quick] [--workers 2] [--sets a,b]
+    PYTHONPATH=. OPENBLAS_NUM_THREADS=1 python bench/robustness_bench.py [--full] [--variants a,b] [--sets a,b]
 
-Each case is one closed-loop run of the core (true plant apart from the model, sensor, estimator,
-controller) plus its uncontrolled companion, scored with :mod:`avc_ros.core.metrics` (true x1 and true
-disturbance). Prints worst / median per set and writes bench/results/robustness_bench.json.
-``--quick`` subsamples the sets (corners, phases); the JSON says which cases ran.
+Each case is one closed-loop run of the core (true plant apart from the model, sensor, estimator, control law,
+:data:`VARIANTS`) plus its uncontrolled companion, scored with :mod:`avc_ros.core.metrics` (true x1 and the
+true disturbance at each time; for the chirp the window is [12, 20] s, during the sweep). Encoder cases measure
+positions only (velocities differenced for the chapter's scheme, which needs them). Without ``--full`` the
++-10 % corners are subsampled (every 4th) and so are the phases (every 3rd); the JSON lists every case that
+ran. Prints worst / median per set and variant, the cost per sample, and writes
+bench/results/robustness_bench.json. The defaults were tuned on a different set (bench/robust_tune.py).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import os
 import statistics
 import time
@@ -36,21 +41,76 @@ PLANT_DEFAULTS = dict(
     noise_seed=0,
     sample_period=H,
 )
-SCHEMES = ("chapter", "robust")
+_ESTIMATE_FF = {
+    "velocity": "kalman",
+    "disturbance_feedforward": "estimate",
+    "absorber_observer": False,
+    "resonant": False,
+}
+
+#: The control paths compared. ``chapter`` is the chapter's scheme (algebraic identifier, latched estimate,
+#: certainty equivalence, the sensor's velocities); every other one is the robust law
+#: (:class:`~avc_ros.core.robust.RobustController`) with the estimator ``method`` and the parameters shown.
+VARIANTS: dict[str, dict] = {
+    "chapter": {"law": "chapter", "method": "algebraic"},
+    # the new default: algebraic_tracking + the robust law with its defaults (observer velocities, the primary
+    # observer's lumped force fed forward, the absorber observer's subtracted, no resonant term)
+    "default": {"law": "robust", "method": "algebraic_tracking"},
+    "default_resonant": {"law": "robust", "method": "algebraic_tracking", "controller": {"resonant": True}},
+    "velocity_kalman": {"law": "robust", "method": "algebraic_tracking", "controller": {"velocity": "kalman"}},
+    "velocity_algebraic": {"law": "robust", "method": "algebraic_tracking", "controller": {"velocity": "algebraic"}},
+    "no_absorber_observer": {
+        "law": "robust",
+        "method": "algebraic_tracking",
+        "controller": {"absorber_observer": False},
+    },
+    # the chapter's law fed the refined estimate (Kalman velocities), with and without the resonant term
+    "estimate_ff": {
+        "law": "robust",
+        "method": "algebraic_tracking",
+        "controller": _ESTIMATE_FF,
+    },
+    "estimate_ff_resonant": {
+        "law": "robust",
+        "method": "algebraic_tracking",
+        "controller": {**_ESTIMATE_FF, "resonant": True},
+    },
+    # the AFC harmonic seeded by each new estimate (no observers)
+    "adaptive_ff": {
+        "law": "robust",
+        "method": "algebraic_tracking",
+        "controller": {**_ESTIMATE_FF, "disturbance_feedforward": "adaptive", "resonant": True},
+    },
+    # the peers' continuously tracking estimator with the chapter's law (Kalman velocities)
+    "rls_ar": {"law": "robust", "method": "rls_ar", "controller": _ESTIMATE_FF},
+}
+DEFAULT_VARIANTS = ("chapter", "default", "default_resonant", "velocity_kalman", "estimate_ff", "adaptive_ff", "rls_ar")
+
+
+def build_loop(case: dict, model):
+    """(estimator, control law) of a case's variant (``case["variant"]``, a name of :data:`VARIANTS`, or a dict)."""
+    from avc_ros.core.estimator import estimator_class
+    from avc_ros.core.flatness import FlatnessController
+    from avc_ros.core.params import defaults
+    from avc_ros.core.robust import RobustController
+
+    spec = case["variant"]
+    spec = VARIANTS[spec] if isinstance(spec, str) else spec
+    cls = estimator_class(spec["method"])
+    est = cls(model, H, {**defaults(cls.PARAMS), **spec.get("estimator", {})})
+    if spec["law"] == "chapter":
+        return est, FlatnessController(model, zeta=0.7071, omega_n=10.0, force_limit=50.0)
+    return est, RobustController(
+        model, H, spec.get("controller", {}), omega_n=spec.get("omega_n", 10.0), force_limit=50.0
+    )
 
 
 def run_case(case: dict) -> dict:
-    """One run: case = {scheme, plant (overrides), duration, [controller params], [estimator params]}."""
+    """One run: case = {variant, plant (overrides), duration}; the true plant may differ from the model."""
     from avc_ros.core import scenario as sc
-    from avc_ros.core.estimator import load
-    from avc_ros.core.flatness import FlatnessController
-    from avc_ros.core.harmonic import PARAMS as APARAMS
     from avc_ros.core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
-    from avc_ros.core.params import defaults
     from avc_ros.core.plant import TwoDofParameters
-    from avc_ros.core.robust import RobustController
     from avc_ros.core.simulation import simulate_closed_loop
-    from avc_ros.core.tracking import PARAMS as TPARAMS
     from avc_ros.core.trajectory import BezierTrajectory
 
     plant_sec = {**PLANT_DEFAULTS, **NOMINAL, **case.get("plant", {})}
@@ -59,14 +119,8 @@ def run_case(case: dict) -> dict:
     traj = BezierTrajectory(0.01, 5.0, 10.0)
     plant = sc.build_plant(plant_sec)
     sensor = sc.build_sensor(plant_sec)
-    if case["scheme"] == "chapter":
-        ident = load("algebraic", model, H, defaults(APARAMS))
-        ctrl = FlatnessController(model, zeta=0.7071, omega_n=10.0, force_limit=50.0)
-        result = simulate_closed_loop(plant, sensor, ident, ctrl, traj, H, duration)
-    else:
-        est = load("algebraic_tracking", model, H, {**defaults(TPARAMS), **case.get("estimator", {})})
-        ctrl = RobustController(model, H, case.get("controller", {}), force_limit=50.0)
-        result = simulate_closed_loop(plant, sensor, est, ctrl, traj, H, duration)
+    est, ctrl = build_loop(case, model)
+    result = simulate_closed_loop(plant, sensor, est, ctrl, traj, H, duration)
     un_plant = sc.build_plant(plant_sec)
     uncontrolled = simulate_closed_loop(un_plant, sc.build_sensor(plant_sec), None, None, None, H, duration)
     dist = plant.disturbance
@@ -76,6 +130,23 @@ def run_case(case: dict) -> dict:
     )
     m.update(tracking_metrics(result.series, 10.0, uncontrolled.series["x1"], change_time=change))
     merge_metrics(m, truth_metrics(result.series, 10.0, dist, uncontrolled.series["x1_true"]))
+    if plant_sec.get("disturbance_profile") == "chirp":  # the sweep runs to the end: score it over [12, 20] s
+        import numpy as np
+
+        from avc_ros.core.metrics import oscillation_rms
+
+        t = result.series["t"]
+        sel = t >= 12.0
+        err = result.series["x1_true"] - result.series["reference"]
+        m["tracking_err_max_steady_true"] = float(np.max(np.abs(err[sel])))
+        m["tracking_err_max_steady"] = float(np.max(np.abs((result.series["x1"] - result.series["reference"])[sel])))
+        ctl = oscillation_rms(t, result.series["x1_true"], 12.0)
+        unc = oscillation_rms(t, uncontrolled.series["x1_true"], 12.0)
+        m["x1_oscillation_rms_controlled_true"] = ctl
+        m["attenuation_db_true"] = 20.0 * math.log10(unc / ctl) if ctl and unc else None
+        m["steady_window_start"] = 12.0
+    status = est.status()
+    m["latched_at_end"] = status.latched is not None
     m["wall_us_per_sample"] = result.wall_time / len(result.series["t"]) * 1e6
     return {"case": case, "metrics": m}
 
@@ -94,15 +165,19 @@ def singles():
     yield {"c2": 2.0}
 
 
-def build_sets(quick: bool) -> dict[str, list[dict]]:
+def build_sets(full: bool) -> dict[str, list[dict]]:
+    """The sets of the issue's table; without ``full``: every 4th corner and every 3rd phase (the JSON lists the
+    cases that ran)."""
+    quick = not full
     step = dict(disturbance_profile="step", disturbance_change_time=12.0, disturbance_frequency_final=15.0)
     worst = {k: NOMINAL[k] * f for k, f in dict(m1=1.1, m2=0.9, k1=1.1, k2=0.9, k1p=1.1, k2p=0.9).items()}
     cs = list(corners())
     if quick:
-        cs = cs[::8]
+        cs = cs[::4]
     phases = [i * 2 * 3.141592653589793 / 12 for i in range(12)]
     if quick:
-        phases = phases[::4]
+        phases = phases[::3]
+    enc = dict(encoder_counts_per_meter=ECP, velocity_from_positions=True)  # positions only, as on the ECP
     sets = {
         "nominal_exact": [{"plant": {}}],
         "model_error": [{"plant": p} for p in singles()] + [{"plant": {**c, "c1": 2.0, "c2": 2.0}} for c in cs],
@@ -128,13 +203,11 @@ def build_sets(quick: bool) -> dict[str, list[dict]]:
             },
         ],
         "encoders": [
-            {"plant": dict(encoder_counts_per_meter=ECP, disturbance_frequency=w, disturbance_phase=ph)}
+            {"plant": dict(enc, disturbance_frequency=w, disturbance_phase=ph)}
             for w in (8.0, 12.0, 16.0)
             for ph in phases
         ],
-        "encoders_model_error_step": [
-            {"plant": {**step, **worst, "c1": 2.0, "c2": 2.0, "encoder_counts_per_meter": ECP}, "duration": 22.0}
-        ],
+        "encoders_model_error_step": [{"plant": {**step, **worst, "c1": 2.0, "c2": 2.0, **enc}, "duration": 22.0}],
         "zero_disturbance": [{"plant": dict(disturbance_amplitude=0.0)}],
     }
     return sets
@@ -153,6 +226,7 @@ SUMMARY_KEYS = (
     ("reconverge_time_10um", "reconv 10um (s)", max),
     ("u_max_abs", "max |u| (N)", max),
     ("x1_oscillation_rms_controlled_true", "x1 osc rms (m)", max),
+    ("latched_at_end", "estimate latched at end", max),
 )
 
 
@@ -180,8 +254,9 @@ def summarize(results: list[dict]) -> dict:
     return out
 
 
-def cost_per_sample(samples: int = 3000) -> dict:
-    """Median wall time (us) of estimator.update + controller.force per sample, single-threaded."""
+def cost_per_sample(samples: int = 6000) -> dict:
+    """Wall time (us) per sample of the robust default's controller.force and of algebraic_tracking's update,
+    single-threaded, encoders, the first 5.3 s (acquisition and the first long windows included)."""
     from avc_ros.core import scenario as sc
     from avc_ros.core.estimator import load
     from avc_ros.core.params import defaults
@@ -190,81 +265,93 @@ def cost_per_sample(samples: int = 3000) -> dict:
     from avc_ros.core.tracking import PARAMS as TPARAMS
     from avc_ros.core.trajectory import BezierTrajectory
 
-    plant_sec = {**PLANT_DEFAULTS, **NOMINAL, "encoder_counts_per_meter": ECP}
+    plant_sec = {**PLANT_DEFAULTS, **NOMINAL, "encoder_counts_per_meter": ECP, "velocity_from_positions": True}
     model = TwoDofParameters(**NOMINAL)
     plant, sensor = sc.build_plant(plant_sec), sc.build_sensor(plant_sec)
     est = load("algebraic_tracking", model, H, defaults(TPARAMS))
     ctrl = RobustController(model, H, {})
     traj = BezierTrajectory()
-    times, applied, status = [], 0.0, est.status()
+    c_times, e_times, applied, status = [], [], 0.0, est.status()
+    clock = time.perf_counter
     for k in range(samples):
         t = k * H
         meas = sensor.measure(*plant.state)
         ref = traj.evaluate(t)
-        t0 = time.perf_counter()
+        t0 = clock()
         u = ctrl.force(t, meas, ref, status, applied)
+        t1 = clock()
         est.update(t, meas, applied)
         status = est.status()
-        times.append(time.perf_counter() - t0)
+        e_times.append(clock() - t1)
+        c_times.append(t1 - t0)
         plant.step(u, H)
         applied = u
-    late = sorted(times[len(times) // 2 :])  # after acquisition: the tracking stage
-    return {
-        "median_us": statistics.median(times) * 1e6,
-        "median_us_tracking": statistics.median(late) * 1e6,
-        "p99_us_tracking": late[int(0.99 * len(late))] * 1e6,
-    }
+
+    def stats(v):
+        v = sorted(x * 1e6 for x in v)
+        return {"median": v[len(v) // 2], "p99": v[int(0.99 * len(v))], "max": v[-1]}
+
+    both = [a + b for a, b in zip(c_times, e_times, strict=True)]
+    return {"controller_us": stats(c_times), "estimator_us": stats(e_times), "total_us": stats(both)}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="subsample corners (every 8th) and phases (every 4th)")
+    ap.add_argument("--full", action="store_true", help="every corner and phase (default: every 4th / 3rd)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--sets", default="", help="comma-separated set names (default: all)")
-    ap.add_argument("--schemes", default="chapter,robust")
+    ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS), help=f"of {', '.join(VARIANTS)}")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "robustness_bench.json"))
     args = ap.parse_args(argv)
-    sets = build_sets(args.quick)
+    sets = build_sets(args.full)
     if args.sets:
         sets = {k: v for k, v in sets.items() if k in args.sets.split(",")}
-    schemes = args.schemes.split(",")
-    jobs = [
-        (name, scheme, {**c, "scheme": scheme}) for name, cases in sets.items() for scheme in schemes for c in cases
-    ]
+    variants = args.variants.split(",")
+    jobs = [(name, v, {**c, "variant": v}) for name, cases in sets.items() for v in variants for c in cases]
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=min(2, args.workers)) as pool:
-        results = list(pool.map(run_case, [j[2] for j in jobs]))
+        results = list(pool.map(run_case, [j[2] for j in jobs], chunksize=4))
     wall = time.perf_counter() - start
     table = {}
-    for (name, scheme, _), r in zip(jobs, results, strict=True):
-        table.setdefault(name, {}).setdefault(scheme, []).append(r)
-    summary = {name: {s: summarize(rs) for s, rs in by.items()} for name, by in table.items()}
+    for (name, v, _), r in zip(jobs, results, strict=True):
+        table.setdefault(name, {}).setdefault(v, []).append(r)
+    summary = {name: {v: summarize(rs) for v, rs in by.items()} for name, by in table.items()}
     cost = cost_per_sample()
-    from rich.console import Console
-    from rich.table import Table
-
-    console = Console()
     for name, by in summary.items():
-        tab = Table(title=f"{name} ({len(sets[name])} cases)")
-        tab.add_column("metric")
-        for s in by:
-            tab.add_column(f"{s} worst", justify="right")
-            tab.add_column(f"{s} median", justify="right")
+        print(f"\n== {name} ({len(sets[name])} cases{'' if args.full else ', subsampled'}): worst / median")
+        print(f"{'metric':26s}" + "".join(f"{v:>24s}" for v in by))
         for key, label, _ in SUMMARY_KEYS:
-            row = [label]
-            for s in by:
-                for which in ("worst", "median"):
-                    v = by[s][key][which]
-                    row.append("-" if v is None else f"{v:.3g}")
-            tab.add_row(*row)
-        console.print(tab)
-    console.print(f"cost per sample (estimator + controller, robust default): {cost}")
-    console.print(f"{len(jobs)} runs in {wall:.0f} s")
+            row = f"{label:26s}"
+            for v in by:
+                w, m = by[v][key]["worst"], by[v][key]["median"]
+                row += f"{_fmt(w) + ' / ' + _fmt(m):>24s}"
+            print(row)
+    print(f"\ncost per sample (algebraic_tracking + robust default, encoders): {cost}")
+    print(f"{len(jobs)} runs in {wall:.0f} s")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w") as fh:
-        json.dump({"quick": args.quick, "summary": summary, "cost": cost, "runs": results}, fh, indent=1, default=str)
-    console.print(f"wrote {args.out}")
+        json.dump(
+            {
+                "full": args.full,
+                "variants": {v: VARIANTS[v] for v in variants},
+                "summary": summary,
+                "cost": cost,
+                "runs": results,
+            },
+            fh,
+            indent=1,
+            default=str,
+        )
+    print(f"wrote {args.out}")
     return 0
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    return f"{v:.3g}"
 
 
 if __name__ == "__main__":

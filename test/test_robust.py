@@ -9,11 +9,10 @@ import pytest
 
 from avc_ros.core import scenario as sc
 from avc_ros.core.linsys import current_observer_gain, dare_filter, discretize, foh_input_matrix
-from avc_ros.core.measurement import Sensor
 from avc_ros.core.metrics import truth_metrics
 from avc_ros.core.observers import CartObservers, extended_model
 from avc_ros.core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant, VaryingDisturbance
-from avc_ros.core.tracking import AlgebraicTrackingEstimator, window_weights
+from avc_ros.core.tracking import position_fit_matrices, position_window_weights
 from avc_ros.core.velocity import AlgebraicVelocity, KalmanVelocity, algebraic_derivative_weights, linear_model
 
 H = 0.000884
@@ -137,33 +136,99 @@ def test_lumped_force_observer_recovers_the_disturbance_and_a_model_error():
 
 
 # -- the tracking estimator -----------------------------------------------------------------------------
-def test_tracker_window_equation_recovers_omega_of_constant_plus_harmonic():
-    n = int(round(0.3 / H)) + 1
-    w, w1, w3 = window_weights(n)
+def _synthetic_window(n, omega, x_amp=1e-3, x_omega=9.0):
+    """x1 with an arbitrary free motion and phi = y - m1 x1'' for y = 0.4 + sin(omega tau + 0.7) (exact)."""
     tau = np.arange(n) * H
+    x1 = x_amp * np.sin(x_omega * tau + 0.2) + 2e-3 * tau
+    y = 0.4 + np.sin(omega * tau + 0.7)
+    phi = y + P.m1 * x_amp * x_omega**2 * np.sin(x_omega * tau + 0.2)
+    return tau, x1, phi
+
+
+@pytest.mark.parametrize("omega", [8.0, 12.0, 16.0])
+def test_position_form_window_equation_and_fit_recover_the_lumped_harmonic(omega):
+    # closed form: y = m1 x1'' + phi is a constant plus a harmonic however x1 moves; only positions enter
+    n = int(round(0.5 / H)) + 1
     T = (n - 1) * H
-    for om in (8.0, 12.0, 16.0):
-        y = 0.4 + np.sin(om * tau + 0.7)
-        assert math.sqrt(-(w3 @ y / T**3) / (w1 @ y / T)) == pytest.approx(om, rel=1e-6)
+    tau, x1, phi = _synthetic_window(n, omega)
+    px, pp, qx, qp = position_window_weights(n, 7, T, P.m1)
+    big_p, big_q = px @ x1 + pp @ phi, qx @ x1 + qp @ phi
+    assert math.sqrt(-big_q / big_p) == pytest.approx(omega, rel=2e-6)
+    mx, mp = position_fit_matrices(n, 7, T, H, P.m1, omega)
+    c, a, b = mx @ x1 + mp @ phi
+    assert c == pytest.approx(0.4, abs=1e-5)
+    assert a == pytest.approx(math.cos(0.7), abs=1e-5) and b == pytest.approx(math.sin(0.7), abs=1e-5)
 
 
-def test_tracking_estimator_refines_and_follows_a_frequency_step():
-    d = VaryingDisturbance(2.0, 12.0, 0.3, "step", 3.0, 15.0, 2.0)
-    plant = TwoDofPlant(P, d)
-    sensor = Sensor(H)
-    est = AlgebraicTrackingEstimator(P, H, AlgebraicTrackingEstimator.PARAMS and {})
-    seen = {}
-    for k in range(int(5.5 / H)):
-        t = k * H
-        est.update(t, sensor.measure(*plant.state), 0.0)
-        for mark in (0.31, 2.5, 5.4):
-            if abs(t - mark) < H / 2:
-                seen[mark] = est.status()
-        plant.step(0.0, H)
-    assert seen[0.31].omega == pytest.approx(12.0, rel=1e-6)  # the chapter's latch
-    assert seen[2.5].valid and seen[2.5].omega == pytest.approx(12.0, rel=1e-4)
-    assert seen[2.5].amplitude == pytest.approx(2.0, rel=1e-3)
-    assert est.counters["changes"] >= 1 and seen[5.4].omega == pytest.approx(15.0, rel=1e-3)
+def test_position_form_needs_a_weight_smooth_enough_for_its_quadrature():
+    with pytest.raises(ValueError, match="minimum of 6"):
+        position_window_weights(100, 5, 99 * H, P.m1)
+
+
+def _closed_loop(plant_section, duration, controller=None, estimator=None, variant="default"):
+    from robustness_bench import NOMINAL, PLANT_DEFAULTS, VARIANTS, build_loop
+
+    from avc_ros.core.simulation import simulate_closed_loop
+    from avc_ros.core.trajectory import BezierTrajectory
+
+    spec = dict(VARIANTS[variant])
+    spec["controller"] = {**spec.get("controller", {}), **(controller or {})}
+    spec["estimator"] = {**spec.get("estimator", {}), **(estimator or {})}
+    sec = {**PLANT_DEFAULTS, **NOMINAL, **plant_section}
+    plant = sc.build_plant(sec)
+    est, law = build_loop({"variant": spec}, P)
+    res = simulate_closed_loop(plant, sc.build_sensor(sec), est, law, BezierTrajectory(0.01, 5.0, 10.0), H, duration)
+    return res, est, law
+
+
+def test_tracking_estimator_refines_and_follows_a_frequency_step_in_the_loop():
+    step = dict(disturbance_profile="step", disturbance_change_time=3.0, disturbance_frequency_final=15.0)
+    res, est, _ = _closed_loop(step, 5.0)
+    om, amp = res.series["omega_e"], res.series["amplitude_e"]
+
+    def at(when):
+        return int(round(when / H))
+
+    assert om[at(0.31)] == pytest.approx(12.0, rel=1e-6)  # the chapter's latch (exact sensing, exact model)
+    assert om[at(2.9)] == pytest.approx(12.0, rel=1e-6) and amp[at(2.9)] == pytest.approx(2.0, rel=1e-5)
+    assert est.counters["changes"] == 1  # one change, detected once; re-acquired at the new frequency
+    assert om[at(4.9)] == pytest.approx(15.0, rel=1e-4) and amp[at(4.9)] == pytest.approx(2.0, rel=1e-3)
+
+
+def test_no_disturbance_latches_nothing_and_the_loop_is_feedback_alone():
+    res, est, law = _closed_loop({"disturbance_amplitude": 0.0}, 6.0)
+    status = est.status()
+    assert status.latched is None and not status.valid
+    ref, _, _ = _closed_loop({"disturbance_amplitude": 0.0}, 6.0, controller={"disturbance_feedforward": "none"})
+    assert np.array_equal(res.series["u"], ref.series["u"])
+
+
+def test_observer_design_table_matches_the_exact_design():
+    from avc_ros.core.observers import DesignTable, exact_design
+
+    table = DesignTable.get(H, 40.0, 4.0, 40.0, 0.1)
+    for omega in (5.13, 9.87, 12.0, 14.97, 33.3):
+        d, e = table.design(omega), exact_design(omega, H, 40.0)
+        scale = [max(abs(v), 1e-12) for v in e]
+        assert max(abs(a - b) / s for a, b, s in zip(d, e, scale, strict=True)) < 1e-6
+    assert table.design(3.0) is None and table.design(100.0) is None  # outside: designed on the spot
+
+
+def test_feedforward_error_path_matches_the_peers_secondary_path_and_seeding_reproduces_the_estimate():
+    from avc_ros.core.estimator import HarmonicEstimate
+    from avc_ros.core.peers.cancellers import frequency_response, secondary_path
+    from avc_ros.core.robust import ResonantRefinement, feedforward_error_path
+
+    for omega in (0.0, 8.0, 12.0, 16.0):
+        assert feedforward_error_path(P, 0.7071, 10.0, omega) == pytest.approx(
+            frequency_response(*secondary_path(P, 0.7071, 10.0), omega), rel=1e-12
+        )
+    res = ResonantRefinement(P, H, 1.0, 0.7071, 10.0)
+    res.theta = 0.37
+    est = HarmonicEstimate(12.0, 1.3, -0.4, 2.5)
+    res.seed(est, 3.1)
+    f, df, ddf = res.force(0.0, 12.0, adapt=False, integrate=False)  # theta advances one sample
+    assert (f, df, ddf) == pytest.approx(est.derivatives(3.1 + H), rel=1e-9)
 
 
 # -- metrics ---------------------------------------------------------------------------------------------
@@ -188,9 +253,9 @@ def test_truth_metrics_reconvergence_times():
 def test_chapter_reproduction_unchanged_and_new_default_nominal():
     from robustness_bench import run_case
 
-    chapter = run_case({"scheme": "chapter", "plant": {}})["metrics"]
+    chapter = run_case({"variant": "chapter", "plant": {}})["metrics"]
     assert chapter["omega_rel_err"]["0.05"] < 2e-10
     assert chapter["tracking_err_max_steady"] == pytest.approx(1.51e-6, abs=0.01e-6)
     assert chapter["attenuation_db"] == pytest.approx(78.9, abs=0.05)
-    robust = run_case({"scheme": "robust", "plant": {}})["metrics"]
+    robust = run_case({"variant": "default", "plant": {}})["metrics"]
     assert robust["tracking_err_max_steady_true"] <= 1.6e-6 and robust["attenuation_db_true"] >= 78.0
