@@ -40,9 +40,9 @@ from .plant import TwoDofParameters, spring_force_phi
 
 #: Parameters of the observers (controller_node section; the tracking estimator uses the primary one too).
 PARAMS: dict[str, Param] = {
-    "observer_bandwidth_primary": Param(40.0, "rad/s, pole (5-fold) of the primary-mass observer's error", "positive"),
+    "observer_bandwidth_primary": Param(60.0, "rad/s, pole (5-fold) of the primary-mass observer's error", "positive"),
     "observer_bandwidth_absorber": Param(
-        40.0, "rad/s, pole (5-fold) of the absorber-mass observer's error", "positive"
+        60.0, "rad/s, pole (5-fold) of the absorber-mass observer's error", "positive"
     ),
     "observer_omega_initial": Param(
         10.0, "rad/s, internal-model frequency before an estimate of omega is available", "positive"

@@ -211,6 +211,7 @@ class RobustController(ControlLaw):
         self._saturated_for = 0
         self._restarts = 0
         self._had_estimate = False
+        self._ever_acquired = False
         self._since = 0
         self._holdoff = int(round(get("resonant_holdoff") / self.h))
         self._f_prev = 0.0
@@ -233,12 +234,15 @@ class RobustController(ControlLaw):
             v1, v2 = m.v1, m.v2
         else:
             v1, v2 = self.velocity.update(x1, x2, applied, self._f_prev)
-        active = acquired or not self.wait_for_estimate
+        # the observers keep working while a withdrawn estimate is re-acquired (their internal model stays at
+        # the last omega); only before the very first estimate is nothing fed forward
+        self._ever_acquired = self._ever_acquired or acquired
+        active = self._ever_acquired or not self.wait_for_estimate
         source = self.feedforward_source
         if not active or source in ("none", "adaptive"):
             f = df = ddf = 0.0
         elif source == "estimate":
-            f, df, ddf = estimate.latched.derivatives(t) if acquired else (0.0, 0.0, 0.0)
+            f, df, ddf = estimate.latched.derivatives(t) if acquired else (0.0, 0.0, 0.0)  # none while re-acquiring
         else:
             f, df, ddf = obs.primary.lumped_force()
         res = self.resonant
