@@ -193,6 +193,9 @@ def test_tracking_estimator_refines_and_follows_a_frequency_step_in_the_loop():
     assert om[at(2.9)] == pytest.approx(12.0, rel=1e-6) and amp[at(2.9)] == pytest.approx(2.0, rel=1e-5)
     assert est.counters["changes"] == 1  # one change, detected once; re-acquired at the new frequency
     assert om[at(4.9)] == pytest.approx(15.0, rel=1e-4) and amp[at(4.9)] == pytest.approx(2.0, rel=1e-3)
+    # and the loop re-converges: below 10 um 1.5 s after the step (3 um measured; feedback alone: 1.4 mm)
+    t, err = res.series["t"], np.abs(res.series["x1_true"] - res.series["reference"])
+    assert err[(t > 2.0) & (t < 3.0)].max() < 5e-6 and err[t > 4.5].max() < 1e-5
 
 
 def test_no_disturbance_latches_nothing_and_the_loop_is_feedback_alone():
