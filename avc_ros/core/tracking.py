@@ -86,7 +86,7 @@ TRACKER_PARAMS: dict[str, Param] = {
     ),
     "quiet_window": Param(0.3, "s, window of the phi residual that tells a periodic loop from a transient", "positive"),
     "quiet_residual": Param(
-        6e-3,
+        0.012,
         "rms of phi(x1, x2) beyond a constant, a ramp and the harmonic at omega, relative to F0, below which the "
         "loop is periodic (only windows covered by periodic ones refine omega)",
         "positive",
@@ -276,6 +276,7 @@ class AlgebraicTrackingEstimator(Estimator):
         self._jump_limit = math.inf
         self._omega_ls = 0.0
         self._rho = 0.0
+        self._lead = 0.0
         self._beyond = 0
         self.omega = 0.0
         self.amplitude = 0.0
@@ -379,6 +380,9 @@ class AlgebraicTrackingEstimator(Estimator):
         # refinement on the longest clean window while the loop is periodic (or on every clean window once it has
         # been aperiodic for quiet_timeout: never stuck at a wrong omega)
         if not (self._quiet_since < math.inf or t - self._loud_since >= self.quiet_timeout):
+            # no refinement: the extrapolation fades with the rate filter instead of holding a stale slope
+            self._rho -= self._rho_gain * self._rho
+            self.omega = self._omega_ls + self._rho * self._lead
             return
         w = self.long if self._clean(self.long, t, self._data_from) else None
         if w is None and self._current is not self.long and self._clean(short, t, self._data_from):
@@ -389,7 +393,8 @@ class AlgebraicTrackingEstimator(Estimator):
         big_p, big_q = short_eq if w is short and short_eq is not None else w.equation(x, phi)
         if not (math.isfinite(big_p) and math.isfinite(big_q)):
             return
-        if w is not self._current:  # a longer (or the first) window: fresh sums; the first one may step freely
+        fresh = w is not self._current
+        if fresh:  # a longer (or the first) window: fresh sums; the first one may step freely
             self._jump = self._current is None
             self._current = w
             self._spp = self._spq = 0.0
@@ -406,13 +411,13 @@ class AlgebraicTrackingEstimator(Estimator):
                 step = ls - prev
                 r = (self._jump_limit * prev) if self._jump else self.rate
                 self._omega_ls = prev + (r if step > r else (-r if step < -r else step))
-                if self._jump:
-                    self._rho = 0.0
+                if self._jump or w is not self.long or fresh:
+                    self._rho = 0.0  # (extrapolated only from the long window's steady, low-noise refinement)
                 else:  # the filtered rate of change (rad/s^2) and the windows' delay it is extrapolated over
                     self._rho += self._rho_gain * ((self._omega_ls - prev) / (self.stride * self.h) - self._rho)
                 self._jump = False
-                lead = 0.5 * w.length + self.forget_time if self.predict else 0.0
-                self.omega = self._omega_ls + self._rho * lead
+                self._lead = 0.5 * w.length + self.forget_time if self.predict else 0.0
+                self.omega = self._omega_ls + self._rho * self._lead
         ab = w.fit(x, phi, self.omega, self.fit_tolerance)
         if ab is not None:
             fit = HarmonicEstimate(w.fit_omega, ab[0], ab[1], t - w.length)
