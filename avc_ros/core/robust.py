@@ -55,8 +55,8 @@ PARAMS: dict[str, Param] = {
     "velocity": Param("observer", "velocity source of the control law", "", VELOCITY_SOURCES),
     "disturbance_feedforward": Param(
         "observer",
-        "f, f', f'' of eq. (23): the resonant (AFC) harmonic seeded by each new estimate, the estimator's "
-        "harmonic (plus the resonant term if on), the primary observer's lumped force, or none",
+        "f, f', f'' of eq. (23): the primary observer's lumped force, the estimator's harmonic, a resonant (AFC) "
+        "harmonic seeded by each new estimate, or none (the resonant term, if on, is added to any of them)",
         "",
         FEEDFORWARD_SOURCES,
     ),

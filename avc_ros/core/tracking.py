@@ -88,7 +88,7 @@ TRACKER_PARAMS: dict[str, Param] = {
     "quiet_residual": Param(
         0.012,
         "rms of phi(x1, x2) beyond a constant, a ramp and the harmonic at omega, relative to F0, below which the "
-        "loop is periodic (only windows covered by periodic ones refine omega)",
+        "loop is periodic (omega is refined only then)",
         "positive",
     ),
     "change_residual": Param(
