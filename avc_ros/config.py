@@ -152,7 +152,15 @@ SCHEMA: dict[str, dict[str, Param]] = {
     "controller_node": {
         **_model(),
         **_graph(),
+        **_sample_period(),
         **_force_limit(),
+        "scheme": Param(
+            "chapter",
+            "control law: chapter (eq. 23, certainty equivalence with the latched estimate) or robust "
+            "(disturbance observers on both carts, velocities from positions; issue 11)",
+            "",
+            ("chapter", "robust"),
+        ),
         "zeta": Param(0.7071, "damping ratio of the tracking-error poles, section 6", "positive"),
         "omega_n": Param(10.0, "natural frequency of the tracking-error poles (rad/s), section 6", "positive"),
         "form": Param("state", "controller form: direct state form or via eq. (10)", "", flatness.FORMS),
@@ -236,7 +244,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
 OFFLINE_SECTIONS = ("msd", "recorder_node", "replay_node", "live_node")
 
 #: Sections whose schema grows with a plug-in: section -> (selector parameter, its plug-in table).
-PLUGINS = {"plant_node": "driver", "identifier_node": "method"}
+PLUGINS = {"plant_node": "driver", "identifier_node": "method", "controller_node": "scheme"}
 
 
 _PLUGIN_PARAMS: dict[tuple, dict[str, Param]] = {}
@@ -267,6 +275,10 @@ def _plugin_params(section: str, name: str) -> dict[str, Param]:
         from .core.estimator import estimator_class
 
         return dict(estimator_class(name).PARAMS)
+    if section == "controller_node":
+        from .core.control import scheme_params
+
+        return scheme_params(name)
     return {}
 
 
@@ -279,6 +291,10 @@ def _registered(section: str) -> list[str]:
         from .core.estimator import available
 
         return sorted(available())
+    if section == "controller_node":
+        from .core.control import SCHEMES
+
+        return list(SCHEMES)
     return []
 
 
@@ -378,12 +394,14 @@ class Config:
         i = self.values["identifier_node"]
         if "omega_max" in i and not i["omega_max"] > i["omega_min"]:
             raise ConfigError(f"{self.source}: identifier_node.omega_max = {i['omega_max']!r}: must exceed omega_min")
-        h_plant, h_ident = self.values["plant_node"]["sample_period"], i["sample_period"]
-        if h_plant != h_ident:
-            raise ConfigError(
-                f"{self.source}: identifier_node.sample_period = {h_ident!r} differs from plant_node.sample_period = "
-                f"{h_plant!r}; set sample_period once, in the /** section"
-            )
+        h_plant = self.values["plant_node"]["sample_period"]
+        for node in ("identifier_node", "controller_node"):
+            h = self.values[node]["sample_period"]
+            if h != h_plant:
+                raise ConfigError(
+                    f"{self.source}: {node}.sample_period = {h!r} differs from plant_node.sample_period = "
+                    f"{h_plant!r}; set sample_period once, in the /** section"
+                )
         if i["method"] == "algebraic":
             minimum = harmonic.minimum_weight_power(i["form"])
             if i["weight_power"] and i["weight_power"] < minimum:

@@ -9,6 +9,7 @@ import numpy as np
 
 from .config import Config
 from .core import scenario as sc
+from .core.control import build_law
 from .core.measurement import Sensor
 from .core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
 from .core.msd import MassSpringDamperIdentifier
@@ -27,11 +28,10 @@ def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, Simulati
         sc.build_plant(plant),
         sc.build_sensor(plant),
         sc.build_estimator(ident, h),
-        sc.build_controller(ctrl),
+        build_law(ctrl, h),
         sc.build_trajectory(ctrl),
         h,
         duration,
-        feedforward=ctrl["feedforward"],
         progress=progress,
     )
     uncontrolled = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), None, None, None, h, duration)

@@ -35,6 +35,33 @@ def test_lockstep_graph_matches_the_offline_simulation(lockstep_run):
     assert not leftovers(str(out)), "node processes left running"
 
 
+ROBUST = [
+    "controller_node.scheme=robust",
+    "identifier_node.method=algebraic_tracking",
+    "plant_node.encoder_counts_per_meter=226630.0",
+    "plant_node.velocity_from_positions=true",
+    "plant_node.m1=10.5",  # the plant heavier than the model
+]
+
+
+@pytest.mark.graph
+def test_the_robust_path_in_the_lockstep_graph_matches_the_offline_simulation(tmp_path):
+    """Issue 11's law and estimator, with encoders and a model error, through the node graph: the same numbers
+    as the offline loop (the controller node hosts the same control law, fed the applied force the state
+    reports)."""
+    duration = 1.5  # acquisition (0.3 s) and the tracker's first windows
+    args = ["run", "--duration", str(duration), "--out", str(tmp_path)]
+    r = avc(*args, *(a for item in ROBUST for a in ("--set", item)), timeout=240)
+    assert r.returncode == 0, r.stderr + r.stdout
+    series = analysis.load_series(bag.read_recording(tmp_path / "bag"))
+    _, offline, _ = run_sim(load_config(ROOT / "config" / "avc.yaml", ROBUST), duration)
+    o = offline.series
+    assert len(series["t"]) == len(o["t"]) == int(round(duration / 0.000884)) + 1
+    for name in ("x1", "v1", "x2", "v2", "u", "omega_e", "amplitude_e", "phase_e"):
+        np.testing.assert_allclose(series[name], o[name], rtol=0, atol=1e-9, err_msg=name)
+    assert not leftovers(str(tmp_path))
+
+
 @pytest.mark.graph
 def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
     out, r = lockstep_run

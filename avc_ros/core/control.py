@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from .estimator import EstimatorStatus
 from .flatness import FlatnessController
+from .params import ConfigError, Param
 from .state import CartState
 
 _ZERO = (0.0, 0.0, 0.0)
@@ -30,9 +31,14 @@ class ControlLaw:
 
     feedforward_used = 0.0
     saturated = False
+    force_limit = 0.0
 
     def force(self, t: float, state: CartState, reference, status: EstimatorStatus | None, applied: float) -> float:
         raise NotImplementedError
+
+    def set_force_limit(self, limit: float) -> None:
+        """A new |u| bound (N), at run time."""
+        self.force_limit = float(limit)
 
 
 class CertaintyEquivalence(ControlLaw):
@@ -42,6 +48,10 @@ class CertaintyEquivalence(ControlLaw):
     def __init__(self, controller: FlatnessController, feedforward: bool = True):
         self.controller = controller
         self.feedforward = bool(feedforward)
+        self.force_limit = controller.force_limit
+
+    def set_force_limit(self, limit: float) -> None:
+        self.force_limit = self.controller.force_limit = float(limit)
 
     def force(self, t: float, state: CartState, reference, status: EstimatorStatus | None, applied: float) -> float:
         latched = status.latched if (self.feedforward and status is not None) else None
@@ -51,3 +61,48 @@ class CertaintyEquivalence(ControlLaw):
         u = self.controller.force(x1, v1, x2, v2, reference, f, df, ddf)
         self.saturated = self.controller.saturated
         return u
+
+
+def _chapter(section: dict, h: float) -> ControlLaw:
+    from .scenario import build_controller
+
+    return CertaintyEquivalence(build_controller(section), section["feedforward"])
+
+
+def _robust(section: dict, h: float) -> ControlLaw:
+    from .robust import RobustController
+    from .scenario import model_parameters
+
+    return RobustController(
+        model_parameters(section),
+        h,
+        section,
+        zeta=section["zeta"],
+        omega_n=section["omega_n"],
+        force_limit=section["force_limit"],
+    )
+
+
+SCHEMES = ("chapter", "robust")
+
+
+def scheme_params(scheme: str) -> dict[str, Param]:
+    """The parameters of the control law ``scheme`` (beyond the controller section's own)."""
+    if scheme == "chapter":
+        return {}
+    if scheme == "robust":
+        from .robust import PARAMS
+
+        return dict(PARAMS)
+    raise ConfigError(f"scheme = {scheme!r}: no such control law (known: {', '.join(SCHEMES)})")
+
+
+def build_law(section: dict, sample_period: float) -> ControlLaw:
+    """The control law the controller section's ``scheme`` selects: ``chapter`` (eq. 23, certainty equivalence
+    with the latched estimate) or ``robust`` (:class:`~avc_ros.core.robust.RobustController`)."""
+    scheme = section["scheme"]
+    if scheme == "chapter":
+        return _chapter(section, sample_period)
+    if scheme == "robust":
+        return _robust(section, sample_period)
+    raise ConfigError(f"scheme = {scheme!r}: no such control law (known: {', '.join(SCHEMES)})")

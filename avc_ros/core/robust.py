@@ -218,6 +218,9 @@ class RobustController(ControlLaw):
         self.saturated = False
         self.resonant_force = 0.0
 
+    def set_force_limit(self, limit: float) -> None:
+        self.force_limit = self.law.force_limit = float(limit)
+
     def force(self, t: float, state: CartState, reference, estimate: EstimatorStatus | None, applied: float) -> float:
         x1, x2 = state.x1, state.x2
         acquired = estimate is not None and estimate.latched is not None

@@ -105,10 +105,10 @@ TRACKER_PARAMS: dict[str, Param] = {
         0.1, "s, the re-acquiring identifier latches omega this long after a detected change", "positive"
     ),
     "reacquire_amplitude_window": Param(0.05, "s, and F0 and phase this long after that", "positive"),
-    "min_amplitude": Param(0.02, "N, smallest harmonic amplitude the estimator latches and reports valid", "positive"),
 }
 
-#: Parameters of ``algebraic_tracking`` (identifier_node section): the chapter identifier's plus the tracker's.
+#: Parameters of ``algebraic_tracking`` (identifier_node section): the chapter identifier's (``min_amplitude``
+#: among them: the smallest F0, N, it latches and reports valid) plus the tracker's.
 PARAMS: dict[str, Param] = {**ALGEBRAIC_PARAMS, **TRACKER_PARAMS}
 
 
@@ -228,6 +228,7 @@ class AlgebraicTrackingEstimator(Estimator):
                 omega_max=get("omega_max"),
                 estimator=get("estimator"),
                 gap_fill=get("gap_fill"),
+                min_amplitude=get("min_amplitude"),
             )
 
         self._acquirer = identifier(get("frequency_window"), get("amplitude_window"), get("start_time"))

@@ -1,7 +1,8 @@
 """controller_node: the flatness tracking controller with certainty-equivalence feed-forward (eqs. 10-13, 23).
 
 Subscribes to ``avc/state`` and ``avc/harmonic_estimate``; per state sample
-makes one call into :func:`avc_ros.core.simulation.control_step` and publishes
+makes one call into its control law (:mod:`avc_ros.core.control`, ``scheme``: the chapter's eq. 23 or the
+robust law of :mod:`avc_ros.core.robust`) and publishes
 the force (``avc/force_command``) stamped with the state it answers.
 
 The feed-forward f_e, f_e', f_e'' at sample k is evaluated from the latched
@@ -31,15 +32,30 @@ from collections import deque
 from .. import interfaces as ifc
 from .. import stamps
 from ..core import scenario
-from ..core.estimator import HarmonicEstimate
-from ..core.simulation import control_step
+from ..core.control import build_law
+from ..core.estimator import EstimatorStatus, HarmonicEstimate
 from . import messages as m
 from . import qos
 from .base import AvcNode
 from .process import steady_clock
 from .stats import RateMeter
 
-_ZERO = (0.0, 0.0, 0.0)
+
+def status_of(est: dict) -> EstimatorStatus:
+    """The estimator's status from the fields of an estimate message (:data:`avc_ros.interfaces.ESTIMATE_FIELDS`)."""
+    latched = None
+    if est["latched"] and est["latched_omega"] > 0.0:
+        latched = HarmonicEstimate(est["latched_omega"], est["latched_a"], est["latched_b"], est["latched_t_ref"])
+    stage = int(est["stage"])
+    return EstimatorStatus(
+        est["omega_e"],
+        est["amplitude_e"],
+        est["phase_e"],
+        bool(est["running_valid"]),
+        ifc.STAGES[stage] if 0 <= stage < len(ifc.STAGES) else ifc.STAGES[0],
+        latched,
+        int(est["restarts"]),
+    )
 
 
 class ControllerNode(AvcNode):
@@ -49,7 +65,7 @@ class ControllerNode(AvcNode):
     def __init__(self):
         super().__init__("controller_node")
         p = self.p
-        self.controller = scenario.build_controller(p)
+        self.law = build_law(p, p["sample_period"])  # the chapter's eq. (23), or the robust law (issue 11)
         self.trajectory = scenario.build_trajectory(p)
         self.feedforward = p["feedforward"]
         self.lockstep = p["timing_mode"] == "lockstep"
@@ -64,10 +80,10 @@ class ControllerNode(AvcNode):
         # always: feedforward may be switched on at run time
         self.create_subscription(Float64MultiArray, ifc.ESTIMATE_TOPIC, self.on_estimate, sub_qos, raw=True)
         self.command_shape = m.shape("command")
-        self.pending = None  # (stamp, t, measurement) waiting for the estimate of the previous sample
+        self.pending = None  # (stamp, t, measurement, applied) waiting for the estimate of the previous sample
         self.previous_t = -math.inf  # sample time of the previous state
-        self.estimates = deque(maxlen=64)  # (t, HarmonicEstimate or None), ascending t
-        self.latched = None  # HarmonicEstimate in use
+        self.estimates = deque(maxlen=64)  # (t, EstimatorStatus), ascending t
+        self.status = None  # the estimator's status in use (the newest before the sample)
         self.last_ns = -1
         self.last_command = None
         self.state_gate, self.estimate_gate = stamps.StampGate(), stamps.StampGate()
@@ -78,14 +94,16 @@ class ControllerNode(AvcNode):
         self.last_state_wall = None
         self.stale = False
         self.create_timer(0.05, self.on_watch, clock=steady_clock())
-        self.get_logger().info(f"controller: feed-forward {self.feedforward}, timing {p['timing_mode']}")
+        self.get_logger().info(
+            f"controller: scheme {p['scheme']}, feed-forward {self.feedforward}, timing {p['timing_mode']}"
+        )
 
     # -- callbacks -------------------------------------------------------------------------
     def on_state(self, data: bytes) -> None:
         state = m.take_state(self, data)
         if state is None:
             return
-        sec, nsec, meas, _applied, ns = state
+        sec, nsec, meas, applied, ns = state
         verdict = self.state_gate.classify(ns)
         if verdict == stamps.AHEAD:
             self.counts["ahead_states"] += 1
@@ -104,12 +122,12 @@ class ControllerNode(AvcNode):
             self.get_logger().warning(f"the state stream's time base moved to {ns} ns; feed-forward dropped")
             self.estimates.clear()
             self.estimate_gate = stamps.StampGate()
-            self.previous_t, self.latched = -math.inf, None
+            self.previous_t, self.status = -math.inf, None
         self.last_state_wall = time.monotonic()
         if self.stale:
             self.stale = False
             self.get_logger().info("states are arriving again")
-        self.pending = (sec, nsec, meas)
+        self.pending = (sec, nsec, meas, applied)
         self.try_command()
 
     def on_estimate(self, data: bytes) -> None:
@@ -128,39 +146,36 @@ class ControllerNode(AvcNode):
             self.estimates.clear()
         elif verdict != stamps.NEW:
             return  # a repeat (lockstep retry) or out of order
-        latched = None
-        if est["latched"] and est["latched_omega"] > 0.0:
-            latched = HarmonicEstimate(est["latched_omega"], est["latched_a"], est["latched_b"], est["latched_t_ref"])
-        self.estimates.append((t, latched))
+        self.estimates.append((t, status_of(est)))
         self.try_command()
 
     def estimate_before(self, t: float):
-        """(found, latched estimate) from the newest estimate message older than t."""
-        for te, latched in reversed(self.estimates):
+        """(its time, the estimator's status) of the newest estimate message older than t, or (None, None)."""
+        for te, status in reversed(self.estimates):
             if te < t:
-                return te, latched
+                return te, status
         return None, None
 
     def try_command(self) -> None:
         if self.pending is None:
             return
-        sec, nsec, meas = self.pending
+        sec, nsec, meas, applied = self.pending
         t = m.seconds_of(sec, nsec)
         if self.feedforward:
-            te, latched = self.estimate_before(t)
+            te, status = self.estimate_before(t)
             if self.lockstep and self.previous_t > -math.inf and (te is None or te < self.previous_t):
                 return  # lockstep: the estimate of the previous sample is on its way
             if te is not None:
-                self.latched = latched
+                self.status = status
         self.pending = None
         self.previous_t = t
-        ff = self.latched.derivatives(t) if (self.feedforward and self.latched is not None) else _ZERO
-        u = control_step(self.controller, self.trajectory.evaluate(t), ff, meas)
+        status = self.status if self.feedforward else None
+        u = self.law.force(t, meas, self.trajectory.evaluate(t), status, applied if math.isfinite(applied) else 0.0)
         if not math.isfinite(u):
             self.counts["nonfinite_forces"] += 1
             self.warn(self.get_logger().error, f"the controller produced a non-finite force at t = {t}; not sent")
             return
-        if self.controller.saturated:
+        if self.law.saturated:
             self.counts["saturated"] += 1
         self.last_ns = sec * 1_000_000_000 + nsec
         self.last_command = self.command_shape.encode(sec, nsec, (u,))
@@ -180,23 +195,26 @@ class ControllerNode(AvcNode):
         if "feedforward" in changed:
             self.feedforward = changed["feedforward"]
         if "force_limit" in changed:
-            self.controller.force_limit = changed["force_limit"]
+            self.law.set_force_limit(changed["force_limit"])
 
     # -- reporting -------------------------------------------------------------------------
     def close(self) -> None:
         """The run's counts in the log too (a log is not empty when the diagnostics could not be recorded)."""
         counts = ", ".join(f"{k} {v}" for k, v in self.counts.items())
-        self.get_logger().info(f"stopped: {counts}; feed-forward latched: {self.latched is not None}")
+        latched = self.status is not None and self.status.latched is not None
+        self.get_logger().info(f"stopped: {counts}; feed-forward latched: {latched}")
         super().close()
 
     def publish_diagnostics(self) -> None:
+        latched = self.status.latched if self.status is not None else None
         values = {
             "achieved_rate_hz": self.rate.overall(),
             "recent_rate_hz": self.rate.recent(),
             "feedforward": self.feedforward,
-            "force_limit": self.controller.force_limit,
-            "estimate_latched": self.latched is not None,
-            "omega_used": self.latched.omega if self.latched else None,
+            "scheme": self.p["scheme"],
+            "force_limit": self.law.force_limit,
+            "estimate_latched": latched is not None,
+            "omega_used": latched.omega if latched is not None else None,
             **self.counts,
         }
         if self.stale:
