@@ -70,7 +70,8 @@ MISMATCH = {  # the true plant; every method keeps the nominal model (Table 1)
     "all+10%,c1=2,c2=0.5": TwoDofParameters(m1=11.0, m2=2.2, k1=1100.0, k2=220.0, k1p=110.0, k2p=55.0, c1=2.0, c2=0.5),
     "all-10%,c1=c2=1": TwoDofParameters(m1=9.0, m2=1.8, k1=900.0, k2=180.0, k1p=90.0, k2p=45.0, c1=1.0, c2=1.0),
 }
-METHODS = ("algebraic", "algebraic_restart", "anf", "rls_ar", "sdft", "ekf")
+#: the chapter's identifier, its periodic restart, its refinement (issue 11), and the peers
+METHODS = ("algebraic", "algebraic_restart", "algebraic_tracking", "anf", "rls_ar", "sdft", "ekf")
 
 
 def sensor_sigma(counts: float, noise: float) -> float:
@@ -79,7 +80,7 @@ def sensor_sigma(counts: float, noise: float) -> float:
 
 def make_estimator(method: str, sigma: float):
     """The method with its documented defaults; the EKF's R is the sensor's noise (its tuning rule)."""
-    name = "algebraic" if method.startswith("algebraic") else method
+    name = "algebraic" if method in ("algebraic", "algebraic_restart") else method
     cls = estimator_class(name)
     params = defaults(cls.PARAMS)
     if method == "algebraic_restart":

@@ -38,7 +38,7 @@ def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0, d
     """configure, then activate ``node_name`` (its ``~/change_state`` service); ``alive()`` false aborts."""
     import rclpy
     from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState
+    from lifecycle_msgs.srv import ChangeState, GetState
     from rclpy.executors import SingleThreadedExecutor
 
     from .process import localhost_default
@@ -57,20 +57,46 @@ def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0, d
                 raise LifecycleError(f"{node_name} exited before its lifecycle services appeared")
             if time.monotonic() > deadline:
                 raise LifecycleError(f"{node_name}/change_state did not appear within {timeout:.0f} s")
-        for transition, label in (
-            (Transition.TRANSITION_CONFIGURE, "configure"),
-            (Transition.TRANSITION_ACTIVATE, "activate"),
-        ):
-            future = client.call_async(ChangeState.Request(transition=Transition(id=transition)))
+        states = node.create_client(GetState, f"/{node_name}/get_state")
+
+        def call(cli, request, label: str, wait: float):
+            """The service's answer, or None if none came within ``wait`` s."""
+            future = cli.call_async(request)
+            end = min(time.monotonic() + wait, deadline)
             while not future.done():
                 executor.spin_once(timeout_sec=0.1)
                 if not alive():
                     raise LifecycleError(f"{node_name} exited during {label}")
+                if time.monotonic() > end:
+                    cli.remove_pending_request(future)
+                    return None
+            return future.result()
+
+        # A service's first answer can be lost: Fast DDS drops a response whose writer has not yet matched the
+        # client's reader ("failed to send response (timeout)"), and the run then waited for ever. The node
+        # has taken the transition by then; its state says so, and an unanswered request is asked again.
+        for transition, label, goal in (
+            (Transition.TRANSITION_CONFIGURE, "configure", "inactive"),
+            (Transition.TRANSITION_ACTIVATE, "activate", "active"),
+        ):
+            while True:
                 if time.monotonic() > deadline:
                     raise LifecycleError(f"{node_name} did not answer {label} within {timeout:.0f} s")
-            if not future.result().success:
-                raise LifecycleError(f"{node_name} refused to {label} (its log says why)")
+                answer = call(client, ChangeState.Request(transition=Transition(id=transition)), label, 5.0)
+                if answer is not None:
+                    if not answer.success and _state(call, states, GetState, label) != goal:
+                        raise LifecycleError(f"{node_name} refused to {label} (its log says why)")
+                    break
+                if _state(call, states, GetState, label) == goal:
+                    break  # it was taken; only the answer was lost
+
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=context)
+
+
+def _state(call, states, GetState, label: str) -> str | None:
+    """The node's lifecycle state label, or None if get_state did not answer."""
+    answer = call(states, GetState.Request(), f"{label} (get_state)", 5.0)
+    return None if answer is None else answer.current_state.label
