@@ -147,3 +147,29 @@ def completed_run(returncode: int, out: Path) -> bool:
         return True
     faults = json.loads((Path(out) / "metrics.json").read_text()).get("faults") or []
     return returncode == 3 and [f["fault"] for f in faults] == ["command_watchdog"]
+
+
+def udp_driver(timeout: float = 0.1):
+    """The udp driver configured against a fake target socket on loopback: (driver, target socket, host address).
+
+    The driver runs with the ECP's encoder resolution and the given ``udp_timeout`` (s)."""
+    from avc_ros import drivers
+    from avc_ros.config import load_config
+
+    local, target = free_ports()
+    p = load_config(
+        None,
+        [
+            "plant_node.driver=udp",
+            "plant_node.encoder_counts_per_meter=226630.0",
+            f"plant_node.udp_local_port={local}",
+            f"plant_node.udp_target_port={target}",
+            f"plant_node.udp_timeout={timeout}",
+        ],
+    ).section("plant_node")
+    d = drivers.load("udp")
+    d.configure(p)
+    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fake.bind(("127.0.0.1", target))
+    fake.settimeout(1.0)
+    return d, fake, ("127.0.0.1", local)

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import math
-import socket
 import subprocess
 import sys
 import time
 
 import pytest
-from helpers import ROOT, avc, completed_run, env, free_ports, leftovers
+from helpers import ROOT, avc, completed_run, env, free_ports, leftovers, udp_driver
 
 from avc_ros import conformance, drivers
 from avc_ros.config import load_config
@@ -82,24 +81,10 @@ def test_non_finite_commands_are_refused_and_travel_faults_latch_until_reset():
 
 
 # -- the UDP driver against hand-made packets -----------------------------------------------------
-def _udp_driver(timeout: float = 0.1):
-    local, target = free_ports()
-    p = _udp_plant(
-        ECP_COUNTS,
-        f"plant_node.udp_local_port={local}",
-        f"plant_node.udp_target_port={target}",
-        f"plant_node.udp_timeout={timeout}",
-    )
-    d = drivers.load("udp")
-    d.configure(p)
-    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    fake.bind(("127.0.0.1", target))
-    fake.settimeout(1.0)
-    return d, fake, ("127.0.0.1", local)
 
 
 def test_udp_driver_drops_duplicates_reordering_and_junk_and_never_delivers_a_stale_sample():
-    d, fake, host = _udp_driver()
+    d, fake, host = udp_driver()
     try:
         d.activate()
         first = udp.unpack_command(fake.recv(64))
@@ -140,7 +125,7 @@ def test_udp_driver_drops_duplicates_reordering_and_junk_and_never_delivers_a_st
 
 
 def test_udp_driver_reports_a_silent_target():
-    d, fake, host = _udp_driver(timeout=0.1)
+    d, fake, host = udp_driver(timeout=0.1)
     try:
         d.activate()
         fake.sendto(udp.pack_state(1, 884_000, 0, 0, 0.0, 0), host)

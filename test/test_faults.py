@@ -130,27 +130,6 @@ def test_one_state_stamped_1000_s_ahead_does_not_silence_the_controller_and_the_
 
 
 # -- item 5: spoofed UDP state --------------------------------------------------------------------
-def _udp_driver(timeout: float = 0.1):
-    import socket
-
-    from helpers import free_ports
-
-    from avc_ros import drivers
-
-    local, target = free_ports()
-    p = _plant(
-        "plant_node.driver=udp",
-        "plant_node.encoder_counts_per_meter=226630.0",
-        f"plant_node.udp_local_port={local}",
-        f"plant_node.udp_target_port={target}",
-        f"plant_node.udp_timeout={timeout}",
-    )
-    d = drivers.load("udp")
-    d.configure(p)
-    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    fake.bind(("127.0.0.1", target))
-    fake.settimeout(1.0)
-    return d, fake, ("127.0.0.1", local)
 
 
 def test_the_udp_driver_refuses_spoofed_and_implausible_state():
@@ -159,10 +138,12 @@ def test_the_udp_driver_refuses_spoofed_and_implausible_state():
     travel fault, a NaN effort was accepted."""
     import socket
 
+    from helpers import udp_driver
+
     from avc_ros.drivers import udp
     from avc_ros.drivers.base import DriverError
 
-    d, fake, host = _udp_driver(timeout=0.3)
+    d, fake, host = udp_driver(timeout=0.3)
     spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     spoof.bind(("127.0.0.1", 0))
     h = 884_000
