@@ -327,10 +327,12 @@ def run_graph(
                 preexec_fn=_die_with_parent(os.getpid()),
             )
         plant = procs[loop]
-        from .nodes.lifecycle_client import LifecycleError, bring_up
+        from .nodes.lifecycle_client import DuplicateNode, LifecycleError, bring_up
 
         try:  # the plant is a managed node: configure (opens the driver), activate (the run may start)
             bring_up("plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout, lock.domain_id)
+        except DuplicateNode as e:
+            raise GraphBusy(str(e)) from None
         except LifecycleError as e:
             dead = [n for n, p in procs.items() if p.poll() is not None]
             tail = "".join(f"\n{n} exited with status {procs[n].returncode}:\n{_tail(run.logs[n])}" for n in dead)

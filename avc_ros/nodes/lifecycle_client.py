@@ -10,6 +10,10 @@ class LifecycleError(Exception):
     """A transition was refused, or the node's lifecycle services did not answer in time."""
 
 
+class DuplicateNode(LifecycleError):
+    """More than one node of the name is on the domain: whose lifecycle would we drive?"""
+
+
 def nodes_present(names, domain_id: int | None = None, wait: float = 0.7) -> list[str]:
     """Which of the fully qualified node ``names`` exist on the ROS domain (after ``wait`` s of discovery)."""
     import rclpy
@@ -57,6 +61,17 @@ def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0, d
                 raise LifecycleError(f"{node_name} exited before its lifecycle services appeared")
             if time.monotonic() > deadline:
                 raise LifecycleError(f"{node_name}/change_state did not appear within {timeout:.0f} s")
+        # the run's check for a taken name can miss a node that its fresh participant has not discovered yet; by
+        # now this one has listened for as long as the run took to start: a second /NODE means another graph's
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        same = [n for n, ns in node.get_node_names_and_namespaces() if n == node_name and ns == "/"]
+        if len(same) > 1:
+            raise DuplicateNode(
+                f"ROS domain already has /{node_name} (another graph?): {len(same)} nodes of that name; "
+                "set another ROS_DOMAIN_ID, or unset it to take a free one"
+            )
         states = node.create_client(GetState, f"/{node_name}/get_state")
 
         def call(cli, request, label: str, wait: float):
