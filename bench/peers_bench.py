@@ -329,6 +329,26 @@ def run(short: bool = False, figures: bool = True, out_json: Path | None = None,
     return results
 
 
+def accuracy_rich_table(title: str, acc: dict):
+    """One method per row: times to each threshold, errors at each time, and the ratio to the CRB if given."""
+    from rich.table import Table
+
+    tab = Table(title=title)
+    tab.add_column("method")
+    first = next(iter(acc.values()))
+    for th in first["time_to"]:
+        tab.add_column(f"t to {th} (s)")
+    for s in first["error_at"]:
+        tab.add_column(f"err @ {s} s")
+    for s in first.get("ratio_to_crb", {}):
+        tab.add_column(f"/CRB @ {s} s")
+    for m, row in acc.items():
+        cells = [fmt(v) for v in row["time_to"].values()] + [fmt(v) for v in row["error_at"].values()]
+        cells += [f"{v:.3g}" for v in row.get("ratio_to_crb", {}).values()]
+        tab.add_row(m, *cells)
+    return tab
+
+
 def print_tables(r):
     from rich.console import Console
     from rich.table import Table
@@ -339,22 +359,8 @@ def print_tables(r):
         + ", ".join(f"{k} s: {v:.2g}" for k, v in r["crb"]["at"].items())
     )
     for cond, acc in r["accuracy"].items():
-        tab = Table(title=f"omega accuracy, {cond} (uncontrolled plant, f = 2 sin 12t, {r['meta']['duration_s']} s)")
-        tab.add_column("method")
-        first = next(iter(acc.values()))
-        for th in first["time_to"]:
-            tab.add_column(f"t to {th} (s)")
-        for s in first["error_at"]:
-            tab.add_column(f"err @ {s} s")
-        if "ratio_to_crb" in first:
-            for s in first["ratio_to_crb"]:
-                tab.add_column(f"/CRB @ {s} s")
-        for m, row in acc.items():
-            cells = [fmt(v) for v in row["time_to"].values()] + [fmt(v) for v in row["error_at"].values()]
-            if "ratio_to_crb" in row:
-                cells += [f"{v:.3g}" for v in row["ratio_to_crb"].values()]
-            tab.add_row(m, *cells)
-        con.print(tab)
+        title = f"omega accuracy, {cond} (uncontrolled plant, f = 2 sin 12t, {r['meta']['duration_s']} s)"
+        con.print(accuracy_rich_table(title, acc))
     step = r["changes"]["step_12_15"]
     tab = Table(title="frequency step 12 -> 15 rad/s at 2 s (encoders): re-convergence after the step")
     tab.add_column("method")
@@ -380,16 +386,7 @@ def print_tables(r):
         tab.add_row(m, fmt(row["rms"]), fmt(row["max"]))
     con.print(tab)
     for case, acc in r["mismatch"].items():
-        tab = Table(title=f"mismatched plant {case} (model nominal), encoders")
-        tab.add_column("method")
-        first = next(iter(acc.values()))
-        for th in first["time_to"]:
-            tab.add_column(f"t to {th} (s)")
-        for s in first["error_at"]:
-            tab.add_column(f"err @ {s} s")
-        for m, row in acc.items():
-            tab.add_row(m, *[fmt(v) for v in row["time_to"].values()], *[fmt(v) for v in row["error_at"].values()])
-        con.print(tab)
+        con.print(accuracy_rich_table(f"mismatched plant {case} (model nominal), encoders", acc))
     cl = r["closed_loop"]
     for cond, rows in cl["rows"].items():
         tab = Table(
