@@ -248,6 +248,14 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _logged(path: Path, text: str) -> bool:
+    """Whether the log at ``path`` holds ``text`` yet."""
+    try:
+        return text in path.read_text(errors="replace")
+    except OSError:
+        return False
+
+
 def _tail(path: Path, lines: int = 3) -> str:
     try:
         text = path.read_text(errors="replace").strip().splitlines()
@@ -328,9 +336,16 @@ def run_graph(
             )
         plant = procs[loop]
         from .nodes.lifecycle_client import DuplicateNode, LifecycleError, bring_up
+        from .nodes.plant_node import CREATED_LOG as PLANT_CREATED
 
         try:  # the plant is a managed node: configure (opens the driver), activate (the run may start)
-            bring_up("plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout, lock.domain_id)
+            bring_up(
+                "plant_node",
+                lambda: all(p.poll() is None for p in procs.values()),
+                timeout,
+                lock.domain_id,
+                created=lambda: _logged(run.logs[loop], PLANT_CREATED),
+            )
         except DuplicateNode as e:
             raise GraphBusy(str(e)) from None
         except LifecycleError as e:

@@ -18,6 +18,16 @@ LAYOUTS = ("composed", "processes")
 #: The process that hosts the loop's nodes in the composed layout, and the nodes it hosts.
 LOOP = "loop_container"
 COMPOSED_NODES = ("plant_node", "controller_node")
+#: In lockstep the identifier is hosted too: the controller waits for the estimate of every sample, so the
+#: estimate's two process crossings per sample (state out, estimate back) were the loop's pace; hosted, a
+#: 10 s lockstep run went from 0.70-1.02x to 0.99-2.07x real time (bench/graph_bench.py measures it).
+#: In realtime the identifier stays in its own process, on the other core, off the critical path.
+COMPOSED_NODES_LOCKSTEP = (*COMPOSED_NODES, "identifier_node")
+
+
+def composed_nodes(lockstep: bool) -> tuple[str, ...]:
+    """The nodes the loop process hosts in the composed layout, in this timing mode."""
+    return COMPOSED_NODES_LOCKSTEP if lockstep else COMPOSED_NODES
 
 
 @dataclass
@@ -55,9 +65,9 @@ def graph_nodes(
     """The graph's processes in start order. ``managed``: the caller performs the plant's lifecycle transitions
     and a fault ends the plant's process (``avc run``); otherwise the plant configures and activates itself.
     ``duration`` (s; None = the parameter file's) bounds the run. ``layout``: :data:`LAYOUTS`; ``composed``
-    puts the plant and the controller into one process, :data:`LOOP` (the identifier and the recorder stay
-    off the critical path, in processes of their own). ``live_port``: also ``live_node`` (Foxglove), on that
-    port."""
+    puts the plant and the controller into one process, :data:`LOOP` (in lockstep the identifier too:
+    :func:`composed_nodes`; the recorder stays off the critical path, in a process of its own).
+    ``live_port``: also ``live_node`` (Foxglove), on that port."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout {layout!r}: expected one of {', '.join(LAYOUTS)}")
     sim_time = {"use_sim_time": True} if lockstep else {}
@@ -78,7 +88,8 @@ def graph_nodes(
         plant["duration"] = float(duration)
     nodes.append(NodeSpec("plant_node", [params_file], plant))
     if layout == "composed":
-        hosted = [n for n in nodes if n.name in COMPOSED_NODES]
-        loop = NodeSpec(LOOP, [params_file], {"nodes": ",".join(COMPOSED_NODES)}, hosted)
-        nodes = [n for n in nodes if n.name not in COMPOSED_NODES] + [loop]
+        names = composed_nodes(lockstep)
+        hosted = [n for n in nodes if n.name in names]
+        loop = NodeSpec(LOOP, [params_file], {"nodes": ",".join(names)}, hosted)
+        nodes = [n for n in nodes if n.name not in names] + [loop]
     return nodes

@@ -29,6 +29,8 @@ class AvcNode(SchemaParameters, Node):
     """
 
     RUNTIME: frozenset = frozenset()
+    #: set by a container that hosts the node with others: process-wide settings (niceness) are not its own
+    shares_process: bool = False
 
     def __init__(self, name: str):
         super().__init__(name)

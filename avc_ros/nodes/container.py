@@ -103,6 +103,7 @@ def build():
     try:
         for name in container.names:
             hosted.append(node_class(name)())
+            hosted[-1].shares_process = len(container.names) > 1
     except BaseException:
         for node in hosted:
             node.destroy_node()

@@ -106,8 +106,10 @@ class IdentifierNode(AvcNode):
             self.get_logger().warning(f"the state stream's time base moved to {ns} ns; identification restarts")
             self.estimator.restart()
         if self.last_ns < 0 and self.p["niceness"]:
-            # only now: a process niced from its start is slow to discover its peers (seconds, on a busy machine)
-            os.nice(self.p["niceness"])
+            if self.shares_process:  # it would slow the loop's thread too
+                self.get_logger().info("niceness not applied: the node shares its process (loop_container)")
+            else:  # only now: a process niced from its start is slow to discover its peers (seconds, busy machine)
+                os.nice(self.p["niceness"])
         self.last_ns = ns
         self.last_state_wall = time.monotonic()
         t = m.seconds_of(sec, nsec)

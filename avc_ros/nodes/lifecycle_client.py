@@ -38,8 +38,16 @@ def nodes_present(names, domain_id: int | None = None, wait: float = 0.7) -> lis
         rclpy.shutdown(context=context)
 
 
-def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0, domain_id: int | None = None) -> None:
-    """configure, then activate ``node_name`` (its ``~/change_state`` service); ``alive()`` false aborts."""
+def bring_up(
+    node_name: str,
+    alive: Callable[[], bool],
+    timeout: float = 30.0,
+    domain_id: int | None = None,
+    created: Callable[[], bool] = lambda: True,
+) -> None:
+    """configure, then activate ``node_name`` (its ``~/change_state`` service); ``alive()`` false aborts.
+    ``created()`` says that the caller's own node exists: only then can a second node of the name be told
+    from it (a foreign node's service answers too, and was configured in its place)."""
     import rclpy
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState, GetState
@@ -56,7 +64,9 @@ def bring_up(node_name: str, alive: Callable[[], bool], timeout: float = 30.0, d
     try:
         client = node.create_client(ChangeState, f"/{node_name}/change_state")
         deadline = time.monotonic() + timeout
-        while not client.wait_for_service(timeout_sec=0.2):
+        while not (created() and client.wait_for_service(timeout_sec=0.2)):
+            if not created():
+                time.sleep(0.05)
             if not alive():
                 raise LifecycleError(f"{node_name} exited before its lifecycle services appeared")
             if time.monotonic() > deadline:

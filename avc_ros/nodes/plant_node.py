@@ -36,6 +36,9 @@ from .plant_timing import PlantTiming
 from .process import steady_clock
 from .stats import LatencyStats, RateMeter
 
+#: the plant's log line once the node exists (``avc run`` waits for it before it counts the plants on the domain)
+CREATED_LOG = "plant, h = "
+
 
 class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     """A managed (lifecycle) node: configure opens the driver, activate lets the run start (once the graph is
@@ -99,6 +102,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         # loop bookkeeping (the samples and commands themselves: self.host)
         self.started = False
         self.state_bytes = b""  # the newest sample's serialized state (re-sent as it is by the lockstep retry)
+        self.secondary = None  # the newest sample's (sec, nsec, true disturbance, clock due) not yet published
         self.publish_wall = {}  # stamp ns -> monotonic publish time, for latency
         self.clock_every = max(1, int(round(p["clock_period"] / self.h)))
         self.next_clock_k = 0
@@ -114,7 +118,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.tick_timer = None
         mode = p["timing_mode"]
         self.get_logger().info(
-            f"{mode} plant, h = {self.h} s, driver {self.driver.name}, "
+            f"{mode} {CREATED_LOG}{self.h} s, driver {self.driver.name}, "
             f"duration {p['duration'] or 'unbounded'} s, executor {self.executor_kind}"
         )
         if p["autostart"]:
@@ -240,12 +244,14 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.state_bytes = m.encode_state(sec, nsec, s.state, applied)
         # first: it is on the loop's critical path
         self.send(self.pub_state, self.state_bytes)
-        if self.pub_clock is not None and host.k >= self.next_clock_k:
-            self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
-            self.next_clock_k = host.k + self.clock_every
         f = self.driver.true_disturbance()
-        if f is not None:
-            self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (f,)))
+        clock = self.pub_clock is not None and host.k >= self.next_clock_k
+        if clock:
+            self.next_clock_k = host.k + self.clock_every
+        self.secondary = (sec, nsec, f, clock)
+        if not self.realtime:
+            self.publish_secondary()
+        # realtime: after the command (on_command), so that the controller's answer does not wait for them
         self.publish_wall[ns] = now
         if len(self.publish_wall) > 256:
             self.publish_wall.pop(next(iter(self.publish_wall)))
@@ -254,6 +260,17 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.rate.tick()
         if host.safety.fault and not self.fault:
             self.warn(self.get_logger().error, f"travel fault: {host.safety.fault}; zero force until ~/reset_fault")
+
+    def publish_secondary(self) -> None:
+        """The newest sample's true disturbance and ``/clock`` (when due), once: off the critical path."""
+        if self.secondary is None:
+            return
+        sec, nsec, f, clock = self.secondary
+        self.secondary = None
+        if clock:
+            self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
+        if f is not None:
+            self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (f,)))
 
     def on_reset(self, request, response):
         why = self.host.safety.reset()
@@ -345,6 +362,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             self.driver.shutdown()
         except DriverError as e:
             self.get_logger().error(f"driver shutdown: {e}")
+        self.publish_secondary()
         self.publish_latency()
         self.publish_diagnostics(final=True)
         s = self.statistics()

@@ -86,7 +86,10 @@ class PlantTiming:
             return
         if not self.driver.synchronous:  # the target applies it at its next tick
             self.write_or_fail()
-        elif not self.realtime:  # lockstep: the command of the current sample has arrived
+            self.publish_secondary()  # the sample's command is in: the rest of its messages
+        elif self.realtime:
+            self.publish_secondary()
+        else:  # lockstep: the command of the current sample has arrived
             if self.finished():
                 self.finish(ifc.EXIT_OK, "run complete")
                 return
@@ -99,6 +102,7 @@ class PlantTiming:
         due = int((time.monotonic() - self.rt_start) / self.h)
         if due - host.k > 1:
             host.counts["overruns"] += due - host.k - 1
+        self.publish_secondary()  # a sample whose command did not come: its messages before the next one
         while host.k < due and not self.done.done():
             if self.finished():
                 self.finish(ifc.EXIT_OK, "run complete")
@@ -119,6 +123,7 @@ class PlantTiming:
         if s is None:
             return
         self.host.count_late()
+        self.publish_secondary()
         self.publish_sample(s)
         self.host.counts["samples"] += 1
         if self.finished():
