@@ -75,6 +75,20 @@ def _sample_period() -> dict[str, Param]:
     }
 
 
+def _actuation_delay() -> dict[str, Param]:
+    """Shared by the plant (which delays) and the controller (which compensates): set it in the /** section."""
+    return {
+        "actuation_delay": Param(
+            0,
+            "samples between a command and its application: 0 = the command of sample k acts over "
+            "[t_k, t_k+1]; 1 = over [t_k+1, t_k+2] (zero force over [t_0, t_1]), and the controller predicts "
+            "the state at t_k+1 (a remote controller's budget becomes two sample periods)",
+            "nonnegative",
+            high=1,
+        )
+    }
+
+
 def _force_limit() -> dict[str, Param]:
     return {
         "force_limit": Param(50.0, "|u| is clipped to this (N), by the controller and again by the plant", "positive")
@@ -87,6 +101,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **_graph(),
         **_sample_period(),
         **_force_limit(),
+        **_actuation_delay(),
         "c1": Param(0.0, "primary viscous damping of the simulated plant (N s/m)", "nonnegative"),
         "c2": Param(0.0, "absorber (relative) viscous damping of the simulated plant (N s/m)", "nonnegative"),
         "disturbance_amplitude": Param(2.0, "F0 of f = F0 sin(omega t + phase) (N), section 6", "nonnegative"),
@@ -154,6 +169,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **_graph(),
         **_sample_period(),
         **_force_limit(),
+        **_actuation_delay(),
         "scheme": Param(
             "chapter",
             "control law: chapter (eq. 23, certainty equivalence with the latched estimate) or robust "
@@ -401,6 +417,30 @@ class Config:
                 raise ConfigError(
                     f"{self.source}: {node}.sample_period = {h!r} differs from plant_node.sample_period = "
                     f"{h_plant!r}; set sample_period once, in the /** section"
+                )
+        p, c = self.values["plant_node"], self.values["controller_node"]
+        if c["actuation_delay"] != p["actuation_delay"]:
+            raise ConfigError(
+                f"{self.source}: controller_node.actuation_delay = {c['actuation_delay']!r} differs from "
+                f"plant_node.actuation_delay = {p['actuation_delay']!r}; set actuation_delay once, in the /** section"
+            )
+        if p["actuation_delay"] and c["scheme"] != "chapter":
+            raise ConfigError(
+                f"{self.source}: controller_node.scheme = {c['scheme']!r}: actuation_delay = "
+                f"{p['actuation_delay']} is compensated for scheme chapter only"
+            )
+        if p["actuation_delay"]:
+            from .drivers.base import DriverError, driver_class
+
+            try:
+                synchronous = driver_class(p["driver"]).synchronous
+            except DriverError as e:
+                raise ConfigError(f"{self.source}: plant_node.driver: {e}") from None
+            if not synchronous:
+                raise ConfigError(
+                    f"{self.source}: plant_node.actuation_delay = {p['actuation_delay']!r}: driver "
+                    f"{p['driver']!r} runs on its own clock, where the target decides when a force acts; "
+                    "the delay mode needs a sample-synchronous driver (sim)"
                 )
         if i["method"] == "algebraic":
             minimum = harmonic.minimum_weight_power(i["form"])

@@ -33,6 +33,7 @@ def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, Simulati
         h,
         duration,
         progress=progress,
+        actuation_delay=plant["actuation_delay"],
     )
     uncontrolled = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), None, None, None, h, duration)
     start = ident.get("start_time", 0.0)

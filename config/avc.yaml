@@ -16,6 +16,7 @@
     k2p: 50.0       # absorber cubic stiffness, N/m^3
     sample_period: 0.000884  # s, servo period h (the chapter's; the ECP's default servo period is 0.00442)
     force_limit: 50.0        # N, |u| clipped by the controller and again by the plant (about the ECP's full scale)
+    actuation_delay: 0       # samples: 1 = the plant applies command k over [t_k+1, t_k+2], the controller predicts
     timing_mode: lockstep    # lockstep (plant waits for each command, publishes /clock) | realtime (wall clock)
     executor: events         # events (rclpy.experimental.EventsExecutor) | single (SingleThreadedExecutor)
 

@@ -14,13 +14,17 @@ sample. It returns u (N), finite and within the force limit, and keeps
 eqs. (10)-(13) with the latched harmonic estimate fed forward.
 :class:`~avc_ros.core.robust.RobustController` adds velocity estimation and disturbance
 observers (issue 11).
+:class:`DelayCompensated` wraps a law for a plant with a one-sample actuation delay (``actuation_delay: 1``).
 """
 
 from __future__ import annotations
 
-from .estimator import EstimatorStatus
+import math
+
+from .estimator import EstimatorStatus, HarmonicEstimate
 from .flatness import FlatnessController
 from .params import ConfigError, Param
+from .plant import TwoDofParameters, TwoDofPlant
 from .state import CartState
 
 _ZERO = (0.0, 0.0, 0.0)
@@ -32,6 +36,9 @@ class ControlLaw:
     feedforward_used = 0.0
     saturated = False
     force_limit = 0.0
+    #: s after the sample at which the returned force starts to act; the caller evaluates ``reference`` at
+    #: t + lead (0 here: the force acts from the sample on; :class:`DelayCompensated`: one sample period)
+    lead = 0.0
 
     def force(self, t: float, state: CartState, reference, status: EstimatorStatus | None, applied: float) -> float:
         raise NotImplementedError
@@ -39,6 +46,9 @@ class ControlLaw:
     def set_force_limit(self, limit: float) -> None:
         """A new |u| bound (N), at run time."""
         self.force_limit = float(limit)
+
+    def reset(self) -> None:
+        """Forget what the law remembers of earlier samples (the state stream's time base moved)."""
 
 
 class CertaintyEquivalence(ControlLaw):
@@ -60,6 +70,86 @@ class CertaintyEquivalence(ControlLaw):
         x1, v1, x2, v2 = state
         u = self.controller.force(x1, v1, x2, v2, reference, f, df, ddf)
         self.saturated = self.controller.saturated
+        return u
+
+
+class _Feedforward:
+    """The latched estimate as a disturbance f_e(t) (N) for the model's integrator; zero without one."""
+
+    def __init__(self):
+        self.estimate: HarmonicEstimate | None = None
+
+    def force(self, t: float) -> float:
+        e = self.estimate
+        if e is None:
+            return 0.0
+        s = e.omega * (t - e.t_ref)
+        return e.a * math.sin(s) + e.b * math.cos(s)
+
+
+class DelayCompensated(ControlLaw):
+    """A control law for a plant that applies the command of sample k over [t_{k+1}, t_{k+2}] (zero-order hold;
+    ``actuation_delay: 1``), by one-step prediction.
+
+    At sample k the plant is already committed to the force u_{k-1} over [t_k, t_{k+1}] (the command this
+    wrapper returned at sample k-1; 0 at k = 0, as the plant applies zero force over [t_0, t_1]). The
+    wrapper predicts the state at t_{k+1} from the measured x_k with the controller's model: one step of the
+    plant's own integrator (:meth:`avc_ros.core.plant.TwoDofPlant.step`, classical RK4 with ``substeps``
+    stages per sample, the cubic springs included, u_{k-1} held) under the disturbance the inner law feeds
+    forward, f_e(t) of the latched estimate (zero before there is one or with ``feedforward`` off). It then
+    evaluates the inner law at t_{k+1} on the predicted state: ``inner.force(t_{k+1}, x_pred, reference,
+    status, u_{k-1})``, so that the feed-forward is f_e(t_{k+1}); the caller evaluates ``reference`` (L* and
+    its four derivatives) at t + :attr:`lead` = t_{k+1}. The returned u_k is the force for [t_{k+1}, t_{k+2}].
+
+    With the model, the integrator and the disturbance estimate exact, the prediction equals the plant's
+    next state to rounding, and the loop computes what the undelayed loop would with the state at t_{k+1}.
+    What the plant really applies over [t_k, t_{k+1}] is assumed to be the command returned at k-1: a command
+    the plant received late, clipped or slew-limited differently makes the prediction off by that difference
+    for one sample. ``applied`` (the force over [t_{k-1}, t_k] that the state reports) is not needed.
+
+    Velocities missing from the measurement are taken as 0, as the inner law would. For the chapter's law
+    (:class:`CertaintyEquivalence`); the robust law's observers take one measurement per sample and are not
+    wrapped (the configuration refuses ``scheme: robust`` with the delay).
+    """
+
+    def __init__(self, law: ControlLaw, model: TwoDofParameters, sample_period: float, substeps: int = 1):
+        self.law = law
+        self.h = float(sample_period)
+        self.lead = self.h
+        self._disturbance = _Feedforward()
+        self._model = TwoDofPlant(model, self._disturbance, substeps=substeps)
+        self.force_limit = law.force_limit
+        self.pending = 0.0  # u_{k-1}: the force the plant applies over [t_k, t_{k+1}] (N)
+        self.predicted: CartState | None = None  # the newest prediction, x at t_{k+1}
+
+    def set_force_limit(self, limit: float) -> None:
+        self.law.set_force_limit(limit)
+        self.force_limit = self.law.force_limit
+
+    def reset(self) -> None:
+        self.pending = 0.0
+        self.predicted = None
+        self.law.reset()
+
+    def predict(self, t: float, state: CartState, force: float, estimate: HarmonicEstimate | None) -> CartState:
+        """The state at t + h (m, m/s) from the state at t under ``force`` (N) held over [t, t + h] and the
+        disturbance f_e(t) of ``estimate`` (None: zero)."""
+        model = self._model
+        self._disturbance.estimate = estimate
+        model.state = state.with_velocities()
+        model.t = t
+        return model.step(force, self.h)
+
+    def force(self, t: float, state: CartState, reference, status: EstimatorStatus | None, applied: float) -> float:
+        feedforward = getattr(self.law, "feedforward", True)
+        latched = status.latched if (feedforward and status is not None) else None
+        u_prev = self.pending
+        self.predicted = self.predict(t, state, u_prev, latched)
+        u = self.law.force(t + self.h, self.predicted, reference, status, u_prev)
+        self.feedforward_used = self.law.feedforward_used
+        self.saturated = self.law.saturated
+        if math.isfinite(u):  # a non-finite force is never sent, so the plant keeps the previous one
+            self.pending = u
         return u
 
 
@@ -99,10 +189,19 @@ def scheme_params(scheme: str) -> dict[str, Param]:
 
 def build_law(section: dict, sample_period: float) -> ControlLaw:
     """The control law the controller section's ``scheme`` selects: ``chapter`` (eq. 23, certainty equivalence
-    with the latched estimate) or ``robust`` (:class:`~avc_ros.core.robust.RobustController`)."""
+    with the latched estimate) or ``robust`` (:class:`~avc_ros.core.robust.RobustController`); with
+    ``actuation_delay: 1`` the chapter's law wrapped in :class:`DelayCompensated`."""
     scheme = section["scheme"]
+    delay = section.get("actuation_delay", 0)
+    if delay and scheme != "chapter":
+        raise ConfigError(f"scheme = {scheme!r}: actuation_delay = {delay} is compensated for scheme chapter only")
     if scheme == "chapter":
-        return _chapter(section, sample_period)
+        law = _chapter(section, sample_period)
+        if delay:
+            from .scenario import model_parameters
+
+            law = DelayCompensated(law, model_parameters(section), sample_period)
+        return law
     if scheme == "robust":
         return _robust(section, sample_period)
     raise ConfigError(f"scheme = {scheme!r}: no such control law (known: {', '.join(SCHEMES)})")

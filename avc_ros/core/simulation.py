@@ -10,7 +10,9 @@ Per sample k, at t = t0 + k h:
    previous sample (the identifier node, which in the
    graph runs in parallel with the controller, so its result for sample k
    reaches the controller in time for sample k+1),
-4. the plant advances one sample under u held (the plant node).
+4. the plant advances one sample under u held (the plant node); with
+   ``actuation_delay = 1`` under the command of sample k-1 instead (zero at
+   k = 0), u being held over the next sample (the plant node's delay mode).
 
 The one-sample delay of the estimate in step 2 is what a distributed
 implementation has anyway; it keeps the identifier off the loop's critical
@@ -81,6 +83,7 @@ def simulate_closed_loop(
     feedforward: bool = True,
     progress=None,
     record_cost: bool = False,
+    actuation_delay: int = 0,
 ) -> SimulationResult:
     """Run the loop for ``duration`` s, in the order of the module docstring.
 
@@ -90,7 +93,13 @@ def simulate_closed_loop(
     loop without identification. The series have the columns of :data:`COLUMNS` (``f_e`` is what the
     controller fed forward). ``progress(done, total)`` is called every 1000 samples when given;
     ``record_cost`` keeps the controller's and estimator's wall time per sample (s) in ``meta["cost"]``.
+    ``actuation_delay`` (0 or 1): the plant applies the command of sample k over [t_{k+d}, t_{k+d+1}]; the
+    controller's law knows it or not (:class:`~avc_ros.core.control.DelayCompensated`, whose ``lead`` moves the
+    reference to t + h). The ``reference`` column is L*(t) either way, ``u`` the command of the sample, and
+    ``f_e`` what the law fed forward (with the compensated law, f_e at t + h).
     """
+    if actuation_delay not in (0, 1):
+        raise ValueError(f"actuation_delay = {actuation_delay!r}: 0 or 1 samples")
     if isinstance(controller, FlatnessController):
         controller = CertaintyEquivalence(controller, feedforward)
     h = float(sample_period)
@@ -104,6 +113,8 @@ def simulate_closed_loop(
     status = estimator.status() if estimator is not None else None
     ident = (0.0, 0.0, 0.0)
     applied = 0.0  # the force held since the previous sample
+    queued = 0.0  # with the delay: the command of the previous sample, for the interval from this one
+    lead = controller.lead if controller is not None else 0.0
     start = clock()
     for k in range(n + 1):
         t = t0 + k * h
@@ -111,9 +122,10 @@ def simulate_closed_loop(
         meas = sensor.measure(x1t, v1t, x2t, v2t)
         c0 = clock() if record_cost else 0.0
         if controller is not None:
-            reference = trajectory.evaluate(t)
+            reference = trajectory.evaluate(t + lead) if lead else trajectory.evaluate(t)
             u = controller.force(t, meas, reference, status, applied)
-            ref, fe = reference[0], controller.feedforward_used
+            ref = trajectory.evaluate(t)[0] if lead else reference[0]
+            fe = controller.feedforward_used
         else:
             u, ref, fe = 0.0, 0.0, 0.0
         if estimator is not None:
@@ -126,6 +138,8 @@ def simulate_closed_loop(
         if progress is not None and k % 1000 == 0:
             progress(k, n + 1)
         if k < n:
+            if actuation_delay:
+                u, queued = queued, u
             plant.step(u, h)
             applied = u
     wall = clock() - start
