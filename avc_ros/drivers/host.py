@@ -17,10 +17,22 @@ not been published (a stamp from the future, or one between samples) is
 already answered is a ``duplicate``, and a non-finite force is ``refused`` by the
 safety layer. The safety layer's watchdog then ages the accepted command from
 the plant's own sample time it answers, never from a time the command claims.
+
+``delay = 1`` (the ``actuation_delay`` parameter): the command for sample k acts over [t_{k+1}, t_{k+2}]
+instead of [t_k, t_{k+1}], and zero force over [t_0, t_1]. A command for the current sample is accepted (and
+checked) when it arrives but handed to the safety layer only when the next sample is observed, so that
+``step`` at sample k writes the command of sample k-1; one for the previous sample (it arrived after the
+current sample was published) goes to the safety layer at once, since it is for the interval that starts at
+the current sample. Late is then a command for sample k that has not arrived when the interval from t_{k+1}
+is written: at the realtime tick k+2, two sample periods after its sample (``count_late``). The
+watchdog still ages a command from the sample it answers, so it is held one sample less than undelayed.
 """
 
 from __future__ import annotations
 
+import math
+
+from ..core.params import ConfigError
 from .base import Driver, Sample
 from .safety import SafeActuator, SafetyLimits
 
@@ -35,7 +47,17 @@ def stamp_ns(t: float) -> int:
 class HostLoop:
     """One driver behind the safety limits, with the sample and command bookkeeping of the plant."""
 
-    def __init__(self, driver: Driver, limits: SafetyLimits):
+    def __init__(self, driver: Driver, limits: SafetyLimits, delay: int = 0):
+        if delay not in (0, 1):
+            raise ConfigError(f"node plant_node: actuation_delay = {delay!r}: 0 or 1 samples")
+        if delay and not driver.synchronous:
+            raise ConfigError(
+                f"node plant_node: actuation_delay = {delay}: driver {driver.name!r} runs on its own clock, where "
+                "the target decides when a force acts; the delay mode needs a sample-synchronous driver (sim)"
+            )
+        self.delay = delay
+        self.queued: tuple[float, float] | None = None  # delay 1: (force N, its sample's time s), current sample
+        self.previous_answered = False  # whether a command for the sample before the current one was accepted
         self.driver = driver
         self.safety = SafeActuator(driver, limits)
         self.k = -1  # index of the newest sample
@@ -54,9 +76,14 @@ class HostLoop:
         self.k += 1
         if self.sample is not None:
             self.previous = (self.sample_ns, self.sample.t)
+            self.previous_answered = self.answered
         self.sample = sample
         self.sample_ns = stamp_ns(sample.t)
         self.safety.observe(sample)
+        if self.queued is not None:  # delay 1: the previous sample's command acts from this sample on
+            force, answers_t = self.queued
+            self.queued = None
+            self.safety.set_command(force, answers_t)
 
     @property
     def answered(self) -> bool:
@@ -82,17 +109,33 @@ class HostLoop:
         if answers_ns <= self.answered_ns:
             self.counts["duplicate_commands"] += 1
             return DUPLICATE
+        if self.delay and answers_ns == self.sample_ns:
+            # for the interval from the next sample: held back until that sample is observed
+            if not math.isfinite(force):  # refused now, as the safety layer would (it sees it only later)
+                self.safety.counts["refused_commands"] += 1
+                self.counts["rejected_commands"] += 1
+                return REFUSED
+            self.queued = (force, answers_t)
+            self.counts["commands_received"] += 1
+            self.answered_ns = answers_ns
+            return ACCEPTED
         # the sample's own time, not the command's: the watchdog ages it in the plant's clock
         if not self.safety.set_command(force, answers_t):
             self.counts["rejected_commands"] += 1
             return REFUSED
         self.counts["commands_received"] += 1
         self.answered_ns = answers_ns
+        if answers_ns != self.sample_ns:
+            self.previous_answered = True
         return ACCEPTED
 
     def count_late(self) -> None:
-        """Before a new sample: the current one's command did not arrive in time (if it did not)."""
-        if self.k >= 0 and not self.answered:
+        """Before a new sample: the command for the interval about to be written did not arrive in time (if
+        it did not): the current sample's, or with ``delay`` 1 the previous sample's (none for [t_0, t_1])."""
+        if self.delay:
+            if self.k >= 1 and not self.previous_answered:
+                self.counts["late_commands"] += 1
+        elif self.k >= 0 and not self.answered:
             self.counts["late_commands"] += 1
 
     def step(self, count: bool = True) -> float:
@@ -106,7 +149,8 @@ class HostLoop:
         return u
 
     def zero(self) -> None:
-        """Zero force now (on errors, before deactivating)."""
+        """Zero force now (on errors, before deactivating); a command held back by the delay is dropped too."""
+        self.queued = None
         self.safety.zero()
 
     def statistics(self, extra_counts: dict | None = None) -> dict:
@@ -118,6 +162,7 @@ class HostLoop:
             "driver": self.driver.name,
             "driver_state": self.driver.state,
             "sample_time": self.sample.t if self.sample is not None else 0.0,
+            "actuation_delay": self.delay,
             "late_command_fraction": counts["late_commands"] / samples if samples else None,
             "states_published": self.k + 1,
             **counts,

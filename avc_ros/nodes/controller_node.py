@@ -14,6 +14,11 @@ on) the controller waits until the estimate of sample k-1 is in, so the graph
 computes exactly what ``avc sim`` computes; in realtime it uses the newest
 estimate older than the sample.
 
+With ``actuation_delay: 1`` the plant applies the command of sample k over
+[t_{k+1}, t_{k+2}]; the law is then :class:`avc_ros.core.control.DelayCompensated`
+(it predicts the state at t_{k+1} from the state and the command it sent for
+sample k-1) and the reference is evaluated at t_{k+1}.
+
 Rejected and counted, never fed to the controller: states with non-finite
 values, wrong joint names or entry counts; estimates with non-finite values or
 the wrong layout; a state (or estimate) stamped more than a second after the
@@ -123,6 +128,7 @@ class ControllerNode(AvcNode):
             self.estimates.clear()
             self.estimate_gate = stamps.StampGate()
             self.previous_t, self.status = -math.inf, None
+            self.law.reset()
         self.last_state_wall = time.monotonic()
         if self.stale:
             self.stale = False
@@ -170,7 +176,8 @@ class ControllerNode(AvcNode):
         self.pending = None
         self.previous_t = t
         status = self.status if self.feedforward else None
-        u = self.law.force(t, meas, self.trajectory.evaluate(t), status, applied if math.isfinite(applied) else 0.0)
+        reference = self.trajectory.evaluate(t + self.law.lead)  # lead: h with actuation_delay 1
+        u = self.law.force(t, meas, reference, status, applied if math.isfinite(applied) else 0.0)
         if not math.isfinite(u):
             self.counts["nonfinite_forces"] += 1
             self.warn(self.get_logger().error, f"the controller produced a non-finite force at t = {t}; not sent")
@@ -212,6 +219,7 @@ class ControllerNode(AvcNode):
             "recent_rate_hz": self.rate.recent(),
             "feedforward": self.feedforward,
             "scheme": self.p["scheme"],
+            "actuation_delay": self.p["actuation_delay"],
             "force_limit": self.law.force_limit,
             "estimate_latched": latched is not None,
             "omega_used": latched.omega if latched is not None else None,

@@ -68,7 +68,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             raise ConfigError(
                 f"node plant_node: driver = {p['driver']!r} runs on its own clock; timing_mode must be realtime"
             )
-        self.host = HostLoop(self.driver, SafetyLimits.from_params(p))
+        self.host = HostLoop(self.driver, SafetyLimits.from_params(p), p["actuation_delay"])
         self.active = False
         self.h = p["sample_period"]
         self.n_last = int(round(p["duration"] / self.h)) if p["duration"] > 0 else None
@@ -166,7 +166,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         try:
             if self.driver.state == "finalized":  # after cleanup or an error: a new run
                 self.driver = drivers.load(self.p["driver"])
-                self.host = HostLoop(self.driver, SafetyLimits.from_params(self.p))
+                self.host = HostLoop(self.driver, SafetyLimits.from_params(self.p), self.p["actuation_delay"])
                 self.publish_wall.clear()
                 self.next_clock_k = 0
                 self.started = False

@@ -20,6 +20,12 @@ realtime, driver on its own clock (``udp``)
     the target's own watchdog stays fed. A driver that reports a lost target
     ends the run on a fault (exit status 3) after commanding zero force.
 
+With ``actuation_delay: 1`` (sample-synchronous drivers only) the command for sample k acts over
+[t_{k+1}, t_{k+2}] (:class:`avc_ros.drivers.host.HostLoop` holds it back one sample; zero force over
+[t_0, t_1]). In lockstep the plant still waits for the command of sample k before it publishes sample k+1,
+so the run stays deterministic; in realtime the command of sample k is late only if it has not arrived by
+tick k+2, so a controller has two sample periods.
+
 Loop latency is measured from the publication of sample k to the arrival of
 the command stamped t_k, on the monotonic clock of this process (the
 plant publishes each sample's latency on ``avc/loop_latency``, so that the
