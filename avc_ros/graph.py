@@ -198,16 +198,12 @@ def node_commands(specs, out: Path) -> dict[str, list[str]]:
     """The command line of each process of ``specs`` (:func:`avc_ros.graph_plan.graph_nodes`): its parameter
     files, then the overrides of its node(s) in a file of their own under ``/**/NODE`` (written to ``out``),
     which the later file makes win over the shared file's node sections."""
-    import yaml
-
     commands = {}
     for spec in specs:
         files = list(spec.params_files)
-        overrides = spec.node_overrides()
-        if overrides:
+        if spec.node_overrides():
             f = out / f"{spec.name}.overrides.yaml"
-            data = {f"/**/{node}": {"ros__parameters": values} for node, values in overrides.items()}
-            f.write_text(yaml.safe_dump(data, sort_keys=False))
+            f.write_text(spec.overrides_yaml())
             files.append(str(f))
         extra = [a for path in files[1:] for a in ("--params-file", path)]
         commands[spec.name] = node_command(spec.name, Path(files[0]), extra)

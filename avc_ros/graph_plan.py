@@ -51,6 +51,17 @@ class NodeSpec:
             out.update(h.node_overrides())
         return out
 
+    def overrides_yaml(self, extra: dict[str, dict] | None = None) -> str:
+        """The overrides of this process's node(s) (and ``extra``: node -> more values) as a parameter file
+        under ``/**/NODE`` keys: given after the shared file, it wins over that file's node sections."""
+        import yaml
+
+        merged = self.node_overrides()
+        for node, values in (extra or {}).items():
+            merged[node] = {**merged.get(node, {}), **values}
+        data = {f"/**/{node}": {"ros__parameters": values} for node, values in merged.items()}
+        return yaml.safe_dump(data, sort_keys=False)
+
 
 def graph_nodes(
     params_file: str,

@@ -2,14 +2,18 @@
 
     ros2 launch avc_ros avc.launch.py mode:=lockstep duration:=20.0 bag:=bags/run1
     ros2 launch avc_ros avc.launch.py params_file:=/path/to/my.yaml record:=false
+    ros2 launch avc_ros avc.launch.py mode:=realtime layout:=processes   # one process per node
 
 The nodes, their names, parameter files and overrides come from avc_ros.graph_plan.graph_nodes, the
 definition `avc run` uses too (test/test_launch.py checks that they agree). Each Node has name=, so
-launch_ros writes its overrides under the node's name, where they beat the shared file's node section.
+launch_ros writes its overrides under the node's name, where they beat the shared file's node section; the
+loop_container of the composed layout (the default, as in `avc run`) gets its hosted nodes' overrides as a
+parameter file of /**/NODE sections, written when the launch file runs.
 Unlike `avc run`, it does not analyse the bag afterwards: run `avc analyze BAG`.
 """
 
 import os
+import tempfile
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
@@ -22,22 +26,29 @@ def nodes(context):
     """The Node actions, from the launch arguments' values (plain strings)."""
     from avc_ros.graph_plan import graph_nodes
 
-    arg = {k: LaunchConfiguration(k).perform(context) for k in ("params_file", "mode", "duration", "record", "bag")}
+    names = ("params_file", "mode", "duration", "record", "bag", "layout")
+    arg = {k: LaunchConfiguration(k).perform(context) for k in names}
     specs = graph_nodes(
         arg["params_file"],
         arg["bag"],
         lockstep=arg["mode"] == "lockstep",
         record=arg["record"].lower() == "true",
         duration=float(arg["duration"]),
+        layout=arg["layout"],
     )
     common = {"timing_mode": arg["mode"]}
+
+    def parameters(spec):
+        if not spec.hosted:
+            return [*spec.params_files, {**(common if spec.name != "recorder_node" else {}), **spec.overrides}]
+        # a container: each hosted node's overrides under its own name, in a file
+        with tempfile.NamedTemporaryFile("w", prefix="avc_launch_", suffix=".yaml", delete=False) as f:
+            f.write(spec.overrides_yaml({h.name: common for h in spec.hosted}))
+        return [*spec.params_files, f.name]
+
     return [
         Node(
-            package="avc_ros",
-            executable=spec.executable,
-            name=spec.name,
-            parameters=[*spec.params_files, {**(common if spec.name != "recorder_node" else {}), **spec.overrides}],
-            output="screen",
+            package="avc_ros", executable=spec.executable, name=spec.name, parameters=parameters(spec), output="screen"
         )
         for spec in specs
     ]
@@ -56,6 +67,7 @@ def generate_launch_description():
             DeclareLaunchArgument("duration", default_value="20.0", description="s of sample time; 0 = unbounded"),
             DeclareLaunchArgument("record", default_value="true"),
             DeclareLaunchArgument("bag", default_value="bags/avc-launch"),
+            DeclareLaunchArgument("layout", default_value="composed", choices=["composed", "processes"]),
             OpaqueFunction(function=nodes),
         ]
     )
