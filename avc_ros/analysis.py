@@ -327,15 +327,19 @@ def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
     clock and a different path from the plant's measurement (it can be negative); for bags without it."""
     if STATE not in rec.messages or COMMAND not in rec.messages:
         return None
+    # a command carries its state's stamp (the header, not the publish time: that is the send time)
+    state_type, command_type = rec.types[STATE], rec.types[COMMAND]
     seen: dict[int, int] = {}
-    for log, pub, _ in rec.messages[STATE]:
-        seen.setdefault(pub, log)
+    for log, _, data in rec.messages[STATE]:
+        seen.setdefault(bag.source_time_ns(state_type, data), log)
+    seen.pop(None, None)
     out = []
     done = set()
-    for log, pub, _ in rec.messages[COMMAND]:
-        if pub in seen and pub not in done:
-            done.add(pub)
-            out.append((log - seen[pub]) * 1e-9)
+    for log, _, data in rec.messages[COMMAND]:
+        stamp = bag.source_time_ns(command_type, data)
+        if stamp in seen and stamp not in done:
+            done.add(stamp)
+            out.append((log - seen[stamp]) * 1e-9)
     return np.array(out)
 
 

@@ -88,6 +88,8 @@ def read_finished(path: str | Path, topics=None) -> bag.Recording | None:
                 rec.types[ch.topic] = schema.name if schema else ""
                 rec.definitions[ch.topic] = schema.data if schema else b""
                 rec.qos[ch.topic] = ch.metadata.get("offered_qos_profiles", "")
+                if "topic_type_hash" in ch.metadata:
+                    rec.type_hashes[ch.topic] = ch.metadata["topic_type_hash"]
                 rec.messages[ch.topic] = wanted[cid] = []
             for meta in reader.iter_metadata():
                 rec.metadata[meta.name] = dict(meta.metadata)

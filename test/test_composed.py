@@ -18,6 +18,7 @@ from conftest import DURATION
 from helpers import ROOT, avc, completed_run, env, leftovers, params_file, processes, start_node
 
 from avc_ros import analysis, bag
+from avc_ros import interfaces as ifc
 from avc_ros.config import load_config
 from avc_ros.scenarios import run_sim
 
@@ -116,8 +117,8 @@ def test_a_short_realtime_composed_run_answers_every_sample(tmp_path):
     assert np.isfinite(series["u_applied"][:-1]).all()  # the force over each interval (the last has none)
     commanded = series["u"][np.isfinite(series["u"])]
     assert len(commanded) and (np.abs(commanded) <= 50.0).all()
-    states = {pub for _, pub, _ in rec.messages[analysis.STATE]}
-    commands = {pub for _, pub, _ in rec.messages[analysis.COMMAND]}
+    states = {bag.source_time_ns(ifc.STATE_TYPE, d) for _, _, d in rec.messages[analysis.STATE]}
+    commands = {bag.source_time_ns(ifc.WRENCH_TYPE, d) for _, _, d in rec.messages[analysis.COMMAND]}
     stats = analysis.plant_statistics(rec)
     unanswered = len(states - commands)
     print("unanswered", unanswered, "late", stats["late_commands"], "overruns", stats["overruns"])

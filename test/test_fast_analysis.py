@@ -14,7 +14,7 @@ SHIPPED = ROOT / "bags" / "section6"
 
 
 def _same(a: bag.Recording, b: bag.Recording) -> None:
-    for f in ("types", "definitions", "qos", "metadata", "truncated", "error"):
+    for f in ("types", "definitions", "qos", "type_hashes", "metadata", "truncated", "error"):
         assert getattr(a, f) == getattr(b, f), f
     assert a.messages.keys() == b.messages.keys()
     for topic in a.messages:

@@ -77,7 +77,7 @@ def test_mcap_reader_with_the_ros2_decoder_agrees_with_rosbags(lockstep_run):
         header = reader.get_header()
         summary = reader.get_summary()
         for _schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=True):
-            got[channel.topic].append((message.publish_time, msg))
+            got[channel.topic].append(((message.log_time, message.publish_time), msg))
     assert header.profile == "ros2"
     assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
     assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
@@ -85,9 +85,10 @@ def test_mcap_reader_with_the_ros2_decoder_agrees_with_rosbags(lockstep_run):
     assert summary.statistics.message_count == sum(len(v) for v in got.values())
     for topic, rows in got.items():
         assert len(rows) == len(expected[topic]), topic
-    for (pub, a), b in zip(got["/avc/state"], expected["/avc/state"], strict=True):
+    for ((log, pub), a), b in zip(got["/avc/state"], expected["/avc/state"], strict=True):
         assert list(a.position) == list(b.position) and list(a.effort) == list(b.effort)
-        assert pub == b.header.stamp.sec * 10**9 + b.header.stamp.nanosec  # publish time = source stamp
+        # publish time = the send time (wall clock, before the receive time), not the stamp (sim time)
+        assert pub <= log and pub != _ns(b)
     for (_, a), b in zip(got["/avc/harmonic_estimate"], expected["/avc/harmonic_estimate"], strict=True):
         assert list(a.data) == list(b.data)
         assert a.layout.dim[0].label == b.layout.dim[0].label

@@ -9,7 +9,7 @@ Needs no rclpy. One module per job, in the manner of the mcap library:
 - :mod:`.recover`  -- :func:`recover`, :func:`recovery_report`, :func:`write_copy`
 - :mod:`.info`     -- :func:`bag_info` (what ``avc bag info`` prints, as data)
 - :mod:`.metadata` -- metadata.yaml (:func:`find_mcap`, with every key checked)
-- :mod:`.profile`  -- the graph's topics and types, schema text, stamps, QoS
+- :mod:`.profile`  -- the graph's topics and types, schema text, type hashes, stamps, QoS
 - :mod:`.errors`   -- :class:`BagError`; :class:`OutputError` (a file the library could not write)
 """
 
@@ -26,6 +26,7 @@ from .profile import (
     message_definition,
     qos_yaml,
     source_time_ns,
+    type_hash,
     typestore,
 )
 from .reader import Loss, Recording, read_recording
@@ -59,6 +60,7 @@ __all__ = [
     "recover",
     "recovery_report",
     "source_time_ns",
+    "type_hash",
     "typestore",
     "write_copy",
     "writing",

@@ -12,9 +12,10 @@ METADATA_FILE = "metadata.yaml"
 
 
 def bagfile_information(
-    file_name: str, topics: list[tuple[str, str, str, int]], start_ns: int, duration_ns: int, custom: dict | None
+    file_name: str, topics: list[tuple[str, str, str, int, str]], start_ns: int, duration_ns: int, custom: dict | None
 ) -> dict:
-    """metadata.yaml's content (rosbag2 Jazzy, version 9) for one file; ``topics``: (name, type, qos YAML, count)."""
+    """metadata.yaml's content (rosbag2 Jazzy, version 9) for one file; ``topics``: (name, type, qos YAML, count,
+    type description hash)."""
     count = sum(t[3] for t in topics)
     return {
         "rosbag2_bagfile_information": {
@@ -30,11 +31,11 @@ def bagfile_information(
                         "type": msgtype,
                         "serialization_format": "cdr",
                         "offered_qos_profiles": yaml.safe_load(qos) if qos else [],
-                        "type_description_hash": "",
+                        "type_description_hash": digest,
                     },
                     "message_count": n,
                 }
-                for name, msgtype, qos, n in topics
+                for name, msgtype, qos, n, digest in topics
             ],
             "compression_format": "",
             "compression_mode": "",

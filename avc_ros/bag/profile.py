@@ -1,4 +1,4 @@
-"""The ros2 profile of the graph's bags: topics, types, schema text, stamps and QoS (no file I/O).
+"""The ros2 profile of the graph's bags: topics, types, schema text, type hashes, stamps and QoS (no file I/O).
 
 Needs no rclpy: message definitions and codecs come from the rosbags Jazzy type store.
 """
@@ -6,6 +6,7 @@ Needs no rclpy: message definitions and codecs come from the rosbags Jazzy type 
 from __future__ import annotations
 
 import struct
+from functools import cache
 
 import yaml
 
@@ -26,6 +27,25 @@ def message_definition(msgtype: str) -> str:
     except Exception as e:  # rosbags raises its own TypesysError subclasses
         raise BagError(f"unknown message type {msgtype!r}: {e}") from None
     return text
+
+
+@cache
+def _store_hash(msgtype: str) -> str:
+    ts = typestore()
+    return ts.hash_rihs01(msgtype) if msgtype in ts.fielddefs else ""
+
+
+def type_hash(msgtype: str, definition: bytes | None = None) -> str:
+    """The RIHS01 type description hash (REP 2011) of ``msgtype``, as rclpy reports it for the Jazzy packages.
+
+    Computed by rosbags from its Jazzy type store (a test checks it against rclpy's for the graph's types).
+    ``""`` (what rosbag2 writes for a hash it cannot determine) for a type the store does not know, or when
+    ``definition`` (ros2msg bytes) is given and is not the store's definition of that type.
+    """
+    digest = _store_hash(msgtype)
+    if digest and definition is not None and definition != message_definition(msgtype).encode():
+        return ""
+    return digest
 
 
 def source_time_ns(msgtype: str, data: bytes) -> int | None:

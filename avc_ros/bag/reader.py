@@ -53,6 +53,7 @@ class Recording:
     messages: dict[str, list] = field(default_factory=dict)
     qos: dict[str, str] = field(default_factory=dict)  # offered_qos_profiles YAML of each channel
     definitions: dict[str, bytes] = field(default_factory=dict)  # schema text of each topic's type
+    type_hashes: dict[str, str] = field(default_factory=dict)  # the channels' topic_type_hash, where they have one
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     truncated: bool = False  # the file ends early (a recorder killed): everything before the cut is here
     error: str = ""  # how it ends, when truncated
@@ -104,6 +105,8 @@ def read_recording(path: str | Path, topics=None) -> Recording:
         rec.types[topic] = schema[0] if schema else ""
         rec.definitions[topic] = schema[2] if schema else b""
         rec.qos[topic] = meta.get("offered_qos_profiles", "")
+        if "topic_type_hash" in meta:
+            rec.type_hashes[topic] = meta["topic_type_hash"]
         rec.messages[topic] = scan.rows.get(cid, [])
         chosen[cid] = topic
     for name, values in scan.metadata:

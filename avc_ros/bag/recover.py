@@ -16,7 +16,7 @@ RECOVERY_METADATA = "avc_recovery"  # MCAP metadata record of a recovered bag: w
 def recover(src: str | Path, dst: str | Path, compression: str = "zstd") -> Recording:
     """Copy everything readable of the bag ``src`` (finished or cut short) into a new, finished bag ``dst``.
 
-    Channels keep their types, schema text and offered QoS; messages keep their
+    Channels keep their types, schema text, offered QoS and type hash; messages keep their
     log and publish times and order; metadata records other than rosbag2's own
     (which is rewritten) are copied. When ``src`` was cut short or damaged, the
     copy says so in an ``avc_recovery`` metadata record (the source, how it
@@ -62,7 +62,13 @@ def write_copy(rec: Recording, dst: str | Path, compression: str = "zstd", metad
         raise BagError(f"{dst}: exists already; choose a new directory for the recovered bag")
     with BagWriter(dst, compression) as writer:
         topics = {
-            t: writer.add_topic(t, rec.types[t], qos=rec.qos.get(t, ""), definition=rec.definitions.get(t) or None)
+            t: writer.add_topic(
+                t,
+                rec.types[t],
+                qos=rec.qos.get(t, ""),
+                definition=rec.definitions.get(t) or None,
+                digest=rec.type_hashes.get(t),
+            )
             for t in rec.types
         }
         rows = [(log, pub, t, data) for t in rec.types for log, pub, data in rec.messages[t]]

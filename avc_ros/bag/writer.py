@@ -3,10 +3,17 @@
 The file layout is what ``ros2 bag record -s mcap`` writes: profile ``ros2``;
 one ``ros2msg`` schema per type (the full definition with its dependencies,
 from the rosbags Jazzy type store); ``cdr`` messages; each channel's
-``offered_qos_profiles``; a ``rosbag2`` metadata record with the serialized
-metadata.yaml; chunk indexes and statistics (the mcap library's writer); and
-metadata.yaml beside the file. Log time is the recorder's receive time;
-publish time is the message's own stamp where it has one.
+``offered_qos_profiles`` and ``topic_type_hash`` (the RIHS01 type description
+hash, also metadata.yaml's ``type_description_hash``); a ``rosbag2`` metadata
+record with the serialized metadata.yaml; chunk indexes and statistics (the
+mcap library's writer); and metadata.yaml beside the file.
+
+Times are what rosbag2 Jazzy's mcap plugin writes: log time is the receive
+time (``recv_timestamp``), publish time the send time (``send_timestamp``, the
+publisher's source timestamp in ``ros2 bag record``); a writer given no send
+time uses the receive time for both, as rosbag2's ``Writer.write(message,
+topic, type, time)`` does. Neither is the message's header stamp (sample time,
+near 1970 in lockstep): that stays in the message.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ import yaml
 
 from .errors import BagError, OutputError, writing
 from .metadata import METADATA_FILE, bagfile_information
-from .profile import PARAMETERS_METADATA, message_definition, qos_yaml, source_time_ns
+from .profile import PARAMETERS_METADATA, message_definition, qos_yaml, type_hash
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 
@@ -33,6 +40,7 @@ class Topic:
     channel: int
     qos: str
     count: int = 0
+    type_hash: str = ""  # RIHS01_..., or "" when not known
 
 
 _Topic = Topic  # the name before the package split
@@ -82,8 +90,16 @@ class BagWriter:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def add_topic(self, name: str, msgtype: str, qos_profiles=(), qos: str | None = None, definition=None) -> Topic:
-        """A channel for ``name``; ``qos`` (YAML text) and ``definition`` (ros2msg bytes) copy another bag's."""
+    def add_topic(
+        self, name: str, msgtype: str, qos_profiles=(), qos: str | None = None, definition=None, digest=None
+    ) -> Topic:
+        """A channel for ``name``; ``qos`` (YAML text) and ``definition`` (ros2msg bytes) copy another bag's.
+
+        ``digest``: the type description hash (``RIHS01_...``; ``""``: unknown), what rclpy reports for the
+        publishers' type; by default the hash of the type store's definition (:func:`.profile.type_hash`).
+        """
+        if digest is None:
+            digest = type_hash(msgtype, definition)
         sid = self._schemas.get(msgtype)
         if sid is None:
             text = definition if definition is not None else message_definition(msgtype).encode()
@@ -93,14 +109,15 @@ class BagWriter:
         if qos is None:
             qos = qos_yaml(qos_profiles)
         with writing(self.file):
-            channel = self._writer.register_channel(name, "cdr", sid, {"offered_qos_profiles": qos})
-        topic = Topic(name, msgtype, channel, qos)
+            channel = self._writer.register_channel(
+                name, "cdr", sid, {"offered_qos_profiles": qos, "topic_type_hash": digest}
+            )
+        topic = Topic(name, msgtype, channel, qos, type_hash=digest)
         self.topics[name] = topic
         return topic
 
     def write(self, topic: Topic, log_ns: int, data: bytes, publish_ns: int | None = None) -> None:
-        if publish_ns is None:
-            publish_ns = source_time_ns(topic.msgtype, data)
+        """One message: ``log_ns`` the receive time, ``publish_ns`` the send time (default: ``log_ns``)."""
         try:
             self._writer.add_message(
                 topic.channel, log_ns, data, log_ns if publish_ns is None else publish_ns, topic.count
@@ -108,8 +125,8 @@ class BagWriter:
         except OSError as e:  # a full disk: a chunk is written out when it fills
             raise OutputError(self.file, e) from None
         topic.count += 1
-        if self.first_ns is None:
-            self.first_ns = log_ns
+        # metadata.yaml's start and duration: the earliest and latest receive time (rosbag2's SequentialWriter)
+        self.first_ns = log_ns if self.first_ns is None else min(self.first_ns, log_ns)
         self.last_ns = log_ns if self.last_ns is None else max(self.last_ns, log_ns)
 
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
@@ -122,7 +139,7 @@ class BagWriter:
 
     def _metadata(self) -> dict:
         start = self.first_ns or 0
-        topics = [(t.name, t.msgtype, t.qos, t.count) for t in self.topics.values()]
+        topics = [(t.name, t.msgtype, t.qos, t.count, t.type_hash) for t in self.topics.values()]
         return bagfile_information(self.file_name, topics, start, (self.last_ns or 0) - start, self.custom)
 
     def close(self) -> None:
