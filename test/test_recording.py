@@ -270,13 +270,19 @@ def _small_bag(path: Path, n: int = 3000) -> bag.Recording:
 
 @pytest.mark.graph
 def test_recover_a_cut_bag_keeps_a_byte_exact_prefix_readable_by_rosbags(tmp_path):
+    from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
 
     whole = _small_bag(tmp_path / "whole")
     data = (tmp_path / "whole" / "whole.mcap").read_bytes()
+    with open(tmp_path / "whole" / "whole.mcap", "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
     for fraction in (0.3, 0.77):
         cut = tmp_path / f"cut{fraction}.mcap"
         cut.write_bytes(data[: int(len(data) * fraction)])
+        # what the cut leaves whole: the chunks that end before it (written in log-time order)
+        complete = [c for c in chunks if c.chunk_start_offset + c.chunk_length <= int(len(data) * fraction)]
+        kept = sum(1 for log, _, _ in whole.messages["/avc/state"] if log <= max(c.message_end_time for c in complete))
         dst = tmp_path / f"recovered{fraction}"
         r = avc("bag", "recover", str(cut), "--out", str(dst), timeout=60)
         assert r.returncode == 0, r.stderr
@@ -284,8 +290,9 @@ def test_recover_a_cut_bag_keeps_a_byte_exact_prefix_readable_by_rosbags(tmp_pat
         got = bag.read_recording(dst)
         assert not got.truncated
         n = len(got.messages["/avc/state"])
-        # at most one 16 KiB chunk (about 190 of these messages) besides the cut part is lost
-        assert fraction * 3000 - 400 < n < fraction * 3000 + 50
+        # every message of the chunks the cut left whole, and at most one 16 KiB chunk (about 100 of these
+        # messages, compressed) besides the cut part is lost
+        assert n == kept and fraction * 3000 - 400 < n
         assert got.messages["/avc/state"] == whole.messages["/avc/state"][:n]
         assert got.parameters() is None  # the parameters were to be written at the end, after the cut
         with AnyReader([dst], default_typestore=bag.typestore()) as reader:
