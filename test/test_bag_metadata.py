@@ -8,11 +8,14 @@ source timestamp, in ``ros2 bag record``) into its publish time. The header stam
 
 from __future__ import annotations
 
+import signal
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from helpers import params_file, processes, start_node
 
 from avc_ros import bag, bagscan
 from avc_ros import interfaces as ifc
@@ -204,3 +207,151 @@ def test_the_offline_hashes_are_the_ones_rclpy_reports():
     reported = _rclpy_hashes(TYPES)
     assert all(h.startswith("RIHS01_") for h in reported.values()), reported
     assert {t: bag.type_hash(t) for t in TYPES} == reported
+
+
+def test_the_recorder_takes_the_hash_the_publishers_announce_as_rosbag2_does():
+    from rclpy.type_hash import TypeHash
+
+    from avc_ros.nodes.recorder_node import type_hash_of
+
+    class Info:
+        topic_type = ifc.STATE_TYPE
+
+        def __init__(self, version, value):
+            self.topic_type_hash = TypeHash(version, value)
+
+    a, b, none = Info(1, bytes(range(32))), Info(1, bytes(32)), Info(0, bytes(32))
+    assert type_hash_of([none, a, a]) == "RIHS01_" + bytes(range(32)).hex()
+    assert type_hash_of([none]) == "" and type_hash_of([]) == ""
+    warned = []
+    assert type_hash_of([a, b], warned.append) == "" and "conflict" in warned[0]
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize("executor", ["events", "single"])
+def test_a_raw_subscription_gets_the_message_info_under_both_executors(executor):
+    """The EventsExecutor of these wheels calls a callback of two parameters with one argument, the
+    (message, info) tuple; the SingleThreadedExecutor with two. with_message_info takes either."""
+    import rclpy
+    from rclpy.context import Context
+    from sensor_msgs.msg import JointState
+
+    from avc_ros.nodes.recorder_node import with_message_info
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("info_probe", context=ctx)
+        got = []
+        node.create_subscription(
+            JointState, "/info_probe/s", with_message_info(lambda d, i: got.append((d, i))), 10, raw=True
+        )
+        pub = node.create_publisher(JointState, "/info_probe/s", 10)
+        if executor == "events":
+            from rclpy.experimental import EventsExecutor
+
+            ex = EventsExecutor(context=ctx)
+        else:
+            from rclpy.executors import SingleThreadedExecutor
+
+            ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        end = time.monotonic() + 10
+        while not pub.get_subscription_count() and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        before = time.time_ns()
+        pub.publish(JointState())
+        after = time.time_ns()
+        while not got and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        ex.shutdown()
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    ((data, info),) = got
+    assert isinstance(data, bytes)
+    assert before <= info["source_timestamp"] <= after and info["source_timestamp"] <= info["received_timestamp"]
+
+
+# -- live: the recorder --------------------------------------------------------------------------------------
+@pytest.mark.graph
+def test_the_recorder_stores_the_send_time_and_the_hash_rclpy_reports(tmp_path):
+    """A driver publishes lockstep-like stamps (near 1970) and notes the wall clock around each publish: each
+    recorded publish time lies in its message's send window, strictly increases in send order, precedes its
+    log time (the receive time) and is not the stamp; each channel carries the hash rclpy reports. Read with
+    the mcap reader (file order), rosbags and the project's reader."""
+    import rclpy
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+
+    from avc_ros.nodes.messages import message_class
+    from avc_ros.nodes.qos import publisher_qos
+
+    out = tmp_path / "bag"
+    params = params_file(tmp_path)
+    n = 40
+    windows: dict[str, dict[int, tuple[int, int]]] = {t: {} for t in GRAPH}  # topic -> stamp -> send window
+    with processes() as procs:
+        rec = start_node(
+            procs, "recorder_node", params, "-p", f"output:={out}", "-p", "compression:=none", log=tmp_path / "r.log"
+        )
+        rclpy.init()
+        node = rclpy.create_node("driver_like")
+        try:
+            pubs = {t: node.create_publisher(message_class(m), t, publisher_qos()) for t, m in GRAPH.items()}
+            end = time.monotonic() + 30
+            while time.monotonic() < end and not all(p.get_subscription_count() for p in pubs.values()):
+                rclpy.spin_once(node, timeout_sec=0.05)
+            assert all(p.get_subscription_count() for p in pubs.values()), (tmp_path / "r.log").read_text()
+            reported = {m: str(node.get_publishers_info_by_topic(t)[0].topic_type_hash) for t, m in GRAPH.items()}
+            start = time.time_ns()
+            for k in range(n):
+                for topic, msgtype in GRAPH.items():
+                    data = _cdr(msgtype, k)
+                    before = time.time_ns()
+                    pubs[topic].publish(data)  # serialized bytes: what was sent is what is recorded
+                    windows[topic][k] = (before, time.time_ns())
+                time.sleep(0.002)
+            for p in pubs.values():
+                p.wait_for_all_acked()
+            time.sleep(0.3)
+        finally:
+            node.destroy_node()
+            rclpy.shutdown()
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait(20) == 0, (tmp_path / "r.log").read_text()
+        stop = time.time_ns()
+    assert all(h.startswith("RIHS01_") for h in reported.values()), reported
+    rows: dict[str, list] = {t: [] for t in GRAPH}
+    with open(bag.find_mcap(out), "rb") as fh:
+        reader = make_reader(fh)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            assert channel.metadata["topic_type_hash"] == reported[schema.name], channel.topic
+            rows[channel.topic].append((message.log_time, message.publish_time, message.data, schema.name))
+    for topic, got in rows.items():
+        assert len(got) == n, topic
+        pubs_ns = [pub for _, pub, _, _ in got]
+        assert pubs_ns == sorted(set(pubs_ns)), topic  # strictly increasing in send (= file) order
+        for k, (log, pub, data, msgtype) in enumerate(got):
+            before, after = windows[topic][k]
+            assert before <= pub <= after, (topic, k, before, pub, after)  # the send time
+            assert pub <= log <= stop, (topic, k)  # received after it was sent, on the same wall clock
+            assert start <= log
+            stamp = _stamp(msgtype, data)
+            assert stamp is None or (stamp == k * H_NS and pub != stamp)  # the sample time stays in the message
+    hashes = _metadata_hashes(out)
+    assert {t: hashes[t] for t in GRAPH} == {t: reported[m] for t, m in GRAPH.items()}
+    with Reader(out) as reader:
+        digests = {c.topic: c.digest for c in reader.connections if c.topic in GRAPH}
+        logs = {t: [] for t in GRAPH}
+        for conn, timestamp, _ in reader.messages():
+            if conn.topic in GRAPH:
+                logs[conn.topic].append(timestamp)
+    assert digests == {t: reported[m] for t, m in GRAPH.items()}
+    ours = bag.read_recording(out)
+    assert {t: ours.type_hashes[t] for t in GRAPH} == digests
+    for topic in GRAPH:
+        assert logs[topic] == [log for log, _, _ in ours.messages[topic]]
+        assert sorted((log, pub) for log, pub, _, _ in rows[topic]) == sorted(
+            (log, pub) for log, pub, _ in ours.messages[topic]
+        )

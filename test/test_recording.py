@@ -97,6 +97,37 @@ def test_mcap_reader_with_the_ros2_decoder_agrees_with_rosbags(lockstep_run):
 
 
 @pytest.mark.graph
+def test_the_recorded_times_and_type_hashes_are_as_rosbag2_writes_them(lockstep_run):
+    """Each channel and metadata.yaml carry the type's RIHS01 hash (the one rclpy reports: test_bag_metadata);
+    each message's publish time is its send time: strictly increasing in the order one publisher sent (the
+    file's order), not after its receive time (the log time), and not its stamp (sim time, near 1970)."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+
+    path = _bag(lockstep_run)
+    rows: dict[str, list] = {}
+    with open(bag.find_mcap(path), "rb") as fh:
+        reader = make_reader(fh)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            assert channel.metadata["topic_type_hash"] == bag.type_hash(schema.name), channel.topic
+            rows.setdefault(channel.topic, []).append(
+                (message.log_time, message.publish_time, schema.name, message.data)
+            )
+    with Reader(path) as r:
+        assert {c.topic: c.digest for c in r.connections} == {t: bag.type_hash(v[0][2]) for t, v in rows.items()}
+    assert all(h.startswith("RIHS01_") for h in bag.read_recording(path).type_hashes.values())
+    for topic, got in rows.items():
+        assert all(pub <= log for log, pub, _, _ in got), topic
+        if topic != "/diagnostics":  # one publisher each; /diagnostics has one per node
+            sent = [pub for _, pub, _, _ in got]
+            assert sent == sorted(set(sent)), topic
+        stamps = [bag.source_time_ns(msgtype, data) for _, _, msgtype, data in got]
+        if topic in ("/avc/state", "/avc/force_command"):
+            assert max(stamps) < 10**10 and min(pub for _, pub, _, _ in got) > 10**18  # 1970 against today
+        assert not any(pub == st for (_, pub, _, _), st in zip(got, stamps, strict=True)), topic
+
+
+@pytest.mark.graph
 def test_the_bag_holds_exactly_what_the_nodes_published(lockstep_run):
     """Each node's final diagnostics count what it sent per topic; the recording has every one of them."""
     rec = bag.read_recording(_bag(lockstep_run))

@@ -5,14 +5,19 @@ with the sample rate. Each topic is subscribed once a publisher is seen, with a
 profile adapted to what its publishers offer (:func:`avc_ros.nodes.qos.adapted_qos`,
 as ``ros2 bag record`` does): a driver's ``create_publisher(JointState, 'avc/state', 10)``
 (reliable, volatile) and a sensor-data publisher (best effort) are recorded as
-well as the graph's own reliable TRANSIENT_LOCAL streams. Log time is the receive time on this node's
-clock (the system clock unless use_sim_time is set); publish time is the
-message's stamp. SIGINT/SIGTERM drain what is still queued and finalise the
-file; the parameters of the run (``parameters_file``) are stored in the bag.
+well as the graph's own reliable TRANSIENT_LOCAL streams. Times and type hashes are what ``ros2 bag record``
+(Jazzy) stores: log time is the middleware's receive timestamp of the message (this node's ROS clock when
+use_sim_time is set), publish time the publisher's source timestamp (the send time; the receive time where
+the middleware gives none), both from the message info rclpy hands over with each serialized message; each
+channel's type description hash is the one the topic's publishers announce (rclpy's
+``TopicEndpointInfo.topic_type_hash``; ``""`` when they announce none or disagree). SIGINT/SIGTERM drain
+what is still queued and finalise the file; the parameters of the run (``parameters_file``) are stored in
+the bag.
 """
 
 from __future__ import annotations
 
+import inspect
 import time
 from pathlib import Path
 
@@ -51,6 +56,44 @@ def _qos_of(info) -> object:
     )
 
 
+def type_hash_of(endpoints, warn=None) -> str:
+    """The topic's type description hash from its publishers' endpoint infos, as ``ros2 bag record`` takes it
+    (rosbag2_transport's ``type_description_hash_for_topic``): the hash they all announce, ``""`` when none
+    announces one (version 0) or two disagree (``warn`` is told)."""
+    found = None
+    for info in endpoints:
+        h = info.topic_type_hash
+        if h.version <= 0:
+            continue
+        if found is None:
+            found = h
+        elif (h.version, h.value) != (found.version, found.value):
+            if warn is not None:
+                warn(f"type description hashes for topic type '{info.topic_type}' conflict: '{found}' != '{h}'")
+            return ""
+    if found is None or found.version != 1:  # RIHS01 is the only version rosbag2 Jazzy writes
+        return ""
+    return str(found)
+
+
+def with_message_info(handler):
+    """A raw subscription's callback that gets ``handler(data, info)``: rclpy passes the message info (a dict
+    with ``source_timestamp`` and ``received_timestamp``, ns) to a callback of two parameters. The
+    SingleThreadedExecutor calls it with the two; the EventsExecutor of these wheels (rclpy 7.1) with one,
+    the ``(data, info)`` tuple. This callback takes either."""
+
+    def callback(*args):
+        if len(args) == 1:
+            args = args[0]
+        handler(*args)
+
+    positional = inspect.Parameter.POSITIONAL_ONLY
+    callback.__signature__ = inspect.Signature(
+        [inspect.Parameter("msg", positional), inspect.Parameter("info", positional)]
+    )
+    return callback
+
+
 class RecorderNode(Node):
     def __init__(self):
         super().__init__("recorder_node")
@@ -84,10 +127,9 @@ class RecorderNode(Node):
             raise ConfigError(f"node recorder_node: subscribe_last = {last!r}: not one of the recorded topics")
         self.started = time.monotonic()
         self.subs = {}
-        # receive time: the system clock (time.time_ns is what rcl's system clock reads, 80x cheaper than
-        # Clock.now()), or the ROS clock (/clock) under use_sim_time
-        sim = self.get_parameter("use_sim_time").value
-        self.now_ns = (lambda: self.get_clock().now().nanoseconds) if sim else time.time_ns
+        # receive time: the middleware's receive timestamp (rosbag2's recv_timestamp), or the ROS clock
+        # (/clock) under use_sim_time, as ros2 bag record --use-sim-time does
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.received = 0
         self.sent = {}  # (diagnostics status name, topic) -> the newest "sent TOPIC" count it reported
         self.discovery = self.create_timer(0.2, self.discover, clock=steady_clock())
@@ -117,7 +159,7 @@ class RecorderNode(Node):
             self.subs[name] = self.create_subscription(
                 cls,
                 name,
-                lambda data, s=slot: self.on_message(s, data),
+                with_message_info(lambda data, info, s=slot: self.on_message(s, data, info)),
                 adapted_qos([p.qos_profile for p in pubs], 10000),
                 raw=True,
             )
@@ -137,15 +179,25 @@ class RecorderNode(Node):
             return True
         return False
 
-    def on_message(self, slot: dict, data: bytes) -> None:
+    def on_message(self, slot: dict, data: bytes, info: dict | None = None) -> None:
         if self.done.done():
             return
+        info = info or {}
+        # rmw gives 0 for a timestamp it does not support: the time of the take stands in for it
+        if self.sim_time:
+            log_ns = self.get_clock().now().nanoseconds
+        else:
+            log_ns = info.get("received_timestamp") or time.time_ns()
+        publish_ns = info.get("source_timestamp") or log_ns
         topic = slot["topic"]
         try:
             if topic is None:  # the channel is written at the first message, when the publishers' QoS is known
                 pubs = self.get_publishers_info_by_topic(slot["name"])
-                topic = slot["topic"] = self.writer.add_topic(slot["name"], slot["type"], [_qos_of(p) for p in pubs])
-            self.writer.write(topic, self.now_ns(), data)
+                digest = type_hash_of(pubs, self.get_logger().warning)
+                topic = slot["topic"] = self.writer.add_topic(
+                    slot["name"], slot["type"], [_qos_of(p) for p in pubs], digest=digest
+                )
+            self.writer.write(topic, log_ns, data, publish_ns)
         except bag.OutputError as e:  # a full disk: say where, end with the documented status
             self.done.set_result((ifc.EXIT_USAGE, str(e)))
             return
