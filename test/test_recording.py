@@ -77,7 +77,7 @@ def test_mcap_reader_with_the_ros2_decoder_agrees_with_rosbags(lockstep_run):
         header = reader.get_header()
         summary = reader.get_summary()
         for _schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=True):
-            got[channel.topic].append((message.publish_time, msg))
+            got[channel.topic].append(((message.log_time, message.publish_time), msg))
     assert header.profile == "ros2"
     assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
     assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
@@ -85,14 +85,46 @@ def test_mcap_reader_with_the_ros2_decoder_agrees_with_rosbags(lockstep_run):
     assert summary.statistics.message_count == sum(len(v) for v in got.values())
     for topic, rows in got.items():
         assert len(rows) == len(expected[topic]), topic
-    for (pub, a), b in zip(got["/avc/state"], expected["/avc/state"], strict=True):
+    for ((log, pub), a), b in zip(got["/avc/state"], expected["/avc/state"], strict=True):
         assert list(a.position) == list(b.position) and list(a.effort) == list(b.effort)
-        assert pub == b.header.stamp.sec * 10**9 + b.header.stamp.nanosec  # publish time = source stamp
+        # publish time = the send time (wall clock, before the receive time), not the stamp (sim time)
+        assert pub <= log and pub != _ns(b)
     for (_, a), b in zip(got["/avc/harmonic_estimate"], expected["/avc/harmonic_estimate"], strict=True):
         assert list(a.data) == list(b.data)
         assert a.layout.dim[0].label == b.layout.dim[0].label
     for (_, a), b in zip(got["/diagnostics"], expected["/diagnostics"], strict=True):
         assert [(kv.key, kv.value) for kv in a.status[0].values] == [(kv.key, kv.value) for kv in b.status[0].values]
+
+
+@pytest.mark.graph
+def test_the_recorded_times_and_type_hashes_are_as_rosbag2_writes_them(lockstep_run):
+    """Each channel and metadata.yaml carry the type's RIHS01 hash (the one rclpy reports: test_bag_metadata);
+    each message's publish time is its send time: strictly increasing in the order one publisher sent (the
+    file's order), not after its receive time (the log time), and not its stamp (sim time, near 1970)."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+
+    path = _bag(lockstep_run)
+    rows: dict[str, list] = {}
+    with open(bag.find_mcap(path), "rb") as fh:
+        reader = make_reader(fh)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            assert channel.metadata["topic_type_hash"] == bag.type_hash(schema.name), channel.topic
+            rows.setdefault(channel.topic, []).append(
+                (message.log_time, message.publish_time, schema.name, message.data)
+            )
+    with Reader(path) as r:
+        assert {c.topic: c.digest for c in r.connections} == {t: bag.type_hash(v[0][2]) for t, v in rows.items()}
+    assert all(h.startswith("RIHS01_") for h in bag.read_recording(path).type_hashes.values())
+    for topic, got in rows.items():
+        assert all(pub <= log for log, pub, _, _ in got), topic
+        if topic != "/diagnostics":  # one publisher each; /diagnostics has one per node
+            sent = [pub for _, pub, _, _ in got]
+            assert sent == sorted(set(sent)), topic
+        stamps = [bag.source_time_ns(msgtype, data) for _, _, msgtype, data in got]
+        if topic in ("/avc/state", "/avc/force_command"):
+            assert max(stamps) < 10**10 and min(pub for _, pub, _, _ in got) > 10**18  # 1970 against today
+        assert not any(pub == st for (_, pub, _, _), st in zip(got, stamps, strict=True)), topic
 
 
 @pytest.mark.graph
@@ -269,13 +301,19 @@ def _small_bag(path: Path, n: int = 3000) -> bag.Recording:
 
 @pytest.mark.graph
 def test_recover_a_cut_bag_keeps_a_byte_exact_prefix_readable_by_rosbags(tmp_path):
+    from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
 
     whole = _small_bag(tmp_path / "whole")
     data = (tmp_path / "whole" / "whole.mcap").read_bytes()
+    with open(tmp_path / "whole" / "whole.mcap", "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
     for fraction in (0.3, 0.77):
         cut = tmp_path / f"cut{fraction}.mcap"
         cut.write_bytes(data[: int(len(data) * fraction)])
+        # what the cut leaves whole: the chunks that end before it (written in log-time order)
+        complete = [c for c in chunks if c.chunk_start_offset + c.chunk_length <= int(len(data) * fraction)]
+        kept = sum(1 for log, _, _ in whole.messages["/avc/state"] if log <= max(c.message_end_time for c in complete))
         dst = tmp_path / f"recovered{fraction}"
         r = avc("bag", "recover", str(cut), "--out", str(dst), timeout=60)
         assert r.returncode == 0, r.stderr
@@ -283,8 +321,9 @@ def test_recover_a_cut_bag_keeps_a_byte_exact_prefix_readable_by_rosbags(tmp_pat
         got = bag.read_recording(dst)
         assert not got.truncated
         n = len(got.messages["/avc/state"])
-        # at most one 16 KiB chunk (about 190 of these messages) besides the cut part is lost
-        assert fraction * 3000 - 400 < n < fraction * 3000 + 50
+        # every message of the chunks the cut left whole, and at most one 16 KiB chunk (about 100 of these
+        # messages, compressed) besides the cut part is lost
+        assert n == kept and fraction * 3000 - 400 < n
         assert got.messages["/avc/state"] == whole.messages["/avc/state"][:n]
         assert got.parameters() is None  # the parameters were to be written at the end, after the cut
         with AnyReader([dst], default_typestore=bag.typestore()) as reader:
