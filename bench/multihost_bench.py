@@ -8,6 +8,7 @@ unless --delay-priority 0). Before each run a ping across the pair measures the 
 bench/results/multihost_bench.json. One run on a noisy machine.
 
     .venv/bin/python bench/multihost_bench.py [--duration 5] [--loss 0 0.01 0.05] [--delay 0 0.0005]
+        [--actuation-delay 0 1]   # 1: the plant's one-sample actuation delay, in the delayed cases
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 from avc_ros import bag, netns  # noqa: E402
 
 
-def case(loss: float, delay: float, duration: float, work: Path, index: int, priority: int = 0) -> dict:
+def case(loss: float, delay: float, duration: float, work: Path, index: int, priority: int = 0, lag: int = 0) -> dict:
+    """One run; ``lag``: the plant's ``actuation_delay`` (samples: 1 gives a remote controller two periods)."""
     out = work / f"case{index}"
     tag = f"b{os.getpid() % 10000}{index}"
     with netns.hosts(tag, loss, loss, subnet=100 + index, delay_a_to_b=delay, delay_b_to_a=delay,
@@ -37,19 +39,21 @@ def case(loss: float, delay: float, duration: float, work: Path, index: int, pri
         cmd = h.exec_prefix(h.a) + [
             sys.executable, "-m", "avc_ros.cli", "run", "--mode", "realtime", "--duration", str(duration),
             "--out", str(out), "--place", f"identifier={h.b},controller={h.b}",
+            "--set", f"plant_node.actuation_delay={lag}", "--set", f"controller_node.actuation_delay={lag}",
         ]  # fmt: skip
         r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=120 + 20 * duration)
         packets = (h.packets(h.a), h.packets(h.b))
     # exit 3: the run completed with faults (the command watchdog zeroed samples whose command came late):
     # that is a result of the case, counted below, not a failure of the run
     if r.returncode not in (0, 3) or not (out / "metrics.json").exists():
-        return {"loss": loss, "delay_ms": delay * 1e3, "error": (r.stderr or r.stdout)[-400:]}
+        return {"loss": loss, "delay_ms": delay * 1e3, "actuation_delay": lag, "error": (r.stderr or r.stdout)[-400:]}
     m = json.loads((out / "metrics.json").read_text())
     faults = {f["fault"]: f["count"] for f in m.get("faults") or []}
     rec = bag.read_recording(out / "bag")
     return {
         "loss": loss,
         "delay_ms": delay * 1e3,
+        "actuation_delay": lag,
         "rtt_ms": ping["rtt_avg_s"] * 1e3 if ping["rtt_avg_s"] is not None else None,
         "ping": ping,
         "delay_programs": h.delay_stats,
@@ -77,19 +81,27 @@ def main() -> int:
     # a link's delay does not wait for a CPU: at normal scheduling the programs' wake-ups queue behind the
     # graph's processes (held 0.66-0.82 ms on average for 0.5 ms on a loaded machine, 0.54 ms at priority 10)
     ap.add_argument("--delay-priority", type=int, default=10, help="SCHED_FIFO priority of the delay programs")
+    ap.add_argument(
+        "--actuation-delay", type=int, nargs="+", default=[0, 1], choices=[0, 1],
+        help="the plant's actuation_delay (samples); 1 is run with the link delay only",
+    )  # fmt: skip
     args = ap.parse_args()
     why = netns.available()
     if why:
         raise SystemExit(f"multihost_bench: {why}")
-    cases = [(p, d) for p in args.loss for d in args.delay]
+    # the one-sample actuation delay matters where the link delays: it is run there only
+    cases = [(p, d, lag) for p in args.loss for d in args.delay for lag in args.actuation_delay if d > 0 or lag == 0]
     with tempfile.TemporaryDirectory(prefix="avc-multihost-") as tmp:
-        rows = [case(p, d, args.duration, Path(tmp), i, args.delay_priority) for i, (p, d) in enumerate(cases)]
-    cols = ["loss", "delay_ms", "rtt_ms", "rate_hz", "latency_p50_ms", "latency_p99_ms", "late", "watchdog_zero",
-            "omega_err_0.2", "attenuation_db", "commands_recorded", "packets_a_to_b", "packets_b_to_a"]  # fmt: skip
+        rows = [
+            case(p, d, args.duration, Path(tmp), i, args.delay_priority, lag) for i, (p, d, lag) in enumerate(cases)
+        ]
+    cols = ["loss", "delay_ms", "actuation_delay", "rtt_ms", "rate_hz", "latency_p50_ms", "latency_p99_ms", "late",
+            "watchdog_zero", "omega_err_0.2", "attenuation_db", "commands_recorded", "packets_a_to_b",
+            "packets_b_to_a"]  # fmt: skip
     print(" | ".join(cols))
     for r in rows:
         if "error" in r:
-            print(f"{r['loss']:.0%} | {r['delay_ms']:.3g} | failed: {r['error']}")
+            print(f"{r['loss']:.0%} | {r['delay_ms']:.3g} | {r['actuation_delay']} | failed: {r['error']}")
             continue
         print(" | ".join(f"{r[c]:.3g}" if isinstance(r[c], float) else str(r[c]) for c in cols))
     res = ROOT / "bench" / "results"
