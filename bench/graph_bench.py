@@ -37,6 +37,7 @@ TARGETS = {
     "composed": "p99 <= 0.30 ms, late <= 0.01 %, max <= 1 ms",
     "composed-fifo": "p99 <= 0.25 ms, at most 1 late sample in 67,860",
     "composed-fifo-hog": "late <= 0.1 %, the recorder loses nothing",
+    "composed-identifier": "reported (the identifier hosted in the loop process too, as in lockstep)",
     "processes": "reported",
     "lockstep-composed": ">= 5x faster than real time, = offline to 1e-9",
 }
@@ -58,6 +59,20 @@ def cpu_hog(seconds: float, n: int | None = None):
             p.wait()
 
 
+@contextlib.contextmanager
+def hosting_identifier(on: bool):
+    """The loop process hosts the identifier too, in real time as in lockstep (graph_plan.composed_nodes)."""
+    from avc_ros import graph_plan
+
+    before = graph_plan.COMPOSED_NODES
+    if on:
+        graph_plan.COMPOSED_NODES = graph_plan.COMPOSED_NODES_LOCKSTEP
+    try:
+        yield
+    finally:
+        graph_plan.COMPOSED_NODES = before
+
+
 def case(name, mode, layout, duration, workdir, priority=0, hog=False):
     overrides = [f"all.timing_mode={mode}", f"plant_node.duration={duration}"]
     if priority:
@@ -65,10 +80,7 @@ def case(name, mode, layout, duration, workdir, priority=0, hog=False):
     cfg = load_config(None, overrides)
     out = Path(workdir) / name
     timeout = 120 + 20 * duration
-    if hog:
-        with cpu_hog(timeout):
-            run = run_graph(cfg, out, out / "bag", timeout=timeout, layout=layout)
-    else:
+    with hosting_identifier(name == "composed-identifier"), cpu_hog(timeout) if hog else contextlib.nullcontext():
         run = run_graph(cfg, out, out / "bag", timeout=timeout, layout=layout)
     rec = bag.read_recording(out / "bag")
     stats = analysis.plant_statistics(rec)
@@ -129,6 +141,7 @@ def main() -> int:
         ("composed", "realtime", "composed", args.seconds, 0, False),
         ("composed-fifo", "realtime", "composed", args.seconds, args.priority, False),
         ("composed-fifo-hog", "realtime", "composed", args.seconds, args.priority, True),
+        ("composed-identifier", "realtime", "composed", args.seconds, 0, False),
         ("processes", "realtime", "processes", args.seconds, 0, False),
         ("lockstep-composed", "lockstep", "composed", args.lockstep_seconds, 0, False),
     ]
@@ -167,7 +180,9 @@ def main() -> int:
             f(r["latency_max_ms"], ".2f"),
             late,
             str(gaps),
-            "/".join(f(cpu.get(n), ".0%") for n in (loop, "identifier_node", "recorder_node")),
+            "/".join(
+                f(cpu.get(n), ".0%") if n in cpu else "in loop" for n in (loop, "identifier_node", "recorder_node")
+            ),
         )
     Console(width=160).print(table)
     out = Path(__file__).resolve().parent / "results"
