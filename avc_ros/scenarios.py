@@ -17,18 +17,16 @@ from .core.plant import MassSpringDamper, MassSpringDamperParameters
 from .core.simulation import SimulationResult, simulate_closed_loop
 
 
-def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, SimulationResult, SimulationResult]:
-    """Section 6 offline (``avc sim``): the closed loop of ``cfg`` for ``duration`` s and its uncontrolled
-    companion (u = 0), with the metrics of :mod:`avc_ros.core.metrics`; returns (metrics, result, uncontrolled).
-
-    ``progress(done, total)`` is called as the closed loop advances."""
+def closed_loop(cfg: Config, duration: float, law=None, progress=None) -> tuple[SimulationResult, SimulationResult]:
+    """The closed loop of ``cfg`` for ``duration`` s (with ``law`` instead of the configured control law, if
+    given) and its uncontrolled companion (u = 0): (result, uncontrolled)."""
     plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
     h = plant["sample_period"]
     result = simulate_closed_loop(
         sc.build_plant(plant),
         sc.build_sensor(plant),
         sc.build_estimator(ident, h),
-        build_law(ctrl, h),
+        build_law(ctrl, h) if law is None else law,
         sc.build_trajectory(ctrl),
         h,
         duration,
@@ -36,6 +34,17 @@ def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, Simulati
         actuation_delay=plant["actuation_delay"],
     )
     uncontrolled = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), None, None, None, h, duration)
+    return result, uncontrolled
+
+
+def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, SimulationResult, SimulationResult]:
+    """Section 6 offline (``avc sim``): the closed loop of ``cfg`` for ``duration`` s and its uncontrolled
+    companion (u = 0), with the metrics of :mod:`avc_ros.core.metrics`; returns (metrics, result, uncontrolled).
+
+    ``progress(done, total)`` is called as the closed loop advances."""
+    plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
+    h = plant["sample_period"]
+    result, uncontrolled = closed_loop(cfg, duration, progress=progress)
     start = ident.get("start_time", 0.0)
     metrics = identification_metrics(
         result.series,

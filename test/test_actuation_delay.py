@@ -24,7 +24,7 @@ from avc_ros.drivers.host import ACCEPTED, HostLoop
 from avc_ros.drivers.safety import SafetyLimits
 from avc_ros.drivers.sim import SimDriver
 from avc_ros.drivers.udp import UdpDriver
-from avc_ros.scenarios import run_sim
+from avc_ros.scenarios import closed_loop, run_sim
 
 CONFIG = ROOT / "config" / "avc.yaml"
 DELAY = ["/**.actuation_delay=1"]
@@ -34,20 +34,9 @@ SECTION6 = 20.0  # s: the chapter's section 6 run (the steady window starts 2 s 
 # -- offline: the compensation is what makes the delay harmless ----------------------------------------------
 def _uncompensated(duration: float) -> dict:
     """Delay 1 in the plant, the chapter's law unaware of it (built from a section with no delay)."""
-    cfg = load_config(CONFIG)
-    plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
-    h = plant["sample_period"]
-    r = simulate_closed_loop(
-        sc.build_plant(plant),
-        sc.build_sensor(plant),
-        sc.build_estimator(ident, h),
-        build_law(ctrl, h),
-        sc.build_trajectory(ctrl),
-        h,
-        duration,
-        actuation_delay=1,
-    )
-    free = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), None, None, None, h, duration)
+    cfg = load_config(CONFIG, DELAY)
+    ctrl = load_config(CONFIG).section("controller_node")
+    r, free = closed_loop(cfg, duration, law=build_law(ctrl, ctrl["sample_period"]))
     return tracking_metrics(r.series, ctrl["reference_end"], free.series["x1"])
 
 
