@@ -2,6 +2,9 @@
 
 No rclpy needed. Samples are aligned on the state stamps (the plant's sample
 times); repeated stamps (lockstep retries, republished commands) count once.
+States the plant published while not actuating (``frame_id = "inactive"``,
+:func:`avc_ros.interfaces.is_inactive_state`) are not loop samples: they are
+left out of the series (:func:`loop_states`) and counted (``inactive_states``).
 """
 
 from __future__ import annotations
@@ -76,12 +79,37 @@ def stamp_outliers(stamps: np.ndarray) -> np.ndarray:
     return np.abs(stamps - median) > max(OUTLIER_S * 1e9, OUTLIER_STEPS * step)
 
 
+def loop_states(rec: bag.Recording) -> list:
+    """The recording's state messages (log ns, publish ns, CDR) that are loop samples: those marked as not
+    actuating (the plant's states while inactive) left out."""
+    return [row for row in rec.messages.get(STATE, ()) if not ifc.is_inactive_state(row[2])]
+
+
+def inactive_state_count(rec: bag.Recording) -> int:
+    """How many of the recording's states the plant published while not actuating."""
+    return sum(1 for row in rec.messages.get(STATE, ()) if ifc.is_inactive_state(row[2]))
+
+
+def _loop_only(rec: bag.Recording) -> bag.Recording:
+    """``rec`` itself if it holds no inactive state, else a shallow copy whose state topic has the loop samples
+    only."""
+    import copy
+
+    loop = loop_states(rec)
+    if len(loop) == len(rec.messages.get(STATE, ())):
+        return rec
+    view = copy.copy(rec)
+    view.messages = {**rec.messages, STATE: loop}
+    return view
+
+
 def load_series(rec: bag.Recording) -> Series:
     """Columns t, x1, v1, x2, v2, u_applied and, where recorded, u, f, f_e, omega_e, amplitude_e, phase_e.
 
     State stamps far from their neighbours' (:func:`stamp_outliers`) are refused;
-    they are in ``series.outliers``.
+    they are in ``series.outliers``. States marked as not actuating are left out (:func:`loop_states`).
     """
+    rec = _loop_only(rec)
     if STATE not in rec.types or not rec.messages[STATE]:
         raise bag.BagError(
             f"{rec.mcap_file}: no {STATE} messages; this recording has {sorted(rec.types) or 'no topics'}"
@@ -328,7 +356,7 @@ def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
     if STATE not in rec.messages or COMMAND not in rec.messages:
         return None
     seen: dict[int, int] = {}
-    for log, pub, _ in rec.messages[STATE]:
+    for log, pub, _ in loop_states(rec):
         seen.setdefault(pub, log)
     out = []
     done = set()
@@ -380,6 +408,9 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer) -> tuple[dict
         # the force the plant applied (the state's effort), whoever commanded it: a rogue publisher's too
         metrics["u_applied_max_abs"] = float(np.nanmax(np.abs(series["u_applied"])))
     metrics["faults"] = faults_of(stats) if stats else []
+    n_inactive = inactive_state_count(rec)
+    if n_inactive:  # states of the plant while not actuating: recorded, not part of the series
+        metrics["inactive_states"] = n_inactive
     if rec.truncated:
         metrics["truncated"] = True
     warnings = []

@@ -127,6 +127,13 @@ SCHEMA: dict[str, dict[str, Param]] = {
             "a fault (lockstep timeout, lost target) ends the process with status 3 after on_error (avc run sets "
             "it); false: the node stays up, unconfigured with zero force, until configure and activate",
         ),
+        "inactive_state_rate": Param(
+            10.0,
+            "rate (Hz, wall clock) of the measured state published while not actuating (configured, not running), "
+            "marked header.frame_id = 'inactive', zero force; 0 = none",
+            "nonnegative",
+            high=1000.0,
+        ),
         "publish_clock": Param(True, "publish /clock with the sample time (use_sim_time for the other nodes)"),
         "clock_period": Param(
             0.01,

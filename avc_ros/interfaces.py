@@ -7,6 +7,8 @@ QoS, timing, faults); this module is its single source in code.
 
 from __future__ import annotations
 
+import struct
+
 from .core.estimator import STAGES as STAGES
 from .core.state import CartState
 
@@ -59,6 +61,24 @@ JOINT_NAMES = ("primary_cart", "absorber_cart")
 #: frame_id of the force messages: the absorber actuator acts between the carts, the disturbance on the primary.
 FORCE_FRAME = "absorber_cart"
 DISTURBANCE_FRAME = "primary_cart"
+#: header.frame_id of a state the plant publishes while it is not actuating (its driver configured but not active:
+#: the node inactive, or active and waiting for the graph): the measured state at a low rate
+#: (``inactive_state_rate``), zero force applied. Not a loop sample: the identifier does not integrate it, the
+#: controller does not answer it, the analysis leaves it out of the run's series. Loop samples have frame_id "".
+INACTIVE_STATE_FRAME = "inactive"
+_INACTIVE_FRAME_CDR = {
+    little: struct.pack("<I" if little else ">I", len(INACTIVE_STATE_FRAME) + 1) + INACTIVE_STATE_FRAME.encode() + b"\0"
+    for little in (True, False)
+}
+
+
+def is_inactive_state(cdr: bytes) -> bool:
+    """Whether a serialized state (JointState CDR) is marked as not actuating (:data:`INACTIVE_STATE_FRAME`).
+
+    The header's frame_id follows the stamp: its length at byte 12, its characters from byte 16."""
+    want = _INACTIVE_FRAME_CDR[len(cdr) > 1 and cdr[1] == 1]
+    return cdr[12 : 12 + len(want)] == want
+
 
 #: Fields of the harmonic estimate (Float64MultiArray.data), in order; the layout's one dimension is labelled
 #: with them, comma-separated. Times in s, omega in rad/s, forces in N, phase in rad.

@@ -55,6 +55,7 @@
     udp_force_gain: 1.0              # udp driver: target force units per N
     udp_timeout: 0.1                 # s, udp driver: no state packet for this long is a fault
     autostart: true                  # configure + activate itself (a managed node; avc run performs them)
+    inactive_state_rate: 10.0        # Hz, the state while not actuating (frame_id 'inactive', zero force); 0 = none
     publish_clock: true              # /clock = sample time, for use_sim_time
     clock_period: 0.01               # s of sample time between /clock messages (message stamps are exact)
 

@@ -122,6 +122,14 @@ class Driver:
             raise DriverError(f"driver {self.name}: read() while {self.state}")
         return self.on_read(timeout)
 
+    def read_inactive(self) -> Sample | None:
+        """While inactive (actuator off, zero force): the newest measurement, for the host's low-rate state
+        (``inactive_state_rate``); None if there is none new. Never waits; raises DriverError if the hardware
+        cannot be read. Not a loop sample: the host does not observe it (no sample count, no travel check)."""
+        if self.state != "inactive":
+            raise DriverError(f"driver {self.name}: read_inactive() while {self.state}")
+        return self.on_read_inactive()
+
     def write(self, force: float) -> None:
         """Apply ``force`` (N, already limited by the host) from the last sample read on; only while active."""
         if self.state != "active":
@@ -166,6 +174,21 @@ class Driver:
     def on_write(self, force: float) -> None:
         """Apply ``force`` (N), already limited by the host, from the last sample read on."""
         raise NotImplementedError
+
+    #: on_read_inactive's bound on the samples taken per call (a driver whose every read is new)
+    INACTIVE_READ_LIMIT = 100_000
+
+    def on_read_inactive(self) -> Sample | None:
+        """The newest sample while inactive. By default every waiting sample is taken (``on_read(0)``) and the
+        newest returned; a driver that cannot read while inactive raises DriverError, one whose time does not
+        pass while inactive (a simulation) overrides it."""
+        newest = None
+        for _ in range(self.INACTIVE_READ_LIMIT):
+            s = self.on_read(0.0)
+            if s is None:
+                break
+            newest = s
+        return newest
 
 
 #: The built-in drivers (``driver`` -> "module:Class").

@@ -17,6 +17,17 @@ class SimDriver(Driver):
     the next sample, exactly as :func:`avc_ros.core.simulation.simulate_closed_loop`.
     Inactive (actuator off), each further ``read()`` lets one period pass at zero force.
 
+    ``read_inactive()`` (the plant node's low-rate state while not actuating) holds
+    the plant: it returns the measurement at the current sample time, which the
+    next loop ``read()`` then delivers unchanged (the sensor measures each sample
+    once), and time does not pass. The simulation's time is the run's sample
+    clock: it advances with the loop only (lockstep, or the realtime ticks, whose
+    base continues the sample count after a deactivation). A simulation that
+    evolved while inactive would start or resume the run from a state that depends
+    on how long the graph took to connect, and a lockstep run would no longer be
+    ``avc sim``'s arithmetic. A real plant does evolve (the ``udp`` driver reports
+    the target's live samples).
+
     ``sim_travel_brake`` (N s/m, default 0 = none): a cart beyond its travel limit
     (``x1_limit``, ``x2_limit``) is braked by viscous damping against the ground,
     as end-stop dampers or a brake would. The real ECP has neither: on a travel
@@ -45,6 +56,7 @@ class SimDriver(Driver):
         self.t0 = self.plant.t
         self.applied = 0.0
         self.unread = True
+        self.measured = None  # (k, Sample): the measurement of sample k, taken once
         self.brake = params.get("sim_travel_brake", 0.0)
         self.limits = (params["x1_limit"], params["x2_limit"])
         self.damping = self.plant.p
@@ -61,7 +73,17 @@ class SimDriver(Driver):
         if not self.unread:
             return None
         self.unread = False
-        return Sample(self.t, self.sensor.measure(*self.plant.state), self.applied)
+        return self._measure()
+
+    def _measure(self) -> Sample:
+        """The measurement of the current sample (the sensor is stateful: it measures each sample once)."""
+        if self.measured is None or self.measured[0] != self.k:
+            self.measured = (self.k, Sample(self.t, self.sensor.measure(*self.plant.state), self.applied))
+        return self.measured[1]
+
+    def on_read_inactive(self) -> Sample:
+        """The current sample's measurement, held (time does not pass); zero force is applied now."""
+        return dataclasses.replace(self._measure(), applied=0.0)
 
     def true_disturbance(self) -> float:
         """f(t) at the current sample (N); only a simulation knows it."""

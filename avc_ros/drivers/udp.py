@@ -243,7 +243,21 @@ class UdpDriver(Driver):
                     )
                 raise DriverError(f"driver udp: no packet from {where} for {self.timeout} s")
             return None
-        flags, t_ns, e1, e2, applied = self.queue.popleft()
+        return self._deliver(self.queue.popleft())
+
+    def on_read_inactive(self) -> Sample | None:
+        """The newest state the target sent while the actuator is not enabled (the target applies zero force and
+        may keep sending: the reference target does after a deactivation, and sends nothing before the first
+        enabling command). Every waiting state is taken in order (velocities, counters); silence is no fault
+        here: nothing is actuated (``udp_timeout`` applies while active)."""
+        self._drain()
+        newest = None
+        while self.queue:
+            newest = self._deliver(self.queue.popleft())
+        return newest
+
+    def _deliver(self, entry) -> Sample:
+        flags, t_ns, e1, e2, applied = entry
         if flags & FLAG_FAULT and not self.target_fault:
             self.counters["target_faults"] += 1
         self.target_fault = bool(flags & FLAG_FAULT)

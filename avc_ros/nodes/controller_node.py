@@ -90,6 +90,7 @@ class ControllerNode(AvcNode):
         self.counts = dict(commands=0, rejected_states=0, rejected_estimates=0, duplicate_states=0)
         self.counts.update(ahead_states=0, ahead_estimates=0, out_of_order_states=0, rebased=0)
         self.counts.update(saturated=0, nonfinite_forces=0)
+        self.counts["inactive_states"] = 0  # states marked as not actuating: never answered with a command
         self.rate = RateMeter()
         self.last_state_wall = None
         self.stale = False

@@ -78,6 +78,7 @@ class IdentifierNode(AvcNode):
         self.gate = stamps.StampGate()
         self.counts = dict(samples=0, rejected_states=0, duplicate_states=0, out_of_order_states=0)
         self.counts["restart_requests"] = 0
+        self.counts["inactive_states"] = 0  # states marked as not actuating: not integrated / not answered
         self.counts.update(ahead_states=0, rebased=0)
         self.rate = RateMeter()
         self.last_state_wall = None

@@ -25,18 +25,21 @@ def stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def joint_state(stamp, state: CartState, applied: float = 0.0):
+def joint_state(stamp, state: CartState, applied: float = 0.0, frame_id: str = ""):
     """The state message: positions (m), velocities (m/s) of the carts (:data:`avc_ros.interfaces.JOINT_NAMES`).
 
     ``effort`` is [0, applied]: the force (N) the actuator between the carts was
     applying when the sample was taken (the command of the previous sample, as
-    clipped and held by the plant); the primary cart has no actuator.
+    clipped and held by the plant); the primary cart has no actuator. ``frame_id``
+    is "" for a loop sample, :data:`avc_ros.interfaces.INACTIVE_STATE_FRAME` for a
+    state published while the plant is not actuating.
     """
     from sensor_msgs.msg import JointState
 
     s = state.with_velocities()
     msg = JointState()
     msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
     msg.name = list(ifc.JOINT_NAMES)
     msg.position = [s.x1, s.x2]
     msg.velocity = [s.v1, s.v2]
@@ -120,8 +123,14 @@ def shape(name: str):
             msg.effort = [v[4], v[5]]
             return msg
 
+        def inactive_state(stamp, v):
+            msg = state(stamp, v)
+            msg.header.frame_id = ifc.INACTIVE_STATE_FRAME
+            return msg
+
         builders = {
             "state": (JointState, state, 6, True),
+            "inactive_state": (JointState, inactive_state, 6, True),
             "command": (WrenchStamped, lambda st, v: wrench(st, v[0], ifc.FORCE_FRAME), 1, True),
             "disturbance": (WrenchStamped, lambda st, v: wrench(st, v[0], ifc.DISTURBANCE_FRAME), 1, True),
             "estimate": (Float64MultiArray, lambda st, v: estimate_message(v), len(ifc.ESTIMATE_FIELDS), False),
@@ -141,6 +150,8 @@ def read_state(data: bytes):
     fast = sh.decode(data)
     if fast is None:
         msg = sh.deserialize(data)
+        if msg.header.frame_id == ifc.INACTIVE_STATE_FRAME:
+            return f"frame_id {ifc.INACTIVE_STATE_FRAME!r}: the plant is not actuating (not a loop sample)"
         parsed = parse_joint_state(msg)
         if isinstance(parsed, str):
             return parsed
@@ -152,9 +163,10 @@ def read_state(data: bytes):
     return sec, nsec, state, applied
 
 
-def encode_state(sec: int, nanosec: int, state: CartState, applied: float) -> bytes:
-    """CDR bytes of the state message (the fast path)."""
-    return shape("state").encode(sec, nanosec, ifc.state_wire_values(state, applied))
+def encode_state(sec: int, nanosec: int, state: CartState, applied: float, inactive: bool = False) -> bytes:
+    """CDR bytes of the state message (the fast path); ``inactive``: marked as not actuating
+    (:data:`avc_ros.interfaces.INACTIVE_STATE_FRAME`)."""
+    return shape("inactive_state" if inactive else "state").encode(sec, nanosec, ifc.state_wire_values(state, applied))
 
 
 #: frame_id of each force shape (the contract: :mod:`avc_ros.interfaces`)
@@ -207,8 +219,13 @@ def take_state(node, data: bytes):
     """(sec, nanosec, state, applied force, stamp ns) of a serialized state for ``node``, or None.
 
     A rejected state is counted in ``node.counts["rejected_states"]`` and logged
-    through the node's throttle ``node.warn``.
+    through the node's throttle ``node.warn``. A state marked as not actuating
+    (:func:`avc_ros.interfaces.is_inactive_state`) is not a loop sample: it is
+    counted in ``node.counts["inactive_states"]`` and not returned.
     """
+    if ifc.is_inactive_state(data):
+        node.counts["inactive_states"] = node.counts.get("inactive_states", 0) + 1
+        return None
     state = read_state(data)
     if isinstance(state, str):
         node.counts["rejected_states"] += 1

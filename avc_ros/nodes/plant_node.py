@@ -10,6 +10,14 @@ watchdog), whichever driver is hosted. The driver is configured when the node
 starts, activated when the graph is connected and the run begins, and
 deactivated (zero force) and shut down on exit, on a fault and on Ctrl-C.
 
+While it is not actuating (the driver configured but not active: the node
+inactive, after a deactivation too, or active and waiting for the graph), the
+plant publishes the measured state at ``inactive_state_rate`` (wall clock),
+marked ``header.frame_id = "inactive"`` (:data:`avc_ros.interfaces.INACTIVE_STATE_FRAME`)
+with zero force, as ros2_control reads its hardware while inactive
+(:meth:`PlantNode.on_inactive_tick`). Unconfigured (before configure, after
+cleanup or error processing) the driver is released and nothing is published.
+
 The timing modes (lockstep, realtime with a sample-synchronous driver, realtime
 with a driver on its own clock) are in :mod:`avc_ros.nodes.plant_timing`; the
 host loop (samples, command acceptance, the safety limits) is
@@ -19,6 +27,7 @@ host loop (samples, command acceptance, the safety limits) is
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
@@ -27,7 +36,7 @@ from .. import drivers
 from .. import interfaces as ifc
 from ..config import ConfigError
 from ..drivers.base import DriverError
-from ..drivers.host import HostLoop
+from ..drivers.host import HostLoop, stamp_ns
 from ..drivers.safety import SafetyLimits
 from . import messages as m
 from . import qos, realtime
@@ -94,7 +103,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.latency_sent = 0.0
         self.flush_publishers += [self.pub_state, self.pub_disturbance, self.pub_latency]
         self.sub_command = self.create_subscription(
-            WrenchStamped, ifc.COMMAND_TOPIC, self.on_command, sub_qos, raw=True
+            WrenchStamped, ifc.COMMAND_TOPIC, self.on_command_message, sub_qos, raw=True
         )
         self.create_service(Trigger, "~/reset_fault", self.on_reset)
         self.force_shape = m.shape("disturbance")
@@ -109,12 +118,16 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.latency = LatencyStats()
         self.rate = RateMeter()
         self.counts = dict(retransmits=0, refused_transitions=0)
+        # not actuating: marked states published, driver reads that failed, commands that came while not running
+        self.counts.update(inactive_states=0, inactive_read_errors=0, commands_while_inactive=0)
         self.fault = ""
         self.last_publish_wall = 0.0
         self.wait_since = None
         self.most_command_publishers = (0, "")  # (count, their nodes) at the most seen during the run
 
         self.create_timer(0.05, self.on_watch, clock=steady_clock())
+        if p["inactive_state_rate"] > 0:
+            self.create_timer(1.0 / p["inactive_state_rate"], self.on_inactive_tick, clock=steady_clock())
         self.tick_timer = None
         mode = p["timing_mode"]
         self.get_logger().info(
@@ -261,6 +274,39 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         if host.safety.fault and not self.fault:
             self.warn(self.get_logger().error, f"travel fault: {host.safety.fault}; zero force until ~/reset_fault")
 
+    # -- not actuating ---------------------------------------------------------------------
+    def on_inactive_tick(self) -> None:
+        """While the driver is configured but not active (and the run not running): its newest measurement,
+        published on the state topic marked as not actuating (``frame_id`` :data:`ifc.INACTIVE_STATE_FRAME`),
+        with the force the driver reports applying (zero: the actuator is off). Not observed by the host loop:
+        no sample count, no travel check (nothing is actuated). A read that fails is counted, not a fault."""
+        if self.started or self.done.done() or self.driver.state != "inactive":
+            return
+        try:
+            s = self.driver.read_inactive()
+        except DriverError as e:
+            self.counts["inactive_read_errors"] += 1
+            self.warn(self.get_logger().warning, f"reading the driver while inactive: {e}")
+            return
+        if s is None:
+            return
+        applied = 0.0 if s.applied is None else s.applied
+        state = s.state.with_velocities()
+        if not all(math.isfinite(v) for v in (*state, applied, s.t)):
+            self.counts["inactive_read_errors"] += 1
+            return
+        sec, nsec = m.stamp_of_ns(stamp_ns(s.t))
+        self.send(self.pub_state, m.encode_state(sec, nsec, state, applied, inactive=True))
+        self.counts["inactive_states"] += 1
+
+    def on_command_message(self, data: bytes) -> None:
+        """A force command: taken only while the run is running (the actuator active); one that comes while
+        not actuating (it answers nothing the loop published, or came after a deactivation) is counted."""
+        if not self.started:
+            self.counts["commands_while_inactive"] += 1
+            return
+        self.on_command(data)
+
     def publish_secondary(self) -> None:
         """The newest sample's true disturbance and ``/clock`` (when due), once: off the critical path."""
         if self.secondary is None:
@@ -313,6 +359,8 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         n_pub, pub_nodes = self.command_publishers()
         stats["command_publishers"] = n_pub
         stats["command_publishers_max"], stats["command_publisher_nodes"] = self.most_command_publishers
+        stats["lifecycle_state"] = self.lifecycle_state()
+        stats["actuating"] = self.driver.state == "active"  # False: zero force, states marked inactive
         if self.fault or self.host.safety.fault:
             level, text = 2, self.fault or f"travel fault: {self.host.safety.fault}"
         elif n_pub > 1:  # a second controller, or a rogue publisher: the plant applies whichever answers first
@@ -320,7 +368,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         elif self.most_command_publishers[0] > 1:
             level, text = 2, f"there were {self.most_command_publishers[0]} command publishers during the run"
         elif not self.started:
-            level, text = 1, "waiting for the graph"
+            level, text = 1, "waiting for the graph" if self.active else f"{self.lifecycle_state()}: not actuating"
         elif self.realtime and stats["late_command_fraction"] and stats["late_command_fraction"] > 0.01:
             level, text = 1, "more than 1 % of the commands late"
         else:
