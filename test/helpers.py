@@ -122,11 +122,11 @@ class Probe:
             if until is not None and until():
                 return
 
-    def state(self, k: int, x1=0.001, v1=0.0, x2=0.0, v2=0.0, names=None) -> None:
+    def state(self, k: int, x1=0.001, v1=0.0, x2=0.0, v2=0.0, names=None, frame_id="") -> None:
         from avc_ros.core.state import CartState
         from avc_ros.nodes.messages import joint_state, to_stamp
 
-        msg = joint_state(to_stamp(k * 0.000884), CartState(x1, v1, x2, v2))
+        msg = joint_state(to_stamp(k * 0.000884), CartState(x1, v1, x2, v2), frame_id=frame_id)
         if names is not None:
             msg.name = names
         self.pub.publish(msg)
