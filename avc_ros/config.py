@@ -129,7 +129,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         ),
         "inactive_state_rate": Param(
             10.0,
-            "rate (Hz, wall clock) of the measured state published while not actuating (configured, not running), "
+            "rate (Hz, wall clock) of the measured state published while inactive (configured, not active), "
             "marked header.frame_id = 'inactive', zero force; 0 = none",
             "nonnegative",
             high=1000.0,

@@ -61,8 +61,8 @@ JOINT_NAMES = ("primary_cart", "absorber_cart")
 #: frame_id of the force messages: the absorber actuator acts between the carts, the disturbance on the primary.
 FORCE_FRAME = "absorber_cart"
 DISTURBANCE_FRAME = "primary_cart"
-#: header.frame_id of a state the plant publishes while it is not actuating (its driver configured but not active:
-#: the node inactive, or active and waiting for the graph): the measured state at a low rate
+#: header.frame_id of a state the plant publishes while it is not actuating (the node inactive: configured but not
+#: active, also after a deactivation): the measured state at a low rate
 #: (``inactive_state_rate``), zero force applied. Not a loop sample: the identifier does not integrate it, the
 #: controller does not answer it, the analysis leaves it out of the run's series. Loop samples have frame_id "".
 INACTIVE_STATE_FRAME = "inactive"

@@ -10,13 +10,14 @@ watchdog), whichever driver is hosted. The driver is configured when the node
 starts, activated when the graph is connected and the run begins, and
 deactivated (zero force) and shut down on exit, on a fault and on Ctrl-C.
 
-While it is not actuating (the driver configured but not active: the node
-inactive, after a deactivation too, or active and waiting for the graph), the
-plant publishes the measured state at ``inactive_state_rate`` (wall clock),
+While it is inactive (configured but not active, after a deactivation too),
+the plant publishes the measured state at ``inactive_state_rate`` (wall clock),
 marked ``header.frame_id = "inactive"`` (:data:`avc_ros.interfaces.INACTIVE_STATE_FRAME`)
 with zero force, as ros2_control reads its hardware while inactive
 (:meth:`PlantNode.on_inactive_tick`). Unconfigured (before configure, after
-cleanup or error processing) the driver is released and nothing is published.
+cleanup or error processing) the driver is released and nothing is published;
+active and waiting for the graph, nothing either (with ``autostart`` the first
+state a consumer sees is still the run's first sample).
 
 The timing modes (lockstep, realtime with a sample-synchronous driver, realtime
 with a driver on its own clock) are in :mod:`avc_ros.nodes.plant_timing`; the
@@ -276,11 +277,11 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
 
     # -- not actuating ---------------------------------------------------------------------
     def on_inactive_tick(self) -> None:
-        """While the driver is configured but not active (and the run not running): its newest measurement,
+        """While the node is inactive (the driver configured but not active): the driver's newest measurement,
         published on the state topic marked as not actuating (``frame_id`` :data:`ifc.INACTIVE_STATE_FRAME`),
         with the force the driver reports applying (zero: the actuator is off). Not observed by the host loop:
         no sample count, no travel check (nothing is actuated). A read that fails is counted, not a fault."""
-        if self.started or self.done.done() or self.driver.state != "inactive":
+        if self.started or self.done.done() or self.driver.state != "inactive" or self.lifecycle_state() != "inactive":
             return
         try:
             s = self.driver.read_inactive()
