@@ -23,6 +23,9 @@ only, omega 8 / 12 / 16 rad/s x 12 phases, F0 = 2 N; ``--quick``: every 3rd phas
   frequency relative to the periodogram's mean: about 1 for white noise), and the error an efficient
   estimator would make on this very realisation: the linearised least-squares (ML under white noise) error
   (J^T J)^-1 J^T e, next to the bound (for white noise the ratio is a standard normal);
+* an output-error fit on the same samples: Gauss-Newton on the seven parameters (x1 up to 1 s and x2, u
+  known) from the estimator's own omega, F0 and phase at T: whether an efficient estimator of these very
+  samples, started where the loop's estimator is, gets there (an offline check, not a loop estimator);
 * what the estimator achieved (the bench's omega_rel_err / amplitude_rel_err at T).
 
 Prints, per window, the worst case of the set for the bound, for the achieved value and for the ratio, and
@@ -90,6 +93,27 @@ def quantization_check(e: np.ndarray, x: np.ndarray, omega: float, h: float) -> 
     }
 
 
+def output_error_fit(model, h, k, u, meas, mask, seed, iterations=5) -> np.ndarray:
+    """Gauss-Newton output-error (ML under white noise) fit of (omega, a, b, x1, v1, x2, v2) to the measured
+    positions 0..k, the applied force u known, from ``seed`` (the estimator's omega, F0 and phase at T, the
+    state at rest): what an efficient estimator of the samples would give, not linearised about the truth."""
+    from avc_ros.core.peers.crb import _positions, position_sensitivities
+
+    theta = np.array(seed, dtype=float)
+    m = mask[: k + 1]
+    for _ in range(iterations):
+        w, a, b = theta[:3]
+        amp, ph = math.hypot(a, b), math.atan2(b, a)
+        jac = position_sensitivities(model, w, amp, ph, h, k, forces=u, state=tuple(theta[3:]))
+        sim = _positions(model, w, a, b, tuple(theta[3:]), h, k, forces=u)
+        jj = (jac * m[:, :, None]).reshape(-1, 7)
+        rr = ((meas[: k + 1] - sim) * m).reshape(-1)
+        sc = np.sqrt(np.sum(jj * jj, axis=0))
+        d, *_ = np.linalg.lstsq(jj / sc, rr, rcond=None)
+        theta = theta + d / sc
+    return theta
+
+
 def run_case(c: dict, variant: str = "default") -> dict:
     from avc_ros.core import scenario as sc
     from avc_ros.core.peers.crb import cumulative_fisher, position_sensitivities, relative_bounds
@@ -151,6 +175,17 @@ def run_case(c: dict, variant: str = "default") -> dict:
             d = d / sc_
             da = (a0 * d[1] + b0 * d[2]) / amp
             out["ml_on_realisation"][name][f"{t:g}"] = {"omega": abs(d[0]) / w, "amplitude": abs(da) / amp}
+    out["output_error_fit"] = {}
+    mask = (t_series[:, None] <= np.asarray(CHANNELS["conservative"])[None, :]).astype(float)
+    for t in WINDOWS:
+        k = min(n, int(round(t / h)))
+        we, ae, pe = float(s["omega_e"][k]), float(s["amplitude_e"][k]), float(s["phase_e"][k])
+        seed = (we, ae * math.cos(pe), ae * math.sin(pe), 0.0, 0.0, 0.0, 0.0)
+        th = output_error_fit(model, h, k, u, meas, mask, seed)
+        out["output_error_fit"][f"{t:g}"] = {
+            "omega": abs(th[0] - w) / w,
+            "amplitude": abs(math.hypot(th[1], th[2]) - amp) / amp,
+        }
     for i, pos in enumerate(("x1", "x2")):
         out["quantization"][pos] = {}
         for t0, t1 in SEGMENTS:
@@ -190,6 +225,7 @@ def summarize(results) -> dict:
             for name in CHANNELS:
                 row[f"bound_{name}"] = cell(("bound", name, key, qty))
             row["achieved"] = cell(("achieved", key, qty))
+            row["output_error_fit"] = cell(("output_error_fit", key, qty))
             for name in ("both", "conservative"):
                 row[f"ml_on_realisation_{name}"] = cell(("ml_on_realisation", name, key, qty))
             row["achieved_over_bound"] = cell(("achieved", key, qty), ("bound", "conservative", key, qty))
@@ -240,6 +276,7 @@ def main(argv=None) -> int:
         ("CRB x2 only", "bound_x2"),
         ("CRB x1 only", "bound_x1"),
         ("ML x1<=1s+x2", "ml_on_realisation_conservative"),
+        ("OE fit x1<=1s+x2", "output_error_fit"),
         ("achieved", "achieved"),
     )
     print(f"{'quantity':12s}{'target':>8s}" + "".join(f"{c:>20s}" for c, _ in cols) + f"{'ach./CRB':>10s}  reachable")
