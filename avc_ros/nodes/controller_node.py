@@ -76,9 +76,9 @@ class ControllerNode(AvcNode):
 
         self.pub_command = self.publisher(WrenchStamped, ifc.COMMAND_TOPIC, pub_qos)
         self.flush_publishers += [self.pub_command]
-        self.create_subscription(JointState, ifc.STATE_TOPIC, self.on_state, sub_qos, raw=True)
+        qos.StreamSubscription(self, JointState, ifc.STATE_TOPIC, self.on_state, sub_qos)
         # always: feedforward may be switched on at run time
-        self.create_subscription(Float64MultiArray, ifc.ESTIMATE_TOPIC, self.on_estimate, sub_qos, raw=True)
+        qos.StreamSubscription(self, Float64MultiArray, ifc.ESTIMATE_TOPIC, self.on_estimate, sub_qos)
         self.command_shape = m.shape("command")
         self.pending = None  # (stamp, t, measurement, applied) waiting for the estimate of the previous sample
         self.previous_t = -math.inf  # sample time of the previous state

@@ -68,7 +68,7 @@ class IdentifierNode(AvcNode):
         self.pub_estimate = self.publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, pub_qos)
         self.pub_fe = self.publisher(WrenchStamped, ifc.DISTURBANCE_ESTIMATE_TOPIC, pub_qos)
         self.flush_publishers += [self.pub_estimate, self.pub_fe]
-        self.create_subscription(JointState, ifc.STATE_TOPIC, self.on_state, sub_qos, raw=True)
+        qos.StreamSubscription(self, JointState, ifc.STATE_TOPIC, self.on_state, sub_qos)
         from std_srvs.srv import Trigger
 
         self.create_service(Trigger, "~/restart", self.on_restart)

@@ -90,9 +90,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.latency_batch = []  # (sample time, latency) pairs since the last latency message
         self.latency_sent = 0.0
         self.flush_publishers += [self.pub_state, self.pub_disturbance, self.pub_latency]
-        self.sub_command = self.create_subscription(
-            WrenchStamped, ifc.COMMAND_TOPIC, self.on_command, sub_qos, raw=True
-        )
+        self.sub_command = qos.StreamSubscription(self, WrenchStamped, ifc.COMMAND_TOPIC, self.on_command, sub_qos)
         self.create_service(Trigger, "~/reset_fault", self.on_reset)
         self.force_shape = m.shape("disturbance")
 

@@ -70,3 +70,99 @@ def adapted_qos(offered, depth: int = 10000):
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
+
+
+def accepting(profile, offered=(), weaken=()):
+    """``profile`` weakened only as far as a publisher in ``offered`` (QoS profiles) requires to be matched.
+
+    A subscription that asks for more than a publisher offers matches nothing of it: a reliable one no
+    best-effort publisher (the sensor-data profile), a TRANSIENT_LOCAL one no volatile publisher (the common
+    ``create_publisher(JointState, 'avc/state', 10)``). The result is best effort if a publisher is (or
+    ``weaken`` holds ``QoSPolicyKind.RELIABILITY``), volatile if one is (or ``weaken`` holds ``DURABILITY``);
+    the depth and the rest stay. The graph's own publishers (reliable, TRANSIENT_LOCAL) weaken nothing.
+    """
+    from rclpy.qos import DurabilityPolicy, QoSPolicyKind, QoSProfile, ReliabilityPolicy
+
+    offered = list(offered)
+    weaken = {int(k) for k in weaken}  # the events' kinds are rmw's enum, of the same values
+    best_effort = any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered)
+    best_effort = best_effort or int(QoSPolicyKind.RELIABILITY) in weaken
+    volatile = any(q.durability == DurabilityPolicy.VOLATILE for q in offered)
+    volatile = volatile or int(QoSPolicyKind.DURABILITY) in weaken
+    return QoSProfile(
+        history=profile.history,
+        depth=profile.depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else profile.reliability,
+        durability=DurabilityPolicy.VOLATILE if volatile else profile.durability,
+    )
+
+
+def _describe(profile) -> str:
+    return f"{profile.reliability.name.lower()}, {profile.durability.name.lower()}"
+
+
+class StreamSubscription:
+    """A per-sample subscription (raw) that accepts what its publishers offer (docs/interfaces.md, QoS).
+
+    It starts with the timing mode's profile (:func:`subscription_qos`). A publisher whose offer that profile
+    does not match (a best-effort or volatile one, against lockstep's reliable TRANSIENT_LOCAL) raises the
+    subscription's incompatible-QoS event; the subscription is then created again with the profile
+    :func:`accepting` the offers of every publisher on the topic, as ``ros2 bag record`` adapts its own. The old
+    subscription stays for :attr:`OVERLAP` s, so that nothing queued in it is lost; what both deliver meanwhile
+    arrives twice, and the nodes answer a repeated stamp as the repeat it is. The graph's own publishers never
+    raise the event: with them lockstep stays reliable and TRANSIENT_LOCAL end to end, and exact. Realtime's
+    best-effort, volatile profile matches every offer and never changes. An adapted subscription keeps its
+    profile until the node ends.
+    """
+
+    OVERLAP = 1.0  # s of wall time both subscriptions run after a change
+
+    def __init__(self, node, cls, topic: str, callback, profile):
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        from .process import steady_clock
+
+        self.node, self.cls, self.callback, self.profile = node, cls, callback, profile
+        self.events = SubscriptionEventCallbacks(incompatible_qos=self.on_incompatible, use_default_callbacks=True)
+        self.subscription = self.create(topic)
+        self.topic_name = self.subscription.topic_name  # resolved (namespace, remapping)
+        self.weaken: set = set()  # the policies the events named since the last change
+        self.retired: list = []  # (monotonic deadline, subscription) replaced, still running for OVERLAP
+        self.adapt_timer = node.create_timer(0.05, self.on_timer, clock=steady_clock())
+        self.adapt_timer.cancel()
+
+    def create(self, topic: str):
+        return self.node.create_subscription(
+            self.cls, topic, self.callback, self.profile, event_callbacks=self.events, raw=True
+        )
+
+    def get_publisher_count(self) -> int:
+        return self.subscription.get_publisher_count()
+
+    def on_incompatible(self, event) -> None:
+        """A publisher offers less than this subscription asks for: adapt, outside this callback."""
+        self.weaken.add(event.last_policy_kind)
+        self.adapt_timer.reset()
+
+    def on_timer(self) -> None:
+        import time
+
+        now = time.monotonic()
+        if self.weaken:
+            offers = [p.qos_profile for p in self.node.get_publishers_info_by_topic(self.topic_name)]
+            profile = accepting(self.profile, offers, self.weaken)
+            self.weaken = set()
+            if (profile.reliability, profile.durability) != (self.profile.reliability, self.profile.durability):
+                log = self.node.get_logger()
+                lossy = profile.reliability != self.profile.reliability
+                (log.warning if lossy else log.info)(
+                    f"{self.topic_name}: a publisher offers less than {_describe(self.profile)}; subscribing "
+                    f"{_describe(profile)} to accept it" + ("; samples may be lost on this topic" if lossy else "")
+                )
+                self.profile = profile
+                self.retired.append((now + self.OVERLAP, self.subscription))
+                self.subscription = self.create(self.topic_name)
+        while self.retired and self.retired[0][0] <= now:
+            self.node.destroy_subscription(self.retired.pop(0)[1])
+        if not self.weaken and not self.retired:
+            self.adapt_timer.cancel()
