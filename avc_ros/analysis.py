@@ -339,6 +339,128 @@ def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
     return np.array(out)
 
 
+#: A per-sample topic whose first message answers a state more than this many samples after the recording's
+#: first state starts late: the recording misses its first messages (what the recorder matched too late).
+LATE_START_SAMPLES = 2
+#: The per-sample topics that answer (or accompany) each state: (column of :func:`load_series`, topic).
+PER_SAMPLE = (("u", COMMAND), ("omega_e", ESTIMATE), ("f_e", DISTURBANCE_ESTIMATE), ("f", DISTURBANCE))
+
+
+def late_starts(series: dict, h: float) -> dict[str, float | None]:
+    """topic -> how much later (s of sample time) than the first state its first message is, for each recorded
+    per-sample topic that starts more than :data:`LATE_START_SAMPLES` samples late (None: none of its
+    messages is for a recorded state)."""
+    t = series["t"]
+    out: dict[str, float | None] = {}
+    for column, topic in PER_SAMPLE:
+        if column not in series or not len(t):
+            continue
+        have = np.flatnonzero(np.isfinite(series[column]))
+        if not len(have):
+            out[topic] = None
+        elif t[have[0]] - t[0] > (LATE_START_SAMPLES + 0.5) * h:
+            out[topic] = float(t[have[0]] - t[0])
+    return out
+
+
+def late_start_lines(late: dict, h: float) -> list[str]:
+    """One warning line per topic of :func:`late_starts`."""
+    lines = []
+    for topic, dt in late.items():
+        if dt is None:
+            lines.append(f"{topic}: none of its messages is for a recorded {STATE} sample")
+        else:
+            lines.append(
+                f"{topic} starts {dt:.3f} s ({round(dt / h)} samples) after {STATE}: "
+                "the recording misses its first messages"
+            )
+    return lines
+
+
+def _names(entries: list[tuple[str, str | None]]) -> str:
+    """ "omega_rel_err @ 0.02, 0.05 s, tracking_err_max_steady" from (metric, time key or None) pairs."""
+    subs: dict[str, list[str]] = {}
+    for key, sub in entries:
+        subs.setdefault(key, [])
+        if sub is not None:
+            subs[key].append(sub)
+    out = []
+    for key, times in subs.items():
+        if not times:
+            out.append(key)
+            continue
+        seconds = [x for x in times if x != "end"]
+        at = ", ".join(seconds) + (" s" if seconds else "") + (", end" if "end" in times and seconds else "")
+        out.append(f"{key} @ {at or 'end'}")
+    return ", ".join(out)
+
+
+def not_computed(metrics: dict, series: dict, cfg, stats: dict) -> list[tuple[str, str]]:
+    """The metrics :func:`metrics_of` and the loop statistics could not give (null, or missing for want of a
+    topic), grouped by the reason: ``[(reason, "metric, metric @ 0.02, 0.05 s, ..."), ...]``, in the order
+    first met."""
+    plant, ident = cfg.section("plant_node"), cfg.section("identifier_node")
+    t = series["t"]
+    start_time = ident.get("start_time", 0.0)
+    reasons: dict[str, list] = {}
+
+    def add(reason: str, name: str, sub: str | None = None) -> None:
+        reasons.setdefault(reason, []).append((name, sub))
+
+    # identification: the estimates against the true disturbance at fixed times after the start
+    estimated = np.isfinite(series["omega_e"]) if "omega_e" in series else np.zeros(len(t), dtype=bool)
+    if not estimated.any():
+        why = f"no {ESTIMATE} in the recording" if "omega_e" not in series else f"no {ESTIMATE} for a recorded state"
+        add(why, "omega_est, amplitude_est, phase_est, omega_rel_err, amplitude_rel_err (identification)")
+    else:
+        te = t[estimated]
+        disturbance = scenario.build_disturbance(plant)
+        for key, true in (("omega_rel_err", disturbance.true_omega), ("amplitude_rel_err", disturbance.true_amplitude)):
+            for sub, value in (metrics.get(key) or {}).items():
+                if value is not None:
+                    continue
+                when = float(te[-1]) if sub == "end" else start_time + float(sub)
+                if when < te[0] - 1e-9:
+                    add(f"the recorded estimates start at t = {te[0]:.4f} s", key, sub)
+                elif when > te[-1] + 1e-9:
+                    add(f"the recorded estimates end at t = {te[-1]:.4f} s", key, sub)
+                elif true(when) == 0.0:
+                    add("no relative error of a true value of 0", key, sub)
+                else:
+                    add("no estimate at that time", key, sub)
+    # tracking: the steady window after the reference's end, and the true x1 where it is known
+    if "u" not in series:
+        add(f"no {COMMAND} in the recording", "tracking_err_*, attenuation_db, u_max_abs and the *_true (tracking)")
+    else:
+        window = metrics.get("steady_window_start")
+        short = window is not None and np.count_nonzero(t >= window) < 2
+        ends = f"the recording ends at t = {t[-1]:.4f} s, before the steady window (from t = {window} s)"
+        source = str(metrics.get("x1_true_source", ""))
+        for key, value in metrics.items():
+            if value is not None or not (key.startswith(("tracking_err", "x1_oscillation", "attenuation", "reconv"))):
+                continue
+            if key.endswith("_true") and source.startswith("unavailable"):
+                add(f"the true x1 is {source}", key)
+            elif key.startswith("reconverge_time") and source.startswith("unavailable"):
+                add(f"the true x1 is {source}", key)
+            elif key.startswith("reconverge_time"):
+                add("the true x1 does not settle within the bound after the change, up to the end", key)
+            elif short:
+                add(ends, key)
+            else:
+                add("x1 does not oscillate in the steady window (an rms of 0)", key)
+    for key in (
+        "achieved_rate_hz",
+        "loop_latency_p50",
+        "loop_latency_p99",
+        "loop_latency_max",
+        "late_command_fraction",
+    ):
+        if key in metrics and metrics[key] is None:
+            add("the recording has no plant_node diagnostics" if not stats else "the plant does not report it", key)
+    return [(why, _names(entries)) for why, entries in reasons.items()]
+
+
 def analyze(
     path, out: Path, fallback_params: str | None = None, extra: dict | None = None, figures: bool = True
 ) -> tuple[dict, list[str], list[str]]:
@@ -392,6 +514,9 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer) -> tuple[dict
     gaps = recording_gaps(rec)
     if gaps:
         metrics["recording_gaps"] = gaps
+    h = cfg.section("plant_node")["sample_period"]
+    warnings += late_start_lines(late_starts(series, h), h)
+    warnings += [f"not computed: {names}: {why}" for why, names in not_computed(metrics, series, cfg, stats)]
     for key in ("realtime_priority", "cpu_affinity", "lock_memory"):
         if stats.get(key) is not None:
             metrics[key] = stats[key]
