@@ -17,3 +17,11 @@ def lockstep_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("lockstep")
     r = avc("run", "--duration", str(DURATION), "--out", str(out), timeout=180)
     return out, r
+
+
+@pytest.fixture(scope="session")
+def colcon_install(tmp_path_factory):
+    """The package built once per session with colcon into a temporary prefix (helpers.ColconInstall)."""
+    from helpers import ColconInstall
+
+    return ColconInstall(tmp_path_factory.mktemp("colcon"))

@@ -69,6 +69,36 @@ def avc(*args: str, **kw) -> subprocess.CompletedProcess:
     )
 
 
+class ColconInstall:
+    """The package built with colcon (colcon-core and colcon-ros from PyPI) into ``base``: ``prefix``
+    (install/avc_ros), ``lib`` (where ``ros2 run`` finds the executables) and ``env`` (the environment that
+    ``source install/setup.bash`` gives: the install on AMENT_PREFIX_PATH and PYTHONPATH)."""
+
+    def __init__(self, base: Path):
+        import shutil
+
+        src = base / "src" / "avc_ros"
+        ignore = shutil.ignore_patterns(".venv", ".git", "results", "build", "install", "log", "__pycache__")
+        shutil.copytree(ROOT, src, ignore=ignore)
+        colcon = Path(sys.executable).with_name("colcon")
+        self.build = subprocess.run(
+            [str(colcon), "build", "--base-paths", "src", "--build-base", "build", "--install-base", "install"],
+            cwd=base,
+            capture_output=True,
+            text=True,
+            env=env(),
+            timeout=300,
+        )
+        self.base = base
+        self.prefix = base / "install" / "avc_ros"
+        self.lib = self.prefix / "lib" / "avc_ros"
+        self.env = env()
+        if self.build.returncode == 0:
+            site = next(self.prefix.glob("lib/python*/site-packages"))
+            self.env["AMENT_PREFIX_PATH"] = str(self.prefix)
+            self.env["PYTHONPATH"] = os.pathsep.join(p for p in (str(site), self.env.get("PYTHONPATH", "")) if p)
+
+
 def free_ports(n: int = 2) -> tuple[int, ...]:
     """``n`` UDP ports on 127.0.0.1 that were free a moment ago (for a target and a host)."""
     socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]

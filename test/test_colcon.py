@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-from helpers import ROOT, Probe, env, params_file, processes
+from helpers import Probe, params_file, processes
 
 EXECUTABLES = (
     "plant_node", "identifier_node", "controller_node", "recorder_node", "loop_container", "live_node", "avc"
@@ -17,24 +16,10 @@ EXECUTABLES = (
 
 
 @pytest.mark.graph
-def test_colcon_build_installs_ros2_run_executables(tmp_path):
-    src = tmp_path / "src" / "avc_ros"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "results", "build", "install", "log"))
-    colcon = Path(sys.executable).with_name("colcon")
-    r = subprocess.run(
-        [str(colcon), "build", "--base-paths", "src", "--build-base", "build", "--install-base", "install"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        env=env(),
-        timeout=300,
-    )
+def test_colcon_build_installs_ros2_run_executables(tmp_path, colcon_install):
+    r = colcon_install.build
     assert r.returncode == 0, r.stdout + r.stderr
-    prefix = tmp_path / "install" / "avc_ros"
-    site = next(prefix.glob("lib/python*/site-packages"))
-    e = env()
-    e["AMENT_PREFIX_PATH"] = str(prefix)
-    e["PYTHONPATH"] = os.pathsep.join([str(site), e.get("PYTHONPATH", "")])
+    e = colcon_install.env
     # where ros2run looks: ament_index_python's package prefix + lib/<package>
     found = subprocess.run(
         [sys.executable, "-c", "from ament_index_python.packages import get_package_prefix as p; print(p('avc_ros'))"],

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import shlex
+import signal
+import subprocess
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
-from helpers import ROOT
+from helpers import ROOT, processes
 
 from avc_ros import bag
 from avc_ros.bag.recover import write_copy
@@ -77,3 +82,103 @@ def test_a_start_a_sample_or_two_late_is_not_reported_and_a_short_bag_says_why(t
         "avc analyze: not computed: omega_est, amplitude_est, phase_est, omega_rel_err, amplitude_rel_err "
         "(identification): no /avc/harmonic_estimate in the recording"
     )
+
+
+# -- the recipe, as a user follows it ----------------------------------------------------------------------
+RECIPE = "Run single nodes as with any ROS package"
+#: wall time (s) between one node being up and the next command, as between two terminals
+PAUSE = 2.0
+
+
+def recipe_commands() -> list[list[str]]:
+    """The command lines of the README's recipe (its first sh block), continuations joined, comments dropped."""
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index(RECIPE) :]
+    block = block[block.index("```sh\n") + 6 :]
+    block = block[: block.index("```")].replace("\\\n", " ")
+    return [shlex.split(line, comments=True) for line in block.splitlines() if shlex.split(line, comments=True)]
+
+
+def test_the_recipe_is_what_this_test_runs():
+    """The parser reads the README as it is: four nodes, the analysis, and the launch line (skipped below)."""
+    cmds = recipe_commands()
+    assert [c[:3] for c in cmds[:4]] == [["ros2", "run", "avc_ros"]] * 4
+    assert [c[3] for c in cmds[:4]] == ["plant_node", "identifier_node", "controller_node", "recorder_node"]
+    assert cmds[4][:2] == ["avc", "analyze"] and cmds[5][:2] == ["ros2", "launch"]
+
+
+@pytest.mark.slow
+def test_the_single_node_recipe_records_a_complete_run_from_the_colcon_install(tmp_path, colcon_install):
+    """Each `ros2 run` line of the README started as ros2 run starts it (the executable in the install's
+    lib/avc_ros), in the README's order, each once the one before is up and PAUSE s later, as a user does in
+    four terminals; the plant ends the run, the others are stopped with Ctrl-C, the recorder last; then the
+    recipe's `avc analyze`. The bag must hold every sample of every per-sample topic from t = 0, and the
+    analysis must have nothing to warn about. (Before, the plant started with the identifier and the
+    controller, and the recorder, started last, missed the first seconds.)"""
+    import rclpy
+
+    assert colcon_install.build.returncode == 0, colcon_install.build.stderr
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    (ws / "config").symlink_to(colcon_install.prefix / "share" / "avc_ros" / "config")
+    cmds = recipe_commands()
+    nodes = [c for c in cmds if c[:3] == ["ros2", "run", "avc_ros"]]
+    analyze = next(c for c in cmds if c[:2] == ["avc", "analyze"])
+    # `ros2 launch` needs the launch packages, which these machines do not have (tested in test_launch.py)
+    assert all(c[:2] in (["ros2", "run"], ["avc", "analyze"], ["ros2", "launch"]) for c in cmds), cmds
+
+    logs = {c[3]: ws / f"{c[3]}.log" for c in nodes}
+
+    def tails() -> str:
+        return "\n".join(f"--- {n}\n{f.read_text()[-3000:]}" for n, f in logs.items() if f.exists())
+
+    rclpy.init()
+    watcher = rclpy.create_node("recipe_watcher")
+    try:
+        with processes() as procs:
+            started = {}
+            for c in nodes:
+                name = c[3]
+                started[name] = subprocess.Popen(
+                    [str(colcon_install.lib / name), *c[4:]],
+                    cwd=ws,
+                    env=colcon_install.env,
+                    stdout=open(logs[name], "w"),
+                    stderr=subprocess.STDOUT,
+                )
+                procs.append(started[name])
+                end = time.monotonic() + 60
+                while time.monotonic() < end and name not in watcher.get_node_names():
+                    rclpy.spin_once(watcher, timeout_sec=0.1)
+                assert name in watcher.get_node_names(), tails()
+                time.sleep(PAUSE)
+            plant = started["plant_node"]
+            assert plant.wait(600) == 0, tails()
+            for name in ("identifier_node", "controller_node", "recorder_node"):  # the recorder last
+                started[name].send_signal(signal.SIGINT)
+                assert started[name].wait(30) == 0, tails()
+    finally:
+        watcher.destroy_node()
+        rclpy.shutdown()
+
+    run = subprocess.run(
+        [str(colcon_install.lib / "avc"), *analyze[1:]],
+        cwd=ws,
+        env=colcon_install.env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr
+    assert [line for line in run.stderr.splitlines() if line.startswith("avc analyze:")] == [], run.stderr
+
+    rec = bag.read_recording(ws / analyze[2])
+    n = round(20.0 / H) + 1  # the recipe's duration: samples 0 .. n - 1
+    from avc_ros import analysis
+
+    series = analysis.load_series(rec)
+    assert len(series["t"]) == n and series["t"][0] == 0.0
+    for column, topic in analysis.PER_SAMPLE:
+        assert np.isfinite(series[column]).all(), f"{topic}: {np.count_nonzero(~np.isfinite(series[column]))} missing"
+    assert not analysis.recording_gaps(rec)
+    assert rec.parameters()  # the recipe's parameters are in the bag
