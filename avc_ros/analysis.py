@@ -340,7 +340,8 @@ def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
 
 
 #: A per-sample topic whose first message answers a state more than this many samples after the recording's
-#: first state starts late: the recording misses its first messages (what the recorder matched too late).
+#: first state starts late: the recording lacks its first messages (a recorder that matched it late, or a node
+#: that did not answer the first states).
 LATE_START_SAMPLES = 2
 #: The per-sample topics that answer (or accompany) each state: (column of :func:`load_series`, topic).
 PER_SAMPLE = (("u", COMMAND), ("omega_e", ESTIMATE), ("f_e", DISTURBANCE_ESTIMATE), ("f", DISTURBANCE))
@@ -370,9 +371,10 @@ def late_start_lines(late: dict, h: float) -> list[str]:
         if dt is None:
             lines.append(f"{topic}: none of its messages is for a recorded {STATE} sample")
         else:
+            n = round(dt / h)
             lines.append(
-                f"{topic} starts {dt:.3f} s ({round(dt / h)} samples) after {STATE}: "
-                "the recording misses its first messages"
+                f"{topic} starts {dt:.3f} s ({n} samples) after {STATE}: the recording has none of its messages "
+                f"for the first {n} samples"
             )
     return lines
 

@@ -39,9 +39,9 @@ def test_analyze_names_topics_that_start_late_and_the_metrics_it_could_not_compu
     assert status == 0
     assert lines == [
         "avc analyze: /avc/force_command starts 0.570 s (645 samples) after /avc/state: "
-        "the recording misses its first messages",
+        "the recording has none of its messages for the first 645 samples",
         "avc analyze: /avc/harmonic_estimate starts 2.630 s (2975 samples) after /avc/state: "
-        "the recording misses its first messages",
+        "the recording has none of its messages for the first 2975 samples",
         "avc analyze: not computed: omega_rel_err @ 0.02, 0.05, 0.1, 0.2, 0.3, 1.0, 2.0 s, "
         "amplitude_rel_err @ 0.2, 0.3, 0.5, 1.0 s: the recorded estimates start at t = 2.6299 s",
     ]
@@ -76,7 +76,7 @@ def test_a_start_a_sample_or_two_late_is_not_reported_and_a_short_bag_says_why(t
     _status, lines = _analyze(capsys, tmp_path / "later", tmp_path / "out2")
     assert lines[0] == (
         "avc analyze: /avc/force_command starts 0.003 s (3 samples) after /avc/state: "
-        "the recording misses its first messages"
+        "the recording has none of its messages for the first 3 samples"
     )
     assert lines[1] == (
         "avc analyze: not computed: omega_est, amplitude_est, phase_est, omega_rel_err, amplitude_rel_err "
