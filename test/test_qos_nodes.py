@@ -47,7 +47,7 @@ def test_default_sensor_data_and_graph_publishers_drive_each_node(tmp_path, prof
 
     from avc_ros.core.state import CartState
     from avc_ros.nodes.messages import estimate_message, joint_state, to_stamp, wrench
-    from avc_ros.nodes.qos import stream_qos
+    from avc_ros.nodes.qos import StreamSubscription, stream_qos
 
     params = params_file(
         tmp_path,
@@ -96,7 +96,11 @@ def test_default_sensor_data_and_graph_publishers_drive_each_node(tmp_path, prof
                 return ok and (not plant or len({(s.header.stamp.sec, s.header.stamp.nanosec) for s in states}) > k + 1)
 
             sent_estimates = []
-            for k in range(3):
+            for k in range(4):
+                if k == 3:  # after the overlap: the replaced subscriptions are gone, the new ones answer
+                    spin(StreamSubscription.OVERLAP, lambda: False)
+                    one_each = spin(10, lambda: all(node.count_subscribers(t) == 1 for t in topics))
+                    assert one_each, {t: node.count_subscribers(t) for t in topics}
                 state = joint_state(to_stamp(k * H), CartState(0.001, 0.0, 0.0, 0.0))
                 values = [0.0] * len(ifc.ESTIMATE_FIELDS)
                 values[0] = k * H
