@@ -21,12 +21,19 @@ from avc_ros import interfaces as ifc
 H = 0.000884
 
 
-def _profile(name: str):
+def _profiles(name: str):
+    """(the states' publisher profile, the estimate's and the command's)."""
     from rclpy.qos import qos_profile_sensor_data
 
     from avc_ros.nodes.qos import publisher_qos
 
-    return {"default": 10, "sensor_data": qos_profile_sensor_data, "graph": publisher_qos()}[name]
+    # mixed: one node adapts one subscription to a reliable offer and another to a best-effort one
+    return {
+        "default": (10, 10),
+        "sensor_data": (qos_profile_sensor_data,) * 2,
+        "graph": (publisher_qos(),) * 2,
+        "mixed": (10, qos_profile_sensor_data),
+    }[name]
 
 
 def _stamp_ns(data: bytes) -> int:
@@ -38,7 +45,7 @@ def _stamp_ns(data: bytes) -> int:
 
 @pytest.mark.graph
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-@pytest.mark.parametrize("profile", ["default", "sensor_data", "graph"])
+@pytest.mark.parametrize("profile", ["default", "sensor_data", "graph", "mixed"])
 def test_default_sensor_data_and_graph_publishers_drive_each_node(tmp_path, profile, mode):
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -58,7 +65,7 @@ def test_default_sensor_data_and_graph_publishers_drive_each_node(tmp_path, prof
         "controller_node.state_timeout=60.0",
     )
     logs = {n: tmp_path / f"{n}.log" for n in ("identifier_node", "controller_node", "plant_node")}
-    qos = _profile(profile)
+    state_qos, other_qos = _profiles(profile)
     with processes() as procs:
         start_node(procs, "identifier_node", params, "-r", "__ns:=/i", log=logs["identifier_node"])
         start_node(procs, "controller_node", params, "-r", "__ns:=/c", log=logs["controller_node"])
@@ -84,10 +91,10 @@ def test_default_sensor_data_and_graph_publishers_drive_each_node(tmp_path, prof
             topics += ["/p/" + ifc.COMMAND_TOPIC] if plant else []
             up = spin(60, lambda: all(node.count_subscribers(t) for t in topics))
             assert up, {n: f.read_text() for n, f in logs.items() if f.exists()}
-            state_i = node.create_publisher(JointState, "/i/" + ifc.STATE_TOPIC, qos)
-            state_c = node.create_publisher(JointState, "/c/" + ifc.STATE_TOPIC, qos)
-            estimate_c = node.create_publisher(Float64MultiArray, "/c/" + ifc.ESTIMATE_TOPIC, qos)
-            command_p = node.create_publisher(WrenchStamped, "/p/" + ifc.COMMAND_TOPIC, qos)
+            state_i = node.create_publisher(JointState, "/i/" + ifc.STATE_TOPIC, state_qos)
+            state_c = node.create_publisher(JointState, "/c/" + ifc.STATE_TOPIC, state_qos)
+            estimate_c = node.create_publisher(Float64MultiArray, "/c/" + ifc.ESTIMATE_TOPIC, other_qos)
+            command_p = node.create_publisher(WrenchStamped, "/p/" + ifc.COMMAND_TOPIC, other_qos)
 
             def answered(k):
                 """The identifier answered state k, the controller commanded k, the plant took k + 1 samples."""

@@ -153,12 +153,15 @@ class StreamSubscription:
             profile = accepting(self.profile, offers, self.weaken)
             self.weaken = set()
             if (profile.reliability, profile.durability) != (self.profile.reliability, self.profile.durability):
-                log = self.node.get_logger()
-                lossy = profile.reliability != self.profile.reliability
-                (log.warning if lossy else log.info)(
+                text = (
                     f"{self.topic_name}: a publisher offers less than {_describe(self.profile)}; subscribing "
-                    f"{_describe(profile)} to accept it" + ("; samples may be lost on this topic" if lossy else "")
+                    f"{_describe(profile)} to accept it"
                 )
+                # two calls: rclpy refuses a call site whose severity changes between calls
+                if profile.reliability != self.profile.reliability:
+                    self.node.get_logger().warning(text + "; samples may be lost on this topic")
+                else:
+                    self.node.get_logger().info(text)
                 self.profile = profile
                 self.retired.append((now + self.OVERLAP, self.subscription))
                 self.subscription = self.create(self.topic_name)
