@@ -162,3 +162,16 @@ def test_accepting_weakens_only_what_an_offer_requires():
     assert policies(accepting(lockstep, [], [QoSPolicyKind.RELIABILITY])) == (R.BEST_EFFORT, D.TRANSIENT_LOCAL, 100)
     for offers in ([publisher_qos()], [default], [qos_profile_sensor_data]):
         assert policies(accepting(realtime, offers)) == policies(realtime)  # it accepts every offer as it is
+
+
+def test_a_throttled_warning_and_a_throttled_error_of_one_node_both_log():
+    """The plant's throttle warned of a rejected command and then raised ValueError at the travel fault's error
+    (rclpy refuses a second severity at one call site): the loop container died once the lockstep plant accepted
+    a volatile rogue publisher's commands (test_faults' rogue publisher)."""
+    from rclpy.logging import get_logger
+
+    from avc_ros.nodes.stats import Throttle
+
+    throttle, logger = Throttle(0.0), get_logger("throttle_test")
+    for log in (logger.warning, logger.error, logger.info, logger.warning):
+        throttle(log, "a message")

@@ -10,6 +10,23 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+def _emit(log: Callable[[str], None], text: str) -> None:
+    """``log(text)`` from a line of its own per severity: rclpy keeps per-call-site state and raises ValueError
+    ("Logger severity cannot be changed between calls") when one line logs at a second severity, as a shared
+    throttle does when a node warns and later errs (the plant: a rejected command, then a travel fault)."""
+    kind = getattr(log, "__name__", "")
+    if kind == "error":
+        log(text)
+    elif kind in ("warning", "warn"):
+        log(text)
+    elif kind == "fatal":
+        log(text)
+    elif kind == "info":
+        log(text)
+    else:
+        log(text)
+
+
 class Throttle:
     """At most one message per ``period`` s (wall clock), counting what was suppressed."""
 
@@ -22,7 +39,7 @@ class Throttle:
         now = time.monotonic()
         if now - self._last >= self.period:
             extra = f" ({self.suppressed} more since the last report)" if self.suppressed else ""
-            log(text + extra)
+            _emit(log, text + extra)
             self._last = now
             self.suppressed = 0
         else:
