@@ -122,12 +122,21 @@ def load_series(rec: bag.Recording) -> Series:
     return series
 
 
+def decoded(rec: bag.Recording, topic: str) -> list:
+    """The messages of ``topic``: read by :mod:`avc_ros.bag.cdr` where it knows them all (it needs no
+    rosbags, whose type store takes longer to build than the analysis to run), else by ``rec.decode``."""
+    from .bag import cdr
+
+    msgs = cdr.decode_all(rec.types[topic], (data for _, _, data in rec.messages[topic]))
+    return msgs if msgs is not None else rec.decode(topic)
+
+
 def plant_statistics(rec: bag.Recording) -> dict:
     """The plant node's last diagnostics (its whole-run loop statistics), values as numbers where they are."""
     if DIAGNOSTICS not in rec.types:
         return {}
     last = {}
-    for m in rec.decode(DIAGNOSTICS):
+    for m in decoded(rec, DIAGNOSTICS):
         for status in m.status:
             if status.name == "avc_ros: plant_node":
                 last = {kv.key: kv.value for kv in status.values}
@@ -315,7 +324,7 @@ def plant_latency(rec: bag.Recording) -> np.ndarray | None:
     if LATENCY not in rec.messages or rec.types.get(LATENCY) != ifc.ESTIMATE_TYPE:
         return None
     width = len(ifc.LATENCY_FIELDS)
-    rows = [np.asarray(m.data, dtype=float) for m in rec.decode(LATENCY)]
+    rows = [np.asarray(m.data, dtype=float) for m in decoded(rec, LATENCY)]
     rows = [r for r in rows if r.size % width == 0]
     if not rows:
         return np.empty(0)

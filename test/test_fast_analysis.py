@@ -158,3 +158,137 @@ def test_an_error_while_drawing_is_raised_by_analyze(tmp_path):
     # raised in the child, translated to the one-line output error (exit 2), raised again here
     with pytest.raises(bag.OutputError, match="fig4.png: cannot write: Is a directory"):
         analysis.analyze(SHIPPED, tmp_path)
+
+
+# -- the CDR reader (no rosbags on the analysis path) ----------------------------------------------------------
+_NESTED = {
+    "header": "std_msgs/msg/Header",
+    "stamp": "builtin_interfaces/msg/Time",
+    "wrench": "geometry_msgs/msg/Wrench",
+    "force": "geometry_msgs/msg/Vector3",
+    "torque": "geometry_msgs/msg/Vector3",
+    "layout": "std_msgs/msg/MultiArrayLayout",
+}
+
+
+def _random_message(ts, msgtype: str, rng):
+    """A message of ``msgtype`` with random values, strings and sequence lengths (rosbags classes)."""
+    import dataclasses
+
+    cls = ts.types[msgtype]
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name == "__msgtype__" or f.name.isupper():  # constants
+            continue
+        if f.name in ("position", "velocity", "effort", "data"):
+            values[f.name] = rng.normal(size=int(rng.integers(0, 6)))
+        elif f.name == "name" and msgtype == "sensor_msgs/msg/JointState":
+            values[f.name] = [f"j{i}-é" for i in range(int(rng.integers(0, 4)))]
+        elif f.name in ("frame_id", "label", "name", "message", "hardware_id", "key", "value"):
+            values[f.name] = "x" * int(rng.integers(0, 9))
+        elif f.name == "sec":
+            values[f.name] = int(rng.integers(-(2**31), 2**31))
+        elif f.name in ("nanosec", "size", "stride", "data_offset"):
+            values[f.name] = int(rng.integers(0, 2**32))
+        elif f.name == "level":
+            values[f.name] = int(rng.integers(0, 4))
+        elif f.name in ("x", "y", "z"):
+            values[f.name] = float(rng.normal())
+        elif f.name in ("dim", "status", "values"):
+            item = {"dim": "std_msgs/msg/MultiArrayDimension", "status": "diagnostic_msgs/msg/DiagnosticStatus",
+                    "values": "diagnostic_msgs/msg/KeyValue"}[f.name]  # fmt: skip
+            values[f.name] = [_random_message(ts, item, rng) for _ in range(int(rng.integers(0, 3)))]
+        else:
+            values[f.name] = _random_message(ts, _NESTED[f.name], rng)
+    return cls(**values)
+
+
+def _same_fields(ours, theirs, path="") -> None:
+    import dataclasses
+
+    if dataclasses.is_dataclass(theirs):
+        for f in dataclasses.fields(theirs):
+            if f.name != "__msgtype__" and not f.name.isupper():
+                _same_fields(getattr(ours, f.name), getattr(theirs, f.name), f"{path}.{f.name}")
+    elif isinstance(theirs, (list, tuple, np.ndarray)):
+        assert len(ours) == len(theirs), path
+        for i, (a, b) in enumerate(zip(ours, theirs, strict=True)):
+            _same_fields(a, b, f"{path}[{i}]")
+    else:
+        assert type(ours) is type(theirs.item() if isinstance(theirs, np.generic) else theirs), path
+        assert ours == theirs, path
+
+
+@pytest.mark.parametrize("little_endian", [True, False])
+@pytest.mark.parametrize(
+    "msgtype",
+    [
+        "sensor_msgs/msg/JointState",
+        "geometry_msgs/msg/WrenchStamped",
+        "std_msgs/msg/Float64MultiArray",
+        "diagnostic_msgs/msg/DiagnosticArray",
+    ],  # fmt: skip
+)
+def test_the_cdr_reader_reads_what_rosbags_reads(msgtype, little_endian):
+    import struct
+
+    from avc_ros.bag import cdr
+
+    ts = bag.typestore()
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        data = bytes(ts.serialize_cdr(_random_message(ts, msgtype, rng), msgtype, little_endian=little_endian))
+        offsets: dict[str, int] = {}
+        ours = cdr.walk(msgtype, data, offsets)
+        assert ours is not None
+        theirs = ts.deserialize_cdr(data, msgtype)
+        _same_fields(ours, theirs)
+        order = "<" if little_endian else ">"
+        for p, at in offsets.items():  # every float64, where it is
+            assert struct.unpack_from(order + "d", data, at)[0] == bag.field_value(theirs, p), p
+
+
+def test_the_cdr_reader_finds_the_float64_fields_the_rosbags_layout_finds():
+    """The offsets fixed_columns takes from the CDR reader are those the rosbags re-encoding gives."""
+    from avc_ros.bag import cdr
+    from avc_ros.bag.columns import _learned_offsets
+
+    rec = bagscan.read(SHIPPED)
+    for topic, rows in rec.messages.items():
+        data = rows[len(rows) // 2][2]
+        offsets: dict[str, int] = {}
+        assert cdr.walk(rec.types[topic], data, offsets) is not None, topic
+        assert offsets == _learned_offsets(rec.types[topic], data), topic
+
+
+def test_the_cdr_reader_refuses_what_is_not_such_a_message():
+    from avc_ros.bag import cdr
+
+    ts = bag.typestore()
+    msgtype = "sensor_msgs/msg/JointState"
+    data = bytes(ts.serialize_cdr(_random_message(ts, msgtype, np.random.default_rng(3)), msgtype))
+    assert cdr.walk(msgtype, data) is not None
+    assert cdr.walk("sensor_msgs/msg/Imu", data) is None  # a type it does not know: rosbags decides
+    assert cdr.walk(msgtype, data[:-9]) is None  # cut short
+    assert cdr.walk(msgtype, data + bytes(8)) is None  # more than padding after the last field
+    assert cdr.walk(msgtype, b"\x00\x02" + data[2:]) is None  # not classic CDR
+    huge = bytearray(data)  # the frame_id's length follows the stamp (4 + 8 bytes in)
+    huge[12:16] = (2**31).to_bytes(4, "little")
+    assert cdr.walk(msgtype, bytes(huge)) is None  # a count past the message's end
+    no_nul = bytearray(data)
+    no_nul[16 + int.from_bytes(data[12:16], "little") - 1] = ord("x")
+    assert cdr.walk(msgtype, bytes(no_nul)) is None  # a string without its NUL
+
+
+def test_analyze_imports_neither_rosbags_nor_rclpy_nor_scipy(tmp_path):
+    """rosbags' type store costs 0.2 s to build; the analysis reads the graph's types without it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from avc_ros import cli; cli.main(['analyze', sys.argv[1], '--out', sys.argv[2]]); "
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'rosbags', 'rclpy', 'scipy', 'matplotlib'}))"
+    )
+    r = subprocess.run([sys.executable, "-c", code, str(SHIPPED), str(tmp_path)], capture_output=True, text=True,
+                       cwd=ROOT, check=True)  # fmt: skip
+    assert r.stdout.splitlines()[-1] == "[]"

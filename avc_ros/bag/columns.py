@@ -6,6 +6,7 @@ import struct
 
 import numpy as np
 
+from . import cdr
 from .profile import STAMPED_TYPES, source_time_ns, typestore
 from .reader import Recording
 
@@ -33,23 +34,48 @@ def _sentinel(i: int) -> float:
 def fixed_columns(msgtype: str, datas: list[bytes], paths: list[str]) -> dict[str, np.ndarray] | None:
     """The float64 fields at ``paths`` of many CDR messages of one fixed shape, decoded at once; else None.
 
-    The layout is learned from the first message: re-encoded (rosbags) with a
-    distinct sentinel in each float64 field, which gives the fields' byte
-    offsets. The fast path applies only when every message has the first one's
-    length and, outside the float64 fields and the header stamp, the same bytes
-    (strings, counts, encapsulation, padding); otherwise the caller decodes
-    one by one.
+    The layout is learned from the first message: the byte offsets of its
+    float64 fields, from :mod:`.cdr` for the graph's types (no rosbags), else by
+    re-encoding it (rosbags) with a distinct sentinel in each. The fast path
+    applies only when every message has the first one's length and, outside
+    the float64 fields and the header stamp, the same bytes (strings, counts,
+    encapsulation, padding); otherwise the caller decodes one by one.
     ``stamp_ns`` holds the header stamps of stamped types.
     """
-    import dataclasses
-
     if not datas or any(len(d) != len(datas[0]) for d in datas):
         return None
-    ts = typestore()
-    first = ts.deserialize_cdr(datas[0], msgtype)
-    if any(field_value(first, p) is None for p in paths):
+    offsets: dict[str, int] = {}  # every float64 of the message: those vary per message
+    if cdr.walk(msgtype, datas[0], offsets) is None:
+        offsets = _learned_offsets(msgtype, datas[0])
+        if offsets is None:
+            return None
+    if not set(paths) <= set(offsets):
         return None
-    leaves: dict[str, float] = {}  # every float64 of the message gets a sentinel: those vary per message
+    table = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(len(datas), len(datas[0]))
+    variable = np.zeros(len(datas[0]), dtype=bool)
+    for at in offsets.values():
+        variable[at : at + 8] = True
+    stamped = msgtype in STAMPED_TYPES
+    if stamped:
+        variable[4:12] = True
+    if datas[0][1] != 1 or not (table[:, ~variable] == table[0, ~variable]).all():
+        return None
+    out = {p: np.ascontiguousarray(table[:, offsets[p] : offsets[p] + 8]).view("<f8").ravel() for p in paths}
+    if stamped:
+        sec = np.ascontiguousarray(table[:, 4:8]).view("<i4").ravel().astype(np.int64)
+        nsec = np.ascontiguousarray(table[:, 8:12]).view("<u4").ravel().astype(np.int64)
+        out["stamp_ns"] = sec * 1_000_000_000 + nsec
+    return out
+
+
+def _learned_offsets(msgtype: str, data: bytes) -> dict[str, int] | None:
+    """The byte offsets of every float64 of the message ``data`` from rosbags (for the types :mod:`.cdr` does
+    not know): it is re-encoded with a distinct sentinel in each float64 field; None where that fails."""
+    import dataclasses
+
+    ts = typestore()
+    first = ts.deserialize_cdr(data, msgtype)
+    leaves: dict[str, float] = {}
 
     def substitute(obj, path: str):
         if isinstance(obj, float):
@@ -64,7 +90,7 @@ def fixed_columns(msgtype: str, datas: list[bytes], paths: list[str]) -> dict[st
         return obj
 
     proto = bytes(ts.serialize_cdr(substitute(first, ""), msgtype))
-    if len(proto) != len(datas[0]):
+    if len(proto) != len(data):
         return None
     offsets = {}
     for p, value in leaves.items():
@@ -73,23 +99,7 @@ def fixed_columns(msgtype: str, datas: list[bytes], paths: list[str]) -> dict[st
         if at < 0 or proto.find(key, at + 1) >= 0:
             return None
         offsets[p] = at
-    if not set(paths) <= set(offsets):
-        return None
-    table = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(len(datas), len(proto))
-    variable = np.zeros(len(proto), dtype=bool)
-    for at in offsets.values():
-        variable[at : at + 8] = True
-    stamped = msgtype in STAMPED_TYPES
-    if stamped:
-        variable[4:12] = True
-    if datas[0][1] != 1 or not (table[:, ~variable] == table[0, ~variable]).all():
-        return None
-    out = {p: np.ascontiguousarray(table[:, offsets[p] : offsets[p] + 8]).view("<f8").ravel() for p in paths}
-    if stamped:
-        sec = np.ascontiguousarray(table[:, 4:8]).view("<i4").ravel().astype(np.int64)
-        nsec = np.ascontiguousarray(table[:, 8:12]).view("<u4").ravel().astype(np.int64)
-        out["stamp_ns"] = sec * 1_000_000_000 + nsec
-    return out
+    return offsets
 
 
 def columns(rec: Recording, topic: str, paths: list[str]) -> dict[str, np.ndarray]:
