@@ -7,19 +7,52 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.ticker import LogFormatterSciNotation  # noqa: E402
 
 from .bag.errors import writing  # noqa: E402
 
 
+def _subplots(*grid, figsize, **kwargs):
+    """(figure, axes) as ``pyplot.subplots`` makes them, on an Agg canvas: pyplot (its import, its figure
+    manager) is not needed for a file."""
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(*grid, **kwargs)
+
+
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+class _PlainLogFormatter(LogFormatterSciNotation):
+    """The log axis's labels (10⁻⁵, 2×10⁻¹) as plain text with Unicode superscripts: the same ticks labelled
+    as matplotlib's own, without mathtext (whose parser costs 0.1-0.2 s in a fresh process)."""
+
+    def __call__(self, x, pos=None):
+        label = super().__call__(x, pos)
+        if not (label.startswith("$\\mathdefault{") and label.endswith("}$")):
+            return label
+        text = label[len("$\\mathdefault{") : -2].replace("\\times", "×")
+        base, sep, exponent = text.partition("^{")
+        base = base.replace("-", "−")
+        return base + exponent.rstrip("}").translate(_SUPERSCRIPT) if sep else base
+
+
+def _plain_log_labels(axis) -> None:
+    """Both formatters of a log-scaled ``axis`` replaced by :class:`_PlainLogFormatter` (same settings)."""
+    for get, put in ((axis.get_major_formatter, axis.set_major_formatter),
+                     (axis.get_minor_formatter, axis.set_minor_formatter)):  # fmt: skip
+        f = get()
+        put(_PlainLogFormatter(f._base, labelOnlyBase=f.labelOnlyBase, minor_thresholds=f.minor_thresholds,
+                               linthresh=f._linthresh))  # fmt: skip
+
+
 def _save(fig, path: Path) -> None:
-    """Write the PNG and close the figure; a full disk is an OutputError naming ``path``."""
-    try:
-        with writing(path):
-            fig.savefig(path, dpi=DPI)
-    finally:
-        plt.close(fig)
+    """Write the PNG; a full disk is an OutputError naming ``path``."""
+    with writing(path):
+        fig.savefig(path, dpi=DPI)
 
 
 DPI = 110
@@ -65,7 +98,7 @@ def _plot(ax, t, y, *args, **kwargs):
 def figure4(series: dict, path: Path, omega: float, amplitude: float, title: str = "") -> Path:
     """Fig. 4's panels: x1 with L*, x2, u, omega_e, F0_e, and f with f_e."""
     t = series["t"]
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex="col")
+    fig, axes = _subplots(3, 2, figsize=(11, 8.5), sharex="col")
     # a fixed layout (tight_layout renders the figure once more to measure it), known before plotting
     fig.subplots_adjust(left=0.07, right=0.985, bottom=0.06, top=0.94, wspace=0.2, hspace=0.1)
     ax = axes[0, 0]
@@ -112,10 +145,11 @@ def identification_error(series: dict, path: Path, omega: float, amplitude: floa
     """Relative errors of omega_e and F0_e on a log scale over the first second."""
     t = series["t"]
     sel = (t > start_time) & (t <= start_time + 1.0)
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = _subplots(figsize=(7, 4))
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.13, top=0.96)
     floor = 1e-16
     ax.set_yscale("log")
+    _plain_log_labels(ax.yaxis)
     _plot(ax, t[sel] - start_time, np.abs(series["omega_e"][sel] - omega) / omega + floor, label="ωₑ")
     if amplitude > 0:
         _plot(ax, t[sel] - start_time, np.abs(series["amplitude_e"][sel] - amplitude) / amplitude + floor,
@@ -131,7 +165,7 @@ def identification_error(series: dict, path: Path, omega: float, amplitude: floa
 def figure1(t, theta, det, true, path: Path) -> Path:
     """Fig. 1: running estimates of m, c, k and den = det A(t)."""
     theta = np.asarray(theta)
-    fig, axes = plt.subplots(4, 1, figsize=(7, 9), sharex=True)
+    fig, axes = _subplots(4, 1, figsize=(7, 9), sharex=True)
     for i, (name, unit) in enumerate((("m", "kg"), ("c", "N s/m"), ("k", "N/m"))):
         ax = axes[i]
         ax.plot(t, theta[:, i], label=f"${name}_e$")
@@ -156,12 +190,13 @@ def latency_histogram(latency_s: np.ndarray, path: Path, at_plant: bool = False)
     """Histogram of the state-to-command latency (ms) with its percentiles: the plant's own measurement
     (``at_plant``) or, for a bag without it, as seen by the recorder."""
     ms = np.asarray(latency_s) * 1e3
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = _subplots(figsize=(7, 4))
     positive = ms[ms > 0]
     if len(positive) > 1 and positive.max() > positive.min():
         # log bins: the body (sub-ms) and the rare long stalls both stay visible
         ax.hist(positive, bins=np.geomspace(positive.min(), positive.max(), 100), color="C0", histtype="stepfilled")
         ax.set_xscale("log")
+        _plain_log_labels(ax.xaxis)
         if len(positive) < len(ms):
             ax.set_title(f"{len(ms) - len(positive)} samples <= 0 ms (command logged before its state) not shown")
     else:
@@ -171,6 +206,7 @@ def latency_histogram(latency_s: np.ndarray, path: Path, at_plant: bool = False)
         ax.axvline(v, color="k", ls=style, lw=0.8, label=f"p{q} = {v:.3f} ms")
     ax.axvline(ms.max(), color="C3", ls=":", lw=0.8, label=f"max = {ms.max():.3f} ms")
     ax.set_yscale("log")
+    _plain_log_labels(ax.yaxis)
     where = "plant (state published -> command received)" if at_plant else "recorder"
     ax.set_xlabel(f"state -> command latency at the {where} [ms]")
     ax.set_ylabel("samples")
