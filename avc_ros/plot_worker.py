@@ -9,6 +9,7 @@ the metrics on a second core. The job arrives on stdin as a pickled list of
 
 from __future__ import annotations
 
+import os
 import pickle
 import sys
 
@@ -32,4 +33,9 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    status = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # every figure is written and closed, the answer flushed: the interpreter's teardown (0.1 s with matplotlib
+    # loaded, which the parent would wait for) has nothing left to do
+    os._exit(status)
