@@ -349,22 +349,31 @@ def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
 
 
 def analyze(
-    path, out: Path, fallback_params: str | None = None, extra: dict | None = None, figures: bool = True
+    path,
+    out: Path,
+    fallback_params: str | None = None,
+    extra: dict | None = None,
+    figures: bool = True,
+    while_drawing=None,
 ) -> tuple[dict, list[str], list[str]]:
     """``avc analyze``: read a bag, write metrics.json and the figures to ``out``; returns (metrics, the file
     names written, warnings: damage found, stamps refused). Raises BagError (OutputError for what cannot be
-    written) and ConfigError for a bad ``fallback_params``."""
+    written) and ConfigError for a bad ``fallback_params``. ``while_drawing(metrics)``, if given, is called
+    once metrics.json is written, while the figures are still being drawn in the other process (work that
+    costs no time then, such as rendering the metrics table)."""
     from . import bagscan
 
     drawer = FigureProcess() if figures else None  # imports matplotlib while the bag is read
     try:
-        return _analyze(bagscan.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer)
+        return _analyze(
+            bagscan.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer, while_drawing
+        )
     finally:
         if drawer is not None:
             drawer.close()
 
 
-def _analyze(rec, path, out: Path, fallback_params, extra, drawer) -> tuple[dict, list[str], list[str]]:
+def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing) -> tuple[dict, list, list]:
     from .config import load_config
     from .output import write_metrics
 
@@ -407,6 +416,8 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer) -> tuple[dict
     metrics.update(extra or {})
     metrics["bag"] = str(path)
     write_metrics(out / "metrics.json", metrics)
+    if while_drawing is not None:
+        while_drawing(metrics)
     if drawer is not None:
         drawer.wait()
     return metrics, ["metrics.json"] + [Path(args[1]).name for _, args, _ in jobs], warnings
@@ -456,6 +467,7 @@ class FigureProcess:
         root = str(Path(__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         self.jobs: list = []
+        self.sender = None
         try:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "avc_ros.plot_worker"],
@@ -467,16 +479,17 @@ class FigureProcess:
             self.proc = None
 
     def submit(self, jobs: list) -> None:
+        """Send the jobs; returns at once. The child reads them only once matplotlib is imported, and they do
+        not fit in the pipe (2 MB): a thread writes them, while this one goes on with the metrics."""
         import pickle
+        import threading
 
         self.jobs = jobs
         if self.proc is None:
             return
-        try:
-            pickle.dump(jobs, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-            self.proc.stdin.close()
-        except OSError:  # it died: draw here
-            self.close()
+        data = pickle.dumps(jobs, protocol=pickle.HIGHEST_PROTOCOL)
+        self.sender = threading.Thread(target=_send, args=(self.proc.stdin, data), daemon=True)
+        self.sender.start()
 
     def wait(self) -> None:
         """Until the figures are written; raises what stopped the drawing."""
@@ -501,6 +514,12 @@ class FigureProcess:
         proc, self.proc = self.proc, None
         if proc is None:
             return
+        sender, self.sender = self.sender, None
+        if sender is not None:
+            sender.join(timeout=30)  # the child reads all it is sent before it draws
+            if sender.is_alive():  # it hangs: the write fails once it is gone
+                proc.kill()
+                sender.join()
         for stream in (proc.stdin, proc.stdout):
             try:
                 stream.close()
@@ -511,3 +530,12 @@ class FigureProcess:
         except Exception:  # noqa: BLE001 -- never leave it behind
             proc.kill()
             proc.wait()
+
+
+def _send(stream, data: bytes) -> None:
+    """FigureProcess's sender thread: the jobs to the child's stdin, then end of file."""
+    try:
+        stream.write(data)
+        stream.close()
+    except OSError:  # it died: wait() finds no answer and draws in the parent
+        pass

@@ -292,3 +292,85 @@ def test_analyze_imports_neither_rosbags_nor_rclpy_nor_scipy(tmp_path):
     r = subprocess.run([sys.executable, "-c", code, str(SHIPPED), str(tmp_path)], capture_output=True, text=True,
                        cwd=ROOT, check=True)  # fmt: skip
     assert r.stdout.splitlines()[-1] == "[]"
+
+
+def _jobs(tmp_path):
+    rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
+    cfg, _ = analysis.config_of(rec)
+    return analysis.figure_jobs(rec, analysis.load_series(rec), cfg, tmp_path, "section6")
+
+
+def test_submitting_the_figures_does_not_wait_for_the_child_to_read_them(tmp_path):
+    """The jobs (2 MB) do not fit in the pipe; the child reads them only once matplotlib is imported. The
+    parent goes on with the metrics meanwhile (it blocked in the write before)."""
+    import signal
+    import threading
+
+    jobs = _jobs(tmp_path)
+    drawer = analysis.FigureProcess()
+    try:
+        drawer.proc.send_signal(signal.SIGSTOP)  # a child that reads nothing yet
+        submit = threading.Thread(target=drawer.submit, args=(jobs,), daemon=True)
+        submit.start()
+        submit.join(timeout=20)
+        returned = not submit.is_alive()
+        drawer.proc.send_signal(signal.SIGCONT)
+        assert returned, "submit waited for the child to read"
+        drawer.wait()
+    finally:
+        if drawer.proc is not None:
+            drawer.proc.send_signal(signal.SIGCONT)
+        drawer.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig4.png", "identification_error.png", "latency.png"]
+
+
+def test_a_figure_process_that_died_leaves_the_figures_to_the_parent(tmp_path):
+    jobs = _jobs(tmp_path)
+    drawer = analysis.FigureProcess()
+    drawer.proc.kill()
+    drawer.proc.wait()
+    drawer.submit(jobs)
+    drawer.wait()
+    drawer.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig4.png", "identification_error.png", "latency.png"]
+
+
+# -- log axes without mathtext ---------------------------------------------------------------------------------
+def test_log_labels_are_matplotlibs_own_as_plain_text():
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    plain, theirs = plotting._PlainLogFormatter(10.0), LogFormatterSciNotation(10.0)
+    expected = {1e-16: "10⁻¹⁶", 1e-5: "10⁻⁵", 0.2: "2×10⁻¹", 1.0: "10⁰", 10.0: "10¹", 2e3: "2×10³", 1e12: "10¹²"}
+    for x, label in expected.items():
+        assert plain(x) == label, (x, theirs(x))
+    # the same ticks get a label as with matplotlib's formatter, on both axes of a drawn log-log plot
+    figs = []
+    for plain_labels in (False, True):
+        fig, ax = plotting._subplots(figsize=(7, 4))
+        ax.hist(np.geomspace(0.03, 130, 500), bins=np.geomspace(0.03, 130, 50))
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        if plain_labels:
+            plotting._plain_log_labels(ax.xaxis)
+            plotting._plain_log_labels(ax.yaxis)
+        fig.canvas.draw()
+        figs.append([
+            [(t.get_loc(), bool(t.label1.get_text())) for t in axis.get_major_ticks() + axis.get_minor_ticks()]
+            for axis in (ax.xaxis, ax.yaxis)
+        ])  # fmt: skip
+    assert figs[0] == figs[1]
+    assert any(labelled for axis in figs[1] for _, labelled in axis)
+
+
+def test_the_figures_are_drawn_without_the_mathtext_parser(tmp_path, monkeypatch):
+    """mathtext's parser costs 0.1-0.2 s in a fresh process; the log axes' labels were its only use."""
+    from matplotlib import mathtext
+
+    calls = []
+    parse = mathtext.MathTextParser.parse
+    monkeypatch.setattr(
+        mathtext.MathTextParser, "parse", lambda self, s, *a, **k: calls.append(s) or parse(self, s, *a, **k)
+    )
+    for name, args, kwargs in _jobs(tmp_path):
+        getattr(plotting, name)(*args, **kwargs)
+    assert calls == []
