@@ -169,6 +169,21 @@ def _fmt(v) -> str:
 def print_table(title: str, metrics: dict) -> None:
     """The metrics as a two-column table on stdout."""
     from rich.console import Console
+
+    Console(width=100).print(_metrics_table(title, metrics))
+
+
+def render_table(title: str, metrics: dict) -> str:
+    """What :func:`print_table` prints, as text (rendered now, printed later)."""
+    from rich.console import Console
+
+    console = Console(width=100)
+    with console.capture() as captured:
+        console.print(_metrics_table(title, metrics))
+    return captured.get()
+
+
+def _metrics_table(title: str, metrics: dict):
     from rich.table import Table
 
     table = Table(title=title)
@@ -184,7 +199,7 @@ def print_table(title: str, metrics: dict) -> None:
                 table.add_row(label, _fmt(v))
         else:
             table.add_row(key, _fmt(value))
-    Console(width=100).print(table)
+    return table
 
 
 def _progress(quiet: bool, label: str):
@@ -302,13 +317,16 @@ def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True) ->
     from .analysis import analyze
     from .bag import BagError
 
-    try:
-        metrics, written, warnings = analyze(path, out, fallback_params, extra, figures)
+    title, table = f"avc analyze: {path}", []
+    try:  # the table is rendered while the figures are drawn
+        metrics, written, warnings = analyze(
+            path, out, fallback_params, extra, figures, lambda m: table.append(render_table(title, m))
+        )
     except BagError as e:
         raise UsageError(str(e)) from None
     for line in warnings:
         print(f"avc analyze: {line}", file=sys.stderr)
-    print_table(f"avc analyze: {path}", metrics)
+    sys.stdout.write(table[0])
     print(f"wrote {out}/" + ", ".join(written))
     return metrics
 
