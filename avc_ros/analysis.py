@@ -456,18 +456,29 @@ def _figures(rec, series: dict, cfg, out: Path, name: str) -> list[str]:
 class FigureProcess:
     """:mod:`avc_ros.plot_worker` as a child process: started at once, sent its figures later.
 
-    Where it cannot be started, or dies, the figures are drawn in this process
-    instead; an error while drawing is raised here.
+    ``fork``: fork this process (:class:`avc_ros.plot_worker.Forked`) rather than start a new interpreter;
+    by default where :func:`avc_ros.plot_worker.can_fork`. Where it cannot be started, or dies, the figures
+    are drawn in this process instead; an error while drawing is raised here.
     """
 
-    def __init__(self):
+    def __init__(self, fork: bool | None = None):
         import subprocess
         import sys
 
-        root = str(Path(__file__).resolve().parents[1])
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+        from . import plot_worker
+
         self.jobs: list = []
         self.sender = None
+        self.proc = None
+        if plot_worker.can_fork() if fork is None else fork:
+            try:
+                self.proc = plot_worker.Forked()
+            except OSError:
+                pass
+        if self.proc is not None:
+            return
+        root = str(Path(__file__).resolve().parents[1])
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         try:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "avc_ros.plot_worker"],

@@ -300,14 +300,15 @@ def _jobs(tmp_path):
     return analysis.figure_jobs(rec, analysis.load_series(rec), cfg, tmp_path, "section6")
 
 
-def test_submitting_the_figures_does_not_wait_for_the_child_to_read_them(tmp_path):
+@pytest.mark.parametrize("fork", [True, False], ids=["forked", "spawned"])
+def test_submitting_the_figures_does_not_wait_for_the_child_to_read_them(tmp_path, fork):
     """The jobs (2 MB) do not fit in the pipe; the child reads them only once matplotlib is imported. The
     parent goes on with the metrics meanwhile (it blocked in the write before)."""
     import signal
     import threading
 
     jobs = _jobs(tmp_path)
-    drawer = analysis.FigureProcess()
+    drawer = analysis.FigureProcess(fork)
     try:
         drawer.proc.send_signal(signal.SIGSTOP)  # a child that reads nothing yet
         submit = threading.Thread(target=drawer.submit, args=(jobs,), daemon=True)
@@ -324,15 +325,62 @@ def test_submitting_the_figures_does_not_wait_for_the_child_to_read_them(tmp_pat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fig4.png", "identification_error.png", "latency.png"]
 
 
-def test_a_figure_process_that_died_leaves_the_figures_to_the_parent(tmp_path):
+@pytest.mark.parametrize("fork", [True, False], ids=["forked", "spawned"])
+def test_a_figure_process_that_died_leaves_the_figures_to_the_parent(tmp_path, fork):
     jobs = _jobs(tmp_path)
-    drawer = analysis.FigureProcess()
+    drawer = analysis.FigureProcess(fork)
     drawer.proc.kill()
     drawer.proc.wait()
     drawer.submit(jobs)
     drawer.wait()
     drawer.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fig4.png", "identification_error.png", "latency.png"]
+
+
+def test_a_forked_figure_process_draws_what_a_new_interpreter_draws(tmp_path):
+    """The fork (numpy imported, no interpreter to start) against ``python -m avc_ros.plot_worker``: the same
+    pixels; and an error while drawing reaches the parent from either."""
+    from PIL import Image
+
+    from avc_ros import plot_worker
+
+    for fork in (True, False):
+        out = tmp_path / str(fork)
+        out.mkdir()
+        drawer = analysis.FigureProcess(fork)
+        assert isinstance(drawer.proc, plot_worker.Forked) == fork
+        drawer.submit(_jobs(out))
+        drawer.wait()
+        drawer.close()
+        (out / "blocked.png").mkdir()
+        drawer = analysis.FigureProcess(fork)
+        drawer.submit([("figure4", (*_jobs(out)[0][1][:1], out / "blocked.png", 12.0, 2.0), {})])
+        with pytest.raises(bag.OutputError, match="blocked.png: cannot write: Is a directory"):
+            drawer.wait()
+        drawer.close()
+    for name in ("fig4.png", "identification_error.png", "latency.png"):
+        forked, spawned = (np.asarray(Image.open(tmp_path / d / name)) for d in ("True", "False"))
+        assert np.array_equal(forked, spawned), name
+
+
+def test_a_process_with_another_thread_or_ros_does_not_fork():
+    import sys
+    import threading
+
+    from avc_ros import plot_worker
+
+    if "rclpy" in sys.modules:
+        assert not plot_worker.can_fork()
+        return
+    assert plot_worker.can_fork() == sys.platform.startswith("linux")
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert not plot_worker.can_fork()
+    finally:
+        stop.set()
+        other.join()
 
 
 # -- log axes without mathtext ---------------------------------------------------------------------------------
