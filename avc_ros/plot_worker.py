@@ -8,7 +8,9 @@ the metrics on a second core. The job arrives on stdin as a pickled list of
 
 On Linux, a process with no other thread and no ROS loaded forks instead
 (:class:`Forked`): the child has numpy and the rest imported already and no
-interpreter to start, about 0.1 s less before it can draw.
+interpreter to start, about 0.1 s less before it can draw. With two figures
+or more and a second core, the figure process forks once more when the jobs
+arrive (matplotlib imported) and the two draw half each (:func:`draw_shared`).
 """
 
 from __future__ import annotations
@@ -20,21 +22,55 @@ import sys
 
 def serve(jobs_in, answers_out) -> int:
     """Import matplotlib, read the pickled jobs from ``jobs_in``, draw them, answer on ``answers_out``."""
-    from . import plotting  # imports matplotlib: the reason this process exists
+    from . import plotting  # noqa: F401 -- imports matplotlib: the reason this process exists
 
     try:
         jobs = pickle.load(jobs_in)
     except EOFError:  # the parent needs no figures after all (or died)
         return 0
-    result = None
+    return _answer(draw_shared(jobs), answers_out)
+
+
+def _answer(result, answers_out) -> int:
+    pickle.dump(result, answers_out)
+    answers_out.flush()
+    return 0
+
+
+def draw(jobs: list) -> Exception | None:
+    """Draw ``jobs`` in order; the exception that stopped them, or None."""
+    from . import plotting
+
     try:
         for name, args, kwargs in jobs:
             getattr(plotting, name)(*args, **kwargs)
     except Exception as e:  # noqa: BLE001 -- handed to the parent, which raises it
-        result = e
-    pickle.dump(result, answers_out)
-    answers_out.flush()
-    return 0
+        return e
+    return None
+
+
+def draw_shared(jobs: list) -> Exception | None:
+    """:func:`draw`, the first job here and the others in a fork of this process on another core (matplotlib
+    is imported: the fork can draw at once), where there is a core to spare and forking is safe. The first
+    job's error, else the others'; if the fork dies, its jobs are drawn here."""
+    if len(jobs) < 2 or len(os.sched_getaffinity(0)) < 2 or not can_fork():
+        return draw(jobs)
+    rest = jobs[1:]
+    try:
+        other = Forked(lambda _jobs_in, answers_out: _answer(draw(rest), answers_out))
+    except OSError:
+        return draw(jobs)
+    try:
+        mine = draw(jobs[:1])
+        other.stdin.close()
+        try:
+            theirs = pickle.load(other.stdout)
+        except (EOFError, pickle.UnpicklingError, OSError):  # it died
+            theirs = draw(rest)
+    finally:
+        other.stdout.close()
+        other.wait()
+    return mine if mine is not None else theirs
 
 
 def main() -> int:
@@ -56,10 +92,11 @@ def can_fork() -> bool:
 
 
 class Forked:
-    """This process forked to run :func:`serve` on two pipes; the part of :class:`subprocess.Popen` that
-    :class:`avc_ros.analysis.FigureProcess` uses (``stdin``, ``stdout``, ``wait``, ``kill``, ...)."""
+    """This process forked to run ``run(jobs_in, answers_out)`` (:func:`serve` by default) on two pipes; the
+    part of :class:`subprocess.Popen` that :class:`avc_ros.analysis.FigureProcess` uses (``stdin``,
+    ``stdout``, ``wait``, ``kill``, ...)."""
 
-    def __init__(self):
+    def __init__(self, run=None):
         jobs_r, jobs_w = os.pipe()
         answers_r, answers_w = os.pipe()
         pid = os.fork()
@@ -68,7 +105,7 @@ class Forked:
             try:
                 os.close(jobs_w)
                 os.close(answers_r)
-                status = serve(os.fdopen(jobs_r, "rb"), os.fdopen(answers_w, "wb"))
+                status = (run or serve)(os.fdopen(jobs_r, "rb"), os.fdopen(answers_w, "wb"))
             except BaseException:  # noqa: BLE001 -- no answer: the parent draws the figures itself
                 pass
             finally:

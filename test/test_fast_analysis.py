@@ -363,6 +363,44 @@ def test_a_forked_figure_process_draws_what_a_new_interpreter_draws(tmp_path):
         assert np.array_equal(forked, spawned), name
 
 
+def _pid_job(path):
+    import os
+
+    Path(path).write_text(str(os.getpid()))
+
+
+def _fails(message):
+    raise ValueError(message)
+
+
+def test_the_figure_process_shares_the_jobs_with_a_fork_of_itself(tmp_path, monkeypatch):
+    """The first job where it is, the others in a fork that has matplotlib imported already; an error of the
+    first job comes first; a fork that dies leaves its jobs to the figure process."""
+    import os
+
+    from avc_ros import plot_worker
+
+    if not plot_worker.can_fork() or len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs two cores and a process that may fork")
+    monkeypatch.setattr(plotting, "pid_job", _pid_job, raising=False)
+    monkeypatch.setattr(plotting, "fails", _fails, raising=False)
+    files = [tmp_path / f"{i}.txt" for i in range(3)]
+    assert plot_worker.draw_shared([("pid_job", (f,), {}) for f in files]) is None
+    pids = [int(f.read_text()) for f in files]
+    assert pids[0] == os.getpid() and pids[1] == pids[2] != os.getpid()
+
+    first = plot_worker.draw_shared([("fails", ("first",), {}), ("fails", ("second",), {})])
+    assert isinstance(first, ValueError) and str(first) == "first"
+    second = plot_worker.draw_shared([("pid_job", (files[0],), {}), ("fails", ("second",), {})])
+    assert isinstance(second, ValueError) and str(second) == "second"
+
+    here = os.getpid()
+    monkeypatch.setattr(plotting, "dies_in_a_fork", lambda p: os._exit(3) if os.getpid() != here else _pid_job(p),
+                        raising=False)  # fmt: skip
+    assert plot_worker.draw_shared([("pid_job", (files[0],), {}), ("dies_in_a_fork", (files[1],), {})]) is None
+    assert int(files[1].read_text()) == here
+
+
 def test_a_process_with_another_thread_or_ros_does_not_fork():
     import sys
     import threading
