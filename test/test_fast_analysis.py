@@ -380,8 +380,10 @@ def test_the_figure_process_shares_the_jobs_with_a_fork_of_itself(tmp_path, monk
 
     from avc_ros import plot_worker
 
-    if not plot_worker.can_fork() or len(os.sched_getaffinity(0)) < 2:
-        pytest.skip("needs two cores and a process that may fork")
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs two cores")
+    # pytest may have loaded rclpy for another test (then no fork by default); these jobs touch no ROS
+    monkeypatch.setattr(plot_worker, "can_fork", lambda: True)
     monkeypatch.setattr(plotting, "pid_job", _pid_job, raising=False)
     monkeypatch.setattr(plotting, "fails", _fails, raising=False)
     files = [tmp_path / f"{i}.txt" for i in range(3)]
