@@ -278,7 +278,8 @@ def main() -> int:
         old = a["baseline_avc_analyze_seconds"]
         console.print(
             f"  before (revision {a['baseline']}), runs interleaved: median {a['baseline_avc_analyze_median']:.2f} s, "
-            f"min {min(old):.2f}, max {max(old):.2f}"
+            f"min {min(old):.2f}, max {max(old):.2f}; ratio of the medians "
+            f"{a['avc_analyze_median'] / a['baseline_avc_analyze_median']:.2f}"
         )
     console.print(
         "  in process: " + ", ".join(f"{k} {v:.2f} s" for k, v in a["in_process"].items()) + " (plus start-up)"

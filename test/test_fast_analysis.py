@@ -462,3 +462,11 @@ def test_the_figures_are_drawn_without_the_mathtext_parser(tmp_path, monkeypatch
     for name, args, kwargs in _jobs(tmp_path):
         getattr(plotting, name)(*args, **kwargs)
     assert calls == []
+
+
+def test_the_table_rendered_while_drawing_is_the_printed_one(capsys):
+    from avc_ros import cli
+
+    metrics = {"omega_rel_err": {"0.1": 1.04e-10, "end": 7.4e-11}, "faults": [], "bag": "b", "x": None}
+    cli.print_table("avc analyze: b", metrics)
+    assert cli.render_table("avc analyze: b", metrics) == capsys.readouterr().out
