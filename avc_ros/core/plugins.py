@@ -10,7 +10,6 @@ found this way; a third-party package adds one without forking::
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import entry_points
 
 
 class Registry:
@@ -27,6 +26,8 @@ class Registry:
 
     def available(self) -> dict[str, object]:
         """name -> entry point (or "module:Class") of every registered plug-in."""
+        from importlib.metadata import entry_points  # 20 ms to import: not before a plug-in is looked up
+
         found: dict[str, object] = {ep.name: ep for ep in entry_points(group=self.group)}
         for name, target in self.builtins.items():
             found.setdefault(name, target)
