@@ -303,8 +303,7 @@ def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:
 
 def reference_of(t: np.ndarray, controller: dict) -> np.ndarray:
     """L*(t) of eq. (24) for the recorded sample times."""
-    traj = scenario.build_trajectory(controller)
-    return np.array([traj.evaluate(float(x))[0] for x in t])
+    return scenario.build_trajectory(controller).positions(t)
 
 
 def recording_gaps(rec: bag.Recording) -> dict[str, int]:
@@ -336,16 +335,19 @@ def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
     clock and a different path from the plant's measurement (it can be negative); for bags without it."""
     if STATE not in rec.messages or COMMAND not in rec.messages:
         return None
-    seen: dict[int, int] = {}
-    for log, pub, _ in rec.messages[STATE]:
-        seen.setdefault(pub, log)
-    out = []
-    done = set()
-    for log, pub, _ in rec.messages[COMMAND]:
-        if pub in seen and pub not in done:
-            done.add(pub)
-            out.append((log - seen[pub]) * 1e-9)
-    return np.array(out)
+
+    def times(topic):  # (log, publish) ns of each message, in the recording's order
+        rows = rec.messages[topic]
+        return (np.fromiter((r[i] for r in rows), np.int64, len(rows)) for i in (0, 1))
+
+    state_log, state_pub = times(STATE)
+    command_log, command_pub = times(COMMAND)
+    stamps, first_state = np.unique(state_pub, return_index=True)  # sorted; the first state of each stamp
+    command = np.sort(np.unique(command_pub, return_index=True)[1])  # each stamp's first command, in order
+    at = np.searchsorted(stamps, command_pub[command])
+    ok = at < len(stamps)
+    ok[ok] = stamps[at[ok]] == command_pub[command[ok]]  # the commands whose stamp a state has
+    return (command_log[command[ok]] - state_log[first_state[at[ok]]]) * 1e-9
 
 
 def analyze(

@@ -470,3 +470,44 @@ def test_the_table_rendered_while_drawing_is_the_printed_one(capsys):
     metrics = {"omega_rel_err": {"0.1": 1.04e-10, "end": 7.4e-11}, "faults": [], "bag": "b", "x": None}
     cli.print_table("avc analyze: b", metrics)
     assert cli.render_table("avc analyze: b", metrics) == capsys.readouterr().out
+
+
+def _recorded_latency_by_loop(rec) -> np.ndarray:
+    """recorded_latency as it was written first: one pass over the messages."""
+    seen: dict[int, int] = {}
+    for log, pub, _ in rec.messages[analysis.STATE]:
+        seen.setdefault(pub, log)
+    out, done = [], set()
+    for log, pub, _ in rec.messages[analysis.COMMAND]:
+        if pub in seen and pub not in done:
+            done.add(pub)
+            out.append((log - seen[pub]) * 1e-9)
+    return np.array(out)
+
+
+def test_the_recorded_latency_is_the_one_pass_result(tmp_path):
+    """Retried states, repeated and unanswered commands, commands for no state, empty topics: the vectorized
+    latency equals the loop's, float for float."""
+    rng = np.random.default_rng(5)
+    rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
+    assert np.array_equal(analysis.recorded_latency(rec), _recorded_latency_by_loop(rec))
+    for n_state, n_command in ((300, 400), (1, 5), (0, 10), (10, 0), (0, 0)):
+        fake = bag.Recording(tmp_path, tmp_path / "x.mcap")
+        pubs = 1_700_000_000_000_000_000 + rng.integers(0, 50, n_state) * 884_000  # repeats: lockstep retries
+        state_log = np.sort(pubs + rng.integers(0, 10**6, n_state))
+        fake.messages[analysis.STATE] = [(int(t), int(p), b"") for t, p in zip(state_log, pubs, strict=True)]
+        cpubs = 1_700_000_000_000_000_000 + rng.integers(0, 60, n_command) * 884_000  # some with no state
+        command_log = np.sort(cpubs + rng.integers(-(10**5), 10**7, n_command))
+        fake.messages[analysis.COMMAND] = [(int(t), int(p), b"") for t, p in zip(command_log, cpubs, strict=True)]
+        got, want = analysis.recorded_latency(fake), _recorded_latency_by_loop(fake)
+        assert got.shape == want.shape and np.array_equal(got, want), (n_state, n_command)
+
+
+def test_the_vectorized_reference_is_evaluate_float_for_float():
+    from avc_ros.core.trajectory import BezierTrajectory
+
+    traj = BezierTrajectory(0.01, 5.0, 10.0)
+    t = np.concatenate([np.arange(22_625) * 0.000884, np.random.default_rng(2).uniform(-1, 12, 5000),
+                        [5.0, 10.0, np.nextafter(5.0, 0), np.nextafter(10.0, 11)]])  # fmt: skip
+    want = np.array([traj.evaluate(float(x))[0] for x in t])
+    assert np.array_equal(traj.positions(t).view(np.int64), want.view(np.int64))

@@ -46,6 +46,16 @@ class BezierTrajectory:
             c = np.concatenate((c, np.zeros(11 - len(c))))
         object.__setattr__(self, "_polys", tuple(polys))
 
+    def positions(self, t) -> np.ndarray:
+        """L*(t) at many times (an array) in one vectorized pass: the floats of ``evaluate(t)[0]`` each (the
+        same operations in the same order)."""
+        t = np.asarray(t, dtype=float)
+        tau = (t - self.t_start) / (self.t_end - self.t_start)
+        acc = np.zeros(t.shape)
+        for c in self._polys[0]:
+            acc = acc * tau + c
+        return np.where(t <= self.t_start, 0.0, np.where(t >= self.t_end, self.final_position, acc))
+
     def evaluate(self, t: float) -> tuple[float, float, float, float, float]:
         """(L*, L*', L*'', L*''', L*'''') at time t (m, m/s, ..., m/s^4)."""
         if t <= self.t_start:
