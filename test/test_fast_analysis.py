@@ -340,7 +340,7 @@ def test_a_figure_process_that_died_leaves_the_figures_to_the_parent(tmp_path, f
 def test_a_forked_figure_process_draws_what_a_new_interpreter_draws(tmp_path):
     """The fork (numpy imported, no interpreter to start) against ``python -m avc_ros.plot_worker``: the same
     pixels; and an error while drawing reaches the parent from either."""
-    from PIL import Image
+    from matplotlib.image import imread
 
     from avc_ros import plot_worker
 
@@ -359,7 +359,7 @@ def test_a_forked_figure_process_draws_what_a_new_interpreter_draws(tmp_path):
             drawer.wait()
         drawer.close()
     for name in ("fig4.png", "identification_error.png", "latency.png"):
-        forked, spawned = (np.asarray(Image.open(tmp_path / d / name)) for d in ("True", "False"))
+        forked, spawned = (imread(tmp_path / d / name) for d in ("True", "False"))
         assert np.array_equal(forked, spawned), name
 
 
