@@ -511,3 +511,28 @@ def test_the_vectorized_reference_is_evaluate_float_for_float():
                         [5.0, 10.0, np.nextafter(5.0, 0), np.nextafter(10.0, 11)]])  # fmt: skip
     want = np.array([traj.evaluate(float(x))[0] for x in t])
     assert np.array_equal(traj.positions(t).view(np.int64), want.view(np.int64))
+
+
+def test_the_plants_statistics_and_latency_read_without_rosbags_are_rosbags_values(tmp_path, monkeypatch):
+    from avc_ros import interfaces as ifc
+
+    ts = bag.typestore()
+    rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
+    msg = ts.types[ifc.ESTIMATE_TYPE]
+    layout = ts.types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+    rng = np.random.default_rng(9)
+    width = len(ifc.LATENCY_FIELDS)
+    rec.types[analysis.LATENCY] = ifc.ESTIMATE_TYPE
+    rec.messages[analysis.LATENCY] = [
+        (
+            k,
+            k,
+            bytes(ts.serialize_cdr(msg(layout=layout, data=rng.normal(size=width * (1 + k % 3))), ifc.ESTIMATE_TYPE)),
+        )
+        for k in range(50)
+    ]
+    ours = analysis.plant_statistics(rec), analysis.plant_latency(rec)
+    assert ours[0] and len(ours[1]) == sum(1 + k % 3 for k in range(50))
+    monkeypatch.setattr(analysis, "decoded", lambda rec, topic: rec.decode(topic))  # rosbags
+    theirs = analysis.plant_statistics(rec), analysis.plant_latency(rec)
+    assert ours[0] == theirs[0] and np.array_equal(ours[1], theirs[1])
