@@ -2,6 +2,9 @@
 
 No rclpy needed. Samples are aligned on the state stamps (the plant's sample
 times); repeated stamps (lockstep retries, republished commands) count once.
+States the plant published while not actuating (``frame_id = "inactive"``,
+:func:`avc_ros.interfaces.is_inactive_state`) are not loop samples: they are
+left out of the series (:func:`loop_states`) and counted (``inactive_states``).
 """
 
 from __future__ import annotations
@@ -76,12 +79,37 @@ def stamp_outliers(stamps: np.ndarray) -> np.ndarray:
     return np.abs(stamps - median) > max(OUTLIER_S * 1e9, OUTLIER_STEPS * step)
 
 
+def loop_states(rec: bag.Recording) -> list:
+    """The recording's state messages (log ns, publish ns, CDR) that are loop samples: those marked as not
+    actuating (the plant's states while inactive) left out."""
+    return [row for row in rec.messages.get(STATE, ()) if not ifc.is_inactive_state(row[2])]
+
+
+def inactive_state_count(rec: bag.Recording) -> int:
+    """How many of the recording's states the plant published while not actuating."""
+    return sum(1 for row in rec.messages.get(STATE, ()) if ifc.is_inactive_state(row[2]))
+
+
+def _loop_only(rec: bag.Recording) -> bag.Recording:
+    """``rec`` itself if it holds no inactive state, else a shallow copy whose state topic has the loop samples
+    only."""
+    import copy
+
+    loop = loop_states(rec)
+    if len(loop) == len(rec.messages.get(STATE, ())):
+        return rec
+    view = copy.copy(rec)
+    view.messages = {**rec.messages, STATE: loop}
+    return view
+
+
 def load_series(rec: bag.Recording) -> Series:
     """Columns t, x1, v1, x2, v2, u_applied and, where recorded, u, f, f_e, omega_e, amplitude_e, phase_e.
 
     State stamps far from their neighbours' (:func:`stamp_outliers`) are refused;
-    they are in ``series.outliers``.
+    they are in ``series.outliers``. States marked as not actuating are left out (:func:`loop_states`).
     """
+    rec = _loop_only(rec)
     if STATE not in rec.types or not rec.messages[STATE]:
         raise bag.BagError(
             f"{rec.mcap_file}: no {STATE} messages; this recording has {sorted(rec.types) or 'no topics'}"
@@ -335,19 +363,37 @@ def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
     clock and a different path from the plant's measurement (it can be negative); for bags without it."""
     if STATE not in rec.messages or COMMAND not in rec.messages:
         return None
-
-    def times(topic):  # (log, publish) ns of each message, in the recording's order
-        rows = rec.messages[topic]
-        return (np.fromiter((r[i] for r in rows), np.int64, len(rows)) for i in (0, 1))
-
-    state_log, state_pub = times(STATE)
-    command_log, command_pub = times(COMMAND)
-    stamps, first_state = np.unique(state_pub, return_index=True)  # sorted; the first state of each stamp
-    command = np.sort(np.unique(command_pub, return_index=True)[1])  # each stamp's first command, in order
-    at = np.searchsorted(stamps, command_pub[command])
+    # a command carries its state's stamp (the header, not the publish time: that is the send time)
+    states, commands = loop_states(rec), rec.messages[COMMAND]
+    state_log = np.fromiter((r[0] for r in states), np.int64, len(states))
+    command_log = np.fromiter((r[0] for r in commands), np.int64, len(commands))
+    state_stamp, stamped = header_stamps(rec.types[STATE], states)
+    state_log, state_stamp = state_log[stamped], state_stamp[stamped]
+    command_stamp, stamped = header_stamps(rec.types[COMMAND], commands)
+    stamps, first_state = np.unique(state_stamp, return_index=True)  # sorted; the first state of each stamp
+    command = np.flatnonzero(stamped)
+    command = command[np.sort(np.unique(command_stamp[command], return_index=True)[1])]  # each stamp's first
+    at = np.searchsorted(stamps, command_stamp[command])
     ok = at < len(stamps)
-    ok[ok] = stamps[at[ok]] == command_pub[command[ok]]  # the commands whose stamp a state has
+    ok[ok] = stamps[at[ok]] == command_stamp[command[ok]]  # the commands whose stamp a state has
     return (command_log[command[ok]] - state_log[first_state[at[ok]]]) * 1e-9
+
+
+def header_stamps(msgtype: str, rows) -> tuple[np.ndarray, np.ndarray]:
+    """(stamp ns, has one) per message (log, publish, CDR) of ``rows``: :func:`avc_ros.bag.source_time_ns`
+    of each, in one pass over their first 12 bytes (None there is False here)."""
+    n = len(rows)
+    if msgtype not in ifc.STAMPED_TYPES or not n:
+        return np.zeros(n, np.int64), np.zeros(n, bool)
+    head = np.frombuffer(b"".join(r[2][:12].ljust(12, b"\0") for r in rows), np.uint8).reshape(n, 12)
+    stamped = np.fromiter((len(r[2]) >= 12 for r in rows), bool, n)
+    fields = np.ascontiguousarray(head[:, 4:12])
+    little = fields.view([("sec", "<i4"), ("nsec", "<u4")]).ravel()
+    big = fields.view([("sec", ">i4"), ("nsec", ">u4")]).ravel()
+    is_little = head[:, 1] == 1
+    sec = np.where(is_little, little["sec"], big["sec"]).astype(np.int64)
+    nsec = np.where(is_little, little["nsec"], big["nsec"]).astype(np.int64)
+    return sec * 1_000_000_000 + nsec, stamped
 
 
 def analyze(
@@ -400,6 +446,9 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing
         # the force the plant applied (the state's effort), whoever commanded it: a rogue publisher's too
         metrics["u_applied_max_abs"] = float(np.nanmax(np.abs(series["u_applied"])))
     metrics["faults"] = faults_of(stats) if stats else []
+    n_inactive = inactive_state_count(rec)
+    if n_inactive:  # states of the plant while not actuating: recorded, not part of the series
+        metrics["inactive_states"] = n_inactive
     if rec.truncated:
         metrics["truncated"] = True
     warnings = []

@@ -198,16 +198,12 @@ def node_commands(specs, out: Path) -> dict[str, list[str]]:
     """The command line of each process of ``specs`` (:func:`avc_ros.graph_plan.graph_nodes`): its parameter
     files, then the overrides of its node(s) in a file of their own under ``/**/NODE`` (written to ``out``),
     which the later file makes win over the shared file's node sections."""
-    import yaml
-
     commands = {}
     for spec in specs:
         files = list(spec.params_files)
-        overrides = spec.node_overrides()
-        if overrides:
+        if spec.node_overrides():
             f = out / f"{spec.name}.overrides.yaml"
-            data = {f"/**/{node}": {"ros__parameters": values} for node, values in overrides.items()}
-            f.write_text(yaml.safe_dump(data, sort_keys=False))
+            f.write_text(spec.overrides_yaml())
             files.append(str(f))
         extra = [a for path in files[1:] for a in ("--params-file", path)]
         commands[spec.name] = node_command(spec.name, Path(files[0]), extra)
@@ -246,6 +242,14 @@ def cpu_seconds(pid: int) -> float | None:
     except (OSError, IndexError):
         return None
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _logged(path: Path, text: str) -> bool:
+    """Whether the log at ``path`` holds ``text`` yet."""
+    try:
+        return text in path.read_text(errors="replace")
+    except OSError:
+        return False
 
 
 def _tail(path: Path, lines: int = 3) -> str:
@@ -328,9 +332,16 @@ def run_graph(
             )
         plant = procs[loop]
         from .nodes.lifecycle_client import DuplicateNode, LifecycleError, bring_up
+        from .nodes.plant_node import CREATED_LOG as PLANT_CREATED
 
         try:  # the plant is a managed node: configure (opens the driver), activate (the run may start)
-            bring_up("plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout, lock.domain_id)
+            bring_up(
+                "plant_node",
+                lambda: all(p.poll() is None for p in procs.values()),
+                timeout,
+                lock.domain_id,
+                created=lambda: _logged(run.logs[loop], PLANT_CREATED),
+            )
         except DuplicateNode as e:
             raise GraphBusy(str(e)) from None
         except LifecycleError as e:

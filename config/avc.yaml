@@ -16,6 +16,7 @@
     k2p: 50.0       # absorber cubic stiffness, N/m^3
     sample_period: 0.000884  # s, servo period h (the chapter's; the ECP's default servo period is 0.00442)
     force_limit: 50.0        # N, |u| clipped by the controller and again by the plant (about the ECP's full scale)
+    actuation_delay: 0       # samples: 1 = the plant applies command k over [t_k+1, t_k+2], the controller predicts
     timing_mode: lockstep    # lockstep (plant waits for each command, publishes /clock) | realtime (wall clock)
     executor: events         # events (rclpy.experimental.EventsExecutor) | single (SingleThreadedExecutor)
 
@@ -55,6 +56,7 @@
     udp_force_gain: 1.0              # udp driver: target force units per N
     udp_timeout: 0.1                 # s, udp driver: no state packet for this long is a fault
     autostart: true                  # configure + activate itself (a managed node; avc run performs them)
+    inactive_state_rate: 10.0        # Hz, the state while not actuating (frame_id 'inactive', zero force); 0 = none
     publish_clock: true              # /clock = sample time, for use_sim_time
     clock_period: 0.01               # s of sample time between /clock messages (message stamps are exact)
 

@@ -14,7 +14,7 @@ SHIPPED = ROOT / "bags" / "section6"
 
 
 def _same(a: bag.Recording, b: bag.Recording) -> None:
-    for f in ("types", "definitions", "qos", "metadata", "truncated", "error"):
+    for f in ("types", "definitions", "qos", "type_hashes", "metadata", "truncated", "error"):
         assert getattr(a, f) == getattr(b, f), f
     assert a.messages.keys() == b.messages.keys()
     for topic in a.messages:
@@ -474,33 +474,61 @@ def test_the_table_rendered_while_drawing_is_the_printed_one(capsys):
 
 def _recorded_latency_by_loop(rec) -> np.ndarray:
     """recorded_latency as it was written first: one pass over the messages."""
+    state_type, command_type = rec.types[analysis.STATE], rec.types[analysis.COMMAND]
     seen: dict[int, int] = {}
-    for log, pub, _ in rec.messages[analysis.STATE]:
-        seen.setdefault(pub, log)
+    for log, _, data in analysis.loop_states(rec):
+        seen.setdefault(bag.source_time_ns(state_type, data), log)
+    seen.pop(None, None)
     out, done = [], set()
-    for log, pub, _ in rec.messages[analysis.COMMAND]:
-        if pub in seen and pub not in done:
-            done.add(pub)
-            out.append((log - seen[pub]) * 1e-9)
+    for log, _, data in rec.messages[analysis.COMMAND]:
+        stamp = bag.source_time_ns(command_type, data)
+        if stamp in seen and stamp not in done:
+            done.add(stamp)
+            out.append((log - seen[stamp]) * 1e-9)
     return np.array(out)
 
 
+def _stamped(stamp_ns: int, little: bool, rest: bytes = b"") -> bytes:
+    import struct
+
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return (
+        (b"\x00\x01" if little else b"\x00\x00")
+        + b"\x00\x00"
+        + struct.pack("<iI" if little else ">iI", sec, nsec)
+        + rest
+    )
+
+
 def test_the_recorded_latency_is_the_one_pass_result(tmp_path):
-    """Retried states, repeated and unanswered commands, commands for no state, empty topics: the vectorized
-    latency equals the loop's, float for float."""
+    """Retried and inactive states, repeated and unanswered commands, commands for no state, both byte orders,
+    messages too short for a stamp, empty topics: the vectorized latency equals the loop's, float for float."""
+    from avc_ros import interfaces as ifc
+
     rng = np.random.default_rng(5)
     rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
     assert np.array_equal(analysis.recorded_latency(rec), _recorded_latency_by_loop(rec))
+    inactive = {little: ifc._INACTIVE_FRAME_CDR[little] for little in (True, False)}
     for n_state, n_command in ((300, 400), (1, 5), (0, 10), (10, 0), (0, 0)):
         fake = bag.Recording(tmp_path, tmp_path / "x.mcap")
-        pubs = 1_700_000_000_000_000_000 + rng.integers(0, 50, n_state) * 884_000  # repeats: lockstep retries
-        state_log = np.sort(pubs + rng.integers(0, 10**6, n_state))
-        fake.messages[analysis.STATE] = [(int(t), int(p), b"") for t, p in zip(state_log, pubs, strict=True)]
-        cpubs = 1_700_000_000_000_000_000 + rng.integers(0, 60, n_command) * 884_000  # some with no state
-        command_log = np.sort(cpubs + rng.integers(-(10**5), 10**7, n_command))
-        fake.messages[analysis.COMMAND] = [(int(t), int(p), b"") for t, p in zip(command_log, cpubs, strict=True)]
+        fake.types = {analysis.STATE: ifc.STATE_TYPE, analysis.COMMAND: ifc.WRENCH_TYPE}
+        stamps = 1_700_000_000_000_000_000 + rng.integers(-5, 50, n_state) * 884_000  # repeats: lockstep retries
+        log = np.sort(1_700_000_000_000_000_000 + rng.integers(0, 50 * 884_000, n_state))
+        little = rng.random(n_state) < 0.8
+        mark = rng.random(n_state) < 0.1  # not actuating
+        fake.messages[analysis.STATE] = [
+            (int(t), 0, _stamped(s, bool(le), inactive[bool(le)] if m else b"\x05\x00\x00\x00plant\x00"))
+            for t, s, le, m in zip(log, stamps, little, mark, strict=True)
+        ]
+        cstamps = 1_700_000_000_000_000_000 + rng.integers(-5, 60, n_command) * 884_000  # some with no state
+        clog = np.sort(1_700_000_000_000_000_000 + rng.integers(-(10**5), 60 * 884_000, n_command))
+        fake.messages[analysis.COMMAND] = [
+            (int(t), 0, _stamped(s, bool(rng.random() < 0.8))[: 12 if rng.random() < 0.95 else 8])
+            for t, s in zip(clog, cstamps, strict=True)
+        ]
         got, want = analysis.recorded_latency(fake), _recorded_latency_by_loop(fake)
         assert got.shape == want.shape and np.array_equal(got, want), (n_state, n_command)
+        assert n_command < 100 or 0 < len(got) < n_command
 
 
 def test_the_vectorized_reference_is_evaluate_float_for_float():

@@ -331,19 +331,31 @@ def test_plant_lifecycle_refuses_invalid_transitions_and_recovers_from_a_fault(t
 
     from avc_ros.nodes.qos import subscription_qos
 
-    params = params_file(tmp_path, "plant_node.wait_for_subscribers=0", "plant_node.lockstep_timeout=1.0")
+    # autostart off: the run (and its 2 s lockstep timeout) starts when the test activates the plant, not when
+    # the process is up -- with autostart and a 1 s timeout, a first GetState that took over 1 s to be discovered
+    # on a loaded machine found the plant already faulted (2 failures in 8 runs)
+    params = params_file(
+        tmp_path, "plant_node.wait_for_subscribers=0", "plant_node.lockstep_timeout=2.0", "plant_node.autostart=false"
+    )
     with processes() as procs:
         plant = start_node(procs, "plant_node", params, log=tmp_path / "plant.log")
         client = Client()
         try:
             stamps = []
-            take = lambda m: stamps.append(m.header.stamp.nanosec)  # noqa: E731
+
+            def take(m):  # loop samples only (not the states the plant publishes while inactive)
+                if m.header.frame_id != ifc.INACTIVE_STATE_FRAME:
+                    stamps.append(m.header.stamp.nanosec)
+
             client.node.create_subscription(JointState, ifc.STATE_TOPIC, take, subscription_qos("lockstep"))
+            assert lifecycle(client, "/plant_node") == "unconfigured"
+            assert lifecycle(client, "/plant_node", label="configure")
+            assert lifecycle(client, "/plant_node", label="activate")
             assert lifecycle(client, "/plant_node") == "active"
             assert lifecycle(client, "/plant_node", transition=99) is False  # no such transition
             assert lifecycle(client, "/plant_node", label="configure") is False  # not from active
             assert plant.poll() is None and lifecycle(client, "/plant_node") == "active"
-            # no controller: the lockstep timeout fires after 1 s, on_error, unconfigured, the process lives
+            # no controller: the lockstep timeout fires after 2 s, on_error, unconfigured, the process lives
             assert client.spin(20, until=lambda: lifecycle(client, "/plant_node") == "unconfigured")
             assert plant.poll() is None
             log = (tmp_path / "plant.log").read_text()

@@ -20,6 +20,12 @@ realtime, driver on its own clock (``udp``)
     the target's own watchdog stays fed. A driver that reports a lost target
     ends the run on a fault (exit status 3) after commanding zero force.
 
+With ``actuation_delay: 1`` (sample-synchronous drivers only) the command for sample k acts over
+[t_{k+1}, t_{k+2}] (:class:`avc_ros.drivers.host.HostLoop` holds it back one sample; zero force over
+[t_0, t_1]). In lockstep the plant still waits for the command of sample k before it publishes sample k+1,
+so the run stays deterministic; in realtime the command of sample k is late only if it has not arrived by
+tick k+2, so a controller has two sample periods.
+
 Loop latency is measured from the publication of sample k to the arrival of
 the command stamped t_k, on the monotonic clock of this process (the
 plant publishes each sample's latency on ``avc/loop_latency``, so that the
@@ -86,7 +92,10 @@ class PlantTiming:
             return
         if not self.driver.synchronous:  # the target applies it at its next tick
             self.write_or_fail()
-        elif not self.realtime:  # lockstep: the command of the current sample has arrived
+            self.publish_secondary()  # the sample's command is in: the rest of its messages
+        elif self.realtime:
+            self.publish_secondary()
+        else:  # lockstep: the command of the current sample has arrived
             if self.finished():
                 self.finish(ifc.EXIT_OK, "run complete")
                 return
@@ -99,6 +108,7 @@ class PlantTiming:
         due = int((time.monotonic() - self.rt_start) / self.h)
         if due - host.k > 1:
             host.counts["overruns"] += due - host.k - 1
+        self.publish_secondary()  # a sample whose command did not come: its messages before the next one
         while host.k < due and not self.done.done():
             if self.finished():
                 self.finish(ifc.EXIT_OK, "run complete")
@@ -119,6 +129,7 @@ class PlantTiming:
         if s is None:
             return
         self.host.count_late()
+        self.publish_secondary()
         self.publish_sample(s)
         self.host.counts["samples"] += 1
         if self.finished():
