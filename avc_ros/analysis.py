@@ -150,12 +150,21 @@ def load_series(rec: bag.Recording) -> Series:
     return series
 
 
+def decoded(rec: bag.Recording, topic: str) -> list:
+    """The messages of ``topic``: read by :mod:`avc_ros.bag.cdr` where it knows them all (it needs no
+    rosbags, whose type store takes longer to build than the analysis to run), else by ``rec.decode``."""
+    from .bag import cdr
+
+    msgs = cdr.decode_all(rec.types[topic], (data for _, _, data in rec.messages[topic]))
+    return msgs if msgs is not None else rec.decode(topic)
+
+
 def plant_statistics(rec: bag.Recording) -> dict:
     """The plant node's last diagnostics (its whole-run loop statistics), values as numbers where they are."""
     if DIAGNOSTICS not in rec.types:
         return {}
     last = {}
-    for m in rec.decode(DIAGNOSTICS):
+    for m in decoded(rec, DIAGNOSTICS):
         for status in m.status:
             if status.name == "avc_ros: plant_node":
                 last = {kv.key: kv.value for kv in status.values}
@@ -322,8 +331,7 @@ def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:
 
 def reference_of(t: np.ndarray, controller: dict) -> np.ndarray:
     """L*(t) of eq. (24) for the recorded sample times."""
-    traj = scenario.build_trajectory(controller)
-    return np.array([traj.evaluate(float(x))[0] for x in t])
+    return scenario.build_trajectory(controller).positions(t)
 
 
 def recording_gaps(rec: bag.Recording) -> dict[str, int]:
@@ -343,7 +351,7 @@ def plant_latency(rec: bag.Recording) -> np.ndarray | None:
     if LATENCY not in rec.messages or rec.types.get(LATENCY) != ifc.ESTIMATE_TYPE:
         return None
     width = len(ifc.LATENCY_FIELDS)
-    rows = [np.asarray(m.data, dtype=float) for m in rec.decode(LATENCY)]
+    rows = [np.asarray(m.data, dtype=float) for m in decoded(rec, LATENCY)]
     rows = [r for r in rows if r.size % width == 0]
     if not rows:
         return np.empty(0)
@@ -356,19 +364,36 @@ def recorded_latency(rec: bag.Recording) -> np.ndarray | None:
     if STATE not in rec.messages or COMMAND not in rec.messages:
         return None
     # a command carries its state's stamp (the header, not the publish time: that is the send time)
-    state_type, command_type = rec.types[STATE], rec.types[COMMAND]
-    seen: dict[int, int] = {}
-    for log, _, data in loop_states(rec):
-        seen.setdefault(bag.source_time_ns(state_type, data), log)
-    seen.pop(None, None)
-    out = []
-    done = set()
-    for log, _, data in rec.messages[COMMAND]:
-        stamp = bag.source_time_ns(command_type, data)
-        if stamp in seen and stamp not in done:
-            done.add(stamp)
-            out.append((log - seen[stamp]) * 1e-9)
-    return np.array(out)
+    states, commands = loop_states(rec), rec.messages[COMMAND]
+    state_log = np.fromiter((r[0] for r in states), np.int64, len(states))
+    command_log = np.fromiter((r[0] for r in commands), np.int64, len(commands))
+    state_stamp, stamped = header_stamps(rec.types[STATE], states)
+    state_log, state_stamp = state_log[stamped], state_stamp[stamped]
+    command_stamp, stamped = header_stamps(rec.types[COMMAND], commands)
+    stamps, first_state = np.unique(state_stamp, return_index=True)  # sorted; the first state of each stamp
+    command = np.flatnonzero(stamped)
+    command = command[np.sort(np.unique(command_stamp[command], return_index=True)[1])]  # each stamp's first
+    at = np.searchsorted(stamps, command_stamp[command])
+    ok = at < len(stamps)
+    ok[ok] = stamps[at[ok]] == command_stamp[command[ok]]  # the commands whose stamp a state has
+    return (command_log[command[ok]] - state_log[first_state[at[ok]]]) * 1e-9
+
+
+def header_stamps(msgtype: str, rows) -> tuple[np.ndarray, np.ndarray]:
+    """(stamp ns, has one) per message (log, publish, CDR) of ``rows``: :func:`avc_ros.bag.source_time_ns`
+    of each, in one pass over their first 12 bytes (None there is False here)."""
+    n = len(rows)
+    if msgtype not in ifc.STAMPED_TYPES or not n:
+        return np.zeros(n, np.int64), np.zeros(n, bool)
+    head = np.frombuffer(b"".join(r[2][:12].ljust(12, b"\0") for r in rows), np.uint8).reshape(n, 12)
+    stamped = np.fromiter((len(r[2]) >= 12 for r in rows), bool, n)
+    fields = np.ascontiguousarray(head[:, 4:12])
+    little = fields.view([("sec", "<i4"), ("nsec", "<u4")]).ravel()
+    big = fields.view([("sec", ">i4"), ("nsec", ">u4")]).ravel()
+    is_little = head[:, 1] == 1
+    sec = np.where(is_little, little["sec"], big["sec"]).astype(np.int64)
+    nsec = np.where(is_little, little["nsec"], big["nsec"]).astype(np.int64)
+    return sec * 1_000_000_000 + nsec, stamped
 
 
 #: A per-sample topic whose first message answers a state more than this many samples after the recording's
@@ -496,22 +521,31 @@ def not_computed(metrics: dict, series: dict, cfg, stats: dict) -> list[tuple[st
 
 
 def analyze(
-    path, out: Path, fallback_params: str | None = None, extra: dict | None = None, figures: bool = True
+    path,
+    out: Path,
+    fallback_params: str | None = None,
+    extra: dict | None = None,
+    figures: bool = True,
+    while_drawing=None,
 ) -> tuple[dict, list[str], list[str]]:
     """``avc analyze``: read a bag, write metrics.json and the figures to ``out``; returns (metrics, the file
     names written, warnings: damage found, stamps refused). Raises BagError (OutputError for what cannot be
-    written) and ConfigError for a bad ``fallback_params``."""
+    written) and ConfigError for a bad ``fallback_params``. ``while_drawing(metrics)``, if given, is called
+    once metrics.json is written, while the figures are still being drawn in the other process (work that
+    costs no time then, such as rendering the metrics table)."""
     from . import bagscan
 
     drawer = FigureProcess() if figures else None  # imports matplotlib while the bag is read
     try:
-        return _analyze(bagscan.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer)
+        return _analyze(
+            bagscan.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer, while_drawing
+        )
     finally:
         if drawer is not None:
             drawer.close()
 
 
-def _analyze(rec, path, out: Path, fallback_params, extra, drawer) -> tuple[dict, list[str], list[str]]:
+def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing) -> tuple[dict, list, list]:
     from .config import load_config
     from .output import write_metrics
 
@@ -560,6 +594,8 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer) -> tuple[dict
     metrics.update(extra or {})
     metrics["bag"] = str(path)
     write_metrics(out / "metrics.json", metrics)
+    if while_drawing is not None:
+        while_drawing(metrics)
     if drawer is not None:
         drawer.wait()
     return metrics, ["metrics.json"] + [Path(args[1]).name for _, args, _ in jobs], warnings
@@ -598,17 +634,29 @@ def _figures(rec, series: dict, cfg, out: Path, name: str) -> list[str]:
 class FigureProcess:
     """:mod:`avc_ros.plot_worker` as a child process: started at once, sent its figures later.
 
-    Where it cannot be started, or dies, the figures are drawn in this process
-    instead; an error while drawing is raised here.
+    ``fork``: fork this process (:class:`avc_ros.plot_worker.Forked`) rather than start a new interpreter;
+    by default where :func:`avc_ros.plot_worker.can_fork`. Where it cannot be started, or dies, the figures
+    are drawn in this process instead; an error while drawing is raised here.
     """
 
-    def __init__(self):
+    def __init__(self, fork: bool | None = None):
         import subprocess
         import sys
 
+        from . import plot_worker
+
+        self.jobs: list = []
+        self.sender = None
+        self.proc = None
+        if plot_worker.can_fork() if fork is None else fork:
+            try:
+                self.proc = plot_worker.Forked()
+            except OSError:
+                pass
+        if self.proc is not None:
+            return
         root = str(Path(__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
-        self.jobs: list = []
         try:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "avc_ros.plot_worker"],
@@ -620,16 +668,17 @@ class FigureProcess:
             self.proc = None
 
     def submit(self, jobs: list) -> None:
+        """Send the jobs; returns at once. The child reads them only once matplotlib is imported, and they do
+        not fit in the pipe (2 MB): a thread writes them, while this one goes on with the metrics."""
         import pickle
+        import threading
 
         self.jobs = jobs
         if self.proc is None:
             return
-        try:
-            pickle.dump(jobs, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-            self.proc.stdin.close()
-        except OSError:  # it died: draw here
-            self.close()
+        data = pickle.dumps(jobs, protocol=pickle.HIGHEST_PROTOCOL)
+        self.sender = threading.Thread(target=_send, args=(self.proc.stdin, data), daemon=True)
+        self.sender.start()
 
     def wait(self) -> None:
         """Until the figures are written; raises what stopped the drawing."""
@@ -654,6 +703,12 @@ class FigureProcess:
         proc, self.proc = self.proc, None
         if proc is None:
             return
+        sender, self.sender = self.sender, None
+        if sender is not None:
+            sender.join(timeout=30)  # the child reads all it is sent before it draws
+            if sender.is_alive():  # it hangs: the write fails once it is gone
+                proc.kill()
+                sender.join()
         for stream in (proc.stdin, proc.stdout):
             try:
                 stream.close()
@@ -664,3 +719,12 @@ class FigureProcess:
         except Exception:  # noqa: BLE001 -- never leave it behind
             proc.kill()
             proc.wait()
+
+
+def _send(stream, data: bytes) -> None:
+    """FigureProcess's sender thread: the jobs to the child's stdin, then end of file."""
+    try:
+        stream.write(data)
+        stream.close()
+    except OSError:  # it died: wait() finds no answer and draws in the parent
+        pass

@@ -158,3 +158,409 @@ def test_an_error_while_drawing_is_raised_by_analyze(tmp_path):
     # raised in the child, translated to the one-line output error (exit 2), raised again here
     with pytest.raises(bag.OutputError, match="fig4.png: cannot write: Is a directory"):
         analysis.analyze(SHIPPED, tmp_path)
+
+
+# -- the CDR reader (no rosbags on the analysis path) ----------------------------------------------------------
+_NESTED = {
+    "header": "std_msgs/msg/Header",
+    "stamp": "builtin_interfaces/msg/Time",
+    "wrench": "geometry_msgs/msg/Wrench",
+    "force": "geometry_msgs/msg/Vector3",
+    "torque": "geometry_msgs/msg/Vector3",
+    "layout": "std_msgs/msg/MultiArrayLayout",
+}
+
+
+def _random_message(ts, msgtype: str, rng):
+    """A message of ``msgtype`` with random values, strings and sequence lengths (rosbags classes)."""
+    import dataclasses
+
+    cls = ts.types[msgtype]
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name == "__msgtype__" or f.name.isupper():  # constants
+            continue
+        if f.name in ("position", "velocity", "effort", "data"):
+            values[f.name] = rng.normal(size=int(rng.integers(0, 6)))
+        elif f.name == "name" and msgtype == "sensor_msgs/msg/JointState":
+            values[f.name] = [f"j{i}-é" for i in range(int(rng.integers(0, 4)))]
+        elif f.name in ("frame_id", "label", "name", "message", "hardware_id", "key", "value"):
+            values[f.name] = "x" * int(rng.integers(0, 9))
+        elif f.name == "sec":
+            values[f.name] = int(rng.integers(-(2**31), 2**31))
+        elif f.name in ("nanosec", "size", "stride", "data_offset"):
+            values[f.name] = int(rng.integers(0, 2**32))
+        elif f.name == "level":
+            values[f.name] = int(rng.integers(0, 4))
+        elif f.name in ("x", "y", "z"):
+            values[f.name] = float(rng.normal())
+        elif f.name in ("dim", "status", "values"):
+            item = {"dim": "std_msgs/msg/MultiArrayDimension", "status": "diagnostic_msgs/msg/DiagnosticStatus",
+                    "values": "diagnostic_msgs/msg/KeyValue"}[f.name]  # fmt: skip
+            values[f.name] = [_random_message(ts, item, rng) for _ in range(int(rng.integers(0, 3)))]
+        else:
+            values[f.name] = _random_message(ts, _NESTED[f.name], rng)
+    return cls(**values)
+
+
+def _same_fields(ours, theirs, path="") -> None:
+    import dataclasses
+
+    if dataclasses.is_dataclass(theirs):
+        for f in dataclasses.fields(theirs):
+            if f.name != "__msgtype__" and not f.name.isupper():
+                _same_fields(getattr(ours, f.name), getattr(theirs, f.name), f"{path}.{f.name}")
+    elif isinstance(theirs, (list, tuple, np.ndarray)):
+        assert len(ours) == len(theirs), path
+        for i, (a, b) in enumerate(zip(ours, theirs, strict=True)):
+            _same_fields(a, b, f"{path}[{i}]")
+    else:
+        assert type(ours) is type(theirs.item() if isinstance(theirs, np.generic) else theirs), path
+        assert ours == theirs, path
+
+
+@pytest.mark.parametrize("little_endian", [True, False])
+@pytest.mark.parametrize(
+    "msgtype",
+    [
+        "sensor_msgs/msg/JointState",
+        "geometry_msgs/msg/WrenchStamped",
+        "std_msgs/msg/Float64MultiArray",
+        "diagnostic_msgs/msg/DiagnosticArray",
+    ],  # fmt: skip
+)
+def test_the_cdr_reader_reads_what_rosbags_reads(msgtype, little_endian):
+    import struct
+
+    from avc_ros.bag import cdr
+
+    ts = bag.typestore()
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        data = bytes(ts.serialize_cdr(_random_message(ts, msgtype, rng), msgtype, little_endian=little_endian))
+        offsets: dict[str, int] = {}
+        ours = cdr.walk(msgtype, data, offsets)
+        assert ours is not None
+        theirs = ts.deserialize_cdr(data, msgtype)
+        _same_fields(ours, theirs)
+        order = "<" if little_endian else ">"
+        for p, at in offsets.items():  # every float64, where it is
+            assert struct.unpack_from(order + "d", data, at)[0] == bag.field_value(theirs, p), p
+
+
+def test_the_cdr_reader_finds_the_float64_fields_the_rosbags_layout_finds():
+    """The offsets fixed_columns takes from the CDR reader are those the rosbags re-encoding gives."""
+    from avc_ros.bag import cdr
+    from avc_ros.bag.columns import _learned_offsets
+
+    rec = bagscan.read(SHIPPED)
+    for topic, rows in rec.messages.items():
+        data = rows[len(rows) // 2][2]
+        offsets: dict[str, int] = {}
+        assert cdr.walk(rec.types[topic], data, offsets) is not None, topic
+        assert offsets == _learned_offsets(rec.types[topic], data), topic
+
+
+def test_the_cdr_reader_refuses_what_is_not_such_a_message():
+    from avc_ros.bag import cdr
+
+    ts = bag.typestore()
+    msgtype = "sensor_msgs/msg/JointState"
+    data = bytes(ts.serialize_cdr(_random_message(ts, msgtype, np.random.default_rng(3)), msgtype))
+    assert cdr.walk(msgtype, data) is not None
+    assert cdr.walk("sensor_msgs/msg/Imu", data) is None  # a type it does not know: rosbags decides
+    assert cdr.walk(msgtype, data[:-9]) is None  # cut short
+    assert cdr.walk(msgtype, data + bytes(8)) is None  # more than padding after the last field
+    assert cdr.walk(msgtype, b"\x00\x02" + data[2:]) is None  # not classic CDR
+    huge = bytearray(data)  # the frame_id's length follows the stamp (4 + 8 bytes in)
+    huge[12:16] = (2**31).to_bytes(4, "little")
+    assert cdr.walk(msgtype, bytes(huge)) is None  # a count past the message's end
+    no_nul = bytearray(data)
+    no_nul[16 + int.from_bytes(data[12:16], "little") - 1] = ord("x")
+    assert cdr.walk(msgtype, bytes(no_nul)) is None  # a string without its NUL
+
+
+def test_analyze_imports_neither_rosbags_nor_rclpy_nor_scipy(tmp_path):
+    """rosbags' type store costs 0.2 s to build; the analysis reads the graph's types without it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from avc_ros import cli; cli.main(['analyze', sys.argv[1], '--out', sys.argv[2]]); "
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'rosbags', 'rclpy', 'scipy', 'matplotlib'}))"
+    )
+    r = subprocess.run([sys.executable, "-c", code, str(SHIPPED), str(tmp_path)], capture_output=True, text=True,
+                       cwd=ROOT, check=True)  # fmt: skip
+    assert r.stdout.splitlines()[-1] == "[]"
+
+
+def _jobs(tmp_path):
+    rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
+    cfg, _ = analysis.config_of(rec)
+    return analysis.figure_jobs(rec, analysis.load_series(rec), cfg, tmp_path, "section6")
+
+
+@pytest.mark.parametrize("fork", [True, False], ids=["forked", "spawned"])
+def test_submitting_the_figures_does_not_wait_for_the_child_to_read_them(tmp_path, fork):
+    """The jobs (2 MB) do not fit in the pipe; the child reads them only once matplotlib is imported. The
+    parent goes on with the metrics meanwhile (it blocked in the write before)."""
+    import signal
+    import threading
+
+    jobs = _jobs(tmp_path)
+    drawer = analysis.FigureProcess(fork)
+    try:
+        drawer.proc.send_signal(signal.SIGSTOP)  # a child that reads nothing yet
+        submit = threading.Thread(target=drawer.submit, args=(jobs,), daemon=True)
+        submit.start()
+        submit.join(timeout=20)
+        returned = not submit.is_alive()
+        drawer.proc.send_signal(signal.SIGCONT)
+        assert returned, "submit waited for the child to read"
+        drawer.wait()
+    finally:
+        if drawer.proc is not None:
+            drawer.proc.send_signal(signal.SIGCONT)
+        drawer.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig4.png", "identification_error.png", "latency.png"]
+
+
+@pytest.mark.parametrize("fork", [True, False], ids=["forked", "spawned"])
+def test_a_figure_process_that_died_leaves_the_figures_to_the_parent(tmp_path, fork):
+    jobs = _jobs(tmp_path)
+    drawer = analysis.FigureProcess(fork)
+    drawer.proc.kill()
+    drawer.proc.wait()
+    drawer.submit(jobs)
+    drawer.wait()
+    drawer.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig4.png", "identification_error.png", "latency.png"]
+
+
+def test_a_forked_figure_process_draws_what_a_new_interpreter_draws(tmp_path):
+    """The fork (numpy imported, no interpreter to start) against ``python -m avc_ros.plot_worker``: the same
+    pixels; and an error while drawing reaches the parent from either."""
+    from matplotlib.image import imread
+
+    from avc_ros import plot_worker
+
+    for fork in (True, False):
+        out = tmp_path / str(fork)
+        out.mkdir()
+        drawer = analysis.FigureProcess(fork)
+        assert isinstance(drawer.proc, plot_worker.Forked) == fork
+        drawer.submit(_jobs(out))
+        drawer.wait()
+        drawer.close()
+        (out / "blocked.png").mkdir()
+        drawer = analysis.FigureProcess(fork)
+        drawer.submit([("figure4", (*_jobs(out)[0][1][:1], out / "blocked.png", 12.0, 2.0), {})])
+        with pytest.raises(bag.OutputError, match="blocked.png: cannot write: Is a directory"):
+            drawer.wait()
+        drawer.close()
+    for name in ("fig4.png", "identification_error.png", "latency.png"):
+        forked, spawned = (imread(tmp_path / d / name) for d in ("True", "False"))
+        assert np.array_equal(forked, spawned), name
+
+
+def _pid_job(path):
+    import os
+
+    Path(path).write_text(str(os.getpid()))
+
+
+def _fails(message):
+    raise ValueError(message)
+
+
+def test_the_figure_process_shares_the_jobs_with_a_fork_of_itself(tmp_path, monkeypatch):
+    """The first job where it is, the others in a fork that has matplotlib imported already; an error of the
+    first job comes first; a fork that dies leaves its jobs to the figure process."""
+    import os
+
+    from avc_ros import plot_worker
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs two cores")
+    # pytest may have loaded rclpy for another test (then no fork by default); these jobs touch no ROS
+    monkeypatch.setattr(plot_worker, "can_fork", lambda: True)
+    monkeypatch.setattr(plotting, "pid_job", _pid_job, raising=False)
+    monkeypatch.setattr(plotting, "fails", _fails, raising=False)
+    files = [tmp_path / f"{i}.txt" for i in range(3)]
+    assert plot_worker.draw_shared([("pid_job", (f,), {}) for f in files]) is None
+    pids = [int(f.read_text()) for f in files]
+    assert pids[0] == os.getpid() and pids[1] == pids[2] != os.getpid()
+
+    first = plot_worker.draw_shared([("fails", ("first",), {}), ("fails", ("second",), {})])
+    assert isinstance(first, ValueError) and str(first) == "first"
+    second = plot_worker.draw_shared([("pid_job", (files[0],), {}), ("fails", ("second",), {})])
+    assert isinstance(second, ValueError) and str(second) == "second"
+
+    here = os.getpid()
+    monkeypatch.setattr(plotting, "dies_in_a_fork", lambda p: os._exit(3) if os.getpid() != here else _pid_job(p),
+                        raising=False)  # fmt: skip
+    assert plot_worker.draw_shared([("pid_job", (files[0],), {}), ("dies_in_a_fork", (files[1],), {})]) is None
+    assert int(files[1].read_text()) == here
+
+
+def test_a_process_with_another_thread_or_ros_does_not_fork():
+    import sys
+    import threading
+
+    from avc_ros import plot_worker
+
+    if "rclpy" in sys.modules:
+        assert not plot_worker.can_fork()
+        return
+    assert plot_worker.can_fork() == sys.platform.startswith("linux")
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert not plot_worker.can_fork()
+    finally:
+        stop.set()
+        other.join()
+
+
+# -- log axes without mathtext ---------------------------------------------------------------------------------
+def test_log_labels_are_matplotlibs_own_as_plain_text():
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    plain, theirs = plotting._PlainLogFormatter(10.0), LogFormatterSciNotation(10.0)
+    expected = {1e-16: "10⁻¹⁶", 1e-5: "10⁻⁵", 0.2: "2×10⁻¹", 1.0: "10⁰", 10.0: "10¹", 2e3: "2×10³", 1e12: "10¹²"}
+    for x, label in expected.items():
+        assert plain(x) == label, (x, theirs(x))
+    # the same ticks get a label as with matplotlib's formatter, on both axes of a drawn log-log plot
+    figs = []
+    for plain_labels in (False, True):
+        fig, ax = plotting._subplots(figsize=(7, 4))
+        ax.hist(np.geomspace(0.03, 130, 500), bins=np.geomspace(0.03, 130, 50))
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        if plain_labels:
+            plotting._plain_log_labels(ax.xaxis)
+            plotting._plain_log_labels(ax.yaxis)
+        fig.canvas.draw()
+        figs.append([
+            [(t.get_loc(), bool(t.label1.get_text())) for t in axis.get_major_ticks() + axis.get_minor_ticks()]
+            for axis in (ax.xaxis, ax.yaxis)
+        ])  # fmt: skip
+    assert figs[0] == figs[1]
+    assert any(labelled for axis in figs[1] for _, labelled in axis)
+
+
+def test_the_figures_are_drawn_without_the_mathtext_parser(tmp_path, monkeypatch):
+    """mathtext's parser costs 0.1-0.2 s in a fresh process; the log axes' labels were its only use."""
+    from matplotlib import mathtext
+
+    calls = []
+    parse = mathtext.MathTextParser.parse
+    monkeypatch.setattr(
+        mathtext.MathTextParser, "parse", lambda self, s, *a, **k: calls.append(s) or parse(self, s, *a, **k)
+    )
+    for name, args, kwargs in _jobs(tmp_path):
+        getattr(plotting, name)(*args, **kwargs)
+    assert calls == []
+
+
+def test_the_table_rendered_while_drawing_is_the_printed_one(capsys):
+    from avc_ros import cli
+
+    metrics = {"omega_rel_err": {"0.1": 1.04e-10, "end": 7.4e-11}, "faults": [], "bag": "b", "x": None}
+    cli.print_table("avc analyze: b", metrics)
+    assert cli.render_table("avc analyze: b", metrics) == capsys.readouterr().out
+
+
+def _recorded_latency_by_loop(rec) -> np.ndarray:
+    """recorded_latency as it was written first: one pass over the messages."""
+    state_type, command_type = rec.types[analysis.STATE], rec.types[analysis.COMMAND]
+    seen: dict[int, int] = {}
+    for log, _, data in analysis.loop_states(rec):
+        seen.setdefault(bag.source_time_ns(state_type, data), log)
+    seen.pop(None, None)
+    out, done = [], set()
+    for log, _, data in rec.messages[analysis.COMMAND]:
+        stamp = bag.source_time_ns(command_type, data)
+        if stamp in seen and stamp not in done:
+            done.add(stamp)
+            out.append((log - seen[stamp]) * 1e-9)
+    return np.array(out)
+
+
+def _stamped(stamp_ns: int, little: bool, rest: bytes = b"") -> bytes:
+    import struct
+
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return (
+        (b"\x00\x01" if little else b"\x00\x00")
+        + b"\x00\x00"
+        + struct.pack("<iI" if little else ">iI", sec, nsec)
+        + rest
+    )
+
+
+def test_the_recorded_latency_is_the_one_pass_result(tmp_path):
+    """Retried and inactive states, repeated and unanswered commands, commands for no state, both byte orders,
+    messages too short for a stamp, empty topics: the vectorized latency equals the loop's, float for float."""
+    from avc_ros import interfaces as ifc
+
+    rng = np.random.default_rng(5)
+    rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
+    assert np.array_equal(analysis.recorded_latency(rec), _recorded_latency_by_loop(rec))
+    inactive = {little: ifc._INACTIVE_FRAME_CDR[little] for little in (True, False)}
+    for n_state, n_command in ((300, 400), (1, 5), (0, 10), (10, 0), (0, 0)):
+        fake = bag.Recording(tmp_path, tmp_path / "x.mcap")
+        fake.types = {analysis.STATE: ifc.STATE_TYPE, analysis.COMMAND: ifc.WRENCH_TYPE}
+        stamps = 1_700_000_000_000_000_000 + rng.integers(-5, 50, n_state) * 884_000  # repeats: lockstep retries
+        log = np.sort(1_700_000_000_000_000_000 + rng.integers(0, 50 * 884_000, n_state))
+        little = rng.random(n_state) < 0.8
+        mark = rng.random(n_state) < 0.1  # not actuating
+        fake.messages[analysis.STATE] = [
+            (int(t), 0, _stamped(s, bool(le), inactive[bool(le)] if m else b"\x05\x00\x00\x00plant\x00"))
+            for t, s, le, m in zip(log, stamps, little, mark, strict=True)
+        ]
+        cstamps = 1_700_000_000_000_000_000 + rng.integers(-5, 60, n_command) * 884_000  # some with no state
+        clog = np.sort(1_700_000_000_000_000_000 + rng.integers(-(10**5), 60 * 884_000, n_command))
+        fake.messages[analysis.COMMAND] = [
+            (int(t), 0, _stamped(s, bool(rng.random() < 0.8))[: 12 if rng.random() < 0.95 else 8])
+            for t, s in zip(clog, cstamps, strict=True)
+        ]
+        got, want = analysis.recorded_latency(fake), _recorded_latency_by_loop(fake)
+        assert got.shape == want.shape and np.array_equal(got, want), (n_state, n_command)
+        assert n_command < 100 or 0 < len(got) < n_command
+
+
+def test_the_vectorized_reference_is_evaluate_float_for_float():
+    from avc_ros.core.trajectory import BezierTrajectory
+
+    traj = BezierTrajectory(0.01, 5.0, 10.0)
+    t = np.concatenate([np.arange(22_625) * 0.000884, np.random.default_rng(2).uniform(-1, 12, 5000),
+                        [5.0, 10.0, np.nextafter(5.0, 0), np.nextafter(10.0, 11)]])  # fmt: skip
+    want = np.array([traj.evaluate(float(x))[0] for x in t])
+    assert np.array_equal(traj.positions(t).view(np.int64), want.view(np.int64))
+
+
+def test_the_plants_statistics_and_latency_read_without_rosbags_are_rosbags_values(tmp_path, monkeypatch):
+    from avc_ros import interfaces as ifc
+
+    ts = bag.typestore()
+    rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
+    msg = ts.types[ifc.ESTIMATE_TYPE]
+    layout = ts.types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+    rng = np.random.default_rng(9)
+    width = len(ifc.LATENCY_FIELDS)
+    rec.types[analysis.LATENCY] = ifc.ESTIMATE_TYPE
+    rec.messages[analysis.LATENCY] = [
+        (
+            k,
+            k,
+            bytes(ts.serialize_cdr(msg(layout=layout, data=rng.normal(size=width * (1 + k % 3))), ifc.ESTIMATE_TYPE)),
+        )
+        for k in range(50)
+    ]
+    ours = analysis.plant_statistics(rec), analysis.plant_latency(rec)
+    assert ours[0] and len(ours[1]) == sum(1 + k % 3 for k in range(50))
+    monkeypatch.setattr(analysis, "decoded", lambda rec, topic: rec.decode(topic))  # rosbags
+    theirs = analysis.plant_statistics(rec), analysis.plant_latency(rec)
+    assert ours[0] == theirs[0] and np.array_equal(ours[1], theirs[1])
