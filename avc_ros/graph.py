@@ -244,12 +244,13 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _logged(path: Path, text: str) -> bool:
-    """Whether the log at ``path`` holds ``text`` yet."""
-    try:
-        return text in path.read_text(errors="replace")
-    except OSError:
-        return False
+def run_enclave() -> str | None:
+    """An enclave name unique to this run (``/avc_run_PID``), or None with SROS 2 on (``ROS_SECURITY_ENABLE``:
+    there an enclave names the run's keys, and the user's choice stands). Without security an enclave is a
+    label in the participant's user data, which the graph API reports with each node."""
+    if os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true":
+        return None
+    return f"/avc_run_{os.getpid()}"
 
 
 def _tail(path: Path, lines: int = 3) -> str:
@@ -298,6 +299,9 @@ def run_graph(
     sections = NODE_SECTIONS + ((LOOP,) if layout == "composed" else ())
     params.write_text(params_file_text(cfg, sections))
     commands = node_commands(specs, out)
+    enclave = run_enclave()
+    if enclave is not None:  # the run's own nodes are told from others of the same name by it
+        commands = {node: [*cmd, "--enclave", enclave] for node, cmd in commands.items()}
     run = GraphRun(out, bag_path, layout=layout)
     order = [spec.name for spec in specs]
     loop = order[-1]  # the plant's process: plant_node, or the container that hosts it
@@ -332,15 +336,10 @@ def run_graph(
             )
         plant = procs[loop]
         from .nodes.lifecycle_client import DuplicateNode, LifecycleError, bring_up
-        from .nodes.plant_node import CREATED_LOG as PLANT_CREATED
 
         try:  # the plant is a managed node: configure (opens the driver), activate (the run may start)
             bring_up(
-                "plant_node",
-                lambda: all(p.poll() is None for p in procs.values()),
-                timeout,
-                lock.domain_id,
-                created=lambda: _logged(run.logs[loop], PLANT_CREATED),
+                "plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout, lock.domain_id, enclave
             )
         except DuplicateNode as e:
             raise GraphBusy(str(e)) from None

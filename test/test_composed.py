@@ -233,6 +233,68 @@ def test_a_foreign_plant_node_on_the_domain_is_refused_by_name_and_left_alone(tm
     assert not leftovers(str(tmp_path / "c"))
 
 
+@pytest.mark.graph
+def test_the_lifecycle_client_configures_only_the_run_s_own_plant(tmp_path):
+    """A service request reaches every server of the name: a foreign /plant_node (autostart off, unconfigured)
+    is never configured by avc run's lifecycle client. Before the enclave check a suite run on a loaded machine
+    configured the foreign plant while the run's own was not yet discovered, and the run waited for ever."""
+    from avc_ros.nodes.lifecycle_client import DuplicateNode, LifecycleError, bring_up
+
+    domain = int((int(os.environ["ROS_DOMAIN_ID"]) + 53) % 101)
+    e = {**env(), "ROS_DOMAIN_ID": str(domain)}
+    params = params_file(tmp_path, "plant_node.autostart=false")
+    cmd = [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)]
+    started = []
+    try:
+        foreign = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=e, cwd=ROOT)
+        started.append(foreign)
+        # the run's own plant is not there: the client waits, sends nothing, and gives up
+        with pytest.raises(LifecycleError, match="did not appear"):
+            bring_up("plant_node", lambda: True, 8.0, domain, enclave="/avc_run_test")
+        assert _lifecycle_state(domain, "plant_node") == "unconfigured"
+        # the run's own plant appears beside it: refused by name, the foreign one still untouched
+        ours = [*cmd, "--enclave", "/avc_run_test"]
+        started.append(subprocess.Popen(ours, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=e, cwd=ROOT))
+        with pytest.raises(DuplicateNode, match="already has /plant_node"):
+            bring_up("plant_node", lambda: True, 30.0, domain, enclave="/avc_run_test")
+        assert foreign.poll() is None
+    finally:
+        for p in started:
+            p.send_signal(signal.SIGINT)
+        for p in started:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _lifecycle_state(domain: int, name: str) -> str:
+    """ros2 lifecycle get /NAME on ``domain``."""
+    import rclpy
+    from lifecycle_msgs.srv import GetState
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node("probe_state", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        client = node.create_client(GetState, f"/{name}/get_state")
+        assert client.wait_for_service(timeout_sec=20)
+        future = client.call_async(GetState.Request())
+        end = time.monotonic() + 10
+        while not future.done() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        assert future.done(), "no answer"
+        return future.result().current_state.label
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
 def _lifecycle(node, name: str, transition: int, timeout=10.0) -> bool:
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState

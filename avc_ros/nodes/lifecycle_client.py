@@ -43,11 +43,15 @@ def bring_up(
     alive: Callable[[], bool],
     timeout: float = 30.0,
     domain_id: int | None = None,
-    created: Callable[[], bool] = lambda: True,
+    enclave: str | None = None,
 ) -> None:
     """configure, then activate ``node_name`` (its ``~/change_state`` service); ``alive()`` false aborts.
-    ``created()`` says that the caller's own node exists: only then can a second node of the name be told
-    from it (a foreign node's service answers too, and was configured in its place)."""
+
+    ``enclave``: the enclave the caller's own node was started with (``--enclave``, unique to the run). A
+    service request reaches every server of the name, so a foreign ``/NODE`` on the domain would be
+    configured too (or instead: a run once drove a foreign plant and waited for ever for its own); the
+    caller's node is told from others by its enclave: nothing is sent until the caller's node is seen, and
+    any other node of the name ends the call with :class:`DuplicateNode`."""
     import rclpy
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState, GetState
@@ -61,12 +65,16 @@ def bring_up(
     node = rclpy.create_node("avc_run_lifecycle", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
+
+    def named():
+        """(enclaves of the nodes called /node_name, seen now)."""
+        return [e for n, ns, e in node.get_node_names_and_namespaces_with_enclaves() if n == node_name and ns == "/"]
+
     try:
         client = node.create_client(ChangeState, f"/{node_name}/change_state")
         deadline = time.monotonic() + timeout
-        while not (created() and client.wait_for_service(timeout_sec=0.2)):
-            if not created():
-                time.sleep(0.05)
+        while not client.wait_for_service(timeout_sec=0.2) or (enclave is not None and enclave not in named()):
+            executor.spin_once(timeout_sec=0.05)
             if not alive():
                 raise LifecycleError(f"{node_name} exited before its lifecycle services appeared")
             if time.monotonic() > deadline:
@@ -76,8 +84,9 @@ def bring_up(
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
-        same = [n for n, ns in node.get_node_names_and_namespaces() if n == node_name and ns == "/"]
-        if len(same) > 1:
+        same = named()
+        others = len(same) - 1 if enclave is None else sum(1 for e in same if e != enclave)
+        if others > 0:
             raise DuplicateNode(
                 f"ROS domain already has /{node_name} (another graph?): {len(same)} nodes of that name; "
                 "set another ROS_DOMAIN_ID, or unset it to take a free one"

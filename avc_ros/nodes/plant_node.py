@@ -46,9 +46,6 @@ from .plant_timing import PlantTiming
 from .process import steady_clock
 from .stats import LatencyStats, RateMeter
 
-#: the plant's log line once the node exists (``avc run`` waits for it before it counts the plants on the domain)
-CREATED_LOG = "plant, h = "
-
 
 class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     """A managed (lifecycle) node: configure opens the driver, activate lets the run start (once the graph is
@@ -132,7 +129,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.tick_timer = None
         mode = p["timing_mode"]
         self.get_logger().info(
-            f"{mode} {CREATED_LOG}{self.h} s, driver {self.driver.name}, "
+            f"{mode} plant, h = {self.h} s, driver {self.driver.name}, "
             f"duration {p['duration'] or 'unbounded'} s, executor {self.executor_kind}"
         )
         if p["autostart"]:
