@@ -40,6 +40,7 @@ from pathlib import Path
 
 from .config import NODE_SECTIONS, Config, params_file_text
 from .graph_plan import LAYOUTS, LOOP, graph_nodes
+from .transport import OFF_LOOP, off_loop_environment
 
 #: every node name a run needs on its domain (``avc run``'s own lifecycle client included)
 RUN_NAMES = ("/plant_node", "/controller_node", "/identifier_node", "/recorder_node", f"/{LOOP}", "/avc_run_lifecycle")
@@ -311,6 +312,8 @@ def run_graph(
     env["ROS_DOMAIN_ID"] = str(lock.domain_id)
     if announce is not None and not os.environ.get("ROS_DOMAIN_ID", "").strip():
         announce(f"ROS domain {lock.domain_id} (ROS_DOMAIN_ID={lock.domain_id} to watch the run)")
+    # the recorder and the live node over UDP on loopback: a stalled one cannot hold the loop's writers back
+    off_loop = {n: off_loop_environment(env, out) for n in order if n in OFF_LOOP and not prefixes[n]}
     procs: dict[str, subprocess.Popen] = {}
     handles = {}
     state = {"stopping": False}
@@ -331,7 +334,7 @@ def run_graph(
                 prefixes[node] + commands[node],
                 stdout=handles[node],
                 stderr=subprocess.STDOUT,
-                env=env,
+                env={**env, **off_loop.get(node, {})},
                 preexec_fn=_die_with_parent(os.getpid()),
             )
         plant = procs[loop]

@@ -365,38 +365,58 @@ def test_realtime_plant_resumes_its_rate_after_reactivation_and_survives_invalid
     assert math.isfinite(advanced)
 
 
+def _udp_sockets(pid: int) -> list[str]:
+    """The local addresses (ip:port) of the UDP sockets process ``pid`` has open (/proc/net/udp by inode)."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        with contextlib.suppress(OSError):
+            link = os.readlink(f"/proc/{pid}/fd/{fd}")
+            if link.startswith("socket:["):
+                inodes.add(link[8:-1])
+    out = []
+    for line in open(f"/proc/{pid}/net/udp").read().splitlines()[1:]:
+        f = line.split()
+        if f[9] in inodes:
+            ip_hex, port_hex = f[1].split(":")
+            ip = ".".join(str(b) for b in reversed(bytes.fromhex(ip_hex)))
+            out.append(f"{ip}:{int(port_hex, 16)}")
+    return out
+
+
 @pytest.mark.graph
 def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
-    """The recorder stopped (SIGSTOP) for 3 s of a real-time run: more than the publishers' 2000-sample history.
-    The bag says what it misses (metadata), avc analyze reports it, avc run warns and exits 3."""
+    """The recorder stopped (SIGSTOP) for 3 s of an 8 s real-time run: more than the publishers' 2000-sample
+    history. It talks UDP over loopback only (avc_ros/transport.py): no shared-memory buffer of the loop's
+    writers waits for it, so the loop runs on (over shared memory the loop blocked in two of four such runs on
+    a quiet machine, 2628 and 5419 samples at zero force; with the profile 37-233 in five runs: the bound
+    below, half the stall's 3393 samples, is 7x that). The bag says what it misses (metadata), avc analyze
+    reports it, avc run warns and exits 3."""
     proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "8")
     with _cleanup(proc, tmp_path):
         _wait_connected(tmp_path, proc)
         time.sleep(1.0)
         recorder = _pid_of(tmp_path, "recorder_node")
+        sockets = _udp_sockets(recorder)
+        shm = [line for line in open(f"/proc/{recorder}/maps") if "/dev/shm/fastrtps_" in line]
         os.kill(recorder, signal.SIGSTOP)
         try:
             time.sleep(3.0)
         finally:
             os.kill(recorder, signal.SIGCONT)
         _, stderr = proc.communicate(timeout=120)
-    # Two outcomes, by timing: the recorder's stall overflows the publishers' history (messages are lost, and
-    # the bag must say which), or it holds the plant's reliable writer back (nothing lost, but the loop stalls
-    # and the watchdog zeroes the force: issue 13 item 9, still open). Both end with exit 3, and in both the
-    # bag's account is exact: what it holds plus what it says it misses is what the plant published.
+    assert sockets and all(a.startswith("127.0.0.1:") for a in sockets), sockets  # nothing off loopback
+    assert not shm, shm[:3]  # no shared-memory segment: UDP only
     assert proc.returncode == 3, stderr
     rec = bag.read_recording(tmp_path / "bag")
     gaps = analysis.recording_gaps(rec)
     stats = analysis.plant_statistics(rec)
     missed = gaps.get("/avc/state", 0)
-    assert missed == stats["states_published"] - len(rec.messages[analysis.STATE])
+    # the account is exact: what the bag holds plus what it says it misses is what the plant published
+    assert missed > 0 and missed == stats["states_published"] - len(analysis.loop_states(rec))
+    assert stats["stale_zero_force"] < 3393 / 2, stats["stale_zero_force"]  # the loop did not wait for it
     m = json.loads((tmp_path / "metrics.json").read_text())
-    if missed:
-        assert "WARNING: the recording misses messages" in stderr and "/avc/state" in stderr
-        assert m["recording_gaps"] == gaps
-        again = avc("analyze", str(tmp_path / "bag"), "--out", str(tmp_path / "again"), "--no-figures")
-        assert again.returncode == 0 and "recording_gaps" in again.stdout
-    else:
-        assert "recording_gaps" not in m
-        assert [f["fault"] for f in m["faults"]] == ["command_watchdog"], m["faults"]
+    assert "WARNING: the recording misses messages" in stderr and "/avc/state" in stderr
+    assert m["recording_gaps"] == gaps
+    again = avc("analyze", str(tmp_path / "bag"), "--out", str(tmp_path / "again"), "--no-figures")
+    assert again.returncode == 0 and "recording_gaps" in again.stdout
     assert not leftovers(str(tmp_path))

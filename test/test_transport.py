@@ -1,0 +1,36 @@
+"""The off-loop processes' Fast DDS profile (avc_ros/transport.py): when it applies, and what it allows."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+from avc_ros.transport import off_loop_environment
+
+NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+
+
+def test_the_profile_applies_only_to_discovery_on_this_machine_without_a_profile_of_the_user(tmp_path):
+    local = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    env = off_loop_environment(local, tmp_path)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"  # rmw_fastrtps would add shared memory back
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(tmp_path / "fastdds_off_loop.xml")
+    assert off_loop_environment({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}, tmp_path) == {}  # across hosts
+    assert off_loop_environment({**local, "FASTRTPS_DEFAULT_PROFILES_FILE": "/x.xml"}, tmp_path) == {}
+    assert off_loop_environment({**local, "RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}, tmp_path) == {}
+
+
+def test_the_profile_is_udp_on_loopback_only(tmp_path):
+    """One UDPv4 transport whitelisted to 127.0.0.1, the built-in transports (shared memory) off, every locator
+    and the only initial peer on 127.0.0.1, and no multicast locator."""
+    path = off_loop_environment({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}, tmp_path)
+    root = ET.parse(path["FASTRTPS_DEFAULT_PROFILES_FILE"]).getroot()
+    transports = root.findall(".//f:transport_descriptor", NS)
+    assert [t.find("f:type", NS).text for t in transports] == ["UDPv4"]
+    assert [a.text for a in transports[0].findall("f:interfaceWhiteList/f:address", NS)] == ["127.0.0.1"]
+    (participant,) = root.findall(".//f:participant", NS)
+    assert participant.get("is_default_profile") == "true"
+    assert participant.find("f:rtps/f:useBuiltinTransports", NS).text == "false"
+    addresses = [a.text for a in participant.findall(".//f:locator/f:udpv4/f:address", NS)]
+    assert addresses and set(addresses) == {"127.0.0.1"}
+    assert not root.findall(".//f:metatrafficMulticastLocatorList", NS)
+    assert not root.findall(".//f:defaultMulticastLocatorList", NS)
