@@ -326,7 +326,12 @@ def run_graph(
 
     previous = {s: signal.signal(s, on_interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     start = time.monotonic()
+    from .nodes.lifecycle_client import DuplicateNode, LifecycleClient, LifecycleError
+
+    lifecycle = None
     try:
+        # listening before the processes start: by the time the run's plant is up, a foreign one is known
+        lifecycle = LifecycleClient(lock.domain_id)
         for node in order:
             run.logs[node] = logs / f"{node}.log"
             handles[node] = open(run.logs[node], "w")  # closed below
@@ -338,18 +343,16 @@ def run_graph(
                 preexec_fn=_die_with_parent(os.getpid()),
             )
         plant = procs[loop]
-        from .nodes.lifecycle_client import DuplicateNode, LifecycleError, bring_up
-
         try:  # the plant is a managed node: configure (opens the driver), activate (the run may start)
-            bring_up(
-                "plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout, lock.domain_id, enclave
-            )
+            lifecycle.bring_up("plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout, enclave)
         except DuplicateNode as e:
             raise GraphBusy(str(e)) from None
         except LifecycleError as e:
             dead = [n for n, p in procs.items() if p.poll() is not None]
             tail = "".join(f"\n{n} exited with status {procs[n].returncode}:\n{_tail(run.logs[n])}" for n in dead)
             raise GraphError(f"{e}{tail}") from None
+        lifecycle.close()
+        lifecycle = None
         while True:
             status = plant.poll()
             if status is not None:
@@ -379,6 +382,8 @@ def run_graph(
             )
         return run
     finally:
+        if lifecycle is not None:
+            lifecycle.close()
         # from here on an interrupt only hurries the nodes; the recorder is stopped last and finishes the bag
         state["stopping"] = True
         _stop(procs, [n for n in reversed(order) if n != "recorder_node"], hurry=lambda: run.interrupts > 0)

@@ -238,7 +238,7 @@ def test_the_lifecycle_client_configures_only_the_run_s_own_plant(tmp_path):
     """A service request reaches every server of the name: a foreign /plant_node (autostart off, unconfigured)
     is never configured by avc run's lifecycle client. Before the enclave check a suite run on a loaded machine
     configured the foreign plant while the run's own was not yet discovered, and the run waited for ever."""
-    from avc_ros.nodes.lifecycle_client import DuplicateNode, LifecycleError, bring_up
+    from avc_ros.nodes.lifecycle_client import DuplicateNode, LifecycleClient, LifecycleError, bring_up
 
     domain = int((int(os.environ["ROS_DOMAIN_ID"]) + 53) % 101)
     e = {**env(), "ROS_DOMAIN_ID": str(domain)}
@@ -252,11 +252,16 @@ def test_the_lifecycle_client_configures_only_the_run_s_own_plant(tmp_path):
         with pytest.raises(LifecycleError, match="did not appear"):
             bring_up("plant_node", lambda: True, 8.0, domain, enclave="/avc_run_test")
         assert _lifecycle_state(domain, "plant_node") == "unconfigured"
-        # the run's own plant appears beside it: refused by name, the foreign one still untouched
-        ours = [*cmd, "--enclave", "/avc_run_test"]
-        started.append(subprocess.Popen(ours, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=e, cwd=ROOT))
-        with pytest.raises(DuplicateNode, match="already has /plant_node"):
-            bring_up("plant_node", lambda: True, 30.0, domain, enclave="/avc_run_test")
+        # the run's own plant appears beside it: refused by name, the foreign one still untouched (the client
+        # listens from before the plant starts, as avc run's does)
+        client = LifecycleClient(domain)
+        try:
+            ours = [*cmd, "--enclave", "/avc_run_test"]
+            started.append(subprocess.Popen(ours, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=e, cwd=ROOT))
+            with pytest.raises(DuplicateNode, match="already has /plant_node"):
+                client.bring_up("plant_node", lambda: True, 30.0, enclave="/avc_run_test")
+        finally:
+            client.close()
         assert foreign.poll() is None
     finally:
         for p in started:

@@ -280,8 +280,12 @@ def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
 
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    states = []
-    node.create_subscription(JointState, ifc.STATE_TOPIC, states.append, stream_qos(), raw=False)
+    states, marked = [], []  # loop samples; the states published while inactive (marked, zero force)
+
+    def take(msg):
+        (marked if msg.header.frame_id == ifc.INACTIVE_STATE_FRAME else states).append(msg)
+
+    node.create_subscription(JointState, ifc.STATE_TOPIC, take, stream_qos(), raw=False)
     get = node.create_client(GetState, "/plant_node/get_state")
     change = node.create_client(ChangeState, "/plant_node/change_state")
 
@@ -308,7 +312,8 @@ def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
         assert transition(Transition.TRANSITION_CONFIGURE)
         assert call(get, GetState.Request()).current_state.label == "inactive"
         spin(0.5)
-        assert states == []
+        assert states == []  # inactive: marked states only (test_inactive.py), at zero force
+        assert all(list(m.effort) == [0.0, 0.0] for m in marked)
         assert transition(Transition.TRANSITION_ACTIVATE)
         spin(1.0)
         assert len(states) > 300  # about 1131 per second once active

@@ -38,6 +38,117 @@ def nodes_present(names, domain_id: int | None = None, wait: float = 0.7) -> lis
         rclpy.shutdown(context=context)
 
 
+class LifecycleClient:
+    """The lifecycle client of a run, on its own participant: create it before the run's processes start,
+    so that it has listened for as long as they took to start when :meth:`bring_up` counts the nodes of a
+    name (a participant that appears after a foreign node discovers it only some time later, which a
+    suite run on a loaded machine showed to be more than the 0.5 s it waited then)."""
+
+    #: how long the client listens before it counts the nodes of a name (s): an existing participant announces
+    #: itself to a new one at its next periodic announcement, every 3 s in Fast DDS (a new one announces at
+    #: once, so the run's own plant is seen first: with 0.5 s the foreign plant was missed in 1 of 4 runs)
+    LISTEN = 3.5
+
+    def __init__(self, domain_id: int | None = None):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from .process import localhost_default
+
+        localhost_default()
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("avc_run_lifecycle", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.created = time.monotonic()
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+    def named(self, node_name: str) -> list[str]:
+        """The enclaves of the nodes called ``/node_name`` seen now."""
+        graph = self.node.get_node_names_and_namespaces_with_enclaves()
+        return [e for n, ns, e in graph if n == node_name and ns == "/"]
+
+    def bring_up(
+        self, node_name: str, alive: Callable[[], bool], timeout: float = 30.0, enclave: str | None = None
+    ) -> None:
+        """configure, then activate ``node_name`` (its ``~/change_state`` service); ``alive()`` false aborts.
+
+        ``enclave``: the enclave the caller's own node was started with (``--enclave``, unique to the run). A
+        service request reaches every server of the name, so a foreign ``/NODE`` on the domain would be
+        configured too (or instead: a run once drove a foreign plant and waited for ever for its own); the
+        caller's node is told from others by its enclave: nothing is sent until the caller's node is seen,
+        and any other node of the name ends the call with :class:`DuplicateNode`."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState, GetState
+
+        node, executor = self.node, self.executor
+        client = node.create_client(ChangeState, f"/{node_name}/change_state")
+        states = node.create_client(GetState, f"/{node_name}/get_state")
+        deadline = time.monotonic() + timeout
+        try:
+            while not client.wait_for_service(timeout_sec=0.2) or (
+                enclave is not None and enclave not in self.named(node_name)
+            ):
+                executor.spin_once(timeout_sec=0.05)
+                if not alive():
+                    raise LifecycleError(f"{node_name} exited before its lifecycle services appeared")
+                if time.monotonic() > deadline:
+                    raise LifecycleError(f"{node_name}/change_state did not appear within {timeout:.0f} s")
+            # a second /NODE means another graph's (this participant has listened since before the run's
+            # processes started, for at least one announcement period of the others)
+            end = max(time.monotonic() + 0.5, self.created + self.LISTEN)
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+            same = self.named(node_name)
+            others = len(same) - 1 if enclave is None else sum(1 for e in same if e != enclave)
+            if others > 0:
+                raise DuplicateNode(
+                    f"ROS domain already has /{node_name} (another graph?): {len(same)} nodes of that name; "
+                    "set another ROS_DOMAIN_ID, or unset it to take a free one"
+                )
+
+            def call(cli, request, label: str, wait: float):
+                """The service's answer, or None if none came within ``wait`` s."""
+                future = cli.call_async(request)
+                end = min(time.monotonic() + wait, deadline)
+                while not future.done():
+                    executor.spin_once(timeout_sec=0.1)
+                    if not alive():
+                        raise LifecycleError(f"{node_name} exited during {label}")
+                    if time.monotonic() > end:
+                        cli.remove_pending_request(future)
+                        return None
+                return future.result()
+
+            # A service's first answer can be lost: Fast DDS drops a response whose writer has not yet matched
+            # the client's reader ("failed to send response (timeout)"), and the run then waited for ever. The
+            # node has taken the transition by then; its state says so, and an unanswered request is asked again.
+            for transition, label, goal in (
+                (Transition.TRANSITION_CONFIGURE, "configure", "inactive"),
+                (Transition.TRANSITION_ACTIVATE, "activate", "active"),
+            ):
+                while True:
+                    if time.monotonic() > deadline:
+                        raise LifecycleError(f"{node_name} did not answer {label} within {timeout:.0f} s")
+                    answer = call(client, ChangeState.Request(transition=Transition(id=transition)), label, 5.0)
+                    if answer is not None:
+                        if not answer.success and _state(call, states, GetState, label) != goal:
+                            raise LifecycleError(f"{node_name} refused to {label} (its log says why)")
+                        break
+                    if _state(call, states, GetState, label) == goal:
+                        break  # it was taken; only the answer was lost
+        finally:
+            node.destroy_client(client)
+            node.destroy_client(states)
+
+
 def bring_up(
     node_name: str,
     alive: Callable[[], bool],
@@ -45,89 +156,12 @@ def bring_up(
     domain_id: int | None = None,
     enclave: str | None = None,
 ) -> None:
-    """configure, then activate ``node_name`` (its ``~/change_state`` service); ``alive()`` false aborts.
-
-    ``enclave``: the enclave the caller's own node was started with (``--enclave``, unique to the run). A
-    service request reaches every server of the name, so a foreign ``/NODE`` on the domain would be
-    configured too (or instead: a run once drove a foreign plant and waited for ever for its own); the
-    caller's node is told from others by its enclave: nothing is sent until the caller's node is seen, and
-    any other node of the name ends the call with :class:`DuplicateNode`."""
-    import rclpy
-    from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState, GetState
-    from rclpy.executors import SingleThreadedExecutor
-
-    from .process import localhost_default
-
-    localhost_default()
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain_id)
-    node = rclpy.create_node("avc_run_lifecycle", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-
-    def named():
-        """(enclaves of the nodes called /node_name, seen now)."""
-        return [e for n, ns, e in node.get_node_names_and_namespaces_with_enclaves() if n == node_name and ns == "/"]
-
+    """:meth:`LifecycleClient.bring_up` on a client of its own (which starts listening only now)."""
+    client = LifecycleClient(domain_id)
     try:
-        client = node.create_client(ChangeState, f"/{node_name}/change_state")
-        deadline = time.monotonic() + timeout
-        while not client.wait_for_service(timeout_sec=0.2) or (enclave is not None and enclave not in named()):
-            executor.spin_once(timeout_sec=0.05)
-            if not alive():
-                raise LifecycleError(f"{node_name} exited before its lifecycle services appeared")
-            if time.monotonic() > deadline:
-                raise LifecycleError(f"{node_name}/change_state did not appear within {timeout:.0f} s")
-        # the run's check for a taken name can miss a node that its fresh participant has not discovered yet; by
-        # now this one has listened for as long as the run took to start: a second /NODE means another graph's
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-        same = named()
-        others = len(same) - 1 if enclave is None else sum(1 for e in same if e != enclave)
-        if others > 0:
-            raise DuplicateNode(
-                f"ROS domain already has /{node_name} (another graph?): {len(same)} nodes of that name; "
-                "set another ROS_DOMAIN_ID, or unset it to take a free one"
-            )
-        states = node.create_client(GetState, f"/{node_name}/get_state")
-
-        def call(cli, request, label: str, wait: float):
-            """The service's answer, or None if none came within ``wait`` s."""
-            future = cli.call_async(request)
-            end = min(time.monotonic() + wait, deadline)
-            while not future.done():
-                executor.spin_once(timeout_sec=0.1)
-                if not alive():
-                    raise LifecycleError(f"{node_name} exited during {label}")
-                if time.monotonic() > end:
-                    cli.remove_pending_request(future)
-                    return None
-            return future.result()
-
-        # A service's first answer can be lost: Fast DDS drops a response whose writer has not yet matched the
-        # client's reader ("failed to send response (timeout)"), and the run then waited for ever. The node
-        # has taken the transition by then; its state says so, and an unanswered request is asked again.
-        for transition, label, goal in (
-            (Transition.TRANSITION_CONFIGURE, "configure", "inactive"),
-            (Transition.TRANSITION_ACTIVATE, "activate", "active"),
-        ):
-            while True:
-                if time.monotonic() > deadline:
-                    raise LifecycleError(f"{node_name} did not answer {label} within {timeout:.0f} s")
-                answer = call(client, ChangeState.Request(transition=Transition(id=transition)), label, 5.0)
-                if answer is not None:
-                    if not answer.success and _state(call, states, GetState, label) != goal:
-                        raise LifecycleError(f"{node_name} refused to {label} (its log says why)")
-                    break
-                if _state(call, states, GetState, label) == goal:
-                    break  # it was taken; only the answer was lost
-
+        client.bring_up(node_name, alive, timeout, enclave)
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+        client.close()
 
 
 def _state(call, states, GetState, label: str) -> str | None:

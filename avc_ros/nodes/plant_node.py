@@ -346,7 +346,9 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         """How many publishers the command topic has now, and their nodes; the most seen is kept for the run."""
         infos = self.get_publishers_info_by_topic(self.sub_command.topic_name)
         names = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
-        if len(infos) > self.most_command_publishers[0]:
+        most, most_names = self.most_command_publishers
+        # a node's name can follow its endpoint in discovery (_NODE_NAME_UNKNOWN_): named later, when known
+        if len(infos) > most or (len(infos) == most and "_UNKNOWN_" in most_names):
             self.most_command_publishers = (len(infos), ", ".join(names))
         return len(infos), ", ".join(names)
 
