@@ -29,6 +29,7 @@ from .config import ConfigError, load_config
 from .interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
 from .output import write_metrics
 from .scenarios import run_identify_msd, run_sim
+from .transport import TRANSPORTS
 
 
 class UsageError(Exception):
@@ -78,6 +79,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NODE=NETNS",
         help="start NODE (plant, identifier, controller, recorder, live or *_node) inside that network namespace "
         "(ip netns exec; repeatable or comma-separated); see the README's multi-host section",
+    )
+    p.add_argument(
+        "--off-loop-transport",
+        choices=TRANSPORTS,
+        default="shm",
+        help="how the recorder and the live node receive: shm (shared memory, the default: the loop's fastest) "
+        "or udp (UDP over loopback: a frozen recorder cannot hold the loop's writers back, at about 50 us "
+        "more latency per sample); see the README's process faults",
     )
     p.set_defaults(func=cmd_run, out_default="results/run")
     p = sub.add_parser("analyze", help="metrics and figures of a recording (no ROS needed)")
@@ -273,6 +282,7 @@ def cmd_run(args) -> int:
             announce=lambda text: print(f"avc run: {text}"),
             live_port=args.live_port if args.live else None,
             place=_placement(args.place),
+            off_loop_transport=args.off_loop_transport,
         )
     except GraphBusy as e:
         print(f"avc run: cannot start: {e}", file=sys.stderr)

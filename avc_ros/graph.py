@@ -272,13 +272,15 @@ def run_graph(
     announce=None,
     live_port: int | None = None,
     place: dict[str, str] | None = None,
+    off_loop_transport: str = "shm",
 ) -> GraphRun:
     """Run the configured scenario through the node graph; raises GraphError when it does not complete
     (GraphBusy when it cannot start on its domain). ``announce(text)`` is told the domain when one was chosen.
 
     ``live_port``: also run ``live_node``, serving the graph to Foxglove on that port (see avc_ros.live).
     ``place``: node -> network namespace to start it in (``ip netns exec NS``; the others start where
-    ``avc run`` runs, which also takes the plant through its lifecycle, so it must reach the plant)."""
+    ``avc run`` runs, which also takes the plant through its lifecycle, so it must reach the plant).
+    ``off_loop_transport``: how the recorder and the live node receive (:mod:`avc_ros.transport`)."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -312,8 +314,10 @@ def run_graph(
     env["ROS_DOMAIN_ID"] = str(lock.domain_id)
     if announce is not None and not os.environ.get("ROS_DOMAIN_ID", "").strip():
         announce(f"ROS domain {lock.domain_id} (ROS_DOMAIN_ID={lock.domain_id} to watch the run)")
-    # the recorder and the live node over UDP on loopback: a stalled one cannot hold the loop's writers back
-    off_loop = {n: off_loop_environment(env, out) for n in order if n in OFF_LOOP and not prefixes[n]}
+    # with udp, the recorder and the live node over UDP on loopback: a frozen one cannot hold the loop back
+    off_loop = {
+        n: off_loop_environment(env, out, off_loop_transport) for n in order if n in OFF_LOOP and not prefixes[n]
+    }
     procs: dict[str, subprocess.Popen] = {}
     handles = {}
     state = {"stopping": False}

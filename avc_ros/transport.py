@@ -9,15 +9,22 @@ left the plant's writers waiting for free buffers: the loop process fell to
 12-24 % CPU, blocked, and 2628 and 5419 samples went out at zero force in two of
 the four runs (129 and 18 in the others). Over UDP a frozen reader costs the
 writer a datagram the kernel drops: in five runs with this profile the loop kept
-running (70-89 % CPU during the stall) and 37-233 samples were at zero force;
-without a stall it lost nothing and was as fast as before (late 3.4 % against
-3.5 %). The recorder catches up from the publishers' history, and the bag says
-what it missed.
+running (70-89 % CPU during the stall) and 37-233 samples were at zero force.
+The recorder catches up from the publishers' history, and the bag says what it
+missed.
 
-``avc run`` starts the recorder and the live node with this participant
-profile (:func:`off_loop_environment`) when discovery is on this machine and
-the user has no Fast DDS profile of their own. The profile keeps every socket
-on 127.0.0.1: unicast locators on loopback, loopback as the only initial peer
+The price is on the loop's side in normal operation: a UDP datagram per
+message to the recorder costs the loop process more than a shared-memory push.
+Two 20 s real-time runs each way on the quiet machine: latency p50 0.29-0.30 ms
+and 3.6-12 % late commands over UDP, against 0.24-0.25 ms and 1.9-2.4 % over
+shared memory (and lockstep 2.9x against 3.9x real time). So shared memory stays
+the default and ``avc run --off-loop-transport udp`` chooses this profile
+(:func:`off_loop_environment`), where a frozen recorder must not stop control;
+it applies when discovery is on this machine and the user has no Fast DDS
+profile of their own. (A recorder whose Python thread is only slow, the whole
+process not frozen, should not pin the buffers: Fast DDS's receive thread goes on
+taking the samples into the reader's history, 10,000 per topic; this was not
+measured.) The profile keeps every socket on 127.0.0.1: unicast locators on loopback, loopback as the only initial peer
 (``maxInitialPeersRange`` 32, as rmw_fastrtps sets for LOCALHOST), no
 multicast; ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT`` makes rmw_fastrtps
 use the profile as it is (for LOCALHOST it would add shared memory again).
@@ -63,11 +70,18 @@ LOOPBACK_UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 
 #: the processes that get the profile: they read the loop's topics and are not on its critical path
 OFF_LOOP = ("recorder_node", "live_node")
+#: ``avc run --off-loop-transport``: shared memory (rmw_fastrtps's LOCALHOST default) or UDP on loopback
+TRANSPORTS = ("shm", "udp")
 
 
-def off_loop_environment(env: dict, directory: Path) -> dict:
-    """The environment changes for an off-loop process, given the run's environment ``env``: the profile
-    (written into ``directory``) when discovery is on this machine and no Fast DDS profile is set, else none."""
+def off_loop_environment(env: dict, directory: Path, transport: str = "udp") -> dict:
+    """The environment changes for an off-loop process, given the run's environment ``env``: with ``transport``
+    udp, the profile (written into ``directory``) when discovery is on this machine and no Fast DDS profile is
+    set; else none."""
+    if transport not in TRANSPORTS:
+        raise ValueError(f"off-loop transport {transport!r}: expected one of {', '.join(TRANSPORTS)}")
+    if transport == "shm":
+        return {}
     if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST" or env.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
         return {}
     if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":

@@ -391,12 +391,12 @@ def _udp_sockets(pid: int) -> list[str]:
 @pytest.mark.graph
 def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
     """The recorder stopped (SIGSTOP) for 3 s of an 8 s real-time run: more than the publishers' 2000-sample
-    history. It talks UDP over loopback only (avc_ros/transport.py): no shared-memory buffer of the loop's
-    writers waits for it, so the loop runs on (over shared memory the loop blocked in two of four such runs on
-    a quiet machine, 2628 and 5419 samples at zero force; with the profile 37-233 in five runs: the bound
-    below, half the stall's 3393 samples, is 7x that). The bag says what it misses (metadata), avc analyze
-    reports it, avc run warns and exits 3."""
-    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "8")
+    history. With --off-loop-transport udp it talks UDP over loopback only (avc_ros/transport.py): no
+    shared-memory buffer of the loop's writers waits for it, so the loop runs on (over shared memory, the
+    default, the loop blocked in two of four such runs on a quiet machine, 2628 and 5419 samples at zero
+    force; with the profile 37-233 in five runs: the bound below, half the stall's 3393 samples, is 7x that).
+    The bag says what it misses (metadata), avc analyze reports it, avc run warns and exits 3."""
+    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "8", "--off-loop-transport", "udp")
     with _cleanup(proc, tmp_path):
         _wait_connected(tmp_path, proc)
         time.sleep(1.0)

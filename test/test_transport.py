@@ -11,6 +11,7 @@ NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
 def test_the_profile_applies_only_to_discovery_on_this_machine_without_a_profile_of_the_user(tmp_path):
     local = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    assert off_loop_environment(local, tmp_path, "shm") == {}  # the default: rmw_fastrtps's shared memory
     env = off_loop_environment(local, tmp_path)
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"  # rmw_fastrtps would add shared memory back
     assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(tmp_path / "fastdds_off_loop.xml")
