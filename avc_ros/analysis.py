@@ -79,6 +79,16 @@ def stamp_outliers(stamps: np.ndarray) -> np.ndarray:
     return np.abs(stamps - median) > max(OUTLIER_S * 1e9, OUTLIER_STEPS * step)
 
 
+#: the metrics taken from the plant's own diagnostics (its final statistics)
+PLANT_METRICS = (
+    "achieved_rate_hz",
+    "loop_latency_p50",
+    "loop_latency_p99",
+    "loop_latency_max",
+    "late_command_fraction",
+)
+
+
 def loop_states(rec: bag.Recording) -> list:
     """The recording's state messages (log ns, publish ns, CDR) that are loop samples: those marked as not
     actuating (the plant's states while inactive) left out."""
@@ -508,13 +518,7 @@ def not_computed(metrics: dict, series: dict, cfg, stats: dict) -> list[tuple[st
                 add(ends, key)
             else:
                 add("x1 does not oscillate in the steady window (an rms of 0)", key)
-    for key in (
-        "achieved_rate_hz",
-        "loop_latency_p50",
-        "loop_latency_p99",
-        "loop_latency_max",
-        "late_command_fraction",
-    ):
+    for key in PLANT_METRICS:
         if key in metrics and metrics[key] is None:
             add("the recording has no plant_node diagnostics" if not stats else "the plant does not report it", key)
     return [(why, _names(entries)) for why, entries in reasons.items()]
@@ -558,13 +562,7 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing
         drawer.submit(jobs)  # drawn in the other process while the metrics are computed here
     metrics, _uncontrolled = metrics_of(series, cfg)
     stats = plant_statistics(rec)
-    for key in (
-        "achieved_rate_hz",
-        "loop_latency_p50",
-        "loop_latency_p99",
-        "loop_latency_max",
-        "late_command_fraction",
-    ):
+    for key in PLANT_METRICS:
         metrics[key] = stats.get(key)
     if "u_applied" in series and np.isfinite(series["u_applied"]).any():
         # the force the plant applied (the state's effort), whoever commanded it: a rogue publisher's too
