@@ -467,22 +467,29 @@ def section_of(key: str) -> str:
     return key.rsplit("/", 1)[-1] if key.startswith("/") else key
 
 
+def read_yaml(path: Path, what: str, kind: str, error: type[Exception]):
+    """The YAML document of the file at ``path``, or ``error`` with one line naming the file: it cannot be read
+    (``cannot read WHAT``), is not text (``KIND is YAML``) or is not valid YAML (the parser's message on one
+    line)."""
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise error(f"{path}: cannot read {what}: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file ({kind} is YAML)") from None
+    try:
+        return yaml.safe_load(text)
+    except (yaml.YAMLError, RecursionError) as e:
+        raise error(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
     """Read a ROS 2 parameter file (or only the defaults) and apply ``NODE.PARAM=VALUE`` overrides."""
     cfg = Config(str(path) if path else "<defaults>")
     entries = []
     if path is not None:
         path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as e:
-            raise ConfigError(f"{path}: cannot read parameter file: {e.strerror}") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"{path}: not a text file (a parameter file is YAML)") from None
-        try:
-            data = yaml.safe_load(text)
-        except (yaml.YAMLError, RecursionError) as e:
-            raise ConfigError(f"{path}: not valid YAML: {e}") from None
+        data = read_yaml(path, "parameter file", "a parameter file", ConfigError)
         if data is None:
             data = {}
         if not isinstance(data, dict):

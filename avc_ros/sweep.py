@@ -26,7 +26,7 @@ from typing import Any
 
 import yaml
 
-from .config import Config, ConfigError, load_config
+from .config import Config, ConfigError, load_config, read_yaml
 
 DEFAULT_DURATION = 20.0
 SPEC_KEYS = {"base", "duration", "set", "include", "sets"}
@@ -123,16 +123,7 @@ def _overrides(value, where: str) -> dict[str, Any]:
 def _read(path: Path, seen: tuple[Path, ...]) -> dict:
     if path.resolve() in seen:
         raise SweepError(f"{path}: includes itself (through {' -> '.join(str(p) for p in seen)})")
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise SweepError(f"{path}: cannot read the sweep spec: {e.strerror}") from None
-    except UnicodeDecodeError:
-        raise SweepError(f"{path}: not a text file (a sweep spec is YAML)") from None
-    try:
-        data = yaml.safe_load(text)
-    except (yaml.YAMLError, RecursionError) as e:
-        raise SweepError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
+    data = read_yaml(path, "the sweep spec", "a sweep spec", SweepError)
     if not isinstance(data, dict):
         raise SweepError(f"{path}: expected a mapping with 'sets' (and optionally base, duration, set, include)")
     unknown = sorted(set(map(str, data)) - SPEC_KEYS)

@@ -223,11 +223,11 @@ def take_state(node, data: bytes):
     (:func:`avc_ros.interfaces.is_inactive_state`) is not a loop sample: it is
     counted in ``node.counts["inactive_states"]`` and not returned.
     """
-    if ifc.is_inactive_state(data):
-        node.counts["inactive_states"] = node.counts.get("inactive_states", 0) + 1
-        return None
     state = read_state(data)
     if isinstance(state, str):
+        if ifc.is_inactive_state(data):  # refused by read_state's slow path, and not a defect: counted apart
+            node.counts["inactive_states"] = node.counts.get("inactive_states", 0) + 1
+            return None
         node.counts["rejected_states"] += 1
         node.warn(node.get_logger().warning, f"rejected a state message: {state}")
         return None
