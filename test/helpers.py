@@ -166,17 +166,30 @@ class Probe:
         self.rclpy.shutdown()
 
 
-def completed_run(returncode: int, out: Path) -> bool:
-    """An ``avc run`` that completed: status 0, or 3 when the only fault is the command watchdog.
+#: the most of a realtime run's samples the command watchdog may zero in a run that still counts as completed.
+#: Measured, 8 s realtime runs without any fault injected: 3-20 of the 9,050 samples on the quiet machine
+#: (up to 0.22 %), 298 and 1,007 (3.3 %, 11 %) with four other test sessions on the 2 cores; 25 % is 2.3x
+#: the worst, and a loop whose commands stop arriving zeroes nearly all of them.
+WATCHDOG_ZERO_MAX = 0.25
 
-    A realtime run on a loaded machine can see commands stop long enough for the watchdog to give zero
-    force; such a run says so in metrics.json and exits 3 (the documented status of a faulted run)."""
+
+def completed_run(returncode: int, out: Path) -> bool:
+    """An ``avc run`` that completed: status 0, or 3 when the only fault is the command watchdog and it zeroed
+    at most :data:`WATCHDOG_ZERO_MAX` of the samples.
+
+    A realtime run on this non-real-time machine sees commands come late now and then, long enough for the
+    watchdog to give zero force for a sample (a few per run even on a quiet machine); such a run says so in
+    metrics.json and exits 3 (the documented status of a faulted run)."""
     import json
 
     if returncode == 0:
         return True
-    faults = json.loads((Path(out) / "metrics.json").read_text()).get("faults") or []
-    return returncode == 3 and [f["fault"] for f in faults] == ["command_watchdog"]
+    m = json.loads((Path(out) / "metrics.json").read_text())
+    faults = m.get("faults") or []
+    if returncode != 3 or [f["fault"] for f in faults] != ["command_watchdog"]:
+        return False
+    samples = m["duration"] / m["sample_period"]
+    return faults[0]["count"] <= WATCHDOG_ZERO_MAX * samples
 
 
 def udp_driver(timeout: float = 0.1):
