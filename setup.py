@@ -48,6 +48,7 @@ setup(
         "avc_ros.estimators": [
             "algebraic = avc_ros.core.harmonic:AlgebraicEstimator",
             "algebraic_tracking = avc_ros.core.tracking:AlgebraicTrackingEstimator",
+            "algebraic_ekf = avc_ros.core.refine:ModelTrackingEstimator",
             "anf = avc_ros.core.peers.anf:AdaptiveNotchEstimator",
             "rls_ar = avc_ros.core.peers.rls_ar:RlsArEstimator",
             "sdft = avc_ros.core.peers.sdft:SlidingDftEstimator",

@@ -4,10 +4,12 @@
 
 The benchmark (bench/robustness_bench.py) scores the +-10 % corners, omega 8/12/16 x 12 phases, the step
 12 -> 15 rad/s, the amplitude step 2 -> 3 N and the chirp 10 -> 14 rad/s. The defaults of
-``algebraic_tracking`` and of the ``robust`` law were chosen on *this* set instead: corners at +-9.5 % with
-c1 = c2 = 1.5 N s/m and random sign patterns (seed 7), interior random parameters (seed 11), encoders at
-omega 10 and 14 rad/s with phases 0.5, 2.5, 4.5 rad, a step 11 -> 14 rad/s (nominal and with a corner), an
-amplitude step 2 -> 2.8 N, a chirp 9 -> 13 rad/s and no disturbance. Prints the worst case per group.
+``algebraic_tracking``, of ``algebraic_ekf`` (its random walks and its x1 noise factor) and of the ``robust``
+law were chosen on *this* set instead: corners at +-9.5 % with c1 = c2 = 1.5 N s/m and random sign patterns
+(seed 7), interior random parameters (seed 11), each of m1, m2, k1, k2 alone at +-9.5 % and c1 = 1.5 N s/m
+alone, encoders at omega 9, 10 and 14 rad/s with phases 0.5, 2.5, 4.5 rad, a step 11 -> 14 rad/s (nominal and
+with a corner), an amplitude step 2 -> 2.8 N, a chirp 9 -> 13 rad/s and no disturbance. Prints the worst case
+per group.
 """
 
 from __future__ import annotations
@@ -43,11 +45,14 @@ def dev_sets() -> dict[str, list[dict]]:
         disturbance_frequency=11.0,
         disturbance_frequency_final=14.0,
     )
+    singles = [{k: rb.NOMINAL[k] * (1 + 0.095 * sgn)} for k in ("m1", "m2", "k1", "k2") for sgn in (-1, 1)]
+    singles.append({"c1": 1.5})
     return {
         "model": [{"plant": p} for p in corners + interior],
+        "singles": [{"plant": p} for p in singles],
         "encoders": [
             {"plant": ENC | {"disturbance_frequency": w, "disturbance_phase": ph}}
-            for w in (10.0, 14.0)
+            for w in (9.0, 10.0, 14.0)
             for ph in (0.5, 2.5, 4.5)
         ],
         "step": [{"plant": step, "duration": 22.0}, {"plant": step | corners[0], "duration": 22.0}],

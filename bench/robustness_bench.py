@@ -53,9 +53,13 @@ _ESTIMATE_FF = {
 #: (:class:`~avc_ros.core.robust.RobustController`) with the estimator ``method`` and the parameters shown.
 VARIANTS: dict[str, dict] = {
     "chapter": {"law": "chapter", "method": "algebraic"},
-    # the new default: algebraic_tracking + the robust law with its defaults (observer velocities, the primary
-    # observer's lumped force fed forward, the absorber observer's subtracted, no resonant term)
-    "default": {"law": "robust", "method": "algebraic_tracking"},
+    # the new default: algebraic_ekf (the chapter's latch, an output-error polish, then the EKF with u known; the
+    # model-free refinement of algebraic_tracking where the model fails) + the robust law with its defaults
+    # (observer velocities, the primary observer's lumped force fed forward, the absorber observer's subtracted,
+    # no resonant term)
+    "default": {"law": "robust", "method": "algebraic_ekf"},
+    # the previous default: the model-free receding-window refinement throughout
+    "tracking": {"law": "robust", "method": "algebraic_tracking"},
     "default_resonant": {"law": "robust", "method": "algebraic_tracking", "controller": {"resonant": True}},
     "velocity_kalman": {"law": "robust", "method": "algebraic_tracking", "controller": {"velocity": "kalman"}},
     "velocity_algebraic": {"law": "robust", "method": "algebraic_tracking", "controller": {"velocity": "algebraic"}},
@@ -84,7 +88,16 @@ VARIANTS: dict[str, dict] = {
     # the peers' continuously tracking estimator with the chapter's law (Kalman velocities)
     "rls_ar": {"law": "robust", "method": "rls_ar", "controller": _ESTIMATE_FF},
 }
-DEFAULT_VARIANTS = ("chapter", "default", "default_resonant", "velocity_kalman", "estimate_ff", "adaptive_ff", "rls_ar")
+DEFAULT_VARIANTS = (
+    "chapter",
+    "default",
+    "tracking",
+    "default_resonant",
+    "velocity_kalman",
+    "estimate_ff",
+    "adaptive_ff",
+    "rls_ar",
+)
 
 
 def build_loop(case: dict, model):
@@ -254,21 +267,20 @@ def summarize(results: list[dict]) -> dict:
     return out
 
 
-def cost_per_sample(samples: int = 6000) -> dict:
-    """Wall time (us) per sample of the robust default's controller.force and of algebraic_tracking's update,
-    single-threaded, encoders, the first 5.3 s (acquisition and the first long windows included)."""
+def cost_per_sample(samples: int = 6000, method: str = "algebraic_ekf") -> dict:
+    """Wall time (us) per sample of the robust default's controller.force and of the estimator ``method``'s update,
+    single-threaded, encoders, the first 5.3 s (acquisition, the polish and the first long windows included)."""
     from avc_ros.core import scenario as sc
-    from avc_ros.core.estimator import load
+    from avc_ros.core.estimator import estimator_class, load
     from avc_ros.core.params import defaults
     from avc_ros.core.plant import TwoDofParameters
     from avc_ros.core.robust import RobustController
-    from avc_ros.core.tracking import PARAMS as TPARAMS
     from avc_ros.core.trajectory import BezierTrajectory
 
     plant_sec = {**PLANT_DEFAULTS, **NOMINAL, "encoder_counts_per_meter": ECP, "velocity_from_positions": True}
     model = TwoDofParameters(**NOMINAL)
     plant, sensor = sc.build_plant(plant_sec), sc.build_sensor(plant_sec)
-    est = load("algebraic_tracking", model, H, defaults(TPARAMS))
+    est = load(method, model, H, defaults(estimator_class(method).PARAMS))
     ctrl = RobustController(model, H, {})
     traj = BezierTrajectory()
     c_times, e_times, applied, status = [], [], 0.0, est.status()
@@ -316,7 +328,7 @@ def main(argv=None) -> int:
     for (name, v, _), r in zip(jobs, results, strict=True):
         table.setdefault(name, {}).setdefault(v, []).append(r)
     summary = {name: {v: summarize(rs) for v, rs in by.items()} for name, by in table.items()}
-    cost = cost_per_sample()
+    cost = {m: cost_per_sample(method=m) for m in ("algebraic_ekf", "algebraic_tracking")}
     for name, by in summary.items():
         print(f"\n== {name} ({len(sets[name])} cases{'' if args.full else ', subsampled'}): worst / median")
         print(f"{'metric':26s}" + "".join(f"{v:>24s}" for v in by))
@@ -326,7 +338,11 @@ def main(argv=None) -> int:
                 w, m = by[v][key]["worst"], by[v][key]["median"]
                 row += f"{_fmt(w) + ' / ' + _fmt(m):>24s}"
             print(row)
-    print(f"\ncost per sample (algebraic_tracking + robust default, encoders): {cost}")
+    for m, c in cost.items():
+        print(
+            f"\ncost per sample ({m} + robust default, encoders, us): "
+            + ", ".join(f"{part} median {v['median']:.1f} p99 {v['p99']:.1f}" for part, v in c.items())
+        )
     print(f"{len(jobs)} runs in {wall:.0f} s")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w") as fh:

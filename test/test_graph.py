@@ -37,7 +37,7 @@ def test_lockstep_graph_matches_the_offline_simulation(lockstep_run):
 
 ROBUST = [
     "controller_node.scheme=robust",
-    "identifier_node.method=algebraic_tracking",
+    "identifier_node.method=algebraic_ekf",
     "plant_node.encoder_counts_per_meter=226630.0",
     "plant_node.velocity_from_positions=true",
     "plant_node.m1=10.5",  # the plant heavier than the model

@@ -18,10 +18,13 @@ says whether this sample's running value was valid. No method may return NaN or
 inf in either.
 
 Estimators are found by name: the built-ins ``algebraic`` (the chapter's
-section 4 identifier, the default) and ``algebraic_tracking`` (that identifier for
-acquisition, then a receding-window algebraic tracker on a disturbance observer's
-force estimate: :mod:`avc_ros.core.tracking`), and any installed package that registers a
-class in the entry-point group ``avc_ros.estimators``::
+section 4 identifier, the default), ``algebraic_tracking`` (that identifier for
+acquisition, then a receding-window algebraic tracker on the lumped primary force:
+:mod:`avc_ros.core.tracking`), ``algebraic_ekf`` (the same acquisition polished by an
+output-error fit with the applied force known, then an extended Kalman filter, and the
+tracker wherever the positions refute the model: :mod:`avc_ros.core.refine`), the peers of
+docs/peers.md, and any installed package that registers a class in the entry-point group
+``avc_ros.estimators``::
 
     [project.entry-points."avc_ros.estimators"]
     my_anf = "my_package.anf:AdaptiveNotch"
@@ -152,6 +155,7 @@ class Estimator:
 BUILTINS = {
     "algebraic": "avc_ros.core.harmonic:AlgebraicEstimator",
     "algebraic_tracking": "avc_ros.core.tracking:AlgebraicTrackingEstimator",
+    "algebraic_ekf": "avc_ros.core.refine:ModelTrackingEstimator",
     "anf": "avc_ros.core.peers.anf:AdaptiveNotchEstimator",
     "rls_ar": "avc_ros.core.peers.rls_ar:RlsArEstimator",
     "sdft": "avc_ros.core.peers.sdft:SlidingDftEstimator",

@@ -378,8 +378,12 @@ class AlgebraicTrackingEstimator(Estimator):
                     return
             else:
                 self._beyond = 0
-        # refinement on the longest clean window while the loop is periodic (or on every clean window once it has
-        # been aperiodic for quiet_timeout: never stuck at a wrong omega)
+        self._refine(t, short_eq)
+
+    def _refine(self, t: float, short_eq) -> None:
+        """Refinement on the longest clean window while the loop is periodic (or on every clean window once it has
+        been aperiodic for quiet_timeout: never stuck at a wrong omega)."""
+        short = self.short
         if not (self._quiet_since < math.inf or t - self._loud_since >= self.quiet_timeout):
             # no refinement: the extrapolation fades with the rate filter instead of holding a stale slope
             self._rho -= self._rho_gain * self._rho

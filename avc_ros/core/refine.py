@@ -1,0 +1,564 @@
+"""Model-based refinement of the harmonic estimate with the applied force known (method ``algebraic_ekf``).
+
+The chapter's identifier (section 4) latches omega, F0 and the phase 0.3 s after the start from the
+positions alone. With the ECP's encoders (q = 1 / 226630 m) that first value is 20-200 times the
+Cramer-Rao bound of the same samples (bench/encoder_bound.py), because the identifier neither uses the
+force u the actuator applied nor weighs the two positions by what they carry. Two pieces close the gap:
+
+1. **Output-error polish at the latch** (:func:`output_error_polish`). On the samples buffered since
+   acquisition began, fit the seven unknowns (omega, the disturbance's two quadratures and the initial
+   state x1, v1, x2, v2) to both measured positions, u known: the maximum-likelihood estimate under white
+   quantization noise. The plant is the model of eq. (8) linearised (the cubic springs k1p, k2p change the
+   positions by about 1e-5 relative at the amplitudes of an acquisition) and augmented with the harmonic
+   oscillator of the disturbance, f = p, p' = omega q, q' = -omega p; discretised exactly for u held over
+   each sample (:func:`~avc_ros.core.linsys.discretize`). For a given omega the positions are linear in
+   the other six unknowns, so they are solved by least squares and only omega is searched (variable
+   projection, safeguarded Newton on the residual sum of squares from the identifier's latch). The fit
+   also gives the covariance of the estimate and, through the same responses, the state and covariance at
+   the newest sample: the extended Kalman filter below starts from there.
+
+2. **Extended Kalman filter** (:class:`HarmonicPlantEKF`) on z = (x1, v1, x2, v2, p, q, omega), the
+   nonlinear model of eq. (8) (cubic springs included) driven by u on m2 and f = p on m1, omega a random
+   walk; the classical frequency-tracking EKF (La Scala and Bitmead, IEEE Trans. Signal Processing 44(3),
+   1996) with the plant in the loop. It refines the estimate sample by sample and follows a slow drift.
+
+Both rest on the model, so a model error biases them (the lumped force on m1 then holds more than the
+disturbance). :class:`ModelTrackingEstimator` keeps the change detection and the re-acquisition of
+:class:`~avc_ros.core.tracking.AlgebraicTrackingEstimator` and replaces its model-free receding windows by
+the polish and the filter.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .estimator import TRACKING, HarmonicEstimate
+from .linsys import discretize
+from .params import Param
+from .plant import TwoDofParameters
+from .state import CartState
+from .tracking import PARAMS as TRACKING_PARAMS
+from .tracking import AlgebraicTrackingEstimator
+
+#: Order of the filter's state: the carts, the disturbance oscillator, omega and the constant forces on m1, m2.
+STATE = ("x1", "v1", "x2", "v2", "p", "q", "omega", "d1", "d2")
+N = len(STATE)
+
+
+def augmented_matrices(
+    model: TwoDofParameters, omega: float, x1_bar: float = 0.0, r_bar: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, b, c) of the plant of eq. (8) linearised about x1 = ``x1_bar``, x2 - x1 = ``r_bar`` (m), with the
+    disturbance oscillator; state (x1, v1, x2, v2, p, q):
+
+        m1 x1'' = -K1 x1 + K2 (x2 - x1) + c2 (v2 - v1) - c1 v1 + p + e1,
+        m2 x2'' = u - K2 (x2 - x1) - c2 (v2 - v1) + e2,
+        p' = omega q,  q' = -omega p,
+
+    K1 = k1 + 3 k1p x1_bar^2 and K2 = k2 + 3 k2p r_bar^2 the springs' tangent stiffnesses, e1 = 2 k1p x1_bar^3 -
+    2 k2p r_bar^3 and e2 = 2 k2p r_bar^3 (N) what the tangents leave over. Held at 10 mm, the primary needs
+    r = 50 mm of the absorber spring, whose tangent is then 0.19 % stiffer than k2: too much to leave out at
+    the 1e-3 level. ``b`` is the input column of u (N), ``c`` the constant input."""
+    m = model
+    k1 = m.k1 + 3.0 * m.k1p * x1_bar * x1_bar
+    k2 = m.k2 + 3.0 * m.k2p * r_bar * r_bar
+    a = np.zeros((6, 6))
+    a[0, 1] = a[2, 3] = 1.0
+    a[1, 0] = -(k1 + k2) / m.m1
+    a[1, 1] = -(m.c1 + m.c2) / m.m1
+    a[1, 2] = k2 / m.m1
+    a[1, 3] = m.c2 / m.m1
+    a[1, 4] = 1.0 / m.m1
+    a[3, 0] = k2 / m.m2
+    a[3, 1] = m.c2 / m.m2
+    a[3, 2] = -k2 / m.m2
+    a[3, 3] = -m.c2 / m.m2
+    a[4, 5] = omega
+    a[5, 4] = -omega
+    b = np.zeros(6)
+    b[3] = 1.0 / m.m2
+    c = np.zeros(6)
+    c[1] = (2.0 * m.k1p * x1_bar**3 - 2.0 * m.k2p * r_bar**3) / m.m1
+    c[3] = 2.0 * m.k2p * r_bar**3 / m.m2
+    return a, b, c
+
+
+def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0):
+    """Responses of the augmented plant to its six unit initial states and to u (and the linearisation's
+    constant) from rest.
+
+    Returns (g, z_end): g (n, 2, 7) the positions (x1, x2) at every sample for each of the seven columns, z_end
+    (6, 7) the state at the last sample. ``u[k]`` is held over [t_k, t_k+1]; there are n = len(u) + 1 samples.
+    """
+    a, b, c = augmented_matrices(model, omega, x1_bar, r_bar)
+    ad, bd, _ = discretize(a, np.column_stack((b, c)), h)
+    bu, bc = bd[:, 0], bd[:, 1]
+    n = len(u) + 1
+    g = np.empty((n, 2, 7))
+    z = np.zeros((6, 7))
+    z[:, :6] = np.eye(6)
+    for k in range(n):
+        g[k, 0] = z[0]
+        g[k, 1] = z[2]
+        if k < n - 1:
+            z = ad @ z
+            z[:, 6] += bu * u[k] + bc
+    return g, z
+
+
+class PolishResult:
+    """What :func:`output_error_polish` found: omega (rad/s), the state (x1, v1, x2, v2, p, q) and the covariance
+    of (state, omega) at the last sample, the residual rms (m) and the evaluations it took."""
+
+    def __init__(self, omega, state, covariance, rms, evaluations):
+        self.omega = omega
+        self.state = state
+        self.covariance = covariance
+        self.rms = rms
+        self.evaluations = evaluations
+
+
+def output_error_polish(
+    model: TwoDofParameters,
+    sample_period: float,
+    x1,
+    x2,
+    u,
+    omega0: float,
+    sigma: float,
+    omega_min: float = 0.1,
+    omega_max: float = 1000.0,
+    iterations: int = 8,
+    present=None,
+) -> PolishResult | None:
+    """Output-error fit of (omega, x1(0), v1(0), x2(0), v2(0), p(0), q(0)) to measured positions (module docstring).
+
+    ``x1``, ``x2`` (m): the positions at n samples t_0 + k h; ``u`` (N): the n - 1 forces held between them;
+    ``omega0`` (rad/s): the start of the search (the algebraic identifier's latch); ``sigma`` (m): the
+    positions' noise standard deviation (for an encoder q / sqrt(12)); the covariance uses the larger of sigma^2
+    and the residual variance. ``present`` (bool per sample, optional) marks the samples that arrived: the others'
+    positions are ignored (their forces must still be given). Returns None when the data cannot carry a fit (too
+    short, singular, not finite).
+    """
+    x1 = np.asarray(x1, dtype=float)
+    x2 = np.asarray(x2, dtype=float)
+    u = np.asarray(u, dtype=float)
+    n = len(x1)
+    keep = np.ones(n, dtype=bool) if present is None else np.asarray(present, dtype=bool)
+    if len(x2) != n or len(u) != n - 1 or len(keep) != n or keep.sum() < 16 or not omega_min <= omega0 <= omega_max:
+        return None
+    rows = np.repeat(keep, 2)
+    meas = np.stack((x1, x2), axis=-1).reshape(-1)[rows]
+    h = float(sample_period)
+    x1_bar, r_bar = float(np.mean(x1[keep])), float(np.mean((x2 - x1)[keep]))
+    evaluations = 0
+
+    def fit(omega):
+        nonlocal evaluations
+        evaluations += 1
+        g, z_end = _responses(model, h, u, omega, x1_bar, r_bar)
+        g = g.reshape(-1, 7)[rows]
+        gl = g[:, :6]
+        scale = np.sqrt(np.sum(gl * gl, axis=0))
+        scale[scale == 0.0] = 1.0
+        theta, *_ = np.linalg.lstsq(gl / scale, meas - g[:, 6], rcond=None)
+        theta = theta / scale
+        pred = gl @ theta + g[:, 6]
+        r = meas - pred
+        return float(r @ r), theta, g, z_end
+
+    w = float(omega0)
+    d = 0.01 * w
+    try:
+        for _ in range(iterations):
+            s0, sp, sm = fit(w)[0], fit(w + d)[0], fit(w - d)[0]
+            curv = sp - 2.0 * s0 + sm
+            if curv > 0.0:
+                step = -d * (sp - sm) / (2.0 * curv)
+                step = max(-3.0 * d, min(3.0 * d, step))
+            else:
+                step = 2.0 * d if sp < sm else -2.0 * d
+            w = min(omega_max, max(omega_min, w + step))
+            if abs(step) < 1e-8 * w:
+                break
+            d = max(1e-6 * w, min(d, 2.0 * abs(step)))
+        rss, theta, g, z_end = fit(w)
+        dw = 1e-5 * w
+        _, _, gp, zp = fit(w + dw)
+        _, _, gm, zm = fit(w - dw)
+    except (np.linalg.LinAlgError, FloatingPointError):
+        return None
+    full = np.append(theta, 1.0)
+    dpred = ((gp - gm) @ full) / (2.0 * dw)
+    jac = np.column_stack((dpred, g[:, :6]))  # d(positions)/d(omega, theta)
+    var = max(sigma * sigma, rss / max(1, len(meas) - 7))
+    scale = np.sqrt(np.sum(jac * jac, axis=0))
+    if not np.all(scale > 0.0):
+        return None
+    try:
+        cov = np.linalg.inv((jac / scale).T @ (jac / scale)) / np.outer(scale, scale) * var
+    except np.linalg.LinAlgError:
+        return None
+    state = z_end @ full
+    sens = np.zeros((7, 7))  # d(x1, v1, x2, v2, p, q, omega at the end)/d(omega, theta)
+    sens[:6, 0] = ((zp - zm) @ full) / (2.0 * dw)
+    sens[:6, 1:] = z_end[:, :6]
+    sens[6, 0] = 1.0
+    p_end = sens @ cov @ sens.T
+    p_end = 0.5 * (p_end + p_end.T)
+    if not (np.all(np.isfinite(state)) and np.all(np.isfinite(p_end)) and math.isfinite(w)):
+        return None
+    return PolishResult(w, state, p_end, math.sqrt(rss / len(meas)), evaluations)
+
+
+class HarmonicPlantEKF:
+    """Extended Kalman filter on z = (x1, v1, x2, v2, p, q, omega, d1, d2) (:data:`STATE`), u known, x1 and x2
+    measured.
+
+    Model: eq. (8) with its cubic springs, driven by u on m2, by the disturbance f = p and a constant force d1 on
+    m1 and by a constant force d2 on m2 (d1 and d2 absorb what a stiffness error does at a set-point away from
+    zero); the oscillator p' = omega q, q' = -omega p; omega, d1 and d2 random walks. Mean: one RK4 step per
+    sample under the force held over the sample (the plant's own hold); covariance: F = I + A h + (A h)^2 / 2, A the
+    Jacobian at the prior mean. Process noise: random walks of the accelerations (``accel_noise``, m/s^2 per
+    sqrt(s): model error), of p and q (``force_walk``, N per sqrt(s)), of omega (``omega_walk``, rad/s per
+    sqrt(s)) and of d1, d2 (``bias_walk``, N per sqrt(s)); ``position_noise`` (m) is the sensor's standard
+    deviation. Plain floats for the mean and three 9 x 9 products per sample for the covariance (about 15 us).
+    """
+
+    def __init__(
+        self,
+        model,
+        sample_period,
+        position_noise,
+        omega_walk,
+        force_walk,
+        accel_noise,
+        bias_walk,
+        bias_std,
+        x1_noise_factor=1.0,
+    ):
+        self.model = model
+        self.h = h = float(sample_period)
+        self.r = float(position_noise) ** 2
+        self.r1 = self.r * float(x1_noise_factor) ** 2
+        qa, qf, qw, qd = (float(v) ** 2 * h for v in (accel_noise, force_walk, omega_walk, bias_walk))
+        self.q = np.diag([0.0, qa, 0.0, qa, qf, qf, qw, qd, qd])
+        self.bias_var = float(bias_std) ** 2
+        self.z = [0.0] * N
+        self.p = np.eye(N)
+        self._eye = np.eye(N)
+        m = model
+        # the constant part of A h; predict() writes the entries that depend on the state
+        a = np.zeros((N, N))
+        a[0, 1] = a[2, 3] = 1.0
+        a[1, 1] = -(m.c1 + m.c2) / m.m1
+        a[1, 3] = m.c2 / m.m1
+        a[1, 4] = a[1, 7] = 1.0 / m.m1
+        a[3, 1] = m.c2 / m.m2
+        a[3, 3] = -m.c2 / m.m2
+        a[3, 8] = 1.0 / m.m2
+        self._ah = a * h
+        self._count = 0
+        self._p_finite = True
+
+    def start(self, state, omega, covariance) -> None:
+        """Start from (x1, v1, x2, v2, p, q), omega and the 7 x 7 covariance of (state, omega); the constant forces
+        d1, d2 from 0 with the standard deviation ``bias_std``."""
+        self.z = [*map(float, state), float(omega), 0.0, 0.0]
+        self.p = np.zeros((N, N))
+        self.p[:7, :7] = covariance
+        self.p[7, 7] = self.p[8, 8] = self.bias_var
+        self._p_finite = bool(np.all(np.isfinite(self.p)))
+        self._count = 0
+
+    def _jacobian(self, z) -> np.ndarray:
+        """A = df/dz at z (tests compare it with finite differences of :meth:`predict`'s model)."""
+        ah = self._ah.copy()
+        self._write_jacobian(ah, z, 1.0)
+        return ah / self.h
+
+    def _write_jacobian(self, ah, z, h, springs=True) -> None:
+        """Write the state-dependent entries of A h into ``ah``: the oscillator's always, the springs' tangent
+        stiffness only with ``springs`` (it moves by 0.2 % of k2 over the whole travel; predict() refreshes it
+        every 32 samples)."""
+        x1, _, x2, _, p, q, w = z[:7]
+        if springs:
+            m = self.model
+            r = x2 - x1
+            kr = (m.k2 + 3.0 * m.k2p * r * r) * h
+            ah[1, 0] = (-kr - (m.k1 + 3.0 * m.k1p * x1 * x1) * h) / m.m1
+            ah[1, 2] = kr / m.m1
+            ah[3, 0] = kr / m.m2
+            ah[3, 2] = -kr / m.m2
+        ah[4, 5] = w * h
+        ah[4, 6] = q * h
+        ah[5, 4] = -w * h
+        ah[5, 6] = -p * h
+
+    def predict(self, u: float) -> None:
+        """Propagate over one sample with the force u (N) held."""
+        h, m = self.h, self.model
+        x1, v1, x2, v2, p, q, w, d1, d2 = self.z
+        m1i, m2i = 1.0 / m.m1, 1.0 / m.m2
+        k1, k1p, k2, k2p, c1, c2 = m.k1, m.k1p, m.k2, m.k2p, m.c1, m.c2
+
+        def f(x1, v1, x2, v2, p, q):
+            r = x2 - x1
+            coupling = k2 * r + k2p * r * r * r + c2 * (v2 - v1)
+            return (
+                v1,
+                (coupling - k1 * x1 - k1p * x1 * x1 * x1 - c1 * v1 + p + d1) * m1i,
+                v2,
+                (u - coupling + d2) * m2i,
+                w * q,
+                -w * p,
+            )
+
+        a1 = f(x1, v1, x2, v2, p, q)
+        hh = 0.5 * h
+        a2 = f(x1 + hh * a1[0], v1 + hh * a1[1], x2 + hh * a1[2], v2 + hh * a1[3], p + hh * a1[4], q + hh * a1[5])
+        a3 = f(x1 + hh * a2[0], v1 + hh * a2[1], x2 + hh * a2[2], v2 + hh * a2[3], p + hh * a2[4], q + hh * a2[5])
+        a4 = f(x1 + h * a3[0], v1 + h * a3[1], x2 + h * a3[2], v2 + h * a3[3], p + h * a3[4], q + h * a3[5])
+        h6 = h / 6.0
+        ah = self._ah
+        self._write_jacobian(ah, self.z, h, self._count % 32 == 0)
+        self.z = [
+            x1 + h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0]),
+            v1 + h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1]),
+            x2 + h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2]),
+            v2 + h6 * (a1[3] + 2.0 * (a2[3] + a3[3]) + a4[3]),
+            p + h6 * (a1[4] + 2.0 * (a2[4] + a3[4]) + a4[4]),
+            q + h6 * (a1[5] + 2.0 * (a2[5] + a3[5]) + a4[5]),
+            w,
+            d1,
+            d2,
+        ]
+        fm = self._eye + ah + 0.5 * (ah @ ah)
+        self.p = fm @ self.p @ fm.T + self.q
+
+    def correct(self, y1: float, y2: float) -> float:
+        """Measurement update with the positions x1 = y1, x2 = y2 (m). Returns the normalised innovation squared
+        nu^T S^-1 nu (2 on average when the model holds), or NaN (nothing changed) if S is degenerate."""
+        p = self.p
+        hp = p[0:3:2]  # H P: rows 0 and 2 of P (= P H^T transposed, P symmetric)
+        s11, s12, s22 = float(hp[0, 0]) + self.r1, float(hp[0, 2]), float(hp[1, 2]) + self.r
+        det = s11 * s22 - s12 * s12
+        if not det > 0.0:
+            return math.nan
+        z = self.z
+        e1, e2 = y1 - z[0], y2 - z[2]
+        nis = (s22 * e1 * e1 - 2.0 * s12 * e1 * e2 + s11 * e2 * e2) / det
+        s_inv = np.array(((s22 / det, -s12 / det), (-s12 / det, s11 / det)))
+        gain_t = s_inv @ hp  # K^T = S^-1 H P
+        dz = (gain_t[0] * e1 + gain_t[1] * e2).tolist()  # K nu
+        self.z = [a + b for a, b in zip(z, dz, strict=True)]
+        p = p - gain_t.T @ hp
+        self._count += 1
+        if self._count % 64 == 0:  # every 64 samples: symmetric again, and checked (a NaN reaches z within a step)
+            p = 0.5 * (p + p.T)
+            self._p_finite = bool(np.all(np.isfinite(p)))
+        self.p = p
+        return nis
+
+    @property
+    def finite(self) -> bool:
+        """The mean is finite (a sum of finite floats is) and the covariance was at its last check."""
+        return math.isfinite(sum(self.z)) and self._p_finite
+
+
+REFINE_PARAMS: dict[str, Param] = {
+    "position_noise": Param(
+        1.0 / 226630.0 / math.sqrt(12.0),
+        "m, standard deviation of the measured positions the polish and the filter assume (ECP encoder: q/sqrt(12))",
+        "positive",
+    ),
+    "ekf_omega_walk": Param(1e-4, "rad/s per sqrt(s), random walk of omega in the filter", "positive"),
+    "ekf_force_walk": Param(1e-3, "N per sqrt(s), random walk of the disturbance quadratures p, q", "positive"),
+    "ekf_accel_noise": Param(1e-4, "m/s^2 per sqrt(s), process noise on the accelerations (model error)", "positive"),
+    "ekf_bias_walk": Param(3e-3, "N per sqrt(s), random walk of the constant forces d1, d2 on the carts", "positive"),
+    "ekf_x1_noise_factor": Param(
+        5.0,
+        "the filter assumes x1's noise this many times position_noise: held still by the loop, x1's quantization "
+        "error is a bias (lag-1 correlation 0.8-0.9, bench/encoder_bound.py), not white noise",
+        "positive",
+        low=1.0,
+    ),
+    "ekf_bias_std": Param(0.1, "N, initial standard deviation of d1 and d2", "positive"),
+    "model_gate": Param(
+        3.0,
+        "the polish's residual rms over position_noise above which the model is rejected at a latch (the estimator "
+        "then refines as algebraic_tracking)",
+        "positive",
+    ),
+    "innovation_limit": Param(
+        20.0,
+        "mean normalised innovation squared of the filter (2 when the model holds) above which it hands over to the "
+        "model-free refinement until the next change",
+        "positive",
+    ),
+    "innovation_window": Param(0.2, "s, time constant of the mean of the normalised innovation squared", "positive"),
+    "polish_inflation": Param(
+        4.0, "factor on the polish's covariance when the filter starts from it (the fit is linearised)", "positive"
+    ),
+}
+
+
+class ModelTrackingEstimator(AlgebraicTrackingEstimator):
+    """Acquisition by the chapter's identifier, an output-error polish at the latch, then the EKF (module docstring).
+
+    Change detection and re-acquisition are those of ``algebraic_tracking`` (its phi residual); a detected change
+    stops the filter, and the next latch (short windows) is polished on the samples since the change. Should the
+    polish fail, the estimator refines as ``algebraic_tracking`` does. Per sample while tracking: one filter step
+    (about 30 us in Python) plus the residual every ``tracker_stride`` samples.
+    """
+
+    name = "algebraic_ekf"
+    PARAMS = {**TRACKING_PARAMS, **REFINE_PARAMS}
+
+    def __init__(self, model: TwoDofParameters, sample_period: float, params: dict):
+        def get(key):
+            return params.get(key, self.PARAMS[key].default)
+
+        self.sigma = float(get("position_noise"))
+        self.gate = float(get("model_gate"))
+        self.nis_limit = float(get("innovation_limit"))
+        self.nis_gain = 1.0 - math.exp(-float(sample_period) / float(get("innovation_window")))
+        self.inflation = float(get("polish_inflation"))
+        self.ekf = HarmonicPlantEKF(
+            model,
+            sample_period,
+            self.sigma,
+            get("ekf_omega_walk"),
+            get("ekf_force_walk"),
+            get("ekf_accel_noise"),
+            get("ekf_bias_walk"),
+            get("ekf_bias_std"),
+            get("ekf_x1_noise_factor"),
+        )
+        self._buffer_max = max(16, int(round(1.0 / float(sample_period))) + 1)
+        self._buffer_min = max(16, int(round(0.1 / float(sample_period))))
+        super().__init__(model, sample_period, params)
+
+    def reset_state(self) -> None:
+        super().reset_state()
+        self._buf: list[tuple[float, float, float]] = []
+        self._filtering = False
+        self.polishes = 0
+        self.polish_failures = 0
+        self.rejections = 0
+        self._t_last = None
+        self._u_last = 0.0
+        self.handovers = 0
+        self.nis = 0.0
+        self.polish_rms = 0.0
+
+    def update(self, t: float, state: CartState, applied: float | None = None) -> None:
+        if applied is not None and math.isfinite(applied):
+            self._u_last = u = float(applied)
+        else:  # not reported (a driver without the applied force, a lost field): the last one is held
+            u = self._u_last
+        steps = 1 if self._t_last is None else max(1, int(round((t - self._t_last) / self.h)))
+        self._t_last = t
+        acquiring = self._acquiring
+        if acquiring:
+            buf = self._buf
+            for _ in range(steps - 1):  # lost samples: no positions; the force over them is taken as the newest
+                buf.append((math.nan, math.nan, u))
+            buf.append((state.x1, state.x2, u))
+            if len(buf) > self._buffer_max:
+                del buf[: len(buf) - self._buffer_max]
+        elif self._filtering:
+            ekf = self.ekf
+            for _ in range(steps):  # across lost samples the force is not known: the newest one is held
+                ekf.predict(u)
+            nis = ekf.correct(state.x1, state.x2)
+            if math.isfinite(nis):
+                self.nis += self.nis_gain * (nis - self.nis)
+            if not self.nis <= self.nis_limit:  # the model does not hold: model-free refinement from here on
+                self.handovers += 1
+                self._filtering = False
+                self._omega_ls, self._rho = self.omega, 0.0  # (from the filter's last omega)
+        super().update(t, state, applied)
+        if acquiring and not self._acquiring:
+            self._start_filter(t)
+        elif self._acquiring and not acquiring:  # a change: identify afresh from this sample on
+            self._filtering = False
+            self._buf = [(state.x1, state.x2, u)]
+        if self._filtering:
+            self._publish(t)
+
+    def _start_filter(self, t: float) -> None:
+        data = np.array(self._buf)
+        self._buf = []
+        present = np.isfinite(data[:, 0]) if len(data) else np.zeros(0, dtype=bool)
+        first = int(np.argmax(present)) if present.any() else len(data)
+        data, present = data[first:], present[first:]  # (the oldest kept sample may be a lost one)
+        if len(data) < self._buffer_min:
+            self.polish_failures += 1
+            return
+        x1 = np.where(present, data[:, 0], 0.0)
+        x2 = np.where(present, data[:, 1], 0.0)
+        res = output_error_polish(
+            self.model,
+            self.h,
+            x1,
+            x2,
+            data[1:, 2],
+            self.omega,
+            self.sigma,
+            self.omega_min,
+            self.omega_max,
+            present=present,
+        )
+        if res is None or not self.omega_min <= res.omega <= self.omega_max:
+            self.polish_failures += 1
+            return
+        self.polish_rms = res.rms
+        if res.rms > self.gate * self.sigma:  # the model does not explain the positions: refine without it
+            self.rejections += 1
+            return
+        self.nis = 2.0
+        self.polishes += 1
+        self.ekf.start(res.state, res.omega, self.inflation * res.covariance)
+        self._filtering = True
+        self._publish(t)
+
+    def _publish(self, t: float) -> None:
+        z = self.ekf.z
+        w = abs(z[6])
+        if not (self.ekf.finite and self.omega_min <= w <= self.omega_max):
+            self._filtering = False  # diverged: acquire afresh (the last estimate is withdrawn)
+            self.estimate = None
+            self.valid = False
+            self._change(t)
+            return
+        self.omega = w
+        if self._k % self.stride and self.estimate is not None:
+            return  # (the harmonic is refreshed every tracker_stride samples: it extrapolates in between)
+        est = HarmonicEstimate(w, z[5], z[4], t)
+        self.amplitude, self.phase = est.amplitude, est.phase
+        if est.amplitude >= self.min_amplitude:
+            self.estimate = est
+        self.valid = est.amplitude >= self.min_amplitude
+        self.stage = TRACKING
+
+    def _refine(self, t: float, short_eq) -> None:
+        if not self._filtering:
+            super()._refine(t, short_eq)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return {
+            **super().counters,
+            "polishes": self.polishes,
+            "polish_failures": self.polish_failures,
+            "model_rejections": self.rejections,
+            "filter_handovers": self.handovers,
+        }
+
+    def restart(self) -> None:
+        self._filtering = False
+        self._buf = []
+        super().restart()

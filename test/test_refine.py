@@ -1,0 +1,208 @@
+"""The model-based refinement (avc_ros.core.refine, method algebraic_ekf) against independent expectations:
+the true parameters of a simulated plant, the Cramer-Rao bound of avc_ros.core.peers.crb (finite differences of
+the RK4 plant, a second method), the filter's own consistency, and the model-free path it falls back to."""
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from avc_ros.core.estimator import estimator_class
+from avc_ros.core.params import defaults
+from avc_ros.core.peers.crb import disturbance_crb
+from avc_ros.core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant
+from avc_ros.core.refine import HarmonicPlantEKF, ModelTrackingEstimator, output_error_polish
+from avc_ros.core.state import CartState
+
+H = 0.000884
+P = TwoDofParameters()
+Q = 1.0 / 226630.0
+SIGMA = Q / math.sqrt(12.0)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+
+
+def _open_loop(n, omega=11.3, amplitude=2.0, phase=0.7, state=(1e-3, -0.02, 4e-3, 0.05), params=P):
+    """Positions of the open-loop plant under a known, non-trivial force; returns (x1, x2, u, final state)."""
+    plant = TwoDofPlant(params, HarmonicDisturbance(amplitude, omega, phase), state=state)
+    x1, x2 = np.empty(n), np.empty(n)
+    u = 1.5 * np.sin(7.0 * np.arange(n - 1) * H) + 0.5
+    for k in range(n):
+        x1[k], _, x2[k], _ = plant.state
+        if k < n - 1:
+            plant.step(float(u[k]), H)
+    return x1, x2, u, plant.state
+
+
+def test_polish_recovers_omega_and_the_state_from_exact_positions():
+    x1, x2, u, final = _open_loop(340)
+    res = output_error_polish(P, H, x1, x2, u, 11.3 * 1.04, SIGMA)
+    assert res is not None
+    assert abs(res.omega - 11.3) / 11.3 < 1e-5  # what is left is the cubic springs' linearisation
+    assert np.allclose(res.state[:4], final, rtol=0, atol=[1e-7, 1e-5, 1e-7, 1e-5])
+    # f = p at the last sample
+    t_end = 339 * H
+    assert res.state[4] == pytest.approx(2.0 * math.sin(11.3 * t_end + 0.7), abs=1e-3)
+
+
+def test_polish_linearises_about_the_operating_point():
+    """Held far from the origin (x1 at 10 mm needs the absorber spring at 50 mm), the cubic springs' tangent
+    stiffness is 0.19 % above k2: the fit linearised about the buffer's mean finds omega to 5e-5 (what is left,
+    2.1e-5, is the spring's second-order term about the mean while the absorber swings by 15 mm; the fit's own
+    standard deviation at the encoder's noise is 6e-4)."""
+    n = 400
+    plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 15.0, 0.2), state=(0.01, 0.0, 0.06, 0.0))
+    u = 10.0 + 1.5 * np.sin(7.0 * np.arange(n - 1) * H)  # 10 N holds x1 at 10 mm through the absorber spring
+    x1, x2 = np.empty(n), np.empty(n)
+    for k in range(n):
+        x1[k], _, x2[k], _ = plant.state
+        if k < n - 1:
+            plant.step(float(u[k]), H)
+    res = output_error_polish(P, H, x1, x2, u, 15.3, SIGMA)
+    assert abs(res.omega - 15.0) / 15.0 < 5e-5
+    assert res.rms < 0.2 * SIGMA
+    linear_only = TwoDofParameters(k1p=0.0, k2p=0.0)  # a model without the cubic terms misses by far more
+    res0 = output_error_polish(linear_only, H, x1, x2, u, 15.3, SIGMA)
+    assert abs(res0.omega - 15.0) / 15.0 > 10 * abs(res.omega - 15.0) / 15.0
+
+
+def test_polish_covariance_is_the_cramer_rao_bound_and_the_scatter_agrees():
+    n = 340
+    x1, x2, u, _ = _open_loop(n)
+    bound = disturbance_crb(
+        P, 11.3, 2.0, 0.7, SIGMA, H, (n - 1) * H, [(n - 1) * H], forces=u, state=(1e-3, -0.02, 4e-3, 0.05)
+    )
+    crb_omega = bound[(n - 1) * H][0] * 11.3
+    rng = np.random.default_rng(5)
+    errors, reported = [], []
+    for _ in range(24):
+        res = output_error_polish(P, H, x1 + rng.normal(0, SIGMA, n), x2 + rng.normal(0, SIGMA, n), u, 11.6, SIGMA)
+        errors.append(res.omega - 11.3)
+        reported.append(math.sqrt(res.covariance[6, 6]))
+    assert np.median(reported) == pytest.approx(crb_omega, rel=0.15)
+    # 24 draws: the sample standard deviation is within +-35 % of the true one with high probability
+    assert float(np.std(errors)) == pytest.approx(crb_omega, rel=0.4)
+
+
+def test_polish_refuses_what_cannot_carry_a_fit():
+    x1, x2, u, _ = _open_loop(100)
+    assert output_error_polish(P, H, x1[:10], x2[:10], u[:9], 11.0, SIGMA) is None
+    bad = x1.copy()
+    bad[50] = math.nan
+    assert output_error_polish(P, H, bad, x2, u, 11.0, SIGMA) is None
+    assert output_error_polish(P, H, x1, x2, u, 5000.0, SIGMA) is None  # outside [omega_min, omega_max]
+
+
+def test_filter_is_consistent_on_the_plant_it_models():
+    """Started at the truth with a matching covariance, the normalised innovations average 2 (two positions) and the
+    omega error stays within its own standard deviation's bounds."""
+    rng = np.random.default_rng(3)
+    omega = 12.0
+    plant = TwoDofPlant(P, HarmonicDisturbance(2.0, omega, 0.0))
+    ekf = HarmonicPlantEKF(P, H, SIGMA, 1e-4, 1e-3, 1e-4, 3e-3, 0.1)
+    start_cov = np.diag([1e-12, 1e-8, 1e-12, 1e-8, 1e-4, 1e-4, 0.012**2])
+    ekf.start((0.0, 0.0, 0.0, 0.0, 0.0, 2.0), omega * 1.001, start_cov)
+    nis = []
+    z_err = []
+    for k in range(1, 4000):
+        u = 0.3 * math.sin(3.0 * k * H)
+        plant.step(u, H)
+        ekf.predict(u)
+        x1, _, x2, _ = plant.state
+        nis.append(ekf.correct(x1 + rng.normal(0, SIGMA), x2 + rng.normal(0, SIGMA)))
+        z_err.append((ekf.z[6] - omega) / math.sqrt(ekf.p[6, 6]))
+    assert 1.6 < float(np.mean(nis[500:])) < 2.4
+    assert float(np.max(np.abs(z_err[500:]))) < 4.5
+    assert abs(ekf.z[6] - omega) / omega < 1e-4  # from 1e-3
+
+
+def _loop(variant, plant, duration):
+    import robustness_bench as rb
+
+    return rb.run_case({"variant": variant, "plant": plant, "duration": duration})["metrics"]
+
+
+def test_encoder_targets_at_0_3_and_1_s_in_the_loop():
+    """Issue 11's encoder targets (omega <= 1e-2 at 0.3 s, <= 1e-4 at 1 s; F0 <= 1e-3 at 1 s) on one of the hard
+    cases (omega 8 rad/s, near the plant's mode), where the model-free refinement is 5x and 40x off them."""
+    enc = {"encoder_counts_per_meter": 226630.0, "velocity_from_positions": True}
+    plant = dict(enc, disturbance_frequency=8.0, disturbance_phase=2.618)
+    m = _loop("default", plant, 1.2)
+    assert m["omega_rel_err"]["0.3"] <= 1e-2
+    assert m["omega_rel_err"]["1.0"] <= 1e-4
+    assert m["amplitude_rel_err"]["1.0"] <= 1e-3
+    t = _loop("tracking", plant, 1.2)
+    assert t["omega_rel_err"]["0.3"] > 1e-2 and t["omega_rel_err"]["1.0"] > 1e-4
+
+
+def test_a_model_the_positions_refute_falls_back_to_the_model_free_refinement_exactly():
+    """With the absorber 10 % lighter than the model the polish's residual is 60 times the encoder's noise: the model
+    is rejected and the estimate is that of algebraic_tracking, to the last bit."""
+    import robustness_bench as rb
+
+    from avc_ros.core import scenario as sc
+    from avc_ros.core.simulation import simulate_closed_loop
+    from avc_ros.core.trajectory import BezierTrajectory
+
+    runs = {}
+    for variant in ("default", "tracking"):
+        sec = {**rb.PLANT_DEFAULTS, **rb.NOMINAL, "m2": 1.8}
+        est, ctrl = rb.build_loop({"variant": variant}, P)
+        res = simulate_closed_loop(
+            sc.build_plant(sec), sc.build_sensor(sec), est, ctrl, BezierTrajectory(0.01, 5.0, 10.0), H, 2.0
+        )
+        runs[variant] = (res.series, est)
+    ekf_est = runs["default"][1]
+    assert isinstance(ekf_est, ModelTrackingEstimator)
+    assert ekf_est.counters["model_rejections"] == 1 and ekf_est.polish_rms > 30 * SIGMA
+    for key in ("omega_e", "amplitude_e", "u", "x1"):
+        assert np.array_equal(runs["default"][0][key], runs["tracking"][0][key]), key
+
+
+def test_no_disturbance_latches_nothing_and_never_publishes_nan():
+    cls = estimator_class("algebraic_ekf")
+    est = cls(P, H, defaults(cls.PARAMS))
+    plant = TwoDofPlant(P, HarmonicDisturbance(0.0, 12.0, 0.0))
+    for k in range(3000):
+        x1, v1, x2, v2 = plant.state
+        est.update(k * H, CartState(x1, v1, x2, v2), 0.0)
+        s = est.status()
+        assert all(math.isfinite(v) for v in (s.omega, s.amplitude, s.phase))
+        plant.step(0.0, H)
+    assert est.status().latched is None and not est.status().valid
+    assert est.counters["polishes"] == 0
+
+
+def test_lost_samples_are_bridged_by_prediction():
+    """5 % of the samples never arrive (a lossy link): the fit starts after a gap, the filter predicts across
+    gaps, and omega still converges on the open-loop plant with the encoder's noise."""
+    rng = np.random.default_rng(11)
+    cls = estimator_class("algebraic_ekf")
+    est = cls(P, H, defaults(cls.PARAMS))
+    plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 12.0, 0.4))
+    for k in range(int(2.0 / H)):
+        x1, v1, x2, v2 = plant.state
+        if rng.random() > 0.05:
+            est.update(k * H, CartState(x1 + rng.normal(0, SIGMA), 0.0, x2 + rng.normal(0, SIGMA), 0.0), 0.0)
+            s = est.status()
+            assert math.isfinite(s.omega) and math.isfinite(s.amplitude)
+        plant.step(0.0, H)
+    assert est.counters["polishes"] == 1
+    assert abs(est.status().omega - 12.0) / 12.0 < 1e-4
+    assert est.status().amplitude == pytest.approx(2.0, rel=1e-3)
+
+
+def test_a_force_not_reported_is_held_not_propagated():
+    """A state whose applied force is NaN (a driver that lost the field) must not reach the filter's mean: the
+    estimate stays finite and on the open-loop plant's omega, and nothing restarts."""
+    cls = estimator_class("algebraic_ekf")
+    est = cls(P, H, defaults(cls.PARAMS))
+    plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 12.0, 0.4))
+    for k in range(int(1.0 / H)):
+        x1, v1, x2, v2 = plant.state
+        est.update(k * H, CartState(x1, 0.0, x2, 0.0), math.nan if k % 97 == 0 else 0.0)
+        plant.step(0.0, H)
+    s = est.status()
+    assert est.counters["polishes"] == 1 and est.counters["restarts"] == 0
+    assert abs(s.omega - 12.0) / 12.0 < 1e-6
