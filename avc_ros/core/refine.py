@@ -335,7 +335,8 @@ class HarmonicPlantEKF:
             d1,
             d2,
         ]
-        fm = self._eye + ah + 0.5 * (ah @ ah)
+        fm = ah @ (ah * 0.5 + self._eye)  # F = I + A h + (A h)^2 / 2
+        fm += self._eye
         self.p = fm @ self.p @ fm.T + self.q
 
     def correct(self, y1: float, y2: float) -> float:
@@ -352,8 +353,8 @@ class HarmonicPlantEKF:
         nis = (s22 * e1 * e1 - 2.0 * s12 * e1 * e2 + s11 * e2 * e2) / det
         s_inv = np.array(((s22 / det, -s12 / det), (-s12 / det, s11 / det)))
         gain_t = s_inv @ hp  # K^T = S^-1 H P
-        dz = (gain_t[0] * e1 + gain_t[1] * e2).tolist()  # K nu
-        self.z = [a + b for a, b in zip(z, dz, strict=True)]
+        dz = np.array((e1, e2)) @ gain_t  # (K nu)^T
+        self.z = [a + b for a, b in zip(z, dz.tolist(), strict=True)]
         p = p - gain_t.T @ hp
         self._count += 1
         if self._count % 64 == 0:  # every 64 samples: symmetric again, and checked (a NaN reaches z within a step)
