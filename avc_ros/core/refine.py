@@ -8,29 +8,32 @@ force u the actuator applied nor weighs the two positions by what they carry. Tw
 1. **Output-error polish at the latch** (:func:`output_error_polish`). On the samples buffered since
    acquisition began, fit the seven unknowns (omega, the disturbance's two quadratures and the initial
    state x1, v1, x2, v2) to both measured positions, u known: the maximum-likelihood estimate under white
-   quantization noise. The plant is the model of eq. (8) linearised (the cubic springs k1p, k2p change the
-   positions by about 1e-5 relative at the amplitudes of an acquisition) and augmented with the harmonic
-   oscillator of the disturbance, f = p, p' = omega q, q' = -omega p; discretised exactly for u held over
-   each sample (:func:`~avc_ros.core.linsys.discretize`). For a given omega the positions are linear in
+   quantization noise. The plant is the model of eq. (8) linearised about the samples' mean positions
+   (:func:`augmented_matrices`: the cubic springs' tangent stiffness and what it leaves over), augmented
+   with the harmonic oscillator of the disturbance, f = p, p' = omega q, q' = -omega p; discretised exactly
+   for u held over each sample (:func:`~avc_ros.core.linsys.discretize`). For a given omega the positions are linear in
    the other six unknowns, so they are solved by least squares and only omega is searched (variable
    projection, safeguarded Newton on the residual sum of squares from the identifier's latch). The fit
    also gives the covariance of the estimate and, through the same responses, the state and covariance at
    the newest sample: the extended Kalman filter below starts from there.
 
-2. **Extended Kalman filter** (:class:`HarmonicPlantEKF`) on z = (x1, v1, x2, v2, p, q, omega), the
-   nonlinear model of eq. (8) (cubic springs included) driven by u on m2 and f = p on m1, omega a random
-   walk; the classical frequency-tracking EKF (La Scala and Bitmead, IEEE Trans. Signal Processing 44(3),
-   1996) with the plant in the loop. It refines the estimate sample by sample and follows a slow drift.
+2. **Extended Kalman filter** (:class:`HarmonicPlantEKF`) on z = (x1, v1, x2, v2, p, q, omega, d1, d2):
+   the nonlinear model of eq. (8) (cubic springs included) driven by u on m2, by f = p and a constant force
+   d1 on m1 and a constant force d2 on m2, omega a random walk; the classical frequency-tracking EKF (La
+   Scala and Bitmead, IEEE Trans. Signal Processing 44(3), 1996) with the plant in the loop. It refines
+   the estimate sample by sample and follows a slow drift.
 
-Both rest on the model, so a model error biases them (the lumped force on m1 then holds more than the
-disturbance). :class:`ModelTrackingEstimator` keeps the change detection and the re-acquisition of
-:class:`~avc_ros.core.tracking.AlgebraicTrackingEstimator` and replaces its model-free receding windows by
-the polish and the filter.
+Both rest on the model. :class:`ModelTrackingEstimator` lets the positions judge it: a fit whose residual
+exceeds ``model_gate`` times the sensor's noise, or a filter whose mean normalised innovation exceeds
+``innovation_limit``, hands the estimate to the model-free receding windows of
+:class:`~avc_ros.core.tracking.AlgebraicTrackingEstimator` (exactly its refinement, from that sample on).
+Change detection and re-acquisition are that estimator's too.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -41,6 +44,7 @@ from .plant import TwoDofParameters
 from .state import CartState
 from .tracking import PARAMS as TRACKING_PARAMS
 from .tracking import AlgebraicTrackingEstimator
+from .velocity import linear_model
 
 #: Order of the filter's state: the carts, the disturbance oscillator, omega and the constant forces on m1, m2.
 STATE = ("x1", "v1", "x2", "v2", "p", "q", "omega", "d1", "d2")
@@ -62,19 +66,10 @@ def augmented_matrices(
     r = 50 mm of the absorber spring, whose tangent is then 0.19 % stiffer than k2: too much to leave out at
     the 1e-3 level. ``b`` is the input column of u (N), ``c`` the constant input."""
     m = model
-    k1 = m.k1 + 3.0 * m.k1p * x1_bar * x1_bar
-    k2 = m.k2 + 3.0 * m.k2p * r_bar * r_bar
+    tangent = replace(m, k1=m.k1 + 3.0 * m.k1p * x1_bar * x1_bar, k2=m.k2 + 3.0 * m.k2p * r_bar * r_bar)
     a = np.zeros((6, 6))
-    a[0, 1] = a[2, 3] = 1.0
-    a[1, 0] = -(k1 + k2) / m.m1
-    a[1, 1] = -(m.c1 + m.c2) / m.m1
-    a[1, 2] = k2 / m.m1
-    a[1, 3] = m.c2 / m.m1
+    a[:4, :4] = linear_model(tangent)[0]
     a[1, 4] = 1.0 / m.m1
-    a[3, 0] = k2 / m.m2
-    a[3, 1] = m.c2 / m.m2
-    a[3, 2] = -k2 / m.m2
-    a[3, 3] = -m.c2 / m.m2
     a[4, 5] = omega
     a[5, 4] = -omega
     b = np.zeros(6)
@@ -250,14 +245,10 @@ class HarmonicPlantEKF:
         self.p = np.eye(N)
         self._eye = np.eye(N)
         m = model
-        # the constant part of A h; predict() writes the entries that depend on the state
+        # A h at the origin; predict() writes the entries that depend on the state
         a = np.zeros((N, N))
-        a[0, 1] = a[2, 3] = 1.0
-        a[1, 1] = -(m.c1 + m.c2) / m.m1
-        a[1, 3] = m.c2 / m.m1
+        a[:4, :4] = linear_model(m)[0]
         a[1, 4] = a[1, 7] = 1.0 / m.m1
-        a[3, 1] = m.c2 / m.m2
-        a[3, 3] = -m.c2 / m.m2
         a[3, 8] = 1.0 / m.m2
         self._ah = a * h
         self._count = 0
