@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import DURATION
-from helpers import ROOT, avc, leftovers, processes, start_node
+from helpers import ROOT, Probe, avc, leftovers, processes, start_node
 
 from avc_ros import analysis, bag, replay
 from avc_ros.config import load_config
@@ -171,10 +171,29 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
             "topics:=/avc/harmonic_estimate,/avc/disturbance_estimate",
             log=tmp_path / "recorder.log",
         )
-        r = avc("replay", str(source), "--topics", "/avc/state", "--wait-for-subscribers", "1", timeout=60)
+        # at half the recording's pace: the lockstep run that made it was paced by this identifier's answers, and
+        # a replay does not wait for a reader that falls behind (on a loaded machine it fell more than its
+        # queue of 100 behind and lost states)
+        r = avc(
+            "replay", str(source), "--topics", "/avc/state", "--wait-for-subscribers", "1", "--rate", "0.5",
+            timeout=120,
+        )  # fmt: skip
         assert r.returncode == 0, r.stderr
-        assert f"sent /avc/state {len(bag.read_recording(source).messages['/avc/state'])}" in r.stderr
-        time.sleep(0.5)  # the identifier's last answers reach the recorder
+        n_states = len(bag.read_recording(source).messages["/avc/state"])
+        assert f"sent /avc/state {n_states}" in r.stderr
+        # the identifier has answered every state (its diagnostics count what it sent) before anything stops: a
+        # fixed pause let the processes stop while a loaded identifier was still working through its queue
+        probe = Probe()
+        try:
+
+            def answered():
+                status = probe.diagnostics.get("avc_ros: identifier_node")
+                return status is not None and int(status[2].get("sent /avc/harmonic_estimate", 0)) >= n_states
+
+            probe.spin(60.0, until=answered)
+            assert answered(), probe.diagnostics.get("avc_ros: identifier_node")
+        finally:
+            probe.close()
     assert rec.returncode == 0 and ident.returncode == 0
     original, again = bag.read_recording(source), bag.read_recording(out)
     # per sample, byte for byte (how often a lockstep retry was answered from cache depends on the run's timing)
