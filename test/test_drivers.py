@@ -232,8 +232,8 @@ def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
     sets = [ECP_COUNTS, f"plant_node.udp_target_port={port}", f"plant_node.udp_local_port={host_port}"]
     try:
         time.sleep(0.5)
-        args = ["run", "--mode", "realtime", "--duration", "1", "--out", str(tmp_path), "--quiet"]
-        for s in [*sets, "plant_node.driver=udp"]:
+        args = ["run", "--mode", "realtime", "--duration", "1.2", "--out", str(tmp_path), "--quiet"]
+        for s in [*sets, "plant_node.driver=udp", "identifier_node.method=algebraic_ekf"]:
             args += ["--set", s]
         r = avc(*args, timeout=180)
     finally:
@@ -243,10 +243,13 @@ def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
 
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert completed_run(r.returncode, tmp_path), r.stderr + r.stdout
-    # encoder quantization and a real transport: offline, `avc sim` with these encoders gives 9.9e-3 at 0.2 s; over
-    # UDP the loss and the realtime loop give another noise realisation (measured 3e-3 to 2e-2): within 5 %, and
-    # every force finite and limited
-    assert m["omega_rel_err"]["0.2"] < 5e-2
+    # encoder quantization and a real transport, identified by algebraic_ekf (the force known, lost states' forces
+    # unknowns of its fit). Measured on a quiet machine, 12 such runs (6 without loss, 6 with 5 %): omega at 1 s
+    # 3.6e-6 to 7.4e-5 and F0 1.0e-5 to 1.4e-4 (issue 11's encoder targets: 1e-4 and 1e-3). The bounds are 13x
+    # and 14x the worst (the loop is late for 24-83 % of the samples in these runs, and a loaded machine starves
+    # the identifier further); with the chapter's latched identifier this test allowed 5e-2 at 0.2 s
+    assert m["omega_rel_err"]["1.0"] < 1e-3
+    assert m["amplitude_rel_err"]["1.0"] < 2e-3
     assert m["u_max_abs"] <= 50.0
     assert m["achieved_rate_hz"] == pytest.approx(1 / 0.000884, rel=0.1)
     assert not leftovers(str(tmp_path))

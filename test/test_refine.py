@@ -174,23 +174,46 @@ def test_no_disturbance_latches_nothing_and_never_publishes_nan():
     assert est.counters["polishes"] == 0
 
 
-def test_lost_samples_are_bridged_by_prediction():
-    """5 % of the samples never arrive (a lossy link): the fit starts after a gap, the filter predicts across
-    gaps, and omega still converges on the open-loop plant with the encoder's noise."""
+def test_lost_samples_are_bridged_and_their_forces_are_unknowns_of_the_fit():
+    """5 % of the states never arrive (a lossy link), and with each the force it reported for its interval: the
+    force changes every sample (a loop's command), so no guess of it is right. The fit makes each lost force an
+    unknown and stays at the sensor's noise, the filter predicts across the gaps, and omega converges; the same
+    fit with the lost forces guessed as the next one reported is refuted by the positions."""
     rng = np.random.default_rng(11)
     cls = estimator_class("algebraic_ekf")
     est = cls(P, H, defaults(cls.PARAMS))
     plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 12.0, 0.4))
-    for k in range(int(2.0 / H)):
+    n = int(2.0 / H)
+    forces = 0.8 * np.sin(40.0 * np.arange(n) * H) + 0.4 * rng.standard_normal(n)
+    lost = rng.random(n) < 0.05
+    lost[0] = False
+    x1s, x2s = np.empty(n), np.empty(n)
+    for k in range(n):
         x1, v1, x2, v2 = plant.state
-        if rng.random() > 0.05:
-            est.update(k * H, CartState(x1 + rng.normal(0, SIGMA), 0.0, x2 + rng.normal(0, SIGMA), 0.0), 0.0)
+        x1s[k], x2s[k] = x1 + rng.normal(0, SIGMA), x2 + rng.normal(0, SIGMA)
+        if not lost[k]:
+            est.update(k * H, CartState(x1s[k], 0.0, x2s[k], 0.0), float(forces[k - 1]) if k else 0.0)
             s = est.status()
             assert math.isfinite(s.omega) and math.isfinite(s.amplitude)
-        plant.step(0.0, H)
-    assert est.counters["polishes"] == 1
+        plant.step(float(forces[k]), H)
+    assert est.counters["polishes"] == 1 and est.counters["model_rejections"] == 0
     assert abs(est.status().omega - 12.0) / 12.0 < 1e-4
     assert est.status().amplitude == pytest.approx(2.0, rel=1e-3)
+    # the fit on [0, 0.3] s: lost forces as unknowns against lost forces guessed
+    m = int(0.3 / H) + 1
+    u = forces[: m - 1].copy()
+    unknown = u.copy()
+    unknown[lost[1:m]] = np.nan  # the force over [k-1, k] was reported by state k
+    guessed = u.copy()
+    for k in np.flatnonzero(lost[1:m]) + 1:  # the next reported force instead
+        j = k + 1
+        while lost[j]:
+            j += 1
+        guessed[k - 1] = forces[j - 1]
+    fit = output_error_polish(P, H, x1s[:m], x2s[:m], unknown, 12.1, SIGMA, present=~lost[:m])
+    bad = output_error_polish(P, H, x1s[:m], x2s[:m], guessed, 12.1, SIGMA, present=~lost[:m])
+    assert fit.rms < 1.2 * SIGMA and abs(fit.omega - 12.0) / 12.0 < 1e-2
+    assert bad.rms > 3.0 * SIGMA  # what the model gate refuses
 
 
 def test_a_force_not_reported_is_held_not_propagated():
@@ -206,3 +229,42 @@ def test_a_force_not_reported_is_held_not_propagated():
     s = est.status()
     assert est.counters["polishes"] == 1 and est.counters["restarts"] == 0
     assert abs(s.omega - 12.0) / 12.0 < 1e-6
+
+
+def _responses_by_recursion(model, h, u, omega, x1_bar, r_bar):
+    """The fit's responses sample by sample (the definition), against which the batched ones are checked."""
+    from avc_ros.core.linsys import discretize
+    from avc_ros.core.refine import augmented_matrices
+
+    a, b, c = augmented_matrices(model, omega, x1_bar, r_bar)
+    ad, bd, _ = discretize(a, np.column_stack((b, c)), h)
+    n = len(u) + 1
+    unknown = [int(k) for k in np.flatnonzero(~np.isfinite(u))]
+    g = np.empty((n, 2, 7 + len(unknown)))
+    z = np.zeros((6, 7 + len(unknown)))
+    z[:, :6] = np.eye(6)
+    for k in range(n):
+        g[k] = z[(0, 2), :]
+        if k < n - 1:
+            z = ad @ z
+            if k in unknown:
+                z[:, 6 + unknown.index(k)] += bd[:, 0]
+            else:
+                z[:, -1] += bd[:, 0] * u[k]
+            z[:, -1] += bd[:, 1]
+    return g, z
+
+
+@pytest.mark.parametrize("n,lost", [(340, 0), (340, 17), (1131, 40), (20, 3)])
+def test_batched_responses_equal_the_recursion(n, lost):
+    from avc_ros.core.refine import _responses
+
+    rng = np.random.default_rng(n + lost)
+    u = rng.normal(0.0, 1.0, n - 1)
+    u[rng.choice(n - 1, lost, replace=False)] = np.nan
+    model = TwoDofParameters(c1=0.5, c2=0.3)
+    g, z = _responses(model, H, u, 12.3, 0.01, 0.05)
+    g0, z0 = _responses_by_recursion(model, H, u, 12.3, 0.01, 0.05)
+    assert g.shape == g0.shape and z.shape == z0.shape
+    assert np.max(np.abs(g - g0)) <= 1e-12 * np.max(np.abs(g0))
+    assert np.max(np.abs(z - z0)) <= 1e-12 * np.max(np.abs(z0))

@@ -80,27 +80,56 @@ def augmented_matrices(
     return a, b, c
 
 
-def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0):
-    """Responses of the augmented plant to its six unit initial states and to u (and the linearisation's
-    constant) from rest.
+def _powers(ad: np.ndarray, n: int, block: int = 32) -> np.ndarray:
+    """Ad^k for k = 0 .. n - 1, shape (n, 6, 6): ``block`` powers by products, then block by block (about n / 32
+    batched products instead of n)."""
+    d = ad.shape[0]
+    small = np.empty((block, d, d))
+    small[0] = np.eye(d)
+    for i in range(1, block):
+        small[i] = ad @ small[i - 1]
+    step = ad @ small[-1]
+    blocks = -(-n // block)
+    out = np.empty((blocks * block, d, d))
+    big = np.eye(d)
+    for j in range(blocks):
+        out[j * block : (j + 1) * block] = big @ small
+        big = step @ big
+    return out[:n]
 
-    Returns (g, z_end): g (n, 2, 7) the positions (x1, x2) at every sample for each of the seven columns, z_end
-    (6, 7) the state at the last sample. ``u[k]`` is held over [t_k, t_k+1]; there are n = len(u) + 1 samples.
+
+def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0):
+    """Responses of the augmented plant to its six unit initial states, to a unit force over each interval whose
+    force is not known (NaN in ``u``), and to the known forces (and the linearisation's constant) from rest.
+
+    Returns (g, z_end): g (n, 2, 7 + m) the positions (x1, x2) at every sample for each column (six initial
+    states, m unknown forces, the known response last), z_end (6, 7 + m) the state at the last sample. ``u[k]``
+    is held over [t_k, t_k+1]; there are n = len(u) + 1 samples. The state responses are the powers of the
+    discrete transition (:func:`_powers`), the forced ones their convolution with the forces.
     """
     a, b, c = augmented_matrices(model, omega, x1_bar, r_bar)
     ad, bd, _ = discretize(a, np.column_stack((b, c)), h)
-    bu, bc = bd[:, 0], bd[:, 1]
     n = len(u) + 1
-    g = np.empty((n, 2, 7))
-    z = np.zeros((6, 7))
-    z[:, :6] = np.eye(6)
-    for k in range(n):
-        g[k, 0] = z[0]
-        g[k, 1] = z[2]
-        if k < n - 1:
-            z = ad @ z
-            z[:, 6] += bu * u[k] + bc
-    return g, z
+    unknown = np.flatnonzero(~np.isfinite(u))
+    m = len(unknown)
+    known = np.where(np.isfinite(u), u, 0.0)
+    pw = _powers(ad, n)
+    imp = pw @ bd  # (n, 6, 2): Ad^k times the input columns (u, the constant)
+    g = np.zeros((n, 2, 7 + m))
+    g[:, :, :6] = pw[:, 0:3:2, :]
+    for i, row in enumerate((0, 2)):
+        # position at k from the forces held over [j, j+1], j < k: sum_j Ad^(k-1-j) b u_j
+        g[1:, i, -1] = np.convolve(imp[:, row, 0], known)[: n - 1] + np.cumsum(imp[: n - 1, row, 1])
+    if m:
+        lag = np.arange(n)[:, None] - 1 - unknown[None, :]  # (n, m): k - 1 - j
+        after = lag >= 0
+        g[:, :, 6:-1] = np.where(after[:, None, :], imp[np.maximum(lag, 0), 0:3:2, 0].transpose(0, 2, 1), 0.0)
+    z_end = np.zeros((6, 7 + m))
+    z_end[:, :6] = pw[n - 1]
+    z_end[:, -1] = imp[n - 2 :: -1, :, 0].T @ known + imp[: n - 1, :, 1].sum(axis=0) if n > 1 else 0.0
+    if m:
+        z_end[:, 6:-1] = imp[n - 2 - unknown, :, 0].T
+    return g, z_end
 
 
 class PolishResult:
@@ -130,7 +159,9 @@ def output_error_polish(
 ) -> PolishResult | None:
     """Output-error fit of (omega, x1(0), v1(0), x2(0), v2(0), p(0), q(0)) to measured positions (module docstring).
 
-    ``x1``, ``x2`` (m): the positions at n samples t_0 + k h; ``u`` (N): the n - 1 forces held between them;
+    ``x1``, ``x2`` (m): the positions at n samples t_0 + k h; ``u`` (N): the n - 1 forces held between them,
+    NaN where a force is not known (its state was lost with the force it reported): each such force is one more
+    unknown of the fit, so that a guess never biases it;
     ``omega0`` (rad/s): the start of the search (the algebraic identifier's latch); ``sigma`` (m): the
     positions' noise standard deviation (for an encoder q / sqrt(12)); the covariance uses the larger of sigma^2
     and the residual variance. ``present`` (bool per sample, optional) marks the samples that arrived: the others'
@@ -144,6 +175,8 @@ def output_error_polish(
     keep = np.ones(n, dtype=bool) if present is None else np.asarray(present, dtype=bool)
     if len(x2) != n or len(u) != n - 1 or len(keep) != n or keep.sum() < 16 or not omega_min <= omega0 <= omega_max:
         return None
+    if np.sum(~np.isfinite(u)) > n // 4:  # more unknown forces than the positions can carry
+        return None
     rows = np.repeat(keep, 2)
     meas = np.stack((x1, x2), axis=-1).reshape(-1)[rows]
     h = float(sample_period)
@@ -154,13 +187,13 @@ def output_error_polish(
         nonlocal evaluations
         evaluations += 1
         g, z_end = _responses(model, h, u, omega, x1_bar, r_bar)
-        g = g.reshape(-1, 7)[rows]
-        gl = g[:, :6]
+        g = g.reshape(-1, g.shape[-1])[rows]
+        gl = g[:, :-1]
         scale = np.sqrt(np.sum(gl * gl, axis=0))
         scale[scale == 0.0] = 1.0
-        theta, *_ = np.linalg.lstsq(gl / scale, meas - g[:, 6], rcond=None)
+        theta, *_ = np.linalg.lstsq(gl / scale, meas - g[:, -1], rcond=None)
         theta = theta / scale
-        pred = gl @ theta + g[:, 6]
+        pred = gl @ theta + g[:, -1]
         r = meas - pred
         return float(r @ r), theta, g, z_end
 
@@ -176,7 +209,7 @@ def output_error_polish(
             else:
                 step = 2.0 * d if sp < sm else -2.0 * d
             w = min(omega_max, max(omega_min, w + step))
-            if abs(step) < 1e-8 * w:
+            if abs(step) < 1e-7 * w:
                 break
             d = max(1e-6 * w, min(d, 2.0 * abs(step)))
         rss, theta, g, z_end = fit(w)
@@ -187,8 +220,8 @@ def output_error_polish(
         return None
     full = np.append(theta, 1.0)
     dpred = ((gp - gm) @ full) / (2.0 * dw)
-    jac = np.column_stack((dpred, g[:, :6]))  # d(positions)/d(omega, theta)
-    var = max(sigma * sigma, rss / max(1, len(meas) - 7))
+    jac = np.column_stack((dpred, g[:, :-1]))  # d(positions)/d(omega, theta); theta: the state, unknown forces
+    var = max(sigma * sigma, rss / max(1, len(meas) - jac.shape[1]))
     scale = np.sqrt(np.sum(jac * jac, axis=0))
     if not np.all(scale > 0.0):
         return None
@@ -197,9 +230,9 @@ def output_error_polish(
     except np.linalg.LinAlgError:
         return None
     state = z_end @ full
-    sens = np.zeros((7, 7))  # d(x1, v1, x2, v2, p, q, omega at the end)/d(omega, theta)
+    sens = np.zeros((7, jac.shape[1]))  # d(x1, v1, x2, v2, p, q, omega at the end)/d(omega, theta)
     sens[:6, 0] = ((zp - zm) @ full) / (2.0 * dw)
-    sens[:6, 1:] = z_end[:, :6]
+    sens[:6, 1:] = z_end[:, :-1]
     sens[6, 0] = 1.0
     p_end = sens @ cov @ sens.T
     p_end = 0.5 * (p_end + p_end.T)
@@ -251,6 +284,9 @@ class HarmonicPlantEKF:
         a[1, 4] = a[1, 7] = 1.0 / m.m1
         a[3, 8] = 1.0 / m.m2
         self._ah = a * h
+        self._force_column = np.zeros(N)  # d(state after a sample)/d(u held over it), to the leading order in h
+        self._force_column[2] = 0.5 * h * h / m.m2
+        self._force_column[3] = h / m.m2
         self._count = 0
         self._p_finite = True
 
@@ -288,8 +324,9 @@ class HarmonicPlantEKF:
         ah[5, 4] = -w * h
         ah[5, 6] = -p * h
 
-    def predict(self, u: float) -> None:
-        """Propagate over one sample with the force u (N) held."""
+    def predict(self, u: float, force_std: float = 0.0) -> None:
+        """Propagate over one sample with the force u (N) held; ``force_std`` (N): how uncertain u is (a force the
+        lost state reported), added as the process noise of a force on m2 held over the sample."""
         h, m = self.h, self.model
         x1, v1, x2, v2, p, q, w, d1, d2 = self.z
         m1i, m2i = 1.0 / m.m1, 1.0 / m.m2
@@ -329,6 +366,9 @@ class HarmonicPlantEKF:
         fm = ah @ (ah * 0.5 + self._eye)  # F = I + A h + (A h)^2 / 2
         fm += self._eye
         self.p = fm @ self.p @ fm.T + self.q
+        if force_std > 0.0:
+            g = self._force_column
+            self.p += force_std * force_std * np.outer(g, g)
 
     def correct(self, y1: float, y2: float) -> float:
         """Measurement update with the positions x1 = y1, x2 = y2 (m). Returns the normalised innovation squared
@@ -391,6 +431,12 @@ REFINE_PARAMS: dict[str, Param] = {
         "positive",
     ),
     "innovation_window": Param(0.2, "s, time constant of the mean of the normalised innovation squared", "positive"),
+    "unknown_force_std": Param(
+        1.0,
+        "N, the filter's uncertainty of a force it was not told (the state that reported it was lost): it predicts "
+        "with the newest force held; the fit makes each such force an unknown of its own",
+        "positive",
+    ),
     "polish_inflation": Param(
         4.0, "factor on the polish's covariance when the filter starts from it (the fit is linearised)", "positive"
     ),
@@ -418,6 +464,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.nis_limit = float(get("innovation_limit"))
         self.nis_gain = 1.0 - math.exp(-float(sample_period) / float(get("innovation_window")))
         self.inflation = float(get("polish_inflation"))
+        self.unknown_force_std = float(get("unknown_force_std"))
         self.ekf = HarmonicPlantEKF(
             model,
             sample_period,
@@ -447,24 +494,26 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.polish_rms = 0.0
 
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
-        if applied is not None and math.isfinite(applied):
+        known = applied is not None and math.isfinite(applied)
+        if known:
             self._u_last = u = float(applied)
-        else:  # not reported (a driver without the applied force, a lost field): the last one is held
+        else:  # not reported (a driver without the applied force, a lost field)
             u = self._u_last
         steps = 1 if self._t_last is None else max(1, int(round((t - self._t_last) / self.h)))
         self._t_last = t
         acquiring = self._acquiring
         if acquiring:
             buf = self._buf
-            for _ in range(steps - 1):  # lost samples: no positions; the force over them is taken as the newest
-                buf.append((math.nan, math.nan, u))
-            buf.append((state.x1, state.x2, u))
+            for _ in range(steps - 1):  # lost samples: no positions, and the forces they reported are unknown
+                buf.append((math.nan, math.nan, math.nan))
+            buf.append((state.x1, state.x2, u if known else math.nan))
             if len(buf) > self._buffer_max:
                 del buf[: len(buf) - self._buffer_max]
         elif self._filtering:
             ekf = self.ekf
-            for _ in range(steps):  # across lost samples the force is not known: the newest one is held
-                ekf.predict(u)
+            for _ in range(steps - 1):  # across lost samples: the newest force held, as uncertain as it is
+                ekf.predict(u, self.unknown_force_std)
+            ekf.predict(u, 0.0 if known else self.unknown_force_std)
             nis = ekf.correct(state.x1, state.x2)
             if math.isfinite(nis):
                 self.nis += self.nis_gain * (nis - self.nis)
