@@ -28,6 +28,36 @@ measured.) The profile keeps every socket on 127.0.0.1: unicast locators on loop
 (``maxInitialPeersRange`` 32, as rmw_fastrtps sets for LOCALHOST), no
 multicast; ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT`` makes rmw_fastrtps
 use the profile as it is (for LOCALHOST it would add shared memory again).
+
+Why the loop blocked over shared memory (Fast DDS 2.14.5, ``src/cpp/rtps/transport/shared_mem/``; native stacks
+of the loop and the identifier taken while the loop was blocked): the watchdog thread of every process that
+has the recorder's port open (``SharedMemGlobal::Port::WatchTask::run``) finds, after the port's
+``healthy_check_timeout_ms`` (1000 by default), that the frozen recorder's listener counter has not moved ("Counter
+is frozen => this listener is blocked!!!") and marks the port ``is_port_ok = false``. The next message to the
+recorder then rebuilds the port inside the publisher's ``write``: ``SharedMemTransport::push_discard`` ->
+``SharedMemManager::Port::try_push`` -> ``regenerate_port`` and again ``find_port`` ->
+``SharedMemGlobal::open_port_internal``, which takes the port's interprocess named mutex
+(``open_or_create_and_lock_named_mutex``, a 20 s timed lock), runs ``healthy_check`` (sleeping up to the timeout)
+and removes and re-creates the segment. The loop and the identifier both do this for the same port; the stacks
+show the loop's plant and controller in ``semaphore_timed_wait`` on that mutex, and the identifier holding it
+while its ``~Port`` (the old port released inside ``open_port_internal``) waits for the same, non-recursive
+mutex. So the loop waits for seconds in ``Publisher.publish``. Neither the writer's segment nor its history
+waits for a reader: ``Segment::alloc_buffer`` ignores its ``max_blocking_time_point`` and takes back buffers
+that no listener is processing, and a full port queue drops the message ("Port full. Buffer dropped").
+
+So by default (``--off-loop-transport shm``) the off-loop processes keep shared memory with a profile
+(:data:`SHM_PROFILE`) that sets ``healthy_check_timeout_ms`` of their own transport to its largest value: the
+port a reader creates carries the reader's timeout, and the watchdogs never declare it blocked, so no writer
+rebuilds it. A frozen recorder then costs a writer what a full queue costs: dropped messages, which the
+reliable writers resend from their history when it wakes. What is given up: a reader process that hangs
+without dying is no longer detected by the writers' watchdogs (one that dies is still found, by its port's
+lock, when a port is opened). The loop's and the identifier's own ports keep the default check.
+
+What shared memory cannot avoid: a writer's ``Port::try_push`` locks the reader port's ``empty_cv_mutex`` and its
+notify the condition's ``semaphore_lists_mutex_``, interprocess mutexes in the reader's segment that the reader's
+listener takes in ``wait_pop``. A reader stopped while it holds one blocks every writer to it until it runs again
+(seen once in eight stalled runs, with this check off in every process: the loop stopped for exactly the 3 s of
+the stall). Only ``--off-loop-transport udp`` takes the recorder off shared memory altogether.
 """
 
 from __future__ import annotations
@@ -68,6 +98,39 @@ LOOPBACK_UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 </dds>
 """
 
+#: Fast DDS's largest ``healthy_check_timeout_ms`` (uint32 ms, 49 days): the frozen-listener check never fires
+SHM_HEALTHY_CHECK_OFF_MS = 2**32 - 1
+
+#: the off-loop processes' profile by default: shared memory whose ports are never declared blocked, and UDP on
+#: loopback (discovery, and what shared memory cannot carry), as rmw_fastrtps's LOCALHOST gives them
+SHM_PROFILE = (
+    LOOPBACK_UDP_PROFILE.replace(
+        "UDP over loopback only, no shared memory, no multicast",
+        "shared memory with the frozen-listener check off, and UDP over loopback only, no multicast",
+    )
+    .replace(
+        "    <transport_descriptors>\n",
+        "    <transport_descriptors>\n"
+        "      <transport_descriptor>\n"
+        "        <transport_id>avc_shm</transport_id>\n"
+        "        <type>SHM</type>\n"
+        f"        <healthy_check_timeout_ms>{SHM_HEALTHY_CHECK_OFF_MS}</healthy_check_timeout_ms>\n"
+        "      </transport_descriptor>\n",
+    )
+    .replace(
+        "<userTransports><transport_id>avc_udp_loopback</transport_id></userTransports>",
+        "<userTransports><transport_id>avc_shm</transport_id><transport_id>avc_udp_loopback</transport_id>"
+        "</userTransports>",
+    )
+    # no default unicast locator of its own: user data gets every transport's (shared memory's too)
+    .replace(
+        "        <defaultUnicastLocatorList>\n"
+        "          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>\n"
+        "        </defaultUnicastLocatorList>\n",
+        "",
+    )
+)
+
 #: the processes that get the profile: they read the loop's topics and are not on its critical path
 OFF_LOOP = ("recorder_node", "live_node")
 #: ``avc run --off-loop-transport``: shared memory (rmw_fastrtps's LOCALHOST default) or UDP on loopback
@@ -75,17 +138,15 @@ TRANSPORTS = ("shm", "udp")
 
 
 def off_loop_environment(env: dict, directory: Path, transport: str = "udp") -> dict:
-    """The environment changes for an off-loop process, given the run's environment ``env``: with ``transport``
-    udp, the profile (written into ``directory``) when discovery is on this machine and no Fast DDS profile is
-    set; else none."""
+    """The environment changes for an off-loop process, given the run's environment ``env``: the profile of
+    ``transport`` (udp: :data:`LOOPBACK_UDP_PROFILE`, shm: :data:`SHM_PROFILE`; written into ``directory``) when
+    discovery is on this machine and no Fast DDS profile is set; else none."""
     if transport not in TRANSPORTS:
         raise ValueError(f"off-loop transport {transport!r}: expected one of {', '.join(TRANSPORTS)}")
-    if transport == "shm":
-        return {}
     if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST" or env.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
         return {}
     if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
         return {}
     path = Path(directory) / "fastdds_off_loop.xml"
-    path.write_text(LOOPBACK_UDP_PROFILE)
+    path.write_text(SHM_PROFILE if transport == "shm" else LOOPBACK_UDP_PROFILE)
     return {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT", "FASTRTPS_DEFAULT_PROFILES_FILE": str(path)}

@@ -11,7 +11,9 @@ NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
 def test_the_profile_applies_only_to_discovery_on_this_machine_without_a_profile_of_the_user(tmp_path):
     local = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-    assert off_loop_environment(local, tmp_path, "shm") == {}  # the default: rmw_fastrtps's shared memory
+    shm = off_loop_environment(local, tmp_path, "shm")  # the default: shared memory, its frozen-reader check off
+    assert shm["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    assert "<type>SHM</type>" in (tmp_path / "fastdds_off_loop.xml").read_text()
     env = off_loop_environment(local, tmp_path)
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"  # rmw_fastrtps would add shared memory back
     assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(tmp_path / "fastdds_off_loop.xml")
@@ -31,6 +33,28 @@ def test_the_profile_is_udp_on_loopback_only(tmp_path):
     (participant,) = root.findall(".//f:participant", NS)
     assert participant.get("is_default_profile") == "true"
     assert participant.find("f:rtps/f:useBuiltinTransports", NS).text == "false"
+    addresses = [a.text for a in participant.findall(".//f:locator/f:udpv4/f:address", NS)]
+    assert addresses and set(addresses) == {"127.0.0.1"}
+    assert not root.findall(".//f:metatrafficMulticastLocatorList", NS)
+    assert not root.findall(".//f:defaultMulticastLocatorList", NS)
+
+
+def test_the_shm_profile_keeps_shared_memory_without_the_frozen_reader_check_and_udp_on_loopback(tmp_path):
+    """Shared memory (healthy_check_timeout_ms at its largest, so no writer rebuilds a frozen reader's port
+    inside its publish) and one UDPv4 transport whitelisted to 127.0.0.1; no default unicast locator of its own
+    (user data gets shared memory's too), the metatraffic locator and the only initial peer on 127.0.0.1, no
+    multicast."""
+    path = off_loop_environment({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}, tmp_path, "shm")
+    root = ET.parse(path["FASTRTPS_DEFAULT_PROFILES_FILE"]).getroot()
+    transports = root.findall(".//f:transport_descriptor", NS)
+    assert [t.find("f:type", NS).text for t in transports] == ["SHM", "UDPv4"]
+    assert transports[0].find("f:healthy_check_timeout_ms", NS).text == str(2**32 - 1)
+    assert [a.text for a in transports[1].findall("f:interfaceWhiteList/f:address", NS)] == ["127.0.0.1"]
+    (participant,) = root.findall(".//f:participant", NS)
+    used = [t.text for t in participant.findall("f:rtps/f:userTransports/f:transport_id", NS)]
+    assert used == [t.find("f:transport_id", NS).text for t in transports]
+    assert participant.find("f:rtps/f:useBuiltinTransports", NS).text == "false"
+    assert not participant.findall("f:rtps/f:defaultUnicastLocatorList", NS)
     addresses = [a.text for a in participant.findall(".//f:locator/f:udpv4/f:address", NS)]
     assert addresses and set(addresses) == {"127.0.0.1"}
     assert not root.findall(".//f:metatrafficMulticastLocatorList", NS)
