@@ -56,7 +56,7 @@ lock, when a port is opened). The loop's and the identifier's own ports keep the
 What shared memory cannot avoid: a writer's ``Port::try_push`` locks the reader port's ``empty_cv_mutex`` and its
 notify the condition's ``semaphore_lists_mutex_``, interprocess mutexes in the reader's segment that the reader's
 listener takes in ``wait_pop``. A reader stopped while it holds one blocks every writer to it until it runs again
-(seen once in eight stalled runs, with this check off in every process: the loop stopped for exactly the 3 s of
+(seen in 1 of 9 stalled runs with this check off in every process, the loop stopped for exactly the 3 s of
 the stall). Only ``--off-loop-transport udp`` takes the recorder off shared memory altogether.
 """
 
