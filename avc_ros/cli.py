@@ -84,9 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--off-loop-transport",
         choices=TRANSPORTS,
         default="shm",
-        help="how the recorder and the live node receive: shm (shared memory, the default: the loop's fastest) "
-        "or udp (UDP over loopback: a frozen recorder cannot hold the loop's writers back, at about 50 us "
-        "more latency per sample); see the README's process faults",
+        help="how the recorder and the live node receive: shm (shared memory with Fast DDS's frozen-reader check "
+        "off, the default: the loop's fastest, and a frozen recorder seldom holds it back) or udp (UDP over "
+        "loopback: a frozen recorder never does, at about 50 us more latency per sample); see the README's "
+        "process faults",
     )
     p.set_defaults(func=cmd_run, out_default="results/run")
     p = sub.add_parser("analyze", help="metrics and figures of a recording (no ROS needed)")
