@@ -425,3 +425,43 @@ def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
     again = avc("analyze", str(tmp_path / "bag"), "--out", str(tmp_path / "again"), "--no-figures")
     assert again.returncode == 0 and "recording_gaps" in again.stdout
     assert not leftovers(str(tmp_path))
+
+
+@pytest.mark.graph
+def test_by_default_the_recorder_keeps_shared_memory_with_the_frozen_reader_check_off(tmp_path):
+    """Issue 13 item 9, the default (--off-loop-transport shm): the recorder's Fast DDS profile keeps shared memory
+    but sets its ports' healthy_check_timeout_ms to the largest value, so that no writer's watchdog declares a
+    frozen recorder's port blocked and rebuilds it inside the loop's publish (measured: with rmw's default, 4 of
+    4 runs with a 3 s SIGSTOP blocked the loop, 5225-5712 samples at zero force; with the profile 0 of 4,
+    282-837). The loop process keeps rmw's defaults. A count-based stall test of this mode is not made: a reader
+    frozen while it holds its port's empty_cv_mutex still blocks every writer (2 of about 24 runs), see
+    test_a_stalled_recorder_makes_the_bag_say_what_it_missed for the mode that never blocks."""
+    import xml.etree.ElementTree as ET
+
+    from avc_ros import transport
+
+    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "2")
+    with _cleanup(proc, tmp_path):
+        _wait_connected(tmp_path, proc)
+        recorder, loop = _pid_of(tmp_path, "recorder_node"), _pid_of(tmp_path, "container")
+
+        def environ(pid):
+            raw = open(f"/proc/{pid}/environ", "rb").read().split(b"\0")
+            return dict(e.decode(errors="replace").split("=", 1) for e in raw if b"=" in e)
+
+        rec_env, loop_env = environ(recorder), environ(loop)
+        shm = [line for line in open(f"/proc/{recorder}/maps") if "/dev/shm/fastrtps_" in line]
+        proc.communicate(timeout=120)
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in loop_env  # the loop keeps rmw's defaults
+    assert loop_env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    profile = ET.parse(rec_env["FASTRTPS_DEFAULT_PROFILES_FILE"]).getroot()
+    ns = {"d": profile.tag.split("}")[0].strip("{")} if profile.tag.startswith("{") else {}
+    q = "d:" if ns else ""
+    kinds = {
+        d.findtext(f"{q}type", namespaces=ns): d.findtext(f"{q}healthy_check_timeout_ms", namespaces=ns)
+        for d in profile.iter(f"{{{ns['d']}}}transport_descriptor" if ns else "transport_descriptor")
+    }
+    assert kinds.get("SHM") == str(transport.SHM_HEALTHY_CHECK_OFF_MS), kinds
+    assert shm, "the recorder receives over shared memory"
+    assert rec_env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"  # the profile as it is (loopback only)
+    assert not leftovers(str(tmp_path))
