@@ -262,3 +262,32 @@ def test_chapter_reproduction_unchanged_and_new_default_nominal():
     assert chapter["attenuation_db"] == pytest.approx(78.9, abs=0.05)
     robust = run_case({"variant": "default", "plant": {}})["metrics"]
     assert robust["tracking_err_max_steady_true"] <= 1.6e-6 and robust["attenuation_db_true"] >= 78.0
+
+
+@pytest.mark.parametrize("method", ["algebraic_tracking", "algebraic_ekf"])
+def test_tracking_over_a_lossy_link_keeps_its_windows_on_the_sample_grid(method):
+    """The identifier sees 95 % of the states (a lossy link), the loop runs with encoders. The receding windows
+    assume one sample per h: lost samples are interpolated into them (up to gap_fill) so that the window's
+    length stays what it is. Without that, omega at 6 s was 6e-2 off for algebraic_tracking (measured); with it,
+    about 1e-5, as without loss."""
+    import robustness_bench as rb
+
+    from avc_ros.core.trajectory import BezierTrajectory
+
+    rng = np.random.default_rng(3)
+    sec = {**rb.PLANT_DEFAULTS, **rb.NOMINAL, "encoder_counts_per_meter": rb.ECP, "velocity_from_positions": True}
+    plant, sensor = sc.build_plant(sec), sc.build_sensor(sec)
+    est, ctrl = rb.build_loop({"variant": {"law": "robust", "method": method}}, P)
+    traj = BezierTrajectory(0.01, 5.0, 10.0)
+    status, applied = est.status(), 0.0
+    for k in range(int(6.0 / H)):
+        t = k * H
+        meas = sensor.measure(*plant.state)
+        u = ctrl.force(t, meas, traj.evaluate(t), status, applied)
+        if rng.random() > 0.05:
+            est.update(t, meas, applied)
+            status = est.status()
+        plant.step(u, H)
+        applied = u
+    assert est.counters["changes"] == 0
+    assert abs(est.status().omega - 12.0) / 12.0 < 1e-4

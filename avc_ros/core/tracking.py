@@ -40,6 +40,8 @@ Stages:
    short windows ``reacquire_frequency_window`` + ``reacquire_amplitude_window``, identify afresh from
    that sample; only samples from then on enter the windows.
 
+The windows assume one sample per h: a gap of at most ``gap_fill`` lost samples is filled by linear
+interpolation of x1 and phi, and a longer one starts the windows afresh after it (counted as ``window_gaps``).
 No value is ever NaN or inf: invalid evaluations hold the previous values. Per sample: a ring-buffer
 write (and the identifier while it acquires); every ``tracker_stride`` samples a dozen dot products over
 the windows, and a new fit or residual basis only when omega moved by more than ``fit_tolerance``.
@@ -257,6 +259,7 @@ class AlgebraicTrackingEstimator(Estimator):
         self.arm_time = get("arm_time")
         self.quiet_timeout = get("quiet_timeout")
         self.min_amplitude = get("min_amplitude")
+        self.gap_fill = int(get("gap_fill"))
         self._x = np.zeros(2 * n_long)  # x1, doubled ring (a contiguous view of the last n at any position)
         self._phi = np.zeros(2 * n_long)
         self.reset_state()
@@ -265,6 +268,8 @@ class AlgebraicTrackingEstimator(Estimator):
         self._filled = 0
         self._pos = 0
         self._k = 0
+        self._last = None  # (t, x1, phi) of the newest sample, for filling gaps
+        self.gaps = 0
         self._spp = self._spq = self._prms = 0.0
         self._acquiring = True
         self._data_from = -math.inf  # samples from this time on belong to the current disturbance
@@ -298,15 +303,30 @@ class AlgebraicTrackingEstimator(Estimator):
         x1, v1, x2, v2 = state.with_velocities()
         if self._acquiring:
             self._acquire(t, x1, v1, x2, v2)
+        phi = spring_force_phi(self.model, x1, x2)
+        last = self._last
+        if last is not None:
+            missing = int(round((t - last[0]) / self.h)) - 1
+            if 0 < missing <= self.gap_fill:  # lost samples: the windows need the grid, so they are interpolated
+                for j in range(1, missing + 1):
+                    w = j / (missing + 1)
+                    self._push(last[1] + w * (x1 - last[1]), last[2] + w * (phi - last[2]))
+            elif missing > self.gap_fill:  # a long gap: the windows start afresh after it
+                self._data_from = max(self._data_from, t)
+                self.gaps += 1
+        self._last = (t, x1, phi)
+        self._push(x1, phi)
+        if not self._acquiring and self._k % self.stride == 0:
+            self._evaluate(t)
+
+    def _push(self, x1: float, phi: float) -> None:
         n, pos = self.n, self._pos
         self._x[pos] = self._x[pos + n] = x1
-        self._phi[pos] = self._phi[pos + n] = spring_force_phi(self.model, x1, x2)
+        self._phi[pos] = self._phi[pos + n] = phi
         self._pos = (pos + 1) % n
         if self._filled < n:
             self._filled += 1
         self._k += 1
-        if not self._acquiring and self._k % self.stride == 0:
-            self._evaluate(t)
 
     def _acquire(self, t, x1, v1, x2, v2) -> None:
         idf = self.identifier
@@ -470,4 +490,5 @@ class AlgebraicTrackingEstimator(Estimator):
             "changes": self.changes,
             "evaluations": self.evaluations,
             "rejected_latches": self.rejected,
+            "window_gaps": self.gaps,
         }
