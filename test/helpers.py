@@ -120,6 +120,38 @@ def params_file(tmp_path, *overrides) -> Path:
     return f
 
 
+class DiagnosticsListener:
+    """An rclpy node in the test process that only listens to the diagnostics (no publisher a node could adapt to)."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from avc_ros import interfaces as ifc
+
+        rclpy.init()
+        self.rclpy = rclpy
+        self.node = rclpy.create_node("diagnostics_listener")
+        self.diagnostics = {}
+
+        def diag(msg):
+            for s in msg.status:
+                self.diagnostics[s.name] = (s.level[0], s.message, {kv.key: kv.value for kv in s.values})
+
+        self.node.create_subscription(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, diag, 10)
+
+    def spin(self, seconds: float, until=None) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.rclpy.spin_once(self.node, timeout_sec=0.02)
+            if until is not None and until():
+                return
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.shutdown()
+
+
 class Probe:
     """An rclpy node in the test process that plays the plant: publishes states, collects commands and diagnostics."""
 

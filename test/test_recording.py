@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import DURATION
-from helpers import ROOT, Probe, avc, leftovers, processes, start_node
+from helpers import ROOT, DiagnosticsListener, avc, leftovers, processes, start_node
 
 from avc_ros import analysis, bag, replay
 from avc_ros.config import load_config
@@ -182,8 +182,10 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
         n_states = len(bag.read_recording(source).messages["/avc/state"])
         assert f"sent /avc/state {n_states}" in r.stderr
         # the identifier has answered every state (its diagnostics count what it sent) before anything stops: a
-        # fixed pause let the processes stop while a loaded identifier was still working through its queue
-        probe = Probe()
+        # fixed pause let the processes stop while a loaded identifier was still working through its queue. (A
+        # listener with no state publisher: the identifier adapts its subscription to a new state publisher's QoS,
+        # and the states still queued on the old one would be lost.)
+        probe = DiagnosticsListener()
         try:
 
             def answered():
