@@ -123,7 +123,7 @@ def params_file(tmp_path, *overrides) -> Path:
 class DiagnosticsListener:
     """An rclpy node in the test process that only listens to the diagnostics (no publisher a node could adapt to)."""
 
-    def __init__(self):
+    def __init__(self, name: str = "diagnostics_listener"):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
 
@@ -131,7 +131,7 @@ class DiagnosticsListener:
 
         rclpy.init()
         self.rclpy = rclpy
-        self.node = rclpy.create_node("diagnostics_listener")
+        self.node = rclpy.create_node(name)
         self.diagnostics = {}
 
         def diag(msg):
@@ -152,37 +152,20 @@ class DiagnosticsListener:
         self.rclpy.shutdown()
 
 
-class Probe:
+class Probe(DiagnosticsListener):
     """An rclpy node in the test process that plays the plant: publishes states, collects commands and diagnostics."""
 
     def __init__(self):
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
 
         from avc_ros import interfaces as ifc
         from avc_ros.nodes.qos import stream_qos
 
-        rclpy.init()
-        self.rclpy = rclpy
-        self.node = rclpy.create_node("probe")
+        super().__init__("probe")
         self.pub = self.node.create_publisher(JointState, ifc.STATE_TOPIC, stream_qos())
-        self.commands, self.diagnostics = [], {}
+        self.commands = []
         self.node.create_subscription(WrenchStamped, ifc.COMMAND_TOPIC, self.commands.append, stream_qos())
-
-        def diag(msg):
-            for s in msg.status:
-                self.diagnostics[s.name] = (s.level[0], s.message, {kv.key: kv.value for kv in s.values})
-
-        self.node.create_subscription(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, diag, 10)
-
-    def spin(self, seconds: float, until=None) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.rclpy.spin_once(self.node, timeout_sec=0.02)
-            if until is not None and until():
-                return
 
     def state(self, k: int, x1=0.001, v1=0.0, x2=0.0, v2=0.0, names=None, frame_id="") -> None:
         from avc_ros.core.state import CartState
@@ -192,10 +175,6 @@ class Probe:
         if names is not None:
             msg.name = names
         self.pub.publish(msg)
-
-    def close(self) -> None:
-        self.node.destroy_node()
-        self.rclpy.shutdown()
 
 
 #: the most of a realtime run's samples the command watchdog may zero in a run that still counts as completed.
