@@ -71,7 +71,7 @@ MISMATCH = {  # the true plant; every method keeps the nominal model (Table 1)
     "all-10%,c1=c2=1": TwoDofParameters(m1=9.0, m2=1.8, k1=900.0, k2=180.0, k1p=90.0, k2p=45.0, c1=1.0, c2=1.0),
 }
 #: the chapter's identifier, its periodic restart, its refinement (issue 11), and the peers
-METHODS = ("algebraic", "algebraic_restart", "algebraic_tracking", "anf", "rls_ar", "sdft", "ekf")
+METHODS = ("algebraic", "algebraic_restart", "algebraic_tracking", "algebraic_ekf", "anf", "rls_ar", "sdft", "ekf")
 
 
 def sensor_sigma(counts: float, noise: float) -> float:
