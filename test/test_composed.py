@@ -451,7 +451,9 @@ def test_by_default_the_recorder_keeps_shared_memory_with_the_frozen_reader_chec
 
         rec_env, loop_env = environ(recorder), environ(loop)
         shm = [line for line in open(f"/proc/{recorder}/maps") if "/dev/shm/fastrtps_" in line]
+        sockets = _udp_sockets(recorder)
         proc.communicate(timeout=120)
+    assert sockets and all(a.startswith("127.0.0.1:") for a in sockets), sockets  # nothing off loopback
     assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in loop_env  # the loop keeps rmw's defaults
     assert loop_env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     profile = ET.parse(rec_env["FASTRTPS_DEFAULT_PROFILES_FILE"]).getroot()
