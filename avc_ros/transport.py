@@ -65,12 +65,42 @@ from __future__ import annotations
 from pathlib import Path
 
 #: the Fast DDS participant profile of the off-loop processes (Fast DDS 2.14 XML profiles)
-LOOPBACK_UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<!-- written by avc_ros (avc_ros/transport.py): UDP over loopback only, no shared memory, no multicast -->
+#: Fast DDS's largest ``healthy_check_timeout_ms`` (uint32 ms, 49 days): the frozen-listener check never fires
+SHM_HEALTHY_CHECK_OFF_MS = 2**32 - 1
+
+_LOOPBACK = "<locator><udpv4><address>127.0.0.1</address></udpv4></locator>"
+
+
+def _profile(shared_memory: bool) -> str:
+    """The off-loop participant profile: UDP on loopback only, no multicast, and with ``shared_memory`` also shared
+    memory whose ports are never declared blocked. Without shared memory the participant's own default unicast
+    locator is loopback; with it there is none, so that user data gets every transport's (shared memory's too)."""
+    what = (
+        "shared memory with the frozen-listener check off, and UDP over loopback only, no multicast"
+        if shared_memory
+        else "UDP over loopback only, no shared memory, no multicast"
+    )
+    shm = (
+        "      <transport_descriptor>\n"
+        "        <transport_id>avc_shm</transport_id>\n"
+        "        <type>SHM</type>\n"
+        f"        <healthy_check_timeout_ms>{SHM_HEALTHY_CHECK_OFF_MS}</healthy_check_timeout_ms>\n"
+        "      </transport_descriptor>\n"
+        if shared_memory
+        else ""
+    )
+    users = "<transport_id>avc_shm</transport_id>" if shared_memory else ""
+    unicast = (
+        ""
+        if shared_memory
+        else f"        <defaultUnicastLocatorList>\n          {_LOOPBACK}\n        </defaultUnicastLocatorList>\n"
+    )
+    return f"""<?xml version="1.0" encoding="UTF-8" ?>
+<!-- written by avc_ros (avc_ros/transport.py): {what} -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <transport_descriptors>
-      <transport_descriptor>
+{shm}      <transport_descriptor>
         <transport_id>avc_udp_loopback</transport_id>
         <type>UDPv4</type>
         <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
@@ -79,17 +109,14 @@ LOOPBACK_UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
     </transport_descriptors>
     <participant profile_name="avc_off_loop" is_default_profile="true">
       <rtps>
-        <userTransports><transport_id>avc_udp_loopback</transport_id></userTransports>
+        <userTransports>{users}<transport_id>avc_udp_loopback</transport_id></userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
-        <defaultUnicastLocatorList>
-          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-        </defaultUnicastLocatorList>
-        <builtin>
+{unicast}        <builtin>
           <metatrafficUnicastLocatorList>
-            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+            {_LOOPBACK}
           </metatrafficUnicastLocatorList>
           <initialPeersList>
-            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+            {_LOOPBACK}
           </initialPeersList>
         </builtin>
       </rtps>
@@ -98,38 +125,12 @@ LOOPBACK_UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 </dds>
 """
 
-#: Fast DDS's largest ``healthy_check_timeout_ms`` (uint32 ms, 49 days): the frozen-listener check never fires
-SHM_HEALTHY_CHECK_OFF_MS = 2**32 - 1
 
+#: ``--off-loop-transport udp``: UDP over loopback only, no shared memory, no multicast
+LOOPBACK_UDP_PROFILE = _profile(shared_memory=False)
 #: the off-loop processes' profile by default: shared memory whose ports are never declared blocked, and UDP on
 #: loopback (discovery, and what shared memory cannot carry), as rmw_fastrtps's LOCALHOST gives them
-SHM_PROFILE = (
-    LOOPBACK_UDP_PROFILE.replace(
-        "UDP over loopback only, no shared memory, no multicast",
-        "shared memory with the frozen-listener check off, and UDP over loopback only, no multicast",
-    )
-    .replace(
-        "    <transport_descriptors>\n",
-        "    <transport_descriptors>\n"
-        "      <transport_descriptor>\n"
-        "        <transport_id>avc_shm</transport_id>\n"
-        "        <type>SHM</type>\n"
-        f"        <healthy_check_timeout_ms>{SHM_HEALTHY_CHECK_OFF_MS}</healthy_check_timeout_ms>\n"
-        "      </transport_descriptor>\n",
-    )
-    .replace(
-        "<userTransports><transport_id>avc_udp_loopback</transport_id></userTransports>",
-        "<userTransports><transport_id>avc_shm</transport_id><transport_id>avc_udp_loopback</transport_id>"
-        "</userTransports>",
-    )
-    # no default unicast locator of its own: user data gets every transport's (shared memory's too)
-    .replace(
-        "        <defaultUnicastLocatorList>\n"
-        "          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>\n"
-        "        </defaultUnicastLocatorList>\n",
-        "",
-    )
-)
+SHM_PROFILE = _profile(shared_memory=True)
 
 #: the processes that get the profile: they read the loop's topics and are not on its critical path
 OFF_LOOP = ("recorder_node", "live_node")

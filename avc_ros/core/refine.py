@@ -33,7 +33,7 @@ Change detection and re-acquisition are that estimator's too.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -132,16 +132,16 @@ def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0):
     return g, z_end
 
 
+@dataclass(frozen=True)
 class PolishResult:
     """What :func:`output_error_polish` found: omega (rad/s), the state (x1, v1, x2, v2, p, q) and the covariance
     of (state, omega) at the last sample, the residual rms (m) and the evaluations it took."""
 
-    def __init__(self, omega, state, covariance, rms, evaluations):
-        self.omega = omega
-        self.state = state
-        self.covariance = covariance
-        self.rms = rms
-        self.evaluations = evaluations
+    omega: float
+    state: np.ndarray
+    covariance: np.ndarray
+    rms: float
+    evaluations: int
 
 
 def output_error_polish(
@@ -299,12 +299,6 @@ class HarmonicPlantEKF:
         self.p[7, 7] = self.p[8, 8] = self.bias_var
         self._p_finite = bool(np.all(np.isfinite(self.p)))
         self._count = 0
-
-    def _jacobian(self, z) -> np.ndarray:
-        """A = df/dz at z (tests compare it with finite differences of :meth:`predict`'s model)."""
-        ah = self._ah.copy()
-        self._write_jacobian(ah, z, 1.0)
-        return ah / self.h
 
     def _write_jacobian(self, ah, z, h, springs=True) -> None:
         """Write the state-dependent entries of A h into ``ah``: the oscillator's always, the springs' tangent
@@ -487,7 +481,6 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.polishes = 0
         self.polish_failures = 0
         self.rejections = 0
-        self._t_last = None
         self._u_last = 0.0
         self.handovers = 0
         self.nis = 0.0
@@ -499,8 +492,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             self._u_last = u = float(applied)
         else:  # not reported (a driver without the applied force, a lost field)
             u = self._u_last
-        steps = 1 if self._t_last is None else max(1, int(round((t - self._t_last) / self.h)))
-        self._t_last = t
+        steps = 1 + max(0, self._missing(t))
         acquiring = self._acquiring
         if acquiring:
             buf = self._buf

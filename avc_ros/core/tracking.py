@@ -306,7 +306,7 @@ class AlgebraicTrackingEstimator(Estimator):
         phi = spring_force_phi(self.model, x1, x2)
         last = self._last
         if last is not None:
-            missing = int(round((t - last[0]) / self.h)) - 1
+            missing = self._missing(t)
             if 0 < missing <= self.gap_fill:  # lost samples: the windows need the grid, so they are interpolated
                 for j in range(1, missing + 1):
                     w = j / (missing + 1)
@@ -318,6 +318,10 @@ class AlgebraicTrackingEstimator(Estimator):
         self._push(x1, phi)
         if not self._acquiring and self._k % self.stride == 0:
             self._evaluate(t)
+
+    def _missing(self, t: float) -> int:
+        """Samples lost between the newest one and t (0 before the first)."""
+        return 0 if self._last is None else int(round((t - self._last[0]) / self.h)) - 1
 
     def _push(self, x1: float, phi: float) -> None:
         n, pos = self.n, self._pos
