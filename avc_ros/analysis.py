@@ -171,12 +171,17 @@ def decoded(rec: bag.Recording, topic: str) -> list:
 
 def plant_statistics(rec: bag.Recording) -> dict:
     """The plant node's last diagnostics (its whole-run loop statistics), values as numbers where they are."""
+    return node_statistics(rec, "plant_node")
+
+
+def node_statistics(rec: bag.Recording, node: str) -> dict:
+    """A node's last diagnostics (``avc_ros: NODE``) in the recording, values as numbers where they are."""
     if DIAGNOSTICS not in rec.types:
         return {}
     last = {}
     for m in decoded(rec, DIAGNOSTICS):
         for status in m.status:
-            if status.name == "avc_ros: plant_node":
+            if status.name == f"avc_ros: {node}":
                 last = {kv.key: kv.value for kv in status.values}
     out = {}
     for k, v in last.items():

@@ -206,6 +206,12 @@ SCHEMA: dict[str, dict[str, Param]] = {
         ),
         "cpu_affinity": Param("", "cores the loop process runs on, e.g. 1 or 0,1 or 0-1; empty = any"),
         "lock_memory": Param(False, "lock the process's pages in memory (mlockall)"),
+        "intra_process": Param(
+            True,
+            "hand messages between the hosted nodes over directly, through the executor, not through the "
+            "middleware (as rclcpp's use_intra_process_comms); every message is still published for other "
+            "processes",
+        ),
     },
     "recorder_node": {
         "output": Param("", "bag directory to create; empty = bags/avc-YYYYmmdd-HHMMSS"),

@@ -91,6 +91,7 @@ def case(name, mode, layout, duration, workdir, priority=0, hog=False):
     cpu = {n: (s / wall if s is not None else None) for n, s in run.cpu_seconds.items()}
     cpu[loop] = stats["cpu_seconds"] / wall if stats.get("cpu_seconds") is not None else None
     latency = analysis.plant_latency(rec)
+    container = analysis.node_statistics(rec, "loop_container") if layout == "composed" else {}
     result = {
         "case": name,
         "target": TARGETS[name],
@@ -105,14 +106,17 @@ def case(name, mode, layout, duration, workdir, priority=0, hog=False):
         "achieved_rate_hz": stats.get("achieved_rate_hz"),
         # the loop's own speed (start-up excluded): sample time per wall time while it ran
         "speed_over_realtime": (stats["achieved_rate_hz"] or 0) * cfg.section("plant_node")["sample_period"],
-        "latency_p50_ms": 1e3 * stats["loop_latency_p50"],
-        "latency_p99_ms": 1e3 * stats["loop_latency_p99"],
-        "latency_max_ms": 1e3 * stats["loop_latency_max"],
+        # the exact distribution, from the plant's per-sample latencies in the bag (its diagnostics summarise a
+        # histogram, within 0.25 %)
+        "latency_p50_ms": 1e3 * float(np.percentile(latency, 50)),
+        "latency_p99_ms": 1e3 * float(np.percentile(latency, 99)),
+        "latency_max_ms": 1e3 * float(latency.max()),
         "late_commands": stats.get("late_commands"),
         "samples": stats.get("samples"),
         "late_command_fraction": stats.get("late_command_fraction"),
         "stale_zero_force": stats.get("stale_zero_force"),
-        "recorded_latencies": None if latency is None else int(len(latency)),
+        "recorded_latencies": int(len(latency)),
+        "intra_process": container.get("intra_process"),
         "recording_gaps": analysis.recording_gaps(rec),
         "cpu_fraction": cpu,
         "omega_rel_err_0.2": metrics.get("omega_rel_err", {}).get("0.2"),

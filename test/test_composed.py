@@ -92,14 +92,19 @@ def test_the_processes_layout_in_lockstep_also_equals_the_offline_simulation(loc
 
 
 @pytest.mark.graph
-def test_a_short_realtime_composed_run_answers_every_sample(tmp_path):
+@pytest.mark.parametrize("intra_process", [True, False])
+def test_a_short_realtime_composed_run_answers_every_sample(tmp_path, intra_process):
     """Composed, SCHED_FIFO (bounded: see nodes/realtime.py), 2 s: every state answered by a command but those
     the plant counted late (after a stall the plant catches up with the wall clock, and the controller's
     shallow best-effort queue keeps only the newest states: by design), nothing non-finite, the plant's own
-    latency in the bag for every answered sample, the late fraction reported, no process left."""
+    latency in the bag for every answered sample, the late fraction reported, no process left. With
+    intra-process delivery (the default) and without it; with it, the recording still holds every message
+    the loop's nodes sent (their publications for other processes wait, they are not dropped), and no state
+    or force reached a hosted node twice."""
     r = avc(
         "run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path),
-        "--set", "loop_container.realtime_priority=20", "--quiet", timeout=180,
+        "--set", "loop_container.realtime_priority=20", "--quiet",
+        "--set", f"loop_container.intra_process={str(intra_process).lower()}", timeout=180,
     )  # fmt: skip
     assert completed_run(r.returncode, tmp_path), r.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
@@ -130,6 +135,12 @@ def test_a_short_realtime_composed_run_answers_every_sample(tmp_path):
     latency = analysis.plant_latency(rec)
     assert latency is not None and len(latency) == stats["commands_received"] and (latency > 0).all()
     assert "latency.png" in r.stdout
+    container = analysis.node_statistics(rec, "loop_container")
+    assert container["intra_process"] == str(intra_process)
+    if intra_process:  # each state to the controller and each force to the plant, once: what the bag holds
+        n_msgs = len(rec.messages[analysis.STATE]) + len(rec.messages[analysis.COMMAND])
+        assert container["intra_deliveries"] == n_msgs
+        assert container["intra_duplicates"] == 0
     assert not leftovers(str(tmp_path))
 
 

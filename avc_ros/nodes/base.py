@@ -6,6 +6,7 @@ from rclpy.node import Node
 from rclpy.task import Future
 
 from .. import interfaces as ifc
+from . import intra
 from .parameters import SchemaParameters, declare_section
 from .process import ack_timeout, spin_until_done, steady_clock
 from .qos import stream_qos
@@ -34,6 +35,10 @@ class AvcNode(SchemaParameters, Node):
 
     def __init__(self, name: str):
         super().__init__(name)
+        #: the container's intra-process delivery when hosted with other nodes (nodes/intra.py), else None
+        self.intra = intra.current()
+        if self.intra is not None:
+            self.intra.add_node(self)
         self.p = declare_section(self, name, self.RUNTIME)
         self.watch_parameters(name, self.p)
         self.executor_kind = self.p["executor"]
@@ -43,18 +48,34 @@ class AvcNode(SchemaParameters, Node):
 
         self.sent: dict = {}
         self.pub_diag = self.publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, stream_qos(100, transient_local=True))
-        self.create_timer(1.0, self.publish_diagnostics, clock=steady_clock())
+        self.create_timer(1.0, self.on_diagnostics_timer, clock=steady_clock())
         self.flush_publishers = [self.pub_diag]
 
     def publisher(self, cls, topic: str, qos):
         """A publisher whose messages ``send`` counts."""
         pub = self.create_publisher(cls, topic, qos)
         self.sent[pub] = 0
+        if self.intra is not None:
+            self.intra.advertise(pub.topic_name, cls)
         return pub
 
     def send(self, pub, msg) -> None:
-        pub.publish(msg)
+        """Publish ``msg`` (a message, or its serialized bytes); hosted in a container, first hand it to the
+        hosted subscribers of the topic, and queue the publication while the plant holds the loop."""
         self.sent[pub] += 1
+        intra = self.intra
+        if intra is not None:
+            intra.deliver(pub.topic_name, pub.msg_type, msg)
+            if intra.held:
+                intra.deferred.append((pub, msg))
+                return
+        pub.publish(msg)
+
+    def on_diagnostics_timer(self) -> None:
+        if self.intra is not None:
+            self.intra.in_slack(self.publish_diagnostics)
+        else:
+            self.publish_diagnostics()
 
     def send_diagnostics(self, level: int, message: str, values: dict) -> None:
         """This node's status (named ``avc_ros: NODE``) with ``values`` and the per-topic sent counts."""
@@ -72,6 +93,8 @@ class AvcNode(SchemaParameters, Node):
         self.flush()
 
     def flush(self) -> None:
+        if self.intra is not None:
+            self.intra.release()
         for pub in self.flush_publishers:
             pub.wait_for_all_acked(ack_timeout())
 

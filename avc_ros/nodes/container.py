@@ -28,7 +28,7 @@ from rclpy.task import Future
 
 from .. import interfaces as ifc
 from ..config import ConfigError
-from . import realtime
+from . import intra, realtime
 from .parameters import declare_section
 from .process import spin_until_done, steady_clock
 from .qos import stream_qos
@@ -72,11 +72,12 @@ class LoopContainer(Node):
         self.executor_kind = self.p["executor"]
         self.done = Future()
         self.rt: dict = {}
+        self.intra = None  # the hosted nodes' intra-process delivery (nodes/intra.py), when on
         self.diag_sent = 0
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.pub_diag = self.create_publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, stream_qos(100, True))
-        self.create_timer(1.0, self.publish_diagnostics, clock=steady_clock())
+        self.create_timer(1.0, self.on_diagnostics_timer, clock=steady_clock())
 
     def apply_realtime(self) -> None:
         log = self.get_logger()
@@ -84,22 +85,35 @@ class LoopContainer(Node):
             self.p["realtime_priority"], self.p["cpu_affinity"], self.p["lock_memory"], log.info, log.warning, log.error
         )
 
+    def on_diagnostics_timer(self) -> None:
+        if self.intra is not None:
+            self.intra.in_slack(self.publish_diagnostics)
+        else:
+            self.publish_diagnostics()
+
     def publish_diagnostics(self) -> None:
         refused = any(str(v).startswith(("refused", "demoted")) for v in self.rt.values())
         self.diag_sent += 1
         values = {"nodes": ",".join(self.names), "executor": self.executor_kind, **realtime.status}
+        values["intra_process"] = self.intra is not None
+        if self.intra is not None:
+            values.update(self.intra.counts)
         values[f"sent {self.pub_diag.topic_name}"] = self.diag_sent  # for the recorder's gap count
         text = "a real-time setting was refused" if refused else "hosting " + ", ".join(self.names)
         self.pub_diag.publish(diagnostic_array(self, "avc_ros: loop_container", 1 if refused else 0, text, values))
 
     def close(self) -> None:
+        from .process import ack_timeout
+
         self.publish_diagnostics()
+        self.pub_diag.wait_for_all_acked(ack_timeout())
 
 
 def build():
     """The container and its nodes, for :func:`avc_ros.nodes.process.run_nodes`."""
     container = LoopContainer()
     hosted = []
+    delivery = intra.enable() if container.p["intra_process"] and len(container.names) > 1 else None
     try:
         for name in container.names:
             hosted.append(node_class(name)())
@@ -109,6 +123,11 @@ def build():
             node.destroy_node()
         container.destroy_node()
         raise
+    finally:
+        intra.disable()
+    if delivery is not None:
+        delivery.connect()
+        container.intra = delivery
     # now that every node (and the middleware's threads) exists, so that all of them get the settings
     container.apply_realtime()
     nodes = [*hosted, container]
@@ -117,8 +136,13 @@ def build():
     def run(executor):
         # until the primary ends; another hosted node that ends with a failure ends the process too
         watched = [n for n in hosted if n is not primary]
+        if delivery is not None:
+            delivery.attach(executor)
+        failed = (lambda: delivery.failure is not None) if delivery is not None else (lambda: False)
         while not primary.done.done():
-            spin_until_done(executor, primary.done, until=lambda: any(n.done.done() for n in watched))
+            spin_until_done(executor, primary.done, until=lambda: failed() or any(n.done.done() for n in watched))
+            if delivery is not None:
+                delivery.raise_failure()  # a callback that raised, as it would have out of the executor
             for n in watched:
                 if n.done.done() and n.done.result()[0] != ifc.EXIT_OK:
                     return n.done.result()

@@ -197,8 +197,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
         self.active = False
-        if self.tick_timer is not None:
-            self.tick_timer.cancel()
+        self.stop_ticking()
         self.stop_actuator()
         self.started = False
         if self.fault_pending:  # a fault: deactivating fails, into error processing (on_error)
@@ -222,8 +221,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         the node ends unconfigured, from which configure and activate start a new run."""
         self.active = False
         self.started = False
-        if self.tick_timer is not None:
-            self.tick_timer.cancel()
+        self.stop_ticking()
         self.stop_actuator()
         try:
             self.driver.shutdown()
@@ -240,9 +238,10 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     def graph_ready(self) -> bool:
         """The run starts when ``wait_for_subscribers`` nodes take the state and a controller is there."""
         need = self.p["wait_for_subscribers"]
-        return self.pub_state.get_subscription_count() >= need and self.count_publishers(
-            self.sub_command.topic_name
-        ) >= (1 if need else 0)
+        subscribers = self.pub_state.get_subscription_count()
+        if self.intra is not None:  # hosted subscribers without a middleware subscription count too
+            subscribers += self.intra.local_subscriber_count(self.pub_state.topic_name, self.pub_state.msg_type)
+        return subscribers >= need and self.count_publishers(self.sub_command.topic_name) >= (1 if need else 0)
 
     # -- the sample ------------------------------------------------------------------------
     def publish_sample(self, s) -> None:
@@ -253,7 +252,10 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         now = time.monotonic()
         applied = host.safety.applied if s.applied is None else s.applied
         self.state_bytes = m.encode_state(sec, nsec, s.state, applied)
-        # first: it is on the loop's critical path
+        # first: it is on the loop's critical path. Hosted with the controller (intra-process), the state's
+        # publication for the other processes waits until the sample's force is in (publish_secondary)
+        if self.realtime and self.intra is not None:
+            self.intra.hold()
         self.send(self.pub_state, self.state_bytes)
         f = self.driver.true_disturbance()
         clock = self.pub_clock is not None and host.k >= self.next_clock_k
@@ -306,15 +308,19 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.on_command(data)
 
     def publish_secondary(self) -> None:
-        """The newest sample's true disturbance and ``/clock`` (when due), once: off the critical path."""
-        if self.secondary is None:
-            return
-        sec, nsec, f, clock = self.secondary
-        self.secondary = None
-        if clock:
-            self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
-        if f is not None:
-            self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (f,)))
+        """The newest sample's true disturbance and ``/clock`` (when due), once: off the critical path; and
+        what the hosted nodes held back from the middleware while the loop was held."""
+        if self.intra is not None and self.intra.held:
+            self.intra.release()
+        if self.secondary is not None:
+            sec, nsec, f, clock = self.secondary
+            self.secondary = None
+            if clock:
+                self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
+            if f is not None:
+                self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (f,)))
+        if self.intra is not None:
+            self.intra.idle()  # the sample is answered: one of the hosted nodes' periodic jobs, in the slack
 
     def on_reset(self, request, response):
         why = self.host.safety.reset()
@@ -380,8 +386,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         on_error shuts the driver down); with ``exit_on_fault`` the process then ends with status 3."""
         self.fault = reason
         self.stop_actuator()
-        if self.tick_timer is not None:
-            self.tick_timer.cancel()
+        self.stop_ticking()
         if self.lifecycle_state() == "active":
             self.fault_pending = True
             self.trigger_deactivate()
@@ -398,8 +403,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             self.get_logger().error(f"while stopping the actuator: {e}")
 
     def finish(self, status: int, reason: str) -> None:
-        if self.tick_timer is not None:
-            self.tick_timer.cancel()
+        self.stop_ticking()
         if not self.done.done():
             self.done.set_result((status, reason))
 

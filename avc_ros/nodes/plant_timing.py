@@ -59,6 +59,14 @@ class PlantTiming:
                 self.tick_timer = self.create_timer(self.h, self.on_tick, clock=steady_clock())
         else:
             self.tick_timer = self.create_timer(self.h / 4, self.on_poll, clock=steady_clock())
+        if self.realtime and self.intra is not None:
+            self.intra.paced = True  # the hosted nodes' periodic work now waits for the slack after a sample
+
+    def stop_ticking(self) -> None:
+        if self.tick_timer is not None:
+            self.tick_timer.cancel()
+        if self.intra is not None:
+            self.intra.stop_pacing()
 
     def republish(self) -> None:
         """Lockstep retry: the same sample again (the identifier and controller answer duplicates from cache)."""

@@ -124,19 +124,66 @@ class StreamSubscription:
 
         self.node, self.cls, self.callback, self.profile = node, cls, callback, profile
         self.events = SubscriptionEventCallbacks(incompatible_qos=self.on_incompatible, use_default_callbacks=True)
-        self.subscription = self.create(topic)
-        self.topic_name = self.subscription.topic_name  # resolved (namespace, remapping)
         self.weaken: set = set()  # the policies the events named since the last change
         self.retired: list = []  # (monotonic deadline, subscription) replaced, still running for OVERLAP
         self.adapt_timer = node.create_timer(0.05, self.on_timer, clock=steady_clock())
         self.adapt_timer.cancel()
+        self.subscription = None
+        self.intra = getattr(node, "intra", None)  # hosted in a container: intra-process delivery (nodes/intra.py)
+        if self.intra is None:
+            self.local = None
+            self.subscription = self.create(topic)
+            self.topic_name = self.subscription.topic_name  # resolved (namespace, remapping)
+        else:
+            self.topic_name = node.resolve_topic_name(topic)
+            self.local = self.intra.subscribe(self.topic_name, cls, callback)
+            self.poll_timer = None
+            self.intra.on_connect(self.connect)
 
     def create(self, topic: str):
+        callback = self.callback if self.local is None else self.on_middleware_message
         return self.node.create_subscription(
-            self.cls, topic, self.callback, self.profile, event_callbacks=self.events, raw=True
+            self.cls, topic, callback, self.profile, event_callbacks=self.events, raw=True
         )
 
+    # -- hosted in a container (intra-process delivery) ----------------------------------------
+    def connect(self) -> None:
+        """Every hosted node exists: subscribe over the middleware now if no hosted node publishes the topic,
+        otherwise once a publisher outside the hosted nodes appears."""
+        from .process import steady_clock
+
+        if not self.intra.has_local_publisher(self.topic_name, self.cls):
+            self.subscribe_middleware()
+        else:
+            self.poll_timer = self.node.create_timer(
+                self.intra.POLL, lambda: self.intra.in_slack(self.on_poll), clock=steady_clock()
+            )
+
+    def on_poll(self) -> None:
+        if self.subscription is not None:
+            return
+        infos = self.node.get_publishers_info_by_topic(self.topic_name)
+        if any(not self.intra.is_hosted(i) for i in infos):
+            self.poll_timer.cancel()
+            # volatile: the hosted publisher's history (what the hosted nodes already got) is not replayed
+            from rclpy.qos import QoSPolicyKind
+
+            self.profile = accepting(self.profile, weaken={QoSPolicyKind.DURABILITY})
+            self.subscribe_middleware()
+
+    def subscribe_middleware(self) -> None:
+        self.local.local_only = False
+        self.subscription = self.create(self.topic_name)
+
+    def on_middleware_message(self, data: bytes) -> None:
+        if self.local.is_copy(data):  # a hosted node's message, already delivered intra-process
+            self.intra.counts["intra_duplicates"] += 1
+            return
+        self.callback(data)
+
     def get_publisher_count(self) -> int:
+        if self.subscription is None:
+            return int(self.intra.has_local_publisher(self.topic_name, self.cls))
         return self.subscription.get_publisher_count()
 
     def on_incompatible(self, event) -> None:

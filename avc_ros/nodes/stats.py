@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -46,21 +45,49 @@ class Throttle:
             self.suppressed += 1
 
 
-@dataclass
 class LatencyStats:
-    """Latencies (s) of every sample, for a run's distribution; cheap per sample (a list append)."""
+    """Latencies (s) of a run's samples in fixed memory: count, max and quantiles from a histogram.
 
-    values: list = field(default_factory=list)
+    The bins are logarithmic, ``RATIO`` wide (0.5 %) from 1 us up, so a reported quantile is within 0.25 % of
+    the exact one (clamped to the exact min and max). Adding a value is a few hundred nanoseconds and
+    summarising a few tens of microseconds however long the run: the 1 Hz diagnostics of the loop's thread
+    stay cheap (sorting every latency of a minute at 1131 Hz took 4-11 ms there, long enough to make the next
+    samples late). The exact distribution is the one on ``avc/loop_latency``, in the recording.
+    """
+
+    FLOOR = 1e-6  # s: the first bin's lower edge; shorter latencies fall in it
+    RATIO = 1.005
+    BINS = 4000  # up to FLOOR * RATIO**BINS, about 480 s
+
+    def __init__(self):
+        self.counts = np.zeros(self.BINS, dtype=np.int64)
+        self.count = 0
+        self.min = math.inf
+        self.max = -math.inf
+        self._scale = 1.0 / math.log(self.RATIO)
 
     def add(self, seconds_: float) -> None:
-        self.values.append(seconds_)
+        i = int(math.log(seconds_ / self.FLOOR) * self._scale) if seconds_ > self.FLOOR else 0
+        self.counts[min(i, self.BINS - 1)] += 1
+        self.count += 1
+        if seconds_ > self.max:
+            self.max = seconds_
+        if seconds_ < self.min:
+            self.min = seconds_
+
+    def quantile(self, q: float) -> float | None:
+        """The q-quantile (0..1): the centre of the bin holding it, clamped to [min, max]; None if empty."""
+        if not self.count:
+            return None
+        rank = max(1, math.ceil(q * self.count))
+        i = int(np.searchsorted(np.cumsum(self.counts), rank))
+        centre = self.FLOOR * self.RATIO ** (i + 0.5)
+        return float(min(max(centre, self.min), self.max))
 
     def summary(self) -> dict:
-        if not self.values:
+        if not self.count:
             return {"count": 0, "p50": None, "p99": None, "max": None}
-        a = np.asarray(self.values)
-        p50, p99 = np.percentile(a, [50.0, 99.0])
-        return {"count": int(a.size), "p50": float(p50), "p99": float(p99), "max": float(a.max())}
+        return {"count": self.count, "p50": self.quantile(0.5), "p99": self.quantile(0.99), "max": float(self.max)}
 
 
 class RateMeter:
