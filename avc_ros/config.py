@@ -489,6 +489,13 @@ def read_yaml(path: Path, what: str, kind: str, error: type[Exception]):
         raise error(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
 
 
+def _is_text(section: str, key: str) -> bool:
+    """``key`` is a string parameter of ``section`` (of every section that has it, for ``all``)."""
+    sections = SCHEMA.values() if section == "all" else [SCHEMA.get(section, {})]
+    specs = [sec[key] for sec in sections if key in sec]
+    return bool(specs) and all(spec.kind is str for spec in specs)
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
     """Read a ROS 2 parameter file (or only the defaults) and apply ``NODE.PARAM=VALUE`` overrides."""
     cfg = Config(str(path) if path else "<defaults>")
@@ -524,6 +531,8 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
         try:
             value = yaml.safe_load(raw) if raw.strip() else raw
         except yaml.YAMLError:
+            value = raw
+        if not isinstance(value, str) and _is_text(section, key):  # cpu_affinity=1 means the text "1"
             value = raw
         entries.append((section, key, value, f"--set {item}"))
     cfg.apply(entries)

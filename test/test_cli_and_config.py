@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from avc_ros import cli
-from avc_ros.config import SCHEMA, WILDCARD, ConfigError, load_config
+from avc_ros.config import SCHEMA, WILDCARD, ConfigError, load_config, params_file_text
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "avc.yaml"
@@ -183,3 +183,15 @@ def test_phase_and_the_controller_forms_through_the_cli(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert abs(m["phase_est"] - 1.0) < 1e-4
     assert m["attenuation_db"] > 60
+
+
+def test_a_set_override_of_a_text_parameter_keeps_the_text_as_typed():
+    """``--set loop_container.cpu_affinity=1`` (the README's example) is the core list "1", not the integer 1
+    the YAML reading would make of it and the schema would refuse; numbers still parse as numbers, and a
+    non-number for a number is still an error naming the override."""
+    cfg = load_config(None, ["loop_container.cpu_affinity=1", "plant_node.disturbance_phase=0.5"])
+    assert cfg.section("loop_container")["cpu_affinity"] == "1"
+    assert cfg.section("plant_node")["disturbance_phase"] == 0.5
+    assert "cpu_affinity: '1'" in params_file_text(cfg, ("loop_container",))  # quoted for the nodes
+    with pytest.raises(ConfigError, match=r"--set plant_node.disturbance_phase=abc: .*expected a number"):
+        load_config(None, ["plant_node.disturbance_phase=abc"])
