@@ -6,7 +6,7 @@ from rclpy.node import Node
 from rclpy.task import Future
 
 from .. import interfaces as ifc
-from . import intra
+from . import intra, messages
 from .parameters import SchemaParameters, declare_section
 from .process import ack_timeout, spin_until_done, steady_clock
 from .qos import stream_qos
@@ -50,6 +50,7 @@ class AvcNode(SchemaParameters, Node):
         self.pub_diag = self.publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, stream_qos(100, transient_local=True))
         self.create_timer(1.0, self.on_diagnostics_timer, clock=steady_clock())
         self.flush_publishers = [self.pub_diag]
+        messages.prepare_shapes()
 
     def publisher(self, cls, topic: str, qos):
         """A publisher whose messages ``send`` counts."""

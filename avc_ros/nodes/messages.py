@@ -140,6 +140,17 @@ def shape(name: str):
     return _shapes[name]
 
 
+#: every per-sample shape (see :func:`shape`)
+SHAPES = ("state", "inactive_state", "command", "disturbance", "estimate")
+
+
+def prepare_shapes() -> None:
+    """Learn every per-sample shape now (a node calls it when it is built). Learning one the first time it
+    is used took 12 ms (the type store's codecs are compiled then): a stall of the loop at its first sample."""
+    for name in SHAPES:
+        shape(name)
+
+
 def _finite(values) -> bool:
     return all(math.isfinite(v) for v in values)
 

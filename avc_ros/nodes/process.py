@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -91,6 +92,11 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
             print(f"{prog}: error: {e}", file=sys.stderr)
             return ifc.EXIT_USAGE
         holder["nodes"] = nodes
+        # Everything built so far (modules, nodes, the middleware's objects) lives until the process ends: out
+        # of the collector's reach, a full collection during the run takes 0.2 ms instead of 18 ms (measured
+        # in loop_container: 18 ms is 20 samples without a command)
+        gc.collect()
+        gc.freeze()
         # Python runs signal handlers between callbacks; this timer guarantees there is one every 0.1 s.
         nodes[0].create_timer(0.1, lambda: None, clock=steady_clock())
         try:
