@@ -17,6 +17,7 @@ import argparse
 import contextlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -40,6 +41,8 @@ TARGETS = {
     "composed-identifier": "reported (the identifier hosted in the loop process too, as in lockstep)",
     "processes": "reported",
     "lockstep-composed": ">= 5x faster than real time, = offline to 1e-9",
+    "floor": "reported: two bare rclpy nodes in one process (bench/rclpy_floor.py), the machine's floor",
+    "floor-fifo": "reported: the same with SCHED_FIFO",
 }
 
 HOG = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
@@ -135,6 +138,24 @@ def case(name, mode, layout, duration, workdir, priority=0, hog=False):
     return result
 
 
+def floor_case(name, duration, priority=0):
+    """The bare rclpy loop (bench/rclpy_floor.py) in a process of its own, in the same session."""
+    script = Path(__file__).resolve().parent / "rclpy_floor.py"
+    cmd = [sys.executable, str(script), "--seconds", str(duration), "--priority", str(priority)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120 + 2 * duration, check=True)
+    floor = json.loads(r.stdout.strip().splitlines()[-1])
+    return {
+        "case": name,
+        "target": TARGETS[name],
+        "mode": "realtime",
+        "layout": "bare",
+        "sim_seconds": duration,
+        "cpu_fraction": {"floor": floor.pop("cpu_fraction")},
+        "recording_gaps": {},
+        **floor,
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="sample time of each real-time case (s)")
@@ -153,7 +174,18 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="avc-graph-bench-") as work:
         for name, mode, layout, duration, priority, hog in cases:
             print(f"running {name} ({duration:g} s of sample time) ...", flush=True)
-            results.append(case(name, mode, layout, duration, work, priority, hog))
+            try:
+                results.append(case(name, mode, layout, duration, work, priority, hog))
+            except Exception as e:  # noqa: BLE001 - a failed case is reported, the others still run
+                kept = Path(__file__).resolve().parent / "results" / f"failed-{name}"
+                shutil.rmtree(kept, ignore_errors=True)
+                if (Path(work) / name / "logs").exists():
+                    shutil.copytree(Path(work) / name / "logs", kept)
+                print(f"{name} failed: {e} (its logs: {kept})", flush=True)
+                results.append({"case": name, "target": TARGETS[name], "mode": mode, "layout": layout, "error": str(e)})
+        for name, priority in (("floor", 0), ("floor-fifo", args.priority)):
+            print(f"running {name} ({args.seconds:g} s) ...", flush=True)
+            results.append(floor_case(name, args.seconds, priority))
 
     from rich.console import Console
     from rich.table import Table
@@ -168,6 +200,15 @@ def main() -> int:
         return "-" if v is None else format(v, fmt)
 
     for r in results:
+        if "error" in r:
+            table.add_row(r["case"], r["target"], *(["-"] * 7), "failed: " + r["error"].splitlines()[0][:40])
+            continue
+        if r["layout"] == "bare":
+            late = f"{f(r['late_command_fraction'], '.3%')} ({r['late_commands']})"
+            p50, p99, mx = (f(r[k], ".3f") for k in ("latency_p50_ms", "latency_p99_ms", "latency_max_ms"))
+            cpu = f(r["cpu_fraction"]["floor"], ".0%")
+            table.add_row(r["case"], r["target"], "-", "-", p50, p99, mx, late, "-", cpu)
+            continue
         cpu = r["cpu_fraction"]
         loop = "loop_container" if r["layout"] == "composed" else "plant_node"
         late = f"{f(r['late_command_fraction'], '.3%')} ({f(r['late_commands'], '.0f')})"
