@@ -60,6 +60,30 @@ def test_delivery_runs_through_the_executor_in_order_and_never_inside_the_sender
     assert d.local_subscriber_count("/avc/state", State) == 2
 
 
+def test_a_chain_of_deliveries_runs_in_tasks_of_a_bounded_size_so_other_events_get_their_turn():
+    """A lockstep loop delivers on and on (state, force, next state, ...): one task runs at most BUDGET of
+    them, then queues a new task behind what else the executor has (here a timer's event)."""
+    d = intra.IntraProcess()
+    ex = RecordingExecutor()
+    d.attach(ex)
+    order = []
+
+    def hop(data):
+        k = int(data)
+        order.append(k)
+        if k == 0:
+            ex.create_task(lambda: order.append("timer"))  # another event, queued meanwhile
+        if k < 40:
+            d.deliver("/t", State, str(k + 1).encode())
+
+    d.subscribe("/t", State, hop)
+    d.deliver("/t", State, b"0")
+    assert len(ex.tasks) == 1  # one task for the deliveries, however many
+    ex.run()
+    assert order == [*range(d.BUDGET), "timer", *range(d.BUDGET, 41)]
+    assert not d.scheduled and not d.queue
+
+
 def test_held_publications_go_out_in_order_at_release_and_slack_jobs_one_per_sample():
     d = intra.IntraProcess()
     d.attach(RecordingExecutor())

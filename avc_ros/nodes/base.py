@@ -47,6 +47,7 @@ class AvcNode(SchemaParameters, Node):
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.sent: dict = {}
+        self.topic_of: dict = {}
         self.pub_diag = self.publisher(DiagnosticArray, ifc.DIAGNOSTICS_TOPIC, stream_qos(100, transient_local=True))
         self.create_timer(1.0, self.on_diagnostics_timer, clock=steady_clock())
         self.flush_publishers = [self.pub_diag]
@@ -56,6 +57,7 @@ class AvcNode(SchemaParameters, Node):
         """A publisher whose messages ``send`` counts."""
         pub = self.create_publisher(cls, topic, qos)
         self.sent[pub] = 0
+        self.topic_of[pub] = pub.topic_name  # resolved; the property asks rcl each time
         if self.intra is not None:
             self.intra.advertise(pub.topic_name, cls)
         return pub
@@ -66,7 +68,7 @@ class AvcNode(SchemaParameters, Node):
         self.sent[pub] += 1
         intra = self.intra
         if intra is not None:
-            intra.deliver(pub.topic_name, pub.msg_type, msg)
+            intra.deliver(self.topic_of[pub], pub.msg_type, msg)
             if intra.held:
                 intra.deferred.append((pub, msg))
                 return

@@ -12,9 +12,9 @@ p99, the force 39 / 236 us.
 With intra-process delivery (``loop_container``'s ``intra_process``, on by
 default) a message one hosted node sends on a topic another hosted node
 subscribes to is handed to that subscription's callback, as the same
-serialized bytes, through the executor (``create_task``: the callback runs
-after the sending callback returns, in the order sent, as a subscription
-callback would; never re-entrantly). Everything else is as before:
+serialized bytes, through the executor (a task, ``create_task``, runs the
+queued deliveries: the callback runs after the sending callback returns, in the
+order sent, as a subscription callback would; never re-entrantly). Everything else is as before:
 
 - Every message is still published on its topic for the other processes (the
   recorder records exactly what was sent, and a node in another process sees
@@ -85,13 +85,15 @@ class IntraProcess:
     """The intra-process delivery of one container: hosted publishers, subscribers, the executor."""
 
     POLL = 1.0  # s (wall) between checks for a publisher outside the hosted nodes
+    BUDGET = 16  # deliveries one executor task runs (a lockstep sample is four)
 
     def __init__(self):
         self.subscribers: dict[tuple[str, type], list[Subscriber]] = {}
         self.publishers: set[tuple[str, type]] = set()
         self.node_names: set[str] = set()  # fully qualified names of the hosted nodes
         self.executor = None
-        self.waiting: list[tuple[Callable, bytes]] = []  # deliveries before the executor was attached
+        self.queue: deque = deque()  # (callback, bytes) to run, in order (drained by _drain tasks)
+        self.scheduled = False  # a _drain task is queued in the executor (or running)
         self.held = False
         self.deferred: list[tuple[object, object]] = []  # (publisher, message) held back from the middleware
         self.paced = False  # a real-time loop runs: periodic work waits for the slack after a sample (in_slack)
@@ -123,9 +125,9 @@ class IntraProcess:
 
     def attach(self, executor) -> None:
         self.executor = executor
-        for callback, data in self.waiting:
-            executor.create_task(self._run, callback, data)
-        self.waiting = []
+        if self.queue:  # deliveries before the executor was attached
+            self.scheduled = True
+            executor.create_task(self._drain)
 
     def has_local_publisher(self, topic: str, cls: type) -> bool:
         return (topic, cls) in self.publishers
@@ -152,12 +154,27 @@ class IntraProcess:
             data = serialize_message(data)
         for sub in subs:
             sub.remember(data)
-            if self.executor is None:
-                self.waiting.append((sub.callback, data))
-            else:
-                self.executor.create_task(self._run, sub.callback, data)
+            self.queue.append((sub.callback, data))
+        if not self.scheduled and self.executor is not None:
+            self.scheduled = True
+            self.executor.create_task(self._drain)
         self.counts["intra_deliveries"] += len(subs)
         return True
+
+    def _drain(self) -> None:
+        """Run queued deliveries in order, those they queue too, up to ``BUDGET``; then leave the executor
+        its other events (timers, the middleware) and go on in a new task. One task for a sample's
+        deliveries, not one each: a task costs about 6 us of the loop's thread (lockstep profile: 13 % of
+        the loop process in the task machinery)."""
+        for _ in range(self.BUDGET):
+            if not self.queue:
+                break
+            callback, data = self.queue.popleft()
+            self._run(callback, data)
+        if self.queue:
+            self.executor.create_task(self._drain)
+        else:
+            self.scheduled = False
 
     def _run(self, callback, data) -> None:
         # an exception escaping a task ends the process in the EventsExecutor of these wheels (a crash, not a
