@@ -40,7 +40,7 @@ from pathlib import Path
 
 from .config import NODE_SECTIONS, Config, params_file_text
 from .graph_plan import LAYOUTS, LOOP, graph_nodes
-from .transport import OFF_LOOP, off_loop_environment
+from .transport import OFF_LOOP, loop_environment, off_loop_environment
 
 #: every node name a run needs on its domain (``avc run``'s own lifecycle client included)
 RUN_NAMES = ("/plant_node", "/controller_node", "/identifier_node", "/recorder_node", f"/{LOOP}", "/avc_run_lifecycle")
@@ -318,6 +318,7 @@ def run_graph(
     off_loop = {
         n: off_loop_environment(env, out, off_loop_transport) for n in order if n in OFF_LOOP and not prefixes[n]
     }
+    off_loop[loop] = loop_environment(env, lockstep)
     procs: dict[str, subprocess.Popen] = {}
     handles = {}
     state = {"stopping": False}

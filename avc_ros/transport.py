@@ -151,3 +151,17 @@ def off_loop_environment(env: dict, directory: Path, transport: str = "udp") -> 
     path = Path(directory) / "fastdds_off_loop.xml"
     path.write_text(SHM_PROFILE if transport == "shm" else LOOPBACK_UDP_PROFILE)
     return {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT", "FASTRTPS_DEFAULT_PROFILES_FILE": str(path)}
+
+
+def loop_environment(env: dict, lockstep: bool) -> dict:
+    """The environment changes for the loop's process: in lockstep, Fast DDS's asynchronous publication mode
+    (unless the user chose a mode or another middleware). In lockstep the pace is the loop's CPU, and 44 % of
+    it went to delivering each message to the recorder inside ``publish``; asynchronously a middleware thread
+    does that on the other core. Five interleaved pairs of 20 s composed runs: 4.27x real time synchronous,
+    4.97x asynchronous (medians), the recording complete and the run equal to ``avc sim`` either way. Not in
+    real time: there the publisher's lock, shared with that thread, gave a p90 of 0.8-1.1 ms per publish."""
+    if not lockstep or env.get("RMW_FASTRTPS_PUBLICATION_MODE"):
+        return {}
+    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return {}
+    return {"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"}

@@ -59,3 +59,12 @@ def test_the_shm_profile_keeps_shared_memory_without_the_frozen_reader_check_and
     assert addresses and set(addresses) == {"127.0.0.1"}
     assert not root.findall(".//f:metatrafficMulticastLocatorList", NS)
     assert not root.findall(".//f:defaultMulticastLocatorList", NS)
+
+
+def test_the_loop_publishes_asynchronously_in_lockstep_only_and_never_against_the_user_s_choice():
+    from avc_ros.transport import loop_environment
+
+    assert loop_environment({}, lockstep=True) == {"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"}
+    assert loop_environment({}, lockstep=False) == {}  # real time: the publisher's lock would be shared
+    assert loop_environment({"RMW_FASTRTPS_PUBLICATION_MODE": "SYNCHRONOUS"}, lockstep=True) == {}
+    assert loop_environment({"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}, lockstep=True) == {}
