@@ -15,7 +15,17 @@ import time
 import numpy as np
 import pytest
 from conftest import DURATION
-from helpers import ROOT, avc, completed_run, env, leftovers, params_file, processes, start_node
+from helpers import (
+    ROOT,
+    DiagnosticsListener,
+    avc,
+    completed_run,
+    env,
+    leftovers,
+    params_file,
+    processes,
+    start_node,
+)
 
 from avc_ros import analysis, bag
 from avc_ros import interfaces as ifc
@@ -478,3 +488,35 @@ def test_by_default_the_recorder_keeps_shared_memory_with_the_frozen_reader_chec
     assert shm, "the recorder receives over shared memory"
     assert rec_env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"  # the profile as it is (loopback only)
     assert not leftovers(str(tmp_path))
+
+
+@pytest.mark.graph
+def test_a_container_without_the_controller_does_not_hold_the_state_back_from_it(tmp_path):
+    """A loop_container hosting the plant and the identifier, the controller in a process of its own: the plant
+    must publish each state at once (it waits for the sample's force only when the controller is hosted; held,
+    the controller got every state a period late and 99.9 % of the commands were late). Realtime, 3 s."""
+    params = params_file(tmp_path, "all.timing_mode=realtime", "plant_node.duration=3.0")
+    section = "/**/loop_container:\n  ros__parameters:\n    nodes: plant_node,identifier_node\n"
+    params.write_text(params.read_text() + section)
+    procs = []
+    listener = DiagnosticsListener()
+    try:
+        start_node(procs, "controller_node", params, log=tmp_path / "controller.log")
+        container = start_node(procs, "container", params, log=tmp_path / "container.log")
+        deadline = time.monotonic() + 90
+        while container.poll() is None and time.monotonic() < deadline:
+            listener.spin(0.1)
+        listener.spin(0.5)
+        assert container.returncode == 0, (tmp_path / "container.log").read_text()
+        plant = listener.diagnostics["avc_ros: plant_node"][2]
+        hosting = listener.diagnostics["avc_ros: loop_container"][2]
+        assert hosting["nodes"] == "plant_node,identifier_node" and hosting["intra_process"] == "True"
+        samples, late = int(plant["samples"]), int(plant["late_commands"])
+        print("samples", samples, "late", late)
+        assert samples > 3000 and late < 0.25 * samples, plant
+    finally:
+        listener.close()
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()

@@ -127,6 +127,9 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         if p["inactive_state_rate"] > 0:
             self.create_timer(1.0 / p["inactive_state_rate"], self.on_inactive_tick, clock=steady_clock())
         self.tick_timer = None
+        # realtime, hosted with the controller: the middleware publications wait for the sample's force. Not
+        # when the force comes from another process: that controller needs the state published at once
+        self.hold_loop = False
         mode = p["timing_mode"]
         self.get_logger().info(
             f"{mode} plant, h = {self.h} s, driver {self.driver.name}, "
@@ -254,7 +257,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.state_bytes = m.encode_state(sec, nsec, s.state, applied)
         # first: it is on the loop's critical path. Hosted with the controller (intra-process), the state's
         # publication for the other processes waits until the sample's force is in (publish_secondary)
-        if self.realtime and self.intra is not None:
+        if self.hold_loop:
             self.intra.hold()
         self.send(self.pub_state, self.state_bytes)
         f = self.driver.true_disturbance()

@@ -51,6 +51,11 @@ class PlantTiming:
         self.started = True
         self.driver.activate()
         self.get_logger().info("graph connected, starting at t = 0")
+        if self.realtime and self.intra is not None:
+            from geometry_msgs.msg import WrenchStamped
+
+            self.hold_loop = self.intra.has_local_publisher(self.sub_command.topic_name, WrenchStamped)
+            self.intra.paced = True  # the hosted nodes' periodic work now waits for the slack after a sample
         if self.driver.synchronous:
             self.publish_sample(self.driver.read(0.0))
             if self.realtime:
@@ -59,8 +64,6 @@ class PlantTiming:
                 self.tick_timer = self.create_timer(self.h, self.on_tick, clock=steady_clock())
         else:
             self.tick_timer = self.create_timer(self.h / 4, self.on_poll, clock=steady_clock())
-        if self.realtime and self.intra is not None:
-            self.intra.paced = True  # the hosted nodes' periodic work now waits for the slack after a sample
 
     def stop_ticking(self) -> None:
         if self.tick_timer is not None:
