@@ -39,6 +39,7 @@ double range for runs of any practical length.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from fractions import Fraction
 from math import comb, factorial
@@ -91,7 +92,14 @@ def derivative_terms(channel: int, weight: int, derivative: int, order: int, sca
 
 
 def _lagrange_moments(nodes: list[int], lower: int, upper: int, max_power: int) -> np.ndarray:
-    """``G[r, m] = int_lower^upper v^r l_m(v) dv`` for the Lagrange basis ``l_m`` on ``nodes`` (exact)."""
+    """``G[r, m] = int_lower^upper v^r l_m(v) dv`` for the Lagrange basis ``l_m`` on ``nodes`` (exact; read-only,
+    computed once per argument set: in exact fractions it cost a receding-window tracker, which builds an
+    integrator per window, about 2.5 us per sample of its update)."""
+    return _lagrange_moments_cached(tuple(nodes), lower, upper, max_power)
+
+
+@functools.lru_cache(maxsize=256)
+def _lagrange_moments_cached(nodes: tuple[int, ...], lower: int, upper: int, max_power: int) -> np.ndarray:
     nodes = [Fraction(v) for v in nodes]
     lo, hi = Fraction(lower), Fraction(upper)
     g = np.zeros((max_power + 1, len(nodes)))
@@ -107,6 +115,7 @@ def _lagrange_moments(nodes: list[int], lower: int, upper: int, max_power: int) 
             poly = new
         for r in range(max_power + 1):
             g[r, m] = float(sum(c * (hi ** (r + d + 1) - lo ** (r + d + 1)) / (r + d + 1) for d, c in enumerate(poly)))
+    g.flags.writeable = False
     return g
 
 
