@@ -19,7 +19,8 @@ order sent, as a subscription callback would; never re-entrantly). Everything el
 - Every message is still published on its topic for the other processes (the
   recorder records exactly what was sent, and a node in another process sees
   the same stream). While the plant holds the loop (:meth:`IntraProcess.hold`,
-  realtime: from the publication of sample k until its force is in), those
+  realtime with the controller hosted: from the publication of sample k until
+  its force is in), those
   publications are queued and go out, in order, when it lets go
   (:meth:`IntraProcess.release`): the middleware's work then no longer
   delays the force.
