@@ -140,8 +140,15 @@ def test_a_short_realtime_composed_run_answers_every_sample(tmp_path, intra_proc
     assert commands <= states
     assert unanswered <= stats["late_commands"], f"{unanswered} samples not answered, {stats['late_commands']} late"
     # every distinct command the controller sent reached the plant: accepted, or refused as too old (a command for
-    # a sample before the previous one, after a stall: issue 13's rule)
-    assert stats["commands_received"] + stats["old_commands"] == len(commands)
+    # a sample before the previous one, after a stall: issue 13's rule). Intra-process delivery is lossless by
+    # construction. Through the middleware the real-time subscriptions are best effort with a 5-deep queue (REP
+    # 2003), which may drop a command in the burst after a stall, by design: a fresh-clone CI run lost 1 of 2262
+    # after a stall of 21 overruns. So there, at most one lost command per overrun.
+    reached = stats["commands_received"] + stats["old_commands"]
+    if intra_process:
+        assert reached == len(commands)
+    else:
+        assert len(commands) - stats["overruns"] <= reached <= len(commands)
     latency = analysis.plant_latency(rec)
     assert latency is not None and len(latency) == stats["commands_received"] and (latency > 0).all()
     assert "latency.png" in r.stdout
