@@ -315,10 +315,10 @@ def run_graph(
     if announce is not None and not os.environ.get("ROS_DOMAIN_ID", "").strip():
         announce(f"ROS domain {lock.domain_id} (ROS_DOMAIN_ID={lock.domain_id} to watch the run)")
     # with udp, the recorder and the live node over UDP on loopback: a frozen one cannot hold the loop back
-    off_loop = {
+    extra_env = {
         n: off_loop_environment(env, out, off_loop_transport) for n in order if n in OFF_LOOP and not prefixes[n]
     }
-    off_loop[loop] = loop_environment(env, lockstep)
+    extra_env[loop] = loop_environment(env, lockstep)
     procs: dict[str, subprocess.Popen] = {}
     handles = {}
     state = {"stopping": False}
@@ -344,7 +344,7 @@ def run_graph(
                 prefixes[node] + commands[node],
                 stdout=handles[node],
                 stderr=subprocess.STDOUT,
-                env={**env, **off_loop.get(node, {})},
+                env={**env, **extra_env.get(node, {})},
                 preexec_fn=_die_with_parent(os.getpid()),
             )
         plant = procs[loop]

@@ -138,6 +138,11 @@ OFF_LOOP = ("recorder_node", "live_node")
 TRANSPORTS = ("shm", "udp")
 
 
+def _fastrtps(env: dict) -> bool:
+    """The run's middleware is Fast DDS (rmw_fastrtps_cpp, the default), which the profiles are for."""
+    return env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") == "rmw_fastrtps_cpp"
+
+
 def off_loop_environment(env: dict, directory: Path, transport: str = "udp") -> dict:
     """The environment changes for an off-loop process, given the run's environment ``env``: the profile of
     ``transport`` (udp: :data:`LOOPBACK_UDP_PROFILE`, shm: :data:`SHM_PROFILE`; written into ``directory``) when
@@ -146,7 +151,7 @@ def off_loop_environment(env: dict, directory: Path, transport: str = "udp") -> 
         raise ValueError(f"off-loop transport {transport!r}: expected one of {', '.join(TRANSPORTS)}")
     if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST" or env.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
         return {}
-    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+    if not _fastrtps(env):
         return {}
     path = Path(directory) / "fastdds_off_loop.xml"
     path.write_text(SHM_PROFILE if transport == "shm" else LOOPBACK_UDP_PROFILE)
@@ -160,8 +165,6 @@ def loop_environment(env: dict, lockstep: bool) -> dict:
     does that on the other core. Five interleaved pairs of 20 s composed runs: 4.27x real time synchronous,
     4.97x asynchronous (medians), the recording complete and the run equal to ``avc sim`` either way. Not in
     real time: there the publisher's lock, shared with that thread, gave a p90 of 0.8-1.1 ms per publish."""
-    if not lockstep or env.get("RMW_FASTRTPS_PUBLICATION_MODE"):
-        return {}
-    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+    if not lockstep or env.get("RMW_FASTRTPS_PUBLICATION_MODE") or not _fastrtps(env):
         return {}
     return {"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"}

@@ -75,10 +75,7 @@ class AvcNode(SchemaParameters, Node):
         pub.publish(msg)
 
     def on_diagnostics_timer(self) -> None:
-        if self.intra is not None:
-            self.intra.in_slack(self.publish_diagnostics)
-        else:
-            self.publish_diagnostics()
+        intra.in_slack(self.intra, self.publish_diagnostics)
 
     def send_diagnostics(self, level: int, message: str, values: dict) -> None:
         """This node's status (named ``avc_ros: NODE``) with ``values`` and the per-topic sent counts."""

@@ -30,7 +30,7 @@ from .. import interfaces as ifc
 from ..config import ConfigError
 from . import intra, realtime
 from .parameters import declare_section
-from .process import spin_until_done, steady_clock
+from .process import ack_timeout, spin_until_done, steady_clock
 from .qos import stream_qos
 from .stats import diagnostic_array
 
@@ -86,10 +86,7 @@ class LoopContainer(Node):
         )
 
     def on_diagnostics_timer(self) -> None:
-        if self.intra is not None:
-            self.intra.in_slack(self.publish_diagnostics)
-        else:
-            self.publish_diagnostics()
+        intra.in_slack(self.intra, self.publish_diagnostics)
 
     def publish_diagnostics(self) -> None:
         refused = any(str(v).startswith(("refused", "demoted")) for v in self.rt.values())
@@ -103,8 +100,6 @@ class LoopContainer(Node):
         self.pub_diag.publish(diagnostic_array(self, "avc_ros: loop_container", 1 if refused else 0, text, values))
 
     def close(self) -> None:
-        from .process import ack_timeout
-
         self.publish_diagnostics()
         self.pub_diag.wait_for_all_acked(ack_timeout())
 

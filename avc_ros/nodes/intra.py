@@ -221,6 +221,14 @@ class IntraProcess:
             self.slack_jobs.popleft()()
 
 
+def in_slack(delivery: IntraProcess | None, job: Callable[[], None]) -> None:
+    """``job`` in the slack of ``delivery``'s loop (:meth:`IntraProcess.in_slack`), or now without one."""
+    if delivery is None:
+        job()
+    else:
+        delivery.in_slack(job)
+
+
 def enable() -> IntraProcess:
     """Nodes constructed from now on (until :func:`disable`) share this delivery."""
     global _current

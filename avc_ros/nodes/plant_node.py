@@ -243,7 +243,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         need = self.p["wait_for_subscribers"]
         subscribers = self.pub_state.get_subscription_count()
         if self.intra is not None:  # hosted subscribers without a middleware subscription count too
-            subscribers += self.intra.local_subscriber_count(self.pub_state.topic_name, self.pub_state.msg_type)
+            subscribers += self.intra.local_subscriber_count(self.topic_of[self.pub_state], self.pub_state.msg_type)
         return subscribers >= need and self.count_publishers(self.sub_command.topic_name) >= (1 if need else 0)
 
     # -- the sample ------------------------------------------------------------------------

@@ -52,9 +52,7 @@ class PlantTiming:
         self.driver.activate()
         self.get_logger().info("graph connected, starting at t = 0")
         if self.realtime and self.intra is not None:
-            from geometry_msgs.msg import WrenchStamped
-
-            self.hold_loop = self.intra.has_local_publisher(self.sub_command.topic_name, WrenchStamped)
+            self.hold_loop = self.intra.has_local_publisher(self.sub_command.topic_name, self.sub_command.cls)
             self.intra.paced = True  # the hosted nodes' periodic work now waits for the slack after a sample
         if self.driver.synchronous:
             self.publish_sample(self.driver.read(0.0))
