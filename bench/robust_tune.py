@@ -7,9 +7,9 @@ The benchmark (bench/robustness_bench.py) scores the +-10 % corners, omega 8/12/
 ``algebraic_tracking``, of ``algebraic_ekf`` (its random walks and its x1 noise factor) and of the ``robust``
 law were chosen on *this* set instead: corners at +-9.5 % with c1 = c2 = 1.5 N s/m and random sign patterns
 (seed 7), interior random parameters (seed 11), each of m1, m2, k1, k2 alone at +-9.5 % and c1 = 1.5 N s/m
-alone, encoders at omega 9, 10 and 14 rad/s with phases 0.5, 2.5, 4.5 rad, a step 11 -> 14 rad/s (nominal and
-with a corner), an amplitude step 2 -> 2.8 N, a chirp 9 -> 13 rad/s and no disturbance. Prints the worst case
-per group.
+alone, encoders at omega 9, 10 and 14 rad/s with phases 0.5, 2.5, 4.5 rad, a step 11 -> 14 rad/s (nominal
+and with four of those corners), an amplitude step 2 -> 2.8 N, a chirp 9 -> 13 rad/s and no disturbance. Prints
+the worst case per group.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def dev_sets() -> dict[str, list[dict]]:
             for w in (9.0, 10.0, 14.0)
             for ph in (0.5, 2.5, 4.5)
         ],
-        "step": [{"plant": step, "duration": 22.0}, {"plant": step | corners[0], "duration": 22.0}],
+        "step": [{"plant": step, "duration": 22.0}] + [{"plant": step | c, "duration": 22.0} for c in corners[:4]],
         "amp_chirp": [
             {
                 "plant": dict(

@@ -135,6 +135,45 @@ def test_lumped_force_observer_recovers_the_disturbance_and_a_model_error():
     assert damping > 0.05 and worst < 0.05 * damping
 
 
+def _observer_through_a_step(boost: float, counts_per_meter: float = 0.0, change: float = 3.0, duration: float = 4.0):
+    """Open loop, internal model held at 12 rad/s while the disturbance steps (phase-continuous) to 15 rad/s at
+    ``change``; positions exact or quantized. Returns the primary observer, when it first ran boosted, and its
+    worst lumped-force error over [change + 0.05, change + 0.5] s."""
+    plant = TwoDofPlant(P, VaryingDisturbance(2.0, 12.0, 0.7, "step", change, 15.0, 2.0))
+    obs = CartObservers(P, H, {"observer_omega_initial": 12.0, "observer_boost_bandwidth": boost})
+    first, worst = None, 0.0
+    for k in range(int(duration / H)):
+        t = k * H
+        x1, _v1, x2, _v2 = plant.state
+        if counts_per_meter:
+            x1, x2 = round(x1 * counts_per_meter) / counts_per_meter, round(x2 * counts_per_meter) / counts_per_meter
+        obs.update(x1, x2, 0.5 * math.sin(7.0 * (t - H)) if k else 0.0)
+        if first is None and obs.primary.boosted:
+            first = t
+        if change + 0.05 <= t <= change + 0.5:
+            worst = max(worst, abs(obs.primary.lumped_force()[0] - plant.disturbance.force(t)))
+        plant.step(0.5 * math.sin(7.0 * t), H)
+    return obs.primary, first, worst
+
+
+def test_the_boost_fires_at_a_change_the_internal_model_misses_and_follows_it_closer():
+    plain, never, slow = _observer_through_a_step(0.0)
+    boosted, first, fast = _observer_through_a_step(180.0)
+    assert never is None and plain.boosts == 0
+    # nothing before the change (the first 2 s learn the level), then within a few samples of it
+    assert first is not None and 3.0 <= first < 3.03 and boosted.boosts >= 1
+    # a lumped force at a frequency the internal model lacks: the error falls steeply with the error poles'
+    # bandwidth (5-fold poles at 180 against 60 rad/s; measured 21x)
+    assert slow > 0.02 and fast < 0.2 * slow
+
+
+def test_the_boost_never_fires_on_encoder_quantization():
+    # ECP encoders (226,630 counts/m): the innovations stay within a count, with or without the change
+    for change in (3.0, 100.0):
+        primary, first, _ = _observer_through_a_step(180.0, 226630.0, change=change, duration=6.0)
+        assert first is None and primary.boosts == 0 and primary.boosted_samples == 0
+
+
 # -- the tracking estimator -----------------------------------------------------------------------------
 def _synthetic_window(n, omega, x_amp=1e-3, x_omega=9.0):
     """x1 with an arbitrary free motion and phi = y - m1 x1'' for y = 0.4 + sin(omega tau + 0.7) (exact)."""

@@ -50,6 +50,11 @@ class ControlLaw:
     def reset(self) -> None:
         """Forget what the law remembers of earlier samples (the state stream's time base moved)."""
 
+    @property
+    def counters(self) -> dict[str, int]:
+        """Counts of the law's own events, for the controller's diagnostics (none here)."""
+        return {}
+
 
 class CertaintyEquivalence(ControlLaw):
     """Eq. (23): u from the flatness law with f_e, f_e', f_e'' of the latched estimate (zeros before there is
@@ -125,6 +130,10 @@ class DelayCompensated(ControlLaw):
     def set_force_limit(self, limit: float) -> None:
         self.law.set_force_limit(limit)
         self.force_limit = self.law.force_limit
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return self.law.counters
 
     def reset(self) -> None:
         self.pending = 0.0

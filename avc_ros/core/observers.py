@@ -26,6 +26,17 @@ an error that grows with the mismatch -- which is why a frequency tracker refres
 
 The lumped force on the cart is m (c + p), with derivatives m q and -m omega_e^2 p: what the flatness law
 of eq. (23) takes as f, f', f''.
+
+**Boost.** The bandwidth trades noise for how fast the estimate follows a lumped force its internal model
+does not hold (a frequency step before omega_e has followed it). The primary observer therefore runs a second
+gain, designed for ``observer_boost_bandwidth``, while its innovations stand far above their own level: the
+innovation power (a 20 ms mean) is compared with a level learnt in the log domain that rises in 0.2 s and
+falls in 5 s, so that it rides the top of the sensor's own noise. More than ``observer_boost_ratio`` (in rms)
+above it, and not in the first 2 s, the boost runs for ``observer_boost_hold``, extended while the internal
+model's omega still moves by more than 1e-3 (relative) since the last extension. Encoder quantization keeps the
+innovations within a count, so there the boost never fires (measured on every encoder case of the benchmark);
+with clean positions it fires at a change within a few samples. Both gains put the error poles inside the unit
+circle, and the state carries over between them.
 """
 
 from __future__ import annotations
@@ -43,6 +54,18 @@ PARAMS: dict[str, Param] = {
     "observer_bandwidth_primary": Param(60.0, "rad/s, pole (5-fold) of the primary-mass observer's error", "positive"),
     "observer_bandwidth_absorber": Param(
         60.0, "rad/s, pole (5-fold) of the absorber-mass observer's error", "positive"
+    ),
+    "observer_boost_bandwidth": Param(
+        180.0,
+        "rad/s, pole (5-fold) of the primary observer's error while its innovations stand far above their own "
+        "learnt level (a change its internal model does not hold); 0 = never boosted",
+        "nonnegative",
+    ),
+    "observer_boost_ratio": Param(
+        10.0, "rms innovation over its learnt level above which the primary observer is boosted", "positive"
+    ),
+    "observer_boost_hold": Param(
+        0.5, "s the boost lasts once triggered (extended while the internal model's omega still moves)", "nonnegative"
     ),
     "observer_omega_initial": Param(
         10.0, "rad/s, internal-model frequency before an estimate of omega is available", "positive"
@@ -92,6 +115,18 @@ def exact_design(omega: float, h: float, bandwidth: float) -> tuple[float, ...] 
 
 
 _TABLES: dict[tuple, DesignTable] = {}
+
+#: The boost's innovation statistics (module docstring), in s: the time constant of the innovation power's mean,
+#: the rise and fall time constants of its learnt level (log domain), and how long the level is learnt before
+#: the boost may fire
+BOOST_FAST_TIME = 0.02
+BOOST_LEVEL_RISE = 0.2
+BOOST_LEVEL_FALL = 5.0
+BOOST_LEARN_TIME = 2.0
+#: the smallest innovation (m) that counts: below a tenth of a nanometre it is rounding, not measurement
+BOOST_FLOOR = 1e-10
+#: relative step of the internal model's omega that extends a running boost (the estimate has not settled)
+BOOST_SETTLE = 1e-3
 
 
 class DesignTable:
@@ -162,14 +197,36 @@ class LumpedForceObserver:
         rad/s, initial internal-model frequency.
     """
 
-    def __init__(self, mass: float, sample_period: float, bandwidth: float, omega: float, table=None):
+    def __init__(
+        self,
+        mass: float,
+        sample_period: float,
+        bandwidth: float,
+        omega: float,
+        table=None,
+        boost_bandwidth: float = 0.0,
+        boost_table=None,
+        boost_ratio: float = 10.0,
+        boost_hold: float = 0.5,
+    ):
         self.mass = float(mass)
         self.h = float(sample_period)
         self.bandwidth = float(bandwidth)
         self.table: DesignTable | None = table
+        self.boost_bandwidth = float(boost_bandwidth)
+        self.boost_table: DesignTable | None = boost_table
+        self._boost_log_ratio = 2.0 * math.log(boost_ratio)  # on the squared innovation
+        self._fast = 1.0 - math.exp(-self.h / BOOST_FAST_TIME)
+        self._rise = 1.0 - math.exp(-self.h / BOOST_LEVEL_RISE)
+        self._fall = 1.0 - math.exp(-self.h / BOOST_LEVEL_FALL)
+        self._hold = max(1, int(round(boost_hold / self.h)))
         self.omega = 0.0
         self.xi = [0.0] * 5
         self._started = False
+        self.boosted = False
+        self._held = 0
+        self.boosts = 0  # times the boost fired
+        self.boosted_samples = 0  # samples run with the boosted gain
         self.exact_designs = 0  # designs computed on the spot (omega outside the table)
         self.set_omega(omega)
 
@@ -192,10 +249,25 @@ class LumpedForceObserver:
         self._bd = d[14:19]
         self._g1 = d[19:24]
         self._l = d[24:29]
+        self._l_boost = self._l
+        if self.boost_bandwidth > 0.0:
+            b = self.boost_table.design(omega) if self.boost_table is not None else None
+            if b is None:
+                b = exact_design(omega, self.h, self.boost_bandwidth)
+                self.exact_designs += 1
+            if b is not None:
+                self._l_boost = b[24:29]
+
+    def extend_boost(self) -> None:
+        """Keep a running boost for another hold time (the internal model has not settled)."""
+        if self.boosted:
+            self._held = self._hold
 
     def reset(self) -> None:
         self.xi = [0.0] * 5
         self._started = False
+        self.boosted = False
+        self._held = 0
 
     def update(self, x: float, a_prev: float, a_now: float) -> None:
         """One sample: the position x (m) measured now; the known acceleration (m/s^2) at the previous sample
@@ -203,6 +275,9 @@ class LumpedForceObserver:
         if not self._started:
             self.xi = [x, 0.0, 0.0, 0.0, 0.0]
             self._started = True
+            self._e2 = BOOST_FLOOR * BOOST_FLOOR
+            self._level = math.log(self._e2)
+            self._learning = int(round(BOOST_LEARN_TIME / self.h))
             return
         xi = self.xi
         x0, x1, x2, x3, x4 = xi
@@ -215,6 +290,25 @@ class LumpedForceObserver:
         p3 = a33 * x3 + a34 * x4
         p4 = a43 * x3 + a44 * x4
         e = x - p0
+        if self.boost_bandwidth > 0.0 and math.isfinite(e):
+            # the innovation power (a 20 ms mean) against its own level, learnt in the log domain: rising in 0.2 s,
+            # falling in 5 s, so the level rides the top of the sensor's noise; far above it is a change the
+            # internal model does not hold
+            e2 = self._e2 = self._e2 + self._fast * (max(e * e, BOOST_FLOOR * BOOST_FLOOR) - self._e2)
+            log_e2 = math.log(e2)
+            d = log_e2 - self._level
+            self._level += (self._rise if d > 0.0 else self._fall) * d
+            if self._learning > 0:  # no level learnt yet: nothing to stand above
+                self._learning -= 1
+            elif log_e2 - self._level > self._boost_log_ratio:
+                self.boosts += not self._held
+                self._held = self._hold
+            elif self._held > 0:
+                self._held -= 1
+            self.boosted = self._held > 0
+            if self.boosted:
+                gl = self._l_boost
+                self.boosted_samples += 1
         new = [p0 + gl[0] * e, p1 + gl[1] * e, x2 + gl[2] * e, p3 + gl[3] * e, p4 + gl[4] * e]
         if math.isfinite(new[0] + new[1] + new[2] + new[3] + new[4]):
             self.xi = new
@@ -261,17 +355,29 @@ class CartObservers:
         w0 = get("observer_omega_initial")
         grid = (get("observer_table_min"), get("observer_table_max"), get("observer_table_step"))
 
-        def make(mass, bandwidth):
+        def make(mass, bandwidth, boost=0.0):
             table = DesignTable.get(sample_period, bandwidth, *grid)
-            return LumpedForceObserver(mass, sample_period, bandwidth, w0, table)
+            boost_table = DesignTable.get(sample_period, boost, *grid) if boost > 0.0 else None
+            return LumpedForceObserver(
+                mass,
+                sample_period,
+                bandwidth,
+                w0,
+                table,
+                boost,
+                boost_table,
+                get("observer_boost_ratio"),
+                get("observer_boost_hold"),
+            )
 
-        self.primary = make(model.m1, get("observer_bandwidth_primary"))
+        self.primary = make(model.m1, get("observer_bandwidth_primary"), get("observer_boost_bandwidth"))
         self.absorber = make(model.m2, get("observer_bandwidth_absorber")) if absorber else None
         self.refresh = int(get("observer_refresh_samples"))
         self.tolerance = get("observer_refresh_tolerance")
         self._count = 0
         self._prev: tuple[float, float] | None = None
         self.omega_model = w0
+        self._boost_ref = w0  # the internal model's omega when the running boost was last extended
 
     def set_omega(self, omega: float | None) -> None:
         """Offer the current omega estimate (rad/s); the internal models follow it every ``refresh`` samples."""
@@ -282,6 +388,12 @@ class CartObservers:
             self._count = 0
             if abs(omega - self.omega_model) <= self.tolerance * self.omega_model:
                 return
+            ref = self._boost_ref
+            if not self.primary.boosted:
+                self._boost_ref = omega
+            elif abs(omega - ref) > BOOST_SETTLE * ref:
+                self.primary.extend_boost()  # the internal model is still moving: keep the observer fast
+                self._boost_ref = omega
             self.omega_model = omega
             self.primary.set_omega(omega)
             if self.absorber is not None:

@@ -221,6 +221,14 @@ class RobustController(ControlLaw):
     def set_force_limit(self, limit: float) -> None:
         self.force_limit = self.law.force_limit = float(limit)
 
+    @property
+    def counters(self) -> dict[str, int]:
+        """How often the primary observer's boost fired, and the samples it ran boosted."""
+        primary = self.observers.primary if self.observers is not None else None
+        if primary is None:
+            return {}
+        return {"observer_boosts": primary.boosts, "observer_boosted_samples": primary.boosted_samples}
+
     def force(self, t: float, state: CartState, reference, estimate: EstimatorStatus | None, applied: float) -> float:
         x1, x2 = state.x1, state.x2
         acquired = estimate is not None and estimate.latched is not None

@@ -225,6 +225,7 @@ class ControllerNode(AvcNode):
             "estimate_latched": latched is not None,
             "omega_used": latched.omega if latched is not None else None,
             **self.counts,
+            **self.law.counters,
         }
         if self.stale:
             level, text = 2, f"no state for more than {self.p['state_timeout']} s; not commanding"
