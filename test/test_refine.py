@@ -48,23 +48,33 @@ def test_polish_recovers_omega_and_the_state_from_exact_positions():
 
 def test_polish_linearises_about_the_operating_point():
     """Held far from the origin (x1 at 10 mm needs the absorber spring at 50 mm), the cubic springs' tangent
-    stiffness is 0.19 % above k2: the fit linearised about the buffer's mean finds omega to 5e-5 (what is left,
-    2.1e-5, is the spring's second-order term about the mean while the absorber swings by 15 mm; the fit's own
-    standard deviation at the encoder's noise is 6e-4)."""
-    n = 400
-    plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 15.0, 0.2), state=(0.01, 0.0, 0.06, 0.0))
-    u = 10.0 + 1.5 * np.sin(7.0 * np.arange(n - 1) * H)  # 10 N holds x1 at 10 mm through the absorber spring
-    x1, x2 = np.empty(n), np.empty(n)
-    for k in range(n):
-        x1[k], _, x2[k], _ = plant.state
-        if k < n - 1:
-            plant.step(float(u[k]), H)
+    stiffness is 0.19 % above k2. Linearised about the buffer's mean, with what the tangents leave out as known
+    forces evaluated on the positions, the fit is exact to rounding on exact positions. The tangents alone leave
+    the spring's second-order term while the absorber swings by 15 mm: 2.1e-5 in omega over 0.35 s, and over 1 s
+    a residual above 3 times the encoder's noise, which the estimator's model gate would take for a wrong model.
+    (The fit's own standard deviation at the encoder's noise is 6e-4 over 0.35 s.)"""
+
+    def positions(n):
+        plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 15.0, 0.2), state=(0.01, 0.0, 0.06, 0.0))
+        u = 10.0 + 1.5 * np.sin(7.0 * np.arange(n - 1) * H)  # 10 N holds x1 at 10 mm through the absorber spring
+        x1, x2 = np.empty(n), np.empty(n)
+        for k in range(n):
+            x1[k], _, x2[k], _ = plant.state
+            if k < n - 1:
+                plant.step(float(u[k]), H)
+        return x1, x2, u
+
+    x1, x2, u = positions(400)
     res = output_error_polish(P, H, x1, x2, u, 15.3, SIGMA)
-    assert abs(res.omega - 15.0) / 15.0 < 5e-5
-    assert res.rms < 0.2 * SIGMA
+    assert abs(res.omega - 15.0) / 15.0 < 1e-7 and res.rms < 1e-3 * SIGMA
+    tangent = output_error_polish(P, H, x1, x2, u, 15.3, SIGMA, remainders=False)
+    assert 5e-6 < abs(tangent.omega - 15.0) / 15.0 < 5e-5 and tangent.rms < 0.2 * SIGMA
     linear_only = TwoDofParameters(k1p=0.0, k2p=0.0)  # a model without the cubic terms misses by far more
     res0 = output_error_polish(linear_only, H, x1, x2, u, 15.3, SIGMA)
-    assert abs(res0.omega - 15.0) / 15.0 > 10 * abs(res.omega - 15.0) / 15.0
+    assert abs(res0.omega - 15.0) / 15.0 > 10 * abs(tangent.omega - 15.0) / 15.0
+    x1, x2, u = positions(1132)
+    assert output_error_polish(P, H, x1, x2, u, 15.3, SIGMA).rms < 1e-3 * SIGMA
+    assert output_error_polish(P, H, x1, x2, u, 15.3, SIGMA, remainders=False).rms > 3.0 * SIGMA
 
 
 def test_polish_covariance_is_the_cramer_rao_bound_and_the_scatter_agrees():
@@ -134,6 +144,33 @@ def test_encoder_targets_at_0_3_and_1_s_in_the_loop():
     assert m["amplitude_rel_err"]["1.0"] <= 1e-3
     t = _loop("tracking", plant, 1.2)
     assert t["omega_rel_err"]["0.3"] > 1e-2 and t["omega_rel_err"]["1.0"] > 1e-4
+
+
+def test_the_refit_at_1_s_brings_the_encoder_case_the_filter_misses_near_the_bound():
+    """The benchmark's worst encoder case for omega at 1 s (8 rad/s, phase pi/3): the filter from the latch's
+    polish ends 1.1e-4 off, above the target of 1e-4; the polish run again on the whole second (refit_time), from
+    which the filter restarts, is 1.6e-5 off (the bound of bench/encoder_bound.py there: 1.5e-5)."""
+    import robustness_bench as rb
+
+    from avc_ros.core import scenario as sc
+    from avc_ros.core.simulation import simulate_closed_loop
+    from avc_ros.core.trajectory import BezierTrajectory
+
+    plant = {**rb.PLANT_DEFAULTS, **rb.NOMINAL, "encoder_counts_per_meter": 226630.0, "velocity_from_positions": True}
+    plant.update(disturbance_frequency=8.0, disturbance_phase=math.pi / 3)
+    errors, counters = {}, {}
+    for refit in (1.0, 0.0):
+        variant = {"law": "robust", "method": "algebraic_ekf", "estimator": {"refit_time": refit}}
+        est, ctrl = rb.build_loop({"variant": variant}, P)
+        traj = BezierTrajectory(0.01, 5.0, 10.0)
+        res = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), est, ctrl, traj, H, 1.05)
+        t, omega = res.series["t"], res.series["omega_e"]
+        errors[refit] = abs(omega[np.searchsorted(t, 1.0)] - 8.0) / 8.0
+        counters[refit] = est.counters
+    assert counters[1.0]["refits"] == 1 and counters[0.0]["refits"] == 0
+    assert counters[1.0]["polishes"] == counters[0.0]["polishes"] == 1
+    assert errors[1.0] <= 1e-4 < errors[0.0]
+    assert errors[1.0] < errors[0.0] / 3.0
 
 
 def test_a_model_the_positions_refute_falls_back_to_the_model_free_refinement_exactly():

@@ -9,7 +9,9 @@ force u the actuator applied nor weighs the two positions by what they carry. Tw
    acquisition began, fit the seven unknowns (omega, the disturbance's two quadratures and the initial
    state x1, v1, x2, v2) to both measured positions, u known: the maximum-likelihood estimate under white
    quantization noise. The plant is the model of eq. (8) linearised about the samples' mean positions
-   (:func:`augmented_matrices`: the cubic springs' tangent stiffness and what it leaves over), augmented
+   (:func:`augmented_matrices`: the cubic springs' tangent stiffness and what it leaves over), what the
+   tangents leave out of the cubic springs entering as known forces evaluated on the measured positions
+   (:func:`tangent_remainders`), augmented
    with the harmonic oscillator of the disturbance, f = p, p' = omega q, q' = -omega p; discretised exactly
    for u held over each sample (:func:`~avc_ros.core.linsys.discretize`). For a given omega the positions are linear in
    the other six unknowns, so they are solved by least squares and only omega is searched (variable
@@ -80,6 +82,28 @@ def augmented_matrices(
     return a, b, c
 
 
+def tangent_remainders(model: TwoDofParameters, x1, x2, present, x1_bar: float, r_bar: float):
+    """What the springs' tangents at (x1_bar, r_bar) leave out, as known forces (N) on m1 and m2 over each interval.
+
+    k1p x1^3 = 3 k1p x1_bar^2 x1 - 2 k1p x1_bar^3 + R1 with R1 = k1p (x1 - x1_bar)^2 (x1 + 2 x1_bar), and the same
+    for the absorber spring in r = x2 - x1 (R2): the force on m1 is R2 - R1, on m2 -R2 (eq. 8's signs). Evaluated
+    on the measured positions (their noise enters only through the small curvature) and averaged over each
+    interval's two ends; an interval next to a lost sample takes its one known end. Over a window of a second
+    the absorber swings +-10 mm about r = 50 mm, and this remainder moves x2 by microns: more than the encoder's
+    noise, so the fit over a long buffer needs it (omega 1.2e-4 against 1.3e-5 in the worst encoder case at 1 s).
+    """
+    x1 = np.where(present, x1, np.nan)
+    r = np.where(present, x2 - x1, np.nan)
+    r1 = model.k1p * (x1 - x1_bar) ** 2 * (x1 + 2.0 * x1_bar)
+    r2 = model.k2p * (r - r_bar) ** 2 * (r + 2.0 * r_bar)
+    out = []
+    for f in (r2 - r1, -r2):
+        a, b = f[:-1], f[1:]
+        mid = np.where(np.isfinite(a) & np.isfinite(b), 0.5 * (a + b), np.where(np.isfinite(a), a, b))
+        out.append(np.nan_to_num(mid))
+    return out
+
+
 def _powers(ad: np.ndarray, n: int, block: int = 32) -> np.ndarray:
     """Ad^k for k = 0 .. n - 1, shape (n, 6, 6): ``block`` powers by products, then block by block (about n / 32
     batched products instead of n)."""
@@ -98,17 +122,23 @@ def _powers(ad: np.ndarray, n: int, block: int = 32) -> np.ndarray:
     return out[:n]
 
 
-def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0):
+def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0, extra=None):
     """Responses of the augmented plant to its six unit initial states, to a unit force over each interval whose
     force is not known (NaN in ``u``), and to the known forces (and the linearisation's constant) from rest.
 
     Returns (g, z_end): g (n, 2, 7 + m) the positions (x1, x2) at every sample for each column (six initial
     states, m unknown forces, the known response last), z_end (6, 7 + m) the state at the last sample. ``u[k]``
-    is held over [t_k, t_k+1]; there are n = len(u) + 1 samples. The state responses are the powers of the
-    discrete transition (:func:`_powers`), the forced ones their convolution with the forces.
+    is held over [t_k, t_k+1]; there are n = len(u) + 1 samples. ``extra`` (optional): two more known forces
+    (N) on m1 and on m2 over each interval, in the known response (:func:`tangent_remainders`). The state
+    responses are the powers of the discrete transition (:func:`_powers`), the forced ones their convolution
+    with the forces.
     """
     a, b, c = augmented_matrices(model, omega, x1_bar, r_bar)
-    ad, bd, _ = discretize(a, np.column_stack((b, c)), h)
+    f1 = np.zeros(6)
+    f1[1] = 1.0 / model.m1
+    f2 = np.zeros(6)
+    f2[3] = 1.0 / model.m2
+    ad, bd, _ = discretize(a, np.column_stack((b, c, f1, f2)), h)
     n = len(u) + 1
     unknown = np.flatnonzero(~np.isfinite(u))
     m = len(unknown)
@@ -120,6 +150,9 @@ def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0):
     for i, row in enumerate((0, 2)):
         # position at k from the forces held over [j, j+1], j < k: sum_j Ad^(k-1-j) b u_j
         g[1:, i, -1] = np.convolve(imp[:, row, 0], known)[: n - 1] + np.cumsum(imp[: n - 1, row, 1])
+        if extra is not None:
+            on_m1 = np.convolve(imp[:, row, 2], extra[0])[: n - 1]
+            g[1:, i, -1] += on_m1 + np.convolve(imp[:, row, 3], extra[1])[: n - 1]
     if m:
         lag = np.arange(n)[:, None] - 1 - unknown[None, :]  # (n, m): k - 1 - j
         after = lag >= 0
@@ -127,6 +160,8 @@ def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0):
     z_end = np.zeros((6, 7 + m))
     z_end[:, :6] = pw[n - 1]
     z_end[:, -1] = imp[n - 2 :: -1, :, 0].T @ known + imp[: n - 1, :, 1].sum(axis=0) if n > 1 else 0.0
+    if extra is not None and n > 1:
+        z_end[:, -1] += imp[n - 2 :: -1, :, 2].T @ extra[0] + imp[n - 2 :: -1, :, 3].T @ extra[1]
     if m:
         z_end[:, 6:-1] = imp[n - 2 - unknown, :, 0].T
     return g, z_end
@@ -156,6 +191,7 @@ def output_error_polish(
     omega_max: float = 1000.0,
     iterations: int = 8,
     present=None,
+    remainders: bool = True,
 ) -> PolishResult | None:
     """Output-error fit of (omega, x1(0), v1(0), x2(0), v2(0), p(0), q(0)) to measured positions (module docstring).
 
@@ -165,8 +201,9 @@ def output_error_polish(
     ``omega0`` (rad/s): the start of the search (the algebraic identifier's latch); ``sigma`` (m): the
     positions' noise standard deviation (for an encoder q / sqrt(12)); the covariance uses the larger of sigma^2
     and the residual variance. ``present`` (bool per sample, optional) marks the samples that arrived: the others'
-    positions are ignored (their forces must still be given). Returns None when the data cannot carry a fit (too
-    short, singular, not finite).
+    positions are ignored (their forces must still be given). ``remainders``: what the springs' tangents leave out
+    enters as known forces (:func:`tangent_remainders`; False: the tangent model alone). Returns None when the data
+    cannot carry a fit (too short, singular, not finite).
     """
     x1 = np.asarray(x1, dtype=float)
     x2 = np.asarray(x2, dtype=float)
@@ -182,11 +219,12 @@ def output_error_polish(
     h = float(sample_period)
     x1_bar, r_bar = float(np.mean(x1[keep])), float(np.mean((x2 - x1)[keep]))
     evaluations = 0
+    extra = tangent_remainders(model, x1, x2, keep, x1_bar, r_bar) if remainders else None
 
     def fit(omega):
         nonlocal evaluations
         evaluations += 1
-        g, z_end = _responses(model, h, u, omega, x1_bar, r_bar)
+        g, z_end = _responses(model, h, u, omega, x1_bar, r_bar, extra)
         g = g.reshape(-1, g.shape[-1])[rows]
         gl = g[:, :-1]
         scale = np.sqrt(np.sum(gl * gl, axis=0))
@@ -434,6 +472,12 @@ REFINE_PARAMS: dict[str, Param] = {
     "polish_inflation": Param(
         4.0, "factor on the polish's covariance when the filter starts from it (the fit is linearised)", "positive"
     ),
+    "refit_time": Param(
+        1.0,
+        "s: once the buffer holds this long a stretch since acquisition began (or since a change), the polish runs "
+        "again on all of it and the filter restarts from there, once (0 = never)",
+        "nonnegative",
+    ),
 }
 
 
@@ -470,7 +514,9 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             get("ekf_bias_std"),
             get("ekf_x1_noise_factor"),
         )
-        self._buffer_max = max(16, int(round(1.0 / float(sample_period))) + 1)
+        refit = float(get("refit_time"))
+        self._refit_samples = int(round(refit / float(sample_period))) + 1 if refit > 0.0 else 0
+        self._buffer_max = max(16, int(round(1.0 / float(sample_period))) + 1, self._refit_samples)
         self._buffer_min = max(16, int(round(0.1 / float(sample_period))))
         super().__init__(model, sample_period, params)
 
@@ -485,6 +531,8 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.handovers = 0
         self.nis = 0.0
         self.polish_rms = 0.0
+        self.refits = 0
+        self._refit_due = False  # the buffer keeps filling after the latch until the refit has run
 
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
         known = applied is not None and math.isfinite(applied)
@@ -494,14 +542,14 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             u = self._u_last
         steps = 1 + max(0, self._missing(t))
         acquiring = self._acquiring
-        if acquiring:
+        if acquiring or self._refit_due:
             buf = self._buf
             for _ in range(steps - 1):  # lost samples: no positions, and the forces they reported are unknown
                 buf.append((math.nan, math.nan, math.nan))
             buf.append((state.x1, state.x2, u if known else math.nan))
             if len(buf) > self._buffer_max:
                 del buf[: len(buf) - self._buffer_max]
-        elif self._filtering:
+        if not acquiring and self._filtering:
             ekf = self.ekf
             for _ in range(steps - 1):  # across lost samples: the newest force held, as uncertain as it is
                 ekf.predict(u, self.unknown_force_std)
@@ -518,19 +566,21 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             self._start_filter(t)
         elif self._acquiring and not acquiring:  # a change: identify afresh from this sample on
             self._filtering = False
+            self._refit_due = False
             self._buf = [(state.x1, state.x2, u)]
+        elif self._refit_due and (not self._filtering or len(self._buf) >= self._refit_samples):
+            self._refit()
         if self._filtering:
             self._publish(t)
 
-    def _start_filter(self, t: float) -> None:
+    def _fit_buffer(self) -> PolishResult | None:
+        """The polish on the buffered samples from the current omega (None: too few samples, or no fit)."""
         data = np.array(self._buf)
-        self._buf = []
         present = np.isfinite(data[:, 0]) if len(data) else np.zeros(0, dtype=bool)
         first = int(np.argmax(present)) if present.any() else len(data)
         data, present = data[first:], present[first:]  # (the oldest kept sample may be a lost one)
         if len(data) < self._buffer_min:
-            self.polish_failures += 1
-            return
+            return None
         x1 = np.where(present, data[:, 0], 0.0)
         x2 = np.where(present, data[:, 1], 0.0)
         res = output_error_polish(
@@ -546,12 +596,41 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             present=present,
         )
         if res is None or not self.omega_min <= res.omega <= self.omega_max:
-            self.polish_failures += 1
+            return None
+        return res
+
+    def _refit(self) -> None:
+        """The polish again on the grown buffer (``refit_time``); the filter restarts from it if the model holds.
+
+        Up to about 1 s, while the loop still moves x1 across many counts, both positions' quantization is
+        close to white (bench/encoder_bound.py), and the fit on all the samples is near the bound; the filter,
+        which weighs x1 as a bias (``ekf_x1_noise_factor``) and forgets through its random walks, is not."""
+        self._refit_due = False
+        res = self._fit_buffer() if self._filtering else None
+        self._buf = []
+        if res is None or res.rms > self.gate * self.sigma:
             return
+        self.refits += 1
         self.polish_rms = res.rms
-        if res.rms > self.gate * self.sigma:  # the model does not explain the positions: refine without it
-            self.rejections += 1
+        self.ekf.start(res.state, res.omega, self.inflation * res.covariance)
+
+    def _start_filter(self, t: float) -> None:
+        res = self._fit_buffer()
+        # a refit later only if this one had less than refit_time of samples (the buffer keeps filling until then)
+        self._refit_due = self._refit_samples > len(self._buf)
+        if res is None:
+            self.polish_failures += 1
+        else:
+            self.polish_rms = res.rms
+            if res.rms > self.gate * self.sigma:  # the model does not explain the positions: refine without it
+                self.rejections += 1
+                res = None
+        if res is None:
+            self._refit_due = False
+            self._buf = []
             return
+        if not self._refit_due:
+            self._buf = []
         self.nis = 2.0
         self.polishes += 1
         self.ekf.start(res.state, res.omega, self.inflation * res.covariance)
@@ -589,9 +668,11 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             "polish_failures": self.polish_failures,
             "model_rejections": self.rejections,
             "filter_handovers": self.handovers,
+            "refits": self.refits,
         }
 
     def restart(self) -> None:
         self._filtering = False
+        self._refit_due = False
         self._buf = []
         super().restart()
