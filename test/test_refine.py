@@ -148,8 +148,8 @@ def test_encoder_targets_at_0_3_and_1_s_in_the_loop():
 
 def test_the_refit_at_1_s_brings_the_encoder_case_the_filter_misses_near_the_bound():
     """The benchmark's worst encoder case for omega at 1 s (8 rad/s, phase pi/3): the filter from the latch's
-    polish ends 1.1e-4 off, above the target of 1e-4; the polish run again on the whole second (refit_time), from
-    which the filter restarts, is 1.6e-5 off (the bound of bench/encoder_bound.py there: 1.5e-5)."""
+    polish ends 1.1e-4 off, above the target of 1e-4; the polish run again on the whole second (refit_time), to
+    which the filter's mean moves, is 1.6e-5 off (the bound of bench/encoder_bound.py there: 1.5e-5)."""
     import robustness_bench as rb
 
     from avc_ros.core import scenario as sc

@@ -475,7 +475,7 @@ REFINE_PARAMS: dict[str, Param] = {
     "refit_time": Param(
         1.0,
         "s: once the buffer holds this long a stretch since acquisition began (or since a change), the polish runs "
-        "again on all of it and the filter restarts from there, once (0 = never)",
+        "again on all of it and the filter's mean moves to its result, once (0 = never)",
         "nonnegative",
     ),
 }
@@ -600,11 +600,14 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         return res
 
     def _refit(self) -> None:
-        """The polish again on the grown buffer (``refit_time``); the filter restarts from it if the model holds.
+        """The polish again on the grown buffer (``refit_time``); if the model holds, the filter's mean moves to it.
 
         Up to about 1 s, while the loop still moves x1 across many counts, both positions' quantization is
         close to white (bench/encoder_bound.py), and the fit on all the samples is near the bound; the filter,
-        which weighs x1 as a bias (``ekf_x1_noise_factor``) and forgets through its random walks, is not."""
+        which weighs x1 as a bias (``ekf_x1_noise_factor``) and forgets through its random walks, is not. Only
+        the mean is replaced (the state and omega at the newest sample): the filter keeps its covariance, which
+        holds the same samples' information, and its constant forces. Restarting it from the fit's covariance
+        instead lost that structure (uncontrolled plant, encoders: omega at 5 s 4.1e-6 against 4.2e-7)."""
         self._refit_due = False
         res = self._fit_buffer() if self._filtering else None
         self._buf = []
@@ -612,7 +615,8 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             return
         self.refits += 1
         self.polish_rms = res.rms
-        self.ekf.start(res.state, res.omega, self.inflation * res.covariance)
+        ekf = self.ekf
+        ekf.z = [*map(float, res.state), float(res.omega), *ekf.z[7:]]
 
     def _start_filter(self, t: float) -> None:
         res = self._fit_buffer()
