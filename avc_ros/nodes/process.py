@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
 import gc
 import os
 import signal
@@ -10,6 +12,61 @@ from collections.abc import Callable
 
 from .. import interfaces as ifc
 from ..config import ConfigError
+
+#: s the teardown of a node process may take, from the stop signal (or the end of its run) to its exit: past
+#: it every thread's Python stack goes to stderr and the process exits with status 1 instead of hanging.
+#: A teardown takes under a second (the final diagnostics, up to ``ack_timeout`` per publisher for the
+#: subscribers' acknowledgements, the middleware's shutdown); 10 s is well past that on a loaded machine and
+#: still inside ``avc run``'s grace for the recorder (15 s, graph.py). The recorder's finishing of the bag
+#: is not counted (:func:`teardown_paused`): what is recorded is written whatever it takes.
+TEARDOWN_TIMEOUT = 10.0
+
+
+class TeardownWatchdog:
+    """The bound on a node process's teardown: ``arm()`` starts it (once; later calls keep the deadline),
+    ``paused()`` suspends it for work whose length is the data's (the recorder finishing its bag) and
+    starts a new period after it. faulthandler's own thread does the dump and the exit, so it fires whatever
+    the main thread is blocked in, the GIL held or not."""
+
+    def __init__(self, seconds: float = TEARDOWN_TIMEOUT):
+        self.seconds = seconds
+        self.armed = False
+
+    def arm(self) -> None:
+        if not self.armed:
+            self.armed = True
+            faulthandler.dump_traceback_later(self.seconds, exit=True, file=sys.stderr)
+
+    def disarm(self) -> None:
+        if self.armed:
+            self.armed = False
+            faulthandler.cancel_dump_traceback_later()
+
+    @contextlib.contextmanager
+    def paused(self):
+        if not self.armed:
+            yield
+            return
+        self.disarm()
+        try:
+            yield
+        finally:
+            self.arm()
+
+
+#: the process's watchdog (one per process: faulthandler has one timer)
+watchdog = TeardownWatchdog()
+
+
+def teardown_paused():
+    """Suspend the teardown watchdog while the block runs (a no-op where it is not armed)."""
+    return watchdog.paused()
+
+
+def dump_stacks_on_sigusr1() -> None:
+    """SIGUSR1 writes every thread's Python stack to stderr (the process goes on): how to see where a node
+    process that does not exit waits (``kill -USR1 PID``; the test helpers send it before they give up)."""
+    faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
 
 
 def localhost_default() -> None:
@@ -46,7 +103,9 @@ def run_node(factory: Callable[[], object], argv: list[str] | None = None) -> in
     timer of its own (Python signal handlers run between callbacks). SIGINT and
     SIGTERM complete ``done``, so ``close()`` still runs with the context alive
     (final diagnostics, zero force). An invalid parameter ends with one line
-    naming it and status 2.
+    naming it and status 2. SIGUSR1 dumps every thread's stack to stderr; a
+    teardown longer than :data:`TEARDOWN_TIMEOUT` dumps them and exits with
+    status 1 (:class:`TeardownWatchdog`).
     """
 
     def build():
@@ -64,9 +123,12 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
     ``(status, reason)``; the first node is the primary (its ``done`` and log
     carry the process's outcome). Every node provides ``done`` and ``close()``;
     they are closed in order, the primary first. A ConfigError from ``build``
-    ends with one line naming the parameter and status 2.
+    ends with one line naming the parameter and status 2. The teardown watchdog
+    is armed when the first stop signal arrives or ``run`` returns, and stays
+    armed to the process's exit.
     """
     localhost_default()
+    dump_stacks_on_sigusr1()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -76,6 +138,7 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
     holder: dict = {"nodes": []}
 
     def on_signal(signum, _frame):
+        watchdog.arm()
         nodes = holder["nodes"]
         if not nodes:
             raise KeyboardInterrupt
@@ -107,6 +170,7 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
             if reason:
                 (nodes[0].get_logger().error if status else nodes[0].get_logger().info)(reason)
         finally:
+            watchdog.arm()
             for node in nodes:
                 if not node.done.done():
                     node.done.set_result((ifc.EXIT_OK, "stopped with its process"))
@@ -117,6 +181,7 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         status = ifc.EXIT_INTERRUPTED
     finally:
+        watchdog.arm()
         rclpy.try_shutdown()
         for s, h in old.items():
             signal.signal(s, h)

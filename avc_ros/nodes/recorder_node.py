@@ -29,7 +29,7 @@ from .. import interfaces as ifc
 from ..config import ConfigError, section_of
 from .messages import message_class
 from .parameters import declare_section
-from .process import spin_until_done, steady_clock
+from .process import spin_until_done, steady_clock, teardown_paused
 from .qos import adapted_qos
 
 
@@ -246,12 +246,15 @@ class RecorderNode(Node):
         return status, reason
 
     def close(self) -> None:
+        """Finish the bag. The teardown watchdog (process.py) is paused meanwhile: finishing takes what the
+        data takes, and a recording is never cut short by it."""
         gaps = self.gaps()
         try:
-            self.writer.add_metadata(
-                bag.GAPS_METADATA, {topic: str(sent - recorded) for topic, (sent, recorded) in gaps.items()}
-            )
-            self.writer.close()
+            with teardown_paused():
+                self.writer.add_metadata(
+                    bag.GAPS_METADATA, {topic: str(sent - recorded) for topic, (sent, recorded) in gaps.items()}
+                )
+                self.writer.close()
         except bag.OutputError as e:
             self.get_logger().error(str(e))
         for topic, (sent, recorded) in gaps.items():
