@@ -56,11 +56,43 @@ def processes():
 
 
 def start_node(procs, node: str, params: Path, *extra: str, log: Path | None = None) -> subprocess.Popen:
+    """``python -m avc_ros.nodes.NODE``, its stdout and stderr to ``log`` (kept as ``p.log`` for
+    :func:`exit_status`)."""
     cmd = [sys.executable, "-m", f"avc_ros.nodes.{node}", "--ros-args", "--params-file", str(params), *extra]
     out = open(log, "w") if log else subprocess.DEVNULL
     p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env(), cwd=ROOT)
+    p.log = log
     procs.append(p)
     return p
+
+
+def log_tail(log: Path | None, chars: int = 6000) -> str:
+    """The end of a process's log ("" without one)."""
+    if log is None or not Path(log).exists():
+        return ""
+    return Path(log).read_text(errors="replace")[-chars:]
+
+
+def exit_status(p: subprocess.Popen, timeout: float, log: Path | None = None) -> int:
+    """``p``'s exit status once it exits within ``timeout`` s. A node process that has not: SIGUSR1 (a node
+    process writes every thread's Python stack to stderr, avc_ros/nodes/process.py), a moment for the dump,
+    and an AssertionError with the end of its log (``log``, by default the one :func:`start_node` gave it),
+    so that what it waited in is in the test's report; the caller's cleanup kills it."""
+    try:
+        return p.wait(timeout)
+    except subprocess.TimeoutExpired:
+        pass
+    log = log if log is not None else getattr(p, "log", None)
+    with contextlib.suppress(ProcessLookupError):
+        p.send_signal(signal.SIGUSR1)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        p.wait(2.0)
+    tail = log_tail(log) if log is not None else "(no log kept)"
+    after = "still running" if p.poll() is None else f"then exited with status {p.returncode}"
+    raise AssertionError(
+        f"{' '.join(map(str, p.args))} (pid {p.pid}) had not exited within {timeout} s; SIGUSR1 sent ({after}); "
+        f"its log ends:\n{tail}"
+    )
 
 
 def avc(*args: str, **kw) -> subprocess.CompletedProcess:

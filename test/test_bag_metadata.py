@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from helpers import params_file, processes, start_node
+from helpers import exit_status, log_tail, params_file, processes, start_node
 
 from avc_ros import bag, bagscan
 from avc_ros import interfaces as ifc
@@ -319,7 +319,7 @@ def test_the_recorder_stores_the_send_time_and_the_hash_rclpy_reports(tmp_path):
             node.destroy_node()
             rclpy.shutdown()
         rec.send_signal(signal.SIGINT)
-        assert rec.wait(20) == 0, (tmp_path / "r.log").read_text()
+        assert exit_status(rec, 20) == 0, log_tail(rec.log)
         stop = time.time_ns()
     assert all(h.startswith("RIHS01_") for h in reported.values()), reported
     rows: dict[str, list] = {t: [] for t in GRAPH}

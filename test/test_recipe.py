@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import ROOT, processes
+from helpers import ROOT, exit_status, processes
 
 from avc_ros import bag
 from avc_ros.bag.recover import write_copy
@@ -153,10 +153,10 @@ def test_the_single_node_recipe_records_a_complete_run_from_the_colcon_install(t
                 assert name in watcher.get_node_names(), tails()
                 time.sleep(PAUSE)
             plant = started["plant_node"]
-            assert plant.wait(600) == 0, tails()
+            assert exit_status(plant, 600, logs["plant_node"]) == 0, tails()
             for name in ("identifier_node", "controller_node", "recorder_node"):  # the recorder last
                 started[name].send_signal(signal.SIGINT)
-                assert started[name].wait(30) == 0, tails()
+                assert exit_status(started[name], 30, logs[name]) == 0, tails()
     finally:
         watcher.destroy_node()
         rclpy.shutdown()

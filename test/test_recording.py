@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import DURATION
-from helpers import ROOT, DiagnosticsListener, avc, leftovers, processes, start_node
+from helpers import ROOT, DiagnosticsListener, avc, exit_status, leftovers, log_tail, processes, start_node
 
 from avc_ros import analysis, bag, replay
 from avc_ros.config import load_config
@@ -401,17 +401,19 @@ def test_sigterm_finalises_the_bag_and_sigkill_leaves_a_recoverable_one(tmp_path
     )
     out = tmp_path / "bag"
     with processes() as procs:
-        rec = start_node(procs, "recorder_node", params, "-p", f"output:={out}", "-p", "topics:=/avc/state")
+        rec = start_node(
+            procs, "recorder_node", params, "-p", f"output:={out}", "-p", "topics:=/avc/state", log=tmp_path / "r.log"
+        )
         plant = start_node(procs, "plant_node", params, log=tmp_path / "plant.log")
         deadline = time.monotonic() + 30
         while "graph connected" not in (tmp_path / "plant.log").read_text() and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(4.0)  # about 4500 samples: a few 256 KiB chunks
         rec.send_signal(getattr(signal, how))
-        rec.wait(timeout=20)
-        plant.wait(timeout=30)
+        exit_status(rec, 20)
+        exit_status(plant, 30)
     if how == "SIGTERM":
-        assert rec.returncode == 0
+        assert rec.returncode == 0, log_tail(rec.log)
         got = bag.read_recording(out)
         assert not got.truncated and (out / "metadata.yaml").is_file()
         assert len(got.messages["/avc/state"]) > 3000

@@ -6,7 +6,7 @@ import signal
 import time
 
 import pytest
-from helpers import params_file, processes, start_node
+from helpers import exit_status, log_tail, params_file, processes, start_node
 
 from avc_ros import bag
 from avc_ros import interfaces as ifc
@@ -58,7 +58,7 @@ def test_recorder_adapts_to_default_sensor_data_and_graph_publishers(tmp_path):
             node.destroy_node()
             rclpy.shutdown()
         rec.send_signal(signal.SIGINT)
-        assert rec.wait(20) == 0, (tmp_path / "r.log").read_text()
+        assert exit_status(rec, 20) == 0, log_tail(rec.log)
     r = bag.read_recording(out)
     counts = {t: len(m) for t, m in r.messages.items()}
     assert counts.get("/avc/state") == n and counts.get("/avc/force_command") == n, counts
@@ -96,13 +96,13 @@ def test_two_graphs_in_two_namespaces_each_record_their_own_bag(tmp_path):
             plants[ns] = start_node(
                 procs, "plant_node", params, *ros, "--params-file", str(own), log=tmp_path / f"{ns}-plant.log"
             )
-        for ns, p in plants.items():
-            assert p.wait(120) == 0, (tmp_path / f"{ns}-plant.log").read_text()
+        for p in plants.values():
+            assert exit_status(p, 120) == 0, log_tail(p.log)
         for p in procs:
             if p not in plants.values():
                 p.send_signal(signal.SIGINT)
         for p in procs:
-            assert p.wait(20) == 0
+            assert exit_status(p, 20) == 0, log_tail(p.log)
     n = round(0.1 / 0.000884) + 1
     for ns, f0 in amplitude.items():
         r = bag.read_recording(tmp_path / ns)
