@@ -26,6 +26,7 @@ domain from 0.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import ctypes
 import fcntl
@@ -221,7 +222,9 @@ def graph_environment() -> dict:
 
 def _stop(procs: dict[str, subprocess.Popen], names, grace: float = 5.0, hurry=None) -> None:
     """SIGINT ``names`` (those still running), wait up to ``grace`` s, then SIGKILL; ``hurry()`` true (a
-    second Ctrl-C) cuts the wait to 0.5 s."""
+    second Ctrl-C) cuts the wait to 0.5 s. A node that is still running when its time is up is sent SIGUSR1
+    first and given 0.5 s: it writes every thread's stack to its log (nodes/process.py), the evidence of
+    where it waited."""
     live = [n for n in names if procs.get(n) is not None and procs[n].poll() is None]
     for n in live:
         procs[n].send_signal(signal.SIGINT)
@@ -230,10 +233,20 @@ def _stop(procs: dict[str, subprocess.Popen], names, grace: float = 5.0, hurry=N
         while procs[n].poll() is None:
             limit = 0.5 if hurry is not None and hurry() else grace
             if time.monotonic() - start > limit:
-                procs[n].kill()
-                procs[n].wait()
+                _kill_with_stacks(procs[n])
                 break
             time.sleep(0.02)
+
+
+def _kill_with_stacks(proc: subprocess.Popen, dump_wait: float = 0.5) -> None:
+    """SIGUSR1 (a node dumps its threads' stacks), ``dump_wait`` s, then SIGKILL."""
+    with contextlib.suppress(ProcessLookupError):
+        proc.send_signal(signal.SIGUSR1)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(dump_wait)
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
 
 
 def cpu_seconds(pid: int) -> float | None:
