@@ -147,3 +147,72 @@ def test_the_recorder_finishes_its_bag_with_the_watchdog_paused(tmp_path):
     log = log_tail(p.log)
     assert "watchdog armed while the bag is finished: False" in log and "watchdog armed after: True" in log, log
     assert not bag.read_recording(out).truncated and (out / "metadata.yaml").is_file()
+
+
+@pytest.mark.graph
+def test_the_participant_s_discovery_listener_is_detached_before_teardown(tmp_path):
+    """release_discovery_listener (nodes/participant.py) does what rmw's destroy_participant does first, with a
+    finite timeout: afterwards the node's participant learns of no new endpoint (a topic that a second
+    participant in the same process, the control, does see), and rmw's own set_listener(nullptr) at teardown
+    has nothing left to wait for. Calling it twice is harmless; the process then exits normally."""
+    code = """
+        import subprocess, sys, time
+        import rclpy
+        from rclpy.context import Context
+        from avc_ros.nodes.participant import release_discovery_listener
+
+        PEER = (
+            "import rclpy, sys, time; from std_msgs.msg import Empty; rclpy.init(); "
+            "n = rclpy.create_node('peer'); p = n.create_publisher(Empty, sys.argv[1], 10); time.sleep(120)"
+        )
+
+        def topics(node):
+            return {name for name, _ in node.get_topic_names_and_types()}
+
+        def seen(node, topic, seconds=60.0):
+            end = time.monotonic() + seconds
+            while topic not in topics(node) and time.monotonic() < end:
+                time.sleep(0.05)
+            return topic in topics(node)
+
+        rclpy.init()
+        released = rclpy.create_node("released")
+        control_context = Context()
+        rclpy.init(context=control_context)
+        control = rclpy.create_node("control", context=control_context)
+        peers = [subprocess.Popen([sys.executable, "-c", PEER, "/before_release"])]
+        try:
+            print("before the release, seen:", seen(released, "/before_release"), flush=True)
+            print("release:", release_discovery_listener(released), flush=True)
+            print("again:", release_discovery_listener(released), flush=True)
+            peers.append(subprocess.Popen([sys.executable, "-c", PEER, "/after_release"]))
+            print("the control sees the new topic:", seen(control, "/after_release"), flush=True)
+            time.sleep(1.0)
+            print("the released node sees it:", "/after_release" in topics(released), flush=True)
+        finally:
+            for p in peers:
+                p.kill()
+                p.wait()
+        control.destroy_node()
+        released.destroy_node()
+        rclpy.shutdown(context=control_context)
+        rclpy.shutdown()
+        print("done", flush=True)
+    """
+    p = _python(code, tmp_path / "release.log")
+    try:
+        assert exit_status(p, 120) == 0, log_tail(p.log)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    out = log_tail(p.log)
+    for line in (
+        "before the release, seen: True",
+        "release: released",
+        "again: released",
+        "the control sees the new topic: True",
+        "the released node sees it: False",
+        "done",
+    ):
+        assert line in out, out

@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 from .. import interfaces as ifc
 from ..config import ConfigError
+from .participant import OTHER_MIDDLEWARE, RELEASED, release_discovery_listener
 
 #: s the teardown of a node process may take, from the stop signal (or the end of its run) to its exit: past
 #: it every thread's Python stack goes to stderr and the process exits with status 1 instead of hanging.
@@ -176,6 +177,14 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
                     node.done.set_result((ifc.EXIT_OK, "stopped with its process"))
             for node in nodes:
                 node.close()
+            # before the middleware destroys the participant: its own wait for discovery callbacks spins in
+            # these wheels and can starve the callback it waits for (nodes/participant.py)
+            outcome = release_discovery_listener(nodes[0])
+            if outcome != RELEASED:
+                log = nodes[0].get_logger()
+                (log.debug if outcome.startswith(OTHER_MIDDLEWARE) else log.warning)(
+                    f"the participant's discovery listener was not detached: {outcome}"
+                )
             for node in nodes:
                 node.destroy_node()
     except KeyboardInterrupt:
