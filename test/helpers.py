@@ -180,6 +180,9 @@ class DiagnosticsListener:
                 return
 
     def close(self) -> None:
+        from avc_ros.nodes.participant import release_discovery_listener
+
+        release_discovery_listener(self.node)  # the teardown of a participant as the nodes do it
         self.node.destroy_node()
         self.rclpy.shutdown()
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from .participant import release_discovery_listener
+
 
 class LifecycleError(Exception):
     """A transition was refused, or the node's lifecycle services did not answer in time."""
@@ -34,6 +36,7 @@ def nodes_present(names, domain_id: int | None = None, wait: float = 0.7) -> lis
             time.sleep(0.05)
         return sorted(found)
     finally:
+        release_discovery_listener(node)  # it has just discovered the domain: see nodes/participant.py
         node.destroy_node()
         rclpy.shutdown(context=context)
 
@@ -67,6 +70,7 @@ class LifecycleClient:
         import rclpy
 
         self.executor.shutdown()
+        release_discovery_listener(self.node)  # nodes/participant.py
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
 
