@@ -16,10 +16,12 @@ from .participant import OTHER_MIDDLEWARE, RELEASED, release_discovery_listener
 
 #: s the teardown of a node process may take, from the stop signal (or the end of its run) to its exit: past
 #: it every thread's Python stack goes to stderr and the process exits with status 1 instead of hanging.
-#: A teardown takes under a second (the final diagnostics, up to ``ack_timeout`` per publisher for the
-#: subscribers' acknowledgements, the middleware's shutdown); 10 s is well past that on a loaded machine and
-#: still inside ``avc run``'s grace for the recorder (15 s, graph.py). The recorder's finishing of the bag
-#: is not counted (:func:`teardown_paused`): what is recorded is written whatever it takes.
+#: A teardown is the final diagnostics, up to ``ack_timeout`` per publisher for the subscribers'
+#: acknowledgements, and the middleware's shutdown: from SIGINT to exit, standalone nodes of the two-namespace
+#: lockstep graph took 1.3 s (median) and at most 2.6 s in the 1764 timed of 1770 exits (295 runs) on the
+#: shared, loaded 2-core machine; one hung (nodes/participant.py). 10 s is well past that and still inside ``avc run``'s
+#: grace for the recorder (15 s, graph.py). The recorder's finishing of the bag is not counted
+#: (:func:`teardown_paused`): what is recorded is written whatever it takes.
 TEARDOWN_TIMEOUT = 10.0
 
 
