@@ -38,17 +38,24 @@ def _wait_for(log, text: str, p: subprocess.Popen, seconds: float = 60.0) -> Non
 
 def test_the_watchdog_fires_past_its_time_and_not_while_paused(tmp_path):
     """The mechanism alone (no ROS): armed, a wait past its time ends the process with status 1 and the stacks
-    (the frame that waited); the same wait inside ``paused()`` does not."""
+    (the frame that waited); the same wait inside ``paused()``, or in wait_for_acks (a publisher whose
+    acknowledgements take 1 s), does not."""
     code = """
         import sys, time
-        from avc_ros.nodes.process import watchdog
+        from avc_ros.nodes.process import wait_for_acks, watchdog
         watchdog.seconds = 0.2
         def wait_here(s):
             time.sleep(s)
+        class SlowAcks:
+            def wait_for_all_acked(self, timeout):
+                wait_here(1.0)
         watchdog.arm()
         if sys.argv[1] == "paused":
             with watchdog.paused():
                 wait_here(1.0)
+            watchdog.disarm()
+        elif sys.argv[1] == "acks":
+            wait_for_acks([SlowAcks()])
             watchdog.disarm()
         else:
             wait_here(60.0)
@@ -58,9 +65,10 @@ def test_the_watchdog_fires_past_its_time_and_not_while_paused(tmp_path):
     assert exit_status(fired, 30) == 1, log_tail(fired.log)
     out = log_tail(fired.log)
     assert "Timeout (0:00:00.200000)!" in out and "in wait_here" in out and "the wait ended" not in out, out
-    paused = _python(code, tmp_path / "paused.log", "paused")
-    assert exit_status(paused, 30) == 0, log_tail(paused.log)
-    assert "the wait ended" in log_tail(paused.log) and "Timeout" not in log_tail(paused.log)
+    for mode in ("paused", "acks"):
+        p = _python(code, tmp_path / f"{mode}.log", mode)
+        assert exit_status(p, 30) == 0, log_tail(p.log)
+        assert "the wait ended" in log_tail(p.log) and "Timeout" not in log_tail(p.log), mode
 
 
 @pytest.mark.graph

@@ -8,7 +8,7 @@ from rclpy.task import Future
 from .. import interfaces as ifc
 from . import intra, messages
 from .parameters import SchemaParameters, declare_section
-from .process import ack_timeout, spin_until_done, steady_clock
+from .process import spin_until_done, steady_clock, wait_for_acks
 from .qos import stream_qos
 from .stats import Throttle, diagnostic_array
 
@@ -95,8 +95,7 @@ class AvcNode(SchemaParameters, Node):
     def flush(self) -> None:
         if self.intra is not None:
             self.intra.release()
-        for pub in self.flush_publishers:
-            pub.wait_for_all_acked(ack_timeout())
+        wait_for_acks(self.flush_publishers)
 
     def publish_diagnostics(self) -> None:  # pragma: no cover - every node overrides it
         raise NotImplementedError

@@ -30,7 +30,7 @@ from .. import interfaces as ifc
 from ..config import ConfigError
 from . import intra, realtime
 from .parameters import declare_section
-from .process import ack_timeout, spin_until_done, steady_clock
+from .process import spin_until_done, steady_clock, wait_for_acks
 from .qos import stream_qos
 from .stats import diagnostic_array
 
@@ -101,7 +101,7 @@ class LoopContainer(Node):
 
     def close(self) -> None:
         self.publish_diagnostics()
-        self.pub_diag.wait_for_all_acked(ack_timeout())
+        wait_for_acks([self.pub_diag])
 
 
 def build():

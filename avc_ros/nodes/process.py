@@ -16,8 +16,8 @@ from .participant import OTHER_MIDDLEWARE, RELEASED, release_discovery_listener
 
 #: s the teardown of a node process may take, from the stop signal (or the end of its run) to its exit: past
 #: it every thread's Python stack goes to stderr and the process exits with status 1 instead of hanging.
-#: A teardown is the final diagnostics, up to ``ack_timeout`` per publisher for the subscribers'
-#: acknowledgements, and the middleware's shutdown: from SIGINT to exit, standalone nodes of the two-namespace
+#: A teardown is the final diagnostics, the subscribers' acknowledgements (:func:`wait_for_acks`, not counted)
+#: and the middleware's shutdown: from SIGINT to exit, standalone nodes of the two-namespace
 #: lockstep graph took 1.3 s (median) and at most 2.6 s in the 1764 timed of 1770 exits (295 runs) on the
 #: shared, loaded 2-core machine; one hung (nodes/participant.py). 10 s is well past that and still inside ``avc run``'s
 #: grace for the recorder (15 s, graph.py). The recorder's finishing of the bag is not counted
@@ -203,6 +203,15 @@ def ack_timeout():
     from rclpy.duration import Duration
 
     return Duration(seconds=1.0)
+
+
+def wait_for_acks(publishers) -> None:
+    """Wait up to :func:`ack_timeout` per publisher until its subscribers have acknowledged everything. Not
+    counted by the teardown watchdog: each wait is bounded by its timeout, and a subscriber that has stopped
+    (a frozen recorder) makes them add up to a second per publisher, ten in a container that hosts every node."""
+    with teardown_paused():
+        for pub in publishers:
+            pub.wait_for_all_acked(ack_timeout())
 
 
 def steady_clock():

@@ -29,7 +29,7 @@ from .. import interfaces as ifc
 from ..config import ConfigError
 from .messages import message_class, stamp_of_ns
 from .parameters import declare_section
-from .process import ack_timeout
+from .process import wait_for_acks
 from .qos import stream_qos
 
 
@@ -141,8 +141,7 @@ class ReplayNode(Node):
         return ifc.EXIT_OK, f"replayed {self.plan.source} {passes} time(s)"
 
     def close(self) -> None:
-        for pub in self.pubs:
-            pub.wait_for_all_acked(ack_timeout())
+        wait_for_acks(self.pubs)
         self.get_logger().info("sent " + ", ".join(f"{t} {n}" for t, n in self.sent.items()))
 
 
