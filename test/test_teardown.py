@@ -7,6 +7,7 @@ exits with status 1. The recorder finishes its bag with the watchdog paused, so 
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -14,17 +15,31 @@ import textwrap
 import time
 
 import pytest
-from helpers import ROOT, env, exit_status, log_tail, params_file, processes, start_node
+from helpers import ROOT, env, exit_status, log_tail, params_file, processes
 
 from avc_ros import bag
 
 
+def _env() -> dict:
+    """The tests' environment on a ROS domain of this module's own: a process ended by the watchdog (or a peer
+    killed here) leaves its participant undisposed, and the other tests' graphs would see it until its lease
+    expires (a dead identifier_node subscribed to avc/state)."""
+    return {**env(), "ROS_DOMAIN_ID": str((int(os.environ["ROS_DOMAIN_ID"]) + 71) % 101)}
+
+
 def _python(code: str, log, *args: str) -> subprocess.Popen:
-    """``python -c code args`` with its stdout and stderr in ``log`` (``p.log``)."""
+    """``python -c code args`` with its stdout and stderr in ``log`` (``p.log``), on this module's domain."""
     out = open(log, "w")
-    p = subprocess.Popen(
-        [sys.executable, "-c", textwrap.dedent(code), *args], stdout=out, stderr=subprocess.STDOUT, env=env(), cwd=ROOT
-    )
+    cmd = [sys.executable, "-c", textwrap.dedent(code), *args]
+    p = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=_env(), cwd=ROOT)
+    p.log = log
+    return p
+
+
+def _node(node: str, params, log) -> subprocess.Popen:
+    """``python -m avc_ros.nodes.NODE`` as helpers.start_node starts it, on this module's domain."""
+    cmd = [sys.executable, "-m", f"avc_ros.nodes.{node}", "--ros-args", "--params-file", str(params)]
+    p = subprocess.Popen(cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=_env(), cwd=ROOT)
     p.log = log
     return p
 
@@ -75,7 +90,8 @@ def test_the_watchdog_fires_past_its_time_and_not_while_paused(tmp_path):
 def test_sigusr1_dumps_a_running_node_s_stacks_and_it_goes_on(tmp_path):
     params = params_file(tmp_path)
     with processes() as procs:
-        p = start_node(procs, "identifier_node", params, log=tmp_path / "identifier.log")
+        p = _node("identifier_node", params, tmp_path / "identifier.log")
+        procs.append(p)
         _wait_for(p.log, "identifier: method", p)  # built: past the SIGUSR1 registration
         # until a dump shows it spinning (the first may come while it still sets up, in gc.collect)
         end = time.monotonic() + 30
@@ -106,7 +122,8 @@ def test_a_teardown_that_waits_for_ever_ends_with_status_1_and_the_stacks(tmp_pa
                 print("closing", flush=True)
                 time.sleep(3600)
 
-        raise SystemExit(process.run_node(Stuck, ["stuck", "--ros-args", "--params-file", sys.argv[1]]))
+        argv = ["stuck", "--ros-args", "--params-file", sys.argv[1], "-r", "__node:=stuck_identifier"]
+        raise SystemExit(process.run_node(Stuck, argv))
     """
     p = _python(code, tmp_path / "stuck.log", str(params_file(tmp_path)))
     try:
