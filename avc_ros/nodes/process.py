@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
 import gc
 import os
 import signal
@@ -10,6 +12,64 @@ from collections.abc import Callable
 
 from .. import interfaces as ifc
 from ..config import ConfigError
+from .participant import OTHER_MIDDLEWARE, RELEASED, release_discovery_listener
+
+#: s the teardown of a node process may take, from the stop signal (or the end of its run) to its exit: past
+#: it every thread's Python stack goes to stderr and the process exits with status 1 instead of hanging.
+#: A teardown is the final diagnostics, the subscribers' acknowledgements (:func:`wait_for_acks`, not counted)
+#: and the middleware's shutdown: from SIGINT to exit, standalone nodes of the two-namespace
+#: lockstep graph took 1.3 s (median) and at most 2.6 s in the 1764 timed of 1770 exits (295 runs) on the
+#: shared, loaded 2-core machine; one hung (nodes/participant.py). 10 s is well past that and still inside ``avc run``'s
+#: grace for the recorder (15 s, graph.py). The recorder's finishing of the bag is not counted
+#: (:func:`teardown_paused`): what is recorded is written whatever it takes.
+TEARDOWN_TIMEOUT = 10.0
+
+
+class TeardownWatchdog:
+    """The bound on a node process's teardown: ``arm()`` starts it (once; later calls keep the deadline),
+    ``paused()`` suspends it for work whose length is the data's (the recorder finishing its bag) and
+    starts a new period after it. faulthandler's own thread does the dump and the exit, so it fires whatever
+    the main thread is blocked in, the GIL held or not."""
+
+    def __init__(self, seconds: float = TEARDOWN_TIMEOUT):
+        self.seconds = seconds
+        self.armed = False
+
+    def arm(self) -> None:
+        if not self.armed:
+            self.armed = True
+            faulthandler.dump_traceback_later(self.seconds, exit=True, file=sys.stderr)
+
+    def disarm(self) -> None:
+        if self.armed:
+            self.armed = False
+            faulthandler.cancel_dump_traceback_later()
+
+    @contextlib.contextmanager
+    def paused(self):
+        if not self.armed:
+            yield
+            return
+        self.disarm()
+        try:
+            yield
+        finally:
+            self.arm()
+
+
+#: the process's watchdog (one per process: faulthandler has one timer)
+watchdog = TeardownWatchdog()
+
+
+def teardown_paused():
+    """Suspend the teardown watchdog while the block runs (a no-op where it is not armed)."""
+    return watchdog.paused()
+
+
+def dump_stacks_on_sigusr1() -> None:
+    """SIGUSR1 writes every thread's Python stack to stderr (the process goes on): how to see where a node
+    process that does not exit waits (``kill -USR1 PID``; the test helpers send it before they give up)."""
+    faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
 
 
 def localhost_default() -> None:
@@ -46,7 +106,9 @@ def run_node(factory: Callable[[], object], argv: list[str] | None = None) -> in
     timer of its own (Python signal handlers run between callbacks). SIGINT and
     SIGTERM complete ``done``, so ``close()`` still runs with the context alive
     (final diagnostics, zero force). An invalid parameter ends with one line
-    naming it and status 2.
+    naming it and status 2. SIGUSR1 dumps every thread's stack to stderr; a
+    teardown longer than :data:`TEARDOWN_TIMEOUT` dumps them and exits with
+    status 1 (:class:`TeardownWatchdog`).
     """
 
     def build():
@@ -64,9 +126,12 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
     ``(status, reason)``; the first node is the primary (its ``done`` and log
     carry the process's outcome). Every node provides ``done`` and ``close()``;
     they are closed in order, the primary first. A ConfigError from ``build``
-    ends with one line naming the parameter and status 2.
+    ends with one line naming the parameter and status 2. The teardown watchdog
+    is armed when the first stop signal arrives or ``run`` returns, and stays
+    armed to the process's exit.
     """
     localhost_default()
+    dump_stacks_on_sigusr1()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -76,6 +141,7 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
     holder: dict = {"nodes": []}
 
     def on_signal(signum, _frame):
+        watchdog.arm()
         nodes = holder["nodes"]
         if not nodes:
             raise KeyboardInterrupt
@@ -107,16 +173,26 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
             if reason:
                 (nodes[0].get_logger().error if status else nodes[0].get_logger().info)(reason)
         finally:
+            watchdog.arm()
             for node in nodes:
                 if not node.done.done():
                     node.done.set_result((ifc.EXIT_OK, "stopped with its process"))
             for node in nodes:
                 node.close()
+            # before the middleware destroys the participant: its own wait for discovery callbacks spins in
+            # these wheels and can starve the callback it waits for (nodes/participant.py)
+            outcome = release_discovery_listener(nodes[0])
+            if outcome != RELEASED:
+                log = nodes[0].get_logger()
+                (log.debug if outcome.startswith(OTHER_MIDDLEWARE) else log.warning)(
+                    f"the participant's discovery listener was not detached: {outcome}"
+                )
             for node in nodes:
                 node.destroy_node()
     except KeyboardInterrupt:
         status = ifc.EXIT_INTERRUPTED
     finally:
+        watchdog.arm()
         rclpy.try_shutdown()
         for s, h in old.items():
             signal.signal(s, h)
@@ -127,6 +203,15 @@ def ack_timeout():
     from rclpy.duration import Duration
 
     return Duration(seconds=1.0)
+
+
+def wait_for_acks(publishers) -> None:
+    """Wait up to :func:`ack_timeout` per publisher until its subscribers have acknowledged everything. Not
+    counted by the teardown watchdog: each wait is bounded by its timeout, and a subscriber that has stopped
+    (a frozen recorder) makes them add up to a second per publisher, ten in a container that hosts every node."""
+    with teardown_paused():
+        for pub in publishers:
+            pub.wait_for_all_acked(ack_timeout())
 
 
 def steady_clock():
