@@ -51,6 +51,18 @@ def _wait_for(log, text: str, p: subprocess.Popen, seconds: float = 60.0) -> Non
     assert text in log_tail(log, 100_000), log_tail(log)
 
 
+def _interrupted_status(p: subprocess.Popen, ready: str, seconds: float) -> int:
+    """Once ``ready`` is in p's log, SIGINT, and p's exit status within ``seconds`` (it is killed if still there)."""
+    try:
+        _wait_for(p.log, ready, p)
+        p.send_signal(signal.SIGINT)
+        return exit_status(p, seconds)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
 def test_the_watchdog_fires_past_its_time_and_not_while_paused(tmp_path):
     """The mechanism alone (no ROS): armed, a wait past its time ends the process with status 1 and the stacks
     (the frame that waited); the same wait inside ``paused()``, or in wait_for_acks (a publisher whose
@@ -126,14 +138,7 @@ def test_a_teardown_that_waits_for_ever_ends_with_status_1_and_the_stacks(tmp_pa
         raise SystemExit(process.run_node(Stuck, argv))
     """
     p = _python(code, tmp_path / "stuck.log", str(params_file(tmp_path)))
-    try:
-        _wait_for(p.log, "identifier: method", p)
-        p.send_signal(signal.SIGINT)
-        assert exit_status(p, 60) == 1, log_tail(p.log)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+    assert _interrupted_status(p, "identifier: method", 60) == 1, log_tail(p.log)
     out = log_tail(p.log)
     assert "closing" in out and "Timeout (0:00:02)!" in out and "in close" in out, out
 
@@ -161,14 +166,7 @@ def test_the_recorder_finishes_its_bag_with_the_watchdog_paused(tmp_path):
     """
     out = tmp_path / "bag"
     p = _python(code, tmp_path / "recorder.log", str(params_file(tmp_path)), str(out))
-    try:
-        _wait_for(p.log, "recording ", p)
-        p.send_signal(signal.SIGINT)
-        assert exit_status(p, 30) == 0, log_tail(p.log)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
+    assert _interrupted_status(p, "recording ", 30) == 0, log_tail(p.log)
     log = log_tail(p.log)
     assert "watchdog armed while the bag is finished: False" in log and "watchdog armed after: True" in log, log
     assert not bag.read_recording(out).truncated and (out / "metadata.yaml").is_file()
