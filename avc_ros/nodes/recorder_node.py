@@ -11,8 +11,8 @@ use_sim_time is set), publish time the publisher's source timestamp (the send ti
 the middleware gives none), both from the message info rclpy hands over with each serialized message; each
 channel's type description hash is the one the topic's publishers announce (rclpy's
 ``TopicEndpointInfo.topic_type_hash``; ``""`` when they announce none or disagree). SIGINT/SIGTERM drain
-what is still queued and finalise the file; the parameters of the run (``parameters_file``) are stored in
-the bag.
+what is still queued (recording it, until 0.3 s without a message or ``DRAIN_LIMIT``) and finalise the
+file; the parameters of the run (``parameters_file``) are stored in the bag.
 """
 
 from __future__ import annotations
@@ -31,6 +31,10 @@ from .messages import message_class
 from .parameters import declare_section
 from .process import spin_until_done, steady_clock, teardown_paused
 from .qos import adapted_qos
+
+#: s the recorder goes on recording queued messages after a stop signal, at most (it stops earlier once the
+#: graph has been quiet for 0.3 s); well inside the teardown's bound (process.TEARDOWN_TIMEOUT)
+DRAIN_LIMIT = 5.0
 
 
 def _qos_of(info) -> object:
@@ -131,6 +135,7 @@ class RecorderNode(Node):
         # (/clock) under use_sim_time, as ros2 bag record --use-sim-time does
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.received = 0
+        self.write_failed = False
         self.sent = {}  # (diagnostics status name, topic) -> the newest "sent TOPIC" count it reported
         self.discovery = self.create_timer(0.2, self.discover, clock=steady_clock())
         self.discover()
@@ -180,7 +185,9 @@ class RecorderNode(Node):
         return False
 
     def on_message(self, slot: dict, data: bytes, info: dict | None = None) -> None:
-        if self.done.done():
+        # after a stop signal the queued messages are still recorded (run() drains them); only a failed write
+        # ends the recording
+        if self.write_failed:
             return
         info = info or {}
         # rmw gives 0 for a timestamp it does not support: the time of the take stands in for it
@@ -199,7 +206,9 @@ class RecorderNode(Node):
                 )
             self.writer.write(topic, log_ns, data, publish_ns)
         except bag.OutputError as e:  # a full disk: say where, end with the documented status
-            self.done.set_result((ifc.EXIT_USAGE, str(e)))
+            self.write_failed = True
+            if not self.done.done():
+                self.done.set_result((ifc.EXIT_USAGE, str(e)))
             return
         self.received += 1
         if slot["name"] == ifc.DIAGNOSTICS_TOPIC:
@@ -236,10 +245,11 @@ class RecorderNode(Node):
     def run(self, executor):
         spin_until_done(executor, self.done)
         status, reason = self.done.result()
-        # drain: keep taking queued messages until the graph has been quiet for 0.3 s
-        quiet_since = time.monotonic()
+        # drain: keep recording what is queued until the graph has been quiet for 0.3 s, for at most
+        # DRAIN_LIMIT s (a publisher that never stops cannot hold the recorder; within the teardown's bound)
+        start = quiet_since = time.monotonic()
         last = self.received
-        while time.monotonic() - quiet_since < 0.3:
+        while time.monotonic() - quiet_since < 0.3 and time.monotonic() - start < DRAIN_LIMIT:
             executor.spin_once(timeout_sec=0.05)
             if self.received != last:
                 last, quiet_since = self.received, time.monotonic()
