@@ -223,8 +223,7 @@ class LumpedForceObserver:
         self.omega = 0.0
         self.xi = [0.0] * 5
         self._started = False
-        self.boosted = False
-        self._held = 0
+        self._held = 0  # samples the running boost has left (0: not boosted)
         self.boosts = 0  # times the boost fired
         self.boosted_samples = 0  # samples run with the boosted gain
         self.exact_designs = 0  # designs computed on the spot (omega outside the table)
@@ -258,6 +257,11 @@ class LumpedForceObserver:
             if b is not None:
                 self._l_boost = b[24:29]
 
+    @property
+    def boosted(self) -> bool:
+        """The boosted gain is running."""
+        return self._held > 0
+
     def extend_boost(self) -> None:
         """Keep a running boost for another hold time (the internal model has not settled)."""
         if self.boosted:
@@ -266,7 +270,6 @@ class LumpedForceObserver:
     def reset(self) -> None:
         self.xi = [0.0] * 5
         self._started = False
-        self.boosted = False
         self._held = 0
 
     def update(self, x: float, a_prev: float, a_now: float) -> None:
@@ -305,8 +308,7 @@ class LumpedForceObserver:
                 self._held = self._hold
             elif self._held > 0:
                 self._held -= 1
-            self.boosted = self._held > 0
-            if self.boosted:
+            if self._held:
                 gl = self._l_boost
                 self.boosted_samples += 1
         new = [p0 + gl[0] * e, p1 + gl[1] * e, x2 + gl[2] * e, p3 + gl[3] * e, p4 + gl[4] * e]

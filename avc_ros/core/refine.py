@@ -338,6 +338,10 @@ class HarmonicPlantEKF:
         self._p_finite = bool(np.all(np.isfinite(self.p)))
         self._count = 0
 
+    def move_mean(self, state, omega) -> None:
+        """Replace (x1, v1, x2, v2, p, q) and omega of the mean; the covariance and d1, d2 stay."""
+        self.z = [*map(float, state), float(omega), *self.z[7:]]
+
     def _write_jacobian(self, ah, z, h, springs=True) -> None:
         """Write the state-dependent entries of A h into ``ah``: the oscillator's always, the springs' tangent
         stiffness only with ``springs`` (it moves by 0.2 % of k2 over the whole travel; predict() refreshes it
@@ -615,8 +619,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             return
         self.refits += 1
         self.polish_rms = res.rms
-        ekf = self.ekf
-        ekf.z = [*map(float, res.state), float(res.omega), *ekf.z[7:]]
+        self.ekf.move_mean(res.state, res.omega)
 
     def _start_filter(self, t: float) -> None:
         res = self._fit_buffer()
