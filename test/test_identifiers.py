@@ -63,6 +63,40 @@ def test_both_forms_meet_the_section6_accuracy(form, estimator):
     assert abs(trace[t100] - 12.0) / 12.0 < 1e-6
 
 
+class _WithConstant:
+    """f(t) = F0 sin(omega t + phase) + c: a harmonic plus a constant force on m1 (N)."""
+
+    def __init__(self, harmonic, constant):
+        self.harmonic, self.constant = harmonic, constant
+
+    def force(self, t):
+        return self.harmonic.force(t) + self.constant
+
+
+@pytest.mark.parametrize("form", ["position", "velocity"])
+def test_a_constant_force_is_annihilated_or_taken_off_as_a_known_offset(form):
+    """A constant force on m1 (what a static model error is at a set-point) biases eq. (16), which annihilates
+    the harmonic only; s (s^2 + omega^2) annihilates both, and a known offset taken off phi removes it too."""
+    true = HarmonicDisturbance(2.0, 12.0, 0.7)
+    dist = _WithConstant(true, 1.0)  # 1 N: a 10 % stiffness error at 10 mm
+    kw = dict(form=form, weight_power=0)
+    plain = HarmonicIdentifier(P, H, **kw)
+    drive(plain, dist, 0.32)
+    assert abs(plain.estimate.omega / 12.0 - 1.0) > 0.1  # (measured: 20 % off in either form)
+    both = HarmonicIdentifier(P, H, constant=True, **kw)
+    assert both.weight_power == (5 if form == "position" else 4)  # one more derivative than the chapter's
+    drive(both, dist, 0.32)
+    offset = HarmonicIdentifier(P, H, **kw)
+    offset.force_offset = 1.0
+    drive(offset, dist, 0.32)
+    for ident in (both, offset):
+        e = ident.estimate
+        assert e.omega == pytest.approx(12.0, rel=1e-6) and e.amplitude == pytest.approx(2.0, rel=1e-5)
+        assert abs(math.remainder(e.phase - 0.7, 2 * math.pi)) < 1e-5
+    with pytest.raises(ValueError, match="annihilate_constant"):
+        HarmonicIdentifier(P, H, form=form, weight_power=3 if form == "velocity" else 4, constant=True)
+
+
 def test_trapezoidal_cascade_reproduces_the_notes_table():
     """The chapter's trapezoidal scheme: 6e-1, 2e-2, 4e-4 relative error at 20, 50, 100 ms (reading notes)."""
     ident = HarmonicIdentifier(

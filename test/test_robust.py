@@ -237,6 +237,31 @@ def test_tracking_estimator_refines_and_follows_a_frequency_step_in_the_loop():
     assert err[(t > 2.0) & (t < 3.0)].max() < 5e-6 and err[t > 4.5].max() < 1e-5
 
 
+def test_a_re_acquisition_takes_the_static_model_error_off_the_lumped_force():
+    """k1 10 % stiffer than the model, held at 10 mm: the lumped primary force carries a constant -dk1 x1 = -1 N.
+    A frequency step re-acquired by eq. (16), which annihilates the harmonic only, is then far off; the
+    re-acquirer takes the constant of the last fit before the change off phi and latches the new frequency."""
+    from robustness_bench import NOMINAL, PLANT_DEFAULTS, build_loop
+
+    from avc_ros.core.simulation import simulate_closed_loop
+    from avc_ros.core.trajectory import BezierTrajectory
+
+    sec = {**PLANT_DEFAULTS, **NOMINAL, "k1": 1100.0}
+    sec |= dict(disturbance_profile="step", disturbance_change_time=4.0, disturbance_frequency_final=15.0)
+    latched = {}
+    for offset in (True, False):
+        variant = {"law": "robust", "method": "algebraic_ekf", "estimator": {"reacquire_offset": offset}}
+        est, law = build_loop({"variant": variant}, P)
+        traj = BezierTrajectory(0.01, 0.5, 1.5)
+        simulate_closed_loop(sc.build_plant(sec), sc.build_sensor(sec), est, law, traj, H, 4.6)
+        assert est.counters["changes"] == 1 and est.identifier.latches == 1  # re-acquired once, after the step
+        latched[offset] = est.identifier.estimate.omega
+        if offset:
+            assert est.identifier.force_offset == pytest.approx(-100.0 * 0.01, rel=0.01)
+    assert latched[True] == pytest.approx(15.0, rel=0.01)  # (measured: 0.45 %)
+    assert abs(latched[False] / 15.0 - 1.0) > 0.3  # (measured: 31.6 rad/s)
+
+
 def test_no_disturbance_latches_nothing_and_the_loop_is_feedback_alone():
     res, est, law = _closed_loop({"disturbance_amplitude": 0.0}, 6.0)
     status = est.status()

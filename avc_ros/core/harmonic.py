@@ -27,6 +27,12 @@ two weightings (tau^n integrated n times, tau = t - t1, for two values of n):
 a 2x2 linear system. F0 = hypot(a, b). With a zero phase and one weighting this
 is the chapter's eq. (22).
 
+A constant force on m1 besides f (a static model error at a set-point away from zero) biases eq. (16),
+which annihilates the harmonic only. ``annihilate_constant`` applies it to y' instead of y (the annihilator
+s (s^2 + omega^2): every derivative, the weight power's minimum and the amplitude's weightings one order
+higher), and a known constant can be taken off phi instead (``force_offset``, N: what a re-acquisition
+after a change knows from before it).
+
 Estimator
 ---------
 ``least_squares`` (default) solves omega^2 D1(t_k) + N1(t_k) = 0 for all samples
@@ -98,39 +104,55 @@ PARAMS: dict[str, Param] = {
     "gap_fill": Param(
         10, "missing samples (lost packets) filled by linear interpolation; longer gaps restart", "nonnegative"
     ),
+    "annihilate_constant": Param(
+        False,
+        "also annihilate an unknown constant force on m1 (s (s^2 + omega^2): a static model error at a set-point "
+        "away from zero); needs weight_power >= 5 (position form) or 4 (velocity form)",
+    ),
 }
 
 
-def minimum_weight_power(form: str) -> int:
-    """The smallest n = N of eq. (17) for which ``form`` removes every initial condition."""
-    return 4 if form == "position" else 3
+def minimum_weight_power(form: str, constant: bool = False) -> int:
+    """The smallest n = N of eq. (17) for which ``form`` removes every initial condition (one more with
+    ``constant``: the relation is differentiated once more)."""
+    return (4 if form == "position" else 3) + int(constant)
 
 
 def _default(name: str):
     return PARAMS[name].default
 
 
-def _frequency_functionals(form: str, n: int, m1: float):
-    """[D1, N1] of eq. (19) as iterated-integral terms."""
+def _frequency_functionals(form: str, n: int, m1: float, constant: bool = False):
+    """[D1, N1] of eq. (19) as iterated-integral terms.
+
+    With ``constant`` the lumped force y = m1 z2' + phi is taken as a harmonic plus an unknown constant (a
+    stiffness error at a set-point away from zero), and eq. (16) is applied to y' instead: the annihilator
+    s (s^2 + omega^2), every derivative one order higher."""
+    c = int(constant)
     if form == "position":  # channels: x1, phi
-        d1 = derivative_terms(0, n, 2, n, m1) + derivative_terms(1, n, 0, n)
-        n1 = derivative_terms(0, n, 4, n, m1) + derivative_terms(1, n, 2, n)
-    else:  # channels: z2 (= x1'), phi, dphi/dt -- eq. (18)
+        d1 = derivative_terms(0, n, 2 + c, n, m1) + derivative_terms(1, n, c, n)
+        n1 = derivative_terms(0, n, 4 + c, n, m1) + derivative_terms(1, n, 2 + c, n)
+    elif constant:  # channels: z2 (= x1'), phi, dphi/dt
+        d1 = derivative_terms(0, n, 2, n, m1) + derivative_terms(2, n, 0, n)
+        n1 = derivative_terms(0, n, 4, n, m1) + derivative_terms(2, n, 2, n)
+    else:  # eq. (18)
         d1 = derivative_terms(0, n, 1, n, m1) + derivative_terms(1, n, 0, n)
         n1 = derivative_terms(0, n, 3, n, m1) + derivative_terms(2, n, 1, n)
     return [d1, n1]
 
 
-def _amplitude_functionals(form: str, m1: float):
-    """[L, S, C] for two weightings: L = a S + b C (eqs. 20-21 with the phase)."""
+def _amplitude_functionals(form: str, m1: float, constant: bool = False):
+    """[L, S, C] for two weightings: L = a S + b C (eqs. 20-21 with the phase); with ``constant``, the same
+    relation differentiated once (the constant drops out, a and b are the same unknowns)."""
     out = []
-    base = 2 if form == "position" else 1
+    c = int(constant)
+    base = (2 if form == "position" else 1) + c
     for n in (base, base + 1):
         if form == "position":  # channels: x1, phi, sin, cos
-            lhs = derivative_terms(0, n, 2, n, m1) + derivative_terms(1, n, 0, n)
+            lhs = derivative_terms(0, n, 2 + c, n, m1) + derivative_terms(1, n, c, n)
         else:  # channels: z2, phi, sin, cos -- eq. (21) for n = 1
-            lhs = derivative_terms(0, n, 1, n, m1) + derivative_terms(1, n, 0, n)
-        out += [lhs, derivative_terms(2, n, 0, n), derivative_terms(3, n, 0, n)]
+            lhs = derivative_terms(0, n, 1 + c, n, m1) + derivative_terms(1, n, c, n)
+        out += [lhs, derivative_terms(2, n, c, n), derivative_terms(3, n, c, n)]
     return out
 
 
@@ -165,6 +187,10 @@ class HarmonicIdentifier:
         A gap of at most this many missing samples (lost packets of a real
         transport) is filled by linear interpolation between the samples on
         either side; a longer gap restarts identification. 0 = restart on any gap.
+    constant:
+        Also annihilate an unknown constant force on m1 (module docstring).
+
+    The attribute ``force_offset`` (N, default 0) is a known constant force on m1 taken off phi.
     """
 
     def __init__(
@@ -186,6 +212,7 @@ class HarmonicIdentifier:
         estimator: str = _default("estimator"),
         gap_fill: int = _default("gap_fill"),
         min_amplitude: float = _default("min_amplitude"),
+        constant: bool = _default("annihilate_constant"),
     ):
         if estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
@@ -194,10 +221,11 @@ class HarmonicIdentifier:
             raise ValueError(f"unknown identifier form {form!r}; choose one of {', '.join(FORMS)}")
         if rule not in RULES:
             raise ValueError(f"unknown quadrature rule {rule!r}; choose one of {', '.join(RULES)}")
-        minimum = minimum_weight_power(form)
+        minimum = minimum_weight_power(form, constant)
         n = weight_power or minimum
         if n < minimum:
-            raise ValueError(f"weight_power {n} is below the {form} form's minimum of {minimum}")
+            extra = " with annihilate_constant" if constant else ""
+            raise ValueError(f"weight_power {n} is below the {form} form's minimum of {minimum}{extra}")
         self.p = params
         self.h = float(sample_period)
         self.form = form
@@ -211,10 +239,13 @@ class HarmonicIdentifier:
         self.omega_max = float(omega_max)
         self.min_amplitude = float(min_amplitude)
         self.no_disturbance = 0  # amplitude latches below min_amplitude
+        # N, a known constant force on m1 besides f (taken off phi): a static model error measured before a restart
+        self.force_offset = 0.0
 
         n_freq_channels = 2 if form == "position" else 3
-        ffun = _frequency_functionals(form, n, params.m1)
-        afun = _amplitude_functionals(form, params.m1)
+        self.constant = bool(constant)
+        ffun = _frequency_functionals(form, n, params.m1, self.constant)
+        afun = _amplitude_functionals(form, params.m1, self.constant)
         self._fbank = make_integrator(ffun, n_freq_channels, self.h, rule, degree)
         self._abank = make_integrator(afun, 4, self.h, rule, degree)
 
@@ -331,7 +362,7 @@ class HarmonicIdentifier:
 
     def _frequency_sample(self, t, x1, v1, x2, v2) -> None:
         p = self.p
-        phi = spring_force_phi(p, x1, x2)
+        phi = spring_force_phi(p, x1, x2) - self.force_offset
         if self.form == "position":
             self._fbank.push((x1, phi))
         else:
@@ -374,7 +405,7 @@ class HarmonicIdentifier:
         w = self._omega_latched
         arg = w * (self._abank.k + 1) * self.h
         first = x1 if self.form == "position" else v1
-        self._abank.push((first, spring_force_phi(p, x1, x2), math.sin(arg), math.cos(arg)))
+        self._abank.push((first, spring_force_phi(p, x1, x2) - self.force_offset, math.sin(arg), math.cos(arg)))
         l1, s1, c1, l2, s2, c2 = self._abank.evaluate().tolist()
         if self.least_squares:
             # normal equations of [s1 c1; s2 c2] [a b]^T = [l1 l2]^T accumulated over the window
@@ -437,6 +468,7 @@ def identifier_from_params(model: TwoDofParameters, sample_period: float, params
         estimator=params["estimator"],
         gap_fill=params["gap_fill"],
         min_amplitude=params["min_amplitude"],
+        constant=params.get("annihilate_constant", _default("annihilate_constant")),
     )
 
 

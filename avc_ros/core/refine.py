@@ -654,6 +654,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             self._change(t)
             return
         self.omega = w
+        self.constant = float(z[7])  # (the filter's constant force on m1: what a re-acquisition takes off phi)
         if self._k % self.stride and self.estimate is not None:
             return  # (the harmonic is refreshed every tracker_stride samples: it extrapolates in between)
         est = HarmonicEstimate(w, z[5], z[4], t)
@@ -663,9 +664,9 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.valid = est.amplitude >= self.min_amplitude
         self.stage = TRACKING
 
-    def _refine(self, t: float, short_eq) -> None:
+    def _refine(self, t: float, local_eq) -> None:
         if not self._filtering:
-            super()._refine(t, short_eq)
+            super()._refine(t, local_eq)
 
     @property
     def counters(self) -> dict[str, int]:

@@ -21,13 +21,15 @@ Stages:
    (w(k) the k-th derivative), solved in the least-squares sense over successive windows with
    exponential forgetting (``tracker_forgetting``). The x1'' term amplifies encoder quantization steeply
    as T shrinks (about T^-8), hence two lengths: ``tracker_short_window`` (0.5 s) until a
-   ``tracker_window`` (1 s) holds only samples of the current disturbance, then the long one. The first
-   refined value may step by at most ``first_jump_limit`` from the latch; afterwards omega moves at most
-   ``omega_rate_limit`` rad/s per s, and the published omega is extrapolated over the windows' delay at
-   its filtered rate of change (``omega_prediction``: chirps). Amplitude and phase come from the weighted
-   least-squares fit y ~ c + a sin(omega (tau - t_s)) + b cos(omega (tau - t_s)) on the current window
-   (t_s its start; the test functions' second derivatives carry m1 x1'' onto x1). ``latched`` is the
-   newest fit, ``valid`` the quality flag.
+   ``tracker_window`` (1 s) holds only samples of the current disturbance, then the long one; after a
+   detected change a third, ``tracker_change_window`` (0.3 s), refines (and gives the residual below its
+   frequency) until the short one holds only new samples, following the transient freely. The first refined
+   value may step by at most ``first_jump_limit`` from the latch (after a change: freely); afterwards omega
+   moves at most ``omega_rate_limit`` rad/s per s, and the published omega is extrapolated over the
+   windows' delay at its filtered rate of change (``omega_prediction``: chirps). Amplitude and phase come
+   from the weighted least-squares fit y ~ c + a sin(omega (tau - t_s)) + b cos(omega (tau - t_s)) on the
+   current window (t_s its start; the test functions' second derivatives carry m1 x1'' onto x1).
+   ``latched`` is the newest fit, ``valid`` the quality flag.
 3. **Periodic or not**: a transient of the loop under model error (the feed-forward starting, the
    set-point moving) makes y aperiodic and biases every window. The rms of phi beyond a constant, a
    ramp and the harmonic at the short window's own frequency, on ``quiet_window`` (uniform weights),
@@ -38,7 +40,13 @@ Stages:
    the estimate (``latched`` = None: a controller feeds nothing forward rather than a harmonic at the
    old frequency), counts a restart and lets a second instance of the chapter's identifier, with the
    short windows ``reacquire_frequency_window`` + ``reacquire_amplitude_window``, identify afresh from
-   that sample; only samples from then on enter the windows.
+   that sample; only samples from then on enter the windows. Eq. (16) annihilates the harmonic only, and
+   once the set-point has moved, a static model error is a constant in y (a stiffness error of 10 % at
+   10 mm: 1 N, against F0 = 2 N; a re-acquired omega was 2.1 times the new frequency). The constant does not
+   change with the disturbance, so the re-acquirer takes the one of the last fit before the change (c
+   above; the filter's d1 with ``algebraic_ekf``) off phi (``reacquire_offset``). Annihilating it instead
+   (``annihilate_constant``: s (s^2 + omega^2), one more derivative on the positions) is exact on clean
+   positions but too noisy with encoders on these short windows.
 
 The windows assume one sample per h: a gap of at most ``gap_fill`` lost samples is filled by linear
 interpolation of x1 and phi, and a longer one starts the windows afresh after it (counted as ``window_gaps``).
@@ -65,6 +73,12 @@ TRACKER_PARAMS: dict[str, Param] = {
     "tracker_window": Param(1.0, "s, long receding window: omega refinement and the amplitude/phase fit", "positive"),
     "tracker_short_window": Param(
         0.5, "s, short receding window: change detection, and refinement until a long window is clean", "positive"
+    ),
+    "tracker_change_window": Param(
+        0.3,
+        "s, receding window after a detected change, until a short window holds only samples of the new "
+        "disturbance (0 = the short window)",
+        "nonnegative",
     ),
     "tracker_weight_power": Param(
         7, "n of the window weight s^n (1 - s)^n (>= 6, so that w^(5) vanishes at the ends)", "positive", low=6
@@ -107,6 +121,11 @@ TRACKER_PARAMS: dict[str, Param] = {
         0.1, "s, the re-acquiring identifier latches omega this long after a detected change", "positive"
     ),
     "reacquire_amplitude_window": Param(0.05, "s, and F0 and phase this long after that", "positive"),
+    "reacquire_offset": Param(
+        True,
+        "the re-acquiring identifier takes the lumped force's constant of the last fit before the change (a "
+        "static model error at the set-point) off phi",
+    ),
 }
 
 #: Parameters of ``algebraic_tracking`` (identifier_node section): the chapter identifier's (``min_amplitude``
@@ -169,7 +188,7 @@ class _Window:
         return float(self.px @ x) + float(self.pp @ phi), float(self.qx @ x) + float(self.qp @ phi)
 
     def fit(self, x: np.ndarray, phi: np.ndarray, omega: float, tolerance: float):
-        """(a, b) in N of the weighted fit at omega (see :func:`position_fit_matrices`), or None."""
+        """(c, a, b) in N of the weighted fit at omega (see :func:`position_fit_matrices`), or None."""
         if abs(omega - self.fit_omega) > tolerance * omega:
             try:
                 mx, mp = position_fit_matrices(self.n, self.power, self.length, self.h, self.m1, omega)
@@ -177,10 +196,10 @@ class _Window:
                 return None
             if not (np.all(np.isfinite(mx)) and np.all(np.isfinite(mp))):
                 return None
-            self.mx, self.mp = mx[1:], mp[1:]
+            self.mx, self.mp = mx, mp
             self.fit_omega = omega
-        a, b = (self.mx @ x + self.mp @ phi).tolist()
-        return (a, b) if math.isfinite(a) and math.isfinite(b) else None
+        c, a, b = (self.mx @ x + self.mp @ phi).tolist()
+        return (c, a, b) if math.isfinite(c) and math.isfinite(a) and math.isfinite(b) else None
 
 
 class _Residual:
@@ -213,7 +232,7 @@ class AlgebraicTrackingEstimator(Estimator):
         def get(key):
             return params.get(key, PARAMS[key].default)
 
-        def identifier(frequency_window, amplitude_window, start_time):
+        def identifier(frequency_window, amplitude_window, start_time, constant):
             return HarmonicIdentifier(
                 model,
                 sample_period,
@@ -231,10 +250,15 @@ class AlgebraicTrackingEstimator(Estimator):
                 estimator=get("estimator"),
                 gap_fill=get("gap_fill"),
                 min_amplitude=get("min_amplitude"),
+                constant=constant,
             )
 
-        self._acquirer = identifier(get("frequency_window"), get("amplitude_window"), get("start_time"))
-        self._reacquirer = identifier(get("reacquire_frequency_window"), get("reacquire_amplitude_window"), 0.0)
+        self._acquirer = identifier(
+            get("frequency_window"), get("amplitude_window"), get("start_time"), get("annihilate_constant")
+        )
+        self._reacquirer = identifier(
+            get("reacquire_frequency_window"), get("reacquire_amplitude_window"), 0.0, get("annihilate_constant")
+        )
         self.identifier = self._acquirer
         self.omega_min, self.omega_max = get("omega_min"), get("omega_max")
         self.power = int(get("tracker_weight_power"))
@@ -242,6 +266,14 @@ class AlgebraicTrackingEstimator(Estimator):
         n_short = min(n_long, max(16, int(round(get("tracker_short_window") / self.h)) + 1))
         self.long = _Window(n_long, self.power, self.h, model.m1)
         self.short = _Window(n_short, self.power, self.h, model.m1)
+        n_change = max(16, int(round(get("tracker_change_window") / self.h)) + 1)
+        self.after_change = (
+            _Window(n_change, self.power, self.h, model.m1)
+            if get("tracker_change_window") > 0.0 and n_change < n_short
+            else None
+        )
+        # refinement windows, longest first (after_change only after a detected change)
+        self._ladder = tuple(w for w in (self.long, self.short, self.after_change) if w is not None)
         self.n = n_long
         self.stride = int(get("tracker_stride"))
         self.forget = math.exp(-self.stride * self.h / get("tracker_forgetting"))
@@ -260,6 +292,7 @@ class AlgebraicTrackingEstimator(Estimator):
         self.quiet_timeout = get("quiet_timeout")
         self.min_amplitude = get("min_amplitude")
         self.gap_fill = int(get("gap_fill"))
+        self.reacquire_offset = bool(get("reacquire_offset"))
         self._x = np.zeros(2 * n_long)  # x1, doubled ring (a contiguous view of the last n at any position)
         self._phi = np.zeros(2 * n_long)
         self.reset_state()
@@ -278,6 +311,7 @@ class AlgebraicTrackingEstimator(Estimator):
         self._loud_since = math.inf
         self._latched_at = 0.0
         self._current: _Window | None = None
+        self._changed = False  # a change was detected: after_change may refine until a short window is clean
         self._jump = True
         self._jump_limit = math.inf
         self._omega_ls = 0.0
@@ -297,6 +331,7 @@ class AlgebraicTrackingEstimator(Estimator):
         self.point = None
         self.residual_rms = 0.0
         self.phi_residual = 0.0
+        self.constant = 0.0  # N, the lumped force's constant in the newest fit (a static model error)
 
     # -- interface ---------------------------------------------------------------------------
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
@@ -372,13 +407,16 @@ class AlgebraicTrackingEstimator(Estimator):
         self.evaluations += 1
         # is the loop periodic? (x1 beyond a constant, a ramp and the harmonic at omega)
         rq = self.residual
-        short = self.short
-        short_eq = None
+        local_eq = None  # (window, (P, Q)) of the residual's own frequency, reused by the refinement
         if self._filled >= rq.n and t - rq.n * self.h >= self._data_from:
             b = self._pos + self.n
             local = self.omega
-            if self._clean(short, t, self._data_from):  # the residual beyond the window's own frequency
-                sp, sq = short_eq = short.equation(*self._view(short))
+            w = self.short if self._clean(self.short, t, self._data_from) else None
+            if w is None and self._changed and self.after_change is not None:
+                w = self.after_change if self._clean(self.after_change, t, self._data_from) else None
+            if w is not None:  # the residual beyond the window's own frequency
+                sp, sq = eq = w.equation(*self._view(w))
+                local_eq = (w, eq)
                 if sp != 0.0 and -sq / sp > 0.0:
                     local = math.sqrt(-sq / sp)
                     if not self.omega_min <= local <= self.omega_max:
@@ -402,24 +440,28 @@ class AlgebraicTrackingEstimator(Estimator):
                     return
             else:
                 self._beyond = 0
-        self._refine(t, short_eq)
+        self._refine(t, local_eq)
 
-    def _refine(self, t: float, short_eq) -> None:
+    def _refine(self, t: float, local_eq) -> None:
         """Refinement on the longest clean window while the loop is periodic (or on every clean window once it has
-        been aperiodic for quiet_timeout: never stuck at a wrong omega)."""
-        short = self.short
+        been aperiodic for quiet_timeout: never stuck at a wrong omega). ``local_eq``: the residual's (window,
+        equation), or None."""
         if not (self._quiet_since < math.inf or t - self._loud_since >= self.quiet_timeout):
             # no refinement: the extrapolation fades with the rate filter instead of holding a stale slope
             self._rho -= self._rho_gain * self._rho
             self.omega = self._omega_ls + self._rho * self._lead
             return
-        w = self.long if self._clean(self.long, t, self._data_from) else None
-        if w is None and self._current is not self.long and self._clean(short, t, self._data_from):
-            w = short  # (once the long window has been used, the short one is not used again until a change)
+        w = None
+        for cand in self._ladder:  # the longest clean window, never a shorter one than in use (until a change)
+            if self._current is not None and cand.n < self._current.n:
+                break
+            if (cand is not self.after_change or self._changed) and self._clean(cand, t, self._data_from):
+                w = cand
+                break
         if w is None:
             return
         x, phi = self._view(w)
-        big_p, big_q = short_eq if w is short and short_eq is not None else w.equation(x, phi)
+        big_p, big_q = local_eq[1] if local_eq is not None and local_eq[0] is w else w.equation(x, phi)
         if not (math.isfinite(big_p) and math.isfinite(big_q)):
             return
         fresh = w is not self._current
@@ -438,7 +480,10 @@ class AlgebraicTrackingEstimator(Estimator):
                 self.point = ls
                 prev = self._omega_ls
                 step = ls - prev
-                r = (self._jump_limit * prev) if self._jump else self.rate
+                if self._jump:
+                    r = self._jump_limit * prev
+                else:  # (the change window follows the transient freely; the longer ones are rate-limited)
+                    r = math.inf if w is self.after_change else self.rate
                 self._omega_ls = prev + (r if step > r else (-r if step < -r else step))
                 if self._jump or w is not self.long or fresh:
                     self._rho = 0.0  # (extrapolated only from the long window's steady, low-noise refinement)
@@ -447,14 +492,15 @@ class AlgebraicTrackingEstimator(Estimator):
                 self._jump = False
                 self._lead = 0.5 * w.length + self.forget_time if self.predict else 0.0
                 self.omega = self._omega_ls + self._rho * self._lead
-        ab = w.fit(x, phi, self.omega, self.fit_tolerance)
-        if ab is not None:
-            fit = HarmonicEstimate(w.fit_omega, ab[0], ab[1], t - w.length)
+        cab = w.fit(x, phi, self.omega, self.fit_tolerance)
+        if cab is not None:
+            self.constant = cab[0]
+            fit = HarmonicEstimate(w.fit_omega, cab[1], cab[2], t - w.length)
             self.amplitude, self.phase = fit.amplitude, fit.phase
             if fit.amplitude >= self.min_amplitude:
                 self.estimate = fit
         self.stage = TRACKING
-        self.valid = bool(ok and ab is not None and self.amplitude >= self.min_amplitude)
+        self.valid = bool(ok and cab is not None and self.amplitude >= self.min_amplitude)
 
     def _change(self, t: float) -> None:
         """A change of the disturbance: withdraw the estimate and identify afresh with short windows."""
@@ -470,7 +516,9 @@ class AlgebraicTrackingEstimator(Estimator):
         self._loud_since = math.inf
         self._armed = False
         self._current = None
+        self._changed = True
         self.identifier = self._reacquirer
+        self.identifier.force_offset = self.constant if self.reacquire_offset else 0.0
         self.identifier.restart()
 
     def status(self) -> EstimatorStatus:
