@@ -8,7 +8,10 @@ comparison, and lockstep composed against the offline simulation. Prints a
 table and writes bench/results/graph_bench.json. Numbers on a loaded machine are
 not the targets' numbers: compare the cases with each other.
 
-    .venv/bin/python bench/graph_bench.py [--seconds 60] [--lockstep-seconds 20] [--priority 50]
+    .venv/bin/python bench/graph_bench.py [--seconds 60] [--lockstep-seconds 20] [--priority 50] [--cases a,b]
+
+The ``-robust`` cases run issue 11's robust path on the ECP's encoders (controller_node.scheme=robust,
+identifier_node.method=algebraic_ekf): what its cost per sample does to the real-time loop.
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ TARGETS = {
     "composed-fifo": "p99 <= 0.25 ms, at most 1 late sample in 67,860",
     "composed-fifo-hog": "late <= 0.1 %, the recorder loses nothing",
     "composed-identifier": "reported (the identifier hosted in the loop process too, as in lockstep)",
+    "composed-robust": "as composed (issue 11: the robust path's cost keeps the deadline); ECP encoders",
+    "composed-fifo-robust": "as composed-fifo; ECP encoders",
     "processes": "reported",
     "lockstep-composed": ">= 5x faster than real time, = offline to 1e-9",
     "floor": "reported: two bare rclpy nodes in one process (bench/rclpy_floor.py), the machine's floor",
@@ -76,8 +81,20 @@ def hosting_identifier(on: bool):
         graph_plan.COMPOSED_NODES = before
 
 
+#: The robust path of issue 11 on the ECP's encoders (README "The robust path"): the controller runs the
+#: observers and the flatness law, the identifier the fit and the EKF.
+ROBUST = [
+    "controller_node.scheme=robust",
+    "identifier_node.method=algebraic_ekf",
+    "plant_node.encoder_counts_per_meter=226630.0",
+    "plant_node.velocity_from_positions=true",
+]
+
+
 def case(name, mode, layout, duration, workdir, priority=0, hog=False):
     overrides = [f"all.timing_mode={mode}", f"plant_node.duration={duration}"]
+    if name.endswith("-robust"):
+        overrides += ROBUST
     if priority:
         overrides.append(f"loop_container.realtime_priority={priority}")
     cfg = load_config(None, overrides)
@@ -161,15 +178,27 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="sample time of each real-time case (s)")
     ap.add_argument("--lockstep-seconds", type=float, default=20.0)
     ap.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of the FIFO cases")
+    ap.add_argument("--cases", default="", help="comma-separated case names (default: all)")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "graph_bench.json"))
     args = ap.parse_args()
     cases = [
         ("composed", "realtime", "composed", args.seconds, 0, False),
+        ("composed-robust", "realtime", "composed", args.seconds, 0, False),
         ("composed-fifo", "realtime", "composed", args.seconds, args.priority, False),
+        ("composed-fifo-robust", "realtime", "composed", args.seconds, args.priority, False),
         ("composed-fifo-hog", "realtime", "composed", args.seconds, args.priority, True),
         ("composed-identifier", "realtime", "composed", args.seconds, 0, False),
         ("processes", "realtime", "processes", args.seconds, 0, False),
         ("lockstep-composed", "lockstep", "composed", args.lockstep_seconds, 0, False),
     ]
+    floors = (("floor", 0), ("floor-fifo", args.priority))
+    if args.cases:
+        chosen = args.cases.split(",")
+        unknown = sorted(set(chosen) - set(TARGETS))
+        if unknown:
+            ap.error(f"--cases: unknown {', '.join(unknown)}; choose from {', '.join(TARGETS)}")
+        cases = [c for c in cases if c[0] in chosen]
+        floors = tuple(f for f in floors if f[0] in chosen)
     results = []
     with tempfile.TemporaryDirectory(prefix="avc-graph-bench-") as work:
         for name, mode, layout, duration, priority, hog in cases:
@@ -183,7 +212,7 @@ def main() -> int:
                     shutil.copytree(Path(work) / name / "logs", kept)
                 print(f"{name} failed: {e} (its logs: {kept})", flush=True)
                 results.append({"case": name, "target": TARGETS[name], "mode": mode, "layout": layout, "error": str(e)})
-        for name, priority in (("floor", 0), ("floor-fifo", args.priority)):
+        for name, priority in floors:
             print(f"running {name} ({args.seconds:g} s) ...", flush=True)
             results.append(floor_case(name, args.seconds, priority))
 
@@ -230,10 +259,10 @@ def main() -> int:
             ),
         )
     Console(width=160).print(table)
-    out = Path(__file__).resolve().parent / "results"
-    out.mkdir(exist_ok=True)
-    (out / "graph_bench.json").write_text(json.dumps(results, indent=2) + "\n")
-    print(f"wrote {out / 'graph_bench.json'}")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {out}")
     return 0
 
 
