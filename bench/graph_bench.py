@@ -178,7 +178,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="sample time of each real-time case (s)")
     ap.add_argument("--lockstep-seconds", type=float, default=20.0)
     ap.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of the FIFO cases")
-    ap.add_argument("--cases", default="", help="comma-separated case names (default: all)")
+    ap.add_argument("--cases", default="", help="comma-separated case names, run in the bench's order (default: all)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "graph_bench.json"))
     args = ap.parse_args()
     cases = [
@@ -193,7 +193,7 @@ def main() -> int:
     ]
     floors = (("floor", 0), ("floor-fifo", args.priority))
     if args.cases:
-        chosen = args.cases.split(",")
+        chosen = [c.strip() for c in args.cases.split(",") if c.strip()]
         unknown = sorted(set(chosen) - set(TARGETS))
         if unknown:
             ap.error(f"--cases: unknown {', '.join(unknown)}; choose from {', '.join(TARGETS)}")
@@ -206,7 +206,7 @@ def main() -> int:
             try:
                 results.append(case(name, mode, layout, duration, work, priority, hog))
             except Exception as e:  # noqa: BLE001 - a failed case is reported, the others still run
-                kept = Path(__file__).resolve().parent / "results" / f"failed-{name}"
+                kept = Path(args.out).resolve().parent / f"failed-{name}"
                 shutil.rmtree(kept, ignore_errors=True)
                 if (Path(work) / name / "logs").exists():
                     shutil.copytree(Path(work) / name / "logs", kept)

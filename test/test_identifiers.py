@@ -83,7 +83,7 @@ def test_a_constant_force_is_annihilated_or_taken_off_as_a_known_offset(form):
     plain = HarmonicIdentifier(P, H, **kw)
     drive(plain, dist, 0.32)
     assert abs(plain.estimate.omega / 12.0 - 1.0) > 0.1  # (measured: 20 % off in either form)
-    both = HarmonicIdentifier(P, H, constant=True, **kw)
+    both = HarmonicIdentifier(P, H, annihilate_constant=True, **kw)
     assert both.weight_power == (5 if form == "position" else 4)  # one more derivative than the chapter's
     drive(both, dist, 0.32)
     offset = HarmonicIdentifier(P, H, **kw)
@@ -94,7 +94,7 @@ def test_a_constant_force_is_annihilated_or_taken_off_as_a_known_offset(form):
         assert e.omega == pytest.approx(12.0, rel=1e-6) and e.amplitude == pytest.approx(2.0, rel=1e-5)
         assert abs(math.remainder(e.phase - 0.7, 2 * math.pi)) < 1e-5
     with pytest.raises(ValueError, match="annihilate_constant"):
-        HarmonicIdentifier(P, H, form=form, weight_power=3 if form == "velocity" else 4, constant=True)
+        HarmonicIdentifier(P, H, form=form, weight_power=3 if form == "velocity" else 4, annihilate_constant=True)
 
 
 def test_trapezoidal_cascade_reproduces_the_notes_table():

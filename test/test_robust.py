@@ -240,7 +240,8 @@ def test_tracking_estimator_refines_and_follows_a_frequency_step_in_the_loop():
 def test_a_re_acquisition_takes_the_static_model_error_off_the_lumped_force():
     """k1 10 % stiffer than the model, held at 10 mm: the lumped primary force carries a constant -dk1 x1 = -1 N.
     A frequency step re-acquired by eq. (16), which annihilates the harmonic only, is then far off; the
-    re-acquirer takes the constant of the last fit before the change off phi and latches the new frequency."""
+    re-acquirer takes the constant of the last fit before the change off phi and latches the new frequency.
+    (Here the filter has handed over before the change, so the constant is the receding windows' fit's c.)"""
     from robustness_bench import NOMINAL, PLANT_DEFAULTS, build_loop
 
     from avc_ros.core.simulation import simulate_closed_loop

@@ -187,7 +187,7 @@ class HarmonicIdentifier:
         A gap of at most this many missing samples (lost packets of a real
         transport) is filled by linear interpolation between the samples on
         either side; a longer gap restarts identification. 0 = restart on any gap.
-    constant:
+    annihilate_constant:
         Also annihilate an unknown constant force on m1 (module docstring).
 
     The attribute ``force_offset`` (N, default 0) is a known constant force on m1 taken off phi.
@@ -212,7 +212,7 @@ class HarmonicIdentifier:
         estimator: str = _default("estimator"),
         gap_fill: int = _default("gap_fill"),
         min_amplitude: float = _default("min_amplitude"),
-        constant: bool = _default("annihilate_constant"),
+        annihilate_constant: bool = _default("annihilate_constant"),
     ):
         if estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
@@ -221,6 +221,7 @@ class HarmonicIdentifier:
             raise ValueError(f"unknown identifier form {form!r}; choose one of {', '.join(FORMS)}")
         if rule not in RULES:
             raise ValueError(f"unknown quadrature rule {rule!r}; choose one of {', '.join(RULES)}")
+        constant = bool(annihilate_constant)
         minimum = minimum_weight_power(form, constant)
         n = weight_power or minimum
         if n < minimum:
@@ -243,7 +244,7 @@ class HarmonicIdentifier:
         self.force_offset = 0.0
 
         n_freq_channels = 2 if form == "position" else 3
-        self.constant = bool(constant)
+        self.constant = constant
         ffun = _frequency_functionals(form, n, params.m1, self.constant)
         afun = _amplitude_functionals(form, params.m1, self.constant)
         self._fbank = make_integrator(ffun, n_freq_channels, self.h, rule, degree)
@@ -468,7 +469,7 @@ def identifier_from_params(model: TwoDofParameters, sample_period: float, params
         estimator=params["estimator"],
         gap_fill=params["gap_fill"],
         min_amplitude=params["min_amplitude"],
-        constant=params.get("annihilate_constant", _default("annihilate_constant")),
+        annihilate_constant=params.get("annihilate_constant", _default("annihilate_constant")),
     )
 
 

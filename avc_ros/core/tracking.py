@@ -77,7 +77,7 @@ TRACKER_PARAMS: dict[str, Param] = {
     "tracker_change_window": Param(
         0.3,
         "s, receding window after a detected change, until a short window holds only samples of the new "
-        "disturbance (0 = the short window)",
+        "disturbance (0, or not shorter than tracker_short_window: none)",
         "nonnegative",
     ),
     "tracker_weight_power": Param(
@@ -250,7 +250,7 @@ class AlgebraicTrackingEstimator(Estimator):
                 estimator=get("estimator"),
                 gap_fill=get("gap_fill"),
                 min_amplitude=get("min_amplitude"),
-                constant=constant,
+                annihilate_constant=constant,
             )
 
         self._acquirer = identifier(
@@ -412,7 +412,9 @@ class AlgebraicTrackingEstimator(Estimator):
             b = self._pos + self.n
             local = self.omega
             w = self.short if self._clean(self.short, t, self._data_from) else None
-            if w is None and self._changed and self.after_change is not None:
+            if w is not None:
+                self._changed = False  # (the short window holds only samples since the change)
+            elif self._changed and self.after_change is not None:
                 w = self.after_change if self._clean(self.after_change, t, self._data_from) else None
             if w is not None:  # the residual beyond the window's own frequency
                 sp, sq = eq = w.equation(*self._view(w))
@@ -494,7 +496,8 @@ class AlgebraicTrackingEstimator(Estimator):
                 self.omega = self._omega_ls + self._rho * self._lead
         cab = w.fit(x, phi, self.omega, self.fit_tolerance)
         if cab is not None:
-            self.constant = cab[0]
+            if ok:
+                self.constant = cab[0]
             fit = HarmonicEstimate(w.fit_omega, cab[1], cab[2], t - w.length)
             self.amplitude, self.phase = fit.amplitude, fit.phase
             if fit.amplitude >= self.min_amplitude:
