@@ -48,6 +48,8 @@ _ESTIMATE_FF = {
     "resonant": False,
 }
 
+_RESONANT_THEN = {"resonant": True, "integral_time": 0.3, "resonant_holdoff": 0.3}
+
 #: The control paths compared. ``chapter`` is the chapter's scheme (algebraic identifier, latched estimate,
 #: certainty equivalence, the sensor's velocities); every other one is the robust law
 #: (:class:`~avc_ros.core.robust.RobustController`) with the estimator ``method`` and the parameters shown.
@@ -56,17 +58,29 @@ VARIANTS: dict[str, dict] = {
     # the new default: algebraic_ekf (the chapter's latch, an output-error polish, then the EKF with u known; the
     # model-free refinement of algebraic_tracking where the model fails) + the robust law with its defaults
     # (observer velocities, the primary observer's lumped force fed forward, the absorber observer's subtracted,
-    # no resonant term)
+    # the resonant term on the tracking error)
     "default": {"law": "robust", "method": "algebraic_ekf"},
+    # the default before the resonant term was on
+    "no_resonant": {"law": "robust", "method": "algebraic_ekf", "controller": {"resonant": False}},
     # the previous default: the model-free receding-window refinement throughout
     "tracking": {"law": "robust", "method": "algebraic_tracking"},
-    "default_resonant": {"law": "robust", "method": "algebraic_tracking", "controller": {"resonant": True}},
-    "velocity_kalman": {"law": "robust", "method": "algebraic_tracking", "controller": {"velocity": "kalman"}},
-    "velocity_algebraic": {"law": "robust", "method": "algebraic_tracking", "controller": {"velocity": "algebraic"}},
+    # the options of the README's table, as they were measured (before the resonant term was on by default;
+    # the resonant term then had an integral action and a 0.3 s holdoff)
+    "default_resonant": {"law": "robust", "method": "algebraic_tracking", "controller": _RESONANT_THEN},
+    "velocity_kalman": {
+        "law": "robust",
+        "method": "algebraic_tracking",
+        "controller": {"velocity": "kalman", "resonant": False},
+    },
+    "velocity_algebraic": {
+        "law": "robust",
+        "method": "algebraic_tracking",
+        "controller": {"velocity": "algebraic", "resonant": False},
+    },
     "no_absorber_observer": {
         "law": "robust",
         "method": "algebraic_tracking",
-        "controller": {"absorber_observer": False},
+        "controller": {"absorber_observer": False, "resonant": False},
     },
     # the chapter's law fed the refined estimate (Kalman velocities), with and without the resonant term
     "estimate_ff": {
@@ -77,13 +91,13 @@ VARIANTS: dict[str, dict] = {
     "estimate_ff_resonant": {
         "law": "robust",
         "method": "algebraic_tracking",
-        "controller": {**_ESTIMATE_FF, "resonant": True},
+        "controller": {**_ESTIMATE_FF, **_RESONANT_THEN},
     },
     # the AFC harmonic seeded by each new estimate (no observers)
     "adaptive_ff": {
         "law": "robust",
         "method": "algebraic_tracking",
-        "controller": {**_ESTIMATE_FF, "disturbance_feedforward": "adaptive", "resonant": True},
+        "controller": {**_ESTIMATE_FF, **_RESONANT_THEN, "disturbance_feedforward": "adaptive"},
     },
     # the peers' continuously tracking estimator with the chapter's law (Kalman velocities)
     "rls_ar": {"law": "robust", "method": "rls_ar", "controller": _ESTIMATE_FF},
@@ -91,6 +105,7 @@ VARIANTS: dict[str, dict] = {
 DEFAULT_VARIANTS = (
     "chapter",
     "default",
+    "no_resonant",
     "tracking",
     "default_resonant",
     "velocity_kalman",

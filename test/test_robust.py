@@ -174,6 +174,24 @@ def test_the_boost_never_fires_on_encoder_quantization():
         assert first is None and primary.boosts == 0 and primary.boosted_samples == 0
 
 
+def test_one_encoder_count_after_seconds_inside_one_count_is_not_a_change():
+    """The regulated x1 can sit inside one encoder count for seconds (the innovations, and the learnt level,
+    fall to rounding); the first count it then moves is quantization, not a change: the observer reads the
+    sensor's resolution from its output (the smallest step between samples) and floors the innovations at it
+    (in the closed loop the boost fired on such a count, and one count at 180 rad/s saturated u at 50 N)."""
+    q = 1.0 / 226630.0
+    obs = CartObservers(P, H, {"observer_omega_initial": 12.0})
+    n = int(round(1.0 / H))
+    for k in range(int(round(8.0 / H))):
+        t = k * H
+        if k < n:  # moving across counts (single-count steps among them)
+            x = q * round(20.0 * math.sin(12.0 * t))
+        else:  # then still inside one count, and one count up at 7 s
+            x = q * (2266 if t < 7.0 else 2267)
+        obs.update(x, x, 0.0)
+    assert obs.primary.boosts == 0 and obs.primary.resolution == pytest.approx(q)
+
+
 # -- the tracking estimator -----------------------------------------------------------------------------
 def _synthetic_window(n, omega, x_amp=1e-3, x_omega=9.0):
     """x1 with an arbitrary free motion and phi = y - m1 x1'' for y = 0.4 + sin(omega tau + 0.7) (exact)."""
@@ -327,6 +345,29 @@ def test_chapter_reproduction_unchanged_and_new_default_nominal():
     assert chapter["attenuation_db"] == pytest.approx(78.9, abs=0.05)
     robust = run_case({"variant": "default", "plant": {}})["metrics"]
     assert robust["tracking_err_max_steady_true"] <= 1.6e-6 and robust["attenuation_db_true"] >= 78.0
+
+
+@pytest.mark.parametrize("omega", [8.0, 16.0])
+def test_the_resonant_term_removes_what_the_observer_feed_forward_leaves_at_omega(omega):
+    """Exact model, exact sensing: the observer feeds the lumped force forward exactly, but the flatness law's
+    own discretisation leaves a residual at omega (1-2 um) that no observer sees. An internal model at omega on
+    the tracking error itself (the resonant term) drives it to zero. An integral action on e besides the
+    observers' constant state is a second integrator on the same constant: it leaves a residual, and with the
+    former 0.3 s holdoff the two drifted apart."""
+    from robustness_bench import run_case
+
+    def steady(**controller):
+        variant = {"law": "robust", "method": "algebraic_ekf", "controller": controller}
+        case = {"variant": variant, "plant": {"disturbance_frequency": omega}}
+        return run_case(case)["metrics"]["tracking_err_max_steady_true"]
+
+    without = steady(resonant=False)
+    assert 1e-6 < without < 4e-6  # (measured: 1.8 um at 8 rad/s, 2.9 um at 16)
+    default = steady()
+    assert default < 1e-8  # (measured: 1.1 nm, 2.0 nm)
+    assert steady(integral_time=0.3) > 20.0 * default  # (measured: 0.85 um, 0.16 um)
+    if omega == 8.0:
+        assert steady(integral_time=0.3, resonant_holdoff=0.3) > 1e-4  # (measured: 0.47 mm)
 
 
 @pytest.mark.parametrize("method", ["algebraic_tracking", "algebraic_ekf"])

@@ -223,6 +223,7 @@ class LumpedForceObserver:
         self.omega = 0.0
         self.xi = [0.0] * 5
         self._started = False
+        self._resolution = math.inf
         self._held = 0  # samples the running boost has left (0: not boosted)
         self.boosts = 0  # times the boost fired
         self.boosted_samples = 0  # samples run with the boosted gain
@@ -270,6 +271,7 @@ class LumpedForceObserver:
     def reset(self) -> None:
         self.xi = [0.0] * 5
         self._started = False
+        self._resolution = math.inf
         self._held = 0
 
     def update(self, x: float, a_prev: float, a_now: float) -> None:
@@ -278,9 +280,10 @@ class LumpedForceObserver:
         if not self._started:
             self.xi = [x, 0.0, 0.0, 0.0, 0.0]
             self._started = True
-            self._e2 = BOOST_FLOOR * BOOST_FLOOR
+            self._e2 = self._floor2 = BOOST_FLOOR * BOOST_FLOOR
             self._level = math.log(self._e2)
             self._learning = int(round(BOOST_LEARN_TIME / self.h))
+            self._x_last, self._resolution = x, math.inf
             return
         xi = self.xi
         x0, x1, x2, x3, x4 = xi
@@ -297,7 +300,15 @@ class LumpedForceObserver:
             # the innovation power (a 20 ms mean) against its own level, learnt in the log domain: rising in 0.2 s,
             # falling in 5 s, so the level rides the top of the sensor's noise; far above it is a change the
             # internal model does not hold
-            e2 = self._e2 = self._e2 + self._fast * (max(e * e, BOOST_FLOOR * BOOST_FLOOR) - self._e2)
+            # the sensor's resolution, seen in its output: the smallest change between samples; an innovation within
+            # it (q / sqrt(12) rms) is quantization, not a change (else, after x1 sat still inside one encoder
+            # count for seconds, the first count it moved fired the boost: one count at 180 rad/s saturated u)
+            step = abs(x - self._x_last)
+            self._x_last = x
+            if 0.0 < step < self._resolution:
+                self._resolution = step
+                self._floor2 = max(BOOST_FLOOR * BOOST_FLOOR, step * step / 12.0)
+            e2 = self._e2 = self._e2 + self._fast * (max(e * e, self._floor2) - self._e2)
             log_e2 = math.log(e2)
             d = log_e2 - self._level
             self._level += (self._rise if d > 0.0 else self._fall) * d
@@ -314,6 +325,12 @@ class LumpedForceObserver:
         new = [p0 + gl[0] * e, p1 + gl[1] * e, x2 + gl[2] * e, p3 + gl[3] * e, p4 + gl[4] * e]
         if math.isfinite(new[0] + new[1] + new[2] + new[3] + new[4]):
             self.xi = new
+
+    @property
+    def resolution(self) -> float:
+        """The sensor's resolution as seen in its output (m): the smallest nonzero step between samples so far
+        (inf before one; tracked while the boost is on)."""
+        return self._resolution
 
     @property
     def velocity(self) -> float:

@@ -16,13 +16,17 @@ Per sample, in the controller's own process (it needs the force held since the p
    certainty equivalence with a refined estimate), ``adaptive`` (a resonant harmonic seeded by each new
    estimate and adapted on the tracking error) or ``none``; nothing before the first estimate with
    ``feedforward_after_acquisition``;
-4. optionally (``resonant``) the resonant refinement :class:`ResonantRefinement` added to the
+4. the resonant refinement :class:`ResonantRefinement` (``resonant``, default on) added to the
    feed-forward: a harmonic at omega whose two coefficients integrate the tracking error e = x1 - L*
    demodulated with the phase of the closed loop's path from a feed-forward error to e (Bodson's
-   adaptive feed-forward cancellation; gain 2 / (tau |G(j omega)|), i.e. gain-scheduled by omega), plus
-   an integral action on e (``integral_time``); it adapts only while |e| < ``resonant_gate``, not during
+   adaptive feed-forward cancellation; gain 2 / (tau |G(j omega)|), i.e. gain-scheduled by omega), and
+   optionally an integral action on e (``integral_time``: off with the observer feed-forward, whose constant
+   state already integrates); it adapts only while |e| < ``resonant_gate``, not during
    ``resonant_holdoff`` after a new estimate, not while u saturates, and restarts from zero after a
-   change or ``saturation_reset_time`` of saturation;
+   change or ``saturation_reset_time`` of saturation. The observer feed-forward cancels the lumped force
+   the observer sees; what it cannot see, the flatness law's own discretisation error at omega (about 1 um
+   at 12 rad/s, 2 um at 16 with exact sensing) and the encoder's sub-count limit cycle, the resonant term
+   integrates away on e itself;
 5. the flatness law (:class:`~avc_ros.core.flatness.FlatnessController`, state form), minus the absorber
    observer's lumped force with ``absorber_observer`` (default: it cancels absorber-side model error,
    which identification cannot fix); u clipped to the force limit.
@@ -65,19 +69,24 @@ PARAMS: dict[str, Param] = {
         "no disturbance feed-forward (nor absorber compensation) until the estimator has an estimate",
     ),
     "absorber_observer": Param(True, "subtract the absorber observer's lumped force from u"),
-    "resonant": Param(False, "the resonant (AFC) refinement at the estimated omega on the tracking error"),
+    "resonant": Param(True, "the resonant (AFC) refinement at the estimated omega on the tracking error"),
     "resonant_time_constant": Param(
         1.0, "s, convergence time constant of the resonant refinement (at every omega)", "positive"
     ),
     "resonant_gate": Param(1e-3, "m, the resonant term adapts only while |x1 - L*| is below this", "positive"),
     "integral_time": Param(
-        0.3,
-        "s, time constant of the integral action on the tracking error (a constant in the resonant term's "
-        "internal model: static model error at the set-point); 0 = off",
+        0.0,
+        "s, time constant of an integral action on the tracking error in the resonant term (static model error "
+        "at the set-point); 0 = off, as with the observer feed-forward, whose constant state is that integral "
+        "already (both together left 0.85 um at 8 rad/s, against 1 nm); about 0.3 with disturbance_feedforward "
+        "estimate",
         "nonnegative",
     ),
     "resonant_holdoff": Param(
-        0.3, "s after each new estimate before the resonant term and the integral adapt", "nonnegative"
+        1.5,
+        "s after each new estimate (a change re-acquired) before the resonant term and the integral adapt: the "
+        "observers re-converge first",
+        "nonnegative",
     ),
     "saturation_reset_time": Param(
         0.05, "s of continuous saturation after which the resonant term restarts from zero", "positive"
@@ -85,6 +94,11 @@ PARAMS: dict[str, Param] = {
     **OBSERVER_PARAMS,
     **VELOCITY_PARAMS,
 }
+
+
+#: Relative change of omega before the resonant term's gain and phase are designed again (1e-4 moves the phase
+#: of the path by about 1e-4 rad; designing at every sample cost the controller about 5 us).
+DESIGN_TOLERANCE = 1e-4
 
 
 def feedforward_error_path(model: TwoDofParameters, zeta: float, omega_n: float, omega: float) -> complex:
@@ -139,7 +153,7 @@ class ResonantRefinement:
         self._omega = omega
 
     def force(self, e: float, omega: float, adapt: bool, integrate: bool = True) -> tuple[float, float, float]:
-        if omega != self._omega:
+        if abs(omega - self._omega) > DESIGN_TOLERANCE * omega:  # (the estimate moves a little every sample)
             self._design(omega)
         th = self.theta + omega * self.h
         if th > math.pi:
