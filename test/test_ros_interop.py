@@ -111,8 +111,11 @@ def test_two_graphs_in_two_namespaces_each_record_their_own_bag(tmp_path):
         relative = {t for t in ifc.RECORDED_TOPICS if not t.startswith("/")}
         assert mine == {f"/{ns}/{t}" for t in relative}, sorted(r.messages)
         assert not [t for t in r.messages if t.startswith("/lab") and not t.startswith(f"/{ns}/")]
-        assert len(r.messages[f"/{ns}/avc/state"]) == n
-        assert len(r.messages[f"/{ns}/avc/force_command"]) == n
+        # every sample once, counted by content: a lockstep plant publishes a sample again when no command came
+        # within 0.2 s (a retry; on a loaded machine the first sample's answer took longer: 115 messages, 114
+        # samples), and the bag holds what was on the topic
+        assert len({raw for _, _, raw in r.messages[f"/{ns}/avc/state"]}) == n
+        assert len({raw for _, _, raw in r.messages[f"/{ns}/avc/force_command"]}) == n
         # the disturbance is this namespace's plant's: F0 sin(12 t) at the last sample
         from avc_ros.nodes.messages import read_force
 
