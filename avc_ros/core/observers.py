@@ -283,7 +283,7 @@ class LumpedForceObserver:
             self._e2 = self._floor2 = BOOST_FLOOR * BOOST_FLOOR
             self._level = math.log(self._e2)
             self._learning = int(round(BOOST_LEARN_TIME / self.h))
-            self._x_last, self._resolution = x, math.inf
+            self._x_last = x
             return
         xi = self.xi
         x0, x1, x2, x3, x4 = xi
