@@ -26,6 +26,7 @@
        mcap-ros2-support (tests only) neither: pip install -r requirements-dev.txt.
        test/test_package_metadata.py checks these lists against the imports. -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-rich</exec_depend>

@@ -14,6 +14,7 @@ from helpers import ROOT
 #: Python module -> rosdep key, where they differ (ROS packages are imported under their own name).
 ROSDEP = {
     "numpy": "python3-numpy",
+    "numba": "python3-numba",
     "scipy": "python3-scipy",
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",

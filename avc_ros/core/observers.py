@@ -45,6 +45,7 @@ import math
 
 import numpy as np
 
+from .compiled import kernel
 from .linsys import current_observer_gain, discretize, foh_input_matrix
 from .params import Param
 from .plant import TwoDofParameters, spring_force_phi
@@ -182,6 +183,85 @@ def extended_model(omega: float) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+#: Layout of an observer's arrays (:class:`LumpedForceObserver`; the kernel :func:`_observer_step` works on them).
+#: The design (34 numbers): rows 0 and 1 of A_d, its (p, q) block, B_d, Gamma_1, L, then the boosted L.
+D_AD0, D_AD1, D_PQ, D_BD, D_G1, D_L, D_LBOOST, D_SIZE = 0, 5, 10, 14, 19, 24, 29, 34
+#: The boost's running state (floats; the counts are whole numbers): started, the innovation power, its floor,
+#: the learnt level (log), the samples left to learn, the last position, the resolution seen, the boosted samples
+#: left, the boosts fired, the samples run boosted.
+S_STARTED, S_E2, S_FLOOR2, S_LEVEL, S_LEARNING, S_X_LAST, S_RESOLUTION, S_HELD, S_BOOSTS, S_BOOSTED, S_SIZE = range(11)
+#: Constants: boost on (1 / 0), the log of the squared ratio, the mean's, rise's and fall's gains, the hold (samples),
+#: the squared floor, the learning samples.
+C_BOOST, C_LOG_RATIO, C_FAST, C_RISE, C_FALL, C_HOLD, C_FLOOR2, C_LEARN, C_SIZE = range(9)
+
+
+@kernel
+def _observer_step(xi, d, s, c, x, a_prev, a_now):
+    """One sample of :meth:`LumpedForceObserver.update` in place on its arrays ``xi`` (5), ``d`` (the design), ``s``
+    (the boost's state) and ``c`` (its constants): the predictor-corrector of the module docstring and the boost."""
+    if s[S_STARTED] == 0.0:
+        xi[0], xi[1], xi[2], xi[3], xi[4] = x, 0.0, 0.0, 0.0, 0.0
+        s[S_STARTED] = 1.0
+        s[S_E2] = s[S_FLOOR2] = c[C_FLOOR2]
+        s[S_LEVEL] = math.log(s[S_E2])
+        s[S_LEARNING] = c[C_LEARN]
+        s[S_X_LAST] = x
+        return
+    x0, x1, x2, x3, x4 = xi[0], xi[1], xi[2], xi[3], xi[4]
+    da = a_now - a_prev
+    # rows of A_d: x and v couple to everything; c is constant; (p, q) rotate among themselves
+    r0, r1, bd, g1 = D_AD0, D_AD1, D_BD, D_G1
+    p0 = d[r0] * x0 + d[r0 + 1] * x1 + d[r0 + 2] * x2 + d[r0 + 3] * x3 + d[r0 + 4] * x4 + d[bd] * a_prev + d[g1] * da
+    p1 = (
+        d[r1] * x0 + d[r1 + 1] * x1 + d[r1 + 2] * x2 + d[r1 + 3] * x3 + d[r1 + 4] * x4
+        + d[bd + 1] * a_prev + d[g1 + 1] * da
+    )  # fmt: skip
+    p3 = d[D_PQ] * x3 + d[D_PQ + 1] * x4
+    p4 = d[D_PQ + 2] * x3 + d[D_PQ + 3] * x4
+    e = x - p0
+    gl = D_L
+    if c[C_BOOST] != 0.0 and math.isfinite(e):
+        # the innovation power (a 20 ms mean) against its own level, learnt in the log domain: rising in 0.2 s,
+        # falling in 5 s, so the level rides the top of the sensor's noise; far above it is a change the
+        # internal model does not hold.
+        # the sensor's resolution, seen in its output: the smallest change between samples; an innovation within it
+        # (q / sqrt(12) rms) is quantization, not a change (else, after x1 sat still inside one encoder count for
+        # seconds, the first count it moved fired the boost: one count at 180 rad/s saturated u)
+        step = abs(x - s[S_X_LAST])
+        s[S_X_LAST] = x
+        if 0.0 < step < s[S_RESOLUTION]:
+            s[S_RESOLUTION] = step
+            s[S_FLOOR2] = max(c[C_FLOOR2], step * step / 12.0)
+        e2 = s[S_E2] = s[S_E2] + c[C_FAST] * (max(e * e, s[S_FLOOR2]) - s[S_E2])
+        log_e2 = math.log(e2)
+        dl = log_e2 - s[S_LEVEL]
+        s[S_LEVEL] += (c[C_RISE] if dl > 0.0 else c[C_FALL]) * dl
+        if s[S_LEARNING] > 0.0:  # no level learnt yet: nothing to stand above
+            s[S_LEARNING] -= 1.0
+        elif log_e2 - s[S_LEVEL] > c[C_LOG_RATIO]:
+            if s[S_HELD] == 0.0:
+                s[S_BOOSTS] += 1.0
+            s[S_HELD] = c[C_HOLD]
+        elif s[S_HELD] > 0.0:
+            s[S_HELD] -= 1.0
+        if s[S_HELD] != 0.0:
+            gl = D_LBOOST
+            s[S_BOOSTED] += 1.0
+    n0, n1, n2 = p0 + d[gl] * e, p1 + d[gl + 1] * e, x2 + d[gl + 2] * e
+    n3, n4 = p3 + d[gl + 3] * e, p4 + d[gl + 4] * e
+    if math.isfinite(n0 + n1 + n2 + n3 + n4):
+        xi[0], xi[1], xi[2], xi[3], xi[4] = n0, n1, n2, n3, n4
+
+
+@kernel
+def _carts_step(xi, d, s, c, x1, x2, a1_prev, a1_now, a2_prev, a2_now, absorber):
+    """:meth:`CartObservers.update`'s two observers in one call: row 0 of each array the primary, row 1 the absorber
+    (only with ``absorber``)."""
+    _observer_step(xi[0], d[0], s[0], c[0], x1, a1_prev, a1_now)
+    if absorber:
+        _observer_step(xi[1], d[1], s[1], c[1], x2, a2_prev, a2_now)
+
+
 class LumpedForceObserver:
     """The extended-state observer of one cart (module docstring).
 
@@ -195,6 +275,12 @@ class LumpedForceObserver:
         rad/s, the observer's (5-fold) error pole.
     omega:
         rad/s, initial internal-model frequency.
+    storage:
+        Optional ``(xi, design, state, constants)`` arrays of sizes (5, ``D_SIZE``, ``S_SIZE``, ``C_SIZE``) to keep
+        the observer in (:class:`CartObservers` stacks its two observers' so one kernel call updates both).
+
+    ``xi`` (numpy, 5) is the state (x, v, c, p, q) in m, m/s, m/s^2, m/s^2, m/s^3; the per-sample update is the
+    compiled kernel :func:`_observer_step`.
     """
 
     def __init__(
@@ -208,6 +294,7 @@ class LumpedForceObserver:
         boost_table=None,
         boost_ratio: float = 10.0,
         boost_hold: float = 0.5,
+        storage=None,
     ):
         self.mass = float(mass)
         self.h = float(sample_period)
@@ -215,19 +302,21 @@ class LumpedForceObserver:
         self.table: DesignTable | None = table
         self.boost_bandwidth = float(boost_bandwidth)
         self.boost_table: DesignTable | None = boost_table
-        self._boost_log_ratio = 2.0 * math.log(boost_ratio)  # on the squared innovation
-        self._fast = 1.0 - math.exp(-self.h / BOOST_FAST_TIME)
-        self._rise = 1.0 - math.exp(-self.h / BOOST_LEVEL_RISE)
-        self._fall = 1.0 - math.exp(-self.h / BOOST_LEVEL_FALL)
-        self._hold = max(1, int(round(boost_hold / self.h)))
+        if storage is None:
+            storage = (np.zeros(5), np.zeros(D_SIZE), np.zeros(S_SIZE), np.zeros(C_SIZE))
+        self.xi, self._d, self._s, self._c = storage
+        c = self._c
+        c[C_BOOST] = 1.0 if self.boost_bandwidth > 0.0 else 0.0
+        c[C_LOG_RATIO] = 2.0 * math.log(boost_ratio)  # on the squared innovation
+        c[C_FAST] = 1.0 - math.exp(-self.h / BOOST_FAST_TIME)
+        c[C_RISE] = 1.0 - math.exp(-self.h / BOOST_LEVEL_RISE)
+        c[C_FALL] = 1.0 - math.exp(-self.h / BOOST_LEVEL_FALL)
+        c[C_HOLD] = max(1, int(round(boost_hold / self.h)))
+        c[C_FLOOR2] = BOOST_FLOOR * BOOST_FLOOR
+        c[C_LEARN] = int(round(BOOST_LEARN_TIME / self.h))
         self.omega = 0.0
-        self.xi = [0.0] * 5
-        self._started = False
-        self._resolution = math.inf
-        self._held = 0  # samples the running boost has left (0: not boosted)
-        self.boosts = 0  # times the boost fired
-        self.boosted_samples = 0  # samples run with the boosted gain
         self.exact_designs = 0  # designs computed on the spot (omega outside the table)
+        self.reset()
         self.set_omega(omega)
 
     def set_omega(self, omega: float) -> None:
@@ -245,106 +334,69 @@ class LumpedForceObserver:
         if self.omega > 0.0:  # keep the harmonic's amplitude and phase: q scales with omega
             self.xi[4] *= omega / self.omega
         self.omega = float(omega)
-        self._ad = (d[0:5], d[5:10], None, (0.0, 0.0, 0.0, d[10], d[11]), (0.0, 0.0, 0.0, d[12], d[13]))
-        self._bd = d[14:19]
-        self._g1 = d[19:24]
-        self._l = d[24:29]
-        self._l_boost = self._l
+        self._d[:D_LBOOST] = d
+        self._d[D_LBOOST:] = d[D_L:D_LBOOST]
         if self.boost_bandwidth > 0.0:
             b = self.boost_table.design(omega) if self.boost_table is not None else None
             if b is None:
                 b = exact_design(omega, self.h, self.boost_bandwidth)
                 self.exact_designs += 1
             if b is not None:
-                self._l_boost = b[24:29]
+                self._d[D_LBOOST:] = b[D_L:D_LBOOST]
 
     @property
     def boosted(self) -> bool:
         """The boosted gain is running."""
-        return self._held > 0
+        return self._s[S_HELD] > 0.0
+
+    @property
+    def boosts(self) -> int:
+        """Times the boost fired."""
+        return int(self._s[S_BOOSTS])
+
+    @property
+    def boosted_samples(self) -> int:
+        """Samples run with the boosted gain."""
+        return int(self._s[S_BOOSTED])
 
     def extend_boost(self) -> None:
         """Keep a running boost for another hold time (the internal model has not settled)."""
         if self.boosted:
-            self._held = self._hold
+            self._s[S_HELD] = self._c[C_HOLD]
 
     def reset(self) -> None:
-        self.xi = [0.0] * 5
-        self._started = False
-        self._resolution = math.inf
-        self._held = 0
+        """Start afresh at the next sample (the counts of boosts stay)."""
+        self.xi[:] = 0.0
+        s = self._s
+        s[S_STARTED] = 0.0
+        s[S_RESOLUTION] = math.inf
+        s[S_HELD] = 0.0
 
     def update(self, x: float, a_prev: float, a_now: float) -> None:
         """One sample: the position x (m) measured now; the known acceleration (m/s^2) at the previous sample
         and now (linear in between)."""
-        if not self._started:
-            self.xi = [x, 0.0, 0.0, 0.0, 0.0]
-            self._started = True
-            self._e2 = self._floor2 = BOOST_FLOOR * BOOST_FLOOR
-            self._level = math.log(self._e2)
-            self._learning = int(round(BOOST_LEARN_TIME / self.h))
-            self._x_last = x
-            return
-        xi = self.xi
-        x0, x1, x2, x3, x4 = xi
-        da = a_now - a_prev
-        # rows of A_d: x and v couple to everything; c is constant; (p, q) rotate among themselves
-        (a00, a01, a02, a03, a04), (a10, a11, a12, a13, a14), _, (_, _, _, a33, a34), (_, _, _, a43, a44) = self._ad
-        bd, g1, gl = self._bd, self._g1, self._l
-        p0 = a00 * x0 + a01 * x1 + a02 * x2 + a03 * x3 + a04 * x4 + bd[0] * a_prev + g1[0] * da
-        p1 = a10 * x0 + a11 * x1 + a12 * x2 + a13 * x3 + a14 * x4 + bd[1] * a_prev + g1[1] * da
-        p3 = a33 * x3 + a34 * x4
-        p4 = a43 * x3 + a44 * x4
-        e = x - p0
-        if self.boost_bandwidth > 0.0 and math.isfinite(e):
-            # the innovation power (a 20 ms mean) against its own level, learnt in the log domain: rising in 0.2 s,
-            # falling in 5 s, so the level rides the top of the sensor's noise; far above it is a change the
-            # internal model does not hold
-            # the sensor's resolution, seen in its output: the smallest change between samples; an innovation within
-            # it (q / sqrt(12) rms) is quantization, not a change (else, after x1 sat still inside one encoder
-            # count for seconds, the first count it moved fired the boost: one count at 180 rad/s saturated u)
-            step = abs(x - self._x_last)
-            self._x_last = x
-            if 0.0 < step < self._resolution:
-                self._resolution = step
-                self._floor2 = max(BOOST_FLOOR * BOOST_FLOOR, step * step / 12.0)
-            e2 = self._e2 = self._e2 + self._fast * (max(e * e, self._floor2) - self._e2)
-            log_e2 = math.log(e2)
-            d = log_e2 - self._level
-            self._level += (self._rise if d > 0.0 else self._fall) * d
-            if self._learning > 0:  # no level learnt yet: nothing to stand above
-                self._learning -= 1
-            elif log_e2 - self._level > self._boost_log_ratio:
-                self.boosts += not self._held
-                self._held = self._hold
-            elif self._held > 0:
-                self._held -= 1
-            if self._held:
-                gl = self._l_boost
-                self.boosted_samples += 1
-        new = [p0 + gl[0] * e, p1 + gl[1] * e, x2 + gl[2] * e, p3 + gl[3] * e, p4 + gl[4] * e]
-        if math.isfinite(new[0] + new[1] + new[2] + new[3] + new[4]):
-            self.xi = new
+        _observer_step(self.xi, self._d, self._s, self._c, float(x), float(a_prev), float(a_now))
 
     @property
     def resolution(self) -> float:
         """The sensor's resolution as seen in its output (m): the smallest nonzero step between samples so far
         (inf before one; tracked while the boost is on)."""
-        return self._resolution
+        return float(self._s[S_RESOLUTION])
 
     @property
     def velocity(self) -> float:
         """Estimated velocity (m/s)."""
-        return self.xi[1]
+        return float(self.xi[1])
 
     def lumped_force(self) -> tuple[float, float, float]:
         """m d, m d', m d'' (N, N/s, N/s^2) of the lumped unknown acceleration d = c + p."""
-        m, xi = self.mass, self.xi
-        return m * (xi[2] + xi[3]), m * xi[4], -m * self.omega * self.omega * xi[3]
+        m = self.mass
+        _, _, c, p, q = self.xi.tolist()
+        return m * (c + p), m * q, -m * self.omega * self.omega * p
 
     def harmonic_force(self) -> tuple[float, float]:
         """(F_s, F_c) (N) with the harmonic part m p = F_s at this sample and m q / omega = F_c."""
-        return self.mass * self.xi[3], self.mass * self.xi[4] / self.omega
+        return self.mass * float(self.xi[3]), self.mass * float(self.xi[4]) / self.omega
 
 
 def primary_known_acceleration(p: TwoDofParameters, x1: float, x2: float) -> float:
@@ -363,7 +415,9 @@ class CartObservers:
 
     ``update(x1, x2, applied)``: positions (m) measured now and the force (N) held on m2 since the last
     sample. The known accelerations are evaluated at the previous and at this sample's positions
-    (first-order hold), with the held force.
+    (first-order hold), with the held force; the primary's at the previous positions is the one evaluated there a
+    sample ago. Both observers live in stacked arrays (row 0 the primary, row 1 the absorber), updated by one call
+    of the compiled kernel :func:`_carts_step`.
     """
 
     def __init__(self, model: TwoDofParameters, sample_period: float, params: dict, absorber: bool = True):
@@ -374,7 +428,10 @@ class CartObservers:
         w0 = get("observer_omega_initial")
         grid = (get("observer_table_min"), get("observer_table_max"), get("observer_table_step"))
 
-        def make(mass, bandwidth, boost=0.0):
+        self._xi, self._d = np.zeros((2, 5)), np.zeros((2, D_SIZE))
+        self._s, self._c = np.zeros((2, S_SIZE)), np.zeros((2, C_SIZE))
+
+        def make(row, mass, bandwidth, boost=0.0):
             table = DesignTable.get(sample_period, bandwidth, *grid)
             boost_table = DesignTable.get(sample_period, boost, *grid) if boost > 0.0 else None
             return LumpedForceObserver(
@@ -387,14 +444,18 @@ class CartObservers:
                 boost_table,
                 get("observer_boost_ratio"),
                 get("observer_boost_hold"),
+                (self._xi[row], self._d[row], self._s[row], self._c[row]),
             )
 
-        self.primary = make(model.m1, get("observer_bandwidth_primary"), get("observer_boost_bandwidth"))
-        self.absorber = make(model.m2, get("observer_bandwidth_absorber")) if absorber else None
+        self.primary = make(0, model.m1, get("observer_bandwidth_primary"), get("observer_boost_bandwidth"))
+        self.absorber = make(1, model.m2, get("observer_bandwidth_absorber")) if absorber else None
         self.refresh = int(get("observer_refresh_samples"))
         self.tolerance = get("observer_refresh_tolerance")
         self._count = 0
         self._prev: tuple[float, float] | None = None
+        self._a1_prev = 0.0  # the primary's known acceleration at the previous sample
+        # compile (or load) the kernel now, on copies, not at the first sample
+        _carts_step(self._xi.copy(), self._d.copy(), self._s.copy(), self._c.copy(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True)
         self.omega_model = w0
         self._boost_ref = w0  # the internal model's omega when the running boost was last extended
 
@@ -419,13 +480,16 @@ class CartObservers:
                 self.absorber.set_omega(omega)
 
     def update(self, x1: float, x2: float, applied: float) -> None:
-        prev = self._prev if self._prev is not None else (x1, x2)
         p = self.p
-        self.primary.update(x1, primary_known_acceleration(p, prev[0], prev[1]), primary_known_acceleration(p, x1, x2))
-        if self.absorber is not None:
-            self.absorber.update(
-                x2,
-                absorber_known_acceleration(p, prev[0], prev[1], applied),
-                absorber_known_acceleration(p, x1, x2, applied),
-            )
+        x1, x2, applied = float(x1), float(x2), float(applied)
+        a1_now = primary_known_acceleration(p, x1, x2)
+        if self._prev is None:
+            prev, a1_prev = (x1, x2), a1_now
+        else:
+            prev, a1_prev = self._prev, self._a1_prev
+        absorber = self.absorber is not None
+        a2_prev = absorber_known_acceleration(p, prev[0], prev[1], applied) if absorber else 0.0
+        a2_now = absorber_known_acceleration(p, x1, x2, applied) if absorber else 0.0
+        _carts_step(self._xi, self._d, self._s, self._c, x1, x2, a1_prev, a1_now, a2_prev, a2_now, absorber)
+        self._a1_prev = a1_now
         self._prev = (x1, x2)

@@ -39,6 +39,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .compiled import kernel
 from .estimator import TRACKING, HarmonicEstimate
 from .linsys import discretize
 from .params import Param
@@ -279,6 +280,123 @@ def output_error_polish(
     return PolishResult(w, state, p_end, math.sqrt(rss / len(meas)), evaluations)
 
 
+@kernel
+def _ekf_rates(x1, v1, x2, v2, p, q, w, d1, d2, u, prm):
+    """(x1', v1', x2', v2', p', q') of the filter's model (:class:`HarmonicPlantEKF`): eq. (8) with its cubic springs,
+    u (N) on m2, the disturbance p and the constant d1 on m1, d2 on m2; ``prm`` = (h, m1, m2, k1, k1p, k2, k2p, c1,
+    c2) in SI units."""
+    m1, m2, k1, k1p, k2, k2p, c1, c2 = prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8]
+    r = x2 - x1
+    coupling = k2 * r + k2p * r * r * r + c2 * (v2 - v1)
+    return (
+        v1,
+        (coupling - k1 * x1 - k1p * x1 * x1 * x1 - c1 * v1 + p + d1) * (1.0 / m1),
+        v2,
+        (u - coupling + d2) * (1.0 / m2),
+        w * q,
+        -w * p,
+    )
+
+
+@kernel
+def _ekf_predict(z, cov, ah, q_diag, g, prm, u, force_var, springs):
+    """The filter's prediction in place (:meth:`HarmonicPlantEKF.predict`): the mean ``z`` (9) by one RK4 step under
+    u held; A h (``ah``, 9 x 9) at the prior mean, its springs' entries only with ``springs``; ``cov`` = F cov F^T +
+    diag(``q_diag``) + ``force_var`` g g^T with F = I + A h + (A h)^2 / 2."""
+    h, m1, m2, k1, k1p, k2, k2p = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
+    x1, v1, x2, v2, p, q, w, d1, d2 = z[0], z[1], z[2], z[3], z[4], z[5], z[6], z[7], z[8]
+    a1 = _ekf_rates(x1, v1, x2, v2, p, q, w, d1, d2, u, prm)
+    hh = 0.5 * h
+    a2 = _ekf_rates(
+        x1 + hh * a1[0], v1 + hh * a1[1], x2 + hh * a1[2], v2 + hh * a1[3], p + hh * a1[4], q + hh * a1[5],
+        w, d1, d2, u, prm,
+    )  # fmt: skip
+    a3 = _ekf_rates(
+        x1 + hh * a2[0], v1 + hh * a2[1], x2 + hh * a2[2], v2 + hh * a2[3], p + hh * a2[4], q + hh * a2[5],
+        w, d1, d2, u, prm,
+    )  # fmt: skip
+    a4 = _ekf_rates(
+        x1 + h * a3[0], v1 + h * a3[1], x2 + h * a3[2], v2 + h * a3[3], p + h * a3[4], q + h * a3[5],
+        w, d1, d2, u, prm,
+    )  # fmt: skip
+    if springs:  # the springs' tangent stiffness (it moves by 0.2 % of k2 over the whole travel)
+        r = x2 - x1
+        kr = (k2 + 3.0 * k2p * r * r) * h
+        ah[1, 0] = (-kr - (k1 + 3.0 * k1p * x1 * x1) * h) / m1
+        ah[1, 2] = kr / m1
+        ah[3, 0] = kr / m2
+        ah[3, 2] = -kr / m2
+    ah[4, 5] = w * h
+    ah[4, 6] = q * h
+    ah[5, 4] = -w * h
+    ah[5, 6] = -p * h
+    h6 = h / 6.0
+    z[0] = x1 + h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0])
+    z[1] = v1 + h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1])
+    z[2] = x2 + h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2])
+    z[3] = v2 + h6 * (a1[3] + 2.0 * (a2[3] + a3[3]) + a4[3])
+    z[4] = p + h6 * (a1[4] + 2.0 * (a2[4] + a3[4]) + a4[4])
+    z[5] = q + h6 * (a1[5] + 2.0 * (a2[5] + a3[5]) + a4[5])
+    n = z.shape[0]
+    f = np.empty((n, n))  # F = A h (A h / 2 + I) + I
+    for i in range(n):
+        for j in range(n):
+            s = ah[i, j]
+            for k in range(n):
+                s += ah[i, k] * (0.5 * ah[k, j])
+            f[i, j] = s + 1.0 if i == j else s
+    fp = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += f[i, k] * cov[k, j]
+            fp[i, j] = s
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += fp[i, k] * f[j, k]
+            if i == j:
+                s += q_diag[i]
+            if force_var > 0.0:
+                s += force_var * (g[i] * g[j])
+            cov[i, j] = s
+
+
+@kernel
+def _ekf_correct(z, cov, y1, y2, r1, r2, symmetrize):
+    """The filter's measurement update in place (:meth:`HarmonicPlantEKF.correct`) with x1 = y1, x2 = y2 (m) of
+    variances r1, r2 (m^2); ``symmetrize``: cov = (cov + cov^T) / 2 afterwards. Returns (nu^T S^-1 nu, the sum of
+    the new mean), or (NaN, the sum) with nothing changed if S is degenerate."""
+    n = z.shape[0]
+    s11, s12, s22 = cov[0, 0] + r1, cov[0, 2], cov[2, 2] + r2
+    det = s11 * s22 - s12 * s12
+    if not det > 0.0:
+        return math.nan, z.sum()
+    e1, e2 = y1 - z[0], y2 - z[2]
+    nis = (s22 * e1 * e1 - 2.0 * s12 * e1 * e2 + s11 * e2 * e2) / det
+    i11, i12, i22 = s22 / det, -s12 / det, s11 / det
+    hp = np.empty((2, n))  # H P: rows 0 and 2 of P (= P H^T transposed, P symmetric)
+    gain = np.empty((2, n))  # K^T = S^-1 H P
+    for j in range(n):
+        hp[0, j], hp[1, j] = cov[0, j], cov[2, j]
+        gain[0, j] = i11 * hp[0, j] + i12 * hp[1, j]
+        gain[1, j] = i12 * hp[0, j] + i22 * hp[1, j]
+    total = 0.0
+    for j in range(n):
+        z[j] += e1 * gain[0, j] + e2 * gain[1, j]
+        total += z[j]
+    for i in range(n):
+        for j in range(n):
+            cov[i, j] -= gain[0, i] * hp[0, j] + gain[1, i] * hp[1, j]
+    if symmetrize:
+        for i in range(n):
+            for j in range(i + 1, n):
+                cov[i, j] = cov[j, i] = 0.5 * (cov[i, j] + cov[j, i])
+    return nis, total
+
+
 class HarmonicPlantEKF:
     """Extended Kalman filter on z = (x1, v1, x2, v2, p, q, omega, d1, d2) (:data:`STATE`), u known, x1 and x2
     measured.
@@ -290,7 +408,9 @@ class HarmonicPlantEKF:
     Jacobian at the prior mean. Process noise: random walks of the accelerations (``accel_noise``, m/s^2 per
     sqrt(s): model error), of p and q (``force_walk``, N per sqrt(s)), of omega (``omega_walk``, rad/s per
     sqrt(s)) and of d1, d2 (``bias_walk``, N per sqrt(s)); ``position_noise`` (m) is the sensor's standard
-    deviation. Plain floats for the mean and three 9 x 9 products per sample for the covariance (about 15 us).
+    deviation. ``z`` (numpy, 9) and ``p`` (9 x 9) are the mean and the covariance; each step is one compiled
+    kernel (:mod:`~avc_ros.core.compiled`): a few microseconds, where the same arithmetic in numpy and Python
+    floats took about 35.
     """
 
     def __init__(
@@ -305,17 +425,16 @@ class HarmonicPlantEKF:
         bias_std,
         x1_noise_factor=1.0,
     ):
-        self.model = model
+        self.model = m = model
         self.h = h = float(sample_period)
         self.r = float(position_noise) ** 2
         self.r1 = self.r * float(x1_noise_factor) ** 2
         qa, qf, qw, qd = (float(v) ** 2 * h for v in (accel_noise, force_walk, omega_walk, bias_walk))
-        self.q = np.diag([0.0, qa, 0.0, qa, qf, qf, qw, qd, qd])
+        self._q_diag = np.array([0.0, qa, 0.0, qa, qf, qf, qw, qd, qd])
         self.bias_var = float(bias_std) ** 2
-        self.z = [0.0] * N
+        self._prm = np.array([h, m.m1, m.m2, m.k1, m.k1p, m.k2, m.k2p, m.c1, m.c2], dtype=float)
+        self.z = np.zeros(N)
         self.p = np.eye(N)
-        self._eye = np.eye(N)
-        m = model
         # A h at the origin; predict() writes the entries that depend on the state
         a = np.zeros((N, N))
         a[:4, :4] = linear_model(m)[0]
@@ -327,113 +446,60 @@ class HarmonicPlantEKF:
         self._force_column[3] = h / m.m2
         self._count = 0
         self._p_finite = True
+        self._z_sum = 0.0
+        # compile (or load) the kernels now, on copies, not at the first sample after the latch
+        _ekf_predict(self.z.copy(), self.p.copy(), self._ah.copy(), self._q_diag, self._force_column, self._prm, 0.0,
+                     0.0, True)  # fmt: skip
+        _ekf_correct(self.z.copy(), self.p.copy(), 0.0, 0.0, self.r1, self.r, True)
+
+    @property
+    def q(self) -> np.ndarray:
+        """The process noise per sample (9 x 9, diagonal)."""
+        return np.diag(self._q_diag)
 
     def start(self, state, omega, covariance) -> None:
         """Start from (x1, v1, x2, v2, p, q), omega and the 7 x 7 covariance of (state, omega); the constant forces
         d1, d2 from 0 with the standard deviation ``bias_std``."""
-        self.z = [*map(float, state), float(omega), 0.0, 0.0]
+        self.z = np.array([*map(float, state), float(omega), 0.0, 0.0])
         self.p = np.zeros((N, N))
         self.p[:7, :7] = covariance
         self.p[7, 7] = self.p[8, 8] = self.bias_var
         self._p_finite = bool(np.all(np.isfinite(self.p)))
+        self._z_sum = float(self.z.sum())
         self._count = 0
 
     def move_mean(self, state, omega) -> None:
         """Replace (x1, v1, x2, v2, p, q) and omega of the mean; the covariance and d1, d2 stay."""
-        self.z = [*map(float, state), float(omega), *self.z[7:]]
-
-    def _write_jacobian(self, ah, z, h, springs=True) -> None:
-        """Write the state-dependent entries of A h into ``ah``: the oscillator's always, the springs' tangent
-        stiffness only with ``springs`` (it moves by 0.2 % of k2 over the whole travel; predict() refreshes it
-        every 32 samples)."""
-        x1, _, x2, _, p, q, w = z[:7]
-        if springs:
-            m = self.model
-            r = x2 - x1
-            kr = (m.k2 + 3.0 * m.k2p * r * r) * h
-            ah[1, 0] = (-kr - (m.k1 + 3.0 * m.k1p * x1 * x1) * h) / m.m1
-            ah[1, 2] = kr / m.m1
-            ah[3, 0] = kr / m.m2
-            ah[3, 2] = -kr / m.m2
-        ah[4, 5] = w * h
-        ah[4, 6] = q * h
-        ah[5, 4] = -w * h
-        ah[5, 6] = -p * h
+        self.z[:6] = [float(v) for v in state]
+        self.z[6] = float(omega)
+        self._z_sum = float(self.z.sum())
 
     def predict(self, u: float, force_std: float = 0.0) -> None:
         """Propagate over one sample with the force u (N) held; ``force_std`` (N): how uncertain u is (a force the
-        lost state reported), added as the process noise of a force on m2 held over the sample."""
-        h, m = self.h, self.model
-        x1, v1, x2, v2, p, q, w, d1, d2 = self.z
-        m1i, m2i = 1.0 / m.m1, 1.0 / m.m2
-        k1, k1p, k2, k2p, c1, c2 = m.k1, m.k1p, m.k2, m.k2p, m.c1, m.c2
-
-        def f(x1, v1, x2, v2, p, q):
-            r = x2 - x1
-            coupling = k2 * r + k2p * r * r * r + c2 * (v2 - v1)
-            return (
-                v1,
-                (coupling - k1 * x1 - k1p * x1 * x1 * x1 - c1 * v1 + p + d1) * m1i,
-                v2,
-                (u - coupling + d2) * m2i,
-                w * q,
-                -w * p,
-            )
-
-        a1 = f(x1, v1, x2, v2, p, q)
-        hh = 0.5 * h
-        a2 = f(x1 + hh * a1[0], v1 + hh * a1[1], x2 + hh * a1[2], v2 + hh * a1[3], p + hh * a1[4], q + hh * a1[5])
-        a3 = f(x1 + hh * a2[0], v1 + hh * a2[1], x2 + hh * a2[2], v2 + hh * a2[3], p + hh * a2[4], q + hh * a2[5])
-        a4 = f(x1 + h * a3[0], v1 + h * a3[1], x2 + h * a3[2], v2 + h * a3[3], p + h * a3[4], q + h * a3[5])
-        h6 = h / 6.0
-        ah = self._ah
-        self._write_jacobian(ah, self.z, h, self._count % 32 == 0)
-        self.z = [
-            x1 + h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0]),
-            v1 + h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1]),
-            x2 + h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2]),
-            v2 + h6 * (a1[3] + 2.0 * (a2[3] + a3[3]) + a4[3]),
-            p + h6 * (a1[4] + 2.0 * (a2[4] + a3[4]) + a4[4]),
-            q + h6 * (a1[5] + 2.0 * (a2[5] + a3[5]) + a4[5]),
-            w,
-            d1,
-            d2,
-        ]
-        fm = ah @ (ah * 0.5 + self._eye)  # F = I + A h + (A h)^2 / 2
-        fm += self._eye
-        self.p = fm @ self.p @ fm.T + self.q
-        if force_std > 0.0:
-            g = self._force_column
-            self.p += force_std * force_std * np.outer(g, g)
+        lost state reported), added as the process noise of a force on m2 held over the sample. The springs'
+        tangent stiffness in the Jacobian is refreshed every 32 samples (the oscillator's entries every sample)."""
+        fs = float(force_std)
+        _ekf_predict(
+            self.z, self.p, self._ah, self._q_diag, self._force_column, self._prm, float(u), fs * fs,
+            self._count % 32 == 0,
+        )  # fmt: skip
 
     def correct(self, y1: float, y2: float) -> float:
         """Measurement update with the positions x1 = y1, x2 = y2 (m). Returns the normalised innovation squared
         nu^T S^-1 nu (2 on average when the model holds), or NaN (nothing changed) if S is degenerate."""
-        p = self.p
-        hp = p[0:3:2]  # H P: rows 0 and 2 of P (= P H^T transposed, P symmetric)
-        s11, s12, s22 = float(hp[0, 0]) + self.r1, float(hp[0, 2]), float(hp[1, 2]) + self.r
-        det = s11 * s22 - s12 * s12
-        if not det > 0.0:
-            return math.nan
-        z = self.z
-        e1, e2 = y1 - z[0], y2 - z[2]
-        nis = (s22 * e1 * e1 - 2.0 * s12 * e1 * e2 + s11 * e2 * e2) / det
-        s_inv = np.array(((s22 / det, -s12 / det), (-s12 / det, s11 / det)))
-        gain_t = s_inv @ hp  # K^T = S^-1 H P
-        dz = np.array((e1, e2)) @ gain_t  # (K nu)^T
-        self.z = [a + b for a, b in zip(z, dz.tolist(), strict=True)]
-        p = p - gain_t.T @ hp
+        symmetrize = (self._count + 1) % 64 == 0  # every 64 samples: symmetric again, and checked
+        nis, self._z_sum = _ekf_correct(self.z, self.p, float(y1), float(y2), self.r1, self.r, symmetrize)
+        if math.isnan(nis):
+            return nis
         self._count += 1
-        if self._count % 64 == 0:  # every 64 samples: symmetric again, and checked (a NaN reaches z within a step)
-            p = 0.5 * (p + p.T)
-            self._p_finite = bool(np.all(np.isfinite(p)))
-        self.p = p
+        if symmetrize:  # (a NaN reaches the mean within a step)
+            self._p_finite = bool(np.all(np.isfinite(self.p)))
         return nis
 
     @property
     def finite(self) -> bool:
-        """The mean is finite (a sum of finite floats is) and the covariance was at its last check."""
-        return math.isfinite(sum(self.z)) and self._p_finite
+        """The mean is finite (its sum is) and the covariance was at its last check."""
+        return math.isfinite(self._z_sum) and self._p_finite
 
 
 REFINE_PARAMS: dict[str, Param] = {
@@ -491,7 +557,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
     Change detection and re-acquisition are those of ``algebraic_tracking`` (its phi residual); a detected change
     stops the filter, and the next latch (short windows) is polished on the samples since the change. Should the
     polish fail, the estimator refines as ``algebraic_tracking`` does. Per sample while tracking: one filter step
-    (about 30 us in Python) plus the residual every ``tracker_stride`` samples.
+    (two compiled kernels, about 6 us) plus the residual every ``tracker_stride`` samples.
     """
 
     name = "algebraic_ekf"
@@ -646,7 +712,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
 
     def _publish(self, t: float) -> None:
         z = self.ekf.z
-        w = abs(z[6])
+        w = abs(float(z[6]))
         if not (self.ekf.finite and self.omega_min <= w <= self.omega_max):
             self._filtering = False  # diverged: acquire afresh (the last estimate is withdrawn)
             self.estimate = None
@@ -657,7 +723,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.constant = float(z[7])  # (the filter's constant force on m1: what a re-acquisition takes off phi)
         if self._k % self.stride and self.estimate is not None:
             return  # (the harmonic is refreshed every tracker_stride samples: it extrapolates in between)
-        est = HarmonicEstimate(w, z[5], z[4], t)
+        est = HarmonicEstimate(w, float(z[5]), float(z[4]), t)
         self.amplitude, self.phase = est.amplitude, est.phase
         if est.amplitude >= self.min_amplitude:
             self.estimate = est
