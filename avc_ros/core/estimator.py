@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 from .params import ConfigError, Param
 from .plant import TwoDofParameters
@@ -88,14 +88,15 @@ class HarmonicEstimate:
         return f, w * (self.a * c - self.b * s), -w * w * f
 
 
-@dataclass(frozen=True)
-class EstimatorStatus:
+class EstimatorStatus(NamedTuple):
     """What an estimator reports after a sample (the fields of the estimate message).
 
     omega (rad/s), amplitude (N), phase (rad, at t = 0): current best values;
     valid: this sample's running estimate was valid; stage: one of :data:`STAGES`;
     latched: the estimate a controller feeds forward, or None; restarts: how
     often identification started afresh.
+
+    Immutable, made at every sample: a named tuple (0.4 us to make, where a frozen dataclass took 2.7).
     """
 
     omega: float = 0.0

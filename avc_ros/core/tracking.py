@@ -335,9 +335,9 @@ class AlgebraicTrackingEstimator(Estimator):
 
     # -- interface ---------------------------------------------------------------------------
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
-        x1, v1, x2, v2 = state.with_velocities()
+        x1, x2 = state.x1, state.x2
         if self._acquiring:
-            self._acquire(t, x1, v1, x2, v2)
+            self._acquire(t, *state.with_velocities())
         phi = spring_force_phi(self.model, x1, x2)
         last = self._last
         if last is not None:
