@@ -50,7 +50,7 @@ def test_kernels_are_compiled():
     ekf.predict(1.0)
     ekf.correct(0.01, 0.06)
     observers.CartObservers(P, H, {}).update(0.0, 0.0, 0.0)
-    assert refine._ekf_predict.signatures and refine._ekf_correct.signatures
+    assert refine._ekf_predict.signatures and refine._ekf_correct.signatures and refine._ekf_step.signatures
     assert observers._carts_step.signatures
 
 
@@ -124,9 +124,11 @@ def test_compiled_loop_equals_the_interpreted_source(monkeypatch):
     """The same source, compiled and interpreted, gives the same loop to rounding (no fastmath: no reassociation)."""
     samples = 700  # the latch at 0.3 s, then 0.3 s of the filter
     fast = _closed_loop(samples)
-    for module, name in ((refine, "_ekf_rates"), (refine, "_ekf_predict"), (refine, "_ekf_correct"),
-                         (observers, "_observer_step"), (observers, "_carts_step")):  # fmt: skip
-        monkeypatch.setattr(module, name, getattr(module, name).py_func)
+    kernels = {refine: ("_ekf_rates", "_ekf_predict", "_ekf_correct", "_ekf_step"),
+               observers: ("_observer_step", "_carts_step")}  # fmt: skip
+    for module, names in kernels.items():
+        for name in names:
+            monkeypatch.setattr(module, name, getattr(module, name).py_func)
     slow = _closed_loop(samples)
     assert np.max(np.abs(fast[:, 0] - slow[:, 0])) <= 1e-12 * np.max(np.abs(slow[:, 0]))
     assert np.max(np.abs(fast[:, 1] - slow[:, 1])) <= 1e-12 * np.max(slow[:, 1])

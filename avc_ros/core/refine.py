@@ -397,6 +397,13 @@ def _ekf_correct(z, cov, y1, y2, r1, r2, symmetrize):
     return nis, total
 
 
+@kernel
+def _ekf_step(z, cov, ah, q_diag, g, prm, u, force_var, springs, y1, y2, r1, r2, symmetrize):
+    """:func:`_ekf_predict` then :func:`_ekf_correct` in one call (the sample with nothing lost)."""
+    _ekf_predict(z, cov, ah, q_diag, g, prm, u, force_var, springs)
+    return _ekf_correct(z, cov, y1, y2, r1, r2, symmetrize)
+
+
 class HarmonicPlantEKF:
     """Extended Kalman filter on z = (x1, v1, x2, v2, p, q, omega, d1, d2) (:data:`STATE`), u known, x1 and x2
     measured.
@@ -451,6 +458,8 @@ class HarmonicPlantEKF:
         _ekf_predict(self.z.copy(), self.p.copy(), self._ah.copy(), self._q_diag, self._force_column, self._prm, 0.0,
                      0.0, True)  # fmt: skip
         _ekf_correct(self.z.copy(), self.p.copy(), 0.0, 0.0, self.r1, self.r, True)
+        _ekf_step(self.z.copy(), self.p.copy(), self._ah.copy(), self._q_diag, self._force_column, self._prm, 0.0, 0.0,
+                  True, 0.0, 0.0, self.r1, self.r, True)  # fmt: skip
 
     @property
     def q(self) -> np.ndarray:
@@ -493,6 +502,22 @@ class HarmonicPlantEKF:
             return nis
         self._count += 1
         if symmetrize:  # (a NaN reaches the mean within a step)
+            self._p_finite = bool(np.all(np.isfinite(self.p)))
+        return nis
+
+    def step(self, u: float, y1: float, y2: float, force_std: float = 0.0) -> float:
+        """:meth:`predict` with the force u (N) then :meth:`correct` with the positions y1, y2 (m), in one kernel call.
+        Returns the normalised innovation squared (or NaN, the prediction made and the update not)."""
+        fs = float(force_std)
+        symmetrize = (self._count + 1) % 64 == 0
+        nis, self._z_sum = _ekf_step(
+            self.z, self.p, self._ah, self._q_diag, self._force_column, self._prm, float(u), fs * fs,
+            self._count % 32 == 0, float(y1), float(y2), self.r1, self.r, symmetrize,
+        )  # fmt: skip
+        if math.isnan(nis):
+            return nis
+        self._count += 1
+        if symmetrize:
             self._p_finite = bool(np.all(np.isfinite(self.p)))
         return nis
 
@@ -623,8 +648,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             ekf = self.ekf
             for _ in range(steps - 1):  # across lost samples: the newest force held, as uncertain as it is
                 ekf.predict(u, self.unknown_force_std)
-            ekf.predict(u, 0.0 if known else self.unknown_force_std)
-            nis = ekf.correct(state.x1, state.x2)
+            nis = ekf.step(u, state.x1, state.x2, 0.0 if known else self.unknown_force_std)
             if math.isfinite(nis):
                 self.nis += self.nis_gain * (nis - self.nis)
             if not self.nis <= self.nis_limit:  # the model does not hold: model-free refinement from here on
