@@ -2,6 +2,7 @@
 the options that matter.
 
     PYTHONPATH=. OPENBLAS_NUM_THREADS=1 python bench/robustness_bench.py [--full] [--variants a,b] [--sets a,b]
+    PYTHONPATH=. OPENBLAS_NUM_THREADS=1 python bench/robustness_bench.py --cost-only [--cost-runs 5]
 
 Each case is one closed-loop run of the core (true plant apart from the model, sensor, estimator, control law,
 :data:`VARIANTS`) plus its uncontrolled companion, scored with :mod:`avc_ros.core.metrics` (true x1 and the
@@ -10,6 +11,8 @@ positions only (velocities differenced for the chapter's scheme, which needs the
 +-10 % corners are subsampled (every 4th) and so are the phases (every 3rd); the JSON lists every case that
 ran. Prints worst / median per set and variant, the cost per sample, and writes
 bench/results/robustness_bench.json. The defaults were tuned on a different set (bench/robust_tune.py).
+``--cost-only`` runs the cost loop alone ``--cost-runs`` times (one process, consecutive runs: on a noisy machine
+the spread between runs is part of the result) and writes bench/results/robustness_cost.json.
 """
 
 from __future__ import annotations
@@ -286,6 +289,7 @@ def cost_per_sample(samples: int = 6000, method: str = "algebraic_ekf") -> dict:
     """Wall time (us) per sample of the robust default's controller.force and of the estimator ``method``'s update,
     single-threaded, encoders, the first 5.3 s (acquisition, the polish and the first long windows included)."""
     from avc_ros.core import scenario as sc
+    from avc_ros.core.compiled import COMPILED
     from avc_ros.core.estimator import estimator_class, load
     from avc_ros.core.params import defaults
     from avc_ros.core.plant import TwoDofParameters
@@ -319,7 +323,34 @@ def cost_per_sample(samples: int = 6000, method: str = "algebraic_ekf") -> dict:
         return {"median": v[len(v) // 2], "p99": v[int(0.99 * len(v))], "max": v[-1]}
 
     both = [a + b for a, b in zip(c_times, e_times, strict=True)]
-    return {"controller_us": stats(c_times), "estimator_us": stats(e_times), "total_us": stats(both)}
+    return {
+        "controller_us": stats(c_times),
+        "estimator_us": stats(e_times),
+        "total_us": stats(both),
+        "compiled": COMPILED,
+    }
+
+
+def _cost_line(method: str, c: dict) -> str:
+    parts = [f"{part} median {v['median']:.1f} p99 {v['p99']:.1f}" for part, v in c.items() if part != "compiled"]
+    kernels = "compiled" if c["compiled"] else "interpreted"
+    return f"cost per sample ({method} + robust default, encoders, us, kernels {kernels}): {', '.join(parts)}"
+
+
+def cost_main(runs: int, out: str) -> int:
+    """The cost loop alone, ``runs`` times for each estimator; prints each run and the median over the runs."""
+    table = {m: [cost_per_sample(method=m) for _ in range(runs)] for m in ("algebraic_ekf", "algebraic_tracking")}
+    for m, rs in table.items():
+        for c in rs:
+            print(_cost_line(m, c))
+        medians = sorted(c["total_us"]["median"] for c in rs)
+        mid = statistics.median(medians)
+        print(f"{m}: total median over {runs} runs {mid:.1f} us (runs {medians[0]:.1f} - {medians[-1]:.1f})\n")
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w") as fh:
+        json.dump({"runs": runs, "cost": table}, fh, indent=1)
+    print(f"wrote {out}")
+    return 0
 
 
 def main(argv=None) -> int:
@@ -328,8 +359,14 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--sets", default="", help="comma-separated set names (default: all)")
     ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS), help=f"of {', '.join(VARIANTS)}")
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "robustness_bench.json"))
+    ap.add_argument("--out", default=None, help="JSON (default: bench/results/robustness_bench.json, or _cost.json)")
+    ap.add_argument("--cost-only", action="store_true", help="only the cost per sample, --cost-runs times")
+    ap.add_argument("--cost-runs", type=int, default=5, help="runs of the cost loop with --cost-only")
     args = ap.parse_args(argv)
+    results_dir = Path(__file__).parent / "results"
+    if args.cost_only:
+        return cost_main(max(1, args.cost_runs), args.out or str(results_dir / "robustness_cost.json"))
+    args.out = args.out or str(results_dir / "robustness_bench.json")
     sets = build_sets(args.full)
     if args.sets:
         sets = {k: v for k, v in sets.items() if k in args.sets.split(",")}
@@ -354,10 +391,7 @@ def main(argv=None) -> int:
                 row += f"{_fmt(w) + ' / ' + _fmt(m):>24s}"
             print(row)
     for m, c in cost.items():
-        print(
-            f"\ncost per sample ({m} + robust default, encoders, us): "
-            + ", ".join(f"{part} median {v['median']:.1f} p99 {v['p99']:.1f}" for part, v in c.items())
-        )
+        print("\n" + _cost_line(m, c))
     print(f"{len(jobs)} runs in {wall:.0f} s")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w") as fh:
