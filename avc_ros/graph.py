@@ -29,17 +29,16 @@ from __future__ import annotations
 import contextlib
 import copy
 import ctypes
-import fcntl
 import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .config import NODE_SECTIONS, Config, params_file_text
+from .domains import MAX_DOMAIN_ID, DomainLock, session_held
 from .graph_plan import LAYOUTS, LOOP, graph_nodes
 from .transport import OFF_LOOP, loop_environment, off_loop_environment
 
@@ -47,7 +46,6 @@ from .transport import OFF_LOOP, loop_environment, off_loop_environment
 RUN_NAMES = ("/plant_node", "/controller_node", "/identifier_node", "/recorder_node", f"/{LOOP}", "/avc_run_lifecycle")
 
 PR_SET_PDEATHSIG = 1
-MAX_DOMAIN_ID = 101  # the ROS 2 domain ids safe on every platform
 
 
 class GraphError(Exception):
@@ -76,43 +74,6 @@ def _die_with_parent(parent: int):
     return setup
 
 
-class DomainLock:
-    """An exclusive lock on a ROS domain id for this network namespace (a file lock: released when the
-    holder exits, however it exits)."""
-
-    def __init__(self, domain_id: int):
-        self.domain_id = domain_id
-        try:
-            net = os.stat("/proc/self/ns/net").st_ino
-        except OSError:
-            net = 0
-        self.path = Path(tempfile.gettempdir()) / f"avc_ros-net{net}-domain{domain_id}.lock"
-        self.fd = None
-
-    def acquire(self) -> bool:
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            return False
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        self.fd = fd
-        return True
-
-    def holder(self) -> str:
-        try:
-            return self.path.read_text().strip() or "?"
-        except OSError:
-            return "?"
-
-    def release(self) -> None:
-        if self.fd is not None:
-            os.close(self.fd)
-            self.fd = None
-
-
 def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0) -> DomainLock:
     """The ROS domain of a run, locked. ``ROS_DOMAIN_ID`` in ``env``: that domain, or GraphBusy if another run
     holds it or one of ``names`` is there. Without it: the first domain from 0 that is free of both.
@@ -132,6 +93,8 @@ def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0) -> DomainLock:
     else:
         candidates = list(range(MAX_DOMAIN_ID + 1))
     for domain in candidates:
+        if not given and session_held(domain):  # a test or benchmark session's domain: its graphs are there
+            continue
         lock = DomainLock(domain)
         if not lock.acquire():
             if given:

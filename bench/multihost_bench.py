@@ -23,7 +23,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+from avc_ros.domains import ensure_session_domain  # noqa: E402
+
+ensure_session_domain()  # a ROS domain of this benchmark's own, unless ROS_DOMAIN_ID is set
 
 from avc_ros import bag, netns  # noqa: E402
 

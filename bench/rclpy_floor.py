@@ -20,8 +20,10 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from avc_ros.domains import ensure_session_domain  # noqa: E402
+
+ensure_session_domain()  # a ROS domain of this benchmark's own, unless ROS_DOMAIN_ID is set
 
 H = 0.000884  # s, the ECP sample period
 

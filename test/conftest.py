@@ -2,9 +2,12 @@ import os
 
 import pytest
 
-# Nothing the tests start may leave this machine, and concurrent runs must not meet.
+from avc_ros.domains import ensure_session_domain
+
+# Nothing the tests start may leave this machine, and concurrent runs must not meet: a ROS domain held by this
+# session alone (a file lock), unless the user set one.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+ensure_session_domain()
 
 DURATION = 1.0  # s of sample time of the shared graph run: identification (0.3 s) and the first of the control
 

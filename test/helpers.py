@@ -21,6 +21,19 @@ def env() -> dict:
     return e
 
 
+_SPARE: dict[str, int] = {}
+
+
+def spare_domain(name: str) -> int:
+    """A second ROS domain for the tests called ``name`` (the same one at every call), held by this session alone
+    (:func:`avc_ros.domains.session_domain`): for graphs that must not meet the session's other graphs."""
+    if name not in _SPARE:
+        from avc_ros.domains import session_domain
+
+        _SPARE[name] = session_domain()
+    return _SPARE[name]
+
+
 def leftovers(marker: str) -> list[int]:
     """PIDs of processes whose command line contains ``marker`` (a test's tmp path)."""
     out = []

@@ -24,6 +24,7 @@ from helpers import (
     leftovers,
     params_file,
     processes,
+    spare_domain,
     start_node,
 )
 
@@ -232,7 +233,7 @@ def test_a_foreign_plant_node_on_the_domain_is_refused_by_name_and_left_alone(tm
     """A plant of someone else's on the domain (not an avc run): refused by name, and left alone. On a domain of
     its own: after other runs on the same domain (the test above), the fresh participant of the check did not
     discover the running plant within 2 s in two suite runs out of two, and the run then drove that plant."""
-    domain = str((int(os.environ["ROS_DOMAIN_ID"]) + 37) % 101)
+    domain = str(spare_domain("foreign plant"))
     e = {**env(), "ROS_DOMAIN_ID": domain}
     params = params_file(tmp_path, "plant_node.autostart=false")
     cmd = [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)]
@@ -268,7 +269,7 @@ def test_the_lifecycle_client_configures_only_the_run_s_own_plant(tmp_path):
     configured the foreign plant while the run's own was not yet discovered, and the run waited for ever."""
     from avc_ros.nodes.lifecycle_client import DuplicateNode, LifecycleClient, LifecycleError, bring_up
 
-    domain = int((int(os.environ["ROS_DOMAIN_ID"]) + 53) % 101)
+    domain = spare_domain("lifecycle client")
     e = {**env(), "ROS_DOMAIN_ID": str(domain)}
     params = params_file(tmp_path, "plant_node.autostart=false")
     cmd = [sys.executable, "-m", "avc_ros.nodes.plant_node", "--ros-args", "--params-file", str(params)]

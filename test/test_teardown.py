@@ -7,7 +7,6 @@ exits with status 1. The recorder finishes its bag with the watchdog paused, so 
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -15,7 +14,7 @@ import textwrap
 import time
 
 import pytest
-from helpers import ROOT, env, exit_status, log_tail, params_file, processes
+from helpers import ROOT, env, exit_status, log_tail, params_file, processes, spare_domain
 
 from avc_ros import bag
 
@@ -24,7 +23,7 @@ def _env() -> dict:
     """The tests' environment on a ROS domain of this module's own: a process ended by the watchdog (or a peer
     killed here) leaves its participant undisposed, and the other tests' graphs would see it until its lease
     expires (a dead identifier_node subscribed to avc/state)."""
-    return {**env(), "ROS_DOMAIN_ID": str((int(os.environ["ROS_DOMAIN_ID"]) + 71) % 101)}
+    return {**env(), "ROS_DOMAIN_ID": str(spare_domain("teardown"))}
 
 
 def _python(code: str, log, *args: str) -> subprocess.Popen:

@@ -1,0 +1,43 @@
+"""ROS domain ids for the tests' and benchmarks' sessions (avc_ros.domains): each held by one session alone, in the
+range whose ports stay out of Linux's ephemeral ones, and passed over by a run that chooses its own domain."""
+
+import os
+import subprocess
+import sys
+
+from helpers import ROOT
+
+from avc_ros.domains import MAX_DOMAIN_ID, DomainLock, ensure_session_domain, session_domain, session_held
+
+TAKE = "from avc_ros.domains import session_domain; print(session_domain())"
+
+
+def test_the_session_holds_its_domain_and_another_process_gets_another():
+    ours = int(os.environ["ROS_DOMAIN_ID"])  # (conftest: this session's)
+    assert 0 <= ours <= MAX_DOMAIN_ID and session_held(ours)
+    extra = session_domain()
+    assert extra != ours and session_held(extra) and 1 <= extra <= MAX_DOMAIN_ID
+    other = subprocess.run([sys.executable, "-c", TAKE], capture_output=True, text=True, cwd=ROOT, check=True)
+    theirs = int(other.stdout)
+    assert theirs not in (ours, extra)
+    assert not session_held(theirs)  # released when that process exited
+
+
+def test_a_domain_an_avc_run_holds_is_not_taken():
+    probe = subprocess.run([sys.executable, "-c", TAKE], capture_output=True, text=True, cwd=ROOT, check=True)
+    free = int(probe.stdout)  # the id the next session would get
+    run = DomainLock(free)
+    assert run.acquire()
+    try:
+        other = subprocess.run([sys.executable, "-c", TAKE], capture_output=True, text=True, cwd=ROOT, check=True)
+        assert int(other.stdout) != free
+    finally:
+        run.release()
+
+
+def test_a_domain_the_user_set_is_kept():
+    environ = {"ROS_DOMAIN_ID": " 42 "}
+    assert ensure_session_domain(environ) == 42 and environ["ROS_DOMAIN_ID"] == " 42 "
+    environ = {}
+    domain = ensure_session_domain(environ)
+    assert environ["ROS_DOMAIN_ID"] == str(domain) and session_held(domain)
