@@ -67,9 +67,8 @@ _HELD: list[DomainLock] = []
 
 
 def session_held(domain_id: int) -> bool:
-    """A test or benchmark session (of any process, this one included) holds the domain."""
-    if any(lock.domain_id == domain_id for lock in _HELD):
-        return True
+    """A test or benchmark session (of any process, this one included: a flock conflicts across open files) holds
+    the domain."""
     probe = DomainLock(domain_id, "session")
     if probe.acquire():
         probe.release()

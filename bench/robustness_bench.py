@@ -285,11 +285,12 @@ def summarize(results: list[dict]) -> dict:
     return out
 
 
-def cost_per_sample(samples: int = 6000, method: str = "algebraic_ekf") -> dict:
-    """Wall time (us) per sample of the robust default's controller.force and of the estimator ``method``'s update,
-    single-threaded, encoders, the first 5.3 s (acquisition, the polish and the first long windows included)."""
+def cost_loop(samples: int = 6000, method: str = "algebraic_ekf"):
+    """The cost loop: the robust default's controller and the estimator ``method`` on the nominal plant with
+    encoders, ``samples`` samples from t = 0 (acquisition, the polish and the first long windows included).
+    Returns (rows, estimator), a row per sample: (u in N, the published omega in rad/s, the wall time of
+    controller.force and of the estimator's update and status in s)."""
     from avc_ros.core import scenario as sc
-    from avc_ros.core.compiled import COMPILED
     from avc_ros.core.estimator import estimator_class, load
     from avc_ros.core.params import defaults
     from avc_ros.core.plant import TwoDofParameters
@@ -302,7 +303,7 @@ def cost_per_sample(samples: int = 6000, method: str = "algebraic_ekf") -> dict:
     est = load(method, model, H, defaults(estimator_class(method).PARAMS))
     ctrl = RobustController(model, H, {})
     traj = BezierTrajectory()
-    c_times, e_times, applied, status = [], [], 0.0, est.status()
+    rows, applied, status = [], 0.0, est.status()
     clock = time.perf_counter
     for k in range(samples):
         t = k * H
@@ -313,20 +314,27 @@ def cost_per_sample(samples: int = 6000, method: str = "algebraic_ekf") -> dict:
         t1 = clock()
         est.update(t, meas, applied)
         status = est.status()
-        e_times.append(clock() - t1)
-        c_times.append(t1 - t0)
+        rows.append((u, status.omega, t1 - t0, clock() - t1))
         plant.step(u, H)
         applied = u
+    return rows, est
+
+
+def cost_per_sample(samples: int = 6000, method: str = "algebraic_ekf") -> dict:
+    """Wall time (us) per sample of the robust default's controller.force and of the estimator ``method``'s update,
+    single-threaded, in :func:`cost_loop`."""
+    from avc_ros.core.compiled import COMPILED
+
+    rows, _ = cost_loop(samples, method)
 
     def stats(v):
         v = sorted(x * 1e6 for x in v)
         return {"median": v[len(v) // 2], "p99": v[int(0.99 * len(v))], "max": v[-1]}
 
-    both = [a + b for a, b in zip(c_times, e_times, strict=True)]
     return {
-        "controller_us": stats(c_times),
-        "estimator_us": stats(e_times),
-        "total_us": stats(both),
+        "controller_us": stats([r[2] for r in rows]),
+        "estimator_us": stats([r[3] for r in rows]),
+        "total_us": stats([r[2] + r[3] for r in rows]),
         "compiled": COMPILED,
     }
 

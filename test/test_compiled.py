@@ -11,12 +11,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from avc_ros.core import compiled, observers, refine
-from avc_ros.core import scenario as sc
-from avc_ros.core.estimator import load
 from avc_ros.core.plant import TwoDofParameters, TwoDofPlant
 from avc_ros.core.refine import HarmonicPlantEKF
-from avc_ros.core.robust import RobustController
-from avc_ros.core.trajectory import BezierTrajectory
 
 H = 0.000884
 P = TwoDofParameters()
@@ -97,27 +93,13 @@ def test_update_is_the_kalman_update():
 
 
 def _closed_loop(samples):
-    """u per sample of the bench's cost loop (encoders, the robust default, algebraic_ekf): acquisition, the latch's
-    fit, the filter and both observers all run."""
-    import robustness_bench as rb
+    """u and omega per sample of the bench's cost loop (encoders, the robust default, algebraic_ekf): acquisition,
+    the latch's fit, the filter and both observers all run."""
+    from robustness_bench import cost_loop
 
-    sec = {**rb.PLANT_DEFAULTS, **rb.NOMINAL, "encoder_counts_per_meter": rb.ECP, "velocity_from_positions": True}
-    plant, sensor = sc.build_plant(sec), sc.build_sensor(sec)
-    est = load("algebraic_ekf", P, H, {})
-    ctrl = RobustController(P, H, {})
-    traj = BezierTrajectory()
-    status, applied, out = est.status(), 0.0, []
-    for k in range(samples):
-        t = k * H
-        meas = sensor.measure(*plant.state)
-        u = ctrl.force(t, meas, traj.evaluate(t), status, applied)
-        est.update(t, meas, applied)
-        status = est.status()
-        plant.step(u, H)
-        applied = u
-        out.append((u, status.omega))
+    rows, est = cost_loop(samples)
     assert est.counters["polishes"] == 1  # (the filter ran)
-    return np.array(out)
+    return np.array([r[:2] for r in rows])
 
 
 def test_compiled_loop_equals_the_interpreted_source(monkeypatch):

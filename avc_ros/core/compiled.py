@@ -14,7 +14,6 @@ functions may differ by an ulp), at interpreted speed: about 2 ms per sample for
 
 from __future__ import annotations
 
-import os
 import warnings
 
 try:
@@ -30,7 +29,7 @@ except ImportError:  # pragma: no cover - numba is a dependency; this keeps the 
     )
 
 #: The kernels are compiled (numba is installed and not disabled).
-COMPILED = numba is not None and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
+COMPILED = numba is not None and not numba.config.DISABLE_JIT
 
 
 def kernel(fn):

@@ -454,10 +454,10 @@ class HarmonicPlantEKF:
         self._count = 0
         self._p_finite = True
         self._z_sum = 0.0
-        # compile (or load) the kernels now, on copies, not at the first sample after the latch
+        # compile (or load) the estimator's two kernels now, on copies, not at the first sample after the latch
+        # (predict alone: across lost samples; correct alone is not in the loop)
         _ekf_predict(self.z.copy(), self.p.copy(), self._ah.copy(), self._q_diag, self._force_column, self._prm, 0.0,
                      0.0, True)  # fmt: skip
-        _ekf_correct(self.z.copy(), self.p.copy(), 0.0, 0.0, self.r1, self.r, True)
         _ekf_step(self.z.copy(), self.p.copy(), self._ah.copy(), self._q_diag, self._force_column, self._prm, 0.0, 0.0,
                   True, 0.0, 0.0, self.r1, self.r, True)  # fmt: skip
 
@@ -496,24 +496,26 @@ class HarmonicPlantEKF:
     def correct(self, y1: float, y2: float) -> float:
         """Measurement update with the positions x1 = y1, x2 = y2 (m). Returns the normalised innovation squared
         nu^T S^-1 nu (2 on average when the model holds), or NaN (nothing changed) if S is degenerate."""
-        symmetrize = (self._count + 1) % 64 == 0  # every 64 samples: symmetric again, and checked
-        nis, self._z_sum = _ekf_correct(self.z, self.p, float(y1), float(y2), self.r1, self.r, symmetrize)
-        if math.isnan(nis):
-            return nis
-        self._count += 1
-        if symmetrize:  # (a NaN reaches the mean within a step)
-            self._p_finite = bool(np.all(np.isfinite(self.p)))
-        return nis
+        symmetrize = (self._count + 1) % 64 == 0  # every 64 updates: symmetric again, and checked
+        return self._updated(
+            _ekf_correct(self.z, self.p, float(y1), float(y2), self.r1, self.r, symmetrize), symmetrize
+        )
 
     def step(self, u: float, y1: float, y2: float, force_std: float = 0.0) -> float:
         """:meth:`predict` with the force u (N) then :meth:`correct` with the positions y1, y2 (m), in one kernel call.
         Returns the normalised innovation squared (or NaN, the prediction made and the update not)."""
         fs = float(force_std)
         symmetrize = (self._count + 1) % 64 == 0
-        nis, self._z_sum = _ekf_step(
+        out = _ekf_step(
             self.z, self.p, self._ah, self._q_diag, self._force_column, self._prm, float(u), fs * fs,
             self._count % 32 == 0, float(y1), float(y2), self.r1, self.r, symmetrize,
         )  # fmt: skip
+        return self._updated(out, symmetrize)
+
+    def _updated(self, out, symmetrize: bool) -> float:
+        """The bookkeeping after an update kernel returned (nis, the mean's sum): the count, the covariance's check
+        (a NaN reaches the mean within a step)."""
+        nis, self._z_sum = out
         if math.isnan(nis):
             return nis
         self._count += 1
