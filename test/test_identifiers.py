@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from avc_ros.core.harmonic import LOCKED, HarmonicIdentifier
@@ -39,6 +39,9 @@ def drive(identifier, disturbance, duration, sensor=None, u=lambda t: 0.0, every
 
 @settings(max_examples=15, deadline=None)
 @given(omega=st.floats(6.0, 30.0), amplitude=st.floats(0.5, 5.0), phase=st.floats(-3.1, 3.1))
+# the one failure seen (1 in about 3000 random cases, so about 1 run in 200): the omega latch at 0.2 s fell on a
+# zero of D1, and the pointwise validity rule restarted the least-squares stage (not locked at 0.32 s)
+@example(omega=29.093682541134115, amplitude=3.092612329942541, phase=-0.03923939474481841)
 def test_identifies_frequency_amplitude_and_phase(omega, amplitude, phase):
     ident = HarmonicIdentifier(P, H)
     drive(ident, HarmonicDisturbance(amplitude, omega, phase), 0.32)

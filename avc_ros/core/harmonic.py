@@ -45,7 +45,8 @@ sample. ``pointwise`` is eq. (19) itself, evaluated at the newest sample.
 Validity, latch and hold policy
 -------------------------------
 * A running estimate is *valid* at a sample when its denominator (D1, or the
-  2x2 determinant) is at least ``validity_threshold`` times the largest
+  2x2 determinant; for ``least_squares`` the accumulated sum of D1^2, or the
+  determinant of the accumulated normal equations) is at least ``validity_threshold`` times the largest
   magnitude it has had since the identifier (re)started, omega^2 > 0, and at
   least six samples have been integrated. An invalid sample leaves the
   previous running value in place (hold), so no NaN or inf is ever produced.
@@ -369,13 +370,16 @@ class HarmonicIdentifier:
         else:
             self._fbank.push((v1, phi, spring_force_phi_rate(p, x1, x2, v1, v2)))
         d1, n1 = self._fbank.evaluate().tolist()
-        mag = abs(d1)
-        if mag > self._scale:
-            self._scale = mag
         sums = self._sums
         sums[0] += d1 * d1
         sums[1] += d1 * n1
         num, den = (sums[1], sums[0]) if self.least_squares else (n1, d1)
+        # the estimate's own denominator: sum D1^2 for least squares, which a zero of D1 does not make small (the
+        # pointwise D1 did: a latch that fell on a zero of D1 restarted the stage, 0.2 s lost with a running
+        # estimate accurate to 2e-10; omega 29.09 rad/s, phase -0.039, in 1 of about 3000 random cases)
+        mag = abs(den)
+        if mag > self._scale:
+            self._scale = mag
         valid = (
             self._fbank.k >= _MIN_SAMPLES
             and mag > self.validity_threshold * self._scale
