@@ -49,9 +49,19 @@ def leftovers(marker: str) -> list[int]:
     return out
 
 
+#: s a node process may take to exit after SIGINT before :func:`processes` dumps its stacks and kills it: its own
+#: teardown bound (avc_ros.nodes.process.TEARDOWN_TIMEOUT, 10 s, after which it dumps and exits by itself) and a
+#: margin for a loaded machine. The 5 s used before was inside that bound: a node still tearing down on a loaded
+#: machine was SIGKILLed, and a test that then read its exit status failed with -9 and no evidence.
+STOP_GRACE = 15.0
+
+
 @contextlib.contextmanager
 def processes():
-    """Yield a list to append Popen objects to; every one is stopped (SIGINT, then SIGKILL) afterwards."""
+    """Yield a list to append Popen objects to; every one is stopped afterwards: SIGINT, up to
+    :data:`STOP_GRACE` s for all of them to exit, then for any still running SIGUSR1 (a node process writes every
+    thread's Python stack to its log) and SIGKILL. A process killed that way gets ``p.hung`` set to the end of
+    its log, for a test that reads its exit status afterwards (:func:`stopped_status`)."""
     procs: list[subprocess.Popen] = []
     try:
         yield procs
@@ -59,13 +69,30 @@ def processes():
         for p in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + STOP_GRACE
         for p in procs:
             try:
                 p.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    p.send_signal(signal.SIGUSR1)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    p.wait(2.0)
                 p.kill()
                 p.wait()
+                p.hung = log_tail(getattr(p, "log", None)) or "(no log kept)"
+
+
+def stopped_status(p: subprocess.Popen) -> int:
+    """The exit status of a process that :func:`processes` stopped, or an AssertionError with the end of its
+    log (its stack dump) if it had to be killed."""
+    hung = getattr(p, "hung", None)
+    if hung is not None:
+        raise AssertionError(
+            f"{' '.join(map(str, p.args))} (pid {p.pid}) had not exited {STOP_GRACE} s after SIGINT; SIGUSR1 "
+            f"sent, then SIGKILL; its log ends:\n{hung}"
+        )
+    return p.returncode
 
 
 def start_node(procs, node: str, params: Path, *extra: str, log: Path | None = None) -> subprocess.Popen:

@@ -175,3 +175,36 @@ def test_a_throttled_warning_and_a_throttled_error_of_one_node_both_log():
     throttle, logger = Throttle(0.0), get_logger("throttle_test")
     for log in (logger.warning, logger.error, logger.info, logger.warning):
         throttle(log, "a message")
+
+
+@pytest.mark.graph
+def test_a_lockstep_reader_that_stalls_loses_nothing_of_a_stream_that_does_not_wait():
+    """A lockstep subscription is KEEP_ALL: 500 samples published while its reader does not take any (a stalled
+    process) all arrive afterwards. With the KEEP_LAST 100 it had, the reader's history kept the newest 100 and
+    the rest were lost (the replayed-stream test of test_recording.py lost states that way under load)."""
+    import rclpy
+    from std_msgs.msg import UInt32
+
+    from avc_ros.nodes.participant import release_discovery_listener
+    from avc_ros.nodes.qos import publisher_qos, subscription_qos
+
+    rclpy.init()
+    try:
+        node = rclpy.create_node("keep_all_probe")
+        got = []
+        node.create_subscription(UInt32, "keep_all_probe", lambda m: got.append(m.data), subscription_qos("lockstep"))
+        pub = node.create_publisher(UInt32, "keep_all_probe", publisher_qos())
+        deadline = time.monotonic() + 10
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        for i in range(500):  # nothing is taken meanwhile: no spin
+            pub.publish(UInt32(data=i))
+        assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        deadline = time.monotonic() + 10
+        while len(got) < 500 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        assert got == list(range(500))
+        release_discovery_listener(node)
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()

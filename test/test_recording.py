@@ -9,7 +9,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import DURATION
-from helpers import ROOT, DiagnosticsListener, avc, exit_status, leftovers, log_tail, processes, start_node
+from helpers import (
+    ROOT,
+    DiagnosticsListener,
+    avc,
+    exit_status,
+    leftovers,
+    log_tail,
+    processes,
+    start_node,
+    stopped_status,
+)
 
 from avc_ros import analysis, bag, replay
 from avc_ros.config import load_config
@@ -154,7 +164,8 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
     source = _bag(lockstep_run)
     params = source.parent / "params.yaml"
     out = tmp_path / "estimates"
-    # not niced: the replay does not wait for it, and a reader more than its queue (100) behind loses samples
+    # not niced: the replay does not wait for it (its lockstep subscription is KEEP_ALL, so a stall loses nothing,
+    # but a niced identifier behind a loaded machine's other work takes longer to catch up)
     unniced = tmp_path / "unniced.yaml"
     unniced.write_text("identifier_node:\n  ros__parameters:\n    niceness: 0\n")
     with processes() as procs:
@@ -196,7 +207,7 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
             assert answered(), probe.diagnostics.get("avc_ros: identifier_node")
         finally:
             probe.close()
-    assert rec.returncode == 0 and ident.returncode == 0
+    assert stopped_status(rec) == 0 and stopped_status(ident) == 0
     original, again = bag.read_recording(source), bag.read_recording(out)
     # per sample, byte for byte (how often a lockstep retry was answered from cache depends on the run's timing)
     for topic, key in (("/avc/harmonic_estimate", _estimate_time), ("/avc/disturbance_estimate", _stamp_of_cdr)):

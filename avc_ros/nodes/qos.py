@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 
-def stream_qos(depth: int = 100, transient_local: bool = False):
+def stream_qos(depth: int = 100, transient_local: bool = False, keep_all: bool = False):
     """Per-sample topics: reliable (a recording loses nothing), a deep queue for bursts.
 
     Publishers (``publisher_qos``) keep 2000 samples (about 2 s) so that a reader
@@ -17,7 +17,7 @@ def stream_qos(depth: int = 100, transient_local: bool = False):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if transient_local else DurabilityPolicy.VOLATILE,
@@ -35,16 +35,19 @@ REALTIME_DEPTH = 5
 def subscription_qos(timing_mode: str, critical: bool = True):
     """The per-sample subscriptions (state, command, estimate) of the graph's nodes.
 
-    Lockstep: reliable and TRANSIENT_LOCAL, so a reader that matched a moment late still gets sample 0 (every
-    sample counts, and the controller waits for the estimate of each one). Realtime: best effort and volatile
-    (REP 2003 sensor-data style): with reliable delivery a lost or delayed sample holds back every later one,
-    while a late sample is worth nothing to the loop. On the critical path (``critical``: the controller's
-    state and estimate, the plant's command) the queue is shallow (:data:`REALTIME_DEPTH`), so that a reader
-    that fell behind takes the newest samples, not a backlog; the identifier (off the critical path, and every
-    sample counts for its integrals) keeps a deep queue to catch up after a pause.
+    Lockstep: reliable and TRANSIENT_LOCAL, so a reader that matched a moment late still gets sample 0 (every sample
+    counts, and the controller waits for the estimate of each one), and KEEP_ALL: in a lockstep run the loop never
+    lets a backlog build, but a stream that does not wait for its readers (``avc replay`` of a recorded run into a
+    fresh identifier) overflowed a KEEP_LAST 100 reader when the reader's process stalled for 100 samples (0.18 s at
+    half the recorded pace), and the samples lost were gone for good. Realtime: best effort and volatile (REP 2003
+    sensor-data style): with reliable delivery a lost or delayed sample holds back every later one, while a late
+    sample is worth nothing to the loop. On the critical path (``critical``: the controller's state and estimate,
+    the plant's command) the queue is shallow (:data:`REALTIME_DEPTH`), so that a reader that fell behind takes the
+    newest samples, not a backlog; the identifier (off the critical path, and every sample counts for its integrals)
+    keeps a deep queue to catch up after a pause.
     """
     if timing_mode == "lockstep":
-        return stream_qos(100, transient_local=True)
+        return stream_qos(100, transient_local=True, keep_all=True)
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
