@@ -10,7 +10,7 @@ OUT    ?= results/demo
 # DDS discovery stays on this machine unless the user chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo sim test test-fast lint bench bench-graph bench-recording bench-udp msd clean
+.PHONY: demo sim test test-fast test-stress lint bench bench-graph bench-recording bench-udp msd clean
 
 $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -40,6 +40,10 @@ test: lint
 # the in-process tests only (no ROS graph, no subprocesses): seconds, for while you work
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not graph and not slow" test
+
+# the graph and slow tests 3 times with a CPU hog on one core: failures by chance, and each test's slowest time
+test-stress: $(STAMP)
+	$(PY) bench/suite_stress.py --runs 3
 
 bench: $(STAMP)
 	$(PY) bench/core_bench.py
