@@ -201,11 +201,18 @@ SCHEMA: dict[str, dict[str, Param]] = {
             "comma-separated nodes this process hosts on one executor (plant_node, controller_node, identifier_node)",
         ),
         "executor": _graph()["executor"],
+        "timing_mode": _graph()["timing_mode"],
         "realtime_priority": Param(
-            0, "SCHED_FIFO priority of the loop process (1-98); 0 = normal scheduling", "nonnegative", high=98
+            50,
+            "SCHED_FIFO priority (1-98) the loop process tries in realtime timing mode, as ros2_control's controller "
+            "manager does (refused: one line, normal scheduling); 0 = normal scheduling; lockstep never uses it",
+            "nonnegative",
+            high=98,
         ),
         "cpu_affinity": Param("", "cores the loop process runs on, e.g. 1 or 0,1 or 0-1; empty = any"),
-        "lock_memory": Param(False, "lock the process's pages in memory (mlockall)"),
+        "lock_memory": Param(
+            True, "lock the loop process's pages in memory (mlockall) in realtime timing mode; lockstep never does"
+        ),
         "intra_process": Param(
             True,
             "hand messages between the hosted nodes over directly, through the executor, not through the "

@@ -97,8 +97,9 @@ def case(name, mode, layout, duration, workdir, priority=0, hog=False):
     overrides = [f"all.timing_mode={mode}", f"plant_node.duration={duration}"]
     if name.endswith("-robust"):
         overrides += ROBUST
-    if priority:
-        overrides.append(f"loop_container.realtime_priority={priority}")
+    # the -fifo cases ask for their priority; the others run at normal scheduling (realtime_priority=0, as before
+    # SCHED_FIFO became the realtime default), so that each pair still compares the two
+    overrides += [f"loop_container.realtime_priority={priority}", f"loop_container.lock_memory={bool(priority)}"]
     cfg = load_config(None, overrides)
     out = Path(workdir) / name
     timeout = 120 + 20 * duration

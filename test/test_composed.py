@@ -105,23 +105,23 @@ def test_the_processes_layout_in_lockstep_also_equals_the_offline_simulation(loc
 @pytest.mark.graph
 @pytest.mark.parametrize("intra_process", [True, False])
 def test_a_short_realtime_composed_run_answers_every_sample(tmp_path, intra_process):
-    """Composed, SCHED_FIFO (bounded: see nodes/realtime.py), 2 s: every state answered by a command but those
-    the plant counted late (after a stall the plant catches up with the wall clock, and the controller's
-    shallow best-effort queue keeps only the newest states: by design), nothing non-finite, the plant's own
-    latency in the bag for every answered sample, the late fraction reported, no process left. With
-    intra-process delivery (the default) and without it; with it, the recording still holds every message
-    the loop's nodes sent (their publications for other processes wait, they are not dropped), and no state
-    or force reached a hosted node twice."""
+    """Composed, SCHED_FIFO 50 and mlockall by default (bounded: see nodes/realtime.py), 2 s: every state answered
+    by a command but those the plant counted late (after a stall the plant catches up with the wall clock, and the
+    controller's shallow best-effort queue keeps only the newest states: by design), nothing non-finite, the plant's
+    own latency in the bag for every answered sample, the late fraction reported, no process left. With
+    intra-process delivery (the default) and without it; with it, the recording still holds every message the loop's
+    nodes sent (their publications for other processes wait, they are not dropped), and no state or force reached a
+    hosted node twice."""
     r = avc(
-        "run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path),
-        "--set", "loop_container.realtime_priority=20", "--quiet",
+        "run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path), "--quiet",
         "--set", f"loop_container.intra_process={str(intra_process).lower()}", timeout=180,
     )  # fmt: skip
     assert completed_run(r.returncode, tmp_path), r.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["layout"] == "composed" and m["mode"] == "realtime"
     print("late fraction", m["late_command_fraction"], "p99", m["loop_latency_p99"], m["realtime_priority"])
-    assert m["realtime_priority"].startswith(("SCHED_FIFO 20", "refused"))
+    assert m["realtime_priority"].startswith(("SCHED_FIFO 50", "refused")), m["realtime_priority"]
+    assert m["lock_memory"] in ("locked", "refused: Cannot allocate memory", "refused: Operation not permitted")
     assert 0.0 <= m["late_command_fraction"] <= 1.0
     assert "recording_gaps" not in m
     rec = bag.read_recording(tmp_path / "bag")

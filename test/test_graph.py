@@ -71,6 +71,8 @@ def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
         assert key in metrics
     assert metrics["omega_rel_err"]["0.1"] < 1e-6
     assert metrics["late_command_fraction"] == 0.0  # lockstep: the plant waits for every command
+    # SCHED_FIFO and mlockall are the realtime default only: a lockstep loop is paced by its messages
+    assert metrics["realtime_priority"] == "off" and metrics["lock_memory"] == "off"
     assert 0 < metrics["loop_latency_p50"] <= metrics["loop_latency_p99"] <= metrics["loop_latency_max"] < 5.0
     assert metrics["achieved_rate_hz"] > 0
     assert metrics["bag"].endswith("bag")

@@ -94,3 +94,34 @@ def test_the_container_names_its_nodes_plant_first_and_refuses_others():
     for bad, why in cases:
         with pytest.raises(ConfigError, match=why):
             parse_nodes(bad)
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_FIFO") or os.geteuid() != 0, reason="needs root to drop to a user")
+def test_a_user_without_rt_limits_gets_one_line_per_refusal_saying_how_to_grant_it_and_runs_on():
+    """The realtime default as an unprivileged user (nobody: rtprio limit 0, a memlock limit far below the
+    process): SCHED_FIFO 50 and mlockall are refused, each in one line naming the limit and the capability that
+    grant it and the parameter that turns it off, and the process goes on at normal scheduling."""
+    code = textwrap.dedent(
+        """
+        import os, resource
+        from avc_ros.nodes import realtime  # imported first: nobody cannot read the interpreter's files
+        os.setgroups([]); os.setgid(65534); os.setuid(65534)
+        resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+        resource.setrlimit(resource.RLIMIT_MEMLOCK, (65536, 65536))
+        lines = []
+        s = realtime.apply(50, "", True, lines.append, lines.append, lines.append)
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER
+        for line in lines:
+            print("LINE", line)
+        print("STATUS", s["realtime_priority"], "|", s["lock_memory"])
+        """
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env(), cwd=ROOT, timeout=60)
+    assert r.returncode == 0, r.stderr
+    lines = [line for line in r.stdout.splitlines() if line.startswith("LINE")]
+    assert len(lines) == 2, r.stdout
+    fifo = next(line for line in lines if "realtime_priority = 50 refused" in line)
+    assert "ulimit -r" in fifo and "CAP_SYS_NICE" in fifo and "realtime_priority=0" in fifo
+    lock = next(line for line in lines if "lock_memory refused" in line)
+    assert "ulimit -l" in lock and "CAP_IPC_LOCK" in lock and "lock_memory=false" in lock
+    assert "STATUS refused: Operation not permitted | refused: Cannot allocate memory" in r.stdout, r.stdout

@@ -80,9 +80,18 @@ class LoopContainer(Node):
         self.create_timer(1.0, self.on_diagnostics_timer, clock=steady_clock())
 
     def apply_realtime(self) -> None:
+        """The real-time knobs (nodes/realtime.py): SCHED_FIFO and mlockall in realtime timing mode only (a lockstep
+        run is paced by its messages, and a FIFO loop there would only take the CPU from the identifier and the
+        recorder); the CPU affinity in either mode."""
         log = self.get_logger()
+        rt = self.p["timing_mode"] == "realtime"
         self.rt = realtime.apply(
-            self.p["realtime_priority"], self.p["cpu_affinity"], self.p["lock_memory"], log.info, log.warning, log.error
+            self.p["realtime_priority"] if rt else 0,
+            self.p["cpu_affinity"],
+            self.p["lock_memory"] and rt,
+            log.info,
+            log.warning,
+            log.error,
         )
 
     def on_diagnostics_timer(self) -> None:

@@ -1,10 +1,12 @@
-"""Real-time scheduling of the loop process, opt-in: SCHED_FIFO priority, CPU affinity, memory locking.
+"""Real-time scheduling of the loop process: SCHED_FIFO priority, CPU affinity, memory locking.
 
-Each knob is applied by :func:`apply` and, where the operating system refuses it
-(no privilege, no real-time budget, a core that does not exist), the refusal is
-logged in one line, recorded in the returned status (which the loop process
-reports in its diagnostics) and the process goes on without it, as ros2_control's
-controller manager does.
+In realtime timing mode the loop process tries SCHED_FIFO (``realtime_priority``,
+50 by default) and mlockall (``lock_memory``, on by default), as ros2_control's
+controller manager tries SCHED_FIFO 50 on any kernel. Each knob is applied by
+:func:`apply` and, where the operating system refuses it (no privilege, no
+real-time budget, a core that does not exist), the refusal is logged in one line
+that says how to grant it (:data:`GRANT`), recorded in the returned status (which
+the loop process reports in its diagnostics) and the process goes on without it.
 
 A SCHED_FIFO thread that never sleeps starves every normal thread on its core
 (the kernel's RT throttling keeps 5 % back, ``sched_rt_runtime_us``; nothing here
@@ -29,6 +31,14 @@ RTTIME_SOFT = 0.2  # s of CPU without blocking after which a FIFO thread is demo
 RTTIME_HARD = 2.0  # s after which the kernel kills it (SIGKILL)
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+
+#: how to grant what was refused, per knob (the end of the refusal's one line)
+GRANT = {
+    "realtime_priority": "raise the rtprio limit (ulimit -r 98, or '@realtime - rtprio 98' in "
+    "/etc/security/limits.conf) or give the process CAP_SYS_NICE; loop_container.realtime_priority=0 turns it off",
+    "lock_memory": "raise the memlock limit (ulimit -l unlimited, or '@realtime - memlock unlimited' in "
+    "/etc/security/limits.conf) or give the process CAP_IPC_LOCK; loop_container.lock_memory=false turns it off",
+}
 
 #: the status of the last :func:`apply` in this process (the diagnostics entries)
 status: dict = {}
@@ -144,7 +154,9 @@ def apply(
             log_info("lock_memory: all current and future pages locked")
         except OSError as e:
             out["lock_memory"] = f"refused: {e.strerror}"
-            log_warning(f"lock_memory refused ({e.strerror}); pages may be swapped out")
+            log_warning(
+                f"lock_memory refused ({e.strerror}); pages may be swapped out. To grant it: {GRANT['lock_memory']}"
+            )
     else:
         out["lock_memory"] = "off"
     if priority:
@@ -159,7 +171,10 @@ def apply(
         except (OSError, ValueError) as e:
             why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
             out["realtime_priority"] = f"refused: {why}"
-            log_warning(f"realtime_priority = {priority} refused ({why}); running with normal scheduling")
+            log_warning(
+                f"realtime_priority = {priority} refused ({why}); running with normal scheduling. "
+                f"To grant it: {GRANT['realtime_priority']}"
+            )
     else:
         out["realtime_priority"] = "off"
     status.clear()
