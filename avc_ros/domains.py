@@ -96,10 +96,17 @@ def session_domain() -> int:
 
 def ensure_session_domain(environ=os.environ) -> int:
     """``ROS_DOMAIN_ID`` for a test or benchmark session: the user's if set, else :func:`session_domain`'s, written
-    into ``environ`` (so that every process the session starts inherits it). Returns the domain id."""
+    into ``environ`` (so that every process the session starts inherits it). Returns the domain id.
+
+    The user's domain is held as a session's too (when no other session holds it already), so that a run that
+    chooses its own domain, and another session, pass over it as they pass over any session's."""
     given = environ.get("ROS_DOMAIN_ID", "").strip()
     if given:
-        return int(given)
+        domain = int(given)
+        lock = DomainLock(domain, "session")
+        if lock.acquire():
+            _HELD.append(lock)
+        return domain
     domain = session_domain()
     environ["ROS_DOMAIN_ID"] = str(domain)
     return domain

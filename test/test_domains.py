@@ -35,9 +35,10 @@ def test_a_domain_an_avc_run_holds_is_not_taken():
         run.release()
 
 
-def test_a_domain_the_user_set_is_kept():
+def test_a_domain_the_user_set_is_kept_and_held():
     environ = {"ROS_DOMAIN_ID": " 42 "}
     assert ensure_session_domain(environ) == 42 and environ["ROS_DOMAIN_ID"] == " 42 "
+    assert session_held(42)  # another session, or a run choosing its own domain, passes over it
     environ = {}
     domain = ensure_session_domain(environ)
     assert environ["ROS_DOMAIN_ID"] == str(domain) and session_held(domain)
