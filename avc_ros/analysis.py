@@ -199,6 +199,13 @@ FAULT_COUNTS = (
     ("refused_commands", "refused_commands", "non-finite force commands refused"),
     ("rejected_commands", "rejected_commands", "commands rejected: malformed, wrong frame_id or misstamped"),
     ("second_command_publisher", "command_publishers_max", "publishers on the command topic (one expected)"),
+    ("second_state_publisher", "state_publishers_max", "publishers on the state topic (one expected)"),
+    ("second_estimate_publisher", "estimate_publishers_max", "publishers on the estimate topic (one expected)"),
+    (
+        "second_disturbance_estimate_publisher",
+        "disturbance_estimate_publishers_max",
+        "publishers on the disturbance estimate topic (one expected)",
+    ),
     ("foreign_states", "driver_foreign", "udp datagrams from another sender than the target"),
     ("implausible_states", "driver_implausible", "udp states refused as implausible (spoofed or corrupted)"),
 )
@@ -212,11 +219,10 @@ def faults_of(stats: dict) -> list[dict]:
         n = stats.get(key)
         if not isinstance(n, float) or not math.isfinite(n):
             continue
-        if name == "second_command_publisher":
+        if name.startswith("second_"):  # a topic of the loop with more than one publisher: named
             if n > 1:
-                out.append(
-                    dict(fault=name, count=int(n), detail=f"{int(n)} {what}: {stats.get('command_publisher_nodes')}")
-                )
+                nodes = stats.get(key.replace("_publishers_max", "_publisher_nodes"))
+                out.append(dict(fault=name, count=int(n), detail=f"{int(n)} {what}: {nodes}"))
         elif n > 0:
             detail = what
             if name == "travel_limit" and isinstance(stats.get("travel_fault"), str):

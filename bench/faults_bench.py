@@ -299,6 +299,60 @@ def graph_attack() -> None:
     )
 
 
+def rogue_state_publisher() -> None:
+    """Issue 30.6: a second publisher of invalid states and malformed estimates during one avc run."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        rclpy.init()
+        node = rclpy.create_node("rogue_plant")
+        pub_state = node.create_publisher(JointState, ifc.STATE_TOPIC, 10)
+        pub_estimate = node.create_publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, 10)
+        stop = threading.Event()
+
+        def publish():
+            k = 0
+            while not stop.is_set():
+                state = JointState(name=list(ifc.JOINT_NAMES), position=[math.nan] * 2, velocity=[0.0] * 2)
+                state.effort, state.header.stamp = [0.0, 0.0], to_stamp(k * 0.000884)
+                pub_state.publish(state)
+                pub_estimate.publish(Float64MultiArray(data=[1.0, 2.0]))
+                k += 1
+                stop.wait(0.01)
+
+        threading.Thread(target=publish, daemon=True).start()
+        run = subprocess.Popen(
+            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+        )  # fmt: skip
+        try:
+            run.communicate(timeout=600)
+        finally:
+            stop.set()
+            if run.poll() is None:
+                run.kill()
+                run.wait()
+            node.destroy_node()
+            rclpy.shutdown()
+        try:
+            faults = {f["fault"]: f["count"] for f in json.loads((out / "metrics.json").read_text())["faults"]}
+        except (OSError, ValueError, KeyError):
+            faults = {}
+    states, estimates = faults.get("second_state_publisher"), faults.get("second_estimate_publisher")
+    row(
+        "rogue state and estimate publisher during avc run (30.6)",
+        "both counted and named, faults; exit 3",
+        f"exit {run.returncode}; second_state_publisher {states}, second_estimate_publisher {estimates}",
+        run.returncode == 3 and states == 2 and estimates == 2,
+    )
+
+
 def conformance_runs(n: int) -> None:
     for label, args in (("no loss", []), ("5 % drop, 0.5 ms jitter", ["--drop", "0.05", "--jitter", "0.0005"])):
         passed: dict[str, int] = {}
@@ -338,6 +392,7 @@ def main() -> int:
         attack()
     if args.graph:
         graph_attack()
+        rogue_state_publisher()
     if args.conformance:
         conformance_runs(args.conformance)
     width = max(len(r[0]) for r in ROWS)

@@ -443,3 +443,78 @@ def test_bad_parameter_files_give_one_line_and_exit_2(tmp_path, capsys, content,
     status = cli.main([*args, "--params-file", str(f), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert status == 2 and len(err.strip().splitlines()) == 1 and expected in err and "Traceback" not in err
+
+
+# -- issue 30, item 6: a second publisher of the state or the estimate ----------------------------------
+def test_a_second_state_or_estimate_publisher_is_a_fault_of_the_run():
+    from avc_ros.analysis import faults_of
+
+    clean = dict(travel_faults=0.0, command_publishers_max=1.0, state_publishers_max=1.0, estimate_publishers_max=1.0)
+    assert faults_of({**clean, "fault": ""}) == []
+    faults = faults_of(
+        {**clean, "state_publishers_max": 2.0, "state_publisher_nodes": "/plant_node, /rogue"}
+        | {"estimate_publishers_max": 3.0, "estimate_publisher_nodes": "/identifier_node, /a, /b"}
+        | {"disturbance_estimate_publishers_max": 2.0, "disturbance_estimate_publisher_nodes": "/identifier_node, /a"}
+    )
+    assert [(f["fault"], f["count"]) for f in faults] == [
+        ("second_state_publisher", 2),
+        ("second_estimate_publisher", 3),
+        ("second_disturbance_estimate_publisher", 2),
+    ]
+    assert "/rogue" in faults[0]["detail"] and "/b" in faults[1]["detail"] and "/a" in faults[2]["detail"]
+
+
+@pytest.mark.graph
+def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run(tmp_path):
+    """Only command publishers were counted: a flood of invalid states (and estimates) from a second publisher
+    went unnoticed, faults [] and exit 0."""
+    import json
+    import subprocess
+    import sys
+    import threading
+
+    import rclpy
+    from helpers import ROOT, env
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp
+
+    rclpy.init()
+    rogue = rclpy.create_node("rogue_plant")
+    pub_state = rogue.create_publisher(JointState, ifc.STATE_TOPIC, 10)
+    pub_estimate = rogue.create_publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, 10)
+    stop = threading.Event()
+    run = None
+    try:
+
+        def publish():  # invalid states (NaN positions) and malformed estimates: refused by the nodes, but there
+            k = 0
+            while not stop.is_set():
+                state = JointState(name=list(ifc.JOINT_NAMES), position=[math.nan] * 2, velocity=[0.0] * 2)
+                state.effort, state.header.stamp = [0.0, 0.0], to_stamp(k * 0.000884)
+                pub_state.publish(state)
+                pub_estimate.publish(Float64MultiArray(data=[1.0, 2.0]))
+                k += 1
+                stop.wait(0.01)
+
+        threading.Thread(target=publish, daemon=True).start()
+        out = tmp_path / "out"
+        run = subprocess.Popen(
+            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+        )  # fmt: skip
+        _, err = run.communicate(timeout=300)
+    finally:
+        stop.set()
+        if run is not None and run.poll() is None:
+            run.kill()
+            run.wait()
+        rogue.destroy_node()
+        rclpy.shutdown()
+    assert run.returncode == 3, err
+    faults = {f["fault"]: f for f in json.loads((out / "metrics.json").read_text())["faults"]}
+    for name in ("second_state_publisher", "second_estimate_publisher"):
+        assert faults.get(name, {}).get("count") == 2 and "/rogue_plant" in faults[name]["detail"], (faults, err)
+    assert "fault: second_state_publisher" in err and "exit status 3" in err

@@ -47,6 +47,33 @@ from .process import steady_clock
 from .stats import LatencyStats, RateMeter
 
 
+class PublisherWatch:
+    """The publishers of one of the loop's topics, seen through the graph: how many there are now and the most
+    seen during the run, with their nodes. Diagnostics keys ``PREFIX_publishers``, ``PREFIX_publishers_max``
+    and ``PREFIX_publisher_nodes`` (the nodes at the most)."""
+
+    def __init__(self, node, prefix: str, topic: str):
+        self.node, self.prefix, self.topic = node, prefix, topic
+        self.now = (0, "")
+        self.most = (0, "")  # (count, their nodes) at the most seen during the run
+
+    def check(self) -> tuple[int, str]:
+        """How many publishers the topic has now, and their nodes (``/ns/name``, comma-separated)."""
+        infos = self.node.get_publishers_info_by_topic(self.topic)
+        names = ", ".join(sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos))
+        most, most_names = self.most
+        # a node's name can follow its endpoint in discovery (_NODE_NAME_UNKNOWN_): named later, when known
+        if len(infos) > most or (len(infos) == most and "_UNKNOWN_" in most_names):
+            self.most = (len(infos), names)
+        self.now = (len(infos), names)
+        return self.now
+
+    def statistics(self) -> dict:
+        p = self.prefix
+        most, nodes = self.most
+        return {f"{p}_publishers": self.now[0], f"{p}_publishers_max": most, f"{p}_publisher_nodes": nodes}
+
+
 class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     """A managed (lifecycle) node: configure opens the driver, activate lets the run start (once the graph is
     connected), deactivate, shutdown and errors command zero force. With ``autostart`` it takes the
@@ -121,7 +148,22 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.fault = ""
         self.last_publish_wall = 0.0
         self.wait_since = None
-        self.most_command_publishers = (0, "")  # (count, their nodes) at the most seen during the run
+        # every publisher of the loop's streams, counted and named: one each is expected (the controller's
+        # commands, this plant's states, the identifier's estimates); a second is a rogue or another graph
+        from rclpy.expand_topic_name import expand_topic_name
+
+        def resolved(topic: str) -> str:
+            return expand_topic_name(topic, self.get_name(), self.get_namespace())
+
+        self.publisher_watches = [
+            PublisherWatch(self, prefix, resolved(topic))
+            for prefix, topic in (
+                ("command", ifc.COMMAND_TOPIC),
+                ("state", ifc.STATE_TOPIC),
+                ("estimate", ifc.ESTIMATE_TOPIC),
+                ("disturbance_estimate", ifc.DISTURBANCE_ESTIMATE_TOPIC),
+            )
+        ]
 
         self.create_timer(0.05, self.on_watch, clock=steady_clock())
         if p["inactive_state_rate"] > 0:
@@ -351,31 +393,26 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         stats.update(realtime.status)
         return {**stats, "cpu_seconds": time.process_time(), "fault": self.fault}
 
-    def command_publishers(self) -> tuple[int, str]:
-        """How many publishers the command topic has now, and their nodes; the most seen is kept for the run."""
-        infos = self.get_publishers_info_by_topic(self.sub_command.topic_name)
-        names = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
-        most, most_names = self.most_command_publishers
-        # a node's name can follow its endpoint in discovery (_NODE_NAME_UNKNOWN_): named later, when known
-        if len(infos) > most or (len(infos) == most and "_UNKNOWN_" in most_names):
-            self.most_command_publishers = (len(infos), ", ".join(names))
-        return len(infos), ", ".join(names)
-
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()
         stats["recent_rate_hz"] = self.rate.recent()
         stats.update(dataclasses.asdict(self.host.safety.limits))  # the limits in force (set at run time too)
-        n_pub, pub_nodes = self.command_publishers()
-        stats["command_publishers"] = n_pub
-        stats["command_publishers_max"], stats["command_publisher_nodes"] = self.most_command_publishers
+        crowded, crowded_before = [], []  # (topic, count, nodes) with more than one publisher now / during the run
+        for watch in self.publisher_watches:
+            n_pub, pub_nodes = watch.check()
+            stats.update(watch.statistics())
+            if n_pub > 1:
+                crowded.append((watch.topic, n_pub, pub_nodes))
+            elif watch.most[0] > 1:
+                crowded_before.append((watch.topic, watch.most[0]))
         stats["lifecycle_state"] = self.lifecycle_state()
         stats["actuating"] = self.driver.state == "active"  # False: zero force, states marked inactive
         if self.fault or self.host.safety.fault:
             level, text = 2, self.fault or f"travel fault: {self.host.safety.fault}"
-        elif n_pub > 1:  # a second controller, or a rogue publisher: the plant applies whichever answers first
-            level, text = 2, f"{n_pub} publishers on {self.sub_command.topic_name} (expected one): {pub_nodes}"
-        elif self.most_command_publishers[0] > 1:
-            level, text = 2, f"there were {self.most_command_publishers[0]} command publishers during the run"
+        elif crowded:  # a second controller, plant or identifier, or a rogue: the loop takes whichever comes first
+            level, text = 2, "; ".join(f"{n} publishers on {t} (expected one): {nodes}" for t, n, nodes in crowded)
+        elif crowded_before:
+            level, text = 2, "; ".join(f"there were {n} publishers on {t} during the run" for t, n in crowded_before)
         elif not self.started:
             level, text = 1, "waiting for the graph" if self.active else f"{self.lifecycle_state()}: not actuating"
         elif self.realtime and stats["late_command_fraction"] and stats["late_command_fraction"] > 0.01:
