@@ -175,20 +175,36 @@ def plant_statistics(rec: bag.Recording) -> dict:
 
 
 def node_statistics(rec: bag.Recording, node: str) -> dict:
-    """A node's last diagnostics (``avc_ros: NODE``) in the recording, values as numbers where they are."""
+    """A node's last diagnostics (``avc_ros: NODE``) in the recording, values as numbers where they are.
+
+    The statuses of that name may come from more than one source (``run_id`` and ``process`` differ: a replay
+    into the run's domain, a foreign node of the name): then the last status of the run the recording belongs
+    to (its :data:`avc_ros.interfaces.RUN_METADATA`) is taken, or the last of all when the bag names no run,
+    and ``diagnostics_sources`` counts the sources (``diagnostics_source_list``: each with its statuses)."""
     if DIAGNOSTICS not in rec.types:
         return {}
-    last = {}
+    run_id = rec.metadata.get(ifc.RUN_METADATA, {}).get("run_id", "")
+    last, own = {}, {}
+    sources: dict = {}  # (run_id, process) -> statuses
     for m in decoded(rec, DIAGNOSTICS):
         for status in m.status:
             if status.name == f"avc_ros: {node}":
                 last = {kv.key: kv.value for kv in status.values}
+                source = (last.get("run_id", ""), last.get("process", ""))
+                sources[source] = sources.get(source, 0) + 1
+                if run_id and source[0] == run_id:
+                    own = last
     out = {}
-    for k, v in last.items():
+    for k, v in (own or last).items():
         try:
             out[k] = float(v) if v != "" else None
         except ValueError:
             out[k] = v
+    if len(sources) > 1:
+        out["diagnostics_sources"] = float(len(sources))
+        out["diagnostics_source_list"] = "; ".join(
+            f"{r or 'no run'}, {proc or 'no process'}: {n} statuses" for (r, proc), n in sources.items()
+        )
     return out
 
 
@@ -206,6 +222,7 @@ FAULT_COUNTS = (
         "disturbance_estimate_publishers_max",
         "publishers on the disturbance estimate topic (one expected)",
     ),
+    ("second_plant_diagnostics", "diagnostics_sources", "sources of the plant's diagnostics (one expected)"),
     ("foreign_states", "driver_foreign", "udp datagrams from another sender than the target"),
     ("implausible_states", "driver_implausible", "udp states refused as implausible (spoofed or corrupted)"),
 )
@@ -219,9 +236,10 @@ def faults_of(stats: dict) -> list[dict]:
         n = stats.get(key)
         if not isinstance(n, float) or not math.isfinite(n):
             continue
-        if name.startswith("second_"):  # a topic of the loop with more than one publisher: named
+        if name.startswith("second_"):  # more than one publisher on a topic of the loop, or source of the statuses
             if n > 1:
-                nodes = stats.get(key.replace("_publishers_max", "_publisher_nodes"))
+                named = "diagnostics_source_list" if key == "diagnostics_sources" else key[: -len("s_max")] + "_nodes"
+                nodes = stats.get(named)
                 out.append(dict(fault=name, count=int(n), detail=f"{int(n)} {what}: {nodes}"))
         elif n > 0:
             detail = what

@@ -108,6 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--wait-for-subscribers", type=int, default=0, metavar="N", help="start once N nodes subscribe (default 0)"
     )
+    p.add_argument(
+        "--into-run",
+        action="store_true",
+        help="publish even into a ROS domain an avc run holds (the replay then takes over that run's topics)",
+    )
     _live_options(p, "serve the recording to Foxglove (WebSocket) with its recorded timing, instead of publishing")
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("bag", help="inspect or recover a recording")
@@ -386,6 +391,7 @@ def cmd_replay(args) -> int:
         Parameter("clock", value=bool(args.clock)),
         Parameter("loop", value=bool(args.loop)),
         Parameter("wait_for_subscribers", value=int(args.wait_for_subscribers)),
+        Parameter("into_run", value=bool(args.into_run)),
     ]
     return replay_node.main(["avc replay"], overrides)
 

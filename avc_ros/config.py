@@ -239,6 +239,11 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "loop": Param(False, "start again at the end, until stopped"),
         "wait_for_subscribers": Param(0, "start once this many nodes subscribe", "nonnegative"),
         "wait_timeout": Param(30.0, "wall time (s) to wait for them before failing", "positive"),
+        "into_run": Param(
+            False,
+            "publish even into a ROS domain an avc run holds (the replay takes over that run's topics); false: "
+            "refuse. A free domain is held while replaying, so that no avc run starts into the replay",
+        ),
         "executor": _graph()["executor"],
     },
     "live_node": {

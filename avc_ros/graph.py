@@ -40,6 +40,7 @@ from pathlib import Path
 from .config import NODE_SECTIONS, Config, params_file_text
 from .domains import MAX_DOMAIN_ID, DomainLock, session_held
 from .graph_plan import LAYOUTS, LOOP, graph_nodes
+from .interfaces import RUN_ID_ENV
 from .transport import OFF_LOOP, loop_environment, off_loop_environment
 
 #: every node name a run needs on its domain (``avc run``'s own lifecycle client included)
@@ -99,7 +100,7 @@ def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0) -> DomainLock:
         if not lock.acquire():
             if given:
                 raise GraphBusy(
-                    f"ROS domain {domain} is in use by another avc run (pid {lock.holder()}); "
+                    f"ROS domain {domain} is in use by another avc run or replay (pid {lock.holder()}); "
                     "set another ROS_DOMAIN_ID, or unset it to take a free one"
                 )
             continue
@@ -288,6 +289,7 @@ def run_graph(
     lock = claim_domain(env)
     run.domain_id = lock.domain_id
     env["ROS_DOMAIN_ID"] = str(lock.domain_id)
+    env[RUN_ID_ENV] = f"avc_run_{os.getpid()}_{time.time_ns()}"  # in every node's diagnostics, and in the bag
     if announce is not None and not os.environ.get("ROS_DOMAIN_ID", "").strip():
         announce(f"ROS domain {lock.domain_id} (ROS_DOMAIN_ID={lock.domain_id} to watch the run)")
     # with udp, the recorder and the live node over UDP on loopback: a frozen one cannot hold the loop back

@@ -29,6 +29,14 @@ DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 
 
+#: The environment variable ``avc run`` sets for its processes: an id unique to the run. Every node's
+#: diagnostics carry it (``run_id``, with ``process``: host and pid), and the recorder stores it in the bag
+#: (metadata :data:`RUN_METADATA`), so that the analysis tells the run's own plant from a second source of
+#: ``avc_ros: plant_node`` statuses (a replay into the run's domain, a foreign plant).
+RUN_ID_ENV = "AVC_RUN_ID"
+RUN_METADATA = "avc_run"
+
+
 def absolute(topic: str, namespace: str = "/") -> str:
     """A topic name resolved in ``namespace`` (a relative name gets the namespace; an absolute one is kept)."""
     if topic.startswith("/"):

@@ -353,6 +353,54 @@ def rogue_state_publisher() -> None:
     )
 
 
+def replay_into_run() -> None:
+    """Issue 30.2: ``avc replay`` of an earlier run's bag into the domain of a running ``avc run``."""
+
+    def cli(*args: str, **kw) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-m", "avc_ros.cli", *args], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT, **kw)  # fmt: skip
+
+    with tempfile.TemporaryDirectory() as tmp:
+        first, second = Path(tmp) / "first", Path(tmp) / "second"
+        cli("run", "--duration", "2", "--out", str(first)).communicate(timeout=600)
+        run = cli("run", "--mode", "realtime", "--duration", "8", "--out", str(second))
+        replays = []
+        try:
+            log = second / "logs" / "loop_container.log"
+            for _ in range(1200):  # until the run's plant is active
+                if run.poll() is not None or (log.exists() and "active: the run starts" in log.read_text()):
+                    break
+                time.sleep(0.05)
+            refused = cli("replay", str(first / "bag"))
+            replays.append(refused)
+            _, refused_err = refused.communicate(timeout=120)
+            asked = cli("replay", str(first / "bag"), "--into-run", "--loop")
+            replays.append(asked)
+            run.communicate(timeout=600)
+        finally:
+            for p in (*replays, run):
+                if p.poll() is None:
+                    p.terminate()
+                    p.wait(timeout=30)
+        try:
+            faults = {f["fault"]: f["count"] for f in json.loads((second / "metrics.json").read_text())["faults"]}
+        except (OSError, ValueError, KeyError):
+            faults = {}
+    row(
+        "avc replay into a running avc run's domain (30.2)",
+        "refused, one line, exit 2",
+        f"exit {refused.returncode}: {refused_err.strip()[-90:]}",
+        refused.returncode == 2 and len(refused_err.strip().splitlines()) == 1,
+    )
+    sources, states = faults.get("second_plant_diagnostics"), faults.get("second_state_publisher")
+    row(
+        "avc replay --into-run into it (30.2)",
+        "the run reports the second plant and state source; exit 3",
+        f"exit {run.returncode}; second_plant_diagnostics {sources}, second_state_publisher {states}",
+        run.returncode == 3 and sources == 2 and states == 2,
+    )
+
+
 def conformance_runs(n: int) -> None:
     for label, args in (("no loss", []), ("5 % drop, 0.5 ms jitter", ["--drop", "0.05", "--jitter", "0.0005"])):
         passed: dict[str, int] = {}
@@ -393,6 +441,7 @@ def main() -> int:
     if args.graph:
         graph_attack()
         rogue_state_publisher()
+        replay_into_run()
     if args.conformance:
         conformance_runs(args.conformance)
     width = max(len(r[0]) for r in ROWS)

@@ -518,3 +518,94 @@ def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run
     for name in ("second_state_publisher", "second_estimate_publisher"):
         assert faults.get(name, {}).get("count") == 2 and "/rogue_plant" in faults[name]["detail"], (faults, err)
     assert "fault: second_state_publisher" in err and "exit status 3" in err
+
+
+# -- issue 30, item 2: a replay into a run's domain -----------------------------------------------------
+def _diagnostics_bag(path, statuses, run_id: str) -> None:
+    """A bag of plant statuses only: ``statuses`` are (run_id, process, samples, command publishers)."""
+    from avc_ros import bag
+    from avc_ros import interfaces as ifc
+
+    ts = bag.typestore()
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    names = ("DiagnosticArray", "DiagnosticStatus", "KeyValue")
+    Array, Status, KeyValue = (T[f"diagnostic_msgs/msg/{n}"] for n in names)
+    with bag.BagWriter(path) as w:
+        if run_id:
+            w.add_metadata(ifc.RUN_METADATA, {"run_id": run_id})
+        topic = w.add_topic(ifc.DIAGNOSTICS_TOPIC, ifc.DIAGNOSTICS_TYPE)
+        for k, (run, process, samples, publishers) in enumerate(statuses):
+            values = dict(run_id=run, process=process, samples=str(samples), command_publishers_max=str(publishers))
+            status = Status(0, "avc_ros: plant_node", "running", "avc_ros", [KeyValue(a, b) for a, b in values.items()])
+            msg = Array(Header(Time(k, 0), ""), [status])
+            w.write(topic, (k + 1) * 10**9, bytes(ts.serialize_cdr(msg, ifc.DIAGNOSTICS_TYPE)))
+
+
+def test_a_second_source_of_plant_statuses_is_a_fault_and_the_runs_own_plant_is_analysed(tmp_path):
+    """The replayed plant's statuses (22,624 samples, 0 late) shadowed the live plant's: the analysis took the
+    last status of the name, whoever sent it, and reported faults []."""
+    from avc_ros import analysis, bag
+
+    live, replayed = ("avc_run_1_5", "host pid 10"), ("avc_run_9_3", "host pid 77")
+    statuses = [(*live, 100, 2), (*replayed, 500, 1), (*live, 16968, 2), (*replayed, 22624, 1)]
+    _diagnostics_bag(tmp_path / "b", statuses, run_id=live[0])
+    stats = analysis.plant_statistics(bag.read_recording(tmp_path / "b"))
+    assert stats["samples"] == 16968.0 and stats["process"] == "host pid 10"  # the run's own, not the last
+    faults = {f["fault"]: f for f in analysis.faults_of(stats)}
+    assert faults["second_plant_diagnostics"]["count"] == 2
+    assert "avc_run_9_3, host pid 77: 2 statuses" in faults["second_plant_diagnostics"]["detail"]
+    assert faults["second_command_publisher"]["count"] == 2  # the live plant's count, which the replay hid
+    # one source: no fault; a bag that names no run: the last status, as before
+    _diagnostics_bag(tmp_path / "c", [(*live, 100, 1), (*live, 200, 1)], run_id="")
+    stats = analysis.plant_statistics(bag.read_recording(tmp_path / "c"))
+    assert stats["samples"] == 200.0 and analysis.faults_of(stats) == []
+
+
+@pytest.mark.graph
+def test_avc_replay_refuses_a_domain_an_avc_run_holds_unless_asked(tmp_path, monkeypatch):
+    """avc replay took no domain lock: into a running graph's domain it took over the controller and hid it."""
+    import os
+
+    from helpers import avc, spare_domain
+
+    from avc_ros.domains import DomainLock
+
+    _diagnostics_bag(tmp_path / "b", [("r", "p", 1, 1), ("r", "p", 2, 1)], run_id="r")
+    domain = spare_domain("replay_lock")  # this session's own second domain, with no graph on it
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))  # what the avc subprocesses inherit
+    run = DomainLock(domain)
+    assert run.acquire()  # as an avc run holds it
+    try:
+        refused = avc("replay", str(tmp_path / "b"), timeout=120)
+        asked = avc("replay", str(tmp_path / "b"), "--into-run", timeout=120)
+    finally:
+        run.release()
+    lines = refused.stderr.strip().splitlines()
+    assert refused.returncode == 2 and len(lines) == 1 and "Traceback" not in refused.stderr, refused.stderr
+    assert f"ROS domain {domain}" in lines[0] and f"pid {os.getpid()}" in lines[0] and "--into-run" in lines[0]
+    assert asked.returncode == 0, asked.stderr
+    # a free domain: the replay holds it as a run would while it publishes (a run started meanwhile skips it)
+    import subprocess
+    import sys
+
+    from helpers import ROOT, env, exit_status, processes
+
+    with processes() as procs:
+        replay = subprocess.Popen(
+            [sys.executable, "-m", "avc_ros.cli", "replay", str(tmp_path / "b"), "--rate", "0.1"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env(), cwd=ROOT,
+        )  # fmt: skip
+        procs.append(replay)
+        probe = DomainLock(domain)
+        held = False
+        for _ in range(400):  # until the replay has started (its 1 s of recording lasts 10 s at rate 0.1)
+            if replay.poll() is not None or not probe.acquire():
+                held = replay.poll() is None
+                break
+            probe.release()
+            time.sleep(0.05)
+        assert held, "the replay did not hold its domain"
+        assert exit_status(replay, 120) == 0
+    assert probe.acquire()  # released at its end
+    probe.release()

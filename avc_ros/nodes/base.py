@@ -13,6 +13,15 @@ from .qos import stream_qos
 from .stats import Throttle, diagnostic_array
 
 
+def source_values() -> dict:
+    """Who sends a status: ``run_id`` (the ``avc run`` it belongs to, :data:`avc_ros.interfaces.RUN_ID_ENV`; ""
+    outside one) and ``process`` (host and pid). A replayed or foreign status differs in one of them."""
+    import os
+    import socket
+
+    return {"run_id": os.environ.get(ifc.RUN_ID_ENV, ""), "process": f"{socket.gethostname()} pid {os.getpid()}"}
+
+
 class AvcNode(SchemaParameters, Node):
     """A node whose parameters are the schema section of its name (:data:`avc_ros.config.SCHEMA`).
 
@@ -80,7 +89,7 @@ class AvcNode(SchemaParameters, Node):
     def send_diagnostics(self, level: int, message: str, values: dict) -> None:
         """This node's status (named ``avc_ros: NODE``) with ``values`` and the per-topic sent counts."""
         self.sent[self.pub_diag] += 1
-        values = {**values, **{f"sent {pub.topic_name}": n for pub, n in self.sent.items()}}
+        values = {**values, **source_values(), **{f"sent {pub.topic_name}": n for pub, n in self.sent.items()}}
         self.pub_diag.publish(diagnostic_array(self, f"avc_ros: {self.get_name()}", level, message, values))
 
     def run(self, executor):

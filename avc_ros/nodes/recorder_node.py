@@ -18,6 +18,7 @@ file; the parameters of the run (``parameters_file``) are stored in the bag.
 from __future__ import annotations
 
 import inspect
+import os
 import time
 from pathlib import Path
 
@@ -119,6 +120,9 @@ class RecorderNode(Node):
             except (OSError, yaml.YAMLError) as e:
                 raise ConfigError(f"node recorder_node: parameters_file = {params_file!r}: {e}") from None
             self.writer.add_parameters({section_of(str(k)): v["ros__parameters"] for k, v in data.items()})
+        run_id = os.environ.get(ifc.RUN_ID_ENV, "")
+        if run_id:  # the run this recording belongs to: the analysis takes that run's plant statuses
+            self.writer.add_metadata(ifc.RUN_METADATA, {"run_id": run_id})
         self.done = Future()
         self.wanted = {}
         for name in (t.strip() for t in topics.split(",")):

@@ -13,7 +13,10 @@ before a node under test listens). Publishers are reliable with a deep queue
 
 Parameters: bag (path), rate (1.0), topics ("" = all; comma-separated),
 remap ("" or "FROM:=TO,..."), clock (false), clock_period (0.01 s), loop
-(false), wait_for_subscribers (0), wait_timeout (30 s), executor.
+(false), wait_for_subscribers (0), wait_timeout (30 s), into_run (false), executor.
+
+A ROS domain an ``avc run`` holds is refused unless ``into_run`` is set; a free one is held (as a run holds
+it) while the replay publishes, so that a run started meanwhile takes another domain.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from rclpy.task import Future
 from .. import bag, replay
 from .. import interfaces as ifc
 from ..config import ConfigError
+from ..domains import DomainLock
 from .messages import message_class, stamp_of_ns
 from .parameters import declare_section
 from .process import wait_for_acks
@@ -44,6 +48,7 @@ class ReplayNode(Node):
         self.executor_kind = p["executor"]
         if not path:
             raise ConfigError(f"{where}: bag = '': name the bag directory or .mcap file to replay")
+        self.domain_lock = claim_replay_domain(self.context.get_domain_id(), p["into_run"])
         try:
             selected = [t.strip() for t in topics.split(",") if t.strip()]
             renames = replay.parse_remaps(r.strip() for r in remaps.split(",") if r.strip())
@@ -143,6 +148,25 @@ class ReplayNode(Node):
     def close(self) -> None:
         wait_for_acks(self.pubs)
         self.get_logger().info("sent " + ", ".join(f"{t} {n}" for t, n in self.sent.items()))
+        if self.domain_lock is not None:
+            self.domain_lock.release()
+
+
+def claim_replay_domain(domain_id: int, into_run: bool) -> DomainLock | None:
+    """The run lock of the replay's ROS domain (:class:`avc_ros.domains.DomainLock`), held while it replays, so
+    that no ``avc run`` starts into it; None with ``into_run`` when a run holds it. Raises ConfigError (one line,
+    exit status 2) when a run holds it and ``into_run`` is false: a replay there would publish states, commands
+    and the plant's diagnostics into the run, take over its controller and hide its plant."""
+    lock = DomainLock(domain_id)
+    if lock.acquire():
+        return lock
+    if into_run:
+        return None
+    raise ConfigError(
+        f"node replay_node: ROS domain {domain_id} is held by an avc run (pid {lock.holder()}): a replay would "
+        "publish into that run; set ROS_DOMAIN_ID to another domain, or into_run (avc replay --into-run) to "
+        "publish there anyway"
+    )
 
 
 def main(argv=None, parameter_overrides=None) -> int:
