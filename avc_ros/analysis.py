@@ -222,6 +222,7 @@ FAULT_COUNTS = (
         "disturbance_estimate_publishers_max",
         "publishers on the disturbance estimate topic (one expected)",
     ),
+    ("foreign_transition", "foreign_transitions", "lifecycle transitions requested from outside the run"),
     ("second_plant_diagnostics", "diagnostics_sources", "sources of the plant's diagnostics (one expected)"),
     ("foreign_states", "driver_foreign", "udp datagrams from another sender than the target"),
     ("implausible_states", "driver_implausible", "udp states refused as implausible (spoofed or corrupted)"),
@@ -243,8 +244,9 @@ def faults_of(stats: dict) -> list[dict]:
                 out.append(dict(fault=name, count=int(n), detail=f"{int(n)} {what}: {nodes}"))
         elif n > 0:
             detail = what
-            if name == "travel_limit" and isinstance(stats.get("travel_fault"), str):
-                detail += f"; the last: {stats['travel_fault']}"
+            last = {"travel_limit": "travel_fault", "foreign_transition": "foreign_transition"}.get(name)
+            if last and isinstance(stats.get(last), str):
+                detail += f"; the last: {stats[last]}"
             out.append(dict(fault=name, count=int(n), detail=detail))
     if isinstance(stats.get("fault"), str) and stats["fault"]:
         out.append(dict(fault="plant", count=1, detail=stats["fault"]))

@@ -140,7 +140,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "exit_on_fault": Param(
             False,
             "a fault (lockstep timeout, lost target) ends the process with status 3 after on_error (avc run sets "
-            "it); false: the node stays up, unconfigured with zero force, until configure and activate",
+            "it); false: the node stays up, unconfigured with zero force, until configure and activate. True: once "
+            "configured and activated, a requested lifecycle transition is a fault too (zero force, the run ends)",
         ),
         "inactive_state_rate": Param(
             10.0,

@@ -401,6 +401,57 @@ def replay_into_run() -> None:
     )
 
 
+def foreign_transitions() -> None:
+    """Issue 30.4: a lifecycle transition sent to the plant of a running avc run by another node."""
+    import rclpy
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+
+    from avc_ros import interfaces as ifc
+
+    for mode, transition in (("lockstep", "deactivate"), ("realtime", "shutdown")):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "out"
+            run = subprocess.Popen(
+                [sys.executable, "-m", "avc_ros.cli", "run", "--mode", mode, "--duration", "20", "--out", str(out)],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+            )  # fmt: skip
+            rclpy.init()
+            node = rclpy.create_node("intruder")
+            start = time.monotonic()
+            try:
+                states = []
+                node.create_subscription(JointState, ifc.STATE_TOPIC, states.append, qos_profile_sensor_data)
+                change = node.create_client(ChangeState, "/plant_node/change_state")
+                while len(states) < 300 and run.poll() is None and time.monotonic() - start < 180:
+                    rclpy.spin_once(node, timeout_sec=0.05)
+                change.call_async(ChangeState.Request(transition=Transition(label=transition)))
+                sent = time.monotonic()
+                for _ in range(40):
+                    rclpy.spin_once(node, timeout_sec=0.05)
+                run.communicate(timeout=600)
+                ended = time.monotonic() - sent
+            finally:
+                if run.poll() is None:
+                    run.kill()
+                    run.wait()
+                node.destroy_node()
+                rclpy.shutdown()
+            try:
+                faults = {f["fault"]: f for f in json.loads((out / "metrics.json").read_text())["faults"]}
+            except (OSError, ValueError, KeyError):
+                faults = {}
+        detail = faults.get("foreign_transition", {}).get("detail", "")
+        row(
+            f"{transition} sent to a {mode} run's plant by another node (30.4)",
+            "a fault naming it and its source; the run ends at once; exit 3",
+            f"exit {run.returncode} {ended:.1f} s after; {detail.split('; the last: ')[-1] or 'no fault'}",
+            run.returncode == 3 and "/intruder" in detail and transition in detail,
+        )
+
+
 def conformance_runs(n: int) -> None:
     for label, args in (("no loss", []), ("5 % drop, 0.5 ms jitter", ["--drop", "0.05", "--jitter", "0.0005"])):
         passed: dict[str, int] = {}
@@ -442,6 +493,7 @@ def main() -> int:
         graph_attack()
         rogue_state_publisher()
         replay_into_run()
+        foreign_transitions()
     if args.conformance:
         conformance_runs(args.conformance)
     width = max(len(r[0]) for r in ROWS)

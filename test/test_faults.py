@@ -609,3 +609,66 @@ def test_avc_replay_refuses_a_domain_an_avc_run_holds_unless_asked(tmp_path, mon
         assert exit_status(replay, 120) == 0
     assert probe.acquire()  # released at its end
     probe.release()
+
+
+# -- issue 30, item 4: lifecycle transitions requested from outside the run -------------------------------
+@pytest.mark.graph
+@pytest.mark.parametrize("mode, transition", [("lockstep", "deactivate"), ("realtime", "shutdown")])
+def test_a_lifecycle_transition_from_outside_the_run_is_a_fault_naming_its_source(tmp_path, mode, transition):
+    """A shutdown sent to the plant mid-run ended the run with exit 0 and no fault; a deactivate in lockstep left
+    the run waiting until lockstep_timeout (exit 1), and in realtime a reactivation recorded a second run."""
+    import json
+    import subprocess
+    import sys
+
+    import rclpy
+    from helpers import ROOT, env
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+
+    from avc_ros import bag
+    from avc_ros import interfaces as ifc
+
+    out = tmp_path / "out"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "run", "--mode", mode, "--duration", "20", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+    rclpy.init()
+    node = rclpy.create_node("intruder")
+    try:
+        states = []
+        take = lambda m: states.append(m) if m.header.frame_id != ifc.INACTIVE_STATE_FRAME else None  # noqa: E731
+        node.create_subscription(JointState, ifc.STATE_TOPIC, take, qos_profile_sensor_data)
+        get = node.create_client(GetState, "/plant_node/get_state")
+        change = node.create_client(ChangeState, "/plant_node/change_state")
+        end = time.monotonic() + 180
+        while len(states) < 300 and run.poll() is None and time.monotonic() < end:  # the loop runs
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert len(states) >= 300 and get.wait_for_service(timeout_sec=30), run.poll()
+        future = change.call_async(ChangeState.Request(transition=Transition(label=transition)))
+        end = time.monotonic() + 5
+        while not future.done() and time.monotonic() < end:  # the answer, if the plant sends it before it ends
+            rclpy.spin_once(node, timeout_sec=0.05)
+        _, err = run.communicate(timeout=300)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        node.destroy_node()
+        rclpy.shutdown()
+    assert run.returncode == 3, err
+    metrics = json.loads((out / "metrics.json").read_text())
+    faults = {f["fault"]: f for f in metrics["faults"]}
+    foreign = faults.get("foreign_transition", {})
+    assert foreign.get("count") == 1 and "/intruder" in foreign["detail"] and transition in foreign["detail"], faults
+    assert "fault: foreign_transition" in err
+    # one run in the bag: the loop's sample stamps never go back (a second run would start again at t = 0)
+    from avc_ros.analysis import loop_states
+    from avc_ros.bag.profile import source_time_ns
+
+    stamps = [source_time_ns(ifc.STATE_TYPE, data) for _, _, data in loop_states(bag.read_recording(out / "bag"))]
+    assert stamps and all(b >= a for a, b in zip(stamps, stamps[1:], strict=False))
+    assert stamps[-1] < 20 * 10**9 * 0.9  # ended by the fault, well before its 20 s

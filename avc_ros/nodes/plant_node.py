@@ -142,7 +142,9 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.next_clock_k = 0
         self.latency = LatencyStats()
         self.rate = RateMeter()
-        self.counts = dict(retransmits=0, refused_transitions=0)
+        self.counts = dict(retransmits=0, refused_transitions=0, foreign_transitions=0)
+        self.run_brought_up = False  # a run's plant, configured and activated: any further transition is foreign
+        self.foreign = ""  # the last foreign transition: which, when, requested by whom
         # not actuating: marked states published, driver reads that failed, commands that came while not running
         self.counts.update(inactive_states=0, inactive_read_errors=0, commands_while_inactive=0)
         self.fault = ""
@@ -198,7 +200,8 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         def guarded(request, response):
             t = request.transition
             available = self._state_machine.available_transitions
-            if not any((t.label and t.label == a[1]) or (not t.label and t.id == a[0]) for a in available):
+            match = [a for a in available if (t.label and t.label == a[1]) or (not t.label and t.id == a[0])]
+            if not match:
                 names = ", ".join(a[1] for a in available)
                 self.warn(
                     self.get_logger().warning,
@@ -206,6 +209,10 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
                     f"{self.lifecycle_state()} (available: {names})",
                 )
                 self.counts["refused_transitions"] += 1
+                response.success = False
+                return response
+            if self.run_brought_up:  # a run's plant: configure and activate were the run's, nothing since
+                self.foreign_transition(match[0][1])
                 response.success = False
                 return response
             try:
@@ -217,6 +224,33 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
                 return response
 
         service.callback = guarded
+
+    def foreign_transition(self, label: str) -> None:
+        """A lifecycle transition requested (``~/change_state``) after a run brought the plant up: the run asked
+        for none, so it is a fault: zero force, the run ends here (no second run into the same bag, no lockstep
+        plant left waiting), counted (``foreign_transitions``) and named with the node(s) that have a client of
+        the service (``foreign_transition``), which ``avc run`` reports as the fault ``foreign_transition``."""
+        service = self._service_change_state.service_name
+        who = ", ".join(self.service_clients(service)) or "a node that left the graph"
+        t = self.host.sample.t if self.host.sample is not None else 0.0
+        self.counts["foreign_transitions"] += 1
+        self.foreign = f"{label} at t = {t:.4f} s, requested by {who}"
+        reason = f"lifecycle transition {self.foreign}: not the run's; zero force, the run ends"
+        self.get_logger().error(reason)
+        self.stop_actuator()
+        self.finish(ifc.EXIT_OK, reason)  # the run is analysed and ends with this fault (exit status 3)
+
+    def service_clients(self, service: str) -> list[str]:
+        """The nodes (``/ns/name``) that have a client of ``service`` now."""
+        names = []
+        for name, ns in self.get_node_names_and_namespaces():
+            try:
+                clients = self.get_client_names_and_types_by_node(name, ns)
+            except Exception:  # noqa: BLE001 -- a node that left the graph meanwhile
+                continue
+            if any(c == service for c, _types in clients):
+                names.append(f"{ns.rstrip('/')}/{name}")
+        return sorted(names)
 
     def on_configure(self, state) -> TransitionCallbackReturn:
         try:
@@ -237,6 +271,8 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         self.active = True
+        # a run's plant (exit_on_fault: avc run manages it) is brought up once; a later transition is not the run's
+        self.run_brought_up = self.p["exit_on_fault"]
         self.get_logger().info("active: the run starts once the graph is connected")
         return super().on_activate(state)
 
@@ -391,7 +427,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         stats.update(self.host.statistics(self.counts))
         # the process's real-time settings, when a loop_container applied them (nodes/realtime.py)
         stats.update(realtime.status)
-        return {**stats, "cpu_seconds": time.process_time(), "fault": self.fault}
+        return {**stats, "cpu_seconds": time.process_time(), "fault": self.fault, "foreign_transition": self.foreign}
 
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()
