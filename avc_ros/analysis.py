@@ -32,7 +32,10 @@ DISTURBANCE_ESTIMATE = ifc.absolute(ifc.DISTURBANCE_ESTIMATE_TOPIC)
 DIAGNOSTICS = ifc.DIAGNOSTICS_TOPIC
 LATENCY = ifc.absolute(ifc.LATENCY_TOPIC)
 #: What :func:`analyze` reads of a recording (the other topics are skipped unread).
-ANALYSIS_TOPICS = frozenset({STATE, COMMAND, DISTURBANCE, ESTIMATE, DISTURBANCE_ESTIMATE, DIAGNOSTICS, LATENCY})
+PARAMETER_EVENTS = ifc.PARAMETER_EVENTS_TOPIC
+ANALYSIS_TOPICS = frozenset(
+    {STATE, COMMAND, DISTURBANCE, ESTIMATE, DISTURBANCE_ESTIMATE, DIAGNOSTICS, LATENCY, PARAMETER_EVENTS}
+)
 
 
 def _first_by_stamp(stamps: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -206,6 +209,34 @@ def node_statistics(rec: bag.Recording, node: str) -> dict:
             f"{r or 'no run'}, {proc or 'no process'}: {n} statuses" for (r, proc), n in sources.items()
         )
     return out
+
+
+def parameter_changes(rec: bag.Recording) -> list[dict]:
+    """Every parameter set or deleted during the recording, from ``/parameter_events`` (declarations at a
+    node's start are not changes): ``{"t", "node", "parameter", "value"}`` each, in recorded order, ``t`` in s
+    after the recording's first message, ``value`` None for a deleted parameter."""
+    if rec.types.get(PARAMETER_EVENTS) != ifc.PARAMETER_EVENT_TYPE or not rec.messages.get(PARAMETER_EVENTS):
+        return []
+    first = min(rows[0][0] for rows in rec.messages.values() if rows)
+    out = []
+    logs = [log for log, _pub, _data in rec.messages[PARAMETER_EVENTS]]
+    for log, event in zip(logs, rec.decode(PARAMETER_EVENTS), strict=True):
+        changed = [(p.name, _parameter_value(p.value)) for p in event.changed_parameters]
+        changed += [(p.name, None) for p in event.deleted_parameters]
+        for name, value in changed:
+            out.append(dict(t=(log - first) * 1e-9, node=event.node, parameter=name, value=value))
+    return out
+
+
+def _parameter_value(v):
+    """A ParameterValue's value as a plain number, string, bool or list (None when not set)."""
+    fields = (None, "bool_value", "integer_value", "double_value", "string_value", "byte_array_value")
+    fields += ("bool_array_value", "integer_array_value", "double_array_value", "string_array_value")
+    field = fields[v.type] if 0 <= v.type < len(fields) else None
+    if field is None:
+        return None
+    value = getattr(v, field)
+    return value.tolist() if hasattr(value, "tolist") else list(value) if isinstance(value, (list, tuple)) else value
 
 
 #: What the plant's final diagnostics count that makes a run a faulted one: (fault, statistic, what it counts).
@@ -599,6 +630,9 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing
         # the force the plant applied (the state's effort), whoever commanded it: a rogue publisher's too
         metrics["u_applied_max_abs"] = float(np.nanmax(np.abs(series["u_applied"])))
     metrics["faults"] = faults_of(stats) if stats else []
+    changes = parameter_changes(rec)
+    if changes:  # every parameter set while recording (ros2 param set), whichever node took it
+        metrics["parameter_changes"] = changes
     n_inactive = inactive_state_count(rec)
     if n_inactive:  # states of the plant while not actuating: recorded, not part of the series
         metrics["inactive_states"] = n_inactive

@@ -310,6 +310,9 @@ def cmd_run(args) -> int:
     if gaps:
         lost = ", ".join(f"{topic} {n}" for topic, n in gaps.items())
         print(f"avc run: WARNING: the recording misses messages the nodes sent: {lost}", file=sys.stderr)
+    for c in metrics.get("parameter_changes") or ():
+        said = f"{c['node']} {c['parameter']} = {c['value']!r}"
+        print(f"avc run: parameter set at {c['t']:.3f} s of the recording: {said}", file=sys.stderr)
     if metrics.get("faults"):
         for f in metrics["faults"]:
             print(f"avc run: fault: {f['fault']} x {f['count']}: {f['detail']}", file=sys.stderr)

@@ -217,7 +217,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
     "recorder_node": {
         "output": Param("", "bag directory to create; empty = bags/avc-YYYYmmdd-HHMMSS"),
         "topics": Param(
-            ",".join(ifc.RECORDED_TOPICS),
+            ",".join([*ifc.RECORDED_TOPICS, ifc.PARAMETER_EVENTS_TOPIC]),
             "comma-separated topics to record; relative names resolve in the recorder's namespace",
         ),
         "compression": Param("zstd", "chunk compression", "", ("zstd", "lz4", "none")),

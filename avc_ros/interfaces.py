@@ -27,6 +27,9 @@ WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
 ESTIMATE_TYPE = "std_msgs/msg/Float64MultiArray"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+#: every node's parameter changes (rclpy publishes them); recorded, so that a run's bag says what was set
+PARAMETER_EVENTS_TOPIC = "/parameter_events"
+PARAMETER_EVENT_TYPE = "rcl_interfaces/msg/ParameterEvent"
 
 
 #: The environment variable ``avc run`` sets for its processes: an id unique to the run. Every node's

@@ -247,6 +247,40 @@ def bad_files() -> None:
             row(f"{label} (13.18)", "one line, exit 2", f"exit {status}: {said}", status == 2 and len(lines) == 1)
 
 
+def runtime_limits() -> None:
+    """Issue 30.1: the plant's safety limits set at run time through its parameter service (a plant in this
+    process, not spun: the sets are what its set_parameters service does with a request)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from avc_ros.nodes.plant_node import PlantNode
+
+    rclpy.init(args=["faults_bench", "--ros-args", "-p", "autostart:=false"])
+    try:
+        plant = PlantNode()
+        loosen = dict(force_limit=1e308, slew_limit=1e308, command_timeout=1e308, x1_limit=0.0, x2_limit=0.0)
+        results = {k: plant.set_parameters([Parameter(k, value=v)])[0] for k, v in loosen.items()}
+        refused = [k for k, r in results.items() if not r.successful and "looser than the start-up" in r.reason]
+        kept = plant.host.safety.limits
+        tightened = plant.set_parameters([Parameter("force_limit", value=10.0)])[0].successful
+        in_force = plant.host.safety.limits
+        plant.destroy_node()
+    finally:
+        rclpy.shutdown()
+    row(
+        "safety limits loosened at run time: 1e308 N, N/s, s; travel limits 0 (30.1)",
+        "refused, naming the start-up limit",
+        f"{len(refused)} of {len(loosen)} refused; in force: {kept.force_limit} N, x1 {kept.x1_limit} m",
+        len(refused) == len(loosen) and (kept.force_limit, kept.x1_limit) == (50.0, 0.05),
+    )
+    row(
+        "force_limit tightened at run time to 10 N (30.1)",
+        "taken (recorded on /parameter_events, listed in parameter_changes)",
+        f"successful {tightened}; in force {in_force.force_limit} N",
+        tightened and in_force.force_limit == 10.0,
+    )
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -489,6 +523,7 @@ def main() -> int:
     args = ap.parse_args()
     for attack in (watchdog, stamp_ahead, wrong_frame, udp_spoof, forged_target, travel_brake, disturbance, bad_files):
         attack()
+    runtime_limits()
     if args.graph:
         graph_attack()
         rogue_state_publisher()

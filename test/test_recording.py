@@ -145,6 +145,9 @@ def test_the_bag_holds_exactly_what_the_nodes_published(lockstep_run):
     recorded = {t: len(m) for t, m in rec.messages.items()}
     assert recorded["/avc/state"] >= round(DURATION / 0.000884) + 1
     sent.pop("/clock")  # not one of the recorded topics
+    # rclpy's parameter events (the nodes' declarations at start, every set): recorded, counted by no node
+    assert rec.types["/parameter_events"] == "rcl_interfaces/msg/ParameterEvent"
+    recorded.pop("/parameter_events")
     assert sent == recorded
 
 

@@ -8,10 +8,11 @@ what its diagnostics say; a bad one must be refused with a reason naming the par
 from __future__ import annotations
 
 import math
+import signal
 import time
 
 import pytest
-from helpers import params_file, processes, start_node
+from helpers import exit_status, params_file, processes, start_node
 
 from avc_ros import interfaces as ifc
 
@@ -371,3 +372,62 @@ def test_plant_lifecycle_refuses_invalid_transitions_and_recovers_from_a_fault(t
             assert plant.poll() is None
         finally:
             client.close()
+
+
+@pytest.mark.graph
+def test_safety_limits_may_only_be_tightened_at_run_time_and_every_change_is_recorded(tmp_path):
+    """Issue 30.1: any node could set force_limit, slew_limit and command_timeout to 1e308 and the travel limits
+    to 0 (none) through the plant's parameter service; all were accepted, and nothing in the bag said so."""
+    from avc_ros import analysis, bag
+
+    params = params_file(tmp_path, "plant_node.wait_for_subscribers=1", "plant_node.lockstep_timeout=30.0")
+    bag_dir = tmp_path / "bag"
+    with processes() as procs:
+        recorder = start_node(procs, "recorder_node", params, "-p", f"output:={bag_dir}", log=tmp_path / "rec.log")
+        plant = start_node(procs, "plant_node", params, log=tmp_path / "plant.log")
+        client = Client()
+        try:
+            ctl = Controller(client, force=4.0)
+            assert client.spin(60, until=lambda: len(ctl.states) > 300), (tmp_path / "plant.log").read_text()
+            names = ("force_limit", "slew_limit", "command_timeout", "x1_limit", "x2_limit")
+            start = {k: client.get("/plant_node", k) for k in names}
+            assert start == dict(zip(names, (50.0, 20000.0, 0.01, 0.05, 0.1), strict=True))  # config/avc.yaml
+            # looser than at start-up: refused with the parameter, the value and the start-up limit; nothing changes
+            for name, value in (
+                ("force_limit", 1e308),
+                ("slew_limit", 1e308),
+                ("command_timeout", 1e308),
+                ("x1_limit", 0.0),  # 0 = no travel limit at all
+                ("x2_limit", 0),
+                ("slew_limit", 0.0),
+                ("x1_limit", 0.06),
+                ("force_limit", 50.5),
+            ):
+                r = client.set("/plant_node", name, value)
+                assert not r.successful, (name, value)
+                assert name in r.reason and "looser than" in r.reason and repr(start[name]) in r.reason, r.reason
+            assert {k: client.get("/plant_node", k) for k in start} == start
+            # tighter: taken and applied from the next sample on; the start-up value is allowed again later
+            assert client.set("/plant_node", "force_limit", 3).successful
+            ctl.mark("tight")
+            client.spin(30, until=lambda: len(ctl.states) > ctl.marks["tight"] + 100)
+            assert ctl.applied_since("tight")[2:] == [3.0] * len(ctl.applied_since("tight")[2:])
+            assert client.set("/plant_node", "x1_limit", 0.04).successful
+            assert client.set("/plant_node", "force_limit", 50.0).successful
+            client.spin(1.0)
+            assert plant.poll() is None
+        finally:
+            client.close()
+        for p in (plant, recorder):
+            p.send_signal(signal.SIGINT)
+            assert exit_status(p, 60) == 0
+    # every change is in the bag (/parameter_events) and in the analysis' report
+    changes = analysis.parameter_changes(bag.read_recording(bag_dir))
+    mine = [(c["node"], c["parameter"], c["value"]) for c in changes if c["node"] == "/plant_node"]
+    assert mine == [("/plant_node", "force_limit", 3.0), ("/plant_node", "x1_limit", 0.04)] + [
+        ("/plant_node", "force_limit", 50.0)
+    ]
+    assert all(c["t"] >= 0.0 for c in changes)
+    (tmp_path / "analysis").mkdir()
+    metrics, _, _ = analysis.analyze(bag_dir, tmp_path / "analysis", figures=False)
+    assert metrics["parameter_changes"] == changes

@@ -35,6 +35,22 @@ class SafetyLimits:
         return cls(p["force_limit"], p["slew_limit"], p["x1_limit"], p["x2_limit"], p["command_timeout"])
 
 
+#: the limits for which 0 means none at all: the loosest value they take
+NO_LIMIT_AT_ZERO = frozenset(("slew_limit", "x1_limit", "x2_limit"))
+
+
+def looser(name: str, value: float, bound: float) -> bool:
+    """True when ``value`` of the safety limit ``name`` (a :class:`SafetyLimits` field) allows more than
+    ``bound`` does: a larger force, slew, travel or command age, or 0 (none) where 0 means no limit. At run time
+    a limit may be tightened, never loosened past what the operator set at start-up (as ros2_control reads its
+    joint limits at initialisation): the plant checks every set against its start-up value with this."""
+
+    def reach(v: float) -> float:
+        return math.inf if name in NO_LIMIT_AT_ZERO and v == 0 else v
+
+    return reach(value) > reach(bound)
+
+
 class SafeActuator:
     """The force path between the controller's commands and a driver's ``write``."""
 

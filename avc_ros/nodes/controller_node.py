@@ -66,6 +66,7 @@ def status_of(est: dict) -> EstimatorStatus:
 class ControllerNode(AvcNode):
     #: set at run time: ``feedforward`` from the next state on, ``force_limit`` the controller's clipping
     RUNTIME = frozenset(("feedforward", "force_limit", "state_timeout"))
+    TIGHTEN_ONLY = frozenset(("force_limit",))  # as the plant's: never above the start-up limit
 
     def __init__(self):
         super().__init__("controller_node")

@@ -15,7 +15,9 @@ value nor the rule); it converts an integer to a double where the schema wants
 one (``ros2 param set /plant_node force_limit 5`` sends an integer), and the same
 check runs again in an on-set callback for sets that do not come through the
 services. An accepted set updates ``node.p`` and calls
-``node.apply_parameters(changed)``.
+``node.apply_parameters(changed)``. A safety limit in the node's ``TIGHTEN_ONLY`` may be
+set tighter than its start-up value, never looser (refused, naming the start-up limit).
+Every accepted set is published on ``/parameter_events`` (rclpy), which the recorder records.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import math
 
 from ..config import PLUGINS, SCHEMA, ConfigError, plugin_params
 from ..core.params import Param, check_value
+from ..drivers.safety import NO_LIMIT_AT_ZERO, looser
 
 _INT64_MAX = 2**63 - 1
 
@@ -117,8 +120,13 @@ class SchemaParameters:
     Call :meth:`watch_parameters` after ``declare_section``; override :meth:`apply_parameters`.
     """
 
+    #: safety limits (:class:`avc_ros.drivers.safety.SafetyLimits` fields) a run-time set may only tighten:
+    #: never looser than the start-up value (:func:`avc_ros.drivers.safety.looser`)
+    TIGHTEN_ONLY: frozenset = frozenset()
+
     def watch_parameters(self, section: str, values: dict) -> None:
         self._section = section
+        self._start = dict(values)  # the start-up values: what a tighten-only limit may not exceed
         self._specs = section_params(self, section, values)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
@@ -135,6 +143,12 @@ class SchemaParameters:
             return None, str(e)
         if self.describe_parameter(name).read_only and value != self.get_parameter(name).value:
             return None, f"{where}: {self._section}.{name} = {value!r}: read-only (takes effect at start-up only)"
+        if name in self.TIGHTEN_ONLY and looser(name, value, self._start[name]):
+            none = " (no limit)" if value == 0 and name in NO_LIMIT_AT_ZERO else ""
+            return None, (
+                f"{where}: {self._section}.{name} = {value!r}{none}: looser than the start-up limit "
+                f"{self._start[name]!r} (a safety limit may be tightened at run time, never loosened)"
+            )
         return value, ""
 
     def set_parameters_atomically(self, parameter_list):

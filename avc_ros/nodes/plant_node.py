@@ -80,12 +80,14 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     configure and activate transitions itself; ``avc run`` sets it false and performs them.
 
     The safety limits, the lockstep timeout and ``wait_for_subscribers`` may be set at run time
-    (``ros2 param set``); a new limit applies from the next sample on."""
+    (``ros2 param set``); a new limit applies from the next sample on. A safety limit may only be tightened:
+    a value looser than its start-up one is refused (``TIGHTEN_ONLY``)."""
 
     RUNTIME = frozenset(
         ("force_limit", "slew_limit", "x1_limit", "x2_limit", "command_timeout", "lockstep_timeout")
         + ("wait_for_subscribers",)
     )
+    TIGHTEN_ONLY = frozenset(f.name for f in dataclasses.fields(SafetyLimits))
 
     def __init__(self):
         AvcNode.__init__(self, "plant_node")

@@ -33,6 +33,9 @@ from .parameters import declare_section
 from .process import spin_until_done, steady_clock, teardown_paused
 from .qos import adapted_qos
 
+#: the types of the topics recorded by default: the graph's and every node's parameter changes
+KNOWN_TYPES = {**ifc.GRAPH_TOPICS, ifc.PARAMETER_EVENTS_TOPIC: ifc.PARAMETER_EVENT_TYPE}
+
 #: s the recorder goes on recording queued messages after a stop signal, at most (it stops earlier once the
 #: graph has been quiet for 0.3 s); well inside the teardown's bound (process.TEARDOWN_TIMEOUT)
 DRAIN_LIMIT = 5.0
@@ -127,7 +130,7 @@ class RecorderNode(Node):
         self.wanted = {}
         for name in (t.strip() for t in topics.split(",")):
             if name:
-                self.wanted[self.resolve_topic_name(name)] = ifc.GRAPH_TOPICS.get(ifc.absolute(name))
+                self.wanted[self.resolve_topic_name(name)] = KNOWN_TYPES.get(ifc.absolute(name))
         for msgtype in {t for t in self.wanted.values() if t}:
             bag.message_definition(msgtype)  # load the type store now, not while the first messages arrive
         self.last = self.resolve_topic_name(last) if last else None
