@@ -32,7 +32,10 @@ DISTURBANCE_ESTIMATE = ifc.absolute(ifc.DISTURBANCE_ESTIMATE_TOPIC)
 DIAGNOSTICS = ifc.DIAGNOSTICS_TOPIC
 LATENCY = ifc.absolute(ifc.LATENCY_TOPIC)
 #: What :func:`analyze` reads of a recording (the other topics are skipped unread).
-ANALYSIS_TOPICS = frozenset({STATE, COMMAND, DISTURBANCE, ESTIMATE, DISTURBANCE_ESTIMATE, DIAGNOSTICS, LATENCY})
+PARAMETER_EVENTS = ifc.PARAMETER_EVENTS_TOPIC
+ANALYSIS_TOPICS = frozenset(
+    {STATE, COMMAND, DISTURBANCE, ESTIMATE, DISTURBANCE_ESTIMATE, DIAGNOSTICS, LATENCY, PARAMETER_EVENTS}
+)
 
 
 def _first_by_stamp(stamps: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -175,21 +178,65 @@ def plant_statistics(rec: bag.Recording) -> dict:
 
 
 def node_statistics(rec: bag.Recording, node: str) -> dict:
-    """A node's last diagnostics (``avc_ros: NODE``) in the recording, values as numbers where they are."""
+    """A node's last diagnostics (``avc_ros: NODE``) in the recording, values as numbers where they are.
+
+    The statuses of that name may come from more than one source (``run_id`` and ``process`` differ: a replay
+    into the run's domain, a foreign node of the name): then the last status of the run the recording belongs
+    to (its :data:`avc_ros.interfaces.RUN_METADATA`) is taken, or the last of all when the bag names no run,
+    and ``diagnostics_sources`` counts the sources (``diagnostics_source_list``: each with its statuses)."""
     if DIAGNOSTICS not in rec.types:
         return {}
-    last = {}
+    run_id = rec.metadata.get(ifc.RUN_METADATA, {}).get("run_id", "")
+    last, own = {}, {}
+    sources: dict = {}  # (run_id, process) -> statuses
     for m in decoded(rec, DIAGNOSTICS):
         for status in m.status:
             if status.name == f"avc_ros: {node}":
                 last = {kv.key: kv.value for kv in status.values}
+                source = (last.get("run_id", ""), last.get("process", ""))
+                sources[source] = sources.get(source, 0) + 1
+                if run_id and source[0] == run_id:
+                    own = last
     out = {}
-    for k, v in last.items():
+    for k, v in (own or last).items():
         try:
             out[k] = float(v) if v != "" else None
         except ValueError:
             out[k] = v
+    if len(sources) > 1:
+        out["diagnostics_sources"] = float(len(sources))
+        out["diagnostics_source_list"] = "; ".join(
+            f"{r or 'no run'}, {proc or 'no process'}: {n} statuses" for (r, proc), n in sources.items()
+        )
     return out
+
+
+def parameter_changes(rec: bag.Recording) -> list[dict]:
+    """Every parameter set or deleted during the recording, from ``/parameter_events`` (declarations at a
+    node's start are not changes): ``{"t", "node", "parameter", "value"}`` each, in recorded order, ``t`` in s
+    after the recording's first message, ``value`` None for a deleted parameter."""
+    if rec.types.get(PARAMETER_EVENTS) != ifc.PARAMETER_EVENT_TYPE or not rec.messages.get(PARAMETER_EVENTS):
+        return []
+    first = min(rows[0][0] for rows in rec.messages.values() if rows)
+    out = []
+    logs = [log for log, _pub, _data in rec.messages[PARAMETER_EVENTS]]
+    for log, event in zip(logs, rec.decode(PARAMETER_EVENTS), strict=True):
+        changed = [(p.name, _parameter_value(p.value)) for p in event.changed_parameters]
+        changed += [(p.name, None) for p in event.deleted_parameters]
+        for name, value in changed:
+            out.append(dict(t=(log - first) * 1e-9, node=event.node, parameter=name, value=value))
+    return out
+
+
+def _parameter_value(v):
+    """A ParameterValue's value as a plain number, string, bool or list (None when not set)."""
+    fields = (None, "bool_value", "integer_value", "double_value", "string_value", "byte_array_value")
+    fields += ("bool_array_value", "integer_array_value", "double_array_value", "string_array_value")
+    field = fields[v.type] if 0 <= v.type < len(fields) else None
+    if field is None:
+        return None
+    value = getattr(v, field)
+    return value.tolist() if hasattr(value, "tolist") else list(value) if isinstance(value, (list, tuple)) else value
 
 
 #: What the plant's final diagnostics count that makes a run a faulted one: (fault, statistic, what it counts).
@@ -199,6 +246,15 @@ FAULT_COUNTS = (
     ("refused_commands", "refused_commands", "non-finite force commands refused"),
     ("rejected_commands", "rejected_commands", "commands rejected: malformed, wrong frame_id or misstamped"),
     ("second_command_publisher", "command_publishers_max", "publishers on the command topic (one expected)"),
+    ("second_state_publisher", "state_publishers_max", "publishers on the state topic (one expected)"),
+    ("second_estimate_publisher", "estimate_publishers_max", "publishers on the estimate topic (one expected)"),
+    (
+        "second_disturbance_estimate_publisher",
+        "disturbance_estimate_publishers_max",
+        "publishers on the disturbance estimate topic (one expected)",
+    ),
+    ("foreign_transition", "foreign_transitions", "lifecycle transitions requested from outside the run"),
+    ("second_plant_diagnostics", "diagnostics_sources", "sources of the plant's diagnostics (one expected)"),
     ("foreign_states", "driver_foreign", "udp datagrams from another sender than the target"),
     ("implausible_states", "driver_implausible", "udp states refused as implausible (spoofed or corrupted)"),
 )
@@ -212,15 +268,16 @@ def faults_of(stats: dict) -> list[dict]:
         n = stats.get(key)
         if not isinstance(n, float) or not math.isfinite(n):
             continue
-        if name == "second_command_publisher":
+        if name.startswith("second_"):  # more than one publisher on a topic of the loop, or source of the statuses
             if n > 1:
-                out.append(
-                    dict(fault=name, count=int(n), detail=f"{int(n)} {what}: {stats.get('command_publisher_nodes')}")
-                )
+                named = "diagnostics_source_list" if key == "diagnostics_sources" else key[: -len("s_max")] + "_nodes"
+                nodes = stats.get(named)
+                out.append(dict(fault=name, count=int(n), detail=f"{int(n)} {what}: {nodes}"))
         elif n > 0:
             detail = what
-            if name == "travel_limit" and isinstance(stats.get("travel_fault"), str):
-                detail += f"; the last: {stats['travel_fault']}"
+            last = {"travel_limit": "travel_fault", "foreign_transition": "foreign_transition"}.get(name)
+            if last and isinstance(stats.get(last), str):
+                detail += f"; the last: {stats[last]}"
             out.append(dict(fault=name, count=int(n), detail=detail))
     if isinstance(stats.get("fault"), str) and stats["fault"]:
         out.append(dict(fault="plant", count=1, detail=stats["fault"]))
@@ -573,6 +630,9 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing
         # the force the plant applied (the state's effort), whoever commanded it: a rogue publisher's too
         metrics["u_applied_max_abs"] = float(np.nanmax(np.abs(series["u_applied"])))
     metrics["faults"] = faults_of(stats) if stats else []
+    changes = parameter_changes(rec)
+    if changes:  # every parameter set while recording (ros2 param set), whichever node took it
+        metrics["parameter_changes"] = changes
     n_inactive = inactive_state_count(rec)
     if n_inactive:  # states of the plant while not actuating: recorded, not part of the series
         metrics["inactive_states"] = n_inactive

@@ -108,6 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--wait-for-subscribers", type=int, default=0, metavar="N", help="start once N nodes subscribe (default 0)"
     )
+    p.add_argument(
+        "--into-run",
+        action="store_true",
+        help="publish even into a ROS domain an avc run holds (the replay then takes over that run's topics)",
+    )
     _live_options(p, "serve the recording to Foxglove (WebSocket) with its recorded timing, instead of publishing")
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("bag", help="inspect or recover a recording")
@@ -305,6 +310,9 @@ def cmd_run(args) -> int:
     if gaps:
         lost = ", ".join(f"{topic} {n}" for topic, n in gaps.items())
         print(f"avc run: WARNING: the recording misses messages the nodes sent: {lost}", file=sys.stderr)
+    for c in metrics.get("parameter_changes") or ():
+        said = f"{c['node']} {c['parameter']} = {c['value']!r}"
+        print(f"avc run: parameter set at {c['t']:.3f} s of the recording: {said}", file=sys.stderr)
     if metrics.get("faults"):
         for f in metrics["faults"]:
             print(f"avc run: fault: {f['fault']} x {f['count']}: {f['detail']}", file=sys.stderr)
@@ -386,6 +394,7 @@ def cmd_replay(args) -> int:
         Parameter("clock", value=bool(args.clock)),
         Parameter("loop", value=bool(args.loop)),
         Parameter("wait_for_subscribers", value=int(args.wait_for_subscribers)),
+        Parameter("into_run", value=bool(args.into_run)),
     ]
     return replay_node.main(["avc replay"], overrides)
 

@@ -140,7 +140,8 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "exit_on_fault": Param(
             False,
             "a fault (lockstep timeout, lost target) ends the process with status 3 after on_error (avc run sets "
-            "it); false: the node stays up, unconfigured with zero force, until configure and activate",
+            "it); false: the node stays up, unconfigured with zero force, until configure and activate. True: once "
+            "configured and activated, a requested lifecycle transition is a fault too (zero force, the run ends)",
         ),
         "inactive_state_rate": Param(
             10.0,
@@ -223,7 +224,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
     "recorder_node": {
         "output": Param("", "bag directory to create; empty = bags/avc-YYYYmmdd-HHMMSS"),
         "topics": Param(
-            ",".join(ifc.RECORDED_TOPICS),
+            ",".join([*ifc.RECORDED_TOPICS, ifc.PARAMETER_EVENTS_TOPIC]),
             "comma-separated topics to record; relative names resolve in the recorder's namespace",
         ),
         "compression": Param("zstd", "chunk compression", "", ("zstd", "lz4", "none")),
@@ -246,6 +247,11 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "loop": Param(False, "start again at the end, until stopped"),
         "wait_for_subscribers": Param(0, "start once this many nodes subscribe", "nonnegative"),
         "wait_timeout": Param(30.0, "wall time (s) to wait for them before failing", "positive"),
+        "into_run": Param(
+            False,
+            "publish even into a ROS domain an avc run holds (the replay takes over that run's topics); false: "
+            "refuse. A free domain is held while replaying, so that no avc run starts into the replay",
+        ),
         "executor": _graph()["executor"],
     },
     "live_node": {

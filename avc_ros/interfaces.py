@@ -27,6 +27,17 @@ WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
 ESTIMATE_TYPE = "std_msgs/msg/Float64MultiArray"
 DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
+#: every node's parameter changes (rclpy publishes them); recorded, so that a run's bag says what was set
+PARAMETER_EVENTS_TOPIC = "/parameter_events"
+PARAMETER_EVENT_TYPE = "rcl_interfaces/msg/ParameterEvent"
+
+
+#: The environment variable ``avc run`` sets for its processes: an id unique to the run. Every node's
+#: diagnostics carry it (``run_id``, with ``process``: host and pid), and the recorder stores it in the bag
+#: (metadata :data:`RUN_METADATA`), so that the analysis tells the run's own plant from a second source of
+#: ``avc_ros: plant_node`` statuses (a replay into the run's domain, a foreign plant).
+RUN_ID_ENV = "AVC_RUN_ID"
+RUN_METADATA = "avc_run"
 
 
 def absolute(topic: str, namespace: str = "/") -> str:

@@ -247,6 +247,40 @@ def bad_files() -> None:
             row(f"{label} (13.18)", "one line, exit 2", f"exit {status}: {said}", status == 2 and len(lines) == 1)
 
 
+def runtime_limits() -> None:
+    """Issue 30.1: the plant's safety limits set at run time through its parameter service (a plant in this
+    process, not spun: the sets are what its set_parameters service does with a request)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from avc_ros.nodes.plant_node import PlantNode
+
+    rclpy.init(args=["faults_bench", "--ros-args", "-p", "autostart:=false"])
+    try:
+        plant = PlantNode()
+        loosen = dict(force_limit=1e308, slew_limit=1e308, command_timeout=1e308, x1_limit=0.0, x2_limit=0.0)
+        results = {k: plant.set_parameters([Parameter(k, value=v)])[0] for k, v in loosen.items()}
+        refused = [k for k, r in results.items() if not r.successful and "looser than the start-up" in r.reason]
+        kept = plant.host.safety.limits
+        tightened = plant.set_parameters([Parameter("force_limit", value=10.0)])[0].successful
+        in_force = plant.host.safety.limits
+        plant.destroy_node()
+    finally:
+        rclpy.shutdown()
+    row(
+        "safety limits loosened at run time: 1e308 N, N/s, s; travel limits 0 (30.1)",
+        "refused, naming the start-up limit",
+        f"{len(refused)} of {len(loosen)} refused; in force: {kept.force_limit} N, x1 {kept.x1_limit} m",
+        len(refused) == len(loosen) and (kept.force_limit, kept.x1_limit) == (50.0, 0.05),
+    )
+    row(
+        "force_limit tightened at run time to 10 N (30.1)",
+        "taken (recorded on /parameter_events, listed in parameter_changes)",
+        f"successful {tightened}; in force {in_force.force_limit} N",
+        tightened and in_force.force_limit == 10.0,
+    )
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -299,6 +333,159 @@ def graph_attack() -> None:
     )
 
 
+def rogue_state_publisher() -> None:
+    """Issue 30.6: a second publisher of invalid states and malformed estimates during one avc run."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        rclpy.init()
+        node = rclpy.create_node("rogue_plant")
+        pub_state = node.create_publisher(JointState, ifc.STATE_TOPIC, 10)
+        pub_estimate = node.create_publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, 10)
+        stop = threading.Event()
+
+        def publish():
+            k = 0
+            while not stop.is_set():
+                state = JointState(name=list(ifc.JOINT_NAMES), position=[math.nan] * 2, velocity=[0.0] * 2)
+                state.effort, state.header.stamp = [0.0, 0.0], to_stamp(k * 0.000884)
+                pub_state.publish(state)
+                pub_estimate.publish(Float64MultiArray(data=[1.0, 2.0]))
+                k += 1
+                stop.wait(0.01)
+
+        threading.Thread(target=publish, daemon=True).start()
+        run = subprocess.Popen(
+            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+        )  # fmt: skip
+        try:
+            run.communicate(timeout=600)
+        finally:
+            stop.set()
+            if run.poll() is None:
+                run.kill()
+                run.wait()
+            node.destroy_node()
+            rclpy.shutdown()
+        try:
+            faults = {f["fault"]: f["count"] for f in json.loads((out / "metrics.json").read_text())["faults"]}
+        except (OSError, ValueError, KeyError):
+            faults = {}
+    states, estimates = faults.get("second_state_publisher"), faults.get("second_estimate_publisher")
+    row(
+        "rogue state and estimate publisher during avc run (30.6)",
+        "both counted and named, faults; exit 3",
+        f"exit {run.returncode}; second_state_publisher {states}, second_estimate_publisher {estimates}",
+        run.returncode == 3 and states == 2 and estimates == 2,
+    )
+
+
+def replay_into_run() -> None:
+    """Issue 30.2: ``avc replay`` of an earlier run's bag into the domain of a running ``avc run``."""
+
+    def cli(*args: str, **kw) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-m", "avc_ros.cli", *args], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT, **kw)  # fmt: skip
+
+    with tempfile.TemporaryDirectory() as tmp:
+        first, second = Path(tmp) / "first", Path(tmp) / "second"
+        cli("run", "--duration", "2", "--out", str(first)).communicate(timeout=600)
+        run = cli("run", "--mode", "realtime", "--duration", "8", "--out", str(second))
+        replays = []
+        try:
+            log = second / "logs" / "loop_container.log"
+            for _ in range(1200):  # until the run's plant is active
+                if run.poll() is not None or (log.exists() and "active: the run starts" in log.read_text()):
+                    break
+                time.sleep(0.05)
+            refused = cli("replay", str(first / "bag"))
+            replays.append(refused)
+            _, refused_err = refused.communicate(timeout=120)
+            asked = cli("replay", str(first / "bag"), "--into-run", "--loop")
+            replays.append(asked)
+            run.communicate(timeout=600)
+        finally:
+            for p in (*replays, run):
+                if p.poll() is None:
+                    p.terminate()
+                    p.wait(timeout=30)
+        try:
+            faults = {f["fault"]: f["count"] for f in json.loads((second / "metrics.json").read_text())["faults"]}
+        except (OSError, ValueError, KeyError):
+            faults = {}
+    row(
+        "avc replay into a running avc run's domain (30.2)",
+        "refused, one line, exit 2",
+        f"exit {refused.returncode}: {refused_err.strip()[-90:]}",
+        refused.returncode == 2 and len(refused_err.strip().splitlines()) == 1,
+    )
+    sources, states = faults.get("second_plant_diagnostics"), faults.get("second_state_publisher")
+    row(
+        "avc replay --into-run into it (30.2)",
+        "the run reports the second plant and state source; exit 3",
+        f"exit {run.returncode}; second_plant_diagnostics {sources}, second_state_publisher {states}",
+        run.returncode == 3 and sources == 2 and states == 2,
+    )
+
+
+def foreign_transitions() -> None:
+    """Issue 30.4: a lifecycle transition sent to the plant of a running avc run by another node."""
+    import rclpy
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+
+    from avc_ros import interfaces as ifc
+
+    for mode, transition in (("lockstep", "deactivate"), ("realtime", "shutdown")):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "out"
+            run = subprocess.Popen(
+                [sys.executable, "-m", "avc_ros.cli", "run", "--mode", mode, "--duration", "20", "--out", str(out)],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+            )  # fmt: skip
+            rclpy.init()
+            node = rclpy.create_node("intruder")
+            start = time.monotonic()
+            try:
+                states = []
+                node.create_subscription(JointState, ifc.STATE_TOPIC, states.append, qos_profile_sensor_data)
+                change = node.create_client(ChangeState, "/plant_node/change_state")
+                while len(states) < 300 and run.poll() is None and time.monotonic() - start < 180:
+                    rclpy.spin_once(node, timeout_sec=0.05)
+                change.call_async(ChangeState.Request(transition=Transition(label=transition)))
+                sent = time.monotonic()
+                for _ in range(40):
+                    rclpy.spin_once(node, timeout_sec=0.05)
+                run.communicate(timeout=600)
+                ended = time.monotonic() - sent
+            finally:
+                if run.poll() is None:
+                    run.kill()
+                    run.wait()
+                node.destroy_node()
+                rclpy.shutdown()
+            try:
+                faults = {f["fault"]: f for f in json.loads((out / "metrics.json").read_text())["faults"]}
+            except (OSError, ValueError, KeyError):
+                faults = {}
+        detail = faults.get("foreign_transition", {}).get("detail", "")
+        row(
+            f"{transition} sent to a {mode} run's plant by another node (30.4)",
+            "a fault naming it and its source; the run ends at once; exit 3",
+            f"exit {run.returncode} {ended:.1f} s after; {detail.split('; the last: ')[-1] or 'no fault'}",
+            run.returncode == 3 and "/intruder" in detail and transition in detail,
+        )
+
+
 def conformance_runs(n: int) -> None:
     for label, args in (("no loss", []), ("5 % drop, 0.5 ms jitter", ["--drop", "0.05", "--jitter", "0.0005"])):
         passed: dict[str, int] = {}
@@ -336,8 +523,12 @@ def main() -> int:
     args = ap.parse_args()
     for attack in (watchdog, stamp_ahead, wrong_frame, udp_spoof, forged_target, travel_brake, disturbance, bad_files):
         attack()
+    runtime_limits()
     if args.graph:
         graph_attack()
+        rogue_state_publisher()
+        replay_into_run()
+        foreign_transitions()
     if args.conformance:
         conformance_runs(args.conformance)
     width = max(len(r[0]) for r in ROWS)

@@ -443,3 +443,232 @@ def test_bad_parameter_files_give_one_line_and_exit_2(tmp_path, capsys, content,
     status = cli.main([*args, "--params-file", str(f), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert status == 2 and len(err.strip().splitlines()) == 1 and expected in err and "Traceback" not in err
+
+
+# -- issue 30, item 6: a second publisher of the state or the estimate ----------------------------------
+def test_a_second_state_or_estimate_publisher_is_a_fault_of_the_run():
+    from avc_ros.analysis import faults_of
+
+    clean = dict(travel_faults=0.0, command_publishers_max=1.0, state_publishers_max=1.0, estimate_publishers_max=1.0)
+    assert faults_of({**clean, "fault": ""}) == []
+    faults = faults_of(
+        {**clean, "state_publishers_max": 2.0, "state_publisher_nodes": "/plant_node, /rogue"}
+        | {"estimate_publishers_max": 3.0, "estimate_publisher_nodes": "/identifier_node, /a, /b"}
+        | {"disturbance_estimate_publishers_max": 2.0, "disturbance_estimate_publisher_nodes": "/identifier_node, /a"}
+    )
+    assert [(f["fault"], f["count"]) for f in faults] == [
+        ("second_state_publisher", 2),
+        ("second_estimate_publisher", 3),
+        ("second_disturbance_estimate_publisher", 2),
+    ]
+    assert "/rogue" in faults[0]["detail"] and "/b" in faults[1]["detail"] and "/a" in faults[2]["detail"]
+
+
+@pytest.mark.graph
+def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run(tmp_path):
+    """Only command publishers were counted: a flood of invalid states (and estimates) from a second publisher
+    went unnoticed, faults [] and exit 0."""
+    import json
+    import subprocess
+    import sys
+    import threading
+
+    import rclpy
+    from helpers import ROOT, env
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp
+
+    rclpy.init()
+    rogue = rclpy.create_node("rogue_plant")
+    pub_state = rogue.create_publisher(JointState, ifc.STATE_TOPIC, 10)
+    pub_estimate = rogue.create_publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, 10)
+    stop = threading.Event()
+    run = None
+    try:
+
+        def publish():  # invalid states (NaN positions) and malformed estimates: refused by the nodes, but there
+            k = 0
+            while not stop.is_set():
+                state = JointState(name=list(ifc.JOINT_NAMES), position=[math.nan] * 2, velocity=[0.0] * 2)
+                state.effort, state.header.stamp = [0.0, 0.0], to_stamp(k * 0.000884)
+                pub_state.publish(state)
+                pub_estimate.publish(Float64MultiArray(data=[1.0, 2.0]))
+                k += 1
+                stop.wait(0.01)
+
+        threading.Thread(target=publish, daemon=True).start()
+        out = tmp_path / "out"
+        run = subprocess.Popen(
+            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+        )  # fmt: skip
+        _, err = run.communicate(timeout=300)
+    finally:
+        stop.set()
+        if run is not None and run.poll() is None:
+            run.kill()
+            run.wait()
+        rogue.destroy_node()
+        rclpy.shutdown()
+    assert run.returncode == 3, err
+    faults = {f["fault"]: f for f in json.loads((out / "metrics.json").read_text())["faults"]}
+    for name in ("second_state_publisher", "second_estimate_publisher"):
+        assert faults.get(name, {}).get("count") == 2 and "/rogue_plant" in faults[name]["detail"], (faults, err)
+    assert "fault: second_state_publisher" in err and "exit status 3" in err
+
+
+# -- issue 30, item 2: a replay into a run's domain -----------------------------------------------------
+def _diagnostics_bag(path, statuses, run_id: str) -> None:
+    """A bag of plant statuses only: ``statuses`` are (run_id, process, samples, command publishers)."""
+    from avc_ros import bag
+    from avc_ros import interfaces as ifc
+
+    ts = bag.typestore()
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    names = ("DiagnosticArray", "DiagnosticStatus", "KeyValue")
+    Array, Status, KeyValue = (T[f"diagnostic_msgs/msg/{n}"] for n in names)
+    with bag.BagWriter(path) as w:
+        if run_id:
+            w.add_metadata(ifc.RUN_METADATA, {"run_id": run_id})
+        topic = w.add_topic(ifc.DIAGNOSTICS_TOPIC, ifc.DIAGNOSTICS_TYPE)
+        for k, (run, process, samples, publishers) in enumerate(statuses):
+            values = dict(run_id=run, process=process, samples=str(samples), command_publishers_max=str(publishers))
+            status = Status(0, "avc_ros: plant_node", "running", "avc_ros", [KeyValue(a, b) for a, b in values.items()])
+            msg = Array(Header(Time(k, 0), ""), [status])
+            w.write(topic, (k + 1) * 10**9, bytes(ts.serialize_cdr(msg, ifc.DIAGNOSTICS_TYPE)))
+
+
+def test_a_second_source_of_plant_statuses_is_a_fault_and_the_runs_own_plant_is_analysed(tmp_path):
+    """The replayed plant's statuses (22,624 samples, 0 late) shadowed the live plant's: the analysis took the
+    last status of the name, whoever sent it, and reported faults []."""
+    from avc_ros import analysis, bag
+
+    live, replayed = ("avc_run_1_5", "host pid 10"), ("avc_run_9_3", "host pid 77")
+    statuses = [(*live, 100, 2), (*replayed, 500, 1), (*live, 16968, 2), (*replayed, 22624, 1)]
+    _diagnostics_bag(tmp_path / "b", statuses, run_id=live[0])
+    stats = analysis.plant_statistics(bag.read_recording(tmp_path / "b"))
+    assert stats["samples"] == 16968.0 and stats["process"] == "host pid 10"  # the run's own, not the last
+    faults = {f["fault"]: f for f in analysis.faults_of(stats)}
+    assert faults["second_plant_diagnostics"]["count"] == 2
+    assert "avc_run_9_3, host pid 77: 2 statuses" in faults["second_plant_diagnostics"]["detail"]
+    assert faults["second_command_publisher"]["count"] == 2  # the live plant's count, which the replay hid
+    # one source: no fault; a bag that names no run: the last status, as before
+    _diagnostics_bag(tmp_path / "c", [(*live, 100, 1), (*live, 200, 1)], run_id="")
+    stats = analysis.plant_statistics(bag.read_recording(tmp_path / "c"))
+    assert stats["samples"] == 200.0 and analysis.faults_of(stats) == []
+
+
+@pytest.mark.graph
+def test_avc_replay_refuses_a_domain_an_avc_run_holds_unless_asked(tmp_path, monkeypatch):
+    """avc replay took no domain lock: into a running graph's domain it took over the controller and hid it."""
+    import os
+
+    from helpers import avc, spare_domain
+
+    from avc_ros.domains import DomainLock
+
+    _diagnostics_bag(tmp_path / "b", [("r", "p", 1, 1), ("r", "p", 2, 1)], run_id="r")
+    domain = spare_domain("replay_lock")  # this session's own second domain, with no graph on it
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))  # what the avc subprocesses inherit
+    run = DomainLock(domain)
+    assert run.acquire()  # as an avc run holds it
+    try:
+        refused = avc("replay", str(tmp_path / "b"), timeout=120)
+        asked = avc("replay", str(tmp_path / "b"), "--into-run", timeout=120)
+    finally:
+        run.release()
+    lines = refused.stderr.strip().splitlines()
+    assert refused.returncode == 2 and len(lines) == 1 and "Traceback" not in refused.stderr, refused.stderr
+    assert f"ROS domain {domain}" in lines[0] and f"pid {os.getpid()}" in lines[0] and "--into-run" in lines[0]
+    assert asked.returncode == 0, asked.stderr
+    # a free domain: the replay holds it as a run would while it publishes (a run started meanwhile skips it)
+    import subprocess
+    import sys
+
+    from helpers import ROOT, env, exit_status, processes
+
+    with processes() as procs:
+        replay = subprocess.Popen(
+            [sys.executable, "-m", "avc_ros.cli", "replay", str(tmp_path / "b"), "--rate", "0.1"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env(), cwd=ROOT,
+        )  # fmt: skip
+        procs.append(replay)
+        probe = DomainLock(domain)
+        held = False
+        for _ in range(400):  # until the replay has started (its 1 s of recording lasts 10 s at rate 0.1)
+            if replay.poll() is not None or not probe.acquire():
+                held = replay.poll() is None
+                break
+            probe.release()
+            time.sleep(0.05)
+        assert held, "the replay did not hold its domain"
+        assert exit_status(replay, 120) == 0
+    assert probe.acquire()  # released at its end
+    probe.release()
+
+
+# -- issue 30, item 4: lifecycle transitions requested from outside the run -------------------------------
+@pytest.mark.graph
+@pytest.mark.parametrize("mode, transition", [("lockstep", "deactivate"), ("realtime", "shutdown")])
+def test_a_lifecycle_transition_from_outside_the_run_is_a_fault_naming_its_source(tmp_path, mode, transition):
+    """A shutdown sent to the plant mid-run ended the run with exit 0 and no fault; a deactivate in lockstep left
+    the run waiting until lockstep_timeout (exit 1), and in realtime a reactivation recorded a second run."""
+    import json
+    import subprocess
+    import sys
+
+    import rclpy
+    from helpers import ROOT, env
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+
+    from avc_ros import bag
+    from avc_ros import interfaces as ifc
+
+    out = tmp_path / "out"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "run", "--mode", mode, "--duration", "20", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+    rclpy.init()
+    node = rclpy.create_node("intruder")
+    try:
+        states = []
+        take = lambda m: states.append(m) if m.header.frame_id != ifc.INACTIVE_STATE_FRAME else None  # noqa: E731
+        node.create_subscription(JointState, ifc.STATE_TOPIC, take, qos_profile_sensor_data)
+        get = node.create_client(GetState, "/plant_node/get_state")
+        change = node.create_client(ChangeState, "/plant_node/change_state")
+        end = time.monotonic() + 180
+        while len(states) < 300 and run.poll() is None and time.monotonic() < end:  # the loop runs
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert len(states) >= 300 and get.wait_for_service(timeout_sec=30), run.poll()
+        future = change.call_async(ChangeState.Request(transition=Transition(label=transition)))
+        end = time.monotonic() + 5
+        while not future.done() and time.monotonic() < end:  # the answer, if the plant sends it before it ends
+            rclpy.spin_once(node, timeout_sec=0.05)
+        _, err = run.communicate(timeout=300)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        node.destroy_node()
+        rclpy.shutdown()
+    assert run.returncode == 3, err
+    metrics = json.loads((out / "metrics.json").read_text())
+    faults = {f["fault"]: f for f in metrics["faults"]}
+    foreign = faults.get("foreign_transition", {})
+    assert foreign.get("count") == 1 and "/intruder" in foreign["detail"] and transition in foreign["detail"], faults
+    assert "fault: foreign_transition" in err
+    # one run in the bag: the loop's sample stamps never go back (a second run would start again at t = 0)
+    from avc_ros.analysis import loop_states
+    from avc_ros.bag.profile import source_time_ns
+
+    stamps = [source_time_ns(ifc.STATE_TYPE, data) for _, _, data in loop_states(bag.read_recording(out / "bag"))]
+    assert stamps and all(b >= a for a, b in zip(stamps, stamps[1:], strict=False))
+    assert stamps[-1] < 20 * 10**9 * 0.9  # ended by the fault, well before its 20 s

@@ -47,18 +47,47 @@ from .process import steady_clock
 from .stats import LatencyStats, RateMeter
 
 
+class PublisherWatch:
+    """The publishers of one of the loop's topics, seen through the graph: how many there are now and the most
+    seen during the run, with their nodes. Diagnostics keys ``PREFIX_publishers``, ``PREFIX_publishers_max``
+    and ``PREFIX_publisher_nodes`` (the nodes at the most)."""
+
+    def __init__(self, node, prefix: str, topic: str):
+        self.node, self.prefix, self.topic = node, prefix, topic
+        self.now = (0, "")
+        self.most = (0, "")  # (count, their nodes) at the most seen during the run
+
+    def check(self) -> tuple[int, str]:
+        """How many publishers the topic has now, and their nodes (``/ns/name``, comma-separated)."""
+        infos = self.node.get_publishers_info_by_topic(self.topic)
+        names = ", ".join(sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos))
+        most, most_names = self.most
+        # a node's name can follow its endpoint in discovery (_NODE_NAME_UNKNOWN_): named later, when known
+        if len(infos) > most or (len(infos) == most and "_UNKNOWN_" in most_names):
+            self.most = (len(infos), names)
+        self.now = (len(infos), names)
+        return self.now
+
+    def statistics(self) -> dict:
+        p = self.prefix
+        most, nodes = self.most
+        return {f"{p}_publishers": self.now[0], f"{p}_publishers_max": most, f"{p}_publisher_nodes": nodes}
+
+
 class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
     """A managed (lifecycle) node: configure opens the driver, activate lets the run start (once the graph is
     connected), deactivate, shutdown and errors command zero force. With ``autostart`` it takes the
     configure and activate transitions itself; ``avc run`` sets it false and performs them.
 
     The safety limits, the lockstep timeout and ``wait_for_subscribers`` may be set at run time
-    (``ros2 param set``); a new limit applies from the next sample on."""
+    (``ros2 param set``); a new limit applies from the next sample on. A safety limit may only be tightened:
+    a value looser than its start-up one is refused (``TIGHTEN_ONLY``)."""
 
     RUNTIME = frozenset(
         ("force_limit", "slew_limit", "x1_limit", "x2_limit", "command_timeout", "lockstep_timeout")
         + ("wait_for_subscribers",)
     )
+    TIGHTEN_ONLY = frozenset(f.name for f in dataclasses.fields(SafetyLimits))
 
     def __init__(self):
         AvcNode.__init__(self, "plant_node")
@@ -115,13 +144,30 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.next_clock_k = 0
         self.latency = LatencyStats()
         self.rate = RateMeter()
-        self.counts = dict(retransmits=0, refused_transitions=0)
+        self.counts = dict(retransmits=0, refused_transitions=0, foreign_transitions=0)
+        self.run_brought_up = False  # a run's plant, configured and activated: any further transition is foreign
+        self.foreign = ""  # the last foreign transition: which, when, requested by whom
         # not actuating: marked states published, driver reads that failed, commands that came while not running
         self.counts.update(inactive_states=0, inactive_read_errors=0, commands_while_inactive=0)
         self.fault = ""
         self.last_publish_wall = 0.0
         self.wait_since = None
-        self.most_command_publishers = (0, "")  # (count, their nodes) at the most seen during the run
+        # every publisher of the loop's streams, counted and named: one each is expected (the controller's
+        # commands, this plant's states, the identifier's estimates); a second is a rogue or another graph
+        from rclpy.expand_topic_name import expand_topic_name
+
+        def resolved(topic: str) -> str:
+            return expand_topic_name(topic, self.get_name(), self.get_namespace())
+
+        self.publisher_watches = [
+            PublisherWatch(self, prefix, resolved(topic))
+            for prefix, topic in (
+                ("command", ifc.COMMAND_TOPIC),
+                ("state", ifc.STATE_TOPIC),
+                ("estimate", ifc.ESTIMATE_TOPIC),
+                ("disturbance_estimate", ifc.DISTURBANCE_ESTIMATE_TOPIC),
+            )
+        ]
 
         self.create_timer(0.05, self.on_watch, clock=steady_clock())
         if p["inactive_state_rate"] > 0:
@@ -156,7 +202,8 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         def guarded(request, response):
             t = request.transition
             available = self._state_machine.available_transitions
-            if not any((t.label and t.label == a[1]) or (not t.label and t.id == a[0]) for a in available):
+            match = [a for a in available if (t.label and t.label == a[1]) or (not t.label and t.id == a[0])]
+            if not match:
                 names = ", ".join(a[1] for a in available)
                 self.warn(
                     self.get_logger().warning,
@@ -164,6 +211,10 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
                     f"{self.lifecycle_state()} (available: {names})",
                 )
                 self.counts["refused_transitions"] += 1
+                response.success = False
+                return response
+            if self.run_brought_up:  # a run's plant: configure and activate were the run's, nothing since
+                self.foreign_transition(match[0][1])
                 response.success = False
                 return response
             try:
@@ -175,6 +226,33 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
                 return response
 
         service.callback = guarded
+
+    def foreign_transition(self, label: str) -> None:
+        """A lifecycle transition requested (``~/change_state``) after a run brought the plant up: the run asked
+        for none, so it is a fault: zero force, the run ends here (no second run into the same bag, no lockstep
+        plant left waiting), counted (``foreign_transitions``) and named with the node(s) that have a client of
+        the service (``foreign_transition``), which ``avc run`` reports as the fault ``foreign_transition``."""
+        service = self._service_change_state.service_name
+        who = ", ".join(self.service_clients(service)) or "a node that left the graph"
+        t = self.host.sample.t if self.host.sample is not None else 0.0
+        self.counts["foreign_transitions"] += 1
+        self.foreign = f"{label} at t = {t:.4f} s, requested by {who}"
+        reason = f"lifecycle transition {self.foreign}: not the run's; zero force, the run ends"
+        self.get_logger().error(reason)
+        self.stop_actuator()
+        self.finish(ifc.EXIT_OK, reason)  # the run is analysed and ends with this fault (exit status 3)
+
+    def service_clients(self, service: str) -> list[str]:
+        """The nodes (``/ns/name``) that have a client of ``service`` now."""
+        names = []
+        for name, ns in self.get_node_names_and_namespaces():
+            try:
+                clients = self.get_client_names_and_types_by_node(name, ns)
+            except Exception:  # noqa: BLE001 -- a node that left the graph meanwhile
+                continue
+            if any(c == service for c, _types in clients):
+                names.append(f"{ns.rstrip('/')}/{name}")
+        return sorted(names)
 
     def on_configure(self, state) -> TransitionCallbackReturn:
         try:
@@ -195,6 +273,8 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         self.active = True
+        # a run's plant (exit_on_fault: avc run manages it) is brought up once; a later transition is not the run's
+        self.run_brought_up = self.p["exit_on_fault"]
         self.get_logger().info("active: the run starts once the graph is connected")
         return super().on_activate(state)
 
@@ -349,33 +429,28 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         stats.update(self.host.statistics(self.counts))
         # the process's real-time settings, when a loop_container applied them (nodes/realtime.py)
         stats.update(realtime.status)
-        return {**stats, "cpu_seconds": time.process_time(), "fault": self.fault}
-
-    def command_publishers(self) -> tuple[int, str]:
-        """How many publishers the command topic has now, and their nodes; the most seen is kept for the run."""
-        infos = self.get_publishers_info_by_topic(self.sub_command.topic_name)
-        names = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
-        most, most_names = self.most_command_publishers
-        # a node's name can follow its endpoint in discovery (_NODE_NAME_UNKNOWN_): named later, when known
-        if len(infos) > most or (len(infos) == most and "_UNKNOWN_" in most_names):
-            self.most_command_publishers = (len(infos), ", ".join(names))
-        return len(infos), ", ".join(names)
+        return {**stats, "cpu_seconds": time.process_time(), "fault": self.fault, "foreign_transition": self.foreign}
 
     def publish_diagnostics(self, final: bool = False) -> None:
         stats = self.statistics()
         stats["recent_rate_hz"] = self.rate.recent()
         stats.update(dataclasses.asdict(self.host.safety.limits))  # the limits in force (set at run time too)
-        n_pub, pub_nodes = self.command_publishers()
-        stats["command_publishers"] = n_pub
-        stats["command_publishers_max"], stats["command_publisher_nodes"] = self.most_command_publishers
+        crowded, crowded_before = [], []  # (topic, count, nodes) with more than one publisher now / during the run
+        for watch in self.publisher_watches:
+            n_pub, pub_nodes = watch.check()
+            stats.update(watch.statistics())
+            if n_pub > 1:
+                crowded.append((watch.topic, n_pub, pub_nodes))
+            elif watch.most[0] > 1:
+                crowded_before.append((watch.topic, watch.most[0]))
         stats["lifecycle_state"] = self.lifecycle_state()
         stats["actuating"] = self.driver.state == "active"  # False: zero force, states marked inactive
         if self.fault or self.host.safety.fault:
             level, text = 2, self.fault or f"travel fault: {self.host.safety.fault}"
-        elif n_pub > 1:  # a second controller, or a rogue publisher: the plant applies whichever answers first
-            level, text = 2, f"{n_pub} publishers on {self.sub_command.topic_name} (expected one): {pub_nodes}"
-        elif self.most_command_publishers[0] > 1:
-            level, text = 2, f"there were {self.most_command_publishers[0]} command publishers during the run"
+        elif crowded:  # a second controller, plant or identifier, or a rogue: the loop takes whichever comes first
+            level, text = 2, "; ".join(f"{n} publishers on {t} (expected one): {nodes}" for t, n, nodes in crowded)
+        elif crowded_before:
+            level, text = 2, "; ".join(f"there were {n} publishers on {t} during the run" for t, n in crowded_before)
         elif not self.started:
             level, text = 1, "waiting for the graph" if self.active else f"{self.lifecycle_state()}: not actuating"
         elif self.realtime and stats["late_command_fraction"] and stats["late_command_fraction"] > 0.01:

@@ -18,6 +18,7 @@ file; the parameters of the run (``parameters_file``) are stored in the bag.
 from __future__ import annotations
 
 import inspect
+import os
 import time
 from pathlib import Path
 
@@ -31,6 +32,9 @@ from .messages import message_class
 from .parameters import declare_section
 from .process import spin_until_done, steady_clock, teardown_paused
 from .qos import adapted_qos
+
+#: the types of the topics recorded by default: the graph's and every node's parameter changes
+KNOWN_TYPES = {**ifc.GRAPH_TOPICS, ifc.PARAMETER_EVENTS_TOPIC: ifc.PARAMETER_EVENT_TYPE}
 
 #: s the recorder goes on recording queued messages after a stop signal, at most (it stops earlier once the
 #: graph has been quiet for 0.3 s); well inside the teardown's bound (process.TEARDOWN_TIMEOUT)
@@ -119,11 +123,14 @@ class RecorderNode(Node):
             except (OSError, yaml.YAMLError) as e:
                 raise ConfigError(f"node recorder_node: parameters_file = {params_file!r}: {e}") from None
             self.writer.add_parameters({section_of(str(k)): v["ros__parameters"] for k, v in data.items()})
+        run_id = os.environ.get(ifc.RUN_ID_ENV, "")
+        if run_id:  # the run this recording belongs to: the analysis takes that run's plant statuses
+            self.writer.add_metadata(ifc.RUN_METADATA, {"run_id": run_id})
         self.done = Future()
         self.wanted = {}
         for name in (t.strip() for t in topics.split(",")):
             if name:
-                self.wanted[self.resolve_topic_name(name)] = ifc.GRAPH_TOPICS.get(ifc.absolute(name))
+                self.wanted[self.resolve_topic_name(name)] = KNOWN_TYPES.get(ifc.absolute(name))
         for msgtype in {t for t in self.wanted.values() if t}:
             bag.message_definition(msgtype)  # load the type store now, not while the first messages arrive
         self.last = self.resolve_topic_name(last) if last else None
