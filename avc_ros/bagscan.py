@@ -4,11 +4,12 @@ The mcap library parses every record in Python objects (about 1 s for the
 113,000 messages of a 20 s recording). A finished file has a summary: its
 schemas, channels, metadata index and one index entry per chunk. This reader
 takes those from the summary (with the mcap library), then decompresses each
-chunk and walks its records with ``struct.unpack_from``, keeping only the
-messages of the wanted channels. It returns the same :class:`avc_ros.bag.Recording`
+chunk, checks it against its CRC (:func:`avc_ros.bag.records.chunk_records`, the
+check of every chunk read), and walks its records with ``struct.unpack_from``,
+keeping only the messages of the wanted channels. It returns the same :class:`avc_ros.bag.Recording`
 as :func:`avc_ros.bag.read_recording` (a test compares them), and ``None``
 for a file it does not handle (no summary, no chunk index, a chunk it cannot
-decompress or that does not parse, unknown compression): the caller then uses
+decompress, whose CRC or size is wrong or that does not parse, unknown compression): the caller then uses
 :func:`avc_ros.bag.read_recording`, which also handles files cut short.
 """
 
@@ -18,24 +19,11 @@ import struct
 from pathlib import Path
 
 from . import bag
+from .bag import records
 
-_MESSAGE = 0x05
+_MESSAGE, _CHUNK = 0x05, 0x06
 _RECORD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-
-
-def _decompress(compression: str, data: bytes, size: int) -> bytes | None:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    return None
 
 
 def _messages(chunk: bytes, wanted: dict[int, list]) -> bool:
@@ -94,20 +82,16 @@ def read_finished(path: str | Path, topics=None) -> bag.Recording | None:
             for meta in reader.iter_metadata():
                 rec.metadata[meta.name] = dict(meta.metadata)
             for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-                # the chunk record ends with its (compressed) records
-                fh.seek(index.chunk_start_offset + index.chunk_length - index.compressed_size)
-                raw = fh.read(index.compressed_size)
-                if len(raw) != index.compressed_size:
+                fh.seek(index.chunk_start_offset)
+                record = fh.read(index.chunk_length)
+                if len(record) != index.chunk_length or record[0] != _CHUNK:
                     return None
-                data = _decompress(index.compression, raw, index.uncompressed_size)
-                if data is None or len(data) != index.uncompressed_size or not _messages(data, wanted):
+                # decompressed, its size and CRC checked: a damaged chunk is the stream reader's to report
+                data, note = records.chunk_records(memoryview(record)[_RECORD.size :])
+                if note or len(data) != index.uncompressed_size or not _messages(data, wanted):
                     return None
-    except (McapError, struct.error, EOFError, ValueError, OSError):
+    except (McapError, records.Bad, struct.error, EOFError, ValueError, OSError):
         return None
-    except Exception as e:  # noqa: BLE001 -- a decompressor's own error: the stream reader decides
-        if type(e).__module__.split(".")[0] in ("zstandard", "_lz4", "lz4"):
-            return None
-        raise
     for rows in rec.messages.values():
         rows.sort(key=lambda r: r[0])
     return rec

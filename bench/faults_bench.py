@@ -247,6 +247,33 @@ def bad_files() -> None:
             row(f"{label} (13.18)", "one line, exit 2", f"exit {status}: {said}", status == 2 and len(lines) == 1)
 
 
+def analysis_chunk_crc() -> None:
+    """Issue 30.3: a chunk whose bytes are flipped but still decompress and parse; avc analyze must check its CRC."""
+    from test_bag_faults import _chunks, _small_bag
+    from test_bag_hazards import _flip_keeping_the_chunk_readable
+
+    from avc_ros import cli
+
+    for compression in ("none", "zstd"):
+        with tempfile.TemporaryDirectory() as tmp:
+            f = _small_bag(Path(tmp) / "b", n=3000, compression=compression, commands=True)
+            data = bytearray(f.read_bytes())
+            chunks = _chunks(f)
+            _flip_keeping_the_chunk_readable(data, chunks[len(chunks) // 2])
+            f.write_bytes(bytes(data))
+            err, out = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+                status = cli.main(["analyze", str(Path(tmp) / "b"), "--out", str(Path(tmp) / "a"), "--no-figures"])
+            said = [line for line in err.getvalue().splitlines() if "damaged" in line]
+            lost = said[0].split("; ")[-1].split(" (")[0] if said else "no damage reported"
+            row(
+                f"avc analyze, a {compression} chunk with 16 bytes flipped (30.3)",
+                "CRC mismatch reported, chunk left out, exit 0",
+                f"exit {status}: {lost}",
+                status == 0 and bool(said) and "CRC mismatch" in said[0],
+            )
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -335,6 +362,8 @@ def main() -> int:
     ap.add_argument("--conformance", type=int, default=0, metavar="N", help="run the conformance checks N times")
     args = ap.parse_args()
     for attack in (watchdog, stamp_ahead, wrong_frame, udp_spoof, forged_target, travel_brake, disturbance, bad_files):
+        attack()
+    for attack in (analysis_chunk_crc,):  # issue 30, bags and the recorder
         attack()
     if args.graph:
         graph_attack()

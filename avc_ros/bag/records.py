@@ -149,6 +149,27 @@ def _chunk_header(body) -> tuple[int, int, int, int, str, int]:
     return start, end, size, crc, compression, at + 8
 
 
+def chunk_records(body) -> tuple[bytes, str]:
+    """The records of the chunk record ``body`` (after its opcode and length), decompressed and checked: its
+    length against the header's uncompressed size and its bytes against the header's CRC (where it has one).
+
+    Returns (records, note): the note is not empty when the header's size is wrong but the CRC vouches for
+    the content. Raises :class:`Bad` for a chunk whose content cannot be trusted. Every reader of chunks
+    (the walk here, the summary reader of ``avc analyze``) goes through this check.
+    """
+    _start, _end, size, crc, compression, at = _chunk_header(body)
+    out = decompress(compression, body[at:], size)
+    note = ""
+    if len(out) != size:
+        if not crc or zlib.crc32(out) != crc:
+            more = "more than " if len(out) > size else ""
+            raise Bad(f"chunk decompresses to {more}{len(out)} bytes, not the {size} its header says")
+        note = f"chunk header says {size} bytes uncompressed; it holds {len(out)} (CRC verified)"
+    elif crc and zlib.crc32(out) != crc:
+        raise Bad("chunk CRC mismatch (its bytes are damaged)")
+    return out, note
+
+
 class _Walker:
     def __init__(self, buf: bytes):
         self.buf = buf
@@ -159,16 +180,7 @@ class _Walker:
     # -- chunk contents -------------------------------------------------------------------------
     def chunk(self, body) -> str:
         """Keep the records of a chunk that checks out; returns a note when its header is wrong but its CRC holds."""
-        start, end, size, crc, compression, at = _chunk_header(body)
-        out = decompress(compression, body[at:], size)
-        note = ""
-        if len(out) != size:
-            if not crc or zlib.crc32(out) != crc:
-                more = "more than " if len(out) > size else ""
-                raise Bad(f"chunk decompresses to {more}{len(out)} bytes, not the {size} its header says")
-            note = f"chunk header says {size} bytes uncompressed; it holds {len(out)} (CRC verified)"
-        elif crc and zlib.crc32(out) != crc:
-            raise Bad("chunk CRC mismatch (its bytes are damaged)")
+        out, note = chunk_records(body)
         schemas, channels, rows = {}, {}, []
         p, m = 0, len(out)
         while p < m:
@@ -272,9 +284,8 @@ class _Walker:
                 (j,) = _U32.unpack_from(body, 4 + k)
                 return 8 + k + j == ln
             if op == CHUNK:
-                _, _, size, crc, compression, at = _chunk_header(body)
-                out = decompress(compression, body[at:], size)
-                return zlib.crc32(out) == crc if crc else len(out) == size
+                chunk_records(body)
+                return True
         except Bad:
             return False
         return False
