@@ -50,12 +50,23 @@ def _messages(chunk: bytes, wanted: dict[int, list]) -> bool:
 
 def read_finished(path: str | Path, topics=None) -> bag.Recording | None:
     """The bag at ``path`` (only ``topics`` if given) read through its summary, or None where this reader
-    does not apply (see the module's docstring). Raises BagError as :func:`avc_ros.bag.find_mcap` does."""
+    does not apply (see the module's docstring). Raises BagError as :func:`avc_ros.bag.bag_files` does. A bag
+    split over several files is read whole (:func:`avc_ros.bag.merged`)."""
+    files, missing = bag.bag_files(path)
+    if missing:
+        return None  # the stream reader names what is missing
+    parts = [_read_finished_file(path, f, topics) for f in files]
+    if any(p is None for p in parts):
+        return None
+    return parts[0] if len(parts) == 1 else bag.merged(path, parts)
+
+
+def _read_finished_file(path: str | Path, mcap_file: Path, topics=None) -> bag.Recording | None:
+    """One .mcap file of the bag at ``path`` through its summary (see :func:`read_finished`)."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
-    mcap_file = bag.find_mcap(path)
-    rec = bag.Recording(Path(path), mcap_file)
+    rec = bag.Recording(Path(path), mcap_file, files=[mcap_file])
     try:
         with open(mcap_file, "rb") as fh:
             if fh.read(8) != b"\x89MCAP0\r\n":

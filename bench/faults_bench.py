@@ -274,6 +274,55 @@ def analysis_chunk_crc() -> None:
             )
 
 
+def _cli(*argv) -> tuple[int, str]:
+    """``avc ARGV`` in this process: (exit status, stderr)."""
+    from avc_ros import cli
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        status = cli.main([str(a) for a in argv])
+    return status, err.getvalue()
+
+
+def split_bag() -> None:
+    """Issue 30.13: a bag split over NAME_0.mcap and NAME_1.mcap, read whole; a missing file named."""
+    from test_bag_hazards import _split_bag
+
+    from avc_ros import bag
+
+    with tempfile.TemporaryDirectory() as tmp:
+        written = _split_bag(Path(tmp) / "b")
+        n = sum(len(rows) for rows in bag.read_recording(Path(tmp) / "b").messages.values())
+        row("bag split over two files (30.13)", f"all {len(written)} messages read", f"{n} read", n == len(written))
+        (Path(tmp) / "b" / "b_1.mcap").unlink()
+        status, err = _cli("analyze", Path(tmp) / "b", "--out", Path(tmp) / "a", "--no-figures")
+        said = "b_1.mcap: listed in metadata.yaml" in err
+        row(
+            "split bag, second file missing (30.13)",
+            "named, exit 0",
+            f"exit {status}, named {said}",
+            status == 0 and said,
+        )
+
+
+def fifo_bag() -> None:
+    """Issue 30.16: a FIFO in place of bag.mcap (no metadata.yaml) must be refused, not read forever."""
+    from test_bag_faults import _small_bag
+
+    with tempfile.TemporaryDirectory() as tmp:
+        _small_bag(Path(tmp) / "b", n=50)
+        (Path(tmp) / "b" / "metadata.yaml").unlink()
+        (Path(tmp) / "b" / "b.mcap").unlink()
+        os.mkfifo(Path(tmp) / "b" / "b.mcap")
+        bag_dir = Path(tmp) / "b"
+        for argv in (("bag", "info", bag_dir), ("analyze", bag_dir, "--out", Path(tmp) / "a")):
+            status, err = _cli(*argv)
+            lines = err.strip().splitlines()
+            said = lines[-1].split(": ", 2)[-1] if lines else ""
+            row(f"FIFO for bag.mcap, avc {argv[0]} (30.16)", "one line, exit 2", f"exit {status}: {said}",
+                status == 2 and len(lines) == 1)  # fmt: skip
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -363,7 +412,7 @@ def main() -> int:
     args = ap.parse_args()
     for attack in (watchdog, stamp_ahead, wrong_frame, udp_spoof, forged_target, travel_brake, disturbance, bad_files):
         attack()
-    for attack in (analysis_chunk_crc,):  # issue 30, bags and the recorder
+    for attack in (analysis_chunk_crc, split_bag, fifo_bag):  # issue 30, bags and the recorder
         attack()
     if args.graph:
         graph_attack()

@@ -9,10 +9,11 @@ its own (the bytes written, the messages published).
 from __future__ import annotations
 
 import json
+import signal
 import zlib
 
 import pytest
-from test_bag_faults import _chunks, _run, _small_bag
+from test_bag_faults import H_NS, _chunks, _command, _run, _small_bag, _state
 
 from avc_ros import analysis, bag, bagscan
 from avc_ros.bag import records
@@ -65,3 +66,97 @@ def test_analyze_leaves_out_a_chunk_whose_crc_fails_and_says_so(tmp_path, capsys
     assert "chunk CRC mismatch" in err and f"lost {lost} messages" in err, err
     metrics = json.loads((tmp_path / "a" / "metrics.json").read_text())
     assert metrics["messages_lost"] == lost
+
+
+# -- 13: a bag split over several files -------------------------------------------------------------------
+def _split_bag(path, n: int = 3000, files: int = 2, metadata: bool = True) -> list:
+    """States and commands as ``ros2 bag record --max-bag-size`` leaves them: ``path/NAME_0.mcap``, ... and a
+    metadata.yaml that lists them; returns every (topic, log ns, bytes) written, the independent account."""
+    import shutil
+
+    import yaml
+
+    written, names = [], []
+    for i in range(files):
+        part = path.parent / f"{path.name}-part{i}"
+        with bag.BagWriter(part, "zstd", chunk_size=1 << 14) as w:
+            state = w.add_topic("/avc/state", "sensor_msgs/msg/JointState")
+            command = w.add_topic("/avc/force_command", "geometry_msgs/msg/WrenchStamped")
+            for k in range(i * n // files, (i + 1) * n // files):
+                log = 1_000_000_000 + k * H_NS
+                w.write(state, log, _state(k))
+                w.write(command, log + 100_000, _command(k))
+                written += [("/avc/state", log, _state(k)), ("/avc/force_command", log + 100_000, _command(k))]
+            if i == 0:
+                w.add_parameters({"plant_node": {"m1": 10.0}})
+        path.mkdir(exist_ok=True)
+        names.append(f"{path.name}_{i}.mcap")
+        shutil.move(part / f"{part.name}.mcap", path / names[-1])
+        shutil.rmtree(part)
+    if metadata:
+        info = bag.metadata.bagfile_information(names[0], [], 1_000_000_000, n * H_NS, None)
+        info["rosbag2_bagfile_information"]["relative_file_paths"] = names
+        info["rosbag2_bagfile_information"]["files"] = [{"path": name} for name in names]
+        (path / "metadata.yaml").write_text(yaml.safe_dump(info))
+    return written
+
+
+@pytest.mark.parametrize("metadata", [True, False])
+def test_a_bag_split_over_two_files_is_read_whole(tmp_path, capsys, metadata):
+    """Issue 30.13: only the first file was read, without a word (avc bag info, avc analyze, replay)."""
+    written = _split_bag(tmp_path / "b", metadata=metadata)
+    for rec in (bag.read_recording(tmp_path / "b"), bagscan.read(tmp_path / "b", topics=analysis.ANALYSIS_TOPICS)):
+        for topic in ("/avc/state", "/avc/force_command"):
+            expected = [(log, log, data) for t, log, data in written if t == topic]
+            assert rec.messages[topic] == expected, topic
+        assert not rec.damage and rec.parameters() == {"plant_node": {"m1": 10.0}}
+        assert [f.name for f in rec.files] == ["b_0.mcap", "b_1.mcap"]
+    code, out, err = _run(capsys, "bag", "info", tmp_path / "b")
+    assert code == 0 and f"messages:  {len(written)}" in out and "b_1.mcap" in out, (out, err)
+    code, out, err = _run(capsys, "analyze", tmp_path / "b", "--out", tmp_path / "a", "--no-figures")
+    assert code == 0, err
+    assert json.loads((tmp_path / "a" / "metrics.json").read_text())["duration"] == pytest.approx(2999 * H_NS * 1e-9)
+
+
+def test_a_missing_file_of_a_split_bag_is_named(tmp_path, capsys):
+    written = _split_bag(tmp_path / "b", files=3)
+    (tmp_path / "b" / "b_1.mcap").unlink()
+    code, out, err = _run(capsys, "bag", "info", tmp_path / "b")
+    assert code == 0, err
+    assert f"damaged:   b_1.mcap: listed in metadata.yaml but not in {tmp_path / 'b'}" in out, out
+    assert f"messages:  {len(written) * 2 // 3}" in out, out
+    code, out, err = _run(capsys, "analyze", tmp_path / "b", "--out", tmp_path / "a", "--no-figures")
+    assert code == 0 and "b_1.mcap: listed in metadata.yaml" in err, err
+
+
+# -- 16: a FIFO, a huge value, a full disk ----------------------------------------------------------------
+@pytest.mark.parametrize("where", ["bag.mcap", "bag.mcap, no metadata.yaml", "metadata.yaml", "bare"])
+def test_a_fifo_for_a_bag_file_is_refused_not_read(tmp_path, capsys, where):
+    """A FIFO where a bag's file should be blocked avc bag info and avc analyze forever (nothing writes to it),
+    or was called missing; now it is named for what it is."""
+    import os
+
+    if where == "bare":
+        target = fifo = tmp_path / "x.mcap"
+    else:
+        _small_bag(tmp_path / "bag", n=50)
+        target, fifo = tmp_path / "bag", tmp_path / "bag" / where.split(",")[0]
+        fifo.unlink()
+        if "no metadata.yaml" in where:
+            (tmp_path / "bag" / "metadata.yaml").unlink()
+    os.mkfifo(fifo)
+
+    def hung(signum, frame):
+        raise TimeoutError(f"blocked reading the FIFO {fifo}")
+
+    previous = signal.signal(signal.SIGALRM, hung)  # a blocked open() of the FIFO fails the test, not hangs it
+    try:
+        for argv in (("bag", "info", target), ("analyze", target, "--out", tmp_path / "a", "--no-figures")):
+            signal.alarm(20)
+            code, out, err = _run(capsys, *argv)
+            signal.alarm(0)
+            assert code == 2, (argv, err)
+            assert err == f"avc: error: {fifo}: a FIFO, not a bag file; a bag's .mcap files are regular files\n"
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)

@@ -16,7 +16,7 @@ Needs no rclpy. One module per job, in the manner of the mcap library:
 from .columns import columns, field_value, fixed_columns
 from .errors import BagError, OutputError, writing
 from .info import BagInfo, TopicInfo, bag_info
-from .metadata import METADATA_FILE, find_mcap
+from .metadata import METADATA_FILE, bag_files, find_mcap
 from .profile import (
     GAPS_METADATA,
     GRAPH_TOPICS,
@@ -29,7 +29,7 @@ from .profile import (
     type_hash,
     typestore,
 )
-from .reader import Loss, Recording, read_recording
+from .reader import Loss, Recording, merged, read_recording
 from .recover import RECOVERY_METADATA, recover, recovery_report, write_copy
 from .writer import BagWriter, Topic
 
@@ -52,8 +52,10 @@ __all__ = [
     "bag_info",
     "columns",
     "field_value",
+    "bag_files",
     "find_mcap",
     "fixed_columns",
+    "merged",
     "message_definition",
     "qos_yaml",
     "read_recording",

@@ -25,6 +25,7 @@ class BagInfo:
     truncated: bool = False
     error: str = ""  # how a truncated file ends
     damage: list[Loss] = field(default_factory=list)
+    files: list[Path] = field(default_factory=list)  # every file of a bag split over several, in order
 
     @property
     def messages(self) -> int:
@@ -36,8 +37,8 @@ class BagInfo:
 
     def lines(self) -> list[str]:
         """The text ``avc bag info`` prints."""
-        out = [
-            f"file:      {self.file}",
+        out = [f"file:      {f}" for f in self.files or [self.file]]
+        out += [
             f"duration:  {self.duration_s:.3f} s (receive times)",
             f"messages:  {self.messages}" + ("  (cut short: " + self.error + ")" if self.truncated else ""),
         ]
@@ -53,4 +54,4 @@ def bag_info(path: str | Path) -> BagInfo:
     logs = [r[0] for rows in rec.messages.values() for r in rows]
     span = (max(logs) - min(logs)) * 1e-9 if logs else 0.0
     topics = [TopicInfo(t, rec.types[t], len(rec.messages[t])) for t in sorted(rec.types)]
-    return BagInfo(rec.mcap_file, span, topics, rec.truncated, rec.error, list(rec.damage))
+    return BagInfo(rec.mcap_file, span, topics, rec.truncated, rec.error, list(rec.damage), list(rec.files))

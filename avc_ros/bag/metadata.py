@@ -104,21 +104,52 @@ def read_information(meta: Path) -> tuple[str, list[str]]:
     return storage, names
 
 
-def find_mcap(path: str | Path) -> Path:
-    """The .mcap file of a bag directory (via metadata.yaml when present) or a bare .mcap file."""
+def _regular(path: Path) -> Path:
+    """``path`` if it is a regular file; BagError if it is something else (a FIFO would block the read forever)."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except OSError as e:
+        raise BagError(f"{path}: cannot read: {e.strerror or e}") from None
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a directory" if stat.S_ISDIR(mode) else "not a regular file"
+        raise BagError(f"{path}: {kind}, not a bag file; a bag's .mcap files are regular files")
+    return path
+
+
+def _natural(path: Path):
+    """Sort key: ``bag_2.mcap`` before ``bag_10.mcap`` (rosbag2 numbers the files of a split bag)."""
+    import re
+
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
+def bag_files(path: str | Path) -> tuple[list[Path], list[str]]:
+    """The .mcap files of a bag, in order, and the names its metadata.yaml lists that are not there.
+
+    ``path`` is a bare .mcap file, or a bag directory: the files its metadata.yaml lists (a bag split by
+    ``ros2 bag record --max-bag-size`` has several), else every ``*.mcap`` in it. Each must be a regular file
+    (BagError otherwise: a FIFO would block the read). BagError when none exists.
+    """
     path = Path(path)
     if not path.exists():
         raise BagError(f"{path}: no such bag or file")
-    if path.is_file():
-        return path
+    if not path.is_dir():
+        return [_regular(path)], []
     meta = path / METADATA_FILE
-    if meta.is_file():
-        _, files = read_information(meta)
-        for name in files:
-            if (path / name).is_file():
-                return path / name
-        raise BagError(f"{meta}: lists {files}, none of which exists in {path}")
-    found = sorted(path.glob("*.mcap"))
+    if meta.exists() and not meta.is_dir():
+        _, names = read_information(_regular(meta))
+        found = [_regular(path / name) for name in names if (path / name).exists()]
+        if not found:
+            raise BagError(f"{meta}: lists {names}, none of which exists in {path}")
+        return found, [name for name in names if not (path / name).exists()]
+    found = sorted(path.glob("*.mcap"), key=_natural)
     if not found:
         raise BagError(f"{path}: no metadata.yaml and no .mcap file in the directory")
-    return found[0]
+    return [_regular(f) for f in found], []
+
+
+def find_mcap(path: str | Path) -> Path:
+    """The (first) .mcap file of a bag directory (via metadata.yaml when present) or a bare .mcap file."""
+    return bag_files(path)[0][0]

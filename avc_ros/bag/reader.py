@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import BagError
-from .metadata import find_mcap
+from .metadata import bag_files
 from .profile import PARAMETERS_METADATA, typestore
 from .records import scan_file
 
@@ -23,6 +23,7 @@ class Loss:
     end_ns: int | None = None
     lost: dict[str, int] = field(default_factory=dict)
     kept: bool = False  # a flaw that lost nothing (the chunk's CRC vouches for its content)
+    file: str = ""  # which file of a bag of several (split) files; "" for a bag of one
 
     @property
     def messages_lost(self) -> int:
@@ -31,6 +32,7 @@ class Loss:
     def describe(self) -> str:
         """One line: where, why, what was lost."""
         where = f"bytes {self.offset}..{self.offset + self.length}: " if self.offset is not None else ""
+        where = f"{self.file}: {where}" if self.file else where
         span = ""
         if self.start_ns is not None and self.end_ns is not None:
             span = f", log time {self.start_ns * 1e-9:.6f}..{self.end_ns * 1e-9:.6f} s"
@@ -58,6 +60,7 @@ class Recording:
     truncated: bool = False  # the file ends early (a recorder killed): everything before the cut is here
     error: str = ""  # how it ends, when truncated
     damage: list[Loss] = field(default_factory=list)  # parts of the file that could not be read
+    files: list[Path] = field(default_factory=list)  # every .mcap file read (a split bag has several), in order
 
     @property
     def messages_lost(self) -> int:
@@ -87,16 +90,67 @@ def read_recording(path: str | Path, topics=None) -> Recording:
     (``Recording.truncated``); a damaged chunk in the middle is skipped and
     reported in ``Recording.damage`` with the messages it held, and everything
     before and after it is kept. A finished file's statistics are checked
-    against what was read: a shortfall is reported as damage too.
+    against what was read: a shortfall is reported as damage too. A bag split
+    over several files (``bag_0.mcap``, ``bag_1.mcap``, ... in metadata.yaml) is
+    read whole (:func:`merged`); a listed file that is missing or unreadable is
+    damage, named.
     """
-    mcap_file = find_mcap(path)
+    files, missing = bag_files(path)
+    if len(files) == 1 and not missing:
+        return read_file(path, files[0], topics)
+    parts, unreadable = [], []
+    for f in files:
+        try:
+            parts.append(read_file(path, f, topics))
+        except BagError as e:
+            unreadable.append(Loss(None, 0, str(e), file=f.name))
+    if not parts:
+        raise BagError("; ".join(d.reason for d in unreadable))
+    rec = merged(path, parts)
+    rec.damage += unreadable
+    rec.damage += [Loss(None, 0, f"listed in metadata.yaml but not in {Path(path)}", file=name) for name in missing]
+    return rec
+
+
+def merged(path: str | Path, parts: list[Recording]) -> Recording:
+    """One recording of the files ``parts`` of a split bag: each topic's messages from every file in log-time
+    order, the metadata records merged (a later file's keys win), the damage of each file named with it.
+    BagError when two files give one topic different types."""
+    rec = Recording(Path(path), parts[0].mcap_file, files=[p.mcap_file for p in parts])
+    for part in parts:
+        for topic, msgtype in part.types.items():
+            if topic not in rec.types:
+                rec.types[topic], rec.messages[topic] = msgtype, []
+                rec.definitions[topic] = part.definitions.get(topic, b"")
+                rec.qos[topic] = part.qos.get(topic, "")
+                if topic in part.type_hashes:
+                    rec.type_hashes[topic] = part.type_hashes[topic]
+            elif rec.types[topic] != msgtype:
+                raise BagError(f"{part.mcap_file}: topic {topic} has the type {msgtype}; "
+                               f"{rec.files[0]} gives it {rec.types[topic]}")  # fmt: skip
+            rec.messages[topic].extend(part.messages[topic])
+        for name, values in part.metadata.items():
+            rec.metadata.setdefault(name, {}).update(values)
+        if part.truncated:
+            rec.truncated = True
+            rec.error = "; ".join(e for e in (rec.error, f"{part.mcap_file.name}: {part.error}") if e)
+        for d in part.damage:
+            d.file = d.file or part.mcap_file.name
+            rec.damage.append(d)
+    for rows in rec.messages.values():
+        rows.sort(key=lambda r: r[0])
+    return rec
+
+
+def read_file(path: str | Path, mcap_file: Path, topics=None) -> Recording:
+    """One .mcap file of the bag at ``path`` (see :func:`read_recording`)."""
     try:
         scan = scan_file(mcap_file)
     except ValueError:
         raise BagError(f"{mcap_file}: not an MCAP file") from None
     except OSError as e:
         raise BagError(f"{mcap_file}: cannot read: {e.strerror or e}") from None
-    rec = Recording(Path(path), mcap_file, truncated=scan.truncated, error=scan.error)
+    rec = Recording(Path(path), mcap_file, truncated=scan.truncated, error=scan.error, files=[mcap_file])
     chosen: dict[int, str] = {}
     for cid, (topic, encoding, schema_id, meta) in scan.channels.items():
         if topic in rec.types or (topics is not None and topic not in topics) or encoding != "cdr":
