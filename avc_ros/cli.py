@@ -26,6 +26,7 @@ import numpy as np
 
 from .bag import BagError, writing
 from .config import ConfigError, load_config
+from .core.params import error_line
 from .interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
 from .output import write_metrics
 from .scenarios import run_identify_msd, run_sim
@@ -541,7 +542,8 @@ def cmd_conformance(args) -> int:
         "driver": args.driver,
         "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in checks],
     }
-    (out / "conformance.json").write_text(json.dumps(report, indent=2) + "\n")
+    with writing(out / "conformance.json"):
+        (out / "conformance.json").write_text(json.dumps(report, indent=2) + "\n")
     failed = [c.name for c in checks if not c.passed]
     print(
         f"{len(checks) - len(failed)} of {len(checks)} checks passed"
@@ -630,7 +632,7 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except (ConfigError, UsageError, BagError) as e:  # BagError includes OutputError (a full disk, a bad path)
-        print(f"avc: error: {e}", file=sys.stderr)
+        print(f"avc: error: {error_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("avc: interrupted", file=sys.stderr)

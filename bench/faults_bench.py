@@ -323,6 +323,40 @@ def fifo_bag() -> None:
                 status == 2 and len(lines) == 1)  # fmt: skip
 
 
+def huge_value() -> None:
+    """Issue 30.16: a 10 MB bad value in a parameter file must not be echoed whole in the error line."""
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "big.yaml"
+        f.write_text(f"plant_node:\n  ros__parameters:\n    m1: {'x' * 10**7}\n")
+        status, err = _cli("sim", "--params-file", f, "--out", Path(tmp) / "o")
+    lines = err.strip().splitlines()
+    row("10 MB bad value in a parameter file (30.16)", "one line under 1100 characters, exit 2",
+        f"exit {status}, {len(lines)} line(s) of {len(err)} characters",
+        status == 2 and len(lines) == 1 and len(err) < 1100)  # fmt: skip
+
+
+def full_disk() -> None:
+    """Issue 30.16: a full disk (every write refused: RLIMIT_FSIZE 0) must leave no empty or partial file."""
+    from test_bag_faults import _small_bag
+    from test_bag_hazards import _complete, _limited
+
+    with tempfile.TemporaryDirectory() as tmp:
+        _small_bag(Path(tmp) / "b", n=2000, commands=True)
+        cases = {
+            "avc sim": ["sim", "--duration", "0.3", "--quiet", "--out", f"{tmp}/sim"],
+            "avc analyze": ["analyze", f"{tmp}/b", "--out", f"{tmp}/analyze"],
+            "avc bag recover": ["bag", "recover", f"{tmp}/b", "--out", f"{tmp}/recover"],
+        }
+        for label, argv in cases.items():
+            r = _limited(0, sys.executable, "-m", "avc_ros.cli", *argv)
+            out = Path(argv[-1])
+            left = sorted(out.rglob("*")) if out.exists() else []
+            bad = [f"{f.name} ({f.stat().st_size} B)" for f in left if f.is_file() and not _complete(f)]
+            row(f"{label} on a full disk (30.16)", "exit 2, no empty or partial file left",
+                f"exit {r.returncode}, left {', '.join(bad) or 'nothing partial'}",
+                r.returncode == 2 and not bad and not (label == "avc bag recover" and out.exists()))  # fmt: skip
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -412,7 +446,7 @@ def main() -> int:
     args = ap.parse_args()
     for attack in (watchdog, stamp_ahead, wrong_frame, udp_spoof, forged_target, travel_brake, disturbance, bad_files):
         attack()
-    for attack in (analysis_chunk_crc, split_bag, fifo_bag):  # issue 30, bags and the recorder
+    for attack in (analysis_chunk_crc, split_bag, fifo_bag, huge_value, full_disk):  # issue 30, bags, recorder
         attack()
     if args.graph:
         graph_attack()

@@ -9,10 +9,14 @@ its own (the bytes written, the messages published).
 from __future__ import annotations
 
 import json
+import resource
 import signal
+import subprocess
+import sys
 import zlib
 
 import pytest
+from helpers import ROOT, env
 from test_bag_faults import H_NS, _chunks, _command, _run, _small_bag, _state
 
 from avc_ros import analysis, bag, bagscan
@@ -160,3 +164,99 @@ def test_a_fifo_for_a_bag_file_is_refused_not_read(tmp_path, capsys, where):
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.mark.parametrize("key", ["m1", "driver"])
+def test_a_10_mb_bad_value_is_not_echoed_whole(tmp_path, capsys, key):
+    """Issue 30.16: the error line quoted the whole 10 MB value; now its start (file, key, value) and its end
+    (what was expected) are kept and the middle is counted."""
+    f = tmp_path / "big.yaml"
+    f.write_text(f"plant_node:\n  ros__parameters:\n    {key}: {'x' * 10**7}\n")
+    code, out, err = _run(capsys, "sim", "--params-file", f, "--out", tmp_path / "o")
+    assert code == 2 and len(err.splitlines()) == 1, err[:300]
+    assert len(err) < 1100, len(err)
+    assert err.startswith(f"avc: error: {f}: plant_node.{key} = 'xxxx"), err[:300]
+    assert "characters left out]" in err
+    expected = "expected a number" if key == "m1" else "no such driver (registered: sim, udp)"
+    assert expected in err[-300:], err[-300:]
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def _limited(limit: int, *argv) -> subprocess.CompletedProcess:
+    """``argv`` (a command line) with every file it writes limited to ``limit`` bytes (RLIMIT_FSIZE): a write
+    past it fails as on a full disk (EFBIG instead of ENOSPC), at the same place in the same call."""
+
+    def limited():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails instead of the process dying
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+
+    return subprocess.run(argv, preexec_fn=limited, capture_output=True, text=True, env=env(), cwd=ROOT, timeout=120)
+
+
+def _complete(path) -> bool:
+    """The file at ``path`` is whole: JSON that parses, a PNG with its end chunk, an archive numpy reads."""
+    import numpy as np
+
+    data = path.read_bytes()
+    if path.suffix == ".json":
+        return isinstance(json.loads(data), dict)
+    if path.suffix == ".png":
+        return data.startswith(b"\x89PNG") and data.endswith(b"IEND\xaeB`\x82")
+    if path.suffix == ".npz":
+        return len(np.load(path).files) > 0
+    return len(data) > 0
+
+
+@pytest.mark.parametrize(
+    "case, limit, failing",
+    [("sim", 0, "timeseries.npz"), ("analyze", 0, "metrics.json"), ("analyze", 20_000, ".png")],
+)
+def test_a_full_disk_leaves_no_empty_or_partial_output_behind(tmp_path, case, limit, failing):
+    """Issue 30.16: a full disk left 0-byte metrics.json, timeseries.npz and PNG files behind. Now the file that
+    could not be written is removed; those written before it are whole; one line, exit 2."""
+    out = tmp_path / "out"
+    if case == "sim":
+        argv = ["sim", "--duration", "0.3", "--quiet"]
+    else:
+        _small_bag(tmp_path / "b", n=2000, commands=True)
+        argv = ["analyze", str(tmp_path / "b")]
+    r = _limited(limit, sys.executable, "-m", "avc_ros.cli", *argv, "--out", str(out))
+    errors = [line for line in r.stderr.splitlines() if line.startswith("avc: error: ")]
+    assert r.returncode == 2 and len(errors) == 1 and errors == r.stderr.splitlines()[-1:], r.stderr
+    assert f"{out}/" in errors[0] and failing in errors[0] and "cannot write: File too large" in errors[0], errors
+    left = sorted(out.iterdir())
+    assert all(_complete(f) for f in left), [(f.name, f.stat().st_size) for f in left]
+    if limit:  # metrics.json fits under the limit: written whole before a figure failed
+        assert [f.name for f in left] == ["metrics.json"], left
+
+
+@pytest.mark.parametrize("limit", [0, 300_000])
+def test_a_bag_on_a_full_disk_keeps_what_was_written_and_leaves_no_empty_file(tmp_path, limit):
+    """The bag writer (the recorder's, avc bag recover's) on a full disk: with nothing of it written (limit 0)
+    no 0-byte .mcap or empty directory is left; with some chunks written the file is kept and reads back
+    as a recording cut short, every message in it one that was written. avc bag recover removes its copy."""
+    script = (
+        "import sys\n"
+        "sys.path.insert(0, 'test')\n"
+        "from test_bag_faults import _small_bag\n"
+        "from avc_ros import bag\n"
+        "try:\n"
+        "    _small_bag(__import__('pathlib').Path(sys.argv[1]), n=20000)\n"
+        "except bag.OutputError as e:\n"
+        "    print(e)\n"
+        "    sys.exit(2)\n"
+    )
+    r = _limited(limit, sys.executable, "-c", script, str(tmp_path / "b"))
+    assert r.returncode == 2 and f"{tmp_path / 'b' / 'b.mcap'}: cannot write: File too large" in r.stdout, r
+    if not limit:
+        assert not (tmp_path / "b").exists(), list((tmp_path / "b").iterdir())
+    else:
+        rec = bag.read_recording(tmp_path / "b")
+        expected = [_state(k) for k in range(len(rec.messages["/avc/state"]))]
+        assert rec.truncated and 1000 < len(expected) < 20000
+        assert [data for _, _, data in rec.messages["/avc/state"]] == expected
+    _small_bag(tmp_path / "src", n=20000)
+    r = _limited(limit, sys.executable, "-m", "avc_ros.cli", "bag", "recover", str(tmp_path / "src"),
+                 "--out", str(tmp_path / "copy"))  # fmt: skip
+    assert r.returncode == 2 and r.stderr.startswith(f"avc: error: {tmp_path / 'copy' / 'copy.mcap'}: cannot write"), r
+    assert not (tmp_path / "copy").exists()

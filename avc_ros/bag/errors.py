@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from contextlib import contextmanager
+import os
+import stat
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 
@@ -30,12 +32,32 @@ class OutputError(BagError, OSError):
         return (OutputError, (self.filename, OSError(self.errno, self.strerror)))
 
 
+def _identity(path: str | Path):
+    """What identifies the content of the regular file ``path`` (inode, size, mtime); None if there is none."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns) if stat.S_ISREG(st.st_mode) else None
+
+
 @contextmanager
-def writing(path: str | Path):
-    """Translate an OSError raised inside the block into an :class:`OutputError` naming ``path``."""
+def writing(path: str | Path, keep_partial: bool = False):
+    """Translate an OSError raised inside the block into an :class:`OutputError` naming ``path``.
+
+    A file the block created or changed before it failed (a full disk: a 0-byte or half-written
+    metrics.json, figure or archive) is removed, unless ``keep_partial`` (a bag: what it holds is kept). A
+    file the block did not touch (it could not even be opened) stays, and so does anything not a regular file
+    (a symbolic link, a device).
+    """
+    before = _identity(path)
     try:
         yield
-    except OutputError:
-        raise
     except OSError as e:
+        after = _identity(path)
+        if not keep_partial and after is not None and after != before:
+            with suppress(OSError):
+                os.unlink(path)
+        if isinstance(e, OutputError):
+            raise
         raise OutputError(path, e) from None

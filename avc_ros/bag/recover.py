@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-from .errors import BagError
+from .errors import BagError, OutputError
 from .reader import Recording, read_recording
 from .writer import BagWriter
 
@@ -60,6 +61,14 @@ def write_copy(rec: Recording, dst: str | Path, compression: str = "zstd", metad
     dst = Path(dst)
     if dst.exists():
         raise BagError(f"{dst}: exists already; choose a new directory for the recovered bag")
+    try:
+        _write_copy(rec, dst, compression, metadata)
+    except OutputError:
+        shutil.rmtree(dst, ignore_errors=True)  # a copy cut short by a full disk is no copy; the source is intact
+        raise
+
+
+def _write_copy(rec: Recording, dst: Path, compression: str, metadata: dict | None) -> None:
     with BagWriter(dst, compression) as writer:
         topics = {
             t: writer.add_topic(

@@ -71,11 +71,12 @@ class BagWriter:
             self.path.mkdir(parents=True, exist_ok=True)
         self.file_name = self.path.name + ".mcap"
         self.file = self.path / self.file_name
-        with writing(self.file):
+        with writing(self.file, keep_partial=True):
             self._fh = open(self.file, "wb")  # closed in close()
             kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
             self._writer = Writer(self._fh, chunk_size=chunk_size, compression=kind[compression])
             self._writer.start(profile="ros2", library="avc_ros recorder (mcap-python)")
+            self._header_bytes = self._fh.tell()  # the magic and the header record: no recording yet
         self.compression = compression
         self._schemas: dict[str, int] = {}
         self.topics: dict[str, Topic] = {}
@@ -103,12 +104,12 @@ class BagWriter:
         sid = self._schemas.get(msgtype)
         if sid is None:
             text = definition if definition is not None else message_definition(msgtype).encode()
-            with writing(self.file):
+            with writing(self.file, keep_partial=True):
                 sid = self._writer.register_schema(msgtype, "ros2msg", text)
             self._schemas[msgtype] = sid
         if qos is None:
             qos = qos_yaml(qos_profiles)
-        with writing(self.file):
+        with writing(self.file, keep_partial=True):
             channel = self._writer.register_channel(
                 name, "cdr", sid, {"offered_qos_profiles": qos, "topic_type_hash": digest}
             )
@@ -130,7 +131,7 @@ class BagWriter:
         self.last_ns = log_ns if self.last_ns is None else max(self.last_ns, log_ns)
 
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
-        with writing(self.file):
+        with writing(self.file, keep_partial=True):
             self._writer.add_metadata(name, values)
 
     def add_parameters(self, params: dict) -> None:
@@ -152,11 +153,28 @@ class BagWriter:
             return
         self.closed = True
         text = yaml.safe_dump(self._metadata(), sort_keys=False)
-        with writing(self.file):
-            try:
-                self._writer.add_metadata("rosbag2", {"serialized_metadata": text})
-                self._writer.finish()
-            finally:
-                self._fh.close()
+        try:
+            with writing(self.file, keep_partial=True):
+                try:
+                    self._writer.add_metadata("rosbag2", {"serialized_metadata": text})
+                    self._writer.finish()
+                finally:
+                    self._fh.close()
+        except OutputError:
+            self._discard_if_empty()
+            raise
         with writing(self.path / METADATA_FILE):
             (self.path / METADATA_FILE).write_text(text)
+
+    def _discard_if_empty(self) -> None:
+        """After a failed write: a file that holds no more than its header (a disk full from the start) is no
+        recording; it is removed, and the bag directory with it if that is left empty. Anything more is kept
+        (:func:`avc_ros.bag.read_recording` reads a file cut short)."""
+        import contextlib
+        import os
+
+        with contextlib.suppress(OSError):
+            if os.path.getsize(self.file) <= self._header_bytes:
+                os.unlink(self.file)
+                if not any(self.path.iterdir()):
+                    self.path.rmdir()

@@ -12,6 +12,19 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+#: characters of an error line shown at most: a 10 MB value in a parameter file is not echoed whole
+ERROR_LINE_LIMIT = 1000
+
+
+def error_line(text: str, limit: int = ERROR_LINE_LIMIT) -> str:
+    """``text`` (an error message that may quote a user's value) cut to about ``limit`` characters: its start
+    (the file, key and value) and its end (what was expected) are kept, the middle is left out and counted."""
+    text = str(text)
+    if len(text) <= limit:
+        return text
+    head, tail = text[: limit * 3 // 5], text[-(limit // 4) :]
+    return f"{head} ... [{len(text) - len(head) - len(tail)} characters left out] ... {tail}"
+
 
 class ConfigError(Exception):
     """A user mistake in a parameter file or an override; the message names file, key and value."""

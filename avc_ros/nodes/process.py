@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 from .. import interfaces as ifc
 from ..config import ConfigError
+from ..core.params import error_line
 from .participant import OTHER_MIDDLEWARE, RELEASED, release_discovery_listener
 
 #: s the teardown of a node process may take, from the stop signal (or the end of its run) to its exit: past
@@ -155,7 +156,7 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
         try:
             nodes, executor_kind, run = build()
         except ConfigError as e:
-            print(f"{prog}: error: {e}", file=sys.stderr)
+            print(f"{prog}: error: {error_line(e)}", file=sys.stderr)
             return ifc.EXIT_USAGE
         holder["nodes"] = nodes
         # Everything built so far (modules, nodes, the middleware's objects) lives until the process ends: out
