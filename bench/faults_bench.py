@@ -357,6 +357,23 @@ def full_disk() -> None:
                 r.returncode == 2 and not bad and not (label == "avc bag recover" and out.exists()))  # fmt: skip
 
 
+def rogue_recorded() -> None:
+    """Issue 30.5: a rogue command publisher (volatile, sensor data) that appears after the recorder subscribed."""
+    from test_bag_hazards import rogue_recording
+
+    for rogue_qos in ("volatile", "sensor_data"):
+        with tempfile.TemporaryDirectory() as tmp:
+            graph_sent, rogue_sent, recorded = rogue_recording(Path(tmp), rogue_qos)
+        got = set(recorded)
+        rogue_in = sum(d in got for d in rogue_sent)
+        graph_in = sum(d in got for d in graph_sent)
+        repeats = len(recorded) - len(got)
+        row(f"rogue {rogue_qos} command publisher, recorded (30.5)",
+            "every rogue and graph command in the bag, once",
+            f"rogue {rogue_in}/{len(rogue_sent)}, graph {graph_in}/{len(graph_sent)}, {repeats} repeats",
+            rogue_in == len(rogue_sent) > 0 and graph_in == len(graph_sent) and not repeats)  # fmt: skip
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -450,6 +467,7 @@ def main() -> int:
         attack()
     if args.graph:
         graph_attack()
+        rogue_recorded()
     if args.conformance:
         conformance_runs(args.conformance)
     width = max(len(r[0]) for r in ROWS)

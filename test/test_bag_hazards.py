@@ -13,10 +13,11 @@ import resource
 import signal
 import subprocess
 import sys
+import time
 import zlib
 
 import pytest
-from helpers import ROOT, env
+from helpers import ROOT, env, exit_status, log_tail, params_file, processes, start_node
 from test_bag_faults import H_NS, _chunks, _command, _run, _small_bag, _state
 
 from avc_ros import analysis, bag, bagscan
@@ -260,3 +261,68 @@ def test_a_bag_on_a_full_disk_keeps_what_was_written_and_leaves_no_empty_file(tm
                  "--out", str(tmp_path / "copy"))  # fmt: skip
     assert r.returncode == 2 and r.stderr.startswith(f"avc: error: {tmp_path / 'copy' / 'copy.mcap'}: cannot write"), r
     assert not (tmp_path / "copy").exists()
+
+
+# -- 5: a rogue publisher of another durability is recorded ---------------------------------------------------
+def rogue_recording(tmp_path, rogue_qos: str) -> tuple[list, list, list]:
+    """A recorder node; a graph-like command publisher (reliable, TRANSIENT_LOCAL) it has subscribed to; then a
+    rogue publisher (``volatile``: ``create_publisher(..., 10)``; ``sensor_data``) on the same topic, both at
+    100 Hz for 3 s. Returns (graph messages sent, rogue messages sent once the recorder had matched the
+    rogue, messages recorded), each as CDR bytes."""
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.serialization import serialize_message
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp, wrench
+    from avc_ros.nodes.qos import publisher_qos
+
+    out, params = tmp_path / "bag", params_file(tmp_path)
+    graph_sent, rogue_sent = [], []
+    with processes() as procs:
+        recorder = start_node(procs, "recorder_node", params, "-p", f"output:={out}", "-p", "compression:=none",
+                              log=tmp_path / "recorder.log")  # fmt: skip
+        rclpy.init()
+        node = rclpy.create_node("graph_and_rogue")
+        try:
+            graph = node.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, publisher_qos())
+            end = time.monotonic() + 30
+            while time.monotonic() < end and not graph.get_subscription_count():
+                rclpy.spin_once(node, timeout_sec=0.05)
+            assert graph.get_subscription_count(), log_tail(recorder.log)
+            rogue = node.create_publisher(
+                WrenchStamped, ifc.COMMAND_TOPIC, 10 if rogue_qos == "volatile" else qos_profile_sensor_data
+            )
+            for k in range(300):
+                stamp = to_stamp(k * 0.01)
+                graph_sent.append(serialize_message(wrench(stamp, 1.0 + 1e-3 * k, ifc.FORCE_FRAME)))
+                graph.publish(graph_sent[-1])
+                data = serialize_message(wrench(stamp, 50.0 + 1e-3 * k, ifc.FORCE_FRAME))
+                if rogue.get_subscription_count() > 0:  # the recorder is the only subscriber
+                    rogue_sent.append(data)
+                rogue.publish(data)
+                rclpy.spin_once(node, timeout_sec=0.01)
+            graph.wait_for_all_acked()
+            time.sleep(0.5)
+        finally:
+            node.destroy_node()
+            rclpy.shutdown()
+        recorder.send_signal(signal.SIGINT)
+        assert exit_status(recorder, 20) == 0, log_tail(recorder.log)
+    recorded = [data for _, _, data in bag.read_recording(out).messages[ifc.absolute(ifc.COMMAND_TOPIC)]]
+    return graph_sent, rogue_sent, recorded
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize("rogue_qos", ["volatile", "sensor_data"])
+def test_a_rogue_publisher_that_appears_later_is_recorded_with_the_graphs(tmp_path, rogue_qos):
+    """Issue 30.5: the recorder subscribed reliable and TRANSIENT_LOCAL to the graph's command publisher; a
+    rogue that appeared later with ``create_publisher(WrenchStamped, ..., 10)`` (volatile) or the sensor-data
+    profile matched nothing of it ("incompatible QoS"), so what drove the plant was not in the bag. Now every
+    rogue message sent once the recorder has matched it is recorded, every graph message exactly once."""
+    graph_sent, rogue_sent, recorded = rogue_recording(tmp_path, rogue_qos)
+    assert sorted(d for d in recorded if d in set(graph_sent)) == sorted(graph_sent)  # each once, none lost
+    assert len(rogue_sent) > 200, len(rogue_sent)  # the recorder adapts within a second
+    assert set(rogue_sent) <= set(recorded), f"{len(set(rogue_sent) - set(recorded))} rogue messages missing"
+    assert len(recorded) == len(set(recorded))  # no message twice (every one sent is distinct)

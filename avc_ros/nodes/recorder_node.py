@@ -5,14 +5,20 @@ with the sample rate. Each topic is subscribed once a publisher is seen, with a
 profile adapted to what its publishers offer (:func:`avc_ros.nodes.qos.adapted_qos`,
 as ``ros2 bag record`` does): a driver's ``create_publisher(JointState, 'avc/state', 10)``
 (reliable, volatile) and a sensor-data publisher (best effort) are recorded as
-well as the graph's own reliable TRANSIENT_LOCAL streams. Times and type hashes are what ``ros2 bag record``
-(Jazzy) stores: log time is the middleware's receive timestamp of the message (this node's ROS clock when
-use_sim_time is set), publish time the publisher's source timestamp (the send time; the receive time where
-the middleware gives none), both from the message info rclpy hands over with each serialized message; each
-channel's type description hash is the one the topic's publishers announce (rclpy's
-``TopicEndpointInfo.topic_type_hash``; ``""`` when they announce none or disagree). SIGINT/SIGTERM drain
-what is still queued (recording it, until 0.3 s without a message or ``DRAIN_LIMIT``) and finalise the
-file; the parameters of the run (``parameters_file``) are stored in the bag.
+well as the graph's own reliable TRANSIENT_LOCAL streams; a publisher that
+appears later offering less than the subscription asks for (a rogue volatile or
+best-effort one) is recorded through a second subscription (:class:`RecordedTopic`),
+the repeats it brings of the other publishers' messages dropped. Times and type
+hashes are what ``ros2 bag record`` (Jazzy) stores: log time is the middleware's
+receive timestamp of the message (this node's ROS clock when use_sim_time is
+set), publish time the publisher's source timestamp (the send time; the receive
+time where the middleware gives none), both from the message info rclpy hands
+over with each serialized message; each channel's type description hash is the
+one the topic's publishers announce (rclpy's ``TopicEndpointInfo.topic_type_hash``;
+``""`` when they announce none or disagree). SIGINT/SIGTERM drain what is still
+queued (recording it, until 0.3 s without a message or ``DRAIN_LIMIT``) and
+finalise the file; the parameters of the run (``parameters_file``) are stored in
+the bag.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from ..config import ConfigError, section_of
 from .messages import message_class
 from .parameters import declare_section
 from .process import spin_until_done, steady_clock, teardown_paused
-from .qos import adapted_qos
+from .qos import accepting, adapted_qos
 
 #: s the recorder goes on recording queued messages after a stop signal, at most (it stops earlier once the
 #: graph has been quiet for 0.3 s); well inside the teardown's bound (process.TEARDOWN_TIMEOUT)
@@ -98,6 +104,94 @@ def with_message_info(handler):
     return callback
 
 
+#: queue depth of each recorded topic's subscriptions (messages), the recorder's backlog while it is busy
+DEPTH = 10000
+
+
+class RecordedTopic:
+    """The subscriptions of one recorded topic: as many as its publishers' offers need, so that every publisher
+    is recorded whatever its durability or reliability.
+
+    The first subscription follows the offers seen when the topic is first subscribed
+    (:func:`avc_ros.nodes.qos.adapted_qos`: reliable and TRANSIENT_LOCAL for the graph's publishers). A publisher
+    that appears later and offers less (a volatile ``create_publisher(..., 10)``, a best-effort sensor-data
+    one) matches nothing of it: the middleware raises the incompatible-QoS event, and a second subscription is
+    added that accepts every offer on the topic (:func:`avc_ros.nodes.qos.accepting`). The first one stays, so
+    that the graph's publishers are still recorded reliably; the weaker one receives their messages too, and
+    those repeats are dropped (:meth:`repeat`: the same source timestamp, publication sequence number, length
+    and CRC-32, within the last :data:`DEPTH` x 4 messages, more than any queue holds).
+    """
+
+    def __init__(self, node, name: str, msgtype: str, offers):
+        from .process import steady_clock
+
+        self.node, self.name, self.type = node, name, msgtype
+        self.topic = None  # the bag's channel, written at the first message
+        self.subs: list = []
+        self.profiles: list = []
+        self.weaken: set = set()
+        self.seen: dict = {}  # (source ns, sequence, length, crc) of recent messages, oldest first
+        self.repeats = 0
+        self.adapt_timer = node.create_timer(0.05, self.adapt, clock=steady_clock())
+        self.adapt_timer.cancel()
+        self.add(adapted_qos(offers, DEPTH))
+
+    def add(self, profile) -> None:
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        events = SubscriptionEventCallbacks(incompatible_qos=self.on_incompatible)
+        self.profiles.append(profile)
+        self.subs.append(
+            self.node.create_subscription(
+                message_class(self.type),
+                self.name,
+                with_message_info(lambda data, info: self.node.on_message(self, data, info)),
+                profile,
+                event_callbacks=events,
+                raw=True,
+            )
+        )
+
+    def on_incompatible(self, event) -> None:
+        """A publisher offers less than a subscription asks for: adapt, outside this callback."""
+        self.weaken.add(event.last_policy_kind)
+        self.adapt_timer.reset()
+
+    def adapt(self) -> None:
+        """Add a subscription that accepts every publisher's offer, unless one of them already does."""
+        self.adapt_timer.cancel()
+        offers = [p.qos_profile for p in self.node.get_publishers_info_by_topic(self.name)]
+        profile = accepting(self.profiles[-1], offers, self.weaken)
+        self.weaken = set()
+        kinds = {(p.reliability, p.durability) for p in self.profiles}
+        if (profile.reliability, profile.durability) in kinds:
+            return
+        self.node.get_logger().info(
+            f"{self.name}: a publisher offers less than the recorder's subscription asks for; recording it "
+            f"through a second subscription ({profile.reliability.name.lower()}, {profile.durability.name.lower()}),"
+            " repeats of the other publishers' messages dropped"
+        )
+        self.add(profile)
+
+    def repeat(self, data: bytes, info: dict) -> bool:
+        """Whether this message came already through another of the topic's subscriptions."""
+        import zlib
+
+        if len(self.subs) < 2 or not info.get("source_timestamp"):
+            return False
+        key = (info["source_timestamp"], info.get("publication_sequence_number", 0), len(data), zlib.crc32(data))
+        if key in self.seen:
+            self.repeats += 1
+            return True
+        self.seen[key] = None
+        if len(self.seen) > 4 * DEPTH:
+            del self.seen[next(iter(self.seen))]
+        return False
+
+    def get_publisher_count(self) -> int:
+        return max(sub.get_publisher_count() for sub in self.subs)
+
+
 class RecorderNode(Node):
     def __init__(self):
         super().__init__("recorder_node")
@@ -159,15 +253,7 @@ class RecorderNode(Node):
                 continue  # the subscription's profile follows the publishers' offers: wait for one
             if msgtype is None:
                 msgtype = pubs[0].topic_type
-            cls = message_class(msgtype)
-            slot = {"name": name, "type": msgtype, "topic": None}
-            self.subs[name] = self.create_subscription(
-                cls,
-                name,
-                with_message_info(lambda data, info, s=slot: self.on_message(s, data, info)),
-                adapted_qos([p.qos_profile for p in pubs], 10000),
-                raw=True,
-            )
+            self.subs[name] = RecordedTopic(self, name, msgtype, [p.qos_profile for p in pubs])
 
     def others_connected(self) -> bool:
         """Every recorded topic but ``subscribe_last`` has a matched publisher, or the wait is over."""
@@ -184,25 +270,27 @@ class RecorderNode(Node):
             return True
         return False
 
-    def on_message(self, slot: dict, data: bytes, info: dict | None = None) -> None:
+    def on_message(self, slot: RecordedTopic, data: bytes, info: dict | None = None) -> None:
         # after a stop signal the queued messages are still recorded (run() drains them); only a failed write
         # ends the recording
         if self.write_failed:
             return
         info = info or {}
+        if slot.repeat(data, info):  # the same message through a second subscription of the topic
+            return
         # rmw gives 0 for a timestamp it does not support: the time of the take stands in for it
         if self.sim_time:
             log_ns = self.get_clock().now().nanoseconds
         else:
             log_ns = info.get("received_timestamp") or time.time_ns()
         publish_ns = info.get("source_timestamp") or log_ns
-        topic = slot["topic"]
+        topic = slot.topic
         try:
             if topic is None:  # the channel is written at the first message, when the publishers' QoS is known
-                pubs = self.get_publishers_info_by_topic(slot["name"])
+                pubs = self.get_publishers_info_by_topic(slot.name)
                 digest = type_hash_of(pubs, self.get_logger().warning)
-                topic = slot["topic"] = self.writer.add_topic(
-                    slot["name"], slot["type"], [_qos_of(p) for p in pubs], digest=digest
+                topic = slot.topic = self.writer.add_topic(
+                    slot.name, slot.type, [_qos_of(p) for p in pubs], digest=digest
                 )
             self.writer.write(topic, log_ns, data, publish_ns)
         except bag.OutputError as e:  # a full disk: say where, end with the documented status
@@ -211,7 +299,7 @@ class RecorderNode(Node):
                 self.done.set_result((ifc.EXIT_USAGE, str(e)))
             return
         self.received += 1
-        if slot["name"] == ifc.DIAGNOSTICS_TOPIC:
+        if slot.name == ifc.DIAGNOSTICS_TOPIC:
             self.take_sent_counts(data)
 
     def take_sent_counts(self, data: bytes) -> None:
