@@ -349,14 +349,26 @@ def reference_of(t: np.ndarray, controller: dict) -> np.ndarray:
     return scenario.build_trajectory(controller).positions(t)
 
 
-def recording_gaps(rec: bag.Recording) -> dict[str, int]:
-    """topic -> messages its publishers sent that the recording misses (the recorder's count at its end)."""
+def recording_gaps(rec: bag.Recording, sent: dict[str, int] | None = None) -> dict[str, int]:
+    """topic -> messages its publishers sent that the recording misses: the recorder's count at its end (from
+    the sent counts of the diagnostics it received), or, where more, what ``sent`` (topic -> messages the
+    nodes sent, from their own final counts: ``avc run``) says beyond what the bag holds or lost in damage.
+
+    The recorder's count alone misses what a node sent after its last diagnostics that reached the recorder
+    (a recorder stalled until the node had exited: issue 30.9)."""
     out = {}
     for topic, n in rec.metadata.get(bag.GAPS_METADATA, {}).items():
         try:
             out[topic] = int(n)
         except (TypeError, ValueError):
             continue
+    lost: dict[str, int] = {}
+    for d in rec.damage:
+        for topic, n in d.lost.items():
+            lost[topic] = lost.get(topic, 0) + n
+    for topic, n in (sent or {}).items():
+        if topic in rec.messages:  # the topics read (analysis reads ANALYSIS_TOPICS)
+            out[topic] = max(out.get(topic, 0), n - len(rec.messages[topic]) - lost.get(topic, 0))
     return {t: n for t, n in out.items() if n > 0}
 
 
@@ -536,25 +548,27 @@ def analyze(
     extra: dict | None = None,
     figures: bool = True,
     while_drawing=None,
+    sent: dict[str, int] | None = None,
 ) -> tuple[dict, list[str], list[str]]:
     """``avc analyze``: read a bag, write metrics.json and the figures to ``out``; returns (metrics, the file
     names written, warnings: damage found, stamps refused). Raises BagError (OutputError for what cannot be
     written) and ConfigError for a bad ``fallback_params``. ``while_drawing(metrics)``, if given, is called
     once metrics.json is written, while the figures are still being drawn in the other process (work that
-    costs no time then, such as rendering the metrics table)."""
+    costs no time then, such as rendering the metrics table). ``sent``: the nodes' own final sent counts per
+    topic (``avc run``), for :func:`recording_gaps`."""
     from . import bagscan
 
     drawer = FigureProcess() if figures else None  # imports matplotlib while the bag is read
     try:
         return _analyze(
-            bagscan.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer, while_drawing
+            bagscan.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer, while_drawing, sent
         )
     finally:
         if drawer is not None:
             drawer.close()
 
 
-def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing) -> tuple[dict, list, list]:
+def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing, sent=None) -> tuple[dict, list, list]:
     from .config import load_config
     from .output import write_metrics
 
@@ -585,7 +599,7 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing
     if len(series.outliers):
         stamps = ", ".join(f"{s * 1e-9:.3f} s" for s in series.outliers[:5].tolist())
         warnings.append(f"refused {len(series.outliers)} state(s) whose stamp is far from its neighbours': {stamps}")
-    gaps = recording_gaps(rec)
+    gaps = recording_gaps(rec, sent)
     if gaps:
         metrics["recording_gaps"] = gaps
     h = cfg.section("plant_node")["sample_period"]

@@ -301,7 +301,7 @@ def cmd_run(args) -> int:
         "layout": run.layout,
         "domain_id": run.domain_id,
     }
-    metrics = _analyze(bag_path, out, extra=extra)
+    metrics = _analyze(bag_path, out, extra=extra, sent=run.sent)
     gaps = metrics.get("recording_gaps")
     if gaps:
         lost = ", ".join(f"{topic} {n}" for topic, n in gaps.items())
@@ -324,15 +324,15 @@ def cmd_analyze(args) -> int:
     return 0
 
 
-def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True) -> dict:
-    """analysis.analyze, then the table and the list of files written."""
+def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True, sent=None) -> dict:
+    """analysis.analyze, then the table and the list of files written; ``sent``: the nodes' final sent counts."""
     from .analysis import analyze
     from .bag import BagError
 
     title, table = f"avc analyze: {path}", []
     try:  # the table is rendered while the figures are drawn
         metrics, written, warnings = analyze(
-            path, out, fallback_params, extra, figures, lambda m: table.append(render_table(title, m))
+            path, out, fallback_params, extra, figures, lambda m: table.append(render_table(title, m)), sent
         )
     except BagError as e:
         raise UsageError(str(e)) from None

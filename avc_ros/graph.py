@@ -40,6 +40,7 @@ from pathlib import Path
 from .config import NODE_SECTIONS, Config, params_file_text
 from .domains import MAX_DOMAIN_ID, DomainLock, session_held
 from .graph_plan import LAYOUTS, LOOP, graph_nodes
+from .nodes.stats import SENT_COUNTS_ENV, read_sent_counts
 from .transport import OFF_LOOP, loop_environment, off_loop_environment
 
 #: every node name a run needs on its domain (``avc run``'s own lifecycle client included)
@@ -126,6 +127,7 @@ class GraphRun:
     layout: str = "processes"
     domain_id: int | None = None
     interrupts: int = 0  # Ctrl-C (SIGINT/SIGTERM) received while stopping
+    sent: dict = field(default_factory=dict)  # topic -> messages the nodes sent, from their own final counts
 
 
 def node_command(node: str, params_file: Path, extra: list[str] = ()) -> list[str]:
@@ -285,6 +287,12 @@ def run_graph(
     order = [spec.name for spec in specs]
     loop = order[-1]  # the plant's process: plant_node, or the container that hosts it
     env = graph_environment()
+    # each node's final sent counts, written at its exit: what the bag must hold (nodes/stats.py)
+    sent_dir = logs / "sent"
+    sent_dir.mkdir(exist_ok=True)
+    for f in sent_dir.glob("*.json"):
+        f.unlink()
+    env[SENT_COUNTS_ENV] = str(sent_dir.resolve())
     lock = claim_domain(env)
     run.domain_id = lock.domain_id
     env["ROS_DOMAIN_ID"] = str(lock.domain_id)
@@ -357,6 +365,7 @@ def run_graph(
         _stop(procs, [n for n in order if n != "recorder_node"], hurry=lambda: run.interrupts > 0)
         _stop(procs, ("recorder_node",), grace=15.0)
         run.statuses = {n: p.returncode for n, p in procs.items()}
+        run.sent = read_sent_counts(sent_dir)
         if run.statuses["recorder_node"] != 0:
             raise GraphError(
                 f"recorder_node ended with status {run.statuses['recorder_node']}:\n{_tail(run.logs['recorder_node'])}"

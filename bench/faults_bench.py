@@ -374,6 +374,17 @@ def rogue_recorded() -> None:
             rogue_in == len(rogue_sent) > 0 and graph_in == len(graph_sent) and not repeats)  # fmt: skip
 
 
+def recorder_stalled() -> None:
+    """Issue 30.9: a lockstep run whose recorder is stopped until the loop's process has exited."""
+    from test_bag_hazards import recorder_stalled_past_the_end
+
+    with tempfile.TemporaryDirectory() as tmp:
+        missed, gaps, status, _ = recorder_stalled_past_the_end(Path(tmp))
+    row("recorder stalled past the loop's end, lockstep (30.9)", "every lost state reported, exit 3",
+        f"exit {status}; {missed} states missing, {gaps.get('/avc/state', 0)} reported",
+        status == 3 and missed > 0 and gaps.get("/avc/state") == missed)  # fmt: skip
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -468,6 +479,7 @@ def main() -> int:
     if args.graph:
         graph_attack()
         rogue_recorded()
+        recorder_stalled()
     if args.conformance:
         conformance_runs(args.conformance)
     width = max(len(r[0]) for r in ROWS)

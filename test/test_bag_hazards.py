@@ -9,6 +9,7 @@ its own (the bytes written, the messages published).
 from __future__ import annotations
 
 import json
+import os
 import resource
 import signal
 import subprocess
@@ -326,3 +327,48 @@ def test_a_rogue_publisher_that_appears_later_is_recorded_with_the_graphs(tmp_pa
     assert len(rogue_sent) > 200, len(rogue_sent)  # the recorder adapts within a second
     assert set(rogue_sent) <= set(recorded), f"{len(set(rogue_sent) - set(recorded))} rogue messages missing"
     assert len(recorded) == len(set(recorded))  # no message twice (every one sent is distinct)
+
+
+# -- 9: a recorder stalled past the loop's end ---------------------------------------------------------------
+def recorder_stalled_past_the_end(tmp_path) -> tuple[int, dict, int, str]:
+    """A 3 s lockstep avc run whose recorder is stopped (SIGSTOP) from 0.3 s after the loop connected until the
+    loop's process (loop_container: plant, controller, identifier) has exited. Returns (the states missing
+    from the bag: those the identifier took, from its log, minus those recorded; the run's recording_gaps;
+    its exit status; its stderr)."""
+    import re
+
+    from test_composed import _cleanup, _pid_of, _start_run, _wait_connected
+
+    proc = _start_run(tmp_path, "--mode", "lockstep", "--duration", "3")
+    with _cleanup(proc, tmp_path):
+        _wait_connected(tmp_path, proc)
+        recorder, loop = _pid_of(tmp_path, "recorder_node"), _pid_of(tmp_path, "container")
+        time.sleep(0.3)
+        os.kill(recorder, signal.SIGSTOP)
+        try:
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and os.path.exists(f"/proc/{loop}"):
+                time.sleep(0.05)
+            assert not os.path.exists(f"/proc/{loop}"), "the loop did not end while the recorder was stopped"
+        finally:
+            os.kill(recorder, signal.SIGCONT)
+        _, stderr = proc.communicate(timeout=120)
+    log = (tmp_path / "logs" / "loop_container.log").read_text()  # the identifier is hosted there too
+    taken = re.search(r"stopped at stage \w+: samples (\d+), .*inactive_states (\d+)", log)
+    rec = bag.read_recording(tmp_path / "bag")
+    missed = int(taken.group(1)) + int(taken.group(2)) - len(rec.messages["/avc/state"])
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    return missed, metrics.get("recording_gaps", {}), proc.returncode, stderr
+
+
+@pytest.mark.graph
+def test_a_recorder_stalled_past_the_loops_end_still_reports_every_lost_state(tmp_path):
+    """Issue 30.9: the states the stalled recorder missed went beyond the plant's 2000-sample history, and the
+    plant's final diagnostics, the sent counts the recorder's gap count rests on, died with its process: the
+    lost states were not reported. Now avc run also takes each node's own final counts, and the gap is exactly
+    the states the identifier received (in lockstep it takes every one) minus the states in the bag."""
+    missed, gaps, status, stderr = recorder_stalled_past_the_end(tmp_path)
+    assert missed > 2000, missed  # beyond the publishers' history: really lost
+    assert gaps.get("/avc/state") == missed, (gaps, missed)
+    assert status == 3 and "WARNING: the recording misses messages" in stderr, stderr
+    assert f"/avc/state {missed}" in stderr, stderr

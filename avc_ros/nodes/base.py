@@ -10,7 +10,7 @@ from . import intra, messages
 from .parameters import SchemaParameters, declare_section
 from .process import spin_until_done, steady_clock, wait_for_acks
 from .qos import stream_qos
-from .stats import Throttle, diagnostic_array
+from .stats import Throttle, diagnostic_array, write_sent_counts
 
 
 class AvcNode(SchemaParameters, Node):
@@ -93,8 +93,11 @@ class AvcNode(SchemaParameters, Node):
         self.flush()
 
     def flush(self) -> None:
+        """At the end (after the final diagnostics): the sent counts to avc run (:func:`.stats.write_sent_counts`),
+        then wait briefly until the subscribers have everything."""
         if self.intra is not None:
             self.intra.release()
+        write_sent_counts(self.get_fully_qualified_name(), {self.topic_of[p]: n for p, n in self.sent.items()})
         wait_for_acks(self.flush_publishers)
 
     def publish_diagnostics(self) -> None:  # pragma: no cover - every node overrides it

@@ -32,7 +32,7 @@ from . import intra, realtime
 from .parameters import declare_section
 from .process import spin_until_done, steady_clock, wait_for_acks
 from .qos import stream_qos
-from .stats import diagnostic_array
+from .stats import diagnostic_array, write_sent_counts
 
 #: The nodes a container can host: name -> "module:class".
 HOSTABLE = {
@@ -101,6 +101,7 @@ class LoopContainer(Node):
 
     def close(self) -> None:
         self.publish_diagnostics()
+        write_sent_counts(self.get_fully_qualified_name(), {self.pub_diag.topic_name: self.diag_sent})
         wait_for_acks([self.pub_diag])
 
 

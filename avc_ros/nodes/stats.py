@@ -132,3 +132,42 @@ def _fmt(v) -> str:
     if isinstance(v, float):
         return repr(v)
     return str(v)
+
+
+#: environment variable naming a directory where each node writes its final per-topic sent counts at exit
+#: (``avc run`` sets it): what the recording must hold, known even when a node's final diagnostics, which carry
+#: the same counts, never reached the recorder (a recorder stalled until the node had exited)
+SENT_COUNTS_ENV = "AVC_SENT_COUNTS_DIR"
+
+
+def write_sent_counts(node: str, counts: dict[str, int]) -> None:
+    """``counts`` (topic -> messages sent) of the node named ``node`` (fully qualified) as JSON in the directory
+    ``$AVC_SENT_COUNTS_DIR``, when that is set; a file that cannot be written is left out (the diagnostics
+    still carry the counts)."""
+    import contextlib
+    import json
+    import os
+    from pathlib import Path
+
+    where = os.environ.get(SENT_COUNTS_ENV)
+    if not where:
+        return
+    with contextlib.suppress(OSError):
+        (Path(where) / (node.strip("/").replace("/", ".") + ".json")).write_text(json.dumps(counts))
+
+
+def read_sent_counts(where) -> dict[str, int]:
+    """The nodes' final sent counts in the directory ``where`` (see :func:`write_sent_counts`), summed per topic."""
+    import json
+    from pathlib import Path
+
+    total: dict[str, int] = {}
+    for f in sorted(Path(where).glob("*.json")):
+        try:
+            counts = json.loads(f.read_text())
+        except (OSError, ValueError):
+            continue
+        for topic, n in counts.items() if isinstance(counts, dict) else ():
+            if isinstance(topic, str) and isinstance(n, int):
+                total[topic] = total.get(topic, 0) + n
+    return total
