@@ -15,6 +15,7 @@ decompress, whose CRC or size is wrong or that does not parse, unknown compressi
 
 from __future__ import annotations
 
+import os
 import struct
 from pathlib import Path
 
@@ -69,6 +70,7 @@ def _read_finished_file(path: str | Path, mcap_file: Path, topics=None) -> bag.R
     rec = bag.Recording(Path(path), mcap_file, files=[mcap_file])
     try:
         with open(mcap_file, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
             if fh.read(8) != b"\x89MCAP0\r\n":
                 return None
             fh.seek(0)
@@ -93,6 +95,8 @@ def _read_finished_file(path: str | Path, mcap_file: Path, topics=None) -> bag.R
             for meta in reader.iter_metadata():
                 rec.metadata[meta.name] = dict(meta.metadata)
             for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                if index.chunk_start_offset + index.chunk_length > size:
+                    return None  # an index past the end of the file: the stream reader says what is wrong
                 fh.seek(index.chunk_start_offset)
                 record = fh.read(index.chunk_length)
                 if len(record) != index.chunk_length or record[0] != _CHUNK:
