@@ -319,7 +319,8 @@ def fifo_bag() -> None:
             status, err = _cli(*argv)
             lines = err.strip().splitlines()
             said = lines[-1].split(": ", 2)[-1] if lines else ""
-            row(f"FIFO for bag.mcap, avc {argv[0]} (30.16)", "one line, exit 2", f"exit {status}: {said}",
+            row(f"FIFO for bag.mcap, avc {' '.join(argv[:2]) if argv[0] == 'bag' else argv[0]} (30.16)",
+                "one line, exit 2", f"exit {status}: {said}",
                 status == 2 and len(lines) == 1)  # fmt: skip
 
 
