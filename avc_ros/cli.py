@@ -26,6 +26,7 @@ import numpy as np
 
 from .bag import BagError, writing
 from .config import ConfigError, load_config
+from .core.params import error_line
 from .interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
 from .output import write_metrics
 from .scenarios import run_identify_msd, run_sim
@@ -305,7 +306,7 @@ def cmd_run(args) -> int:
         "layout": run.layout,
         "domain_id": run.domain_id,
     }
-    metrics = _analyze(bag_path, out, extra=extra)
+    metrics = _analyze(bag_path, out, extra=extra, sent=run.sent)
     gaps = metrics.get("recording_gaps")
     if gaps:
         lost = ", ".join(f"{topic} {n}" for topic, n in gaps.items())
@@ -331,15 +332,15 @@ def cmd_analyze(args) -> int:
     return 0
 
 
-def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True) -> dict:
-    """analysis.analyze, then the table and the list of files written."""
+def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True, sent=None) -> dict:
+    """analysis.analyze, then the table and the list of files written; ``sent``: the nodes' final sent counts."""
     from .analysis import analyze
     from .bag import BagError
 
     title, table = f"avc analyze: {path}", []
     try:  # the table is rendered while the figures are drawn
         metrics, written, warnings = analyze(
-            path, out, fallback_params, extra, figures, lambda m: table.append(render_table(title, m))
+            path, out, fallback_params, extra, figures, lambda m: table.append(render_table(title, m)), sent
         )
     except BagError as e:
         raise UsageError(str(e)) from None
@@ -550,7 +551,8 @@ def cmd_conformance(args) -> int:
         "driver": args.driver,
         "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in checks],
     }
-    (out / "conformance.json").write_text(json.dumps(report, indent=2) + "\n")
+    with writing(out / "conformance.json"):
+        (out / "conformance.json").write_text(json.dumps(report, indent=2) + "\n")
     failed = [c.name for c in checks if not c.passed]
     print(
         f"{len(checks) - len(failed)} of {len(checks)} checks passed"
@@ -639,7 +641,7 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except (ConfigError, UsageError, BagError) as e:  # BagError includes OutputError (a full disk, a bad path)
-        print(f"avc: error: {e}", file=sys.stderr)
+        print(f"avc: error: {error_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("avc: interrupted", file=sys.stderr)

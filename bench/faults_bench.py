@@ -281,6 +281,145 @@ def runtime_limits() -> None:
     )
 
 
+def analysis_chunk_crc() -> None:
+    """Issue 30.3: a chunk whose bytes are flipped but still decompress and parse; avc analyze must check its CRC."""
+    from test_bag_faults import _chunks, _small_bag
+    from test_bag_hazards import _flip_keeping_the_chunk_readable
+
+    from avc_ros import cli
+
+    for compression in ("none", "zstd"):
+        with tempfile.TemporaryDirectory() as tmp:
+            f = _small_bag(Path(tmp) / "b", n=3000, compression=compression, commands=True)
+            data = bytearray(f.read_bytes())
+            chunks = _chunks(f)
+            _flip_keeping_the_chunk_readable(data, chunks[len(chunks) // 2])
+            f.write_bytes(bytes(data))
+            err, out = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+                status = cli.main(["analyze", str(Path(tmp) / "b"), "--out", str(Path(tmp) / "a"), "--no-figures"])
+            said = [line for line in err.getvalue().splitlines() if "damaged" in line]
+            lost = said[0].split("; ")[-1].split(" (")[0] if said else "no damage reported"
+            row(
+                f"avc analyze, a {compression} chunk with 16 bytes flipped (30.3)",
+                "CRC mismatch reported, chunk left out, exit 0",
+                f"exit {status}: {lost}",
+                status == 0 and bool(said) and "CRC mismatch" in said[0],
+            )
+
+
+def _cli(*argv) -> tuple[int, str]:
+    """``avc ARGV`` in this process: (exit status, stderr)."""
+    from avc_ros import cli
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        status = cli.main([str(a) for a in argv])
+    return status, err.getvalue()
+
+
+def split_bag() -> None:
+    """Issue 30.13: a bag split over NAME_0.mcap and NAME_1.mcap, read whole; a missing file named."""
+    from test_bag_hazards import _split_bag
+
+    from avc_ros import bag
+
+    with tempfile.TemporaryDirectory() as tmp:
+        written = _split_bag(Path(tmp) / "b")
+        n = sum(len(rows) for rows in bag.read_recording(Path(tmp) / "b").messages.values())
+        row("bag split over two files (30.13)", f"all {len(written)} messages read", f"{n} read", n == len(written))
+        (Path(tmp) / "b" / "b_1.mcap").unlink()
+        status, err = _cli("analyze", Path(tmp) / "b", "--out", Path(tmp) / "a", "--no-figures")
+        said = "b_1.mcap: listed in metadata.yaml" in err
+        row(
+            "split bag, second file missing (30.13)",
+            "named, exit 0",
+            f"exit {status}, named {said}",
+            status == 0 and said,
+        )
+
+
+def fifo_bag() -> None:
+    """Issue 30.16: a FIFO in place of bag.mcap (no metadata.yaml) must be refused, not read forever."""
+    from test_bag_faults import _small_bag
+
+    with tempfile.TemporaryDirectory() as tmp:
+        _small_bag(Path(tmp) / "b", n=50)
+        (Path(tmp) / "b" / "metadata.yaml").unlink()
+        (Path(tmp) / "b" / "b.mcap").unlink()
+        os.mkfifo(Path(tmp) / "b" / "b.mcap")
+        bag_dir = Path(tmp) / "b"
+        for argv in (("bag", "info", bag_dir), ("analyze", bag_dir, "--out", Path(tmp) / "a")):
+            status, err = _cli(*argv)
+            lines = err.strip().splitlines()
+            said = lines[-1].split(": ", 2)[-1] if lines else ""
+            row(f"FIFO for bag.mcap, avc {' '.join(argv[:2]) if argv[0] == 'bag' else argv[0]} (30.16)",
+                "one line, exit 2", f"exit {status}: {said}",
+                status == 2 and len(lines) == 1)  # fmt: skip
+
+
+def huge_value() -> None:
+    """Issue 30.16: a 10 MB bad value in a parameter file must not be echoed whole in the error line."""
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "big.yaml"
+        f.write_text(f"plant_node:\n  ros__parameters:\n    m1: {'x' * 10**7}\n")
+        status, err = _cli("sim", "--params-file", f, "--out", Path(tmp) / "o")
+    lines = err.strip().splitlines()
+    row("10 MB bad value in a parameter file (30.16)", "one line under 1100 characters, exit 2",
+        f"exit {status}, {len(lines)} line(s) of {len(err)} characters",
+        status == 2 and len(lines) == 1 and len(err) < 1100)  # fmt: skip
+
+
+def full_disk() -> None:
+    """Issue 30.16: a full disk (every write refused: RLIMIT_FSIZE 0) must leave no empty or partial file."""
+    from test_bag_faults import _small_bag
+    from test_bag_hazards import _complete, _limited
+
+    with tempfile.TemporaryDirectory() as tmp:
+        _small_bag(Path(tmp) / "b", n=2000, commands=True)
+        cases = {
+            "avc sim": ["sim", "--duration", "0.3", "--quiet", "--out", f"{tmp}/sim"],
+            "avc analyze": ["analyze", f"{tmp}/b", "--out", f"{tmp}/analyze"],
+            "avc bag recover": ["bag", "recover", f"{tmp}/b", "--out", f"{tmp}/recover"],
+        }
+        for label, argv in cases.items():
+            r = _limited(0, sys.executable, "-m", "avc_ros.cli", *argv)
+            out = Path(argv[-1])
+            left = sorted(out.rglob("*")) if out.exists() else []
+            bad = [f"{f.name} ({f.stat().st_size} B)" for f in left if f.is_file() and not _complete(f)]
+            row(f"{label} on a full disk (30.16)", "exit 2, no empty or partial file left",
+                f"exit {r.returncode}, left {', '.join(bad) or 'nothing partial'}",
+                r.returncode == 2 and not bad and not (label == "avc bag recover" and out.exists()))  # fmt: skip
+
+
+def rogue_recorded() -> None:
+    """Issue 30.5: a rogue command publisher (volatile, sensor data) that appears after the recorder subscribed."""
+    from test_bag_hazards import rogue_recording
+
+    for rogue_qos in ("volatile", "sensor_data"):
+        with tempfile.TemporaryDirectory() as tmp:
+            graph_sent, rogue_sent, recorded = rogue_recording(Path(tmp), rogue_qos)
+        got = set(recorded)
+        rogue_in = sum(d in got for d in rogue_sent)
+        graph_in = sum(d in got for d in graph_sent)
+        repeats = len(recorded) - len(got)
+        row(f"rogue {rogue_qos} command publisher, recorded (30.5)",
+            "every rogue and graph command in the bag, once",
+            f"rogue {rogue_in}/{len(rogue_sent)}, graph {graph_in}/{len(graph_sent)}, {repeats} repeats",
+            rogue_in == len(rogue_sent) > 0 and graph_in == len(graph_sent) and not repeats)  # fmt: skip
+
+
+def recorder_stalled() -> None:
+    """Issue 30.9: a lockstep run whose recorder is stopped until the loop's process has exited."""
+    from test_bag_hazards import recorder_stalled_past_the_end
+
+    with tempfile.TemporaryDirectory() as tmp:
+        missed, gaps, status, _ = recorder_stalled_past_the_end(Path(tmp))
+    row("recorder stalled past the loop's end, lockstep (30.9)", "every lost state reported, exit 3",
+        f"exit {status}; {missed} states missing, {gaps.get('/avc/state', 0)} reported",
+        status == 3 and missed > 0 and gaps.get("/avc/state") == missed)  # fmt: skip
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -524,11 +663,15 @@ def main() -> int:
     for attack in (watchdog, stamp_ahead, wrong_frame, udp_spoof, forged_target, travel_brake, disturbance, bad_files):
         attack()
     runtime_limits()
+    for attack in (analysis_chunk_crc, split_bag, fifo_bag, huge_value, full_disk):  # issue 30, bags, recorder
+        attack()
     if args.graph:
         graph_attack()
         rogue_state_publisher()
         replay_into_run()
         foreign_transitions()
+        rogue_recorded()
+        recorder_stalled()
     if args.conformance:
         conformance_runs(args.conformance)
     width = max(len(r[0]) for r in ROWS)
