@@ -79,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="NODE=NETNS",
         help="start NODE (plant, identifier, controller, recorder, live or *_node) inside that network namespace "
-        "(ip netns exec; repeatable or comma-separated); see the README's multi-host section",
+        "(ip netns exec; repeatable or comma-separated); see docs/multihost.md",
     )
     p.add_argument(
         "--off-loop-transport",
@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="shm",
         help="how the recorder and the live node receive: shm (shared memory with Fast DDS's frozen-reader check "
         "off, the default: the loop's fastest, and a frozen recorder seldom holds it back) or udp (UDP over "
-        "loopback: a frozen recorder never does, at about 50 us more latency per sample); see the README's "
+        "loopback: a frozen recorder never does, at about 50 us more latency per sample); see docs/running.md, "
         "process faults",
     )
     p.set_defaults(func=cmd_run, out_default="results/run")

@@ -83,7 +83,7 @@ def hosting_identifier(on: bool):
         graph_plan.COMPOSED_NODES = before
 
 
-#: The robust path of issue 11 on the ECP's encoders (README "The robust path"): the controller runs the
+#: The robust path of issue 11 on the ECP's encoders (docs/robustness.md, "The robust path"): the controller runs the
 #: observers and the flatness law, the identifier the fit and the EKF.
 ROBUST = [
     "controller_node.scheme=robust",

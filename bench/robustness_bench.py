@@ -67,7 +67,7 @@ VARIANTS: dict[str, dict] = {
     "no_resonant": {"law": "robust", "method": "algebraic_ekf", "controller": {"resonant": False}},
     # the previous default: the model-free receding-window refinement throughout
     "tracking": {"law": "robust", "method": "algebraic_tracking"},
-    # the options of the README's table, as they were measured (before the resonant term was on by default;
+    # the options of docs/robustness.md's table, as they were measured (before the resonant term was on by default;
     # the resonant term then had an integral action and a 0.3 s holdoff)
     "default_resonant": {"law": "robust", "method": "algebraic_tracking", "controller": _RESONANT_THEN},
     "velocity_kalman": {
