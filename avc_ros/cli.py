@@ -110,6 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--wait-for-subscribers", type=int, default=0, metavar="N", help="start once N nodes subscribe (default 0)"
     )
     p.add_argument(
+        "--lossless",
+        action="store_true",
+        help="a reader that falls behind slows the replay instead of losing samples (waits for acknowledgements)",
+    )
+    p.add_argument(
         "--into-run",
         action="store_true",
         help="publish even into a ROS domain an avc run holds (the replay then takes over that run's topics)",
@@ -396,6 +401,7 @@ def cmd_replay(args) -> int:
         Parameter("loop", value=bool(args.loop)),
         Parameter("wait_for_subscribers", value=int(args.wait_for_subscribers)),
         Parameter("into_run", value=bool(args.into_run)),
+        Parameter("lossless", value=bool(args.lossless)),
     ]
     return replay_node.main(["avc replay"], overrides)
 

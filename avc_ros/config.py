@@ -252,6 +252,11 @@ SCHEMA: dict[str, dict[str, Param]] = {
             "publish even into a ROS domain an avc run holds (the replay takes over that run's topics); false: "
             "refuse. A free domain is held while replaying, so that no avc run starts into the replay",
         ),
+        "lossless": Param(
+            False,
+            "wait for every reliable reader's acknowledgements every 500 messages, so that a reader that falls "
+            "behind slows the replay instead of losing samples (false: the recorded timing, as ros2 bag play)",
+        ),
         "executor": _graph()["executor"],
     },
     "live_node": {

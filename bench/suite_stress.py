@@ -28,7 +28,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-HOG = "import os\nos.sched_setaffinity(0, {%d})\nwhile True:\n    pass\n"
+#: the hog: pinned to one core, and it ends with this script however the script ends (PR_SET_PDEATHSIG = SIGKILL)
+HOG = (
+    "import ctypes, os, signal\n"
+    "ctypes.CDLL(None).prctl(1, signal.SIGKILL, 0, 0, 0)\n"
+    "if os.getppid() == 1:\n    raise SystemExit\n"
+    "os.sched_setaffinity(0, {%d})\n"
+    "while True:\n    pass\n"
+)
 
 
 def start_hog(core: int) -> subprocess.Popen:

@@ -188,9 +188,12 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
         # at half the recording's pace: the lockstep run that made it was paced by this identifier's answers, and
         # a replay does not wait for a reader that falls behind (on a loaded machine it fell more than its
         # queue of 100 behind and lost states)
+        # --lossless: the replay waits for the identifier's acknowledgements every 500 states, so that a stall of
+        # the identifier's process longer than the replay's 2000-deep queue (3.5 s at this pace: seen in a stress run
+        # at load 11, where the identifier then never answered every state) slows the replay instead of losing states
         r = avc(
             "replay", str(source), "--topics", "/avc/state", "--wait-for-subscribers", "1", "--rate", "0.5",
-            timeout=120,
+            "--lossless", timeout=180,
         )  # fmt: skip
         assert r.returncode == 0, r.stderr
         n_states = len(bag.read_recording(source).messages["/avc/state"])
@@ -207,7 +210,11 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
                 return status is not None and int(status[2].get("sent /avc/harmonic_estimate", 0)) >= n_states
 
             probe.spin(60.0, until=answered)
-            assert answered(), probe.diagnostics.get("avc_ros: identifier_node")
+            status = probe.diagnostics.get("avc_ros: identifier_node")
+            keys = ("sent /avc/harmonic_estimate", "samples", "gaps", "restarts", "rejected_states")
+            assert answered(), f"{n_states} states replayed; identifier: " + (
+                f"{status[1]!r}, " + ", ".join(f"{k} {status[2].get(k)}" for k in keys) if status else "no status"
+            )
         finally:
             probe.close()
     assert stopped_status(rec) == 0 and stopped_status(ident) == 0
@@ -239,6 +246,67 @@ def _rosbags_copy(source: Path, dest: Path, topics) -> None:
         rows = sorted((log, t, data) for t in topics for log, _, data in rec.messages[t])
         for log, t, data in rows:
             writer.write(conns[t], log, data)
+
+
+#: a subscriber process for the lossless test: a lockstep (KEEP_ALL) subscription to /avc/state; once it has taken
+#: a first state, it prints how many it took after 60 empty waits of 0.05 s in a row (3 s of its own running: the
+#: time it spends stopped does not count), then exits
+_COUNTER = """
+import rclpy
+from sensor_msgs.msg import JointState
+from avc_ros.nodes.qos import subscription_qos
+rclpy.init()
+node = rclpy.create_node("state_counter")
+got = []
+node.create_subscription(JointState, "/avc/state", got.append, subscription_qos("lockstep"))
+print("subscribed", flush=True)
+empty = 0
+while not got or empty < 60:
+    before = len(got)
+    rclpy.spin_once(node, timeout_sec=0.05)
+    empty = 0 if len(got) > before else empty + 1
+print("took", len(got), flush=True)
+"""
+
+
+@pytest.mark.graph
+def test_a_lossless_replay_waits_for_a_reader_that_stalls(tmp_path):
+    """A reader's process stopped (SIGSTOP) for 4 s in the middle of a replay of 6000 states (5.3 s): with
+    ``--lossless`` the replay waits for the acknowledgements every 500 messages, slows down and the reader takes
+    every state. (Without it the replay does not wait, as ros2 bag play does not, and the reader lost states
+    in 5 of 6 runs of this scenario on a loaded machine: whether a publisher's 2000-deep queue overflows depends
+    on how much the replay sent while the reader was stopped, so that case is not asserted.)"""
+    import signal
+    import subprocess
+    import sys
+
+    from helpers import env
+    from test_bag_faults import _small_bag
+
+    source = tmp_path / "states"
+    _small_bag(source, n=6000)
+    with processes() as procs:
+        counter = subprocess.Popen(
+            [sys.executable, "-c", _COUNTER], stdout=subprocess.PIPE, text=True, env=env(), cwd=ROOT
+        )
+        procs.append(counter)
+        assert counter.stdout.readline().strip() == "subscribed"
+        cmd = [sys.executable, "-m", "avc_ros.cli", "replay", str(source), "--wait-for-subscribers", "1"]
+        replay_log = tmp_path / "replay.log"
+        with open(replay_log, "w") as log:
+            player = subprocess.Popen([*cmd, "--lossless"], stdout=log, stderr=subprocess.STDOUT, env=env(), cwd=ROOT)
+        procs.append(player)
+        deadline = time.monotonic() + 60
+        while "replaying" not in replay_log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)  # the replay has started publishing (it waits 0.2 s for the reader to settle)
+        counter.send_signal(signal.SIGSTOP)
+        time.sleep(4.0)
+        counter.send_signal(signal.SIGCONT)
+        assert exit_status(player, 120, log=replay_log) == 0, log_tail(replay_log)
+        out, _ = counter.communicate(timeout=60)
+    assert int(out.split()[-1]) == 6000, log_tail(replay_log)
+    assert "lossless: waited" in replay_log.read_text()
 
 
 @pytest.mark.graph

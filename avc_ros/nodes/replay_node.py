@@ -11,9 +11,18 @@ that many nodes subscribe to the replayed topics (so that nothing is published
 before a node under test listens). Publishers are reliable with a deep queue
 (TRANSIENT_LOCAL on the graph's per-sample streams, as the graph offers them).
 
+A replay does not wait for its readers, as ``ros2 bag play`` does not: a reader
+whose process stalls for longer than a publisher's queue (2000 messages) loses
+what it did not acknowledge. With ``lossless`` the replay waits, every
+:data:`LOSSLESS_BATCH` messages, until every reliable reader has acknowledged all
+it was sent (at most ``wait_timeout`` s), and its schedule moves on by the time
+waited: a reader that falls behind slows the replay instead of losing samples
+(a reader whose own queue is KEEP_LAST can still drop what it has acknowledged
+but not taken; the graph's lockstep subscriptions are KEEP_ALL).
+
 Parameters: bag (path), rate (1.0), topics ("" = all; comma-separated),
 remap ("" or "FROM:=TO,..."), clock (false), clock_period (0.01 s), loop
-(false), wait_for_subscribers (0), wait_timeout (30 s), into_run (false), executor.
+(false), wait_for_subscribers (0), wait_timeout (30 s), into_run (false), lossless (false), executor.
 
 A ROS domain an ``avc run`` holds is refused unless ``into_run`` is set; a free one is held (as a run holds
 it) while the replay publishes, so that a run started meanwhile takes another domain.
@@ -36,6 +45,10 @@ from .parameters import declare_section
 from .process import wait_for_acks
 from .qos import stream_qos
 
+#: messages between two waits for the readers' acknowledgements with ``lossless`` (well inside the publishers'
+#: 2000-deep queues)
+LOSSLESS_BATCH = 500
+
 
 class ReplayNode(Node):
     def __init__(self, parameter_overrides=None):
@@ -46,6 +59,8 @@ class ReplayNode(Node):
         self.rate, self.clock, self.clock_period, self.loop = p["rate"], p["clock"], p["clock_period"], p["loop"]
         self.wait_subscribers, self.wait_timeout = p["wait_for_subscribers"], p["wait_timeout"]
         self.executor_kind = p["executor"]
+        self.lossless = p["lossless"]
+        self.waited_acks = 0.0  # s the lossless replay waited for acknowledgements
         if not path:
             raise ConfigError(f"{where}: bag = '': name the bag directory or .mcap file to replay")
         self.domain_lock = claim_replay_domain(self.context.get_domain_id(), p["into_run"])
@@ -121,6 +136,8 @@ class ReplayNode(Node):
                 time.sleep(min(due[i] - now, 0.05))
                 continue
             j = int(np.searchsorted(due, now, side="right"))
+            if self.lossless:
+                j = min(j, (i // LOSSLESS_BATCH + 1) * LOSSLESS_BATCH)  # up to the next batch boundary
             for k in range(i, j):
                 if self.clock and (next_clock is None or plan.log_ns[k] >= next_clock):
                     sec, nsec = stamp_of_ns(int(plan.log_ns[k]))
@@ -130,17 +147,37 @@ class ReplayNode(Node):
                 pubs[topic].publish(plan.data[k])
                 self.sent[plan.topics[topic]] += 1
             i = j
+            if self.lossless and i % LOSSLESS_BATCH == 0 and i < n:
+                start += self.wait_for_readers()
         return True
+
+    def wait_for_readers(self) -> float:
+        """Wait until every reliable reader has acknowledged everything sent (``lossless``); returns the s waited.
+        Raises RuntimeError when a reader has not within ``wait_timeout`` s (a lossless replay cannot go on)."""
+        from rclpy.duration import Duration
+
+        t0 = time.perf_counter()
+        for pub in self.pubs:
+            if not pub.wait_for_all_acked(Duration(seconds=self.wait_timeout)):
+                raise RuntimeError(
+                    f"lossless replay: a reader of {pub.topic_name} acknowledged nothing for {self.wait_timeout} s"
+                )
+        waited = time.perf_counter() - t0
+        self.waited_acks += waited
+        return waited
 
     def run(self, executor):
         why = self.wait_for_graph()
         if why:
             return (ifc.EXIT_OK, why) if self.done.done() else (ifc.EXIT_FAULT, f"replay did not start: {why}")
         passes = 0
-        while self.play_once():
-            passes += 1
-            if not self.loop:
-                break
+        try:
+            while self.play_once():
+                passes += 1
+                if not self.loop:
+                    break
+        except RuntimeError as e:  # a lossless replay whose reader stopped acknowledging
+            return ifc.EXIT_FAULT, str(e)
         if self.done.done():
             return self.done.result()
         return ifc.EXIT_OK, f"replayed {self.plan.source} {passes} time(s)"
@@ -148,6 +185,8 @@ class ReplayNode(Node):
     def close(self) -> None:
         wait_for_acks(self.pubs)
         self.get_logger().info("sent " + ", ".join(f"{t} {n}" for t, n in self.sent.items()))
+        if self.lossless:
+            self.get_logger().info(f"lossless: waited {self.waited_acks:.3f} s for the readers' acknowledgements")
         if self.domain_lock is not None:
             self.domain_lock.release()
 
