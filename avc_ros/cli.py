@@ -28,7 +28,7 @@ from .bag import BagError, writing
 from .config import ConfigError, load_config
 from .interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
 from .output import write_metrics
-from .scenarios import run_identify_msd, run_sim
+from .scenarios import SimulationDiverged, check_duration, run_identify_msd, run_sim
 from .transport import TRANSPORTS
 
 
@@ -150,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S", help="simulated time of every case (default: the spec's)")
     p.add_argument("--workers", type=int, metavar="N", help="process-pool size (default: the CPUs)")
     p.add_argument(
+        "--max-cases", type=int, default=None, metavar="N", help="refuse a spec of more cases (default 10000)"
+    )
+    p.add_argument(
         "--scheduler", metavar="ADDRESS", help="run on this Dask distributed scheduler (pip install avc_ros[dask])"
     )
     p.set_defaults(func=cmd_sweep, out_default="results/sweep")
@@ -235,10 +238,15 @@ def cmd_sim(args) -> int:
 
     _positive(args.duration, "--duration")
     cfg = load_config(args.params_file, args.set)
+    check_duration(args.duration, "--duration", cfg.section("plant_node")["sample_period"])
     out = _out_dir(args)
     callback, ctx = _progress(args.quiet, "simulating")
-    with ctx:
-        metrics, result, uncontrolled = run_sim(cfg, args.duration, callback)
+    try:
+        with ctx:
+            metrics, result, uncontrolled = run_sim(cfg, args.duration, callback)
+    except SimulationDiverged as e:  # no metrics, no files from numbers that are not finite
+        print(f"avc sim: failed: {e}", file=sys.stderr)
+        return EXIT_FAILURE
     plant = cfg.section("plant_node")
     series = dict(result.series)
     series["x1_uncontrolled"] = uncontrolled.series["x1"]
@@ -263,7 +271,7 @@ def _positive(value: float, option: str) -> None:
 def cmd_run(args) -> int:
     from .graph import GraphBusy, GraphError, run_graph
 
-    _positive(args.duration, "--duration")
+    check_duration(args.duration, "--duration")  # the plant's stamps must hold the whole run
     overrides = list(args.set) + [f"plant_node.duration={args.duration}"]
     if args.mode:
         overrides.append(f"all.timing_mode={args.mode}")
@@ -459,6 +467,8 @@ def _target_faults(args):
         v = getattr(args, name)
         if not (v >= 0 and math.isfinite(v)):
             raise UsageError(f"--{name.replace('_', '-')} {v}: must be a number of seconds >= 0")
+    if args.duration:
+        check_duration(args.duration, "--duration")  # the target's sample times must fit the stamps
     return Faults(args.drop, args.delay, args.jitter, args.silent_after, args.seed)
 
 
@@ -583,11 +593,14 @@ def cmd_sweep(args) -> int:
     from . import sweep
 
     if args.duration is not None:
-        _positive(args.duration, "--duration")
+        check_duration(args.duration, "--duration")  # and every case's against the memory: sweep.load_spec
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers {args.workers}: must be at least 1")
     try:
-        sets = sweep.load_spec(args.spec, args.params_file, args.set, args.duration)
+        max_cases = sweep.MAX_CASES if args.max_cases is None else args.max_cases
+        if max_cases < 1:
+            raise UsageError(f"--max-cases {max_cases}: must be at least 1")
+        sets = sweep.load_spec(args.spec, args.params_file, args.set, args.duration, max_cases=max_cases)
         out = _out_dir(args)
         total = sum(len(s.cases) for s in sets)
         with sweep.executor(args.scheduler, args.workers) as (pool, where):
@@ -611,8 +624,9 @@ def cmd_identify_msd(args) -> int:
     from . import plotting
 
     cfg = load_config(args.params_file, args.set)
-    out = _out_dir(args)
     msd = cfg.section("msd")
+    check_duration(msd["duration"], "msd.duration", msd["sample_period"])
+    out = _out_dir(args)
     metrics, series = run_identify_msd(msd)
     with writing(out / "timeseries.npz"):
         np.savez_compressed(out / "timeseries.npz", **series)

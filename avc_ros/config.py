@@ -114,7 +114,12 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "velocity_from_positions": Param(False, "velocities differenced from measured positions, as on the ECP"),
         "velocity_filter_cutoff": Param(0.0, "low-pass corner on differenced velocity (Hz); 0 = none", "nonnegative"),
         "noise_seed": Param(0, "seed of the position noise", "nonnegative"),
-        "duration": Param(0.0, "simulated time after which the plant node ends the run (s); 0 = never", "nonnegative"),
+        "duration": Param(
+            0.0,
+            "simulated time after which the plant node ends the run (s); 0 = never; at most the stamps' range",
+            "nonnegative",
+            high=ifc.MAX_STAMP_TIME,
+        ),
         "command_timeout": Param(
             0.01,
             "realtime: a command older than this (s of sample time) is stale and zero force is applied",
@@ -496,6 +501,19 @@ def _is_text(section: str, key: str) -> bool:
     return bool(specs) and all(spec.kind is str for spec in specs)
 
 
+def override_value(name: str, raw: str):
+    """The value of ``--set NAME=RAW``, read as YAML (text that is not YAML stays text). A value nested too
+    deeply for the parser (thousands of brackets) is a ConfigError naming the parameter, not a RecursionError."""
+    if not raw.strip():
+        return raw
+    try:
+        return yaml.safe_load(raw)
+    except yaml.YAMLError:
+        return raw
+    except RecursionError:
+        raise ConfigError(f"--set {name}=...: the value is nested too deeply to read ({len(raw)} characters)") from None
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
     """Read a ROS 2 parameter file (or only the defaults) and apply ``NODE.PARAM=VALUE`` overrides."""
     cfg = Config(str(path) if path else "<defaults>")
@@ -528,10 +546,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
             raise ConfigError(
                 f"--set {item!r}: expected NODE.PARAM=VALUE, for example plant_node.disturbance_phase=0.5"
             )
-        try:
-            value = yaml.safe_load(raw) if raw.strip() else raw
-        except yaml.YAMLError:
-            value = raw
+        value = override_value(name, raw)
         if not isinstance(value, str) and _is_text(section, key):  # cpu_affinity=1 means the text "1"
             value = raw
         entries.append((section, key, value, f"--set {item}"))

@@ -119,6 +119,11 @@ def state_from_wire(values) -> tuple[CartState, float]:
     return CartState(x1, v1, x2, v2), applied
 
 
+#: s: the latest sample time a message stamp holds (builtin_interfaces/Time.sec is an int32); a run must end
+#: before it (``avc run --duration``, ``plant_node.duration``)
+MAX_STAMP_TIME = 2**31 - 1
+
+
 # -- exit statuses of the nodes and of ``avc`` ----------------------------------------------------------------
 EXIT_OK = 0
 EXIT_FAILURE = 1  # avc run: a node died or the run did not complete

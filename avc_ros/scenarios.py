@@ -5,9 +5,12 @@ Library code (no printing, no files): the CLI, the tests and the benchmarks call
 
 from __future__ import annotations
 
+import math
+import os
+
 import numpy as np
 
-from .config import Config
+from .config import Config, ConfigError
 from .core import scenario as sc
 from .core.control import build_law
 from .core.measurement import Sensor
@@ -15,6 +18,71 @@ from .core.metrics import identification_metrics, merge_metrics, tracking_metric
 from .core.msd import MassSpringDamperIdentifier
 from .core.plant import MassSpringDamper, MassSpringDamperParameters
 from .core.simulation import SimulationResult, simulate_closed_loop
+from .interfaces import MAX_STAMP_TIME
+
+#: bytes of memory an offline run holds per sample: its closed loop and uncontrolled companion, every sample
+#: kept until the end (tracemalloc's peak over ``run_sim``: about 550 B; twice that for the outputs)
+BYTES_PER_SAMPLE = 1100
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux: MemAvailable of /proc/meminfo), or None."""
+    try:
+        for line in open("/proc/meminfo"):
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def check_duration(duration, where: str, sample_period: float | None = None) -> float:
+    """``duration`` (s) if a run can last that long, else a ConfigError naming ``where``: it must be a positive
+    finite number of seconds within the stamps' range (:data:`~avc_ros.interfaces.MAX_STAMP_TIME`), and, for an
+    offline run (``sample_period`` given, s), its samples must fit the available memory (every sample is
+    kept: :data:`BYTES_PER_SAMPLE` each)."""
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)):
+        raise ConfigError(f"{where} {duration!r}: must be a positive number of seconds")
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ConfigError(f"{where} {duration}: must be a positive number of seconds")
+    if duration > MAX_STAMP_TIME:
+        raise ConfigError(f"{where} {duration}: beyond the {MAX_STAMP_TIME} s a message stamp holds (int32 seconds)")
+    if sample_period is not None:
+        samples = duration / sample_period + 1
+        need, have = samples * BYTES_PER_SAMPLE, available_memory()
+        if have is not None and need > have:
+            raise ConfigError(
+                f"{where} {duration}: an offline run keeps every sample in memory: {samples:.3g} samples of "
+                f"{sample_period:g} s need about {need / 1e9:.3g} GB, {have / 1e9:.3g} GB are available"
+            )
+    return float(duration)
+
+
+class SimulationDiverged(Exception):
+    """An offline run whose numbers left the finite range (a too stiff or too light plant for its sample
+    period): no metrics are computed from it; ``avc sim`` fails with this one line, a sweep counts a failed
+    case."""
+
+
+def check_finite(results: dict[str, SimulationResult], plant: dict) -> None:
+    """SimulationDiverged naming the first series that is not finite, where and when, and the plant's fastest
+    undamped mode against its sample period (RK4 is stable for omega h below about 2.8)."""
+    for label, result in results.items():
+        for name, values in result.series.items():
+            bad = np.flatnonzero(~np.isfinite(values))
+            if len(bad):
+                t = result.series["t"][bad[0]]
+                h = plant["sample_period"] / plant["integration_substeps"]
+                k1, k2, m1, m2 = plant["k1"], plant["k2"], plant["m1"], plant["m2"]
+                omega = math.sqrt(max((k1 + k2) / m1, k2 * (1 / m1 + 1 / m2)))
+                raise SimulationDiverged(
+                    f"the {label} run diverged: {name} is not finite from t = {t:.6g} s on (sample {bad[0]}); "
+                    f"the plant's fastest mode is about {omega:.3g} rad/s, omega h = {omega * h:.3g} per RK4 step "
+                    "(stable below about 2.8): check m1, m2, k1, k2 and sample_period"
+                )
 
 
 def closed_loop(cfg: Config, duration: float, law=None, progress=None) -> tuple[SimulationResult, SimulationResult]:
@@ -41,10 +109,13 @@ def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, Simulati
     """Section 6 offline (``avc sim``): the closed loop of ``cfg`` for ``duration`` s and its uncontrolled
     companion (u = 0), with the metrics of :mod:`avc_ros.core.metrics`; returns (metrics, result, uncontrolled).
 
-    ``progress(done, total)`` is called as the closed loop advances."""
+    ``progress(done, total)`` is called as the closed loop advances. Raises ConfigError for a duration that
+    cannot run (:func:`check_duration`) and SimulationDiverged for a run whose numbers are not finite."""
     plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
     h = plant["sample_period"]
+    check_duration(duration, "duration", h)
     result, uncontrolled = closed_loop(cfg, duration, progress=progress)
+    check_finite({"closed-loop": result, "uncontrolled": uncontrolled}, plant)
     start = ident.get("start_time", 0.0)
     metrics = identification_metrics(
         result.series,

@@ -24,11 +24,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from .config import Config, ConfigError, load_config, read_yaml
+from .config import Config, ConfigError, load_config, override_value, read_yaml
+from .scenarios import check_duration
 
 DEFAULT_DURATION = 20.0
+#: the most cases one sweep runs (``avc sweep --max-cases``): each is built and checked before any runs
+MAX_CASES = 10_000
 SPEC_KEYS = {"base", "duration", "set", "include", "sets"}
 SET_KEYS = {"description", "duration", "set", "grid", "cases"}
 CASE_KEYS = {"name", "set"}
@@ -138,12 +139,14 @@ def load_spec(
     overrides: list[str] = (),
     duration: float | None = None,
     _seen: tuple[Path, ...] = (),
+    max_cases: int = MAX_CASES,
 ) -> list[SetSpec]:
     """The sets of the sweep spec at ``path`` with every case's Config built and checked.
 
     ``params_file`` replaces the spec's ``base``; ``overrides`` (``NODE.PARAM=VALUE``, as ``--set``) apply to
     every case, last; ``duration`` (s) replaces every case's. Raises SweepError or ConfigError (one line naming
-    the file, the key and the value) before anything runs.
+    the file, the key and the value) before anything runs: also for more than ``max_cases`` cases in all
+    (counted before any is built) and for a case whose duration cannot run (the stamps' range, the memory).
     """
     path = Path(path)
     data = _read(path, _seen)
@@ -153,7 +156,7 @@ def load_spec(
     for i, inc in enumerate(data.get("include") or []):
         if not isinstance(inc, str):
             raise SweepError(f"{path}: include[{i}] = {inc!r}: expected a file name")
-        sets += load_spec(path.parent / inc, params_file, overrides, duration, seen)
+        sets += load_spec(path.parent / inc, params_file, overrides, duration, seen, max_cases - _count(sets))
     base = data.get("base")
     if base is not None and not isinstance(base, str):
         raise SweepError(f"{path}: base = {base!r}: expected a parameter file name")
@@ -183,6 +186,13 @@ def load_spec(
             explicit = [{"name": str(name)}] if not grid else [{"name": ""}]
         if not isinstance(explicit, list) or not explicit:
             raise SweepError(f"{where}.cases = {explicit!r}: expected a non-empty list of cases")
+        n = len(explicit) * math.prod(len(v) for v in grid.values())
+        if _count(sets) + n > max_cases:
+            shape = " x ".join(str(len(v)) for v in grid.values()) or "1"
+            raise SweepError(
+                f"{where}: {n:,} cases ({len(explicit)} x a grid of {shape}), {_count(sets) + n:,} in all: "
+                f"more than the {max_cases:,} one sweep runs (--max-cases)"
+            )
         cases: list[Case] = []
         names = set()
         for j, case in enumerate(explicit):
@@ -202,11 +212,16 @@ def load_spec(
                 merged = {**common, **set_common, **case_set, **grid_set}
                 cfg = _config(base_cfg, merged, cli, f"{cwhere} ({case_name})")
                 d = duration or set_duration
+                check_duration(d, f"{cwhere} ({case_name}): duration", cfg.values["plant_node"]["sample_period"])
                 cases.append(Case(str(name), case_name, merged, d, base_path, cfg, tuple(overrides)))
         if any(s.name == str(name) for s in sets):
             raise SweepError(f"{where}: a set of this name exists already (from an include)")
         sets.append(SetSpec(str(name), str(spec.get("description", "")), cases))
     return sets
+
+
+def _count(sets: list[SetSpec]) -> int:
+    return sum(len(s.cases) for s in sets)
 
 
 def _config(base: Config, merged: dict, cli: list[tuple], where: str) -> Config:
@@ -234,11 +249,7 @@ def cli_entries(items: list[str]) -> list[tuple]:
     out = []
     for item in items:
         key, _, raw = item.partition("=")
-        try:
-            value = yaml.safe_load(raw) if raw.strip() else raw
-        except yaml.YAMLError:
-            value = raw
-        out.append((*_split(key), value, f"--set {item}"))
+        out.append((*_split(key), override_value(key, raw), f"--set {item}"))
     return out
 
 
@@ -287,6 +298,37 @@ def _terminate_as_interrupt():
         signal.signal(signal.SIGTERM, previous)
 
 
+#: s to connect to a Dask scheduler and hear it answer
+SCHEDULER_TIMEOUT = 10.0
+
+
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """SweepError unless a Dask scheduler answers at ``address`` within ``timeout`` s: connected, the Dask
+    handshake, and ``identity`` answered by a Scheduler. ``Client`` itself waits for ever on a listener that
+    accepts and says nothing (an HTTP server)."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def identity():
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity"})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        reply = asyncio.run(asyncio.wait_for(identity(), timeout))
+    except (OSError, TimeoutError, ValueError) as e:
+        detail = str(e) or f"no Dask answer within {timeout:g} s (a listener that is not a Dask scheduler?)"
+        raise SweepError(f"--scheduler {address}: cannot connect to the Dask scheduler: {detail}") from None
+    except Exception as e:  # noqa: BLE001 -- a listener that speaks something else: its bytes do not decode
+        raise SweepError(f"--scheduler {address}: not a Dask scheduler ({type(e).__name__})") from None
+    if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
+        raise SweepError(f"--scheduler {address}: not a Dask scheduler (it answered {str(reply)[:80]!r})")
+
+
 @contextlib.contextmanager
 def executor(scheduler: str | None = None, workers: int | None = None):
     """(executor, description): a process pool of ``workers`` (default: the CPUs), or the Dask cluster at
@@ -314,8 +356,10 @@ def executor(scheduler: str | None = None, workers: int | None = None):
         raise SweepError(
             f"--scheduler {scheduler}: needs Dask distributed, which is not installed: pip install 'avc_ros[dask]'"
         ) from None
+    if not scheduler.startswith("inproc://"):  # in this process: nothing else can listen there
+        _probe_scheduler(scheduler, SCHEDULER_TIMEOUT)
     try:
-        client = Client(scheduler, timeout="10s")
+        client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT}s")
     except (OSError, TimeoutError, ValueError) as e:
         raise SweepError(f"--scheduler {scheduler}: cannot connect to the Dask scheduler: {e}") from None
     try:

@@ -247,6 +247,94 @@ def bad_files() -> None:
             row(f"{label} (13.18)", "one line, exit 2", f"exit {status}: {said}", status == 2 and len(lines) == 1)
 
 
+def _cli_lines(args: list[str]) -> tuple[int, list[str], float]:
+    """``avc ARGS`` in this process: (exit status, its stderr lines, wall time in s)."""
+    from avc_ros import cli
+
+    err = io.StringIO()
+    start = time.monotonic()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        status = cli.main(args)
+    return status, err.getvalue().strip().splitlines(), time.monotonic() - start
+
+
+def sweep_bounds() -> None:
+    """30.7: a sweep of 1e12 cases is refused; diverged cases fail with their reason, never as rows."""
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "huge.yaml"
+        values = ", ".join(str(10.0 + i / 10) for i in range(1000))
+        spec.write_text("sets:\n  big:\n    grid:\n" + "".join(f"      plant_node.{k}: [{values}]\n" for k in
+                                                              ("m1", "k1", "c1", "k2")))  # fmt: skip
+        status, lines, wall = _cli_lines(["sweep", str(spec), "--out", str(Path(tmp) / "o")])
+        row("sweep grid of 1e12 cases (30.7)", "one line, exit 2, at once",
+            f"exit {status} in {wall:.1f} s: {lines[-1].split(': ', 3)[-1] if lines else ''}",
+            status == 2 and len(lines) == 1 and wall < 30)  # fmt: skip
+        spec.write_text("duration: 0.5\nsets:\n  s:\n    cases:\n      - name: healthy\n      - name: light\n"
+                        "        set: {plant_node.m1: 1.0e-12}\n      - name: stiff\n"
+                        "        set: {plant_node.k1: 1.0e12}\n")  # fmt: skip
+        status, lines, _ = _cli_lines(["sweep", str(spec), "--workers", "1", "--quiet", "--out", str(Path(tmp) / "o")])
+        doc = json.loads((Path(tmp) / "o" / "sweep.json").read_text())
+        summary = doc["sets"]["s"]["summary"]
+        worst = {r["worst_case"] for k, r in summary.items() if k != "failed"}
+        row("sweep cases m1 = 1e-12, k1 = 1e12 (30.7)", "failed cases with the reason; exit 1; not in the table",
+            f"exit {status}; failed {summary.get('failed')}; worst cases {sorted(map(str, worst))}",
+            status == 1 and summary.get("failed") == ["light", "stiff"] and worst <= {"healthy", None})  # fmt: skip
+        status, lines, _ = _cli_lines(["sim", "--duration", "0.2", "--set", "plant_node.m1=1e-12",
+                                       "--out", str(Path(tmp) / "sim")])  # fmt: skip
+        row("avc sim --set plant_node.m1=1e-12 (30.7)", "one line, exit 1, no metrics",
+            f"exit {status}: {lines[-1][:90] if lines else ''}...",
+            status == 1 and len(lines) == 1 and not (Path(tmp) / "sim" / "metrics.json").exists())  # fmt: skip
+
+
+def scheduler_not_dask() -> None:
+    """30.10: --scheduler at an HTTP server ends with one line within the connection timeout."""
+    import http.server
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    result: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "one.yaml"
+        spec.write_text("duration: 0.2\nsets:\n  one: {}\n")
+        args = ["sweep", str(spec), "--scheduler", f"tcp://127.0.0.1:{server.server_address[1]}", "--out", tmp]
+        runner = threading.Thread(target=lambda: result.update(out=_cli_lines(args)), daemon=True)
+        runner.start()
+        runner.join(60)
+    server.shutdown()
+    server.server_close()
+    status, lines, wall = result.get("out", (None, [], 60.0))
+    row("avc sweep --scheduler at an HTTP server (30.10)", "one line, exit 2, within the 10 s timeout",
+        f"exit {status} in {wall:.1f} s: {lines[-1].split(': ', 3)[-1] if lines else 'still waiting'}",
+        status == 2 and len(lines) == 1 and wall < 30)  # fmt: skip
+
+
+def durations() -> None:
+    """30.11: durations past the stamps' range, or past the memory of an offline run, are refused at once."""
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, args in (
+            ("avc sim --duration 3e9", ["sim", "--duration", "3e9"]),
+            ("avc run --duration 3e9", ["run", "--duration", "3e9"]),
+            ("avc sim --duration 1e8", ["sim", "--duration", "1e8"]),
+        ):
+            status, lines, wall = _cli_lines([*args, "--out", str(Path(tmp) / "o")])
+            said = lines[-1].split(": ", 2)[-1] if lines else ""
+            row(f"{label} (30.11)", "one line, exit 2, at once", f"exit {status} in {wall:.1f} s: {said}",
+                status == 2 and len(lines) == 1 and wall < 30)  # fmt: skip
+
+
+def deep_set() -> None:
+    """30.15: a --set value nested 3000 deep is one line, not a RecursionError."""
+    deep = "[" * 3000 + "]" * 3000
+    with tempfile.TemporaryDirectory() as tmp:
+        status, lines, _ = _cli_lines(["sim", "--set", f"plant_node.m1={deep}", "--out", tmp])
+    row("--set value nested 3000 deep (30.15)", "one line, exit 2",
+        f"exit {status}: {lines[-1].split(': ', 2)[-1] if lines else ''}", status == 2 and len(lines) == 1)  # fmt: skip
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -335,6 +423,8 @@ def main() -> int:
     ap.add_argument("--conformance", type=int, default=0, metavar="N", help="run the conformance checks N times")
     args = ap.parse_args()
     for attack in (watchdog, stamp_ahead, wrong_frame, udp_spoof, forged_target, travel_brake, disturbance, bad_files):
+        attack()
+    for attack in (sweep_bounds, scheduler_not_dask, durations, deep_set):  # issue 30: the command line
         attack()
     if args.graph:
         graph_attack()
