@@ -269,7 +269,7 @@ def _positive(value: float, option: str) -> None:
 
 
 def cmd_run(args) -> int:
-    from .graph import GraphBusy, GraphError, run_graph
+    from .graph import GraphBusy, GraphError, GraphUsage, run_graph
 
     check_duration(args.duration, "--duration")  # the plant's stamps must hold the whole run
     overrides = list(args.set) + [f"plant_node.duration={args.duration}"]
@@ -293,7 +293,7 @@ def cmd_run(args) -> int:
             place=_placement(args.place),
             off_loop_transport=args.off_loop_transport,
         )
-    except GraphBusy as e:
+    except (GraphBusy, GraphUsage) as e:  # another run's domain, or a user's mistake that a node found
         print(f"avc run: cannot start: {e}", file=sys.stderr)
         return EXIT_USAGE
     except GraphError as e:

@@ -354,6 +354,18 @@ def _other_plugin_param(section: str, key: str, where: str) -> Param | None:
     return None
 
 
+def _check_syntax(section: str, key: str, value: Any, where: str) -> None:
+    """A text parameter with a syntax of its own is read as its node reads it, when it is set: a bad one is a
+    ConfigError naming ``where`` (the file or the --set item), before any node starts."""
+    if (section, key) == ("live_node", "rate_limits") and value.strip():
+        from .live import LiveError, parse_rate_limits
+
+        try:
+            parse_rate_limits(value, where)
+        except LiveError as e:
+            raise ConfigError(str(e)) from None
+
+
 class Config:
     """Effective parameters of every section, with where each override came from."""
 
@@ -404,6 +416,7 @@ class Config:
             check_value(other, f"{section}.{key}", value, where)  # checked, but not this plug-in's: not kept
             return
         value = check_value(spec, f"{section}.{key}", value, where)
+        _check_syntax(section, key, value, where)
         if PLUGINS.get(section) == key and value != self.values[section][key]:
             self._select(section, value, where)
         self.values[section][key] = value

@@ -40,6 +40,7 @@ from pathlib import Path
 from .config import NODE_SECTIONS, Config, params_file_text
 from .domains import MAX_DOMAIN_ID, DomainLock, session_held
 from .graph_plan import LAYOUTS, LOOP, graph_nodes
+from .interfaces import EXIT_USAGE
 from .transport import OFF_LOOP, loop_environment, off_loop_environment
 
 #: every node name a run needs on its domain (``avc run``'s own lifecycle client included)
@@ -54,6 +55,25 @@ class GraphError(Exception):
 
 class GraphBusy(GraphError):
     """The run cannot start: its ROS domain, or a node name it needs there, is taken (another run)."""
+
+
+class GraphUsage(GraphError):
+    """The run cannot start by a user's mistake: a node refused its parameters or its port (it exited with
+    status 2, EXIT_USAGE), or a ``--place`` namespace does not exist. One line naming the node."""
+
+
+#: where ``ip netns`` keeps the named network namespaces
+NETNS_DIRS = (Path("/run/netns"), Path("/var/run/netns"))
+
+
+def _node_failed(node: str, status: int, log: Path, when: str) -> GraphError:
+    """The error for ``node`` that exited with ``status`` ``when``: GraphUsage (one line: the node's own error
+    line from its log) for EXIT_USAGE, else GraphError with the end of its log."""
+    if status == EXIT_USAGE:
+        lines = [line.strip() for line in _tail(log, 20).splitlines() if line.strip()]
+        said = next((line for line in reversed(lines) if "error" in line.lower()), lines[-1] if lines else "")
+        return GraphUsage(f"{node} exited with status {status} {when}: {said}")
+    return GraphError(f"{node} exited with status {status} {when}:\n{_tail(log)}")
 
 
 def default_layout(timing_mode: str) -> str:
@@ -147,6 +167,9 @@ def _placement_prefixes(specs, place: dict[str, str]) -> dict[str, list[str]]:
         raise GraphError(
             f"--place {', '.join(unknown)}: not a node of this run (its nodes: {', '.join(sorted(known))})"
         )
+    for node, ns in sorted(place.items()):
+        if not any((d / ns).exists() for d in NETNS_DIRS):
+            raise GraphUsage(f"--place {node}={ns}: no network namespace {ns!r} (ip netns list; ip netns add {ns})")
     prefixes = {}
     for spec in specs:
         names = {place[n] for n in [spec.name, *(h.name for h in spec.hosted)] if n in place}
@@ -275,7 +298,12 @@ def run_graph(
             for key, value in values.items():
                 if node in cfg.values and key in cfg.schema(node) and node not in ("recorder_node", "live_node"):
                     cfg.set(node, key, value, "avc run")
-    sections = NODE_SECTIONS + ((LOOP,) if layout == "composed" else ())
+    # every node's section, the recorder's and the live node's too: their --set values reach them
+    sections = (
+        NODE_SECTIONS
+        + ((LOOP,) if layout == "composed" else ())
+        + tuple(s.name for s in specs if s.name in ("recorder_node", "live_node"))
+    )
     params.write_text(params_file_text(cfg, sections))
     commands = node_commands(specs, out)
     enclave = run_enclave()
@@ -329,9 +357,10 @@ def run_graph(
         except DuplicateNode as e:
             raise GraphBusy(str(e)) from None
         except LifecycleError as e:
-            dead = [n for n, p in procs.items() if p.poll() is not None]
-            tail = "".join(f"\n{n} exited with status {procs[n].returncode}:\n{_tail(run.logs[n])}" for n in dead)
-            raise GraphError(f"{e}{tail}") from None
+            dead = [n for n in order if procs[n].poll() is not None]  # the first to start is named first
+            if not dead:
+                raise GraphError(str(e)) from None
+            raise _node_failed(dead[0], procs[dead[0]].returncode, run.logs[dead[0]], "while the run started") from None
         lifecycle.close()
         lifecycle = None
         while True:
@@ -340,9 +369,7 @@ def run_graph(
                 break
             for node, proc in procs.items():
                 if node != loop and proc.poll() is not None:
-                    raise GraphError(
-                        f"{node} exited with status {proc.returncode} before the run finished:\n{_tail(run.logs[node])}"
-                    )
+                    raise _node_failed(node, proc.returncode, run.logs[node], "before the run finished")
             if time.monotonic() - start > timeout:
                 raise GraphError(f"the run did not finish within {timeout:.0f} s of wall time")
             if progress is not None:
@@ -351,6 +378,8 @@ def run_graph(
         run.wall_time = time.monotonic() - start
         # the plant has exited (it reports its own CPU time in its final diagnostics); the others are sampled now
         run.cpu_seconds = {n: cpu_seconds(p.pid) for n, p in procs.items() if n != loop}
+        if status == EXIT_USAGE:
+            raise _node_failed(loop, status, run.logs[loop], "before the run finished")
         if status != 0:
             raise GraphError(f"{loop} ended with status {status}:\n{_tail(run.logs[loop])}")
         state["stopping"] = True

@@ -335,6 +335,53 @@ def deep_set() -> None:
         f"exit {status}: {lines[-1].split(': ', 2)[-1] if lines else ''}", status == 2 and len(lines) == 1)  # fmt: skip
 
 
+def _avc(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "avc_ros.cli", *args], capture_output=True, text=True, env=env(),
+                          cwd=ROOT, timeout=600)  # fmt: skip
+
+
+def live_set() -> None:
+    """30.12: --set live_node.* reaches the live node of avc run --live; a bad value is refused first."""
+    from avc_ros import bag
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        r = _avc("run", "--duration", "0.5", "--out", str(out), "--live", "--live-port", "0",
+                 "--set", "live_node.rate_limits=/avc/state=10")  # fmt: skip
+        diag = {}
+        with contextlib.suppress(Exception):
+            for m in bag.read_recording(out / "bag").decode("/diagnostics"):
+                for status in m.status:
+                    if status.name == "avc_ros: live_node":
+                        diag = {kv.key: kv.value for kv in status.values}
+        limited = int(diag.get("rate_limited /avc/state", 0))
+        passed = int(diag.get("forwarded /avc/state", 0)) + int(diag.get("unsubscribed /avc/state", 0))
+        row("avc run --live --set live_node.rate_limits=/avc/state=10 (30.12)", "the live node limits the state",
+            f"exit {r.returncode}; {passed} states passed, {limited} rate-limited",
+            r.returncode == 0 and limited > 0)  # fmt: skip
+        r = _avc("run", "--duration", "0.5", "--out", str(Path(tmp) / "bad"), "--live",
+                 "--set", "live_node.rate_limits=abc")  # fmt: skip
+        lines = r.stderr.strip().splitlines()
+        row("avc run --live --set live_node.rate_limits=abc (30.12)", "one line, exit 2, nothing started",
+            f"exit {r.returncode}: {lines[-1].split(': ', 2)[-1] if lines else ''}",
+            r.returncode == 2 and len(lines) == 1 and not (Path(tmp) / "bad" / "bag").exists())  # fmt: skip
+
+
+def startup_blame() -> None:
+    """30.14: a node that fails to start is named (not plant_node), exit 2 for a user's mistake."""
+    with tempfile.TemporaryDirectory() as tmp, socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = str(taken.getsockname()[1])
+        for label, args in (("--live on a busy port", ["--live", "--live-port", port]),
+                            ("--place identifier=nosuchns", ["--place", "identifier=nosuchns"])):  # fmt: skip
+            r = _avc("run", "--duration", "0.5", "--out", str(Path(tmp) / label.split()[0][2:]), *args)
+            lines = r.stderr.strip().splitlines()
+            said = lines[-1].split(": ", 2)[-1][:110] if lines else ""
+            row(f"avc run {label} (30.14)", "the failed node named, one line, exit 2", f"exit {r.returncode}: {said}",
+                r.returncode == 2 and len(lines) == 1 and "plant_node" not in r.stderr)  # fmt: skip
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -428,6 +475,8 @@ def main() -> int:
         attack()
     if args.graph:
         graph_attack()
+        live_set()  # issue 30: the command line's graph cases
+        startup_blame()
     if args.conformance:
         conformance_runs(args.conformance)
     width = max(len(r[0]) for r in ROWS)

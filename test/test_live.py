@@ -141,9 +141,10 @@ def test_a_foxglove_client_sees_the_lockstep_run_as_the_bag_holds_it(tmp_path):
     client.start()
     stalled.start()
     try:
-        # the live view gets a tiny per-client queue, so that the client that stops reading overflows it
+        # the default per-client queue (live_node.backlog, 1024): a smaller one would cost the reading client
+        # its frames too (this run's --set live_node.backlog=8 reached the node only once issue 30.12 was fixed)
         r = avc("run", "--duration", str(DURATION), "--out", str(tmp_path), "--live", "--live-port", str(port),
-                "--set", "live_node.backlog=8", timeout=240)  # fmt: skip
+                timeout=240)  # fmt: skip
     finally:
         client.stop.set()
         stalled.stop.set()
