@@ -201,6 +201,7 @@ FAULT_COUNTS = (
     ("second_command_publisher", "command_publishers_max", "publishers on the command topic (one expected)"),
     ("foreign_states", "driver_foreign", "udp datagrams from another sender than the target"),
     ("implausible_states", "driver_implausible", "udp states refused as implausible (spoofed or corrupted)"),
+    ("unauthenticated_states", "driver_unauthenticated", "udp states refused without a valid tag (udp_key_file)"),
 )
 
 

@@ -485,7 +485,8 @@ def cmd_ecp_target(args) -> int:
         raise UsageError(str(e)) from None
     print(
         f"ecp-target: {plant['udp_target_host']}:{plant['udp_target_port']} -> host port {plant['udp_local_port']}, "
-        f"h = {plant['sample_period']} s, drop {faults.drop}, delay {faults.delay} s, jitter {faults.jitter} s",
+        f"h = {plant['sample_period']} s, drop {faults.drop}, delay {faults.delay} s, jitter {faults.jitter} s, "
+        + ("authenticated (udp_key_file)" if target.key else "not authenticated"),
         flush=True,
     )
     import signal
@@ -497,6 +498,7 @@ def cmd_ecp_target(args) -> int:
     print(
         f"ecp-target: {stats.samples} samples, {stats.sent} states sent ({stats.dropped_states} dropped), "
         f"{stats.commands} commands ({stats.dropped_commands} dropped, {stats.stale_commands} stale, "
+        f"{stats.ahead_commands} beyond the sequence window, {stats.unauthenticated_commands} unauthenticated, "
         f"{stats.foreign_commands} from another sender refused), "
         f"{stats.zero_force_samples} samples at zero force, {stats.overruns} overruns",
         flush=True,

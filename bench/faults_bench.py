@@ -382,6 +382,81 @@ def startup_blame() -> None:
                 r.returncode == 2 and len(lines) == 1 and "plant_node" not in r.stderr)  # fmt: skip
 
 
+def _udp_session(duration: float, *overrides: str, attack=None):
+    """The udp driver against the reference target (this process) for ``duration`` s of target time, the host
+    commanding 1 N on every state; ``attack(n, driver, target)`` after the n-th state: (samples, target stats)."""
+    host_port, port = free_ports()
+    p = plant("plant_node.driver=udp", COUNTS, f"plant_node.udp_local_port={host_port}",
+              f"plant_node.udp_target_port={port}", *overrides)  # fmt: skip
+    target = EcpTarget(p, port, host_port)
+    d = udp.UdpDriver()
+    d.configure(p)
+    runner = threading.Thread(target=target.run, args=(duration,), daemon=True)
+    runner.start()
+    samples = []
+    try:
+        d.activate()
+        deadline = time.monotonic() + 30 * duration + 10
+        while runner.is_alive() and time.monotonic() < deadline:
+            s = d.read(0.05)
+            if s is not None:
+                samples.append(s)
+                if attack is not None:
+                    attack(len(samples), d, target)
+                d.write(1.0)
+    finally:
+        runner.join(10)
+        d.shutdown()
+    return samples, target.stats
+
+
+def udp_forged_source() -> None:
+    """30.8: commands from the host's own address and port (a source forger): a sequence jump is refused, and with
+    udp_key_file no forged command is obeyed; the cost of the tags."""
+    import statistics
+
+    def jump(n, d, target):
+        if n == 100:
+            d.sock.sendto(udp.pack_command(d.cmd_seq + 100_000, d.answer_ns, 50.0), d.target)
+
+    samples, st = _udp_session(0.5, attack=jump)
+    host = sum(s.applied == 1.0 for s in samples[110:]) / max(1, len(samples[110:]))
+    row("forged command seq +100,000 from the host's address (30.8)", "refused; the host keeps driving",
+        f"ahead {st.ahead_commands}, stale {st.stale_commands}; host's 1 N on {host:.0%} of later samples",
+        st.ahead_commands == 1 and st.stale_commands == 0 and host > 0.5)  # fmt: skip
+
+    def forge(n, d, target):
+        if n >= 100:
+            d.sock.sendto(udp.pack_command(d.cmd_seq + 3, d.answer_ns, 50.0), d.target)
+
+    plain, _ = _udp_session(0.5, attack=forge)
+    with tempfile.TemporaryDirectory() as tmp:
+        key = Path(tmp) / "key"
+        key.write_text("0123456789abcdef0123456789abcdef\n")
+        keyed, st = _udp_session(0.5, f"plant_node.udp_key_file={key}", attack=forge)
+    bad = [sum(s.applied == 50.0 for s in run) for run in (plain, keyed)]
+    row("forged 50 N commands from the host's address (30.8)", "with udp_key_file: none obeyed",
+        f"at 50 N: {bad[0]} samples without a key, {bad[1]} with one ({st.unauthenticated_commands} refused)",
+        bad[1] == 0 and st.unauthenticated_commands > 0)  # fmt: skip
+    k = b"0123456789abcdef0123456789abcdef"
+    state, tagged = udp.pack_state(5, 884_000, 1, 2, 1.0, 3), udp.pack_state(5, 884_000, 1, 2, 1.0, 3, key=k)
+
+    def cost(f, n=20_000):
+        runs = []
+        for _ in range(5):
+            t = time.perf_counter()
+            for i in range(n):
+                f(i)
+            runs.append((time.perf_counter() - t) / n * 1e6)
+        return statistics.median(runs)
+
+    plain_us = cost(lambda i: udp.pack_command(i, i, 1.0)), cost(lambda i: udp.unpack_state(state))
+    tag_us = cost(lambda i: udp.pack_command(i, i, 1.0, key=k)), cost(lambda i: udp.unpack_state(tagged, k))
+    row("HMAC-SHA256 tags per packet (30.8)", "well below the 884 us sample period",
+        f"command {plain_us[0]:.2f} -> {tag_us[0]:.2f} us, state {plain_us[1]:.2f} -> {tag_us[1]:.2f} us (median of 5)",
+        tag_us[0] + tag_us[1] < 88.4)  # fmt: skip
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -471,7 +546,7 @@ def main() -> int:
     args = ap.parse_args()
     for attack in (watchdog, stamp_ahead, wrong_frame, udp_spoof, forged_target, travel_brake, disturbance, bad_files):
         attack()
-    for attack in (sweep_bounds, scheduler_not_dask, durations, deep_set):  # issue 30: the command line
+    for attack in (sweep_bounds, scheduler_not_dask, durations, deep_set, udp_forged_source):  # issue 30
         attack()
     if args.graph:
         graph_attack()

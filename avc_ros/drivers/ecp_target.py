@@ -4,7 +4,13 @@ It is the test double of the ``udp`` driver and the template for a real target
 (docs/udp-protocol.md). It starts its sample clock at t = 0 on the host's first
 enabling command (the driver's activation); then, every sample period, it:
 
-1. takes the newest command packet (older sequence numbers are ignored);
+1. takes the newest command packet (older sequence numbers are ignored, and so
+   are numbers more than the sequence window ahead: ``udp_timeout / h + 16``,
+   the driver's bound on the states' numbers; a forged jump cannot make the
+   host's commands look old). Refused commands become the new base only as an
+   uninterrupted run, :data:`REBASE_AFTER` samples long, consistent among
+   themselves, with no command taken meanwhile: a host that lost more commands
+   than the window is heard again, a forger cannot outpace a live host;
 2. applies its force over the coming period, or zero force if the actuator is
    not enabled or no command arrived for ``target_timeout`` s (its own watchdog);
 3. advances the plant one period (the core model, RK4) and quantizes the cart
@@ -15,7 +21,10 @@ Commands are taken only from the host it is paired with: by default the
 configured host address (``udp_target_host``:``udp_local_port``, where it sends
 its states and from where the ``udp`` driver sends its commands); with
 ``pair="first"``, the address and port of the first enabling command. Any other
-sender's datagrams are counted (``foreign_commands``) and ignored.
+sender's datagrams are counted (``foreign_commands``) and ignored. With a key
+(``udp_key_file``, shared with the host) every state it sends is tagged and
+only commands with a valid tag are taken (the others: ``unauthenticated_commands``);
+then a sender that forges the host's address and port cannot drive the actuator.
 
 Fault injection for tests: each packet (both directions) is dropped with
 probability ``drop``; state packets are delayed by ``delay`` plus a uniform
@@ -33,6 +42,9 @@ from dataclasses import dataclass
 
 from ..core import scenario
 from . import udp
+
+#: samples of an uninterrupted run of refused, self-consistent commands after which they are the new base
+REBASE_AFTER = 50
 
 
 @dataclass
@@ -52,6 +64,9 @@ class TargetStats:
     commands: int = 0
     dropped_commands: int = 0
     stale_commands: int = 0
+    ahead_commands: int = 0  # refused: a sequence number beyond the window ahead of the last taken
+    unauthenticated_commands: int = 0  # refused: no valid tag while a key is configured
+    rebased_commands: int = 0  # times a run of refused commands became the new sequence base
     foreign_commands: int = 0
     zero_force_samples: int = 0
     overruns: int = 0
@@ -73,6 +88,8 @@ class EcpTarget:
             raise udp.DriverError("ecp-target: encoder_counts_per_meter must be > 0")
         self.gain = params["udp_force_gain"]
         self.limit = params["force_limit"]
+        self.window = udp.sequence_window(params["udp_timeout"], self.h)
+        self.key = udp.load_key(params["udp_key_file"])
         self.plant = scenario.build_plant(params)
         self.faults = faults = faults or Faults()
         self.timeout = target_timeout
@@ -92,6 +109,7 @@ class EcpTarget:
         self.peer = self.host if pair == "configured" else None  # the only sender whose commands are taken
         self.stats = TargetStats()
         self.cmd_seq = None
+        self.refused_run = None  # (newest seq, samples, target time) of refused commands consistent among themselves
         self.force = 0.0  # target units
         self.enabled = False
         self.cmd_time = -1.0  # target time of the newest command
@@ -106,7 +124,10 @@ class EcpTarget:
             if self.faults.drop and self.rng.random() < self.faults.drop:
                 self.stats.dropped_commands += 1
                 continue
-            cmd = udp.unpack_command(data)
+            cmd = udp.unpack_command(data, self.key)
+            if cmd is False:
+                self.stats.unauthenticated_commands += 1
+                continue
             if cmd is None:
                 continue
             flags, seq, _t_ns, force = cmd
@@ -115,14 +136,33 @@ class EcpTarget:
             if sender != self.peer:
                 self.stats.foreign_commands += 1
                 continue
-            if self.cmd_seq is not None and ((seq - self.cmd_seq) & 0xFFFFFFFF) >= 0x80000000:
-                self.stats.stale_commands += 1
-                continue
+            if self.cmd_seq is not None:
+                ahead = (seq - self.cmd_seq) & 0xFFFFFFFF
+                stale, beyond = ahead >= 0x80000000, self.window < ahead < 0x80000000
+                if (stale or beyond) and not self._rebase(seq, now_t):
+                    self.stats.stale_commands += stale
+                    self.stats.ahead_commands += beyond  # a forged jump: taken, the host's would look old
+                    continue
+            self.refused_run = None
             self.cmd_seq = seq
             self.stats.commands += 1
             self.enabled = bool(flags & udp.FLAG_ENABLE)
             self.force = force
             self.cmd_time = now_t
+
+    def _rebase(self, seq: int, now_t: float) -> bool:
+        """Count the refused command ``seq`` into the run of refused commands (each at most the window after the
+        one before, at most one per sample); True once the run spans :data:`REBASE_AFTER` samples."""
+        run = self.refused_run
+        if run is not None and 0 < ((seq - run[0]) & 0xFFFFFFFF) <= self.window:
+            run = (seq, run[1] + (now_t > run[2]), now_t)
+        else:
+            run = (seq, 1, now_t)
+        self.refused_run = run
+        if run[1] < REBASE_AFTER:
+            return False
+        self.stats.rebased_commands += 1
+        return True
 
     def _send_due(self, wall: float) -> None:
         while self.outbox and self.outbox[0][0] <= wall:
@@ -152,6 +192,7 @@ class EcpTarget:
             int(round(x2 * self.cpm)),
             u * self.gain,
             self.cmd_seq or 0,
+            key=self.key,
         )
         f = self.faults
         if f.silent_after and t_next > f.silent_after:

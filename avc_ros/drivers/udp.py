@@ -24,11 +24,20 @@ out), a sample time that is not the expected one (the last accepted time plus
 the sequence step times h, within h / 4) or is beyond the stamp's range, a
 position beyond ``udp_max_position``, an applied force that is not finite or is
 beyond twice ``force_limit`` (the host never commands more than the limit).
+
+Authentication (``udp_key_file``): with a key shared by host and target every
+datagram, both ways, carries a tag, HMAC-SHA256 over the datagram with the key,
+truncated to :data:`TAG_SIZE` bytes, and the flag :data:`FLAG_AUTH`. With a key
+configured a datagram without a valid tag is refused and counted
+(``unauthenticated``): a sender that forges the target's (or the host's) address
+and port cannot make a packet either end accepts. Without a key the address and
+port are all that tell the peer from a forger.
 """
 
 from __future__ import annotations
 
 import collections
+import hmac
 import math
 import select
 import socket
@@ -49,35 +58,106 @@ STATE = struct.Struct("<4sHHIqiifI")
 COMMAND = struct.Struct("<4sHHIqf")
 FLAG_ENABLE = 1  # command: actuator enabled; without it the target applies zero force
 FLAG_FAULT = 1  # state: the target is in a fault (e-stop, amplifier fault) and applies zero force
+FLAG_AUTH = 2  # both: a TAG_SIZE-byte authentication tag follows the datagram (udp_key_file)
+TAG_SIZE = 16  # bytes of HMAC-SHA256 kept (128 bits)
+MIN_KEY_SIZE = 16  # bytes: a shorter key is refused
 MAX_T_NS = 2**31 * 10**9  # a sample time must fit the message stamp (int32 seconds)
 
 
-def pack_state(seq: int, t_ns: int, enc1: int, enc2: int, applied: float, cmd_seq: int, flags: int = 0) -> bytes:
-    return STATE.pack(STATE_MAGIC, VERSION, flags, seq & 0xFFFFFFFF, t_ns, enc1, enc2, applied, cmd_seq & 0xFFFFFFFF)
-
-
-def pack_command(seq: int, t_ns: int, force: float, enable: bool = True) -> bytes:
-    return COMMAND.pack(COMMAND_MAGIC, VERSION, FLAG_ENABLE if enable else 0, seq & 0xFFFFFFFF, t_ns, force)
-
-
-def unpack_state(data: bytes):
-    """(flags, seq, t_ns, enc1, enc2, applied, cmd_seq) or None if not a version-1 state packet."""
-    if len(data) != STATE.size:
+def load_key(path: str, what: str = "udp_key_file") -> bytes | None:
+    """The shared key in the file at ``path`` (its bytes without surrounding whitespace), or None for an empty
+    path (no authentication); DriverError naming the file if it cannot be read or holds fewer than
+    :data:`MIN_KEY_SIZE` bytes. The key stays in its file: the parameters, stored in every bag, hold the path."""
+    if not path:
         return None
-    magic, version, flags, seq, t_ns, e1, e2, applied, cmd_seq = STATE.unpack(data)
+    try:
+        with open(path, "rb") as f:
+            key = f.read(1 << 16).strip()
+    except OSError as e:
+        raise DriverError(f"{what} = {path!r}: cannot read the key: {e.strerror}") from None
+    if len(key) < MIN_KEY_SIZE:
+        raise DriverError(
+            f"{what} = {path!r}: the key has {len(key)} bytes, at least {MIN_KEY_SIZE} are needed "
+            "(e.g. head -c 32 /dev/urandom | base64 > FILE)"
+        )
+    return key
+
+
+_KEYED: dict[bytes, hmac.HMAC] = {}  # key -> HMAC-SHA256 with the key's pads computed once
+
+
+def _tag(key: bytes, body: bytes) -> bytes:
+    """HMAC-SHA256 of ``body`` with ``key``, its first TAG_SIZE bytes (a copy of the keyed state: about 1.6x
+    faster than hmac.digest, which derives the pads again for every packet)."""
+    keyed = _KEYED.get(key)
+    if keyed is None:
+        keyed = _KEYED.setdefault(key, hmac.new(key, digestmod="sha256"))
+    h = keyed.copy()
+    h.update(body)
+    return h.digest()[:TAG_SIZE]
+
+
+def _seal(body: bytes, key: bytes | None) -> bytes:
+    """``body`` as sent: with a key, the flag FLAG_AUTH set (flags at offset 6) and the tag appended."""
+    if key is None:
+        return body
+    flags = int.from_bytes(body[6:8], "little") | FLAG_AUTH
+    body = body[:6] + flags.to_bytes(2, "little") + body[8:]
+    return body + _tag(key, body)
+
+
+def _open(data: bytes, size: int, key: bytes | None) -> bytes | None | bool:
+    """The datagram's body of ``size`` bytes; with a key, False unless its tag is valid (None: wrong size)."""
+    if key is None:
+        return data if len(data) == size else None
+    if len(data) != size + TAG_SIZE:
+        return False if len(data) == size else None  # a plain datagram: unauthenticated
+    body = data[:size]
+    if not hmac.compare_digest(_tag(key, body), data[size:]):
+        return False
+    return body
+
+
+def pack_state(
+    seq: int, t_ns: int, enc1: int, enc2: int, applied: float, cmd_seq: int, flags: int = 0, key: bytes | None = None
+) -> bytes:
+    body = STATE.pack(STATE_MAGIC, VERSION, flags, seq & 0xFFFFFFFF, t_ns, enc1, enc2, applied, cmd_seq & 0xFFFFFFFF)
+    return _seal(body, key)
+
+
+def pack_command(seq: int, t_ns: int, force: float, enable: bool = True, key: bytes | None = None) -> bytes:
+    body = COMMAND.pack(COMMAND_MAGIC, VERSION, FLAG_ENABLE if enable else 0, seq & 0xFFFFFFFF, t_ns, force)
+    return _seal(body, key)
+
+
+def unpack_state(data: bytes, key: bytes | None = None):
+    """(flags, seq, t_ns, enc1, enc2, applied, cmd_seq), None if not a version-1 state packet, or False if a key
+    is given and the packet has no valid tag (unauthenticated)."""
+    body = _open(data, STATE.size, key)
+    if body is None or body is False:
+        return body
+    magic, version, flags, seq, t_ns, e1, e2, applied, cmd_seq = STATE.unpack(body)
     if magic != STATE_MAGIC or version != VERSION:
         return None
     return flags, seq, t_ns, e1, e2, applied, cmd_seq
 
 
-def unpack_command(data: bytes):
-    """(flags, seq, t_ns, force) or None if not a version-1 command packet."""
-    if len(data) != COMMAND.size:
-        return None
-    magic, version, flags, seq, t_ns, force = COMMAND.unpack(data)
+def unpack_command(data: bytes, key: bytes | None = None):
+    """(flags, seq, t_ns, force), None if not a version-1 command packet, or False if a key is given and the
+    packet has no valid tag (unauthenticated)."""
+    body = _open(data, COMMAND.size, key)
+    if body is None or body is False:
+        return body
+    magic, version, flags, seq, t_ns, force = COMMAND.unpack(body)
     if magic != COMMAND_MAGIC or version != VERSION:
         return None
     return flags, seq, t_ns, force
+
+
+def sequence_window(timeout: float, sample_period: float) -> int:
+    """The largest plausible step of a sequence number (either direction's): the packets of ``timeout`` s
+    (``udp_timeout``: no peer loses more without the other end timing out) at one per sample period, plus 16."""
+    return int(math.ceil(timeout / sample_period)) + 16
 
 
 def loopback_address(host: str, port: int, what: str) -> tuple[str, int]:
@@ -115,6 +195,11 @@ class UdpDriver(Driver):
         "udp_max_position": Param(
             1.0, "udp driver: a cart position beyond this (m) is implausible: the packet is refused", "positive"
         ),
+        "udp_key_file": Param(
+            "",
+            "udp driver: file holding a key shared with the target (at least 16 bytes); set, every datagram "
+            "both ways carries an HMAC-SHA256 tag and one without a valid tag is refused; empty = none",
+        ),
     }
 
     def on_configure(self, params: dict) -> None:
@@ -127,7 +212,8 @@ class UdpDriver(Driver):
         self.max_position = params["udp_max_position"]
         self.max_force = 2.0 * params["force_limit"]
         self.h_ns = int(round(self.sample_period * 1e9))
-        self.window = int(math.ceil(self.timeout / self.sample_period)) + 16  # largest plausible sequence step
+        self.window = sequence_window(self.timeout, self.sample_period)  # largest plausible sequence step
+        self.key = load_key(params["udp_key_file"])
         self.target = loopback_address(params["udp_target_host"], params["udp_target_port"], "udp_target_host")
         local = loopback_address(params["udp_target_host"], params["udp_local_port"], "udp_local_port")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -143,7 +229,7 @@ class UdpDriver(Driver):
         self.answer_ns = 0  # sample time of the last delivered sample
         self.heard = time.monotonic()
         self.counters = dict(packets=0, lost=0, duplicate_or_late=0, malformed=0, target_faults=0)
-        self.counters.update(foreign=0, implausible=0)
+        self.counters.update(foreign=0, implausible=0, unauthenticated=0)
         self.last_t_ns = None  # sample time of the last accepted state
         self.refused = 0  # refused since the last accepted state
         self.refusal = ""  # why the last one was refused
@@ -153,7 +239,8 @@ class UdpDriver(Driver):
     def _send(self, force: float, enable: bool) -> None:
         self.cmd_seq += 1
         try:
-            self.sock.sendto(pack_command(self.cmd_seq, self.answer_ns, force * self.gain, enable), self.target)
+            packet = pack_command(self.cmd_seq, self.answer_ns, force * self.gain, enable, self.key)
+            self.sock.sendto(packet, self.target)
         except OSError:
             self.counters["send_errors"] = self.counters.get("send_errors", 0) + 1
 
@@ -181,7 +268,10 @@ class UdpDriver(Driver):
             if sender != self.target:
                 self._refuse("foreign", f"a datagram from {sender[0]}:{sender[1]}, not the target")
                 continue
-            packet = unpack_state(data)
+            packet = unpack_state(data, self.key)
+            if packet is False:
+                self._refuse("unauthenticated", "a datagram without a valid authentication tag (udp_key_file)")
+                continue
             if packet is None:
                 self.counters["malformed"] += 1
                 continue
