@@ -574,8 +574,8 @@ def sweep_tables(doc: dict) -> str:
 
     console = Console(file=io.StringIO(), width=120)
     for name, body in doc["sets"].items():
-        n = len(body["cases"])
-        title = f"{name}: {n} case{'s' if n != 1 else ''}"
+        n, failed = len(body["cases"]), len(body["summary"].get("failed", []))
+        title = f"{name}: {n} case{'s' if n != 1 else ''}" + (f", {failed} failed (not in the table)" if failed else "")
         if body["description"]:
             title += f" ({body['description']})"
         table = Table(title=title)

@@ -53,7 +53,7 @@ def test_a_diverged_case_is_a_failed_case_with_its_reason_never_a_row(tmp_path, 
     )
     assert cli.main(["sweep", str(spec), "--workers", "1", "--quiet", "--out", str(tmp_path / "o")]) == 1
     captured = capsys.readouterr()
-    assert "1 of 3 cases" in captured.out
+    assert "1 of 3 cases" in captured.out and "s: 3 cases, 2 failed (not in the table)" in captured.out
     for name in ("light", "stiff"):
         assert f"s / {name} failed: SimulationDiverged: the closed-loop run diverged: x1 is not finite" in captured.err
     doc = json.loads((tmp_path / "o" / "sweep.json").read_text())
