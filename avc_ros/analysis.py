@@ -257,6 +257,7 @@ FAULT_COUNTS = (
     ("second_plant_diagnostics", "diagnostics_sources", "sources of the plant's diagnostics (one expected)"),
     ("foreign_states", "driver_foreign", "udp datagrams from another sender than the target"),
     ("implausible_states", "driver_implausible", "udp states refused as implausible (spoofed or corrupted)"),
+    ("unauthenticated_states", "driver_unauthenticated", "udp states refused without a valid tag (udp_key_file)"),
 )
 
 

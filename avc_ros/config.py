@@ -114,7 +114,12 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "velocity_from_positions": Param(False, "velocities differenced from measured positions, as on the ECP"),
         "velocity_filter_cutoff": Param(0.0, "low-pass corner on differenced velocity (Hz); 0 = none", "nonnegative"),
         "noise_seed": Param(0, "seed of the position noise", "nonnegative"),
-        "duration": Param(0.0, "simulated time after which the plant node ends the run (s); 0 = never", "nonnegative"),
+        "duration": Param(
+            0.0,
+            "simulated time after which the plant node ends the run (s); 0 = never; at most the stamps' range",
+            "nonnegative",
+            high=ifc.MAX_STAMP_TIME,
+        ),
         "command_timeout": Param(
             0.01,
             "realtime: a command older than this (s of sample time) is stale and zero force is applied",
@@ -367,6 +372,18 @@ def _other_plugin_param(section: str, key: str, where: str) -> Param | None:
     return None
 
 
+def _check_syntax(section: str, key: str, value: Any, where: str) -> None:
+    """A text parameter with a syntax of its own is read as its node reads it, when it is set: a bad one is a
+    ConfigError naming ``where`` (the file or the --set item), before any node starts."""
+    if (section, key) == ("live_node", "rate_limits") and value.strip():
+        from .live import LiveError, parse_rate_limits
+
+        try:
+            parse_rate_limits(value, where)
+        except LiveError as e:
+            raise ConfigError(str(e)) from None
+
+
 class Config:
     """Effective parameters of every section, with where each override came from."""
 
@@ -417,6 +434,7 @@ class Config:
             check_value(other, f"{section}.{key}", value, where)  # checked, but not this plug-in's: not kept
             return
         value = check_value(spec, f"{section}.{key}", value, where)
+        _check_syntax(section, key, value, where)
         if PLUGINS.get(section) == key and value != self.values[section][key]:
             self._select(section, value, where)
         self.values[section][key] = value
@@ -514,6 +532,19 @@ def _is_text(section: str, key: str) -> bool:
     return bool(specs) and all(spec.kind is str for spec in specs)
 
 
+def override_value(name: str, raw: str):
+    """The value of ``--set NAME=RAW``, read as YAML (text that is not YAML stays text). A value nested too
+    deeply for the parser (thousands of brackets) is a ConfigError naming the parameter, not a RecursionError."""
+    if not raw.strip():
+        return raw
+    try:
+        return yaml.safe_load(raw)
+    except yaml.YAMLError:
+        return raw
+    except RecursionError:
+        raise ConfigError(f"--set {name}=...: the value is nested too deeply to read ({len(raw)} characters)") from None
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
     """Read a ROS 2 parameter file (or only the defaults) and apply ``NODE.PARAM=VALUE`` overrides."""
     cfg = Config(str(path) if path else "<defaults>")
@@ -546,10 +577,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
             raise ConfigError(
                 f"--set {item!r}: expected NODE.PARAM=VALUE, for example plant_node.disturbance_phase=0.5"
             )
-        try:
-            value = yaml.safe_load(raw) if raw.strip() else raw
-        except yaml.YAMLError:
-            value = raw
+        value = override_value(name, raw)
         if not isinstance(value, str) and _is_text(section, key):  # cpu_affinity=1 means the text "1"
             value = raw
         entries.append((section, key, value, f"--set {item}"))

@@ -420,6 +420,216 @@ def recorder_stalled() -> None:
         status == 3 and missed > 0 and gaps.get("/avc/state") == missed)  # fmt: skip
 
 
+def _cli_lines(args: list[str]) -> tuple[int, list[str], float]:
+    """``avc ARGS`` in this process: (exit status, its stderr lines, wall time in s)."""
+    from avc_ros import cli
+
+    err = io.StringIO()
+    start = time.monotonic()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        status = cli.main(args)
+    return status, err.getvalue().strip().splitlines(), time.monotonic() - start
+
+
+def sweep_bounds() -> None:
+    """30.7: a sweep of 1e12 cases is refused; diverged cases fail with their reason, never as rows."""
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "huge.yaml"
+        values = ", ".join(str(10.0 + i / 10) for i in range(1000))
+        spec.write_text("sets:\n  big:\n    grid:\n" + "".join(f"      plant_node.{k}: [{values}]\n" for k in
+                                                              ("m1", "k1", "c1", "k2")))  # fmt: skip
+        status, lines, wall = _cli_lines(["sweep", str(spec), "--out", str(Path(tmp) / "o")])
+        row("sweep grid of 1e12 cases (30.7)", "one line, exit 2, at once",
+            f"exit {status} in {wall:.1f} s: {lines[-1].split(': ', 3)[-1] if lines else ''}",
+            status == 2 and len(lines) == 1 and wall < 30)  # fmt: skip
+        spec.write_text("duration: 0.5\nsets:\n  s:\n    cases:\n      - name: healthy\n      - name: light\n"
+                        "        set: {plant_node.m1: 1.0e-12}\n      - name: stiff\n"
+                        "        set: {plant_node.k1: 1.0e12}\n")  # fmt: skip
+        status, lines, _ = _cli_lines(["sweep", str(spec), "--workers", "1", "--quiet", "--out", str(Path(tmp) / "o")])
+        doc = json.loads((Path(tmp) / "o" / "sweep.json").read_text())
+        summary = doc["sets"]["s"]["summary"]
+        worst = {r["worst_case"] for k, r in summary.items() if k != "failed"}
+        row("sweep cases m1 = 1e-12, k1 = 1e12 (30.7)", "failed cases with the reason; exit 1; not in the table",
+            f"exit {status}; failed {summary.get('failed')}; worst cases {sorted(map(str, worst))}",
+            status == 1 and summary.get("failed") == ["light", "stiff"] and worst <= {"healthy", None})  # fmt: skip
+        status, lines, _ = _cli_lines(["sim", "--duration", "0.2", "--set", "plant_node.m1=1e-12",
+                                       "--out", str(Path(tmp) / "sim")])  # fmt: skip
+        row("avc sim --set plant_node.m1=1e-12 (30.7)", "one line, exit 1, no metrics",
+            f"exit {status}: {lines[-1][:90] if lines else ''}...",
+            status == 1 and len(lines) == 1 and not (Path(tmp) / "sim" / "metrics.json").exists())  # fmt: skip
+
+
+def scheduler_not_dask() -> None:
+    """30.10: --scheduler at an HTTP server ends with one line within the connection timeout."""
+    import http.server
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    result: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "one.yaml"
+        spec.write_text("duration: 0.2\nsets:\n  one: {}\n")
+        args = ["sweep", str(spec), "--scheduler", f"tcp://127.0.0.1:{server.server_address[1]}", "--out", tmp]
+        runner = threading.Thread(target=lambda: result.update(out=_cli_lines(args)), daemon=True)
+        runner.start()
+        runner.join(60)
+    server.shutdown()
+    server.server_close()
+    status, lines, wall = result.get("out", (None, [], 60.0))
+    row("avc sweep --scheduler at an HTTP server (30.10)", "one line, exit 2, within the 10 s timeout",
+        f"exit {status} in {wall:.1f} s: {lines[-1].split(': ', 3)[-1] if lines else 'still waiting'}",
+        status == 2 and len(lines) == 1 and wall < 30)  # fmt: skip
+
+
+def durations() -> None:
+    """30.11: durations past the stamps' range, or past the memory of an offline run, are refused at once."""
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, args in (
+            ("avc sim --duration 3e9", ["sim", "--duration", "3e9"]),
+            ("avc run --duration 3e9", ["run", "--duration", "3e9"]),
+            ("avc sim --duration 1e8", ["sim", "--duration", "1e8"]),
+        ):
+            status, lines, wall = _cli_lines([*args, "--out", str(Path(tmp) / "o")])
+            said = lines[-1].split(": ", 2)[-1] if lines else ""
+            row(f"{label} (30.11)", "one line, exit 2, at once", f"exit {status} in {wall:.1f} s: {said}",
+                status == 2 and len(lines) == 1 and wall < 30)  # fmt: skip
+
+
+def deep_set() -> None:
+    """30.15: a --set value nested 3000 deep is one line, not a RecursionError."""
+    deep = "[" * 3000 + "]" * 3000
+    with tempfile.TemporaryDirectory() as tmp:
+        status, lines, _ = _cli_lines(["sim", "--set", f"plant_node.m1={deep}", "--out", tmp])
+    row("--set value nested 3000 deep (30.15)", "one line, exit 2",
+        f"exit {status}: {lines[-1].split(': ', 2)[-1] if lines else ''}", status == 2 and len(lines) == 1)  # fmt: skip
+
+
+def _avc(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "avc_ros.cli", *args], capture_output=True, text=True, env=env(),
+                          cwd=ROOT, timeout=600)  # fmt: skip
+
+
+def live_set() -> None:
+    """30.12: --set live_node.* reaches the live node of avc run --live; a bad value is refused first."""
+    from avc_ros import bag
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out"
+        r = _avc("run", "--duration", "0.5", "--out", str(out), "--live", "--live-port", "0",
+                 "--set", "live_node.rate_limits=/avc/state=10")  # fmt: skip
+        diag = {}
+        with contextlib.suppress(Exception):
+            for m in bag.read_recording(out / "bag").decode("/diagnostics"):
+                for status in m.status:
+                    if status.name == "avc_ros: live_node":
+                        diag = {kv.key: kv.value for kv in status.values}
+        limited = int(diag.get("rate_limited /avc/state", 0))
+        passed = int(diag.get("forwarded /avc/state", 0)) + int(diag.get("unsubscribed /avc/state", 0))
+        row("avc run --live --set live_node.rate_limits=/avc/state=10 (30.12)", "the live node limits the state",
+            f"exit {r.returncode}; {passed} states passed, {limited} rate-limited",
+            r.returncode == 0 and limited > 0)  # fmt: skip
+        r = _avc("run", "--duration", "0.5", "--out", str(Path(tmp) / "bad"), "--live",
+                 "--set", "live_node.rate_limits=abc")  # fmt: skip
+        lines = r.stderr.strip().splitlines()
+        row("avc run --live --set live_node.rate_limits=abc (30.12)", "one line, exit 2, nothing started",
+            f"exit {r.returncode}: {lines[-1].split(': ', 2)[-1] if lines else ''}",
+            r.returncode == 2 and len(lines) == 1 and not (Path(tmp) / "bad" / "bag").exists())  # fmt: skip
+
+
+def startup_blame() -> None:
+    """30.14: a node that fails to start is named (not plant_node), exit 2 for a user's mistake."""
+    with tempfile.TemporaryDirectory() as tmp, socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = str(taken.getsockname()[1])
+        for label, args in (("--live on a busy port", ["--live", "--live-port", port]),
+                            ("--place identifier=nosuchns", ["--place", "identifier=nosuchns"])):  # fmt: skip
+            r = _avc("run", "--duration", "0.5", "--out", str(Path(tmp) / label.split()[0][2:]), *args)
+            lines = r.stderr.strip().splitlines()
+            said = lines[-1].split(": ", 2)[-1][:110] if lines else ""
+            row(f"avc run {label} (30.14)", "the failed node named, one line, exit 2", f"exit {r.returncode}: {said}",
+                r.returncode == 2 and len(lines) == 1 and "plant_node" not in r.stderr)  # fmt: skip
+
+
+def _udp_session(duration: float, *overrides: str, attack=None):
+    """The udp driver against the reference target (this process) for ``duration`` s of target time, the host
+    commanding 1 N on every state; ``attack(n, driver, target)`` after the n-th state: (samples, target stats)."""
+    host_port, port = free_ports()
+    p = plant("plant_node.driver=udp", COUNTS, f"plant_node.udp_local_port={host_port}",
+              f"plant_node.udp_target_port={port}", *overrides)  # fmt: skip
+    target = EcpTarget(p, port, host_port)
+    d = udp.UdpDriver()
+    d.configure(p)
+    runner = threading.Thread(target=target.run, args=(duration,), daemon=True)
+    runner.start()
+    samples = []
+    try:
+        d.activate()
+        deadline = time.monotonic() + 30 * duration + 10
+        while runner.is_alive() and time.monotonic() < deadline:
+            s = d.read(0.05)
+            if s is not None:
+                samples.append(s)
+                if attack is not None:
+                    attack(len(samples), d, target)
+                d.write(1.0)
+    finally:
+        runner.join(10)
+        d.shutdown()
+    return samples, target.stats
+
+
+def udp_forged_source() -> None:
+    """30.8: commands from the host's own address and port (a source forger): a sequence jump is refused, and with
+    udp_key_file no forged command is obeyed; the cost of the tags."""
+    import statistics
+
+    def jump(n, d, target):
+        if n == 100:
+            d.sock.sendto(udp.pack_command(d.cmd_seq + 100_000, d.answer_ns, 50.0), d.target)
+
+    samples, st = _udp_session(0.5, attack=jump)
+    host = sum(s.applied == 1.0 for s in samples[110:]) / max(1, len(samples[110:]))
+    row("forged command seq +100,000 from the host's address (30.8)", "refused; the host keeps driving",
+        f"ahead {st.ahead_commands}, stale {st.stale_commands}; host's 1 N on {host:.0%} of later samples",
+        st.ahead_commands == 1 and st.stale_commands == 0 and host > 0.5)  # fmt: skip
+
+    def forge(n, d, target):
+        if n >= 100:
+            d.sock.sendto(udp.pack_command(d.cmd_seq + 3, d.answer_ns, 50.0), d.target)
+
+    plain, _ = _udp_session(0.5, attack=forge)
+    with tempfile.TemporaryDirectory() as tmp:
+        key = Path(tmp) / "key"
+        key.write_text("0123456789abcdef0123456789abcdef\n")
+        keyed, st = _udp_session(0.5, f"plant_node.udp_key_file={key}", attack=forge)
+    bad = [sum(s.applied == 50.0 for s in run) for run in (plain, keyed)]
+    row("forged 50 N commands from the host's address (30.8)", "with udp_key_file: none obeyed",
+        f"at 50 N: {bad[0]} samples without a key, {bad[1]} with one ({st.unauthenticated_commands} refused)",
+        bad[1] == 0 and st.unauthenticated_commands > 0)  # fmt: skip
+    k = b"0123456789abcdef0123456789abcdef"
+    state, tagged = udp.pack_state(5, 884_000, 1, 2, 1.0, 3), udp.pack_state(5, 884_000, 1, 2, 1.0, 3, key=k)
+
+    def cost(f, n=20_000):
+        runs = []
+        for _ in range(5):
+            t = time.perf_counter()
+            for i in range(n):
+                f(i)
+            runs.append((time.perf_counter() - t) / n * 1e6)
+        return statistics.median(runs)
+
+    plain_us = cost(lambda i: udp.pack_command(i, i, 1.0)), cost(lambda i: udp.unpack_state(state))
+    tag_us = cost(lambda i: udp.pack_command(i, i, 1.0, key=k)), cost(lambda i: udp.unpack_state(tagged, k))
+    row("HMAC-SHA256 tags per packet (30.8)", "well below the 884 us sample period",
+        f"command {plain_us[0]:.2f} -> {tag_us[0]:.2f} us, state {plain_us[1]:.2f} -> {tag_us[1]:.2f} us (median of 5)",
+        tag_us[0] + tag_us[1] < 88.4)  # fmt: skip
+
+
 def graph_attack() -> None:
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -665,6 +875,8 @@ def main() -> int:
     runtime_limits()
     for attack in (analysis_chunk_crc, split_bag, fifo_bag, huge_value, full_disk):  # issue 30, bags, recorder
         attack()
+    for attack in (sweep_bounds, scheduler_not_dask, durations, deep_set, udp_forged_source):  # issue 30, CLI, UDP
+        attack()
     if args.graph:
         graph_attack()
         rogue_state_publisher()
@@ -672,6 +884,8 @@ def main() -> int:
         foreign_transitions()
         rogue_recorded()
         recorder_stalled()
+        live_set()
+        startup_blame()
     if args.conformance:
         conformance_runs(args.conformance)
     width = max(len(r[0]) for r in ROWS)
