@@ -52,6 +52,15 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _figures_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--figures",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write the PNG figures (default: yes; --no-figures for scripted use: the metrics only)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="avc", description="Active vibration control with on-line algebraic identification."
@@ -60,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="offline closed-loop simulation of section 6 (Fig. 4)")
     _common(p)
     p.add_argument("--duration", type=float, default=20.0, metavar="S", help="simulated time in s (default 20)")
+    _figures_option(p)
     p.set_defaults(func=cmd_sim, out_default="results/sim")
     p = sub.add_parser("run", help="section 6 through the node graph: plant, identifier, controller, recorder")
     _common(p)
@@ -67,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=20.0, metavar="S", help="simulated time in s (default 20)")
     p.add_argument("--bag", metavar="DIR", help="bag directory to record (default: OUT/bag)")
     p.add_argument("--timeout", type=float, metavar="S", help="give up after this much wall time (default: generous)")
+    _figures_option(p)
     p.add_argument(
         "--layout",
         choices=("composed", "processes"),
@@ -95,9 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
     p.add_argument("--out", metavar="DIR", help="output directory (default: results/analyze)")
     p.add_argument("--params-file", metavar="F", help="parameters to assume when the bag has none stored")
-    p.add_argument(
-        "--figures", action=argparse.BooleanOptionalAction, default=True, help="write the PNG figures (default: yes)"
-    )
+    _figures_option(p)
     p.set_defaults(func=cmd_analyze, out_default="results/analyze")
     p = sub.add_parser("replay", help="publish a recording's messages with their recorded timing")
     p.add_argument("bag", metavar="BAG", help="bag directory or .mcap file")
@@ -245,8 +254,6 @@ def _progress(quiet: bool, label: str):
 
 
 def cmd_sim(args) -> int:
-    from . import plotting
-
     _positive(args.duration, "--duration")
     cfg = load_config(args.params_file, args.set)
     check_duration(args.duration, "--duration", cfg.section("plant_node")["sample_period"])
@@ -264,12 +271,17 @@ def cmd_sim(args) -> int:
     with writing(out / "timeseries.npz"):
         np.savez_compressed(out / "timeseries.npz", **series)
     write_metrics(out / "metrics.json", metrics)
+    print_table("avc sim: section 6 scenario", metrics)  # the answer first, the figures after it
+    if not args.figures:
+        print(f"wrote {out}/metrics.json, timeseries.npz")
+        return 0
+    from . import plotting  # matplotlib: only when there are figures to draw
+
     omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
     plotting.figure4(series, out / "fig4.png", omega, amp)
     plotting.identification_error(
         series, out / "identification_error.png", omega, amp, cfg.section("identifier_node").get("start_time", 0.0)
     )
-    print_table("avc sim: section 6 scenario", metrics)
     print(f"wrote {out}/metrics.json, timeseries.npz, fig4.png, identification_error.png")
     return 0
 
@@ -319,7 +331,7 @@ def cmd_run(args) -> int:
         "layout": run.layout,
         "domain_id": run.domain_id,
     }
-    metrics = _analyze(bag_path, out, extra=extra, sent=run.sent)
+    metrics = _analyze(bag_path, out, extra=extra, sent=run.sent, figures=args.figures)
     gaps = metrics.get("recording_gaps")
     if gaps:
         lost = ", ".join(f"{topic} {n}" for topic, n in gaps.items())

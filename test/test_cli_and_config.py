@@ -195,3 +195,12 @@ def test_a_set_override_of_a_text_parameter_keeps_the_text_as_typed():
     assert "cpu_affinity: '1'" in params_file_text(cfg, ("loop_container",))  # quoted for the nodes
     with pytest.raises(ConfigError, match=r"--set plant_node.disturbance_phase=abc: .*expected a number"):
         load_config(None, ["plant_node.disturbance_phase=abc"])
+
+
+def test_sim_without_figures_writes_the_metrics_and_no_figure(tmp_path, capsys):
+    from avc_ros.cli import main
+
+    assert main(["sim", "--duration", "0.2", "--quiet", "--no-figures", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "metrics.json").is_file() and (tmp_path / "timeseries.npz").is_file()
+    assert not list(tmp_path.glob("*.png"))
+    assert "omega_rel_err" in capsys.readouterr().out

@@ -83,9 +83,11 @@ def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
 
 @pytest.mark.graph
 def test_realtime_mode_ticks_at_the_sample_rate(tmp_path):
-    r = avc("run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path), timeout=120)
+    """(With --no-figures, as a script would run it: the metrics and no figure.)"""
+    r = avc("run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path), "--no-figures", timeout=120)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert completed_run(r.returncode, tmp_path), r.stderr
+    assert not list(tmp_path.glob("*.png")) and "omega_rel_err" in r.stdout
     # the plant keeps the wall-clock rate whatever the other nodes do
     assert m["achieved_rate_hz"] == pytest.approx(1 / 0.000884, rel=0.03)
     assert m["duration"] == pytest.approx(2.0, abs=0.001)
