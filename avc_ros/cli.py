@@ -154,9 +154,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="take commands only from the configured host address (default) or from the first enabling sender",
     )
     p.set_defaults(func=cmd_ecp_target, out_default="results/ecp-target")
-    p = sub.add_parser("conformance", help="check a plant driver against the interface and the safety rules")
+    p = sub.add_parser(
+        "conformance", help="check a plant driver (or a disturbance estimator) against the interface and its rules"
+    )
     _common(p)
-    p.add_argument("--driver", required=True, metavar="NAME", help="sim, udp or a registered driver")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--driver", metavar="NAME", help="sim, udp or a registered driver")
+    which.add_argument(
+        "--estimator", metavar="NAME", help="algebraic, algebraic_ekf, ... or an estimator registered by a plug-in"
+    )
     p.add_argument(
         "--with-target",
         action="store_true",
@@ -539,6 +545,8 @@ def cmd_conformance(args) -> int:
     import subprocess
     import time
 
+    if args.estimator is not None:
+        return _estimator_conformance(args)
     from .conformance import run_checks
     from .drivers import available
     from .graph import graph_environment
@@ -547,7 +555,6 @@ def cmd_conformance(args) -> int:
     selected = [f"plant_node.driver={args.driver}"] if args.driver in available() else []
     cfg = load_config(args.params_file, [*args.set, *selected])
     plant = cfg.section("plant_node")
-    out = _out_dir(args)
     target = None
     if args.with_target:
         cmd = [sys.executable, "-m", "avc_ros.cli", "ecp-target", *shlex.split(args.target_args)]
@@ -567,20 +574,36 @@ def cmd_conformance(args) -> int:
         if target is not None:
             target.terminate()
             target.wait(timeout=10)
+    return _conformance_report(args, "driver", args.driver, checks)
+
+
+def _estimator_conformance(args) -> int:
+    from .core import scenario
+    from .core.estimator import available
+    from .estimator_conformance import run_estimator_checks
+
+    if args.estimator not in available():
+        raise UsageError(f"--estimator {args.estimator}: no such estimator (known: {', '.join(sorted(available()))})")
+    cfg = load_config(args.params_file, [*args.set, f"identifier_node.method={args.estimator}"])
+    section = cfg.section("identifier_node")
+    model = scenario.model_parameters(section)
+    checks = run_estimator_checks(args.estimator, model, section["sample_period"], section)
+    return _conformance_report(args, "estimator", args.estimator, checks)
+
+
+def _conformance_report(args, kind: str, name: str, checks) -> int:
+    """The checks' table, conformance.json, and exit status 1 if any failed."""
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"avc conformance: driver {args.driver}")
+    table = Table(title=f"avc conformance: {kind} {name}")
     for col in ("check", "result", "detail"):
         table.add_column(col)
     for chk in checks:
         table.add_row(chk.name, "pass" if chk.passed else "FAIL", chk.detail)
     Console(width=160).print(table)
     out = _out_dir(args)
-    report = {
-        "driver": args.driver,
-        "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in checks],
-    }
+    report = {kind: name, "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in checks]}
     with writing(out / "conformance.json"):
         (out / "conformance.json").write_text(json.dumps(report, indent=2) + "\n")
     failed = [c.name for c in checks if not c.passed]

@@ -47,6 +47,15 @@ class ToyEstimator(Estimator):
 
     def status(self):
         return EstimatorStatus(self.omega, 1.0, 0.0, True, "locked", HarmonicEstimate(self.omega, 1.0, 0.0, 0.0), 0)
+
+
+class BadStageEstimator(ToyEstimator):
+    """Reports a stage the estimate message has no number for."""
+
+    name = "bad_stage"
+
+    def status(self):
+        return EstimatorStatus(self.omega, 1.0, 0.0, True, "converged", None, 0)
 '''
 
 
@@ -61,6 +70,7 @@ def plugins(tmp_path, monkeypatch):
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: toy_avc\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text(
         "[avc_ros.drivers]\ntoy = toy_avc:ToyDriver\n\n[avc_ros.estimators]\ntoy = toy_avc:ToyEstimator\n"
+        "bad_stage = toy_avc:BadStageEstimator\n"
     )
     monkeypatch.syspath_prepend(str(site))
     return site
@@ -140,3 +150,30 @@ def test_the_core_defaults_are_the_schema_defaults():
         if arg.default is not inspect.Parameter.empty:
             key = names.get(arg.name, arg.name)
             assert arg.default == PARAMS[key].default == schema[key].default, key
+
+
+@pytest.mark.graph
+def test_an_estimator_whose_status_cannot_be_published_is_refused_at_start_in_one_line(plugins, tmp_path):
+    """A stage outside STAGES: the identifier node refuses the method before any sample (exit 2, one line), where
+    it raised on every sample before."""
+    from avc_ros.config import params_file_text
+
+    params = tmp_path / "params.yaml"
+    params.write_text(params_file_text(load_config(None, ["identifier_node.method=bad_stage"])))
+    e = env()
+    e["PYTHONPATH"] = f"{plugins}:{e.get('PYTHONPATH', '')}"
+    r = subprocess.run(
+        [sys.executable, "-m", "avc_ros.nodes.identifier_node", "--ros-args", "--params-file", str(params)],
+        capture_output=True, text=True, env=e, cwd=ROOT, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "method = 'bad_stage': its status is not publishable: stage 'converged' is not one of" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_avc_conformance_judges_a_third_party_estimator(plugins, tmp_path, capsys):
+    """The toy estimator claims F0 = 1 N at any time: publishable, but not the section 6 disturbance (2 N)."""
+    assert cli.main(["conformance", "--estimator", "toy", "--out", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL" in out and "F0 1 N (5.0e-01 off)" in out
+    assert "every status publishable" in out

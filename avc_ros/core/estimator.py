@@ -108,6 +108,24 @@ class EstimatorStatus(NamedTuple):
     restarts: int = 0
 
 
+def status_problem(status: EstimatorStatus) -> str:
+    """'' if ``status`` can be published as the estimate message (its numbers finite, its stage one of
+    :data:`STAGES`, its restarts a count, a latched estimate finite), else what is wrong with it. The identifier
+    node checks every status with it, and ``avc conformance --estimator`` each status of its runs."""
+    if status.stage not in STAGES:
+        return f"stage {status.stage!r} is not one of {', '.join(STAGES)}"
+    for name in ("omega", "amplitude", "phase"):
+        v = getattr(status, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return f"{name} = {v!r}"
+    if isinstance(status.restarts, bool) or not isinstance(status.restarts, int) or status.restarts < 0:
+        return f"restarts = {status.restarts!r}"
+    e = status.latched
+    if e is not None and not all(math.isfinite(v) for v in (e.omega, e.a, e.b, e.t_ref)):
+        return f"latched estimate {e}"
+    return ""
+
+
 class Estimator:
     """Base class of the disturbance estimators; subclasses implement ``update`` and ``status``.
 

@@ -60,6 +60,9 @@ class IdentifierNode(AvcNode):
             self.estimator = estimator.load(p["method"], scenario.model_parameters(p), p["sample_period"], p)
         except (ValueError, TypeError) as e:
             raise ConfigError(f"node identifier_node: method = {p['method']!r}: {e}") from None
+        why = estimator.status_problem(self.estimator.status())
+        if why:  # a plug-in whose status the estimate message cannot carry: refused before any sample
+            raise ConfigError(f"node identifier_node: method = {p['method']!r}: its status is not publishable: {why}")
         sub_qos, pub_qos = qos.subscription_qos(p["timing_mode"], critical=False), qos.publisher_qos()
         from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
@@ -79,7 +82,7 @@ class IdentifierNode(AvcNode):
         self.counts = dict(samples=0, rejected_states=0, duplicate_states=0, out_of_order_states=0)
         self.counts["restart_requests"] = 0
         self.counts["inactive_states"] = 0  # states marked as not actuating: not integrated / not answered
-        self.counts.update(ahead_states=0, rebased=0)
+        self.counts.update(ahead_states=0, rebased=0, unpublishable_statuses=0)
         self.rate = RateMeter()
         self.last_state_wall = None
         self.get_logger().info(f"identifier: method {p['method']}, h = {p['sample_period']} s")
@@ -117,7 +120,13 @@ class IdentifierNode(AvcNode):
         est = self.estimator
         f_e = est.feedforward(t)[0]  # from the estimate as it stood before this sample: what the controller uses
         est.update(t, meas, applied)
-        values = estimate_values(t, est.status())
+        status = est.status()
+        why = estimator.status_problem(status)
+        if why:  # never published as it is: no estimate for this sample (no feed-forward), counted and said
+            self.counts["unpublishable_statuses"] += 1
+            self.warn(self.get_logger().error, f"method {self.p['method']}: status not publishable ({why}); sent none")
+            status = estimator.EstimatorStatus()
+        values = estimate_values(t, status)
         self.cache = (self.estimate_shape.encode(0, 0, values), self.force_shape.encode(sec, nsec, (f_e,)))
         self.send(self.pub_estimate, self.cache[0])
         self.send(self.pub_fe, self.cache[1])

@@ -190,8 +190,12 @@ class PeerEstimator(Estimator):
         self.resets = 0
         self._start()
 
-    def _start(self) -> None:
-        self.recon.reset()
+    def _start(self, keep_signal: bool = False) -> None:
+        """A fresh start of the method and the fit; ``keep_signal``: the disturbance reconstruction goes on (a
+        requested restart with the plant in motion: reset, its filter started from rest while the carts were
+        not and the transient drew the notch away, to 96 rad/s for a 12 rad/s disturbance)."""
+        if not keep_signal:
+            self.recon.reset()
         self.fit.reset()
         self.omega = self.omega_initial
         self.valid = False
@@ -219,7 +223,7 @@ class PeerEstimator(Estimator):
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
         if self._restart_requested:
             self.restarts += 1
-            self._start()
+            self._start(keep_signal=True)
         if self._t_first is None:
             self._t_first = t
         elif t > self._t:
