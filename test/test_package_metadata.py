@@ -34,8 +34,9 @@ PIP_ONLY = {
 #: Python module -> the setup.py extra that installs it: optional at run time (the code says what to install when
 #: it is missing), so not an exec_depend; the tests use it, so it is pinned in requirements-dev.txt.
 OPTIONAL = {"distributed": "dask"}
-# the package, the test helpers, and the benchmarks (tests run their table functions on short runs)
-LOCAL = {"avc_ros", "helpers", "conftest"} | {p.stem for p in (ROOT / "bench").glob("*.py")}
+# the package, the test modules (helpers, conftest, and test modules whose fixtures others share), and the
+# benchmarks (tests run their table functions on short runs)
+LOCAL = {"avc_ros"} | {p.stem for p in (ROOT / "test").glob("*.py")} | {p.stem for p in (ROOT / "bench").glob("*.py")}
 
 
 def imported(paths) -> dict[str, str]:
