@@ -18,7 +18,7 @@ setup(
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
     install_requires=[
-        "setuptools", "numpy", "numba", "PyYAML", "matplotlib", "rich", "mcap", "rosbags", "zstandard", "lz4",
+        "setuptools", "numpy", "numba", "scipy", "PyYAML", "matplotlib", "rich", "mcap", "rosbags", "zstandard", "lz4",
         "foxglove-sdk",
     ],
     # avc sweep --scheduler ADDRESS: the cases on a Dask distributed cluster

@@ -8,6 +8,7 @@
     avc ecp-target     the reference real-time target (the simulated plant behind UDP)
     avc conformance    check a plant driver against the interface and the safety rules
     avc identify-msd   section 2: algebraic identification of m, c, k (Fig. 1)
+    avc identify-plant the 2-DOF model of the plant at hand (eq. 8), from an excitation run or a bag
     avc sweep FILE     a scenario library's cases in parallel: worst / median per set, JSON
 
 User mistakes (bad parameter files, bad --set values, unwritable output) end
@@ -156,6 +157,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("identify-msd", help="algebraic identification of m, c, k of section 2 (Fig. 1)")
     _common(p)
     p.set_defaults(func=cmd_identify_msd, out_default="results/identify-msd")
+    p = sub.add_parser("identify-plant", help="identify m1, m2, k1, k2, k1p, k2p, c1, c2 and the Coulomb forces")
+    _common(p)
+    p.add_argument("--driver", metavar="NAME", help="plant driver of the excitation run: sim, udp or a registered one")
+    p.add_argument("--duration", type=float, default=25.0, metavar="S", help="s of excitation (default 25)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), help="timing mode (default: the parameter file's)")
+    p.add_argument("--layout", choices=("composed", "processes"), help="as avc run's")
+    p.add_argument("--from-bag", metavar="BAG", help="identify from this recording instead of running the excitation")
+    p.set_defaults(func=cmd_identify_plant, out_default="results/identify-plant")
     return parser
 
 
@@ -622,6 +631,13 @@ def cmd_identify_msd(args) -> int:
     print_table("avc identify-msd: section 2 scenario", metrics)
     print(f"wrote {out}/metrics.json, timeseries.npz, fig1.png")
     return 0
+
+
+def cmd_identify_plant(args) -> int:
+    from .identify_plant import command
+
+    _positive(args.duration, "--duration")
+    return command(args, _out_dir(args))
 
 
 def main(argv=None) -> int:

@@ -52,6 +52,18 @@ def _model() -> dict[str, Param]:
     }
 
 
+def _losses(whose: str) -> dict[str, Param]:
+    """Viscous damping and Coulomb friction (:func:`avc_ros.core.plant.coulomb_force`) of ``whose`` model; a
+    ``/**`` section (e.g. the file ``avc identify-plant`` writes) sets the plant's, the identifier's and the
+    controller's at once."""
+    return {
+        "c1": Param(0.0, f"primary viscous damping of {whose} model (N s/m)", "nonnegative"),
+        "c2": Param(0.0, f"absorber (relative) viscous damping of {whose} model (N s/m)", "nonnegative"),
+        "coulomb1": Param(0.0, f"Coulomb friction of the primary cart on its slide, {whose} model (N)", "nonnegative"),
+        "coulomb2": Param(0.0, f"Coulomb friction of the absorber cart on its slide, {whose} model (N)", "nonnegative"),
+    }
+
+
 def _graph() -> dict[str, Param]:
     """Shared by the nodes of the graph (set them in the /** section)."""
     return {
@@ -102,8 +114,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **_sample_period(),
         **_force_limit(),
         **_actuation_delay(),
-        "c1": Param(0.0, "primary viscous damping of the simulated plant (N s/m)", "nonnegative"),
-        "c2": Param(0.0, "absorber (relative) viscous damping of the simulated plant (N s/m)", "nonnegative"),
+        **_losses("the simulated plant's"),
         "disturbance_amplitude": Param(2.0, "F0 of f = F0 sin(omega t + phase) (N), section 6", "nonnegative"),
         "disturbance_frequency": Param(12.0, "omega of the disturbance (rad/s), section 6", "nonnegative"),
         "disturbance_phase": Param(0.0, "phase of the disturbance at t = 0 (rad)"),
@@ -158,6 +169,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
     },
     "identifier_node": {
         **_model(),
+        **_losses("the identifier's"),
         **_graph(),
         **_sample_period(),
         "method": Param(
@@ -173,6 +185,7 @@ SCHEMA: dict[str, dict[str, Param]] = {
     },
     "controller_node": {
         **_model(),
+        **_losses("the controller's"),
         **_graph(),
         **_sample_period(),
         **_force_limit(),
@@ -180,9 +193,10 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "scheme": Param(
             "chapter",
             "control law: chapter (eq. 23, certainty equivalence with the latched estimate) or robust "
-            "(disturbance observers on both carts, velocities from positions; issue 11)",
+            "(disturbance observers on both carts, velocities from positions; issue 11) or excitation (the "
+            "identification signal of avc identify-plant: no tracking, no feed-forward)",
             "",
-            ("chapter", "robust"),
+            ("chapter", "robust", "excitation"),
         ),
         "zeta": Param(0.7071, "damping ratio of the tracking-error poles, section 6", "positive"),
         "omega_n": Param(10.0, "natural frequency of the tracking-error poles (rad/s), section 6", "positive"),

@@ -137,7 +137,8 @@ def build_loop(case: dict, model):
 
 
 def run_case(case: dict) -> dict:
-    """One run: case = {variant, plant (overrides), duration}; the true plant may differ from the model."""
+    """One run: case = {variant, plant (overrides), duration, model (optional, default Table 1: the parameters of
+    TwoDofParameters the estimator and the law assume)}; the true plant may differ from the model."""
     from avc_ros.core import scenario as sc
     from avc_ros.core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
     from avc_ros.core.plant import TwoDofParameters
@@ -146,7 +147,7 @@ def run_case(case: dict) -> dict:
 
     plant_sec = {**PLANT_DEFAULTS, **NOMINAL, **case.get("plant", {})}
     duration = case.get("duration", 20.0)
-    model = TwoDofParameters(**NOMINAL)
+    model = TwoDofParameters(**case.get("model", NOMINAL))
     traj = BezierTrajectory(0.01, 5.0, 10.0)
     plant = sc.build_plant(plant_sec)
     sensor = sc.build_sensor(plant_sec)

@@ -24,6 +24,8 @@
   ros__parameters:
     c1: 0.0                          # primary viscous damping of the simulated plant, N s/m
     c2: 0.0                          # absorber (relative) viscous damping, N s/m
+    coulomb1: 0.0                    # Coulomb friction of the primary cart on its slide, N (F tanh(v / 1 mm/s))
+    coulomb2: 0.0                    # Coulomb friction of the absorber cart on its slide, N
     disturbance_amplitude: 2.0       # F0, N (section 6: f = 2 sin(12 t))
     disturbance_frequency: 12.0      # omega, rad/s
     disturbance_phase: 0.0           # rad, f = F0 sin(omega t + phase)

@@ -91,8 +91,10 @@ def test_package_xml_declares_exactly_what_is_imported():
     req, dev = requirements("requirements.txt"), requirements("requirements-dev.txt")
     assert set(run_pip) <= req, f"pip-only runtime libraries missing from requirements.txt: {run_pip}"
     assert set(test_pip) <= dev, f"pip-only test libraries missing from requirements-dev.txt: {test_pip}"
-    assert not (set(test_pip) | {"scipy"}) & req, "test-only libraries belong in requirements-dev.txt"
-    assert "scipy" in dev
+    assert not set(test_pip) & req, "test-only libraries belong in requirements-dev.txt"
+    # scipy is a runtime dependency (avc identify-plant's fit), pinned with the others (a pip install of the
+    # package, which has no rosdep, needs it too)
+    assert "scipy" in req and "scipy" not in dev
     setup = (ROOT / "setup.py").read_text()
     for dist in run_pip:
         assert f'"{dist}"' in setup, f"{dist} is imported at run time and missing from setup.py install_requires"

@@ -182,7 +182,7 @@ def _robust(section: dict, h: float) -> ControlLaw:
     )
 
 
-SCHEMES = ("chapter", "robust")
+SCHEMES = ("chapter", "robust", "excitation")
 
 
 def scheme_params(scheme: str) -> dict[str, Param]:
@@ -193,12 +193,17 @@ def scheme_params(scheme: str) -> dict[str, Param]:
         from .robust import PARAMS
 
         return dict(PARAMS)
+    if scheme == "excitation":
+        from .excitation import PARAMS as EXCITATION
+
+        return dict(EXCITATION)
     raise ConfigError(f"scheme = {scheme!r}: no such control law (known: {', '.join(SCHEMES)})")
 
 
 def build_law(section: dict, sample_period: float) -> ControlLaw:
     """The control law the controller section's ``scheme`` selects: ``chapter`` (eq. 23, certainty equivalence
-    with the latched estimate) or ``robust`` (:class:`~avc_ros.core.robust.RobustController`); with
+    with the latched estimate), ``robust`` (:class:`~avc_ros.core.robust.RobustController`) or ``excitation``
+    (:class:`~avc_ros.core.excitation.Excitation`, the signal of ``avc identify-plant``); with
     ``actuation_delay: 1`` the chapter's law wrapped in :class:`DelayCompensated`."""
     scheme = section["scheme"]
     delay = section.get("actuation_delay", 0)
@@ -213,4 +218,8 @@ def build_law(section: dict, sample_period: float) -> ControlLaw:
         return law
     if scheme == "robust":
         return _robust(section, sample_period)
+    if scheme == "excitation":
+        from .excitation import Excitation
+
+        return Excitation(section, sample_period)
     raise ConfigError(f"scheme = {scheme!r}: no such control law (known: {', '.join(SCHEMES)})")

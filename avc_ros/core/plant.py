@@ -19,7 +19,9 @@ class TwoDofParameters:
 
     ``c1`` damps the primary mass against ground and ``c2`` the relative motion
     of the absorber. The chapter designs with c1 ~ 0 and c2 = 0 (the defaults);
-    a simulated plant may add them to test robustness.
+    a simulated plant may add them to test robustness. ``coulomb1`` and ``coulomb2``
+    (N) are the Coulomb friction of each cart on its slide (:func:`coulomb_force`,
+    against the cart's own velocity), 0 by default.
     """
 
     m1: float = 10.0
@@ -30,6 +32,27 @@ class TwoDofParameters:
     k2p: float = 50.0
     c1: float = 0.0
     c2: float = 0.0
+    coulomb1: float = 0.0
+    coulomb2: float = 0.0
+
+
+#: m/s: the velocity scale of the smooth Coulomb friction model, F tanh(v / COULOMB_VELOCITY) (see
+#: :func:`coulomb_force`).
+COULOMB_VELOCITY = 1e-3
+
+
+def coulomb_force(amplitude: float, v: float) -> float:
+    """Coulomb (dry) friction of a cart on its slide (N): ``amplitude * tanh(v / COULOMB_VELOCITY)``.
+
+    A smooth model of the friction the chapter names (section 2.2: "Coulomb friction on the slides"): the
+    force opposes the cart's velocity v (m/s, against the ground) with the magnitude ``amplitude`` (N) once
+    |v| is a few mm/s, and goes through zero continuously, so that the fixed-step RK4 of :class:`TwoDofPlant`
+    stays accurate: its slope amplitude / (m COULOMB_VELOCITY) is within RK4's stability for the sample
+    periods and masses of the ECP (h amplitude / (m COULOMB_VELOCITY) = 0.95 for 1.5 N, 1.4 kg,
+    h = 0.000884 s; RK4 is stable to 2.78). It has no stiction: a cart at rest under a net force below
+    ``amplitude`` creeps at |v| < ~1 mm/s instead of sticking.
+    """
+    return amplitude * math.tanh(v / COULOMB_VELOCITY)
 
 
 def spring_force_phi(p: TwoDofParameters, x1: float, x2: float) -> float:
@@ -219,11 +242,18 @@ class TwoDofPlant:
         self.substeps = int(substeps)
 
     def accelerations(self, x1: float, v1: float, x2: float, v2: float, u: float, f: float) -> tuple[float, float]:
-        """x1'' and x2'' from eq. (8) for force u on m2 and disturbance f on m1, with the optional dampers."""
+        """x1'' and x2'' from eq. (8) for force u on m2 and disturbance f on m1, with the optional dampers and
+        Coulomb friction (:func:`coulomb_force`)."""
         p = self.p
         r = x2 - x1
         coupling = p.k2 * r + p.k2p * r * r * r + p.c2 * (v2 - v1)
-        return (coupling - p.k1 * x1 - p.k1p * x1 * x1 * x1 - p.c1 * v1 + f) / p.m1, (u - coupling) / p.m2
+        a1 = coupling - p.k1 * x1 - p.k1p * x1 * x1 * x1 - p.c1 * v1 + f
+        a2 = u - coupling
+        if p.coulomb1:
+            a1 -= p.coulomb1 * math.tanh(v1 / COULOMB_VELOCITY)
+        if p.coulomb2:
+            a2 -= p.coulomb2 * math.tanh(v2 / COULOMB_VELOCITY)
+        return a1 / p.m1, a2 / p.m2
 
     def step(self, u: float, h: float) -> CartState:
         """Advance by one sample period ``h`` (s) under the held force ``u`` (N)."""

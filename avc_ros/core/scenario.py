@@ -15,7 +15,7 @@ from .trajectory import BezierTrajectory
 
 
 def model_parameters(section: dict) -> TwoDofParameters:
-    """Table 1 values of a section (the plant's section may also carry damping)."""
+    """Table 1 values of a section, with the damping and Coulomb friction where the section has them."""
     return TwoDofParameters(
         m1=section["m1"],
         m2=section["m2"],
@@ -25,6 +25,8 @@ def model_parameters(section: dict) -> TwoDofParameters:
         k2p=section["k2p"],
         c1=section.get("c1", 0.0),
         c2=section.get("c2", 0.0),
+        coulomb1=section.get("coulomb1", 0.0),
+        coulomb2=section.get("coulomb2", 0.0),
     )
 
 
