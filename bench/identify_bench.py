@@ -14,9 +14,9 @@ alternative.
 
 Closed loop (unless --no-closed-loop): the robustness benchmark's nominal case (f = 2 sin 12 t, L* of eq. 24,
 20 s; bench/robustness_bench.py ``run_case``, variant ``default``) on the true plant, with the identified
-model and, for comparison, with Table 1's, scored by the steady tracking error and the attenuation of the true
-x1 (exact sensing, and encoders with velocities from positions). Prints a table and writes the JSON with the
-command, the commit and the date.
+model and, for comparison, with the true one and with Table 1's, scored by the steady tracking error and the
+attenuation of the true x1 (exact sensing, and encoders with velocities from positions). Prints a table and
+writes the JSON with the command, the commit and the date.
 """
 
 from __future__ import annotations
@@ -45,7 +45,9 @@ TARGETS.update(k2p=(None, 0.10), c1=(0.05, 0.05), c2=(0.05, 0.05), coulomb1=(0.0
 CLOSED = {"exact": (5e-6, 60.0), "encoders": (25e-6, 50.0)}  # steady max true (m), attenuation (dB)
 
 
-def draw_plants(seed: int, n: int) -> list[dict]:
+def draw_plants(seed: int, n: int, coulomb_max: float = 1.5) -> list[dict]:
+    """n plants: Table 1 times U(0.7, 1.3), c1 ~ U(0, 3), c2 ~ U(0, 1.5) N s/m, each Coulomb force U(0,
+    coulomb_max) N (the issue's ranges with the default)."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
@@ -54,6 +56,8 @@ def draw_plants(seed: int, n: int) -> list[dict]:
         p = {k: float(v * rng.uniform(0.7, 1.3)) for k, v in TABLE1.items()}
         p.update(c1=float(rng.uniform(0, 3)), c2=float(rng.uniform(0, 1.5)))
         p.update(coulomb1=float(rng.uniform(0, 1.5)), coulomb2=float(rng.uniform(0, 1.5)))
+        if coulomb_max != 1.5:  # the same draw, the friction rescaled
+            p.update(coulomb1=p["coulomb1"] * coulomb_max / 1.5, coulomb2=p["coulomb2"] * coulomb_max / 1.5)
         out.append(p)
     return out
 
@@ -164,10 +168,11 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=25.0, help="s of excitation (plant time)")
     ap.add_argument("--no-closed-loop", action="store_true")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--coulomb-max", type=float, default=1.5, help="N, upper end of the Coulomb forces' draw")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     out = Path(args.out or ROOT / "bench" / "results" / f"identify_bench_{args.seed}.json")
-    plants = draw_plants(args.seed, args.plants)
+    plants = draw_plants(args.seed, args.plants, args.coulomb_max)
     jobs = [{"plant": p, "sensing": s, "duration": args.duration} for p in plants for s in ("exact", "encoders")]
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, min(2, args.workers))) as pool:
@@ -176,14 +181,13 @@ def main(argv=None) -> int:
             closed_jobs = []
             for r in results:
                 if "values" in r:
-                    closed_jobs.append({"plant": r["plant"], "sensing": r["sensing"], "model": r["values"]})
-                    closed_jobs.append({"plant": r["plant"], "sensing": r["sensing"],
-                                        "model": {**TABLE1, **{k: 0.0 for k in NAMES[6:]}}})  # fmt: skip
+                    for model in (r["values"], r["plant"], {**TABLE1, **{k: 0.0 for k in NAMES[6:]}}):
+                        closed_jobs.append({"plant": r["plant"], "sensing": r["sensing"], "model": model})
             closed = list(pool.map(closed_case, closed_jobs))
             it = iter(closed)
             for r in results:
                 if "values" in r:
-                    r["closed_identified"], r["closed_table1"] = next(it), next(it)
+                    r["closed_identified"], r["closed_true"], r["closed_table1"] = next(it), next(it), next(it)
     wall = time.perf_counter() - start
 
     print(f"identify_bench: seed {args.seed}, {len(plants)} plants, {args.duration} s excitation, {wall:.0f} s wall")
@@ -215,7 +219,7 @@ def main(argv=None) -> int:
               f"excitation {rs[0]['excitation_seconds']:.1f} s")  # fmt: skip
         if not args.no_closed_loop:
             lim_s, lim_a = CLOSED[sensing]
-            for which in ("closed_identified", "closed_table1"):
+            for which in ("closed_identified", "closed_true", "closed_table1"):
                 st = [r[which]["steady_true"] for r in rs]
                 at = [r[which]["attenuation_db_true"] for r in rs]
                 ok = all(s is not None and s <= lim_s for s in st) and all(a is not None and a >= lim_a for a in at)
@@ -225,6 +229,7 @@ def main(argv=None) -> int:
                 print(f"{which:18s} steady max true worst {_f(worst_st and worst_st * 1e6)} um (<= {lim_s * 1e6:g}), "
                       f"attenuation worst {_f(worst_at)} dB (>= {lim_a:g}): {'met' if ok else 'NOT met'}")  # fmt: skip
     doc = {
+        "coulomb_max": args.coulomb_max,
         "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]),
         "commit": _commit(),
         "date": datetime.date.today().isoformat(),

@@ -149,3 +149,41 @@ def test_excitation_travel_must_be_inside_the_limits(capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "excitation_x1_max = 0.06" in err[0] and "x1_limit" in err[0]
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.graph
+def test_identify_plant_through_the_node_graph_then_from_its_bag(tmp_path):
+    """avc identify-plant on the sim driver in lockstep (the node graph, recorded to a bag): the plant's values to
+    rounding; the same again from the bag (--from-bag); the identified file then drives avc sim."""
+    from helpers import avc
+
+    truth = {k: TRUE[k] for k in pid.NAMES}
+    sets = [a for k, v in truth.items() for a in ("--set", f"plant_node.{k}={v!r}")]
+    out = tmp_path / "graph"
+    r = avc("identify-plant", "--duration", "4", "--out", str(out), *sets, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads((out / "identification.json").read_text())
+    for k, v in truth.items():
+        got = doc["parameters"][k]["value"]
+        assert got == pytest.approx(v, rel=1e-8, abs=1e-9), (k, got)
+    assert doc["excitation_seconds"] == pytest.approx(4.0, abs=0.001)
+    again = tmp_path / "again"
+    r = avc("identify-plant", "--from-bag", str(out / "bag"), "--out", str(again), timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert json.loads((again / "identification.json").read_text())["parameters"] == doc["parameters"]
+    r = avc("sim", "--params-file", str(out / "identified.yaml"), "--duration", "0.3", "--out", str(tmp_path / "s"))
+    assert r.returncode == 0, r.stderr[-3000:]
+
+
+@pytest.mark.graph
+def test_a_bag_with_a_disturbance_is_refused_with_one_line(lockstep_run, tmp_path):
+    """The default avc run has f = 2 sin 12 t on the primary: not a record the identification can use."""
+    from helpers import avc
+
+    run_dir, run = lockstep_run
+    assert run.returncode == 0
+    r = avc("identify-plant", "--from-bag", str(run_dir / "bag"), "--out", str(tmp_path / "o"), timeout=120)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "refused" in lines[0] and "disturbance_amplitude = 2.0" in lines[0], lines
+    assert not (tmp_path / "o" / "identified.yaml").exists()
