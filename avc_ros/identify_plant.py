@@ -21,6 +21,9 @@ from .config import WILDCARD, Config, ConfigError, load_config
 from .core import plant_id
 from .core.plant_id import NAMES, Identification, IdentificationError, Record
 
+#: m: a fit residual above this is more than the ECP's encoder (1.3 um rms) or a lost packet's held force explain.
+RESIDUAL_WARNING = 20e-6
+
 __all__ = ["IdentificationError", "excitation_config", "excite_offline", "record_from_bag", "write_results"]
 
 
@@ -66,8 +69,9 @@ def excite_offline(cfg: Config, duration: float) -> tuple[Record, object]:
 
 def record_from_bag(path) -> tuple[Record, Config]:
     """The uniformly sampled record of a bag's loop states (positions and the applied force each reports) and
-    the run's configuration stored in it. A missing sample is NaN; the force over a missing sample's interval
-    is the command recorded for it, or the previous force."""
+    the run's configuration stored in it. A missing sample is NaN; the force over an interval whose state was
+    lost is the previous one (a target holds its newest command; the command recorded for that sample may not
+    be what it applied: in real time it applies the commands that have arrived)."""
     from . import bag
     from .analysis import config_of, load_series
 
@@ -87,11 +91,7 @@ def record_from_bag(path) -> tuple[Record, Config]:
     x1, x2, u = (np.full(n, math.nan) for _ in range(3))
     x1[k], x2[k] = series["x1"], series["x2"]
     u[k] = series["u_applied"]
-    if "u" in series:
-        cmd = np.full(n, math.nan)
-        cmd[k] = series["u"]
-        u = np.where(np.isfinite(u), u, cmd)
-    for i in range(1, n - 1):  # a force not known: the previous one held
+    for i in range(1, n - 1):  # a force not reported (its state lost): the previous one held, as a target does
         if not math.isfinite(u[i]):
             u[i] = u[i - 1] if math.isfinite(u[i - 1]) else 0.0
     if n > 1 and not math.isfinite(u[0]):
@@ -198,6 +198,10 @@ def command(args, out: Path, run_graph_fn=None) -> int:
         print(f"avc identify-plant: refused: {source}: {e}", file=sys.stderr)
         return EXIT_USAGE
     written = write_results(out, ident, rec, seconds, source)
+    if ident.residual_rms > RESIDUAL_WARNING:
+        print(f"avc identify-plant: WARNING: residual rms {ident.residual_rms * 1e6:.3g} um: more than the sensor "
+              "explains (ECP encoder: 1.3 um); a force outside eq. (8) acted (a disturbance, stiction, a "
+              "force applied late); see identification.png", file=sys.stderr)  # fmt: skip
     width = max(len(n) for n in NAMES)
     print(f"avc identify-plant: {seconds:.2f} s of excitation from {source}, residual rms "
           f"{ident.residual_rms * 1e6:.3g} um")  # fmt: skip

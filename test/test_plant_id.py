@@ -60,6 +60,23 @@ def test_exact_to_rounding_on_noise_free_data():
     assert ident.residual_rms < 1e-12
 
 
+def test_lost_samples_are_left_out_of_the_fit_and_bridged_in_the_algebraic_stage():
+    """1 % of the samples lost at random (as over UDP): the fit leaves them out and is still exact to rounding; the
+    algebraic stage bridges runs of up to GAP_FILL samples (a cubic spline) and gives what the complete record
+    gives."""
+    rec = _record(duration=10.0)
+    lost = np.random.default_rng(5).random(len(rec.x1)) < 0.01
+    lost[0] = False
+    assert pid.fill_gaps(np.where(lost, np.nan, rec.x1)) == pytest.approx(rec.x1, abs=1e-9)
+    gappy = pid.Record(rec.h, np.where(lost, np.nan, rec.x1), np.where(lost, np.nan, rec.x2), rec.u)
+    ident = pid.identify(gappy, 50.0)
+    for k, e in _errors(ident.values, TRUE).items():
+        assert abs(e) < 1e-8, (k, e)
+    bridged, complete = pid.algebraic_estimate(gappy), pid.algebraic_estimate(rec)
+    for k in ("m1", "m2", "k1", "k2"):
+        assert bridged[k] == pytest.approx(complete[k], rel=1e-8), k  # a straight line: 7e-7
+
+
 def test_friction_and_cubic_springs_with_encoders_within_the_targets():
     rec = _record([f"plant_node.encoder_counts_per_meter={ECP}"])
     assert rec.seconds <= 30.0

@@ -17,7 +17,8 @@ I_N[(t - t0)^n (.)], which is the integral of (.) against the kernel (t - sigma)
 I[K x''] = I[K'' x], I[K x'] = -I[K' x] (the unknown initial conditions drop out, as in eq. 3). Each window
 gives one linear equation in theta per cart, eq. (6); the equations of many windows (starting times t0
 sliding along the record) are solved in least squares, the absorber's first (its right-hand side is
-I[K u]), then the primary's (the coupling terms known). The only other use of the measurement is the sign
+I[K u]), then the primary's (the coupling terms known); a run of up to :data:`GAP_FILL` lost samples is
+interpolated (:func:`fill_gaps`), a window with a longer one left out. The only other use of the measurement is the sign
 of each cart's velocity for the Coulomb term (the sign of a position change over +-10 samples, 0 where the
 change is below 10 um).
 
@@ -58,6 +59,9 @@ REFUSE.update(k2p=("rel", 0.5), c1=("abs", 0.5), c2=("abs", 0.5), coulomb1=("abs
 ALG_POWER = 3
 ALG_WINDOW = 1.5
 ALG_STRIDE = 0.25
+#: Samples: a run of lost samples this short is interpolated (a cubic spline) for the algebraic stage (the
+#: output-error fit leaves every lost sample out).
+GAP_FILL = 10
 
 
 class IdentificationError(Exception):
@@ -169,6 +173,28 @@ def _kernel_weights(m: int, h: float, n: int = ALG_POWER):
     return k0, k1, k2, held
 
 
+def fill_gaps(x: np.ndarray, longest: int = GAP_FILL) -> np.ndarray:
+    """``x`` with runs of at most ``longest`` missing samples (NaN, a lost packet) interpolated by the cubic
+    spline through the present samples (error O(h^4), where a straight line's h^2 x'' / 8 reaches 1.2 um, a
+    quarter of the ECP's encoder step, in the excitation run); longer runs stay NaN."""
+    from scipy.interpolate import CubicSpline
+
+    x = np.array(x, dtype=float)
+    bad = ~np.isfinite(x)
+    if not bad.any() or bad.sum() > len(x) - 4:
+        return x
+    idx = np.arange(len(x))
+    filled = x.copy()
+    filled[bad] = CubicSpline(idx[~bad], x[~bad])(idx[bad])
+    # the length of the run each missing sample belongs to
+    edges = np.diff(np.concatenate(([0], bad.astype(np.int8), [0])))
+    starts, ends = np.where(edges == 1)[0], np.where(edges == -1)[0]
+    for a, b in zip(starts, ends, strict=True):
+        if b - a <= longest and a > 0 and b < len(x):
+            x[a:b] = filled[a:b]
+    return x
+
+
 def velocity_sign(x: np.ndarray, half: int = 10, threshold: float = 1e-5) -> np.ndarray:
     """sign(x') from the change of x over +-``half`` samples; 0 where the change is below ``threshold`` (m) or
     unknown."""
@@ -187,14 +213,14 @@ def algebraic_estimate(rec: Record, window: float = ALG_WINDOW, stride: float = 
     if n < m:
         raise IdentificationError(f"the record is {rec.seconds:.2f} s long; identification needs at least {window} s")
     k0, k1, k2, held = _kernel_weights(m, h)
-    x1, x2, u = rec.x1, rec.x2, np.nan_to_num(rec.u)
+    x1, x2, u = fill_gaps(rec.x1), fill_gaps(rec.x2), np.nan_to_num(rec.u)
     r = x2 - x1
     s1, s2 = velocity_sign(x1), velocity_sign(x2)
     rows1, rows2, rhs2 = [], [], []
     for a in range(0, n - m + 1, step):
         sl = slice(a, a + m)
         if not (np.all(np.isfinite(x1[sl])) and np.all(np.isfinite(x2[sl]))):
-            continue  # a window with a missing sample is left out
+            continue  # a window with a gap longer than GAP_FILL is left out
         X1, X2, R = x1[sl], x2[sl], r[sl]
         rows2.append([k2 @ X2, -(k1 @ R), k0 @ R, k0 @ R**3, k0 @ s2[sl]])
         rhs2.append(held @ u[sl])
