@@ -10,7 +10,8 @@ counts/m), from the excitation run in the core loop (what the lockstep graph com
 Reported per parameter: the worst error over the plants (relative for m, k, k1p, k2p; absolute for c and the
 Coulomb forces) and the worst ratio |error| / std. Compared on the same records: ``lsq_diff``, a least-squares
 fit of eq. (8) on positions differentiated twice (central differences, 5-sample moving average), the common
-alternative.
+alternative; and on the same plants ``ecp_manual``, the ECP manual's procedure (:func:`ecp_manual`: free
+oscillations with the other cart clamped, with and without brass weights, periods and log decrement).
 
 Closed loop (unless --no-closed-loop): the robustness benchmark's nominal case (f = 2 sin 12 t, L* of eq. 24,
 20 s; bench/robustness_bench.py ``run_case``, variant ``default``) on the true plant, with the identified
@@ -93,6 +94,69 @@ def lsq_diff(rec) -> dict:
     return {k: float(v) for k, v in vals.items()}
 
 
+def _free_oscillation(p: dict, cart: int, added: float, cpm: float, h: float = 0.000884, x0: float = 0.02):
+    """(natural frequency rad/s, damping ratio) of one cart released from x0 (m) with the other clamped and
+    ``added`` kg on it, from the measured positions (encoder ``cpm`` counts/m, 0 = exact): the period of the
+    zero crossings and the log decrement of the peaks over up to 5 cycles, as the ECP manual does."""
+    import numpy as np
+
+    from avc_ros.core.plant import TwoDofParameters, TwoDofPlant
+
+    q = dict(p)
+    big = 1e12  # a clamped cart: its mass so large that it does not move
+    if cart == 1:
+        q.update(m1=p["m1"] + added, m2=big)
+        state = (x0, 0.0, 0.0, 0.0)
+    else:
+        q.update(m2=p["m2"] + added, m1=big)
+        state = (0.0, 0.0, x0, 0.0)
+    plant = TwoDofPlant(TwoDofParameters(**q), state=state)
+    n = int(8.0 / h)
+    x = np.empty(n)
+    for k in range(n):
+        x[k] = plant.state.x1 if cart == 1 else plant.state.x2
+        plant.step(0.0, h)
+    if cpm:
+        x = np.round(x * cpm) / cpm
+    t = np.arange(n) * h
+    s = np.sign(x)
+    idx = np.where((s[:-1] > 0) & (s[1:] <= 0))[0]  # downward zero crossings, linearly interpolated
+    cross = t[idx] + h * x[idx] / (x[idx] - x[idx + 1])
+    if len(cross) < 2:
+        return None
+    keep = 2  # the crossings of the free oscillation (not a late creep of a cart that friction stopped)
+    while keep < min(len(cross), 6) and abs(cross[keep] - cross[keep - 1] - (cross[1] - cross[0])) < 0.3 * (
+        cross[1] - cross[0]
+    ):
+        keep += 1
+    cross = cross[:keep]
+    period = float(np.mean(np.diff(cross)))
+    peaks = [float(np.max(x[(t >= a) & (t < b)])) for a, b in zip(cross[:-1], cross[1:], strict=True)]
+    peaks = [v for v in peaks if v > 0]
+    delta = math.log(peaks[0] / peaks[-1]) / (len(peaks) - 1) if len(peaks) > 1 else 0.0
+    zeta = delta / math.sqrt(4 * math.pi**2 + delta**2)
+    return 2 * math.pi / period / math.sqrt(1 - zeta**2), zeta
+
+
+def ecp_manual(p: dict, cpm: float, added=(2.0, 1.0)) -> dict:
+    """The ECP manual's procedure on the plant ``p``: each cart's free oscillation with the other clamped, with
+    and without ``added`` brass weights (kg, cart 1, cart 2); mass and stiffness from the two frequencies,
+    damping from the log decrement. Its model is linear and viscous: k1p, k2p and the Coulomb forces are 0."""
+    out = {}
+    w = {}
+    for cart, dm in ((1, added[0]), (2, added[1])):
+        a, b = _free_oscillation(p, cart, 0.0, cpm), _free_oscillation(p, cart, dm, cpm)
+        if a is None or b is None:
+            return {k: math.nan for k in NAMES}
+        (w0, z0), (w1, _) = a, b
+        m = dm * w1**2 / (w0**2 - w1**2)
+        w[cart] = (m, m * w0**2, 2 * z0 * w0 * m)  # mass, stiffness to ground (k1 + k2 / k2), damping (c1 + c2 / c2)
+    m1, kk1, cc1 = w[1]
+    m2, k2, c2 = w[2]
+    out.update(m1=m1, m2=m2, k1=kk1 - k2, k2=k2, k1p=0.0, k2p=0.0, c1=cc1 - c2, c2=c2, coulomb1=0.0, coulomb2=0.0)
+    return out
+
+
 def identify_case(job: dict) -> dict:
     """One plant, one sensing: the excitation, the identification, the comparison fit."""
     from avc_ros.core.plant_id import IdentificationError, identify
@@ -128,6 +192,8 @@ def identify_case(job: dict) -> dict:
     out["algebraic_error"] = {k: error(k, ident.algebraic[k], truth[k]) for k in NAMES}
     lsq = lsq_diff(rec)
     out["lsq_diff_error"] = {k: error(k, lsq[k], truth[k]) for k in NAMES}
+    manual = ecp_manual(truth, ECP if sensing == "encoders" else 0.0)
+    out["ecp_manual_error"] = {k: error(k, manual[k], truth[k]) for k in NAMES}
     return out
 
 
@@ -201,18 +267,20 @@ def main(argv=None) -> int:
             continue
         print(f"\n== {sensing}: worst over {len(rs)} plants (relative for m, k, k1p, k2p; N s/m or N for c, coulomb)")
         print(f"{'param':10s}{'identify':>12s}{'target':>10s}{'met':>6s}{'|err|/std':>11s}{'algebraic':>12s}"
-              f"{'lsq_diff':>12s}")  # fmt: skip
+              f"{'lsq_diff':>12s}{'ecp_manual':>12s}")  # fmt: skip
         summary[sensing] = {}
         for k in NAMES:
             worst = max(abs(r["error"][k]) for r in rs)
             ratio = max((r["error_over_std"][k] or 0.0) for r in rs)
             alg = max(abs(r["algebraic_error"][k]) for r in rs)
             lsq = max(abs(r["lsq_diff_error"][k]) for r in rs)
+            manual = max(abs(r["ecp_manual_error"][k]) for r in rs)
             target = TARGETS[k][col]
             met = "-" if target is None else ("yes" if worst <= target else "NO")
             summary[sensing][k] = dict(worst=worst, target=target, met=met, worst_err_over_std=ratio,
-                                       algebraic_worst=alg, lsq_diff_worst=lsq)  # fmt: skip
-            print(f"{k:10s}{_f(worst):>12s}{_f(target):>10s}{met:>6s}{_f(ratio):>11s}{_f(alg):>12s}{_f(lsq):>12s}")
+                                       algebraic_worst=alg, lsq_diff_worst=lsq, ecp_manual_worst=manual)  # fmt: skip
+            print(f"{k:10s}{_f(worst):>12s}{_f(target):>10s}{met:>6s}{_f(ratio):>11s}{_f(alg):>12s}{_f(lsq):>12s}"
+                  f"{_f(manual):>12s}")  # fmt: skip
         rms = max(r["residual_rms"] for r in rs)
         peak1 = min(r["peak_x1"] for r in rs)
         print(f"residual rms worst {rms * 1e6:.3g} um; smallest peak |x1| {peak1 * 1e3:.1f} mm; "
