@@ -21,6 +21,9 @@ from .config import WILDCARD, Config, ConfigError, load_config
 from .core import plant_id
 from .core.plant_id import NAMES, Identification, IdentificationError, Record
 
+#: The excitation's travel may be at most this fraction of the travel limits: its governor overshoots its target by up
+#: to 30 % (measured: 39 mm for excitation_x1_max = 30 mm, 78 mm for x2_max = 60 mm, over 12 plants).
+OVERSHOOT_MARGIN = 0.7
 #: m: a fit residual above this is more than the ECP's encoder (1.3 um rms) or a lost packet's held force explain.
 RESIDUAL_WARNING = 20e-6
 
@@ -31,7 +34,8 @@ def excitation_config(path, overrides, duration: float) -> Config:
     """The configuration of an excitation run: the user's file and ``--set`` items, then the controller's law
     ``excitation``, no disturbance, the plant's ``duration``. The excitation's parameters are set with
     ``--set controller_node.excitation_...`` (or in a file whose controller_node has ``scheme: excitation``).
-    Its travel (``excitation_x1_max``, ``excitation_x2_max``) must stay inside the plant's travel limits."""
+    Its travel (``excitation_x1_max``, ``excitation_x2_max``) must be at most :data:`OVERSHOOT_MARGIN` of the
+    plant's travel limits."""
     forced = [
         "controller_node.scheme=excitation",
         "plant_node.disturbance_amplitude=0.0",
@@ -42,10 +46,10 @@ def excitation_config(path, overrides, duration: float) -> Config:
     plant, ctrl = cfg.section("plant_node"), cfg.section("controller_node")
     for i in (1, 2):
         limit, travel = plant[f"x{i}_limit"], ctrl[f"excitation_x{i}_max"]
-        if limit and travel >= limit:
+        if limit and travel > OVERSHOOT_MARGIN * limit:
             raise ConfigError(
-                f"controller_node.excitation_x{i}_max = {travel!r} m: must be inside "
-                f"plant_node.x{i}_limit = {limit!r} m"
+                f"controller_node.excitation_x{i}_max = {travel!r} m: must be at most {OVERSHOOT_MARGIN:.0%} of "
+                f"plant_node.x{i}_limit = {limit!r} m (the excitation's governor may overshoot it by 30 %)"
             )
     return cfg
 

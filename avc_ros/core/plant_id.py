@@ -28,7 +28,11 @@ too, and theta minimises the sum of squared position errors of both carts over t
 (Levenberg-Marquardt, scipy.optimize.least_squares, from stage 1's theta).
 
 **Standard errors** from the Fisher information of the output-error fit: cov = s^2 (J^T J)^-1 with J the
-Jacobian of the position residuals at the optimum and s^2 their variance (residuals taken as white).
+Jacobian of the position residuals at the optimum and s^2 their variance (residuals taken as white). For a
+force independent of the sensor's noise (open loop) they match the spread over noise seeds (ratios 0.89-1.14,
+20 seeds); the excitation's brake feeds the measured positions back into the force, and the standard errors
+then over-state the spread (ratios 0.64-1.04: conservative). The ECP's encoder error is not white where a
+cart moves slowly; there the errors may be larger than stated (bench/identify_bench.py prints |error| / std).
 
 **Refusal** (:func:`identifiability`): a parameter whose standard error exceeds :data:`REFUSE` is not
 identified by the record (too little travel for a cubic spring, too little motion for a friction); a force
