@@ -17,7 +17,7 @@ from .core.params import Param
 BUILTIN_PLUGINS = {
     "plant_node": ("sim", "udp"),
     "identifier_node": ("algebraic", "algebraic_tracking", "algebraic_ekf", "anf", "rls_ar", "sdft", "ekf"),
-    "controller_node": ("chapter", "robust"),
+    "controller_node": ("chapter", "robust", "excitation"),
 }
 
 HEADER = """# Configuration reference
@@ -52,7 +52,14 @@ def _table(params: dict[str, Param]) -> list[str]:
 
 
 def reference() -> str:
-    """The whole reference as Markdown."""
+    """The whole reference as Markdown. Raises AssertionError when a registry's built-ins are not all listed in
+    :data:`BUILTIN_PLUGINS` (a new built-in must be documented)."""
+    from .core.control import SCHEMES
+    from .core.estimator import BUILTINS as ESTIMATORS
+    from .drivers.base import BUILTINS as DRIVERS
+
+    for section, names in (("plant_node", DRIVERS), ("identifier_node", ESTIMATORS), ("controller_node", SCHEMES)):
+        assert set(names) == set(BUILTIN_PLUGINS[section]), f"{section}: built-ins {sorted(names)}"
     out = [HEADER]
     for section, params in SCHEMA.items():
         out += [f"## `{section}`", ""]
