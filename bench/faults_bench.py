@@ -630,90 +630,34 @@ def udp_forged_source() -> None:
         tag_us[0] + tag_us[1] < 88.4)  # fmt: skip
 
 
-def graph_attack() -> None:
+def _run_beside_rogue(node_name: str, make_publish, run_args=(), rogue_first: bool = True) -> tuple[int, dict]:
+    """One 2 s ``avc run`` (plus ``run_args``) with a rogue node ``node_name`` in this process: ``make_publish(node)``
+    creates its publishers and returns the function a thread calls every 10 ms until the run ends. The rogue is
+    created before the run (``rogue_first``: a participant that appears after a short run's nodes may be
+    discovered only after it ended) or after it starts. Returns the run's exit status and its faults (name ->
+    count) from metrics.json."""
     import rclpy
-    from geometry_msgs.msg import WrenchStamped
-
-    from avc_ros import interfaces as ifc
-    from avc_ros.nodes.messages import to_stamp, wrench
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
-        run = subprocess.Popen(
-            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out),
-             "--set", "plant_node.x1_limit=0.0001"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
-        )  # fmt: skip
+        cmd = [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out), *run_args]
+
+        def start():
+            return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT)
+
+        run = None if rogue_first else start()
         rclpy.init()
-        node = rclpy.create_node("rogue")
-        pub = node.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)
+        node = rclpy.create_node(node_name)
+        publish_once = make_publish(node)
         stop = threading.Event()
 
         def publish():
             while not stop.is_set():
-                pub.publish(wrench(to_stamp(0.0), 50.0, ifc.FORCE_FRAME))
+                publish_once()
                 stop.wait(0.01)
 
         threading.Thread(target=publish, daemon=True).start()
-        try:
-            _, err = run.communicate(timeout=600)
-        finally:
-            stop.set()
-            if run.poll() is None:
-                run.kill()
-                run.wait()
-            node.destroy_node()
-            rclpy.shutdown()
-        try:
-            faults = {f["fault"]: f["count"] for f in json.loads((out / "metrics.json").read_text())["faults"]}
-        except (OSError, ValueError, KeyError):
-            faults = {}
-    row(
-        "avc run with a travel fault (13.7)",
-        "metrics faults list; exit 3",
-        f"exit {run.returncode}; travel_limit {faults.get('travel_limit')}",
-        run.returncode == 3 and faults.get("travel_limit") == 1,
-    )
-    row(
-        "rogue volatile command publisher (13.4)",
-        "plant reports 2 publishers at ERROR",
-        f"second_command_publisher {faults.get('second_command_publisher')}",
-        faults.get("second_command_publisher") == 2,
-    )
-
-
-def rogue_state_publisher() -> None:
-    """Issue 30.6: a second publisher of invalid states and malformed estimates during one avc run."""
-    import rclpy
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
-
-    from avc_ros import interfaces as ifc
-    from avc_ros.nodes.messages import to_stamp
-
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "out"
-        rclpy.init()
-        node = rclpy.create_node("rogue_plant")
-        pub_state = node.create_publisher(JointState, ifc.STATE_TOPIC, 10)
-        pub_estimate = node.create_publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, 10)
-        stop = threading.Event()
-
-        def publish():
-            k = 0
-            while not stop.is_set():
-                state = JointState(name=list(ifc.JOINT_NAMES), position=[math.nan] * 2, velocity=[0.0] * 2)
-                state.effort, state.header.stamp = [0.0, 0.0], to_stamp(k * 0.000884)
-                pub_state.publish(state)
-                pub_estimate.publish(Float64MultiArray(data=[1.0, 2.0]))
-                k += 1
-                stop.wait(0.01)
-
-        threading.Thread(target=publish, daemon=True).start()
-        run = subprocess.Popen(
-            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
-        )  # fmt: skip
+        run = run or start()
         try:
             run.communicate(timeout=600)
         finally:
@@ -727,12 +671,63 @@ def rogue_state_publisher() -> None:
             faults = {f["fault"]: f["count"] for f in json.loads((out / "metrics.json").read_text())["faults"]}
         except (OSError, ValueError, KeyError):
             faults = {}
+    return run.returncode, faults
+
+
+def graph_attack() -> None:
+    from geometry_msgs.msg import WrenchStamped
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp, wrench
+
+    def make_publish(node):
+        pub = node.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)
+        return lambda: pub.publish(wrench(to_stamp(0.0), 50.0, ifc.FORCE_FRAME))
+
+    status, faults = _run_beside_rogue("rogue", make_publish, ["--set", "plant_node.x1_limit=0.0001"], False)
+    row(
+        "avc run with a travel fault (13.7)",
+        "metrics faults list; exit 3",
+        f"exit {status}; travel_limit {faults.get('travel_limit')}",
+        status == 3 and faults.get("travel_limit") == 1,
+    )
+    row(
+        "rogue volatile command publisher (13.4)",
+        "plant reports 2 publishers at ERROR",
+        f"second_command_publisher {faults.get('second_command_publisher')}",
+        faults.get("second_command_publisher") == 2,
+    )
+
+
+def rogue_state_publisher() -> None:
+    """Issue 30.6: a second publisher of invalid states and malformed estimates during one avc run."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from avc_ros import interfaces as ifc
+    from avc_ros.nodes.messages import to_stamp
+
+    def make_publish(node):
+        pub_state = node.create_publisher(JointState, ifc.STATE_TOPIC, 10)
+        pub_estimate = node.create_publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, 10)
+        k = [0]
+
+        def publish_once():
+            state = JointState(name=list(ifc.JOINT_NAMES), position=[math.nan] * 2, velocity=[0.0] * 2)
+            state.effort, state.header.stamp = [0.0, 0.0], to_stamp(k[0] * 0.000884)
+            pub_state.publish(state)
+            pub_estimate.publish(Float64MultiArray(data=[1.0, 2.0]))
+            k[0] += 1
+
+        return publish_once
+
+    status, faults = _run_beside_rogue("rogue_plant", make_publish)
     states, estimates = faults.get("second_state_publisher"), faults.get("second_estimate_publisher")
     row(
         "rogue state and estimate publisher during avc run (30.6)",
         "both counted and named, faults; exit 3",
-        f"exit {run.returncode}; second_state_publisher {states}, second_estimate_publisher {estimates}",
-        run.returncode == 3 and states == 2 and estimates == 2,
+        f"exit {status}; second_state_publisher {states}, second_estimate_publisher {estimates}",
+        status == 3 and states == 2 and estimates == 2,
     )
 
 
