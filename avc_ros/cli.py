@@ -109,6 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--wait-for-subscribers", type=int, default=0, metavar="N", help="start once N nodes subscribe (default 0)"
     )
     _live_options(p, "serve the recording to Foxglove (WebSocket) with its recorded timing, instead of publishing")
+    p.add_argument(
+        "--wait-for-client", type=int, nargs="?", const=1, default=0, metavar="N",
+        help="with --live: start once N clients (default 1) have subscribed",
+    )  # fmt: skip
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("bag", help="inspect or recover a recording")
     bag_sub = p.add_subparsers(dest="bag_command", required=True, metavar="ACTION")
@@ -399,26 +403,34 @@ def _replay_live(args) -> int:
     if args.topics or args.remap or args.clock or args.wait_for_subscribers:
         raise UsageError("--live serves every recorded topic as recorded: --topics, --remap, --clock and "
                          "--wait-for-subscribers apply to publishing into a graph")  # fmt: skip
+    if args.wait_for_client < 0:
+        raise UsageError(f"--wait-for-client {args.wait_for_client}: must be >= 0")
     rec = _bag_error(read_recording, args.bag)
     try:
         cfg, stored = config_of(rec)
     except Exception:  # noqa: BLE001 -- no reference channel without valid stored parameters
         stored = False
     try:
-        bridge = live.LiveBridge(port=args.live_port, reference=live.reference_of_config(cfg) if stored else None)
+        bridge = live.LiveBridge(port=args.live_port, reference=live.reference_of_config(cfg) if stored else None,
+                                 topics_first=_bag_error(live.recording_topics, rec))  # fmt: skip
     except live.LiveError as e:
         raise UsageError(f"--live-port {args.live_port}: {e}") from None
-    print(f"avc replay: serving {args.bag} on ws://127.0.0.1:{bridge.bound_port} (Foxglove, {live.SUBPROTOCOL})")
+    protocols = " or ".join(live.SUBPROTOCOLS)
+    print(f"avc replay: serving {args.bag} on ws://127.0.0.1:{bridge.bound_port} (Foxglove, {protocols})")
+    if args.wait_for_client:
+        print(f"avc replay: waiting for {args.wait_for_client} client(s) to subscribe")
     sys.stdout.flush()
     try:
-        passes = live.serve_recording(bridge, rec, args.rate, args.loop)
+        passes = live.serve_recording(bridge, rec, args.rate, args.loop, wait_for=args.wait_for_client)
     except KeyboardInterrupt:
         passes = None
     finally:
         counts = bridge.counts()
+        report = bridge.client_report()
         bridge.close()
     print("avc replay: " + ("stopped" if passes is None else f"served {passes} time(s)") + "; " +
           ", ".join(f"{k} {v}" for k, v in counts.items() if k.startswith("forwarded")))  # fmt: skip
+    print(f"avc replay: {report}")
     return EXIT_INTERRUPTED if passes is None else 0
 
 

@@ -1,7 +1,9 @@
 """The live view: the graph's topics on a Foxglove WebSocket server (no rclpy here).
 
-:class:`LiveBridge` holds a ``foxglove-sdk`` WebSocket server (subprotocol
-``foxglove.sdk.v1``) with one channel per topic: ``ros2msg`` schema (the full
+:class:`LiveBridge` holds a ``foxglove-sdk`` WebSocket server, reached through
+:class:`avc_ros.live_relay.SubprotocolRelay` so that clients of either subprotocol
+(``foxglove.sdk.v1`` and the established ``foxglove.websocket.v1``) connect, with
+one channel per topic: ``ros2msg`` schema (the full
 definition from the rosbags Jazzy type store, as a bag stores it) and ``cdr``
 messages, so the Foxglove app decodes them with no configuration. Messages are
 forwarded as the serialized bytes they arrived in (nothing is deserialized),
@@ -30,8 +32,9 @@ from dataclasses import dataclass, field
 from . import interfaces as ifc
 from .bag import message_definition, source_time_ns
 
-#: The subprotocol the SDK's server speaks (it refuses the legacy foxglove.websocket.v1).
-SUBPROTOCOL = "foxglove.sdk.v1"
+#: The subprotocols served: the SDK's own, and the established one (through the relay).
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+SUBPROTOCOL = SUBPROTOCOLS[0]
 REFERENCE_TOPIC = "/avc/live/reference"
 REFERENCE_SCHEMA = {
     "type": "object",
@@ -97,11 +100,39 @@ class _Topic:
     forwarded: int = 0
     rate_limited: int = 0
     unsubscribed: int = 0  # no client subscribed to the channel
+    clients: set = field(default_factory=set)  # ids of the clients subscribed (the server's own reports)
+    due: int = 0  # messages logged times the clients subscribed at that moment
+
+
+class _Subscriptions:
+    """The SDK server's listener: which client is subscribed to which channel (``_Topic.clients``)."""
+
+    def __init__(self):
+        self.by_channel: dict[int, _Topic] = {}
+        self.pending: dict[int, set] = {}  # subscriptions to a channel the bridge has not registered yet
+
+    def on_subscribe(self, client, channel) -> None:
+        topic = self.by_channel.get(channel.id)
+        (topic.clients if topic is not None else self.pending.setdefault(channel.id, set())).add(client.id)
+
+    def on_unsubscribe(self, client, channel) -> None:
+        topic = self.by_channel.get(channel.id)
+        (topic.clients if topic is not None else self.pending.get(channel.id, set())).discard(client.id)
+
+    def register(self, topic: _Topic) -> None:
+        cid = topic.channel.id()
+        topic.clients |= self.pending.pop(cid, set())
+        self.by_channel[cid] = topic
 
 
 @dataclass
 class LiveBridge:
-    """A Foxglove WebSocket server and its channels; ``forward`` is the hot path."""
+    """A Foxglove WebSocket server and its channels; ``forward`` is the hot path.
+
+    ``topics``: (name, msgtype, ros2msg definition or None) of channels made before the server starts
+    listening, so that a client never sees a channel appear while it connects (:meth:`add_topic` still
+    adds one later, for a topic whose type is found only at run time).
+    """
 
     host: str = "127.0.0.1"
     port: int = 8765
@@ -109,9 +140,12 @@ class LiveBridge:
     backlog: int = 1024
     reference: dict | None = None  # {"controller": section, "omega": rad/s, "F0": N}, or None
     name: str = "avc_ros"
+    topics_first: list = field(default_factory=list)
 
     def __post_init__(self):
         import foxglove
+
+        from .live_relay import SubprotocolRelay
 
         foxglove.set_log_level("INFO")  # the SDK's reports reach Python logging, where _overflows counts them
         sdk_log = logging.getLogger("foxglove")
@@ -123,12 +157,7 @@ class LiveBridge:
             sdk_log.addHandler(_overflows)
         self._base = (_overflows.overflows, _overflows.disconnected)
         self._foxglove = foxglove
-        try:
-            self.server = foxglove.start_server(
-                name=self.name, host=self.host, port=self.port, message_backlog_size=self.backlog
-            )
-        except Exception as e:  # noqa: BLE001 -- the SDK raises its own error types
-            raise LiveError(f"cannot serve on {self.host}:{self.port}: {e}") from None
+        self._subs = _Subscriptions()
         self.topics: dict[str, _Topic] = {}
         self._ref_channel = None
         self._trajectory = None
@@ -138,12 +167,27 @@ class LiveBridge:
             self._trajectory = scenario.build_trajectory(self.reference["controller"])
             self._ref_channel = foxglove.Channel(REFERENCE_TOPIC, schema=REFERENCE_SCHEMA, message_encoding="json")
             self._ref = _Topic(REFERENCE_TOPIC, "json", self._ref_channel, 0)
+            self._subs.register(self._ref)
+        for name, msgtype, definition in self.topics_first:
+            self.add_topic(name, msgtype, definition)
+        self.server = None
+        try:
+            # the SDK server listens on a private loopback port; clients reach it through the relay
+            self.server = foxglove.start_server(
+                name=self.name, host="127.0.0.1", port=0, message_backlog_size=self.backlog,
+                server_listener=self._subs,
+            )  # fmt: skip
+            self.relay = SubprotocolRelay(self.host, self.port, self.server.port)
+        except Exception as e:  # noqa: BLE001 -- the SDK raises its own error types
+            if self.server is not None:
+                self.server.stop()
+            raise LiveError(f"cannot serve on {self.host}:{self.port}: {e}") from None
         self.started = time.monotonic()
         self.cpu0 = time.process_time()
 
     @property
     def bound_port(self) -> int:
-        return self.server.port
+        return self.relay.port
 
     def add_topic(self, name: str, msgtype: str, definition: bytes | None = None) -> _Topic:
         """A channel for ``name`` of ``msgtype`` (``definition``: another bag's ros2msg text)."""
@@ -155,6 +199,7 @@ class LiveBridge:
         channel = fg.Channel(name, schema=schema, message_encoding="cdr")
         hz = self.rate_limits.get(name)
         topic = _Topic(name, msgtype, channel, int(round(1e9 / hz)) if hz else 0)
+        self._subs.register(topic)
         self.topics[name] = topic
         return topic
 
@@ -173,6 +218,7 @@ class LiveBridge:
             return
         channel.log(data, log_time=log_ns)
         topic.forwarded += 1
+        topic.due += len(topic.clients)
         if self._ref_channel is not None and topic.name == _STATE and self._ref_channel.has_sinks():
             self._reference(data, log_ns)
 
@@ -187,12 +233,47 @@ class LiveBridge:
             log_time=log_ns,
         )  # fmt: skip
         self._ref.forwarded += 1
+        self._ref.due += len(self._ref.clients)
+
+    def _all_topics(self) -> list[_Topic]:
+        return list(self.topics.values()) + ([self._ref] if self._ref_channel is not None else [])
+
+    def due(self) -> int:
+        """Messages the server was handed for its subscribed clients, summed over the clients."""
+        return sum(t.due for t in self._all_topics())
+
+    def sent(self) -> int:
+        """Messages written to the clients' sockets, summed over the clients (the relay's count)."""
+        return self.relay.delivered()
+
+    def in_flight(self) -> int:
+        """Messages due to clients and not sent yet: queued in the server, or lost from a full client queue
+        (the SDK reports an overflow once, not per message, so after a drain this is what was lost)."""
+        return self.due() - self.sent()
+
+    def subscribed_clients(self) -> set:
+        """Ids of the clients subscribed to at least one channel now."""
+        out = set()
+        for t in self._all_topics():
+            out |= t.clients
+        return out
+
+    def clients(self) -> int:
+        """Clients connected now."""
+        return sum(1 for c in self.relay.clients() if c.open)
+
+    def client_report(self) -> str:
+        """Each client's subprotocol and the messages it was sent, then the totals and what was lost."""
+        each = ", ".join(f"{c.peer} {c.subprotocol} sent {c.messages}" for c in self.relay.clients())
+        due, sent = self.due(), self.sent()
+        return f"clients: {each or 'none'}; due {due}, sent {sent}, not sent (lost) {due - sent}"
 
     def counts(self) -> dict:
-        """Diagnostics values: per topic forwarded / rate-limited / unsubscribed, the SDK's drop reports, CPU."""
+        """Diagnostics values: per topic forwarded / rate-limited / unsubscribed, the SDK's drop reports, what
+        the clients were due and sent, CPU."""
         out = {}
         received = 0
-        for t in list(self.topics.values()) + ([self._ref] if self._ref_channel is not None else []):
+        for t in self._all_topics():
             out[f"forwarded {t.name}"] = t.forwarded
             if t.msgtype != "json":
                 out[f"rate_limited {t.name}"] = t.rate_limited
@@ -201,12 +282,16 @@ class LiveBridge:
         out["received"] = received
         out["client_queue_overflows"] = _overflows.overflows - self._base[0]
         out["clients_disconnected_slow"] = _overflows.disconnected - self._base[1]
+        out["clients"] = self.clients()
+        out["due_to_clients"] = self.due()
+        out["sent_to_clients"] = self.sent()
         cpu = time.process_time() - self.cpu0
         out["cpu_seconds"] = cpu
         out["cpu_per_message_us"] = cpu / received * 1e6 if received else None
         return out
 
     def close(self) -> None:
+        self.relay.close()
         for t in self.topics.values():
             t.channel.close()
         if self._ref_channel is not None:
@@ -224,15 +309,71 @@ def reference_of_config(cfg) -> dict:
     }
 
 
-def serve_recording(bridge: LiveBridge, rec, rate: float = 1.0, loop: bool = False, stop=lambda: False) -> int:
+def recording_topics(rec) -> list[tuple[str, str, bytes | None]]:
+    """The (name, type, definition) of a recording's channels, for :attr:`LiveBridge.topics_first`."""
+    from . import replay
+
+    plan = replay.plan_replay(rec)
+    return [(n, t, rec.definitions.get(n) or None) for n, t in zip(plan.topics, plan.types, strict=True)]
+
+
+def wait_for_clients(bridge: LiveBridge, n: int, stop=lambda: False, settle_s: float = 0.5) -> bool:
+    """Wait until ``n`` clients are subscribed to a channel and no subscription changed for ``settle_s``
+    (a client subscribes channel by channel); False when ``stop()`` ended it first."""
+    last, since = None, time.monotonic()
+    while not stop():
+        subs = {(c, t.name) for t in bridge._all_topics() for c in t.clients}
+        if subs != last:
+            last, since = subs, time.monotonic()
+        elif len({c for c, _ in subs}) >= n and time.monotonic() - since >= settle_s:
+            return True
+        time.sleep(0.02)
+    return False
+
+
+class _Pacer:
+    """The replay's rule for bursts: never more than ``window`` messages handed to the server and not yet
+    sent to the clients (``window`` below the per-client queue, so no client queue overflows). A client
+    that takes nothing for ``stall_s`` is not waited for any longer (what it misses shows as lost)."""
+
+    def __init__(self, bridge: LiveBridge, window: int, stall_s: float, stop):
+        self.bridge, self.window, self.stall_s, self.stop = bridge, window, stall_s, stop
+        self.written_off = 0  # in flight when a client stalled: lost, not waited for again
+
+    def wait(self, window: int | None = None) -> None:
+        window = self.window if window is None else window
+        b = self.bridge
+        sent, since = b.sent(), time.monotonic()
+        while b.due() - sent - self.written_off > window and not self.stop():
+            time.sleep(0.0005)
+            now_sent = b.sent()
+            if now_sent != sent:
+                sent, since = now_sent, time.monotonic()
+            elif time.monotonic() - since > self.stall_s:
+                self.written_off = b.due() - sent
+                return
+
+
+def serve_recording(
+    bridge: LiveBridge, rec, rate: float = 1.0, loop: bool = False, stop=lambda: False, wait_for: int = 0,
+    stall_s: float = 1.0,
+) -> int:  # fmt: skip
     """Forward a recording's messages on their recorded receive times (divided by ``rate``); returns the passes
-    made. ``stop()`` ends it early. The messages keep their recorded receive times as log times."""
+    made. ``stop()`` ends it early. The messages keep their recorded receive times as log times.
+
+    ``wait_for``: first wait for that many clients (:func:`wait_for_clients`). A burst (the recorder's
+    messages close together in receive time) goes out as fast as the clients take it (:class:`_Pacer`), and
+    the end waits until every client was sent everything (or stalled for ``stall_s``)."""
     from . import replay
 
     plan = replay.plan_replay(rec)
     due = replay.due_times(plan, rate)
     pairs = zip(plan.topics, plan.types, strict=True)
     topics = [bridge.add_topic(n, t, rec.definitions.get(n) or None) for n, t in pairs]
+    if wait_for and not wait_for_clients(bridge, wait_for, stop):
+        return 0
+    pacer = _Pacer(bridge, max(1, bridge.backlog // 2), stall_s, stop)
+    check = max(1, bridge.backlog // 16)  # messages between two looks at the clients' progress
     passes = 0
     while True:
         start = time.perf_counter()
@@ -249,9 +390,12 @@ def serve_recording(bridge: LiveBridge, rec, rate: float = 1.0, loop: bool = Fal
             while j < n and due[j] <= now:
                 bridge.forward(topics[plan.topic_index[j]], plan.data[j], int(plan.log_ns[j]) + shift)
                 j += 1
+                if j % check == 0:
+                    pacer.wait()
             i = j
         passes += 1
         if not loop:
+            pacer.wait(0)  # drain: the server is not stopped with messages still queued
             return passes
 
 

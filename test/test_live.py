@@ -38,9 +38,10 @@ class Client(threading.Thread):
     client that hangs does.
     """
 
-    def __init__(self, port: int, topics, read: bool = True, timeout: float = 60.0):
+    def __init__(self, port: int, topics, read: bool = True, timeout: float = 60.0, protocol: str = live.SUBPROTOCOL):
         super().__init__(daemon=True)
         self.port, self.topics, self.read, self.timeout = port, set(topics), read, timeout
+        self.protocol = protocol
         self.subprotocol = None
         self.server_info = None
         self.channels: dict[int, dict] = {}  # channel id -> advertised channel
@@ -67,7 +68,7 @@ class Client(threading.Thread):
                 sock.connect(("127.0.0.1", self.port))
                 sock.setblocking(False)
                 return await websockets.connect(
-                    f"ws://127.0.0.1:{self.port}", sock=sock, subprotocols=[live.SUBPROTOCOL], max_size=None
+                    f"ws://127.0.0.1:{self.port}", sock=sock, subprotocols=[self.protocol], max_size=None
                 )
             except OSError:
                 sock.close()
@@ -267,20 +268,58 @@ def test_the_layout_file_has_the_panels_of_fig4():
     assert len(plots) == 6
 
 
-def test_the_server_speaks_foxglove_sdk_v1_and_refuses_the_legacy_subprotocol():
+def test_the_server_speaks_both_subprotocols_and_refuses_a_client_that_offers_neither():
+    """The SDK server alone answers a legacy-only client with HTTP 400; through the relay it gets the
+    subprotocol it offered, and a client that offers both gets the SDK's own."""
     bridge = live.LiveBridge(port=0)
     url = f"ws://127.0.0.1:{bridge.bound_port}"
 
-    async def handshake(protocol: str):
-        async with websockets.connect(url, subprotocols=[protocol], open_timeout=10) as ws:
+    async def handshake(*protocols: str, port=None):
+        target = f"ws://127.0.0.1:{port}" if port else url
+        async with websockets.connect(target, subprotocols=list(protocols), open_timeout=10) as ws:
             return ws.subprotocol, json.loads(await asyncio.wait_for(ws.recv(), 10))["op"]
 
     try:
         assert asyncio.run(handshake("foxglove.sdk.v1")) == ("foxglove.sdk.v1", "serverInfo")
-        with pytest.raises((websockets.InvalidHandshake, websockets.ConnectionClosed)):
-            asyncio.run(handshake("foxglove.websocket.v1"))
+        assert asyncio.run(handshake("foxglove.websocket.v1")) == ("foxglove.websocket.v1", "serverInfo")
+        assert asyncio.run(handshake("foxglove.websocket.v1", "foxglove.sdk.v1")) == ("foxglove.sdk.v1", "serverInfo")
+        with pytest.raises(websockets.InvalidStatus):  # the SDK's own refusal, passed on
+            asyncio.run(handshake("another.v1"))
+        with pytest.raises(websockets.InvalidStatus):  # what the relay is for: the SDK server refuses legacy
+            asyncio.run(handshake("foxglove.websocket.v1", port=bridge.server.port))
     finally:
         bridge.close()
+
+
+def test_the_relay_counts_the_message_data_frames_of_any_stream_split():
+    """FrameCounter against websockets' own frame encoder: message data (binary, first byte 1), other binary
+    frames (time, opcode 2), text frames and pings, of every length class, fed in random splits."""
+    from websockets.frames import Frame, Opcode
+
+    from avc_ros.live_relay import FrameCounter
+
+    rng = np.random.default_rng(29)
+    frames, want = [], 0
+    for k in range(600):
+        size = int(rng.choice([1, 20, 125, 126, 300, 65535, 65536, 70000]))
+        kind = k % 4
+        if kind == 0:
+            payload, op = b"\x01" + bytes(size), Opcode.BINARY
+            want += 1
+        elif kind == 1:
+            payload, op = b"\x02" + bytes(size), Opcode.BINARY
+        elif kind == 2:
+            payload, op = b"{" + b"x" * size, Opcode.TEXT
+        else:
+            payload, op = b"\x01" * min(size, 125), Opcode.PING
+        frames.append(Frame(op, payload).serialize(mask=False))
+    stream = b"".join(frames)
+    for _ in range(5):
+        counter = FrameCounter()
+        cuts = np.sort(rng.integers(0, len(stream), 400))
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(stream)], strict=True):
+            counter.feed(stream[a:b])
+        assert counter.messages == want == 150
 
 
 def test_a_stalled_client_overflows_its_outbox_and_the_bridge_counts_it():
@@ -306,3 +345,145 @@ def test_a_stalled_client_overflows_its_outbox_and_the_bridge_counts_it():
         stalled.stop.set()
         stalled.join(10)
         bridge.close()
+
+
+@pytest.mark.graph
+def test_replay_live_waits_for_a_legacy_and_an_sdk_client_and_sends_each_every_message_of_the_bag(tmp_path):
+    """The demo bag (17.2 s, 113,180 messages, bursts of about 1,000 messages within 1 ms of receive time)
+    through ``avc replay --live --wait-for-client 2``: a client of each subprotocol gets every message, in the
+    bag's order, byte for byte, and the replay's own report says so."""
+    rec = bag.read_recording(ROOT / "bags" / "section6")
+    topics = sorted(t for t in rec.types if rec.messages[t])
+    port = free_tcp_port()
+    clients = [Client(port, topics, timeout=120, protocol=p) for p in ("foxglove.websocket.v1", "foxglove.sdk.v1")]
+    for c in clients:
+        c.start()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "replay", "bags/section6", "--live", "--live-port", str(port),
+         "--wait-for-client", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+    try:
+        out, err = proc.communicate(timeout=180)
+        for c in clients:
+            c.join(30)  # each ends when the server closes its connection
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        for c in clients:
+            c.stop.set()
+            c.join(10)
+    assert proc.returncode == 0, err + out
+    for c in clients:
+        assert c.error is None, c.error
+        assert c.subprotocol == c.protocol
+        got = {t: [] for t in topics}
+        for sub, _log, payload in c.frames:
+            got[c.subscriptions[sub]].append(payload)
+        for t in topics:
+            want = [d for _, _, d in rec.messages[t]]
+            assert len(got[t]) == len(want), (c.protocol, t, len(got[t]), len(want))
+            assert got[t] == want, (c.protocol, t)
+    total = sum(len(rec.messages[t]) for t in topics)
+    assert f"due {2 * total}, sent {2 * total}, not sent (lost) 0" in out, out
+    assert "foxglove.websocket.v1 sent" in out and "foxglove.sdk.v1 sent" in out, out
+
+
+class StartupClient(threading.Thread):
+    """Connects as soon as the port answers, subscribes to each channel the moment it is advertised (as the
+    app does), and records the server's status errors and the frames of each subscription."""
+
+    def __init__(self, port: int, seconds: float, protocol: str):
+        super().__init__(daemon=True)
+        self.port, self.seconds, self.protocol = port, seconds, protocol
+        self.subscribed: dict[int, str] = {}  # subscription id -> topic
+        self.frames: dict[int, int] = {}
+        self.errors: list[str] = []
+        self.error = None
+
+    def run(self):
+        try:
+            asyncio.run(self.main())
+        except Exception as e:  # noqa: BLE001 -- reported by the test
+            self.error = e
+
+    async def main(self):
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{self.port}", subprotocols=[self.protocol])
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                await asyncio.sleep(0.001)
+        end = time.monotonic() + self.seconds
+        async with ws:
+            while (left := end - time.monotonic()) > 0:
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), left)
+                except asyncio.TimeoutError:
+                    break
+                if isinstance(frame, bytes):
+                    if frame[:1] == b"\x01":
+                        sub = live.message_frame(frame)[0]
+                        self.frames[sub] = self.frames.get(sub, 0) + 1
+                    continue
+                msg = json.loads(frame)
+                if msg["op"] == "advertise":
+                    subs = []
+                    for ch in msg["channels"]:
+                        sid = len(self.subscribed) + 1
+                        self.subscribed[sid] = ch["topic"]
+                        subs.append({"id": sid, "channelId": ch["id"]})
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                elif msg["op"] == "status" and msg.get("level", 0) >= 2:
+                    self.errors.append(msg["message"])
+
+    def dead(self) -> list[str]:
+        """Topics subscribed that never delivered a frame."""
+        return [t for sid, t in self.subscribed.items() if not self.frames.get(sid)]
+
+
+def _start_up_once(rng, rec, topics_first: bool) -> StartupClient:
+    """One client connecting at a random moment of a replay server's start-up (0-30 ms either side of it)."""
+    port = free_tcp_port()
+    client = StartupClient(port, 1.0, ("foxglove.sdk.v1", "foxglove.websocket.v1")[int(rng.integers(2))])
+    offset = float(rng.uniform(-0.03, 0.03))
+    if offset < 0:
+        client.start()
+        time.sleep(-offset)
+    bridge = live.LiveBridge(port=port, topics_first=live.recording_topics(rec) if topics_first else [])
+    try:
+        if offset >= 0:
+            client.start()
+            time.sleep(offset)
+        topics = [bridge.add_topic(*t) for t in live.recording_topics(rec)]  # what serve_recording does
+        stop = time.monotonic() + 1.2
+        k = 0
+        while time.monotonic() < stop and client.is_alive():
+            for t in topics:
+                bridge.forward(t, rec.messages[t.name][0][2], k)
+            k += 1
+            time.sleep(0.002)
+        client.join(10)
+    finally:
+        bridge.close()
+    return client
+
+
+def test_no_client_gets_a_dead_channel_whenever_it_connects_during_start_up():
+    """50 clients, each at a random moment 30 ms either side of a replay server's start (seed 29 here; seeds
+    1-3 were for development): every channel advertised takes its subscription and delivers frames. With the
+    channels made after the server started (what the replay did), the same harness found dead channels."""
+    rec = bag.read_recording(ROOT / "bags" / "section6")
+    rng = np.random.default_rng(29)
+    dead, errors = [], []
+    for _ in range(50):
+        c = _start_up_once(rng, rec, topics_first=True)
+        assert c.error is None, c.error
+        assert len(c.subscribed) == 6, c.subscribed
+        dead += c.dead()
+        errors += c.errors
+    assert dead == [] and errors == [], (dead, errors)

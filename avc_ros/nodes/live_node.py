@@ -52,21 +52,24 @@ class LiveNode(AvcNode):
                 reference = live.reference_of_config(load_config(Path(p["parameters_file"])))
             except ConfigError as e:
                 raise ConfigError(f"{where}: parameters_file = {p['parameters_file']!r}: {e}") from None
-        try:
-            limits = live.parse_rate_limits(p["rate_limits"], where)
-            self.bridge = live.LiveBridge(p["host"], p["port"], limits, p["backlog"], reference)
-        except live.LiveError as e:
-            raise ConfigError(f"{where}: {e}") from None
         self.wanted = {}
         for name in (t.strip() for t in p["topics"].split(",")):
             if name:
                 self.wanted[ifc.absolute(name)] = ifc.GRAPH_TOPICS.get(ifc.absolute(name))
+        # the contract's topics are channels before the server listens: no client sees one appear while it
+        # connects (only a topic whose type the graph tells later is added then)
+        known = [(name, msgtype, None) for name, msgtype in self.wanted.items() if msgtype is not None]
+        try:
+            limits = live.parse_rate_limits(p["rate_limits"], where)
+            self.bridge = live.LiveBridge(p["host"], p["port"], limits, p["backlog"], reference, topics_first=known)
+        except live.LiveError as e:
+            raise ConfigError(f"{where}: {e}") from None
         self.subs = {}
         self.discovery = self.create_timer(0.2, self.discover, clock=steady_clock())
         self.discover()
         self.get_logger().info(
             f"serving {len(self.wanted)} topics on ws://{p['host']}:{self.bridge.bound_port} "
-            f"(Foxglove, subprotocol {live.SUBPROTOCOL})"
+            f"(Foxglove, subprotocol {' or '.join(live.SUBPROTOCOLS)})"
         )
 
     def discover(self) -> None:
