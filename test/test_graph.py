@@ -243,3 +243,21 @@ def test_analyze_names_bad_input_and_reads_what_survives_of_a_truncated_bag(lock
     n_cut, n_full = len(rec.messages["/avc/state"]), len(full.messages["/avc/state"])
     assert 0 < n_cut < n_full
     assert rec.messages["/avc/state"] == full.messages["/avc/state"][:n_cut]  # a prefix, byte for byte
+
+
+@pytest.mark.graph
+def test_realtime_records_the_true_disturbance_of_every_state_sample(tmp_path):
+    """In realtime a sample whose command did not come before the next one (a late command, a tick that
+    catches up several samples) kept its true disturbance pending, and the next sample overwrote it: the bag
+    held fewer /avc/disturbance_true than loop states. Now one per state sample, with equal stamps."""
+    from avc_ros import bag
+
+    r = avc("run", "--mode", "realtime", "--duration", "3", "--out", str(tmp_path), timeout=120)
+    assert completed_run(r.returncode, tmp_path), r.stderr
+    rec = bag.read_recording(tmp_path / "bag")
+    states = {m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+              for m in rec.decode("/avc/state") if m.header.frame_id == ""}  # fmt: skip
+    truth = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in rec.decode("/avc/disturbance_true")]
+    assert len(states) > 3000  # 3 s at 1131 Hz
+    assert sorted(truth) == sorted(states), (len(truth), len(states), len(set(truth)))
+    assert not leftovers(str(tmp_path))

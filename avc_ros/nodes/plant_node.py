@@ -264,6 +264,8 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         clock = self.pub_clock is not None and host.k >= self.next_clock_k
         if clock:
             self.next_clock_k = host.k + self.clock_every
+        if self.secondary is not None:  # the previous sample's are still pending (its command did not come)
+            self.send_secondary()
         self.secondary = (sec, nsec, f, clock)
         if not self.realtime:
             self.publish_secondary()
@@ -316,14 +318,20 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         if self.intra is not None and self.intra.held:
             self.intra.release()
         if self.secondary is not None:
-            sec, nsec, f, clock = self.secondary
-            self.secondary = None
-            if clock:
-                self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
-            if f is not None:
-                self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (f,)))
+            self.send_secondary()
         if self.intra is not None:
             self.intra.idle()  # the sample is answered: one of the hosted nodes' periodic jobs, in the slack
+
+    def send_secondary(self) -> None:
+        """Publish the pending sample's ``/clock`` (when due) and true disturbance: every sample has its own,
+        whether or not its command came before the next sample (a sample published over a pending one
+        sends the pending one's first)."""
+        sec, nsec, f, clock = self.secondary
+        self.secondary = None
+        if clock:
+            self.send(self.pub_clock, self.Clock(clock=self.Time(sec=sec, nanosec=nsec)))
+        if f is not None:
+            self.send(self.pub_disturbance, self.force_shape.encode(sec, nsec, (f,)))
 
     def on_reset(self, request, response):
         why = self.host.safety.reset()
