@@ -104,12 +104,47 @@ class _Topic:
     due: int = 0  # messages logged times the clients subscribed at that moment
 
 
-class _Subscriptions:
-    """The SDK server's listener: which client is subscribed to which channel (``_Topic.clients``)."""
+def _listener_base():
+    from foxglove.websocket import ServerListener
 
-    def __init__(self):
+    return ServerListener
+
+
+class _Subscriptions(_listener_base()):
+    """The SDK server's listener: which client is subscribed to which channel (``_Topic.clients``), and the
+    clients' parameter requests, answered by ``parameters`` (see :class:`LiveBridge`)."""
+
+    def __init__(self, parameters=None):
         self.by_channel: dict[int, _Topic] = {}
         self.pending: dict[int, set] = {}  # subscriptions to a channel the bridge has not registered yet
+        self.parameters = parameters
+        self.server = None
+
+    def on_get_parameters(self, client, param_names, request_id=None) -> list:
+        try:
+            return [_parameter(n, v) for n, v in self.parameters.get(list(param_names))]
+        except Exception as e:  # noqa: BLE001 -- a failed request is the client's news, not the server's end
+            self._status(f"get parameters: {e}")
+            return []
+
+    def on_set_parameters(self, client, parameters, request_id=None) -> list:
+        """Set through the node's own set_parameters service (its validation); a refusal is sent to the
+        clients as an error status with the node's reason, and the answer holds the values now in force."""
+        try:
+            results = self.parameters.set([(p.name, p.get_value()) for p in parameters])
+        except Exception as e:  # noqa: BLE001
+            self._status(f"set parameters: {e}")
+            return []
+        for name, ok, reason in results:
+            if not ok:
+                self._status(f"{name}: refused: {reason}")
+        return [_parameter(n, v) for n, v in self.parameters.get([n for n, _ok, _r in results])]
+
+    def _status(self, text: str) -> None:
+        import foxglove
+
+        if self.server is not None:
+            self.server.publish_status(text, foxglove.StatusLevel.Error)
 
     def on_subscribe(self, client, channel) -> None:
         topic = self.by_channel.get(channel.id)
@@ -125,6 +160,12 @@ class _Subscriptions:
         self.by_channel[cid] = topic
 
 
+def _parameter(name: str, value):
+    import foxglove
+
+    return foxglove.Parameter(name, value=value)
+
+
 @dataclass
 class LiveBridge:
     """A Foxglove WebSocket server and its channels; ``forward`` is the hot path.
@@ -132,6 +173,11 @@ class LiveBridge:
     ``topics``: (name, msgtype, ros2msg definition or None) of channels made before the server starts
     listening, so that a client never sees a channel appear while it connects (:meth:`add_topic` still
     adds one later, for a topic whose type is found only at run time).
+
+    ``parameters``: the graph's parameters for the clients (Foxglove's Parameters capability, advertised only
+    then): an object with ``get(names) -> [(name, value)]`` (all of them for no names) and
+    ``set([(name, value)]) -> [(name, accepted, reason)]``; :meth:`publish_parameters` tells the subscribed
+    clients of a change.
     """
 
     host: str = "127.0.0.1"
@@ -141,6 +187,7 @@ class LiveBridge:
     reference: dict | None = None  # {"controller": section, "omega": rad/s, "F0": N}, or None
     name: str = "avc_ros"
     topics_first: list = field(default_factory=list)
+    parameters: object = None
 
     def __post_init__(self):
         import foxglove
@@ -157,7 +204,8 @@ class LiveBridge:
             sdk_log.addHandler(_overflows)
         self._base = (_overflows.overflows, _overflows.disconnected)
         self._foxglove = foxglove
-        self._subs = _Subscriptions()
+        self._subs = _Subscriptions(self.parameters)
+        capabilities = [foxglove.Capability.Parameters] if self.parameters is not None else []
         self.topics: dict[str, _Topic] = {}
         self._ref_channel = None
         self._trajectory = None
@@ -175,8 +223,9 @@ class LiveBridge:
             # the SDK server listens on a private loopback port; clients reach it through the relay
             self.server = foxglove.start_server(
                 name=self.name, host="127.0.0.1", port=0, message_backlog_size=self.backlog,
-                server_listener=self._subs,
+                server_listener=self._subs, capabilities=capabilities,
             )  # fmt: skip
+            self._subs.server = self.server
             self.relay = SubprotocolRelay(self.host, self.port, self.server.port)
         except Exception as e:  # noqa: BLE001 -- the SDK raises its own error types
             if self.server is not None:
@@ -184,6 +233,10 @@ class LiveBridge:
             raise LiveError(f"cannot serve on {self.host}:{self.port}: {e}") from None
         self.started = time.monotonic()
         self.cpu0 = time.process_time()
+
+    def publish_parameters(self, values) -> None:
+        """[(name, value)] changed: to the clients subscribed to those parameters."""
+        self.server.publish_parameter_values([_parameter(n, v) for n, v in values])
 
     @property
     def bound_port(self) -> int:

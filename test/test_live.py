@@ -487,3 +487,129 @@ def test_no_client_gets_a_dead_channel_whenever_it_connects_during_start_up():
         dead += c.dead()
         errors += c.errors
     assert dead == [] and errors == [], (dead, errors)
+
+
+async def _connect_retry(port: int, protocol: str, timeout: float = 120.0):
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[protocol], max_size=None)
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.1)
+
+
+async def _tune_omega_n(port: int, record: dict) -> None:
+    """A legacy-subprotocol client, as the app's Parameters panel is: reads controller_node.omega_n and subscribes
+    to its updates once the run is past 0.5 s of sample time, sets it to 20 past 1 s, then tries -5."""
+    ws = await _connect_retry(port, "foxglove.websocket.v1")
+    name = "controller_node.omega_n"
+    async with ws:
+        record["subprotocol"] = ws.subprotocol
+        state_sub = None
+        last_stamp = 0
+        sent = {}
+
+        async def send(op: str, **fields):
+            await ws.send(json.dumps({"op": op, **fields}))
+
+        while True:
+            frame = await asyncio.wait_for(ws.recv(), 120)
+            if isinstance(frame, bytes):
+                if frame[:1] == b"\x01" and live.message_frame(frame)[0] == state_sub:
+                    last_stamp = bag.source_time_ns("sensor_msgs/msg/JointState", live.message_frame(frame)[2])
+                    if last_stamp > 500_000_000 and "get" not in sent:  # the graph is up
+                        sent["get"] = last_stamp
+                        await send("subscribeParameterUpdates", parameterNames=[name])
+                        await send("getParameters", parameterNames=[name], id="get")
+                    if last_stamp > 1_000_000_000 and "set" not in sent:
+                        sent["set"] = time.time_ns()  # the recorder's log times are on this clock too
+                        await send("setParameters", parameters=[{"name": name, "value": 20.0}], id="set")
+                continue
+            msg = json.loads(frame)
+            op = msg["op"]
+            if op == "serverInfo":
+                record["capabilities"] = msg["capabilities"]
+            elif op == "advertise":
+                for ch in msg["channels"]:
+                    if ch["topic"] == STATE and state_sub is None:
+                        state_sub = 1
+                        await send("subscribe", subscriptions=[{"id": 1, "channelId": ch["id"]}])
+            elif op == "parameterValues":
+                values = {p["name"]: p["value"] for p in msg["parameters"]}
+                record.setdefault("values", []).append((msg.get("id"), values.get(name), last_stamp))
+                if msg.get("id") == "set":
+                    await send("setParameters", parameters=[{"name": name, "value": -5.0}], id="bad")
+                elif msg.get("id") == "bad":
+                    record["set_sent_after"] = sent["set"]
+                    return
+            elif op == "status" and msg.get("level", 0) >= 2:
+                record.setdefault("errors", []).append(msg["message"])
+
+
+@pytest.mark.graph
+def test_a_client_sets_the_controller_s_omega_n_in_a_realtime_run_and_the_next_commands_use_it(tmp_path):
+    """Parameters over the socket: a get, a set of controller_node.omega_n through the node's own service, a
+    refusal with the node's own reason, the update pushed. The commands of the bag (feed-forward off, so that u
+    is the flatness law of the recorded state alone, eq. 23) are the law with omega_n = 10 up to one sample and
+    the law with omega_n = 20 from the next, which comes after the set was sent."""
+    from avc_ros.config import load_config
+    from avc_ros.core import scenario
+    from avc_ros.core.simulation import control_step
+    from avc_ros.core.state import CartState
+
+    port = free_tcp_port()
+    record: dict = {}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "run", "--mode", "realtime", "--duration", "4", "--out", str(tmp_path),
+         "--live", "--live-port", str(port), "--set", "controller_node.feedforward=false"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+    try:
+        asyncio.run(asyncio.wait_for(_tune_omega_n(port, record), 150))
+        out, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    # (a run whose commands came late now and then on this loaded machine exits 3, the watchdog having zeroed
+    # some samples: what the plant applied is not what this test checks, the commands the controller sent are)
+    assert proc.returncode in (0, 3) and (tmp_path / "bag").exists(), err
+    assert record["subprotocol"] == "foxglove.websocket.v1" and "parameters" in record["capabilities"]
+    by_id = {i: v for i, v, _ in record["values"] if i}
+    assert by_id == {"get": 10.0, "set": 20.0, "bad": 20.0}, record["values"]
+    assert any(i is None and v == 20.0 for i, v, _ in record["values"]), record["values"]  # the update pushed
+    # the node's own reason (avc_ros.nodes.parameters: the node, the parameter, the value, the rule)
+    assert any("controller_node.omega_n" in e and "-5.0" in e and "node controller_node" in e
+               for e in record["errors"]), record.get("errors")  # fmt: skip
+    p = load_config(tmp_path / "params.yaml" if (tmp_path / "params.yaml").exists() else ROOT / "config" / "avc.yaml",
+                    ["controller_node.feedforward=false"]).section("controller_node")  # fmt: skip
+    trajectory = scenario.build_trajectory(p)
+    laws = {}
+    for wn in (10.0, 20.0):
+        laws[wn] = scenario.build_controller({**p, "omega_n": wn})
+    rec = bag.read_recording(tmp_path / "bag")
+    states = {}
+    for msg in rec.decode(STATE):
+        if msg.header.frame_id == "":
+            states[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = msg
+    used = []
+    for log_ns, _pub, data in rec.messages[COMMAND]:
+        msg = bag.typestore().deserialize_cdr(data, rec.types[COMMAND])
+        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        s = states[ns]
+        meas = CartState(s.position[0], s.velocity[0], s.position[1], s.velocity[1])
+        u = msg.wrench.force.x
+        match = [wn for wn, c in laws.items() if u == pytest.approx(
+            control_step(c, trajectory.evaluate(ns * 1e-9), (0.0, 0.0, 0.0), meas), abs=1e-9)]  # fmt: skip
+        assert match, (ns, u)  # each command is one of the two laws
+        if len(match) == 1:  # (at rest on the reference both give the same force: no information)
+            used.append((ns, match[0], log_ns))
+    used.sort()
+    switch = [i for i in range(1, len(used)) if used[i][1] != used[i - 1][1]]
+    assert len(switch) == 1 and used[0][1] == 10.0 and used[-1][1] == 20.0, switch
+    # the first command of the new law was received after the set was sent (wall clock: the controller may
+    # lag the plant's sample time on a loaded machine, so sample stamps do not order it against the client)
+    assert used[switch[0]][2] > record["set_sent_after"]
+    assert not leftovers(str(tmp_path))

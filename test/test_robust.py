@@ -397,3 +397,39 @@ def test_tracking_over_a_lossy_link_keeps_its_windows_on_the_sample_grid(method)
         applied = u
     assert est.counters["changes"] == 0
     assert abs(est.status().omega - 12.0) / 12.0 < 1e-4
+
+
+@pytest.mark.parametrize("overrides", [["controller_node.scheme=chapter"],
+                                       ["controller_node.scheme=chapter", "all.actuation_delay=1"],
+                                       ["controller_node.scheme=robust"]])  # fmt: skip
+def test_new_poles_at_run_time_give_the_law_built_with_them(overrides):
+    """``set_poles`` (controller_node.zeta / omega_n set while it runs) against the second method: a law built
+    with the new poles. Both take the same 6,000 samples (a state wandering about the reference, a latched
+    estimate from sample 100 on, so that the robust law's resonant term starts after its 1.5 s holdoff) and give
+    the same force at every one, bit for bit."""
+    from avc_ros.config import load_config
+    from avc_ros.core.control import build_law
+    from avc_ros.core.estimator import EstimatorStatus, HarmonicEstimate
+    from avc_ros.core.state import CartState
+
+    root = Path(__file__).resolve().parents[1]
+    p = load_config(root / "config" / "avc.yaml", overrides).section("controller_node")
+    changed = build_law(p, H)
+    changed.set_poles(0.5, 20.0)
+    built = build_law({**p, "zeta": 0.5, "omega_n": 20.0}, H)
+    unchanged = build_law(p, H)
+    trajectory = sc.build_trajectory(p)
+    rng = np.random.default_rng(11)
+    est = HarmonicEstimate(12.0, 1.5, 0.5, 0.0)
+    differs = 0
+    for k in range(6000):
+        t = 5.0 + k * H
+        x1, x2 = 0.01 + 1e-3 * math.sin(12 * t) + 1e-5 * rng.standard_normal(), 2e-3 * math.cos(12 * t)
+        state = CartState(x1, 0.012 * math.cos(12 * t), x2, -0.024 * math.sin(12 * t))
+        status = EstimatorStatus(latched=est if k >= 100 else None)
+        ref = trajectory.evaluate(t + changed.lead)
+        a = changed.force(t, state, ref, status, 0.0)
+        b = built.force(t, state, ref, status, 0.0)
+        assert a == b, (k, a, b)
+        differs += a != unchanged.force(t, state, ref, status, 0.0)
+    assert differs > 5900  # the poles matter: the old law gives another force

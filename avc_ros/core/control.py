@@ -47,6 +47,10 @@ class ControlLaw:
         """A new |u| bound (N), at run time."""
         self.force_limit = float(limit)
 
+    def set_poles(self, zeta: float, omega_n: float) -> None:
+        """New tracking-error poles (``zeta``, ``omega_n`` in rad/s of section 6), at run time."""
+        raise NotImplementedError
+
     def reset(self) -> None:
         """Forget what the law remembers of earlier samples (the state stream's time base moved)."""
 
@@ -67,6 +71,9 @@ class CertaintyEquivalence(ControlLaw):
 
     def set_force_limit(self, limit: float) -> None:
         self.force_limit = self.controller.force_limit = float(limit)
+
+    def set_poles(self, zeta: float, omega_n: float) -> None:
+        self.controller.set_poles(zeta, omega_n)
 
     def force(self, t: float, state: CartState, reference, status: EstimatorStatus | None, applied: float) -> float:
         latched = status.latched if (self.feedforward and status is not None) else None
@@ -130,6 +137,9 @@ class DelayCompensated(ControlLaw):
     def set_force_limit(self, limit: float) -> None:
         self.law.set_force_limit(limit)
         self.force_limit = self.law.force_limit
+
+    def set_poles(self, zeta: float, omega_n: float) -> None:
+        self.law.set_poles(zeta, omega_n)
 
     @property
     def counters(self) -> dict[str, int]:

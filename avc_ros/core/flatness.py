@@ -83,6 +83,10 @@ class FlatnessController:
         self.saturated = False
         self.unclipped = 0.0
 
+    def set_poles(self, zeta: float, omega_n: float) -> None:
+        """New tracking-error poles (s^2 + 2 zeta wn s + wn^2)^2 (wn in rad/s), from the next force on."""
+        self.beta = beta_coefficients(zeta, omega_n)
+
     def outer_loop(self, lder, ref) -> float:
         """v of eq. (12): ``lder`` = (L, L', L'', L''') measured, ``ref`` = L* and its 4 derivatives."""
         b0, b1, b2, b3 = self.beta

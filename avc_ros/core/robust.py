@@ -125,11 +125,17 @@ class ResonantRefinement:
         self, model: TwoDofParameters, sample_period: float, time_constant: float, zeta, omega_n, integral_time=0.0
     ):
         self.model, self.h, self.tau = model, float(sample_period), float(time_constant)
-        self.zeta, self.omega_n = zeta, omega_n
+        self.integral_time = integral_time
         self.a = self.b = self.c = 0.0
-        g0 = feedforward_error_path(model, zeta, omega_n, 0.0).real
-        self._gain0 = 1.0 / (integral_time * g0) if integral_time > 0.0 and g0 > 0.0 else 0.0
+        self.set_poles(zeta, omega_n)
         self.theta = 0.0
+
+    def set_poles(self, zeta: float, omega_n: float) -> None:
+        """The tracking-error poles the design of the resonant gains assumes; redesigned at the next sample."""
+        self.zeta, self.omega_n = zeta, omega_n
+        g0 = feedforward_error_path(self.model, zeta, omega_n, 0.0).real
+        it = self.integral_time
+        self._gain0 = 1.0 / (it * g0) if it > 0.0 and g0 > 0.0 else 0.0
         self._omega = 0.0
         self._gain = self._phase = 0.0
 
@@ -234,6 +240,11 @@ class RobustController(ControlLaw):
 
     def set_force_limit(self, limit: float) -> None:
         self.force_limit = self.law.force_limit = float(limit)
+
+    def set_poles(self, zeta: float, omega_n: float) -> None:
+        self.law.set_poles(zeta, omega_n)
+        if self.resonant is not None:
+            self.resonant.set_poles(zeta, omega_n)
 
     @property
     def counters(self) -> dict[str, int]:

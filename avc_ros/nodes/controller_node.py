@@ -64,8 +64,9 @@ def status_of(est: dict) -> EstimatorStatus:
 
 
 class ControllerNode(AvcNode):
-    #: set at run time: ``feedforward`` from the next state on, ``force_limit`` the controller's clipping
-    RUNTIME = frozenset(("feedforward", "force_limit", "state_timeout"))
+    #: set at run time: ``feedforward`` from the next state on, ``force_limit`` the controller's clipping,
+    #: ``zeta`` and ``omega_n`` the tracking-error poles of the next command on
+    RUNTIME = frozenset(("feedforward", "force_limit", "state_timeout", "zeta", "omega_n"))
 
     def __init__(self):
         super().__init__("controller_node")
@@ -204,6 +205,8 @@ class ControllerNode(AvcNode):
             self.feedforward = changed["feedforward"]
         if "force_limit" in changed:
             self.law.set_force_limit(changed["force_limit"])
+        if "zeta" in changed or "omega_n" in changed:
+            self.law.set_poles(self.p["zeta"], self.p["omega_n"])
 
     # -- reporting -------------------------------------------------------------------------
     def close(self) -> None:

@@ -10,6 +10,9 @@ skipped for want of a subscribed client, the SDK's reports of client queues
 that overflowed (their oldest messages dropped) and of clients it disconnected
 for being too slow, and this process's CPU time per received message.
 
+The clients get and set the graph's ROS parameters (``controller_node.omega_n``)
+through the nodes' own parameter services (:mod:`avc_ros.nodes.live_params`).
+
 Parameters: host, port, topics, rate_limits, backlog, parameters_file, executor
 (the ``live_node`` section of :data:`avc_ros.config.SCHEMA`).
 """
@@ -22,6 +25,7 @@ from pathlib import Path
 from .. import interfaces as ifc
 from ..config import ConfigError
 from .base import AvcNode
+from .live_params import GraphParameters
 from .messages import message_class
 from .process import steady_clock
 
@@ -59,11 +63,14 @@ class LiveNode(AvcNode):
         # the contract's topics are channels before the server listens: no client sees one appear while it
         # connects (only a topic whose type the graph tells later is added then)
         known = [(name, msgtype, None) for name, msgtype in self.wanted.items() if msgtype is not None]
+        self.graph_parameters = GraphParameters(self)  # the clients' parameter requests, on the graph's nodes
         try:
             limits = live.parse_rate_limits(p["rate_limits"], where)
-            self.bridge = live.LiveBridge(p["host"], p["port"], limits, p["backlog"], reference, topics_first=known)
+            self.bridge = live.LiveBridge(p["host"], p["port"], limits, p["backlog"], reference, topics_first=known,
+                                          parameters=self.graph_parameters)  # fmt: skip
         except live.LiveError as e:
             raise ConfigError(f"{where}: {e}") from None
+        self.graph_parameters.on_change = self.bridge.publish_parameters
         self.subs = {}
         self.discovery = self.create_timer(0.2, self.discover, clock=steady_clock())
         self.discover()
