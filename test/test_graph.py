@@ -261,3 +261,27 @@ def test_realtime_records_the_true_disturbance_of_every_state_sample(tmp_path):
     assert len(states) > 3000  # 3 s at 1131 Hz
     assert sorted(truth) == sorted(states), (len(truth), len(states), len(set(truth)))
     assert not leftovers(str(tmp_path))
+
+
+@pytest.mark.graph
+def test_every_diagnostics_stamp_is_wall_clock_time_also_in_lockstep(lockstep_run):
+    """One clock rule for /diagnostics (docs/interfaces.md): the system clock, whatever the node's own clock. In
+    lockstep the controller and the identifier run on the sample time (use_sim_time) and stamped their
+    diagnostics with it (seconds since the run began, among the others' seconds since 1970). Each stamp is
+    within 2 s before its receive time and after the previous stamp of the same node."""
+    from avc_ros import bag
+
+    out, r = lockstep_run
+    assert completed_run(r.returncode, out), r.stderr
+    rec = bag.read_recording(out / "bag")
+    last: dict[str, int] = {}
+    nodes = set()
+    for log_ns, _pub, data in rec.messages["/diagnostics"]:
+        msg = bag.typestore().deserialize_cdr(data, rec.types["/diagnostics"])
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        name = msg.status[0].name
+        nodes.add(name)
+        assert log_ns - 2_000_000_000 < stamp <= log_ns, (name, stamp, log_ns)
+        assert stamp >= last.get(name, 0), name
+        last[name] = stamp
+    assert {"avc_ros: controller_node", "avc_ros: identifier_node", "avc_ros: plant_node"} <= nodes

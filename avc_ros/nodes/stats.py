@@ -117,13 +117,18 @@ class RateMeter:
 
 
 def diagnostic_array(node, name: str, level: int, message: str, values: dict):
-    """A DiagnosticArray with one status; values become KeyValue strings (None -> "")."""
+    """A DiagnosticArray with one status; values become KeyValue strings (None -> "").
+
+    Stamped with the system (wall) clock, whatever the node's clock: one rule for every node's diagnostics
+    (a 1 Hz wall-clock report), also in lockstep, where the controller and the identifier run on the sample
+    time (use_sim_time): their stamps were seconds since the run began among the others' seconds since 1970."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id="avc_ros")
     status.values = [KeyValue(key=k, value="" if v is None else _fmt(v)) for k, v in values.items()]
     arr = DiagnosticArray()
-    arr.header.stamp = node.get_clock().now().to_msg()
+    sec, nsec = divmod(time.time_ns(), 1_000_000_000)
+    arr.header.stamp.sec, arr.header.stamp.nanosec = sec, nsec
     arr.status = [status]
     return arr
 
