@@ -135,28 +135,43 @@ def _live_diagnostics(rec: bag.Recording) -> dict:
 
 
 @pytest.mark.graph
-def test_a_foxglove_client_sees_the_lockstep_run_as_the_bag_holds_it(tmp_path):
+def test_a_foxglove_client_of_each_subprotocol_sees_the_lockstep_run_as_the_bag_holds_it(tmp_path):
     port = free_tcp_port()
     client = Client(port, [STATE, COMMAND])
+    legacy = Client(port, [STATE, COMMAND], protocol="foxglove.websocket.v1")  # Lichtblick's subprotocol
     stalled = Client(port, [STATE, COMMAND], read=False)
-    client.start()
-    stalled.start()
+    for c in (client, legacy, stalled):
+        c.start()
     try:
         # the live view gets a tiny per-client queue, so that the client that stops reading overflows it
         r = avc("run", "--duration", str(DURATION), "--out", str(tmp_path), "--live", "--live-port", str(port),
                 "--set", "live_node.backlog=8", timeout=240)  # fmt: skip
     finally:
-        client.stop.set()
-        stalled.stop.set()
-        client.join(10)
-        stalled.join(10)
+        for c in (client, legacy, stalled):
+            c.stop.set()
+            c.join(10)
     assert r.returncode == 0, r.stderr + r.stdout
-    assert client.error is None and stalled.error is None, (client.error, stalled.error)
-    assert client.subprotocol == "foxglove.sdk.v1"
+    assert (client.error, legacy.error, stalled.error) == (None, None, None)
+    assert client.subprotocol == "foxglove.sdk.v1" and legacy.subprotocol == "foxglove.websocket.v1"
+    rec = bag.read_recording(tmp_path / "bag")
+    for c in (client, legacy):
+        _check_frames_against_the_bag(c, rec)
+    n_samples = int(round(DURATION / 0.000884)) + 1
+    # the client that stopped reading did not stall the run: every sample is in the bag
+    assert len({bag.source_time_ns(rec.types[STATE], d) for _, _, d in rec.messages[STATE]}) == n_samples
+    diag = _live_diagnostics(rec)
+    # (whether the stalled client's outbox overflows here depends on the kernel's socket buffers: 2,264 messages,
+    # about 0.3 MB, can all fit; the drop count is tested where the overflow is certain, below)
+    assert float(diag["cpu_per_message_us"]) > 0
+    assert int(diag["clients"]) == 3
+    assert not leftovers(str(tmp_path))
+
+
+def _check_frames_against_the_bag(client: Client, rec: bag.Recording) -> None:
+    """The client's state and command frames, decoded with the advertised schema alone, equal the bag's."""
     assert client.server_info is not None and client.server_info["name"] == "avc_ros"
     topics = {c["topic"] for c in client.channels.values()}
     assert {STATE, COMMAND, "/avc/harmonic_estimate", "/avc/disturbance_true", live.REFERENCE_TOPIC} <= topics
-    rec = bag.read_recording(tmp_path / "bag")
     by_topic = {t: {} for t in (STATE, COMMAND)}
     for sub, log_ns, payload in client.frames:
         by_topic[client.subscriptions[sub]][log_ns] = payload
@@ -177,13 +192,6 @@ def test_a_foxglove_client_sees_the_lockstep_run_as_the_bag_holds_it(tmp_path):
                 np.testing.assert_array_equal(msg.effort, want.effort)
             else:
                 assert msg.wrench.force.x == want.wrench.force.x
-    # the client that stopped reading did not stall the run: every sample is in the bag
-    assert len({bag.source_time_ns(rec.types[STATE], d) for _, _, d in rec.messages[STATE]}) == n_samples
-    diag = _live_diagnostics(rec)
-    # (whether the stalled client's outbox overflows here depends on the kernel's socket buffers: 2,264 messages,
-    # about 0.3 MB, can all fit; the drop count is tested where the overflow is certain, below)
-    assert float(diag["cpu_per_message_us"]) > 0
-    assert not leftovers(str(tmp_path))
 
 
 def _small_graph_bag(path, n: int = 400) -> bag.Recording:
