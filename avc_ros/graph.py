@@ -276,6 +276,7 @@ def run_graph(
                 if node in cfg.values and key in cfg.schema(node) and node not in ("recorder_node", "live_node"):
                     cfg.set(node, key, value, "avc run")
     sections = NODE_SECTIONS + ((LOOP,) if layout == "composed" else ())
+    sections += ("live_node",) if live_port is not None else ()  # its --set values (rate_limits, backlog)
     params.write_text(params_file_text(cfg, sections))
     commands = node_commands(specs, out)
     enclave = run_enclave()

@@ -621,3 +621,19 @@ def test_a_client_sets_the_controller_s_omega_n_in_a_realtime_run_and_the_next_c
     # lag the plant's sample time on a loaded machine, so sample stamps do not order it against the client)
     assert used[switch[0]][2] > record["set_sent_after"]
     assert not leftovers(str(tmp_path))
+
+
+@pytest.mark.graph
+def test_avc_run_live_takes_the_live_node_s_settings(tmp_path):
+    """`avc run --live --set live_node.rate_limits=...` (as the README shows for a weak machine): the live node
+    got the run's parameter file without its section, so the limit was silently ignored (0 rate-limited)."""
+    r = avc("run", "--duration", "1.0", "--out", str(tmp_path), "--live", "--live-port", str(free_tcp_port()),
+            "--set", "live_node.rate_limits=/avc/state=50", timeout=240)  # fmt: skip
+    assert r.returncode == 0, r.stderr + r.stdout
+    diag = _live_diagnostics(bag.read_recording(tmp_path / "bag"))
+    limited = int(diag[f"rate_limited {STATE}"])
+    passed = int(diag[f"forwarded {STATE}"]) + int(diag[f"unsubscribed {STATE}"])  # (no client: unsubscribed)
+    # about 1,100 of the 1,132 states received (best effort) in 1-2 s of wall time, at most 50 per s let through
+    assert limited > 5 * passed, diag
+    assert int(diag[f"rate_limited {COMMAND}"]) == 0, diag
+    assert not leftovers(str(tmp_path))
