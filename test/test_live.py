@@ -143,9 +143,10 @@ def test_a_foxglove_client_of_each_subprotocol_sees_the_lockstep_run_as_the_bag_
     for c in (client, legacy, stalled):
         c.start()
     try:
-        # the live view gets a tiny per-client queue, so that the client that stops reading overflows it
+        # (live_node.backlog=8 was set here, and ignored until the live node got its section of the parameter
+        # file: with it the reading clients lose most frames too; the overflow is tested below, where it is sure)
         r = avc("run", "--duration", str(DURATION), "--out", str(tmp_path), "--live", "--live-port", str(port),
-                "--set", "live_node.backlog=8", timeout=240)  # fmt: skip
+                timeout=240)  # fmt: skip
     finally:
         for c in (client, legacy, stalled):
             c.stop.set()
