@@ -12,6 +12,10 @@ not the targets' numbers: compare the cases with each other.
 
 The ``-robust`` cases run issue 11's robust path on the ECP's encoders (controller_node.scheme=robust,
 identifier_node.method=algebraic_ekf): what its cost per sample does to the real-time loop.
+
+The ``-live`` cases run the live node too (``avc run --live``) with one Foxglove client subscribed to every
+channel and reading (in this process, foxglove.websocket.v1): what the live view costs the loop. Compare
+them side by side with their cases without it; ``--repeat N`` runs the chosen cases N times, interleaved.
 """
 
 from __future__ import annotations
@@ -46,11 +50,18 @@ TARGETS = {
     "composed-identifier": "reported (the identifier hosted in the loop process too, as in lockstep)",
     "composed-robust": "as composed (issue 11: the robust path's cost keeps the deadline); ECP encoders",
     "composed-fifo-robust": "as composed-fifo; ECP encoders",
+    "composed-live": "late <= composed's + 0.05 % (issue 29: the live node and a client on)",
+    "composed-fifo-live": "late <= composed-fifo's + 0.05 %",
+    "composed-fifo-live-idle": "reported: the live node on, no client",
+    "composed-fifo-live-100": "reported: the live node's default rate limit (100 Hz per topic) and a client",
     "processes": "reported",
     "lockstep-composed": ">= 5x faster than real time, = offline to 1e-9",
     "floor": "reported: two bare rclpy nodes in one process (bench/rclpy_floor.py), the machine's floor",
     "floor-fifo": "reported: the same with SCHED_FIFO",
 }
+
+#: the live node's topics (its default ``topics``)
+LIVE_TOPICS = [t for t in load_config(None).section("live_node")["topics"].split(",") if t]
 
 HOG = "import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
 
@@ -93,6 +104,74 @@ ROBUST = [
 ]
 
 
+class LiveClient:
+    """A Foxglove client in a thread: subscribes to every channel advertised and counts the message frames."""
+
+    def __init__(self, port: int):
+        import threading
+
+        self.port, self.frames, self.error = port, 0, None
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        import asyncio
+
+        try:
+            asyncio.run(self._main())
+        except Exception as e:  # noqa: BLE001 - reported in the results
+            self.error = repr(e)
+
+    async def _main(self):
+        import asyncio
+        import time
+
+        import websockets
+
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{self.port}", subprotocols=["foxglove.websocket.v1"],
+                                              max_size=None)  # fmt: skip
+                break
+            except OSError:
+                if time.monotonic() > deadline or self.stop.is_set():
+                    raise
+                await asyncio.sleep(0.1)
+        async with ws:
+            sid = 0
+            while not self.stop.is_set():
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.2)
+                except asyncio.TimeoutError:
+                    continue
+                except websockets.ConnectionClosed:
+                    return
+                if isinstance(frame, bytes):
+                    self.frames += frame[:1] == b"\x01"
+                    continue
+                msg = json.loads(frame)
+                if msg["op"] == "advertise":
+                    subs = []
+                    for ch in msg["channels"]:
+                        sid += 1
+                        subs.append({"id": sid, "channelId": ch["id"]})
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(10)
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def case(name, mode, layout, duration, workdir, priority=0, hog=False):
     overrides = [f"all.timing_mode={mode}", f"plant_node.duration={duration}"]
     if name.endswith("-robust"):
@@ -101,9 +180,19 @@ def case(name, mode, layout, duration, workdir, priority=0, hog=False):
         overrides.append(f"loop_container.realtime_priority={priority}")
     cfg = load_config(None, overrides)
     out = Path(workdir) / name
+    shutil.rmtree(out, ignore_errors=True)  # (--repeat)
     timeout = 120 + 20 * duration
-    with hosting_identifier(name == "composed-identifier"), cpu_hog(timeout) if hog else contextlib.nullcontext():
-        run = run_graph(cfg, out, out / "bag", timeout=timeout, layout=layout)
+    live_port = free_port() if "-live" in name else None
+    client = LiveClient(live_port) if live_port and not name.endswith("-idle") else None
+    if name.endswith("-live-100"):
+        overrides.append("live_node.rate_limits=" + ",".join(f"{t}=100" for t in LIVE_TOPICS))
+        cfg = load_config(None, overrides)
+    try:
+        with hosting_identifier(name == "composed-identifier"), cpu_hog(timeout) if hog else contextlib.nullcontext():
+            run = run_graph(cfg, out, out / "bag", timeout=timeout, layout=layout, live_port=live_port)
+    finally:
+        if client is not None:
+            client.close()
     rec = bag.read_recording(out / "bag")
     stats = analysis.plant_statistics(rec)
     series = analysis.load_series(rec)
@@ -144,6 +233,12 @@ def case(name, mode, layout, duration, workdir, priority=0, hog=False):
         "omega_rel_err_0.2": metrics.get("omega_rel_err", {}).get("0.2"),
         "recorded_messages": sum(len(v) for v in rec.messages.values()),
     }
+    if live_port is not None:
+        live = analysis.node_statistics(rec, "live_node")
+        result["live_client_frames"] = client.frames if client else None
+        result["live_client_error"] = client.error if client else None
+        result["live_node"] = {k: live.get(k) for k in ("received", "sent_to_clients", "due_to_clients", "clients")}
+        cpu["live_node"] = run.cpu_seconds.get("live_node", 0) / wall if run.cpu_seconds.get("live_node") else None
     if mode == "lockstep":
         from avc_ros.scenarios import run_sim
 
@@ -182,6 +277,7 @@ def main() -> int:
     ap.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of the FIFO cases")
     ap.add_argument("--cases", default="", help="comma-separated case names, run in the bench's order (default: all)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "graph_bench.json"))
+    ap.add_argument("--repeat", type=int, default=1, help="run the chosen cases this many times, interleaved")
     args = ap.parse_args()
     cases = [
         ("composed", "realtime", "composed", args.seconds, 0, False),
@@ -190,6 +286,10 @@ def main() -> int:
         ("composed-fifo-robust", "realtime", "composed", args.seconds, args.priority, False),
         ("composed-fifo-hog", "realtime", "composed", args.seconds, args.priority, True),
         ("composed-identifier", "realtime", "composed", args.seconds, 0, False),
+        ("composed-live", "realtime", "composed", args.seconds, 0, False),
+        ("composed-fifo-live", "realtime", "composed", args.seconds, args.priority, False),
+        ("composed-fifo-live-idle", "realtime", "composed", args.seconds, args.priority, False),
+        ("composed-fifo-live-100", "realtime", "composed", args.seconds, args.priority, False),
         ("processes", "realtime", "processes", args.seconds, 0, False),
         ("lockstep-composed", "lockstep", "composed", args.lockstep_seconds, 0, False),
     ]
@@ -201,6 +301,9 @@ def main() -> int:
             ap.error(f"--cases: unknown {', '.join(unknown)}; choose from {', '.join(TARGETS)}")
         cases = [c for c in cases if c[0] in chosen]
         floors = tuple(f for f in floors if f[0] in chosen)
+    if args.repeat < 1:
+        ap.error(f"--repeat {args.repeat}: must be >= 1")
+    cases = cases * args.repeat
     results = []
     with tempfile.TemporaryDirectory(prefix="avc-graph-bench-") as work:
         for name, mode, layout, duration, priority, hog in cases:
