@@ -188,6 +188,7 @@ class LiveBridge:
     name: str = "avc_ros"
     topics_first: list = field(default_factory=list)
     parameters: object = None
+    services: bool = False  # offer services (Foxglove's Services capability; :meth:`add_service`)
 
     def __post_init__(self):
         import foxglove
@@ -206,6 +207,7 @@ class LiveBridge:
         self._foxglove = foxglove
         self._subs = _Subscriptions(self.parameters)
         capabilities = [foxglove.Capability.Parameters] if self.parameters is not None else []
+        capabilities += [foxglove.Capability.Services] if self.services else []
         self.topics: dict[str, _Topic] = {}
         self._ref_channel = None
         self._trajectory = None
@@ -224,6 +226,7 @@ class LiveBridge:
             self.server = foxglove.start_server(
                 name=self.name, host="127.0.0.1", port=0, message_backlog_size=self.backlog,
                 server_listener=self._subs, capabilities=capabilities,
+                supported_encodings=["cdr"] if self.services else None,
             )  # fmt: skip
             self._subs.server = self.server
             self.relay = SubprotocolRelay(self.host, self.port, self.server.port)
@@ -233,6 +236,18 @@ class LiveBridge:
             raise LiveError(f"cannot serve on {self.host}:{self.port}: {e}") from None
         self.started = time.monotonic()
         self.cpu0 = time.process_time()
+
+    def add_service(self, name: str, srv_type: str, request: str, response: str, handler) -> None:
+        """Offer the service ``name`` of ``srv_type`` (ros2msg ``request`` / ``response`` definitions, CDR);
+        ``handler(request CDR) -> response CDR`` answers a call (in the server's thread)."""
+        fg = self._foxglove
+
+        def schema(part: str, text: str):
+            return fg.MessageSchema(encoding="cdr", schema=fg.Schema(name=f"{srv_type}_{part}", encoding="ros2msg",
+                                                                     data=text.encode()))  # fmt: skip
+
+        kind = fg.ServiceSchema(srv_type, request=schema("Request", request), response=schema("Response", response))
+        self.server.add_services([fg.Service(name, schema=kind, handler=lambda r: handler(r.payload))])
 
     def publish_parameters(self, values) -> None:
         """[(name, value)] changed: to the clients subscribed to those parameters."""

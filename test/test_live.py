@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -637,4 +638,69 @@ def test_avc_run_live_takes_the_live_node_s_settings(tmp_path):
     # about 1,100 of the 1,132 states received (best effort) in 1-2 s of wall time, at most 50 per s let through
     assert limited > 5 * passed, diag
     assert int(diag[f"rate_limited {COMMAND}"]) == 0, diag
+    assert not leftovers(str(tmp_path))
+
+
+async def _restart_identifier(port: int, record: dict) -> None:
+    """An SDK-subprotocol client calls /identifier_node/restart (std_srvs/srv/Trigger, CDR) once offered."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_srvs.srv import Trigger
+
+    ws = await _connect_retry(port, "foxglove.sdk.v1")
+    async with ws:
+        while True:
+            frame = await asyncio.wait_for(ws.recv(), 120)
+            if isinstance(frame, bytes):
+                if frame[:1] == b"\x03":  # Service Call Response: service id, call id, encoding, payload
+                    service, call, n = struct.unpack_from("<III", frame, 1)
+                    record["encoding"] = frame[13 : 13 + n].decode()
+                    record["response"] = deserialize_message(frame[13 + n :], Trigger.Response)
+                    record["ids"] = (service, call)
+                    return
+                continue
+            msg = json.loads(frame)
+            if msg["op"] == "serverInfo":
+                record["capabilities"] = msg["capabilities"]
+                record["encodings"] = msg.get("supportedEncodings")
+            elif msg["op"] == "advertiseServices":
+                for s in msg["services"]:
+                    record.setdefault("services", {})[s["name"]] = s
+                if "/identifier_node/restart" in record["services"] and "called" not in record:
+                    record["called"] = time.time_ns()
+                    sid = record["services"]["/identifier_node/restart"]["id"]
+                    payload = serialize_message(Trigger.Request())
+                    await ws.send(struct.pack("<BIII", 2, sid, 7, 3) + b"cdr" + payload)
+
+
+@pytest.mark.graph
+def test_a_client_restarts_the_identifier_through_the_live_view_s_services(tmp_path):
+    """Services over the socket: the graph's Trigger services are offered (the identifier's restart, the plant's
+    reset_fault); a call goes to the ROS service and its response comes back; the identifier counts it."""
+    port = free_tcp_port()
+    record: dict = {}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "6", "--out", str(tmp_path), "--live",
+         "--live-port", str(port)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+    try:
+        asyncio.run(asyncio.wait_for(_restart_identifier(port, record), 150))
+        out, err = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert "services" in record["capabilities"] and record["encodings"] == ["cdr"]
+    assert {"/identifier_node/restart", "/plant_node/reset_fault"} <= set(record["services"])
+    assert record["services"]["/identifier_node/restart"]["type"] == "std_srvs/srv/Trigger"
+    assert record["encoding"] == "cdr" and record["ids"][1] == 7
+    assert record["response"].success, record["response"].message
+    rec = bag.read_recording(tmp_path / "bag")
+    identifier = {}
+    for m in rec.decode("/diagnostics"):
+        for status in m.status:
+            if status.name == "avc_ros: identifier_node":
+                identifier = {kv.key: kv.value for kv in status.values}
+    assert identifier["restart_requests"] == "1", identifier
     assert not leftovers(str(tmp_path))

@@ -11,7 +11,8 @@ that overflowed (their oldest messages dropped) and of clients it disconnected
 for being too slow, and this process's CPU time per received message.
 
 The clients get and set the graph's ROS parameters (``controller_node.omega_n``)
-through the nodes' own parameter services (:mod:`avc_ros.nodes.live_params`).
+through the nodes' own parameter services, and call the graph's Trigger services
+(``/identifier_node/restart``) (:mod:`avc_ros.nodes.live_params`).
 
 Parameters: host, port, topics, rate_limits, backlog, parameters_file, executor
 (the ``live_node`` section of :data:`avc_ros.config.SCHEMA`).
@@ -25,7 +26,7 @@ from pathlib import Path
 from .. import interfaces as ifc
 from ..config import ConfigError
 from .base import AvcNode
-from .live_params import GraphParameters
+from .live_params import GraphParameters, GraphServices
 from .messages import message_class
 from .process import steady_clock
 
@@ -67,10 +68,11 @@ class LiveNode(AvcNode):
         try:
             limits = live.parse_rate_limits(p["rate_limits"], where)
             self.bridge = live.LiveBridge(p["host"], p["port"], limits, p["backlog"], reference, topics_first=known,
-                                          parameters=self.graph_parameters)  # fmt: skip
+                                          parameters=self.graph_parameters, services=True)  # fmt: skip
         except live.LiveError as e:
             raise ConfigError(f"{where}: {e}") from None
         self.graph_parameters.on_change = self.bridge.publish_parameters
+        self.graph_services = GraphServices(self, self.bridge, self.graph_parameters)  # identifier restart, ...
         self.subs = {}
         self.discovery = self.create_timer(0.2, self.discover, clock=steady_clock())
         self.discover()

@@ -1,4 +1,5 @@
-"""The graph's ROS parameters for the live view's clients (Foxglove's Parameters capability).
+"""The graph's ROS parameters and Trigger services for the live view's clients (Foxglove's Parameters and
+Services capabilities).
 
 A client names a parameter ``NODE.PARAM`` (``controller_node.omega_n``): the
 node of that name in the live node's namespace, and its parameter. Reads and
@@ -46,7 +47,7 @@ class GraphParameters:
             jobs, self._jobs = self._jobs, []
         for node, call, done, box in jobs:
             client = self._clients.get(node)
-            if client is None:
+            if client is None and node:
                 client = self._clients[node] = AsyncParameterClient(self.node, node)
             try:
                 future = call(client)
@@ -59,6 +60,10 @@ class GraphParameters:
                 done.set()
                 continue
             future.add_done_callback(lambda f, box=box, done=done: (box.append(f.result()), done.set()))
+
+    def on_executor(self, call, what: str):
+        """``call()`` (which returns an rclpy Future) on the executor; the Future's result, or TimeoutError."""
+        return self._call("", lambda _client: call(), what)
 
     def _call(self, node: str, call, what: str):
         """``call(client)`` on the executor for the parameter client of ``node``; its answer, or TimeoutError."""
@@ -137,3 +142,44 @@ class GraphParameters:
 
 def _slash(ns: str) -> str:
     return ns if ns.endswith("/") else ns + "/"
+
+
+#: The service type the live view offers its clients, and its ros2msg definitions (request, response).
+TRIGGER = ("std_srvs/srv/Trigger", "", "bool success\nstring message\n")
+
+
+class GraphServices:
+    """The graph's ``std_srvs/srv/Trigger`` services (``/identifier_node/restart``, ``/plant_node/reset_fault``)
+    for the live view's clients (Foxglove's Services capability): found in the graph every 2 s and added to
+    ``bridge``; a client's call (CDR) is made on the ROS service and its response returned as CDR."""
+
+    def __init__(self, node, bridge, parameters: GraphParameters):
+        from .process import steady_clock
+
+        self.node, self.bridge, self.calls = node, bridge, parameters
+        self.offered: set[str] = set()
+        self._clients: dict = {}
+        node.create_timer(2.0, self.discover, clock=steady_clock())
+
+    def discover(self) -> None:
+        me = self.node.get_fully_qualified_name()
+        prefix = _slash(self.node.get_namespace())
+        for name, types in self.node.get_service_names_and_types():
+            if TRIGGER[0] not in types or name in self.offered or not name.startswith(prefix):
+                continue
+            if name.startswith(me + "/"):
+                continue
+            from std_srvs.srv import Trigger
+
+            self._clients[name] = self.node.create_client(Trigger, name)
+            self.bridge.add_service(name, *TRIGGER, lambda payload, n=name: self.call(n, payload))
+            self.offered.add(name)
+
+    def call(self, name: str, payload: bytes) -> bytes:
+        """A client's Trigger request (CDR) on the ROS service ``name``: the response, CDR."""
+        from rclpy.serialization import deserialize_message, serialize_message
+        from std_srvs.srv import Trigger
+
+        request = deserialize_message(payload, Trigger.Request) if payload else Trigger.Request()
+        response = self.calls.on_executor(lambda: self._clients[name].call_async(request), name)
+        return serialize_message(response)
