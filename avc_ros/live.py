@@ -119,6 +119,7 @@ class _Subscriptions(_listener_base()):
         self.pending: dict[int, set] = {}  # subscriptions to a channel the bridge has not registered yet
         self.parameters = parameters
         self.server = None
+        self.graph_wanted = False  # a client is subscribed to the connection graph
 
     def on_get_parameters(self, client, param_names, request_id=None) -> list:
         try:
@@ -139,6 +140,12 @@ class _Subscriptions(_listener_base()):
             if not ok:
                 self._status(f"{name}: refused: {reason}")
         return [_parameter(n, v) for n, v in self.parameters.get([n for n, _ok, _r in results])]
+
+    def on_connection_graph_subscribe(self) -> None:
+        self.graph_wanted = True  # (publishing from this callback would deadlock: the graph's timer does it)
+
+    def on_connection_graph_unsubscribe(self) -> None:
+        self.graph_wanted = False
 
     def _status(self, text: str) -> None:
         import foxglove
@@ -189,6 +196,7 @@ class LiveBridge:
     topics_first: list = field(default_factory=list)
     parameters: object = None
     services: bool = False  # offer services (Foxglove's Services capability; :meth:`add_service`)
+    connection_graph: bool = False  # offer the connection graph (:meth:`publish_graph`)
 
     def __post_init__(self):
         import foxglove
@@ -208,6 +216,7 @@ class LiveBridge:
         self._subs = _Subscriptions(self.parameters)
         capabilities = [foxglove.Capability.Parameters] if self.parameters is not None else []
         capabilities += [foxglove.Capability.Services] if self.services else []
+        capabilities += [foxglove.Capability.ConnectionGraph] if self.connection_graph else []
         self.topics: dict[str, _Topic] = {}
         self._ref_channel = None
         self._trajectory = None
@@ -248,6 +257,21 @@ class LiveBridge:
 
         kind = fg.ServiceSchema(srv_type, request=schema("Request", request), response=schema("Response", response))
         self.server.add_services([fg.Service(name, schema=kind, handler=lambda r: handler(r.payload))])
+
+    def graph_wanted(self) -> bool:
+        """Whether a client is subscribed to the connection graph."""
+        return self._subs.graph_wanted
+
+    def publish_graph(self, published: dict, subscribed: dict, services: dict) -> None:
+        """The connection graph: topic -> publisher ids, topic -> subscriber ids, service -> provider ids."""
+        graph = self._foxglove.ConnectionGraph()
+        for topic, ids in published.items():
+            graph.set_published_topic(topic, sorted(ids))
+        for topic, ids in subscribed.items():
+            graph.set_subscribed_topic(topic, sorted(ids))
+        for name, ids in services.items():
+            graph.set_advertised_service(name, sorted(ids))
+        self.server.publish_connection_graph(graph)
 
     def publish_parameters(self, values) -> None:
         """[(name, value)] changed: to the clients subscribed to those parameters."""

@@ -642,7 +642,8 @@ def test_avc_run_live_takes_the_live_node_s_settings(tmp_path):
 
 
 async def _restart_identifier(port: int, record: dict) -> None:
-    """An SDK-subprotocol client calls /identifier_node/restart (std_srvs/srv/Trigger, CDR) once offered."""
+    """An SDK-subprotocol client calls /identifier_node/restart (std_srvs/srv/Trigger, CDR) once offered, and
+    subscribes to the connection graph."""
     from rclpy.serialization import deserialize_message, serialize_message
     from std_srvs.srv import Trigger
 
@@ -656,12 +657,24 @@ async def _restart_identifier(port: int, record: dict) -> None:
                     record["encoding"] = frame[13 : 13 + n].decode()
                     record["response"] = deserialize_message(frame[13 + n :], Trigger.Response)
                     record["ids"] = (service, call)
+                if "response" in record and "/avc/state" in record.get("published", {}):
                     return
                 continue
             msg = json.loads(frame)
             if msg["op"] == "serverInfo":
                 record["capabilities"] = msg["capabilities"]
                 record["encodings"] = msg.get("supportedEncodings")
+                await ws.send(json.dumps({"op": "subscribeConnectionGraph"}))
+            elif msg["op"] == "connectionGraphUpdate":
+                for kind, ids in (("published", "publisherIds"), ("subscribed", "subscriberIds"),
+                                  ("advertised", "providerIds")):  # fmt: skip
+                    key = {"published": "publishedTopics", "subscribed": "subscribedTopics"}.get(
+                        kind, "advertisedServices"
+                    )
+                    for item in msg.get(key, []):
+                        record.setdefault(kind, {})[item["name"]] = set(item[ids])
+                if "response" in record and "/avc/state" in record.get("published", {}):
+                    return
             elif msg["op"] == "advertiseServices":
                 for s in msg["services"]:
                     record.setdefault("services", {})[s["name"]] = s
@@ -673,9 +686,10 @@ async def _restart_identifier(port: int, record: dict) -> None:
 
 
 @pytest.mark.graph
-def test_a_client_restarts_the_identifier_through_the_live_view_s_services(tmp_path):
+def test_a_client_restarts_the_identifier_and_sees_the_connection_graph_through_the_live_view(tmp_path):
     """Services over the socket: the graph's Trigger services are offered (the identifier's restart, the plant's
-    reset_fault); a call goes to the ROS service and its response comes back; the identifier counts it."""
+    reset_fault); a call goes to the ROS service and its response comes back; the identifier counts it. The
+    connection graph names the nodes on each topic and service."""
     port = free_tcp_port()
     record: dict = {}
     proc = subprocess.Popen(
@@ -696,6 +710,13 @@ def test_a_client_restarts_the_identifier_through_the_live_view_s_services(tmp_p
     assert record["services"]["/identifier_node/restart"]["type"] == "std_srvs/srv/Trigger"
     assert record["encoding"] == "cdr" and record["ids"][1] == 7
     assert record["response"].success, record["response"].message
+    # the connection graph: who publishes and subscribes what, who offers which service
+    assert "connectionGraph" in record["capabilities"]
+    assert record["published"]["/avc/state"] == {"/plant_node"}
+    # (the controller and the identifier, hosted with the plant in lockstep, take it intra-process: not on DDS)
+    assert {"/recorder_node", "/live_node"} <= record["subscribed"]["/avc/state"], record["subscribed"]
+    assert record["published"]["/avc/force_command"] == {"/controller_node"}, record["published"]
+    assert record["advertised"]["/identifier_node/restart"] == {"/identifier_node"}
     rec = bag.read_recording(tmp_path / "bag")
     identifier = {}
     for m in rec.decode("/diagnostics"):

@@ -68,7 +68,8 @@ class LiveNode(AvcNode):
         try:
             limits = live.parse_rate_limits(p["rate_limits"], where)
             self.bridge = live.LiveBridge(p["host"], p["port"], limits, p["backlog"], reference, topics_first=known,
-                                          parameters=self.graph_parameters, services=True)  # fmt: skip
+                                          parameters=self.graph_parameters, services=True,
+                                          connection_graph=True)  # fmt: skip
         except live.LiveError as e:
             raise ConfigError(f"{where}: {e}") from None
         self.graph_parameters.on_change = self.bridge.publish_parameters

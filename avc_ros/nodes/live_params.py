@@ -151,7 +151,8 @@ TRIGGER = ("std_srvs/srv/Trigger", "", "bool success\nstring message\n")
 class GraphServices:
     """The graph's ``std_srvs/srv/Trigger`` services (``/identifier_node/restart``, ``/plant_node/reset_fault``)
     for the live view's clients (Foxglove's Services capability): found in the graph every 2 s and added to
-    ``bridge``; a client's call (CDR) is made on the ROS service and its response returned as CDR."""
+    ``bridge``; a client's call (CDR) is made on the ROS service and its response returned as CDR. Every 2 s
+    too, while a client is subscribed to it, the connection graph (:meth:`publish_graph`)."""
 
     def __init__(self, node, bridge, parameters: GraphParameters):
         from .process import steady_clock
@@ -162,6 +163,8 @@ class GraphServices:
         node.create_timer(2.0, self.discover, clock=steady_clock())
 
     def discover(self) -> None:
+        if self.bridge.graph_wanted():
+            self.publish_graph()
         me = self.node.get_fully_qualified_name()
         prefix = _slash(self.node.get_namespace())
         for name, types in self.node.get_service_names_and_types():
@@ -183,3 +186,24 @@ class GraphServices:
         request = deserialize_message(payload, Trigger.Request) if payload else Trigger.Request()
         response = self.calls.on_executor(lambda: self._clients[name].call_async(request), name)
         return serialize_message(response)
+
+    def publish_graph(self) -> None:
+        """The ROS graph as Foxglove's connection graph: each topic's publishing and subscribing nodes, each
+        service's node (fully qualified names)."""
+        node = self.node
+        published, subscribed, services = {}, {}, {}
+        for topic, _types in node.get_topic_names_and_types():
+            pubs = {_fqn(i.node_namespace, i.node_name) for i in node.get_publishers_info_by_topic(topic)}
+            subs = {_fqn(i.node_namespace, i.node_name) for i in node.get_subscriptions_info_by_topic(topic)}
+            if pubs:
+                published[topic] = pubs
+            if subs:
+                subscribed[topic] = subs
+        for name, ns in node.get_node_names_and_namespaces():
+            for service, _types in node.get_service_names_and_types_by_node(name, ns):
+                services.setdefault(service, set()).add(_fqn(ns, name))
+        self.bridge.publish_graph(published, subscribed, services)
+
+
+def _fqn(ns: str, name: str) -> str:
+    return _slash(ns) + name
