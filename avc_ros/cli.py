@@ -113,6 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--wait-for-client", type=int, nargs="?", const=1, default=0, metavar="N",
         help="with --live: start once N clients (default 1) have subscribed",
     )  # fmt: skip
+    p.add_argument(
+        "--live-time", choices=("receive", "sample"), default="receive",
+        help="with --live: log times are the recorded receive times (default) or the sample time, also sent "
+        "as the server's time",
+    )  # fmt: skip
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("bag", help="inspect or recover a recording")
     bag_sub = p.add_subparsers(dest="bag_command", required=True, metavar="ACTION")
@@ -412,7 +417,8 @@ def _replay_live(args) -> int:
         stored = False
     try:
         bridge = live.LiveBridge(port=args.live_port, reference=live.reference_of_config(cfg) if stored else None,
-                                 topics_first=_bag_error(live.recording_topics, rec))  # fmt: skip
+                                 topics_first=_bag_error(live.recording_topics, rec),
+                                 time_base=args.live_time)  # fmt: skip
     except live.LiveError as e:
         raise UsageError(f"--live-port {args.live_port}: {e}") from None
     protocols = " or ".join(live.SUBPROTOCOLS)

@@ -249,6 +249,13 @@ SCHEMA: dict[str, dict[str, Param]] = {
             "", "comma-separated TOPIC=HZ: at most HZ messages per second of that topic, e.g. /avc/state=100"
         ),
         "backlog": Param(1024, "messages queued per client; a slower client loses its oldest ones", "positive"),
+        "time_base": Param(
+            "receive",
+            "log time of the messages: receive (wall clock) or sample (the sample time, also sent as the "
+            "server's time: Foxglove's plots follow it)",
+            "",
+            ("receive", "sample"),
+        ),
         "parameters_file": Param(
             "", "effective parameter file of the run: serves /avc/live/reference (L*, omega, F0); empty = none"
         ),

@@ -47,6 +47,10 @@ REFERENCE_SCHEMA = {
     },
 }
 _STATE = ifc.absolute(ifc.STATE_TOPIC)
+#: Types whose header stamp is the sample time (/diagnostics is stamped with the wall clock)
+_SAMPLE_STAMPED = frozenset({ifc.STATE_TYPE, ifc.WRENCH_TYPE})
+#: Least sample time (ns) between two time messages to the clients (time_base "sample": 100 Hz at most)
+TIME_PERIOD_NS = 10_000_000
 
 
 class LiveError(Exception):
@@ -102,6 +106,7 @@ class _Topic:
     unsubscribed: int = 0  # no client subscribed to the channel
     clients: set = field(default_factory=set)  # ids of the clients subscribed (the server's own reports)
     due: int = 0  # messages logged times the clients subscribed at that moment
+    sample_stamped: bool = False  # its header stamp is the sample time (the state and the forces)
 
 
 def _listener_base():
@@ -197,6 +202,7 @@ class LiveBridge:
     parameters: object = None
     services: bool = False  # offer services (Foxglove's Services capability; :meth:`add_service`)
     connection_graph: bool = False  # offer the connection graph (:meth:`publish_graph`)
+    time_base: str = "receive"  # the messages' log time: "receive" (as given) or "sample" (see forward)
 
     def __post_init__(self):
         import foxglove
@@ -217,6 +223,11 @@ class LiveBridge:
         capabilities = [foxglove.Capability.Parameters] if self.parameters is not None else []
         capabilities += [foxglove.Capability.Services] if self.services else []
         capabilities += [foxglove.Capability.ConnectionGraph] if self.connection_graph else []
+        if self.time_base not in ("receive", "sample"):
+            raise LiveError(f"time_base {self.time_base!r}: expected receive or sample")
+        self._sample_time = self.time_base == "sample"
+        self._now = self._sent_time = 0  # time_base sample: the newest sample time, the last time message
+        capabilities += [foxglove.Capability.Time] if self._sample_time else []
         self.topics: dict[str, _Topic] = {}
         self._ref_channel = None
         self._trajectory = None
@@ -290,13 +301,21 @@ class LiveBridge:
         schema = fg.Schema(name=msgtype, encoding="ros2msg", data=text)
         channel = fg.Channel(name, schema=schema, message_encoding="cdr")
         hz = self.rate_limits.get(name)
-        topic = _Topic(name, msgtype, channel, int(round(1e9 / hz)) if hz else 0)
+        topic = _Topic(
+            name, msgtype, channel, int(round(1e9 / hz)) if hz else 0, sample_stamped=msgtype in _SAMPLE_STAMPED
+        )
         self._subs.register(topic)
         self.topics[name] = topic
         return topic
 
     def forward(self, topic: _Topic, data: bytes, log_ns: int) -> None:
-        """Send ``data`` (CDR) to the subscribed clients, unless the rate limit or no subscriber skips it."""
+        """Send ``data`` (CDR) to the subscribed clients, unless the rate limit or no subscriber skips it.
+
+        ``time_base`` "sample": the log time is the sample time instead of ``log_ns``: a state's or a force's
+        own header stamp, for any other message the newest such stamp before it; and the clients are sent
+        the sample time as the server's time (Foxglove's Time capability) at most every 10 ms of it."""
+        if self._sample_time:
+            log_ns = self._sample_log_time(topic, data)
         if topic.period_ns:
             if log_ns < topic.next_ns:
                 topic.rate_limited += 1
@@ -313,6 +332,22 @@ class LiveBridge:
         topic.due += len(topic.clients)
         if self._ref_channel is not None and topic.name == _STATE and self._ref_channel.has_sinks():
             self._reference(data, log_ns)
+
+    def restart_time(self) -> None:
+        """time_base sample: the sample time starts again (a replay's next pass)."""
+        self._now = self._sent_time = 0
+
+    def _sample_log_time(self, topic: _Topic, data: bytes) -> int:
+        if topic.sample_stamped:
+            stamp = source_time_ns(topic.msgtype, data)
+            if stamp is not None:
+                if stamp > self._now:
+                    self._now = stamp
+                    if stamp - self._sent_time >= TIME_PERIOD_NS:
+                        self._sent_time = stamp
+                        self.server.broadcast_time(stamp)
+                return stamp
+        return self._now
 
     def _reference(self, state_cdr: bytes, log_ns: int) -> None:
         stamp = source_time_ns(ifc.STATE_TYPE, state_cdr)
@@ -470,6 +505,7 @@ def serve_recording(
     while True:
         start = time.perf_counter()
         shift = 0 if not passes else int(passes * (plan.duration_ns + 1))
+        bridge.restart_time()
         i, n = 0, len(plan)
         while i < n:
             if stop():

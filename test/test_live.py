@@ -47,6 +47,7 @@ class Client(threading.Thread):
         self.server_info = None
         self.channels: dict[int, dict] = {}  # channel id -> advertised channel
         self.frames: list[tuple[int, int, bytes]] = []  # (subscription id, log ns, payload)
+        self.times: list[int] = []  # the server's time messages (ns)
         self.subscriptions: dict[int, str] = {}  # subscription id -> topic
         self.subscribed = threading.Event()
         self.stop = threading.Event()
@@ -106,6 +107,8 @@ class Client(threading.Thread):
                     continue
                 if isinstance(frame, bytes) and frame[:1] == b"\x01":
                     self.frames.append(live.message_frame(frame))
+                elif isinstance(frame, bytes) and frame[:1] == b"\x02":  # Time: the server's time (ns)
+                    self.times.append(struct.unpack_from("<Q", frame, 1)[0])
                 elif isinstance(frame, str):
                     msg = json.loads(frame)
                     for ch in msg.get("channels", []) if msg["op"] == "advertise" else []:
@@ -230,6 +233,7 @@ def test_replay_live_serves_a_recording_on_its_recorded_times_with_a_rate_limit(
         client.join(10)
         bridge.close()
     assert elapsed > 0.99  # 1 s of recorded time at rate 1, never faster
+    assert client.server_info["capabilities"] == [] and client.times == []  # receive times: no server time
     # 400 messages 2.5 ms apart, at most 100 Hz: every 4th, on the recorded receive times
     logs = [log for _, log, _ in client.frames]
     assert counts[f"forwarded {STATE}"] == len(logs) == 100
@@ -237,6 +241,34 @@ def test_replay_live_serves_a_recording_on_its_recorded_times_with_a_rate_limit(
     recorded = {log: d for log, _, d in rec.messages[STATE]}
     assert all(recorded[log] == payload for _, log, payload in client.frames)
     assert np.all(np.diff(logs) >= 10_000_000)
+
+
+def test_replay_live_on_the_sample_time_base_logs_and_sends_the_sample_time(tmp_path):
+    """``--live-time sample``: each state's log time is its header stamp (the sample time), and the server sends
+    that time (Foxglove's Time capability) at most every 10 ms of it; the default base advertises no time."""
+    rec = _small_graph_bag(tmp_path / "b")
+    port = free_tcp_port()
+    client = Client(port, [STATE], timeout=30)
+    client.start()
+    bridge = live.LiveBridge(port=port, topics_first=live.recording_topics(rec), time_base="sample")
+    try:
+        assert client.subscribed.wait(30), client.error
+        time.sleep(0.2)  # the subscription reaches the server
+        assert live.serve_recording(bridge, rec) == 1
+        time.sleep(0.3)
+    finally:
+        client.stop.set()
+        client.join(10)
+        bridge.close()
+    assert "time" in client.server_info["capabilities"]
+    stamps = [bag.source_time_ns(rec.types[STATE], d) for _, _, d in rec.messages[STATE]]
+    assert stamps == [k * 884_000 for k in range(400)]
+    assert [log for _, log, _ in client.frames] == stamps  # log time = sample time, every message
+    times = client.times
+    assert set(times) <= set(stamps) and times == sorted(times) and len(times) > 25
+    gaps = np.diff([0, *times])
+    assert gaps.min() >= live.TIME_PERIOD_NS and gaps.max() < live.TIME_PERIOD_NS + 884_000
+    assert stamps[-1] - times[-1] < live.TIME_PERIOD_NS
 
 
 def test_the_live_node_refuses_a_bad_rate_limit_and_a_taken_port_in_one_line(tmp_path):
@@ -724,4 +756,29 @@ def test_a_client_restarts_the_identifier_and_sees_the_connection_graph_through_
             if status.name == "avc_ros: identifier_node":
                 identifier = {kv.key: kv.value for kv in status.values}
     assert identifier["restart_requests"] == "1", identifier
+    assert not leftovers(str(tmp_path))
+
+
+@pytest.mark.graph
+def test_a_lockstep_run_live_on_the_sample_time_base(tmp_path):
+    """`avc run --live --set live_node.time_base=sample`: the client's states carry their sample time as log
+    time and the server's time follows the sample time (not the wall clock)."""
+    port = free_tcp_port()
+    client = Client(port, [STATE, COMMAND])
+    client.start()
+    try:
+        r = avc("run", "--duration", str(DURATION), "--out", str(tmp_path), "--live", "--live-port", str(port),
+                "--set", "live_node.time_base=sample", timeout=240)  # fmt: skip
+    finally:
+        client.stop.set()
+        client.join(10)
+    assert r.returncode == 0, r.stderr + r.stdout
+    assert client.error is None and "time" in client.server_info["capabilities"]
+    assert len(client.frames) > 1000
+    for sub, log_ns, payload in client.frames:
+        msgtype = (
+            "sensor_msgs/msg/JointState" if client.subscriptions[sub] == STATE else "geometry_msgs/msg/WrenchStamped"
+        )
+        assert log_ns == bag.source_time_ns(msgtype, payload)
+    assert client.times and max(client.times) <= DURATION * 1e9 + 1e6  # sample time, not 1.8e18 ns
     assert not leftovers(str(tmp_path))

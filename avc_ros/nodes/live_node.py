@@ -14,7 +14,7 @@ The clients get and set the graph's ROS parameters (``controller_node.omega_n``)
 through the nodes' own parameter services, and call the graph's Trigger services
 (``/identifier_node/restart``) (:mod:`avc_ros.nodes.live_params`).
 
-Parameters: host, port, topics, rate_limits, backlog, parameters_file, executor
+Parameters: host, port, topics, rate_limits, backlog, time_base, parameters_file, executor
 (the ``live_node`` section of :data:`avc_ros.config.SCHEMA`).
 """
 
@@ -69,7 +69,7 @@ class LiveNode(AvcNode):
             limits = live.parse_rate_limits(p["rate_limits"], where)
             self.bridge = live.LiveBridge(p["host"], p["port"], limits, p["backlog"], reference, topics_first=known,
                                           parameters=self.graph_parameters, services=True,
-                                          connection_graph=True)  # fmt: skip
+                                          connection_graph=True, time_base=p["time_base"])  # fmt: skip
         except live.LiveError as e:
             raise ConfigError(f"{where}: {e}") from None
         self.graph_parameters.on_change = self.bridge.publish_parameters
