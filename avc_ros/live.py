@@ -29,6 +29,8 @@ import struct
 import time
 from dataclasses import dataclass, field
 
+from foxglove.websocket import ServerListener
+
 from . import interfaces as ifc
 from .bag import message_definition, source_time_ns
 
@@ -109,13 +111,7 @@ class _Topic:
     sample_stamped: bool = False  # its header stamp is the sample time (the state and the forces)
 
 
-def _listener_base():
-    from foxglove.websocket import ServerListener
-
-    return ServerListener
-
-
-class _Subscriptions(_listener_base()):
+class _Subscriptions(ServerListener):
     """The SDK server's listener: which client is subscribed to which channel (``_Topic.clients``), and the
     clients' parameter requests, answered by ``parameters`` (see :class:`LiveBridge`)."""
 
@@ -182,14 +178,15 @@ def _parameter(name: str, value):
 class LiveBridge:
     """A Foxglove WebSocket server and its channels; ``forward`` is the hot path.
 
-    ``topics``: (name, msgtype, ros2msg definition or None) of channels made before the server starts
+    ``topics_first``: (name, msgtype, ros2msg definition or None) of channels made before the server starts
     listening, so that a client never sees a channel appear while it connects (:meth:`add_topic` still
     adds one later, for a topic whose type is found only at run time).
 
     ``parameters``: the graph's parameters for the clients (Foxglove's Parameters capability, advertised only
     then): an object with ``get(names) -> [(name, value)]`` (all of them for no names) and
     ``set([(name, value)]) -> [(name, accepted, reason)]``; :meth:`publish_parameters` tells the subscribed
-    clients of a change.
+    clients of a change. ``services``, ``connection_graph``: offer them (:meth:`add_service`,
+    :meth:`publish_graph`). ``time_base``: see :meth:`forward`.
     """
 
     host: str = "127.0.0.1"
