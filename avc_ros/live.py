@@ -457,24 +457,27 @@ def wait_for_clients(bridge: LiveBridge, n: int, stop=lambda: False, settle_s: f
 
 class _Pacer:
     """The replay's rule for bursts: never more than ``window`` messages handed to the server and not yet
-    sent to the clients (``window`` below the per-client queue, so no client queue overflows). A client
-    that takes nothing for ``stall_s`` is not waited for any longer (what it misses shows as lost)."""
+    sent to the clients (``window`` below the per-client queue, so no client queue overflows). When the
+    clients take nothing for ``stall_s`` (one stopped reading), the pacing ends: the replay goes on at its
+    recorded times, and what a client misses shows as lost in the final counts."""
 
     def __init__(self, bridge: LiveBridge, window: int, stall_s: float, stop):
         self.bridge, self.window, self.stall_s, self.stop = bridge, window, stall_s, stop
-        self.written_off = 0  # in flight when a client stalled: lost, not waited for again
+        self.stalled = False
 
     def wait(self, window: int | None = None) -> None:
+        if self.stalled:
+            return
         window = self.window if window is None else window
         b = self.bridge
         sent, since = b.sent(), time.monotonic()
-        while b.due() - sent - self.written_off > window and not self.stop():
+        while b.due() - sent > window and not self.stop():
             time.sleep(0.0005)
             now_sent = b.sent()
             if now_sent != sent:
                 sent, since = now_sent, time.monotonic()
             elif time.monotonic() - since > self.stall_s:
-                self.written_off = b.due() - sent
+                self.stalled = True
                 return
 
 

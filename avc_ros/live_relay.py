@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 LEGACY = "foxglove.websocket.v1"
 SDK = "foxglove.sdk.v1"
-_HEAD_LIMIT = 64 * 1024  # bytes of HTTP request or response head accepted
-_CHUNK = 256 * 1024
+_REFUSAL_LIMIT = 64 * 1024  # bytes of the SDK server's refusal (its HTTP error body) passed on to the client
+_CHUNK = 256 * 1024  # bytes read at once; also the longest HTTP head accepted
 
 
 @dataclass
@@ -166,11 +166,12 @@ class SubprotocolRelay:
             request, legacy = rewrite_request(head)
             up_reader, up_writer = await asyncio.open_connection("127.0.0.1", self.upstream_port, limit=_CHUNK)
             up_writer.write(request)
+            await up_writer.drain()
             answer, chosen = rewrite_response(await up_reader.readuntil(b"\r\n\r\n"), legacy)
             writer.write(answer)
             await writer.drain()
             if not answer.startswith(b"HTTP/1.1 101"):
-                writer.write(await up_reader.read(_HEAD_LIMIT))  # the SDK's refusal, as it gave it
+                writer.write(await up_reader.read(_REFUSAL_LIMIT))  # the SDK's refusal, as it gave it
                 return
             conn.subprotocol = chosen
             self.connections.append(conn)
@@ -192,6 +193,8 @@ class SubprotocolRelay:
             done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
             for t in pending:
                 t.cancel()
+            for t in done:
+                t.exception()  # a reset connection ends the relay of it: retrieved, not reported as unhandled
         except (OSError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, asyncio.CancelledError):
             pass
         finally:

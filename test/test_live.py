@@ -782,3 +782,36 @@ def test_a_lockstep_run_live_on_the_sample_time_base(tmp_path):
         assert log_ns == bag.source_time_ns(msgtype, payload)
     assert client.times and max(client.times) <= DURATION * 1e9 + 1e6  # sample time, not 1.8e18 ns
     assert not leftovers(str(tmp_path))
+
+
+def test_a_replay_with_a_client_that_stops_reading_ends_and_counts_what_it_missed(tmp_path):
+    """The replay's pacing waits for the clients, but not for one that stopped reading: after 1 s without
+    progress it goes on at the recorded times and the end does not wait either; what was not sent is counted."""
+    w = bag.BagWriter(tmp_path / "b")  # 20 MB in 2,000 strings 10 kB long, 5 ms apart: more than sockets hold
+    big = w.add_topic("/big", "std_msgs/msg/String")
+    text = b"x" * 10_000
+    for k in range(2000):
+        w.write(
+            big, 1_000_000_000 + k * 5_000_000, b"\x00\x01\x00\x00" + struct.pack("<I", len(text) + 1) + text + b"\x00"
+        )
+    w.close()
+    rec = bag.read_recording(tmp_path / "b")
+    port = free_tcp_port()
+    reader, stalled = Client(port, ["/big"], timeout=30), Client(port, ["/big"], read=False, timeout=30)
+    reader.start()
+    stalled.start()
+    bridge = live.LiveBridge(port=port, backlog=16, topics_first=live.recording_topics(rec))
+    try:
+        start = time.monotonic()
+        assert live.serve_recording(bridge, rec, rate=4.0, wait_for=2) == 1  # 2.5 s at rate 4
+        elapsed = time.monotonic() - start
+        time.sleep(0.3)
+        due, sent = bridge.due(), bridge.sent()
+    finally:
+        for c in (reader, stalled):
+            c.stop.set()
+            c.join(10)
+        bridge.close()
+    assert elapsed < 2.5 + 0.5 + 2 * 1.0 + 2.0, elapsed  # the pass, the wait for clients, two stalls at most
+    assert due == 2 * 2000 and sent < due, (due, sent)  # what the stalled client's socket took, no more
+    assert len(reader.frames) > 0 and stalled.frames == []
