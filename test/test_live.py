@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import shutil
 import socket
 import struct
 import subprocess
@@ -815,3 +816,60 @@ def test_a_replay_with_a_client_that_stops_reading_ends_and_counts_what_it_misse
     assert elapsed < 2.5 + 0.5 + 2 * 1.0 + 2.0, elapsed  # the pass, the wait for clients, two stalls at most
     assert due == 2 * 2000 and sent < due, (due, sent)  # what the stalled client's socket took, no more
     assert len(reader.frames) > 0 and stalled.frames == []
+
+
+JS = ROOT / "test" / "js"
+
+
+def _foxglove_js_client() -> list[str]:
+    """The command of test/js/client.mjs (Foxglove's @foxglove/ws-protocol with ws); its packages are installed
+    from test/js/package-lock.json (.ci/run does it; here too if they are missing)."""
+    node = shutil.which("node")
+    assert node, "these tests need Node (v18 or later) for Foxglove's own client library"
+    if not (JS / "node_modules" / "@foxglove" / "ws-protocol").exists():
+        subprocess.run(["npm", "ci", "--no-audit", "--no-fund"], cwd=JS, check=True, capture_output=True, timeout=300)
+    return [node, str(JS / "client.mjs")]
+
+
+@pytest.mark.graph
+def test_foxglove_s_own_client_library_of_each_subprotocol_gets_every_message_of_a_replay(tmp_path):
+    """Foxglove's TypeScript client (@foxglove/ws-protocol over ws), once with the established subprotocol (the
+    library's own, as Lichtblick and the ws-protocol tools offer it) and once with foxglove.sdk.v1, against
+    ``avc replay bags/section6 --live --wait-for-client 2``: each gets every message of every topic, in the
+    bag's order, byte for byte (SHA-256 of the payloads in order)."""
+    import hashlib
+
+    rec = bag.read_recording(ROOT / "bags" / "section6")
+    port = free_tcp_port()
+    cmd = _foxglove_js_client()
+    url = f"ws://127.0.0.1:{port}"
+    clients = [subprocess.Popen([*cmd, url, p], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+               for p in ("foxglove.websocket.v1", "foxglove.sdk.v1")]  # fmt: skip
+    replay = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros.cli", "replay", "bags/section6", "--live", "--live-port", str(port),
+         "--wait-for-client", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 180
+        while replay.poll() is None and time.monotonic() < deadline:
+            failed = [c for c in clients if c.poll() not in (None, 0)]
+            assert not failed, failed[0].communicate()[1]  # a client that gave up: the replay would wait on
+            time.sleep(0.2)
+        out, err = replay.communicate(timeout=10)
+        results = [c.communicate(timeout=60) for c in clients]
+    finally:
+        for p in (replay, *clients):
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    assert replay.returncode == 0, err + out
+    want_counts = {t: len(m) for t, m in rec.messages.items() if m}
+    want_digests = {t: hashlib.sha256(b"".join(d for _, _, d in m)).hexdigest() for t, m in rec.messages.items() if m}
+    for (stdout, stderr), protocol, proc in zip(results, ("foxglove.websocket.v1", "foxglove.sdk.v1"), clients,
+                                                strict=True):  # fmt: skip
+        assert proc.returncode == 0, stderr
+        got = json.loads(stdout.strip().splitlines()[-1])
+        assert got["subprotocol"] == protocol
+        assert {t: got["counts"].get(t, 0) for t in want_counts} == want_counts, protocol
+        assert {t: got["digests"].get(t) for t in want_digests} == want_digests, protocol
