@@ -516,6 +516,7 @@ def _start_up_once(rng, rec, topics_first: bool) -> StartupClient:
     return client
 
 
+@pytest.mark.slow
 def test_no_client_gets_a_dead_channel_whenever_it_connects_during_start_up():
     """50 clients, each at a random moment 30 ms either side of a replay server's start (seed 29 here; seeds
     1-3 were for development): every channel advertised takes its subscription and delivers frames. With the
@@ -785,6 +786,7 @@ def test_a_lockstep_run_live_on_the_sample_time_base(tmp_path):
     assert not leftovers(str(tmp_path))
 
 
+@pytest.mark.slow
 def test_a_replay_with_a_client_that_stops_reading_ends_and_counts_what_it_missed(tmp_path):
     """The replay's pacing waits for the clients, but not for one that stopped reading: after 1 s without
     progress it goes on at the recorded times and the end does not wait either; what was not sent is counted."""
