@@ -385,6 +385,9 @@ def cmd_replay(args) -> int:
         raise UsageError(f"--rate {args.rate}: must be a positive number")
     if args.live:
         return _replay_live(args)
+    if args.wait_for_client or args.live_time != "receive":
+        raise UsageError("--wait-for-client and --live-time apply to --live (publishing into a graph: "
+                         "--wait-for-subscribers N)")  # fmt: skip
     if args.wait_for_subscribers < 0:
         raise UsageError(f"--wait-for-subscribers {args.wait_for_subscribers}: must be >= 0")
     overrides = [

@@ -280,6 +280,9 @@ def test_replay_names_bad_input(lockstep_run, tmp_path):
         ((str(source), "--remap", "/avc/state"), "expected FROM:=TO"),
         ((str(source), "--topics", "/avc/state", "--remap", "/avc/force_command:=/x"), "which is not replayed"),
         ((str(source), "--rate", "0"), "--rate 0.0: must be a positive number"),
+        ((str(source), "--wait-for-client"), "--wait-for-client and --live-time apply to --live"),
+        ((str(source), "--live", "--wait-for-client", "-1"), "--wait-for-client -1: must be >= 0"),
+        ((str(source), "--live", "--live-time", "wall"), "invalid choice: 'wall'"),
     ]
     for args, text in cases:
         r = avc("replay", *args, timeout=60)
