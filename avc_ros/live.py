@@ -446,7 +446,7 @@ def wait_for_clients(bridge: LiveBridge, n: int, stop=lambda: False, settle_s: f
     (a client subscribes channel by channel); False when ``stop()`` ended it first."""
     last, since = None, time.monotonic()
     while not stop():
-        subs = {(c, t.name) for t in bridge._all_topics() for c in t.clients}
+        subs = {(c, t.name) for t in bridge._all_topics() for c in tuple(t.clients)}  # (the server thread adds)
         if subs != last:
             last, since = subs, time.monotonic()
         elif len({c for c, _ in subs}) >= n and time.monotonic() - since >= settle_s:
