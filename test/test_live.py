@@ -337,7 +337,8 @@ def test_the_server_speaks_both_subprotocols_and_refuses_a_client_that_offers_ne
 def test_the_relay_counts_the_message_data_frames_of_any_stream_split():
     """FrameCounter against websockets' own frame encoder: message data (binary, first byte 1), other binary
     frames (time, opcode 2), text frames and pings, of every length class, fed in random splits."""
-    from websockets.frames import Frame, Opcode
+    frames_module = pytest.importorskip("websockets.frames")  # (websockets: a dev dependency, not the package's)
+    Frame, Opcode = frames_module.Frame, frames_module.Opcode
 
     from avc_ros.live_relay import FrameCounter
 

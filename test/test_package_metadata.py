@@ -21,6 +21,7 @@ ROSDEP = {
     "rich": "python3-rich",
     "pytest": "python3-pytest",
     "hypothesis": "python3-hypothesis",
+    "websockets": "python3-websockets",
 }
 #: Python module -> pip distribution, for libraries without a rosdep key (pip install -r requirements*.txt).
 PIP_ONLY = {
