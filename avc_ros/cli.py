@@ -130,6 +130,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="publish even into a ROS domain an avc run holds (the replay then takes over that run's topics)",
     )
     _live_options(p, "serve the recording to Foxglove (WebSocket) with its recorded timing, instead of publishing")
+    p.add_argument(
+        "--wait-for-client", type=int, nargs="?", const=1, default=0, metavar="N",
+        help="with --live: start once N clients (default 1) have subscribed",
+    )  # fmt: skip
+    p.add_argument(
+        "--live-time", choices=("receive", "sample"), default="receive",
+        help="with --live: log times are the recorded receive times (default) or the sample time, also sent "
+        "as the server's time",
+    )  # fmt: skip
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("bag", help="inspect or recover a recording")
     bag_sub = p.add_subparsers(dest="bag_command", required=True, metavar="ACTION")
@@ -425,6 +434,9 @@ def cmd_replay(args) -> int:
         raise UsageError(f"--rate {args.rate}: must be a positive number")
     if args.live:
         return _replay_live(args)
+    if args.wait_for_client or args.live_time != "receive":
+        raise UsageError("--wait-for-client and --live-time apply to --live (publishing into a graph: "
+                         "--wait-for-subscribers N)")  # fmt: skip
     if args.wait_for_subscribers < 0:
         raise UsageError(f"--wait-for-subscribers {args.wait_for_subscribers}: must be >= 0")
     overrides = [
@@ -450,26 +462,35 @@ def _replay_live(args) -> int:
     if args.topics or args.remap or args.clock or args.wait_for_subscribers:
         raise UsageError("--live serves every recorded topic as recorded: --topics, --remap, --clock and "
                          "--wait-for-subscribers apply to publishing into a graph")  # fmt: skip
+    if args.wait_for_client < 0:
+        raise UsageError(f"--wait-for-client {args.wait_for_client}: must be >= 0")
     rec = _bag_error(read_recording, args.bag)
     try:
         cfg, stored = config_of(rec)
     except Exception:  # noqa: BLE001 -- no reference channel without valid stored parameters
         stored = False
     try:
-        bridge = live.LiveBridge(port=args.live_port, reference=live.reference_of_config(cfg) if stored else None)
+        bridge = live.LiveBridge(port=args.live_port, reference=live.reference_of_config(cfg) if stored else None,
+                                 topics_first=_bag_error(live.recording_topics, rec),
+                                 time_base=args.live_time)  # fmt: skip
     except live.LiveError as e:
         raise UsageError(f"--live-port {args.live_port}: {e}") from None
-    print(f"avc replay: serving {args.bag} on ws://127.0.0.1:{bridge.bound_port} (Foxglove, {live.SUBPROTOCOL})")
+    protocols = " or ".join(live.SUBPROTOCOLS)
+    print(f"avc replay: serving {args.bag} on ws://127.0.0.1:{bridge.bound_port} (Foxglove, {protocols})")
+    if args.wait_for_client:
+        print(f"avc replay: waiting for {args.wait_for_client} client(s) to subscribe")
     sys.stdout.flush()
     try:
-        passes = live.serve_recording(bridge, rec, args.rate, args.loop)
+        passes = live.serve_recording(bridge, rec, args.rate, args.loop, wait_for=args.wait_for_client)
     except KeyboardInterrupt:
         passes = None
     finally:
         counts = bridge.counts()
+        report = bridge.client_report()
         bridge.close()
     print("avc replay: " + ("stopped" if passes is None else f"served {passes} time(s)") + "; " +
           ", ".join(f"{k} {v}" for k, v in counts.items() if k.startswith("forwarded")))  # fmt: skip
+    print(f"avc replay: {report}")
     return EXIT_INTERRUPTED if passes is None else 0
 
 

@@ -10,7 +10,11 @@ skipped for want of a subscribed client, the SDK's reports of client queues
 that overflowed (their oldest messages dropped) and of clients it disconnected
 for being too slow, and this process's CPU time per received message.
 
-Parameters: host, port, topics, rate_limits, backlog, parameters_file, executor
+The clients get and set the graph's ROS parameters (``controller_node.omega_n``)
+through the nodes' own parameter services, and call the graph's Trigger services
+(``/identifier_node/restart``) (:mod:`avc_ros.nodes.live_params`).
+
+Parameters: host, port, topics, rate_limits, backlog, time_base, parameters_file, executor
 (the ``live_node`` section of :data:`avc_ros.config.SCHEMA`).
 """
 
@@ -22,6 +26,7 @@ from pathlib import Path
 from .. import interfaces as ifc
 from ..config import ConfigError
 from .base import AvcNode
+from .live_params import GraphParameters, GraphServices
 from .messages import message_class
 from .process import steady_clock
 
@@ -52,21 +57,29 @@ class LiveNode(AvcNode):
                 reference = live.reference_of_config(load_config(Path(p["parameters_file"])))
             except ConfigError as e:
                 raise ConfigError(f"{where}: parameters_file = {p['parameters_file']!r}: {e}") from None
-        try:
-            limits = live.parse_rate_limits(p["rate_limits"], where)
-            self.bridge = live.LiveBridge(p["host"], p["port"], limits, p["backlog"], reference)
-        except live.LiveError as e:
-            raise ConfigError(f"{where}: {e}") from None
         self.wanted = {}
         for name in (t.strip() for t in p["topics"].split(",")):
             if name:
                 self.wanted[ifc.absolute(name)] = ifc.GRAPH_TOPICS.get(ifc.absolute(name))
+        # the contract's topics are channels before the server listens: no client sees one appear while it
+        # connects (only a topic whose type the graph tells later is added then)
+        known = [(name, msgtype, None) for name, msgtype in self.wanted.items() if msgtype is not None]
+        self.graph_parameters = GraphParameters(self)  # the clients' parameter requests, on the graph's nodes
+        try:
+            limits = live.parse_rate_limits(p["rate_limits"], where)
+            self.bridge = live.LiveBridge(p["host"], p["port"], limits, p["backlog"], reference, topics_first=known,
+                                          parameters=self.graph_parameters, services=True,
+                                          connection_graph=True, time_base=p["time_base"])  # fmt: skip
+        except live.LiveError as e:
+            raise ConfigError(f"{where}: {e}") from None
+        self.graph_parameters.on_change = self.bridge.publish_parameters
+        self.graph_services = GraphServices(self, self.bridge, self.graph_parameters)  # identifier restart, ...
         self.subs = {}
         self.discovery = self.create_timer(0.2, self.discover, clock=steady_clock())
         self.discover()
         self.get_logger().info(
             f"serving {len(self.wanted)} topics on ws://{p['host']}:{self.bridge.bound_port} "
-            f"(Foxglove, subprotocol {live.SUBPROTOCOL})"
+            f"(Foxglove, subprotocol {' or '.join(live.SUBPROTOCOLS)})"
         )
 
     def discover(self) -> None:
