@@ -149,7 +149,9 @@ def test_encoder_targets_at_0_3_and_1_s_in_the_loop():
 def test_the_refit_at_1_s_brings_the_encoder_case_the_filter_misses_near_the_bound():
     """The benchmark's worst encoder case for omega at 1 s (8 rad/s, phase pi/3): the filter from the latch's
     polish ends 1.1e-4 off, above the target of 1e-4; the polish run again on the whole second (refit_time), to
-    which the filter's mean moves, is 1.6e-5 off (the bound of bench/encoder_bound.py there: 1.5e-5)."""
+    which the filter's mean moves, is 1.6e-5 off (the bound of bench/encoder_bound.py there: 1.5e-5). The case is
+    that of the feed-forward switched on at once (feedforward_ramp = 0); with the default ramp the filter alone
+    is 9.6e-5 off here and the refit 3.1e-6."""
     import robustness_bench as rb
 
     from avc_ros.core import scenario as sc
@@ -160,7 +162,12 @@ def test_the_refit_at_1_s_brings_the_encoder_case_the_filter_misses_near_the_bou
     plant.update(disturbance_frequency=8.0, disturbance_phase=math.pi / 3)
     errors, counters = {}, {}
     for refit in (1.0, 0.0):
-        variant = {"law": "robust", "method": "algebraic_ekf", "estimator": {"refit_time": refit}}
+        variant = {
+            "law": "robust",
+            "method": "algebraic_ekf",
+            "estimator": {"refit_time": refit},
+            "controller": {"feedforward_ramp": 0.0},
+        }
         est, ctrl = rb.build_loop({"variant": variant}, P)
         traj = BezierTrajectory(0.01, 5.0, 10.0)
         res = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), est, ctrl, traj, H, 1.05)

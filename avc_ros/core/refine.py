@@ -630,6 +630,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.polish_rms = 0.0
         self.refits = 0
         self._refit_due = False  # the buffer keeps filling after the latch until the refit has run
+        self._was_filtering = False  # the filter ran when the last change was detected
 
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
         known = applied is not None and math.isfinite(applied)
@@ -659,8 +660,12 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
                 self._omega_ls, self._rho = self.omega, 0.0  # (from the filter's last omega)
         super().update(t, state, applied)
         if acquiring and not self._acquiring:
-            self._start_filter(t)
+            if self._gated_now and self._was_filtering:
+                self._resume_filter(t)
+            else:
+                self._start_filter(t)
         elif self._acquiring and not acquiring:  # a change: identify afresh from this sample on
+            self._was_filtering = self._filtering
             self._filtering = False
             self._refit_due = False
             self._buf = [(state.x1, state.x2, u)]
@@ -712,6 +717,23 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.refits += 1
         self.polish_rms = res.rms
         self.ekf.move_mean(res.state, res.omega)
+
+    def _resume_filter(self, t: float) -> None:
+        """A re-acquisition the confidence gate refused (no change after all): the filter, stopped at the detection,
+        takes the samples buffered since then and runs on as before (no new polish on those few samples: at F0 =
+        0.5 N with encoders, 0.15 s of them moved omega from 12.0 to 14.9 rad/s)."""
+        ekf, u = self.ekf, self._u_last
+        for x1, x2, f in self._buf[1:]:  # (the first is the detection's sample, which the filter had)
+            if not math.isfinite(x1):
+                ekf.predict(u, self.unknown_force_std)
+                continue
+            known = math.isfinite(f)
+            u = f if known else u
+            ekf.step(u, x1, x2, 0.0 if known else self.unknown_force_std)
+        self._buf = []
+        self._refit_due = False
+        self._filtering = True
+        self._publish(t)
 
     def _start_filter(self, t: float) -> None:
         res = self._fit_buffer()

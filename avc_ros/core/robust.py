@@ -15,7 +15,9 @@ Per sample, in the controller's own process (it needs the force held since the p
    what the model-based law must cancel), ``estimate`` (the estimator's published harmonic: the chapter's
    certainty equivalence with a refined estimate), ``adaptive`` (a resonant harmonic seeded by each new
    estimate and adapted on the tracking error) or ``none``; nothing before the first estimate with
-   ``feedforward_after_acquisition``;
+   ``feedforward_after_acquisition``; at that switch-on the feed-forward (and the absorber compensation) rise
+   along a C2 ramp over ``feedforward_ramp`` (:func:`switch_on_ramp`, its derivatives in f' and f''): at once,
+   u peaked at the latch (15.6 N where holding x1 needs 1.3 N, F0 = 3 N);
 4. the resonant refinement :class:`ResonantRefinement` (``resonant``, default on) added to the
    feed-forward: a harmonic at omega whose two coefficients integrate the tracking error e = x1 - L*
    demodulated with the phase of the closed loop's path from a feed-forward error to e (Bodson's
@@ -68,6 +70,12 @@ PARAMS: dict[str, Param] = {
         True,
         "no disturbance feed-forward (nor absorber compensation) until the estimator has an estimate",
     ),
+    "feedforward_ramp": Param(
+        0.3,
+        "s over which the disturbance feed-forward and the absorber compensation rise from 0 to full at switch-on "
+        "(the first estimate), along a C2 ramp whose derivatives enter f' and f''; 0 = at once",
+        "nonnegative",
+    ),
     "absorber_observer": Param(True, "subtract the absorber observer's lumped force from u"),
     "resonant": Param(True, "the resonant (AFC) refinement at the estimated omega on the tracking error"),
     "resonant_time_constant": Param(
@@ -112,6 +120,16 @@ def feedforward_error_path(model: TwoDofParameters, zeta: float, omega_n: float,
     num = (s * s + b3 * s + b2 - (model.k1 + model.k2) / model.m1) / model.m1
     den = s**4 + b3 * s**3 + b2 * s * s + b1 * s + b0
     return num / den
+
+
+def switch_on_ramp(s: float, duration: float) -> tuple[float, float, float]:
+    """The quintic smoothstep r = 10 s^3 - 15 s^4 + 6 s^5 at s = t / ``duration`` (0..1, clipped) and its first two
+    time derivatives (1/s, 1/s^2): r, r' and r'' are 0 at s = 0, and r = 1 with r' = r'' = 0 at s = 1."""
+    s = min(max(s, 0.0), 1.0)
+    r = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+    dr = 30.0 * s * s * (1.0 - s) ** 2 / duration
+    ddr = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / duration**2
+    return r, dr, ddr
 
 
 class ResonantRefinement:
@@ -229,6 +247,8 @@ class RobustController(ControlLaw):
         self._since = 0
         self._holdoff = int(round(get("resonant_holdoff") / self.h))
         self._f_prev = 0.0
+        self._ramp_samples = int(round(get("feedforward_ramp") / self.h))
+        self._active_for = 0  # samples since the feed-forward switched on
         self.saturated = False
         self.resonant_force = 0.0
 
@@ -270,6 +290,12 @@ class RobustController(ControlLaw):
             f, df, ddf = estimate.latched.derivatives(t) if acquired else (0.0, 0.0, 0.0)  # none while re-acquiring
         else:
             f, df, ddf = obs.primary.lumped_force()
+        ramp = 1.0
+        if active:
+            self._active_for += 1
+            if self._active_for <= self._ramp_samples:
+                ramp, dr, ddr = switch_on_ramp(self._active_for / self._ramp_samples, self._ramp_samples * self.h)
+                f, df, ddf = ramp * f, ramp * df + dr * f, ramp * ddf + 2.0 * dr * df + ddr * f
         res = self.resonant
         if res is not None:
             if not acquired:
@@ -301,7 +327,7 @@ class RobustController(ControlLaw):
         self.law.force(x1, v1, x2, v2, reference, f, df, ddf)
         u = self.law.unclipped
         if self.use_absorber and active:
-            u -= obs.absorber.lumped_force()[0]
+            u -= ramp * obs.absorber.lumped_force()[0]
         if not math.isfinite(u):
             u = applied if math.isfinite(applied) else 0.0
         lim = self.force_limit

@@ -34,13 +34,22 @@ Stages:
    set-point moving) makes y aperiodic and biases every window. The rms of phi beyond a constant, a
    ramp and the harmonic at the short window's own frequency, on ``quiet_window`` (uniform weights),
    relative to F0, tells: omega is refined only while it is below ``quiet_residual`` (or from every
-   window once it has been above for ``quiet_timeout``, so that a wrong latch cannot freeze omega).
+   window once it has been above for ``quiet_timeout``, so that a wrong latch cannot freeze omega). The
+   residual's own floor is measured too (``noise_floor``, N: its lower envelope, falling at once and rising
+   with ``noise_rise_time``): with encoders the loop's noise in phi is absolute (2-20 mN, larger once x1 is
+   held still), so the loop also counts as periodic below ``noise_quiet_factor`` times the floor, and a
+   change needs the residual above ``noise_change_factor`` times it as well as above ``change_residual`` F0.
 4. **Re-acquisition** after a change: once the loop has been periodic for ``arm_time``, a residual
    above ``change_residual`` for ``change_samples`` evaluations (a new frequency or amplitude) withdraws
    the estimate (``latched`` = None: a controller feeds nothing forward rather than a harmonic at the
    old frequency), counts a restart and lets a second instance of the chapter's identifier, with the
    short windows ``reacquire_frequency_window`` + ``reacquire_amplitude_window``, identify afresh from
-   that sample; only samples from then on enter the windows. Eq. (16) annihilates the harmonic only, and
+   that sample; only samples from then on enter the windows. A re-acquired omega must earn its place
+   (``reacquire_gate``): phi's residual beyond a harmonic at it, on the samples since the detection, must
+   be at most ``reacquire_gate_ratio`` of that at the withdrawn omega. Otherwise there was no change after
+   all: the withdrawn estimate is published again and the windows keep their samples (on quantized data a
+   0.15 s re-acquisition at F0 = 0.5 N latched 231 rad/s where the truth was 12). Eq. (16)
+   annihilates the harmonic only, and
    once the set-point has moved, a static model error is a constant in y (a stiffness error of 10 % at
    10 mm: 1 N, against F0 = 2 N; a re-acquired omega was 2.1 times the new frequency). The constant does not
    change with the disturbance, so the re-acquirer takes the one of the last fit before the change (c
@@ -113,6 +122,24 @@ TRACKER_PARAMS: dict[str, Param] = {
         "positive",
     ),
     "change_samples": Param(6, "consecutive evaluations beyond change_residual that confirm a change", "positive"),
+    "noise_quiet_factor": Param(
+        2.0,
+        "the loop is also periodic while the phi residual (N) is below this many times its measured floor (the "
+        "residual's lower envelope: the loop's own noise, as the encoder's quantization drives it)",
+        "positive",
+    ),
+    "noise_change_factor": Param(
+        4.0,
+        "a change needs the phi residual (N) above this many times its measured floor too, not only above "
+        "change_residual F0",
+        "positive",
+    ),
+    "noise_rise_time": Param(
+        2.0,
+        "s, time constant with which the residual's floor rises (it falls with the residual at once: a lower "
+        "envelope); a change raises the residual far faster",
+        "positive",
+    ),
     "quiet_timeout": Param(
         1.5, "s after which omega is refined from every clean window even if the loop never became periodic", "positive"
     ),
@@ -121,6 +148,18 @@ TRACKER_PARAMS: dict[str, Param] = {
         0.1, "s, the re-acquiring identifier latches omega this long after a detected change", "positive"
     ),
     "reacquire_amplitude_window": Param(0.05, "s, and F0 and phase this long after that", "positive"),
+    "reacquire_gate": Param(
+        True,
+        "a re-acquired omega stands only if a harmonic at it explains phi on the samples since the change clearly "
+        "better than one at the withdrawn estimate's omega (reacquire_gate_ratio); otherwise the withdrawn estimate "
+        "is kept",
+    ),
+    "reacquire_gate_ratio": Param(
+        0.8,
+        "the gate's largest ratio of phi's rms beyond a harmonic at the re-acquired omega to that at the withdrawn "
+        "one (measured: 0.05-0.46 after real steps of 8-25 %, 0.97-1.06 after false detections with encoders)",
+        "positive",
+    ),
     "reacquire_offset": Param(
         True,
         "the re-acquiring identifier takes the lumped force's constant of the last fit before the change (a "
@@ -200,6 +239,16 @@ class _Window:
             self.fit_omega = omega
         c, a, b = (self.mx @ x + self.mp @ phi).tolist()
         return (c, a, b) if math.isfinite(c) and math.isfinite(a) and math.isfinite(b) else None
+
+
+def harmonic_residual(y: np.ndarray, h: float, omega: float) -> float:
+    """rms of ``y`` (samples h s apart) beyond its least-squares projection on (1, tau, sin(omega tau),
+    cos(omega tau)), in y's unit."""
+    tau = np.arange(len(y)) * h
+    basis = np.column_stack((np.ones(len(y)), tau - tau[-1] / 2, np.sin(omega * tau), np.cos(omega * tau)))
+    coef, *_ = np.linalg.lstsq(basis, y - y[-1], rcond=None)
+    r = y - y[-1] - basis @ coef
+    return float(np.sqrt(np.mean(r * r)))
 
 
 class _Residual:
@@ -288,11 +337,16 @@ class AlgebraicTrackingEstimator(Estimator):
         self.quiet_residual = get("quiet_residual")
         self.change_residual = get("change_residual")
         self.change_samples = int(get("change_samples"))
+        self.noise_quiet_factor = get("noise_quiet_factor")
+        self.noise_change_factor = get("noise_change_factor")
+        self._floor_rise = 1.0 - math.exp(-self.stride * self.h / get("noise_rise_time"))
         self.arm_time = get("arm_time")
         self.quiet_timeout = get("quiet_timeout")
         self.min_amplitude = get("min_amplitude")
         self.gap_fill = int(get("gap_fill"))
         self.reacquire_offset = bool(get("reacquire_offset"))
+        self.reacquire_gate = bool(get("reacquire_gate"))
+        self.gate_ratio = get("reacquire_gate_ratio")
         self._x = np.zeros(2 * n_long)  # x1, doubled ring (a contiguous view of the last n at any position)
         self._phi = np.zeros(2 * n_long)
         self.reset_state()
@@ -328,9 +382,14 @@ class AlgebraicTrackingEstimator(Estimator):
         self.changes = 0
         self.evaluations = 0
         self.rejected = 0
+        self.gated = 0  # re-acquisitions the confidence gate refused
+        self._withdrawn = None  # (estimate, omega, F0, phase) withdrawn at the last change
+        self._change_k = 0
+        self._gated_now = False  # the latch of this sample was refused by the gate
         self.point = None
         self.residual_rms = 0.0
         self.phi_residual = 0.0
+        self.noise_floor = math.inf  # N, the lower envelope of the phi residual (inf: none measured yet)
         self.constant = 0.0  # N, the lumped force's constant in the newest fit (a static model error)
 
     # -- interface ---------------------------------------------------------------------------
@@ -371,11 +430,15 @@ class AlgebraicTrackingEstimator(Estimator):
         idf = self.identifier
         latches = idf.latches
         idf.update(t, x1, v1, x2, v2)
+        self._gated_now = False
         if idf.latches > latches and idf.estimate is not None:
             e = idf.estimate
             if e.amplitude < self.min_amplitude:  # nothing to cancel: do not latch, look again
                 self.rejected += 1
                 idf.restart()
+                return
+            if not self._supported(e.omega):  # the old harmonic explains the new samples better: keep it
+                self._keep_withdrawn(t)
                 return
             self._acquiring = False
             self.estimate = e
@@ -394,6 +457,39 @@ class AlgebraicTrackingEstimator(Estimator):
             self.stage = idf.stage if idf.stage in (FREQUENCY, AMPLITUDE) else FREQUENCY
             self.valid = False  # a running value of the identifier: nothing the estimator stands behind yet
             self.omega, self.amplitude, self.phase = idf.omega_e, idf.amplitude_e, idf.phase_e
+
+    def _supported(self, omega: float) -> bool:
+        """The confidence gate of a re-acquisition: a re-latched ``omega`` (rad/s) stands only if the samples
+        since the change are clearly better explained by a harmonic at it than by one at the withdrawn
+        estimate's omega (:func:`harmonic_residual` of phi at each, their ratio at most ``reacquire_gate_ratio``;
+        a first acquisition always stands)."""
+        old = self._withdrawn
+        m = min(self._k - self._change_k, self.n)
+        if not self.reacquire_gate or old is None or m < 16:
+            return True
+        b = self._pos + self.n
+        phi = self._phi[b - m : b]
+        return harmonic_residual(phi, self.h, omega) <= self.gate_ratio * harmonic_residual(phi, self.h, old[1])
+
+    def _keep_withdrawn(self, t: float) -> None:
+        """An unsupported re-acquisition: no change after all. The withdrawn estimate is published again and refined
+        from here on, on windows that keep their samples from before the detection; the next change needs the loop
+        quiet again."""
+        self.gated += 1
+        self._gated_now = True
+        self.estimate, self.omega, self.amplitude, self.phase, self._data_from = self._withdrawn
+        self._withdrawn = None
+        self._changed = False  # (no change after all: the windows keep their samples from before the detection)
+        self._acquiring = False
+        self._omega_ls, self._rho = self.omega, 0.0
+        self._jump_limit = math.inf
+        self.valid, self.stage = True, TRACKING
+        self._latched_at = t
+        self._armed = False
+        self._quiet_since = math.inf
+        self._loud_since = t
+        self._current = None
+        self._beyond = 0
 
     def _view(self, w: _Window) -> tuple[np.ndarray, np.ndarray]:
         b = self._pos + self.n
@@ -423,8 +519,14 @@ class AlgebraicTrackingEstimator(Estimator):
                     local = math.sqrt(-sq / sp)
                     if not self.omega_min <= local <= self.omega_max:
                         local = self.omega
-            self.phi_residual = rq.rms(self._phi[b - rq.n : b], local) / max(self.amplitude, self.min_amplitude)
-            if self.phi_residual <= self.quiet_residual:
+            scale = max(self.amplitude, self.min_amplitude)
+            r = rq.rms(self._phi[b - rq.n : b], local)  # N
+            self.phi_residual = r / scale
+            floor = self.noise_floor  # the lower envelope: down at once, up slowly
+            self.noise_floor = floor = r if r <= floor else floor + self._floor_rise * (r - floor)
+            quiet = max(self.quiet_residual * scale, self.noise_quiet_factor * floor)
+            loud = max(self.change_residual * scale, self.noise_change_factor * floor)
+            if r <= quiet:
                 if self._quiet_since == math.inf:
                     self._quiet_since = t
                 if t - self._quiet_since >= self.arm_time:
@@ -435,7 +537,7 @@ class AlgebraicTrackingEstimator(Estimator):
                     self._loud_since = t
             if self._quiet_since < math.inf:
                 self._loud_since = math.inf
-            if self._armed and self.phi_residual > self.change_residual:
+            if self._armed and r > loud:
                 self._beyond += 1
                 if self._beyond >= self.change_samples:
                     self._change(t)
@@ -510,6 +612,9 @@ class AlgebraicTrackingEstimator(Estimator):
         self._beyond = 0
         self.changes += 1
         self.restarts += 1
+        est = self.estimate
+        self._withdrawn = (est, self.omega, self.amplitude, self.phase, self._data_from) if est is not None else None
+        self._change_k = self._k
         self.estimate = None
         self.valid = False
         self.stage = FREQUENCY
@@ -545,5 +650,6 @@ class AlgebraicTrackingEstimator(Estimator):
             "changes": self.changes,
             "evaluations": self.evaluations,
             "rejected_latches": self.rejected,
+            "gated_reacquisitions": self.gated,
             "window_gaps": self.gaps,
         }
