@@ -334,6 +334,7 @@ class AlgebraicTrackingEstimator(Estimator):
         self.fit_tolerance = get("fit_tolerance")
         n_quiet = min(n_long, max(16, int(round(get("quiet_window") / self.h)) + 1))
         self.residual = _Residual(n_quiet, self.h)
+        self.change_test = _Residual(n_quiet, self.h)  # the same residual at the published omega
         self.quiet_residual = get("quiet_residual")
         self.change_residual = get("change_residual")
         self.change_samples = int(get("change_samples"))
@@ -461,15 +462,18 @@ class AlgebraicTrackingEstimator(Estimator):
     def _supported(self, omega: float) -> bool:
         """The confidence gate of a re-acquisition: a re-latched ``omega`` (rad/s) stands only if the samples
         since the change are clearly better explained by a harmonic at it than by one at the withdrawn
-        estimate's omega (:func:`harmonic_residual` of phi at each, their ratio at most ``reacquire_gate_ratio``;
-        a first acquisition always stands)."""
+        estimate's omega (:func:`harmonic_residual` of phi at each, their ratio at most ``reacquire_gate_ratio``),
+        or better at all where the withdrawn one leaves more than ``noise_change_factor`` times the measured
+        floor (with exact sensing, any real change); a first acquisition always stands."""
         old = self._withdrawn
         m = min(self._k - self._change_k, self.n)
         if not self.reacquire_gate or old is None or m < 16:
             return True
         b = self._pos + self.n
         phi = self._phi[b - m : b]
-        return harmonic_residual(phi, self.h, omega) <= self.gate_ratio * harmonic_residual(phi, self.h, old[1])
+        r_new, r_old = harmonic_residual(phi, self.h, omega), harmonic_residual(phi, self.h, old[1])
+        # clearly better, or better where the withdrawn harmonic leaves far more than the loop's noise
+        return r_new <= self.gate_ratio * r_old or r_new < r_old > self.noise_change_factor * self.noise_floor
 
     def _keep_withdrawn(self, t: float) -> None:
         """An unsupported re-acquisition: no change after all. The withdrawn estimate is published again and refined
@@ -537,7 +541,11 @@ class AlgebraicTrackingEstimator(Estimator):
                     self._loud_since = t
             if self._quiet_since < math.inf:
                 self._loud_since = math.inf
-            if self._armed and r > loud:
+            # the change test asks whether the published harmonic still explains phi: at the estimate's omega (the
+            # local frequency follows a step within the short window, and its residual fell back below the
+            # threshold before a 16 % step was confirmed)
+            r_change = self.change_test.rms(self._phi[b - rq.n : b], self.omega) if self.omega > 0.0 else r
+            if self._armed and r_change > loud:
                 self._beyond += 1
                 if self._beyond >= self.change_samples:
                     self._change(t)
