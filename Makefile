@@ -10,7 +10,7 @@ OUT    ?= results/demo
 # DDS discovery stays on this machine unless the user chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo sim test test-fast test-stress lint bench bench-graph bench-recording bench-udp msd clean
+.PHONY: demo sim test test-fast test-stress lint bench bench-graph bench-montecarlo bench-recording bench-udp msd clean
 
 $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -50,6 +50,10 @@ bench: $(STAMP)
 
 bench-graph: $(STAMP)
 	$(PY) bench/graph_bench.py
+
+# random benches (issue 26) on the held-out report seed; tune only on development seeds (--seed 1, 2, 3)
+bench-montecarlo: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 PYTHONPATH=. $(PY) bench/montecarlo.py --seed 2026 --cases 300
 
 bench-recording: $(STAMP)
 	$(PY) bench/recording_bench.py

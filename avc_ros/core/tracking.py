@@ -160,6 +160,12 @@ TRACKER_PARAMS: dict[str, Param] = {
         "one (measured: 0.05-0.46 after real steps of 8-25 %, 0.97-1.06 after false detections with encoders)",
         "positive",
     ),
+    "reacquire_gate_tolerance": Param(
+        0.02,
+        "relative distance from the withdrawn omega within which a re-acquired omega stands without the gate (an "
+        "amplitude step re-latches there; refused, the 2 -> 3 N step of the benchmark took 1.36 s instead of 0.54 s)",
+        "nonnegative",
+    ),
     "reacquire_offset": Param(
         True,
         "the re-acquiring identifier takes the lumped force's constant of the last fit before the change (a "
@@ -348,6 +354,7 @@ class AlgebraicTrackingEstimator(Estimator):
         self.reacquire_offset = bool(get("reacquire_offset"))
         self.reacquire_gate = bool(get("reacquire_gate"))
         self.gate_ratio = get("reacquire_gate_ratio")
+        self.gate_tolerance = get("reacquire_gate_tolerance")
         self._x = np.zeros(2 * n_long)  # x1, doubled ring (a contiguous view of the last n at any position)
         self._phi = np.zeros(2 * n_long)
         self.reset_state()
@@ -464,11 +471,12 @@ class AlgebraicTrackingEstimator(Estimator):
         since the change are clearly better explained by a harmonic at it than by one at the withdrawn
         estimate's omega (:func:`harmonic_residual` of phi at each, their ratio at most ``reacquire_gate_ratio``),
         or better at all where the withdrawn one leaves more than ``noise_change_factor`` times the measured
-        floor (with exact sensing, any real change); a first acquisition always stands."""
+        floor (with exact sensing, any real change); a first acquisition, and one within
+        ``reacquire_gate_tolerance`` of the withdrawn omega, always stands."""
         old = self._withdrawn
         m = min(self._k - self._change_k, self.n)
-        if not self.reacquire_gate or old is None or m < 16:
-            return True
+        if not self.reacquire_gate or old is None or m < 16 or abs(omega - old[1]) <= self.gate_tolerance * old[1]:
+            return True  # (near the withdrawn omega the latch is plausible: an amplitude step re-latches there)
         b = self._pos + self.n
         phi = self._phi[b - m : b]
         r_new, r_old = harmonic_residual(phi, self.h, omega), harmonic_residual(phi, self.h, old[1])
