@@ -22,6 +22,7 @@ from helpers import (
 )
 
 from avc_ros import analysis, bag, replay
+from avc_ros import interfaces as ifc
 from avc_ros.config import load_config
 from avc_ros.scenarios import run_sim
 
@@ -196,8 +197,12 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
             "--lossless", timeout=180,
         )  # fmt: skip
         assert r.returncode == 0, r.stderr
-        n_states = len(bag.read_recording(source).messages["/avc/state"])
-        assert f"sent /avc/state {n_states}" in r.stderr
+        states = [d for _, _, d in bag.read_recording(source).messages["/avc/state"]]
+        assert f"sent /avc/state {len(states)}" in r.stderr
+        # the states the identifier answers: not those the plant published while inactive (marked, left out by
+        # design). A recorder up before the plant's activation records one of them at the plant's 10 Hz
+        # inactive rate now and then: a fresh-clone run failed here waiting for 1133 answers to 1132 active states
+        n_states = sum(_frame_id(d) != ifc.INACTIVE_STATE_FRAME for d in states)
         # the identifier has answered every state (its diagnostics count what it sent) before anything stops: a
         # fixed pause let the processes stop while a loaded identifier was still working through its queue. (A
         # listener with no state publisher: the identifier adapts its subscription to a new state publisher's QoS,
@@ -211,7 +216,7 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
 
             probe.spin(60.0, until=answered)
             status = probe.diagnostics.get("avc_ros: identifier_node")
-            keys = ("sent /avc/harmonic_estimate", "samples", "gaps", "restarts", "rejected_states")
+            keys = ("sent /avc/harmonic_estimate", "samples", "gaps", "restarts", "rejected_states", "inactive_states")
             assert answered(), f"{n_states} states replayed; identifier: " + (
                 f"{status[1]!r}, " + ", ".join(f"{k} {status[2].get(k)}" for k in keys) if status else "no status"
             )
@@ -226,6 +231,10 @@ def test_replayed_plant_stream_gives_a_fresh_identifier_the_recorded_estimates(l
         assert len(got) == len(expected) == round(DURATION / 0.000884) + 1, topic
         assert got == expected, topic
     assert not leftovers(str(tmp_path))
+
+
+def _frame_id(data: bytes) -> str:
+    return bag.typestore().deserialize_cdr(data, "sensor_msgs/msg/JointState").header.frame_id
 
 
 def _estimate_time(data: bytes) -> float:
