@@ -331,7 +331,7 @@ def test_a_rogue_publisher_that_appears_later_is_recorded_with_the_graphs(tmp_pa
 
 # -- 9: a recorder stalled past the loop's end ---------------------------------------------------------------
 def recorder_stalled_past_the_end(tmp_path) -> tuple[int, dict, int, str]:
-    """A 3 s lockstep avc run whose recorder is stopped (SIGSTOP) from 0.3 s after the loop connected until the
+    """A 5 s lockstep avc run whose recorder is stopped (SIGSTOP) from 0.3 s after the loop connected until the
     loop's process (loop_container: plant, controller, identifier) has exited. Returns (the states missing
     from the bag: those the identifier took, from its log, minus those recorded; the run's recording_gaps;
     its exit status; its stderr)."""
@@ -339,7 +339,9 @@ def recorder_stalled_past_the_end(tmp_path) -> tuple[int, dict, int, str]:
 
     from test_composed import _cleanup, _pid_of, _start_run, _wait_connected
 
-    proc = _start_run(tmp_path, "--mode", "lockstep", "--duration", "3")
+    # 5 s (5657 states): with 3 s a quiet machine's lockstep loop recorded so many states in the 0.3 s before the
+    # stop that only 1954 were missed, fewer than the publishers' 2000-deep history the test is about
+    proc = _start_run(tmp_path, "--mode", "lockstep", "--duration", "5")
     with _cleanup(proc, tmp_path):
         _wait_connected(tmp_path, proc)
         recorder, loop = _pid_of(tmp_path, "recorder_node"), _pid_of(tmp_path, "container")
