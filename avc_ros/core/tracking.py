@@ -448,18 +448,9 @@ class AlgebraicTrackingEstimator(Estimator):
             if not self._supported(e.omega):  # the old harmonic explains the new samples better: keep it
                 self._keep_withdrawn(t)
                 return
-            self._acquiring = False
             self.estimate = e
             self.omega, self.amplitude, self.phase = e.omega, e.amplitude, e.phase
-            self._omega_ls, self._rho = e.omega, 0.0
-            self._jump_limit = self.first_jump if self.changes == 0 else math.inf
-            self.valid, self.stage = True, TRACKING
-            self._latched_at = t
-            self._armed = False
-            self._quiet_since = math.inf
-            self._loud_since = t
-            self._current = None
-            self._beyond = 0
+            self._start_tracking(t, self.first_jump if self.changes == 0 else math.inf)
             return
         if self.estimate is None:
             self.stage = idf.stage if idf.stage in (FREQUENCY, AMPLITUDE) else FREQUENCY
@@ -492,9 +483,14 @@ class AlgebraicTrackingEstimator(Estimator):
         self.estimate, self.omega, self.amplitude, self.phase, self._data_from = self._withdrawn
         self._withdrawn = None
         self._changed = False  # (no change after all: the windows keep their samples from before the detection)
+        self._start_tracking(t, math.inf)
+
+    def _start_tracking(self, t: float, jump_limit: float) -> None:
+        """Tracking from the published estimate (``self.omega``) on, from sample time t: after a latch, or after a
+        re-acquisition the gate refused. ``jump_limit``: the first step's bound on omega's moves (rad/s)."""
         self._acquiring = False
         self._omega_ls, self._rho = self.omega, 0.0
-        self._jump_limit = math.inf
+        self._jump_limit = jump_limit
         self.valid, self.stage = True, TRACKING
         self._latched_at = t
         self._armed = False
