@@ -1,10 +1,14 @@
 """ament_python package: builds with colcon in a ROS 2 install, or pip-installs on its own."""
 
 from glob import glob
+from pathlib import Path
+from runpy import run_path
 
 from setuptools import find_packages, setup
 
 package_name = "avc_ros"
+# the built-in drivers, estimators and control laws: one table, read without importing the package
+BUILTINS = run_path(str(Path(__file__).resolve().parent / "avc_ros" / "core" / "plugins.py"))["BUILTINS"]
 
 setup(
     name=package_name,
@@ -40,20 +44,9 @@ setup(
             "loop_container = avc_ros.nodes.container:main",
             "live_node = avc_ros.nodes.live_node:main",
         ],
-        # plant drivers; third-party packages add theirs to the same group
-        "avc_ros.drivers": [
-            "sim = avc_ros.drivers.sim:SimDriver",
-            "udp = avc_ros.drivers.udp:UdpDriver",
-        ],
-        # disturbance estimators hosted by identifier_node (parameter ``method``); third parties add theirs
-        "avc_ros.estimators": [
-            "algebraic = avc_ros.core.harmonic:AlgebraicEstimator",
-            "algebraic_tracking = avc_ros.core.tracking:AlgebraicTrackingEstimator",
-            "algebraic_ekf = avc_ros.core.refine:ModelTrackingEstimator",
-            "anf = avc_ros.core.peers.anf:AdaptiveNotchEstimator",
-            "rls_ar = avc_ros.core.peers.rls_ar:RlsArEstimator",
-            "sdft = avc_ros.core.peers.sdft:SlidingDftEstimator",
-            "ekf = avc_ros.core.peers.ekf:ExtendedKalmanEstimator",
-        ],
+        # plant drivers (avc_ros.drivers), disturbance estimators (avc_ros.estimators, identifier_node's
+        # ``method``) and control laws (avc_ros.control_laws, controller_node's ``scheme``): third-party
+        # packages add theirs to the same groups
+        **{group: [f"{name} = {target}" for name, target in table.items()] for group, table in BUILTINS.items()},
     },
 )

@@ -31,7 +31,7 @@ from typing import Any
 import yaml
 
 from . import interfaces as ifc
-from .core import flatness, harmonic, integrals
+from .core import flatness, integrals
 from .core.params import ConfigError, Param, check_value
 from .core.plant import DISTURBANCE_PARAMS
 
@@ -198,11 +198,10 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **_actuation_delay(),
         "scheme": Param(
             "chapter",
-            "control law: chapter (eq. 23, certainty equivalence with the latched estimate) or robust "
-            "(disturbance observers on both carts, velocities from positions; issue 11) or excitation (the "
-            "identification signal of avc identify-plant: no tracking, no feed-forward)",
-            "",
-            ("chapter", "robust", "excitation"),
+            "control law: chapter (eq. 23, certainty equivalence with the latched estimate), robust "
+            "(disturbance observers on both carts, velocities from positions; issue 11), excitation (the "
+            "identification signal of avc identify-plant: no tracking, no feed-forward) or one registered in "
+            "avc_ros.control_laws",
         ),
         "zeta": Param(0.7071, "damping ratio of the tracking-error poles, section 6", "positive"),
         "omega_n": Param(10.0, "natural frequency of the tracking-error poles (rad/s), section 6", "positive"),
@@ -316,11 +315,34 @@ SCHEMA: dict[str, dict[str, Param]] = {
 #: Sections that /** does not reach: offline scenarios, and the tools' nodes (they are not the graph's).
 OFFLINE_SECTIONS = ("msd", "recorder_node", "replay_node", "live_node")
 
-#: Sections whose schema grows with a plug-in: section -> (selector parameter, its plug-in table).
+#: Sections whose schema grows with a plug-in: section -> its selector parameter.
 PLUGINS = {"plant_node": "driver", "identifier_node": "method", "controller_node": "scheme"}
+#: section -> "module:attribute" of the :class:`~avc_ros.core.plugins.Registry` its selector looks up
+REGISTRIES = {
+    "plant_node": "avc_ros.drivers.base:registry",
+    "identifier_node": "avc_ros.core.estimator:registry",
+    "controller_node": "avc_ros.core.control:registry",
+}
+
+
+def registry(section: str):
+    """The plug-in registry of ``section`` (one of :data:`PLUGINS`)."""
+    import importlib
+
+    module, _, attr = REGISTRIES[section].partition(":")
+    return getattr(importlib.import_module(module), attr)
 
 
 _PLUGIN_PARAMS: dict[tuple, dict[str, Param]] = {}
+
+
+def plugin_class(section: str, name: str) -> type:
+    """The plug-in class ``name`` of ``section``; raises ConfigError naming the registered ones."""
+    reg = registry(section)
+    try:
+        return reg.get(name)
+    except reg.error as e:
+        raise ConfigError(str(e)) from None
 
 
 def plugin_params(section: str, name: str) -> dict[str, Param]:
@@ -332,43 +354,12 @@ def plugin_params(section: str, name: str) -> dict[str, Param]:
 
     key = (section, name, tuple(sys.path))
     if key not in _PLUGIN_PARAMS:
-        _PLUGIN_PARAMS[key] = _plugin_params(section, name)
+        _PLUGIN_PARAMS[key] = dict(plugin_class(section, name).PARAMS)
     return dict(_PLUGIN_PARAMS[key])
 
 
-def _plugin_params(section: str, name: str) -> dict[str, Param]:
-    if section == "plant_node":
-        from .drivers.base import DriverError, driver_class
-
-        try:
-            return dict(driver_class(name).PARAMS)
-        except DriverError as e:
-            raise ConfigError(str(e)) from None
-    if section == "identifier_node":
-        from .core.estimator import estimator_class
-
-        return dict(estimator_class(name).PARAMS)
-    if section == "controller_node":
-        from .core.control import scheme_params
-
-        return scheme_params(name)
-    return {}
-
-
 def _registered(section: str) -> list[str]:
-    if section == "plant_node":
-        from .drivers.base import available
-
-        return sorted(available())
-    if section == "identifier_node":
-        from .core.estimator import available
-
-        return sorted(available())
-    if section == "controller_node":
-        from .core.control import SCHEMES
-
-        return list(SCHEMES)
-    return []
+    return sorted(registry(section).available()) if section in PLUGINS else []
 
 
 def section_schema(section: str, plugin: str | None = None) -> dict[str, Param]:
@@ -477,9 +468,6 @@ class Config:
                 f"{self.source}: controller_node.reference_end = {c['reference_end']!r}: "
                 f"must be after reference_start = {c['reference_start']!r}"
             )
-        i = self.values["identifier_node"]
-        if "omega_max" in i and not i["omega_max"] > i["omega_min"]:
-            raise ConfigError(f"{self.source}: identifier_node.omega_max = {i['omega_max']!r}: must exceed omega_min")
         h_plant = self.values["plant_node"]["sample_period"]
         for node in ("identifier_node", "controller_node"):
             h = self.values[node]["sample_period"]
@@ -494,31 +482,33 @@ class Config:
                 f"{self.source}: controller_node.actuation_delay = {c['actuation_delay']!r} differs from "
                 f"plant_node.actuation_delay = {p['actuation_delay']!r}; set actuation_delay once, in the /** section"
             )
-        if p["actuation_delay"] and c["scheme"] != "chapter":
-            raise ConfigError(
-                f"{self.source}: controller_node.scheme = {c['scheme']!r}: actuation_delay = "
-                f"{p['actuation_delay']} is compensated for scheme chapter only"
-            )
-        if p["actuation_delay"]:
-            from .drivers.base import DriverError, driver_class
+        for section in PLUGINS:
+            self.validate_plugin(section)
 
-            try:
-                synchronous = driver_class(p["driver"]).synchronous
-            except DriverError as e:
-                raise ConfigError(f"{self.source}: plant_node.driver: {e}") from None
-            if not synchronous:
-                raise ConfigError(
-                    f"{self.source}: plant_node.actuation_delay = {p['actuation_delay']!r}: driver "
-                    f"{p['driver']!r} runs on its own clock, where the target decides when a force acts; "
-                    "the delay mode needs a sample-synchronous driver (sim)"
-                )
-        if i["method"] == "algebraic":
-            minimum = harmonic.minimum_weight_power(i["form"])
-            if i["weight_power"] and i["weight_power"] < minimum:
-                raise ConfigError(
-                    f"{self.source}: identifier_node.weight_power = {i['weight_power']!r}: "
-                    f"the {i['form']} form needs at least {minimum} (or 0 for that minimum)"
-                )
+    def context(self, section: str):
+        """The :class:`~avc_ros.core.plugins.Context` the plug-in of ``section`` is given (a
+        :class:`~avc_ros.core.control.LawContext` for the controller's)."""
+        from .core.plugins import Context
+        from .core.scenario import model_parameters
+
+        v = self.values[section]
+        if section == "controller_node":
+            from .core.control import LawContext
+
+            return LawContext.from_section(v, v["sample_period"])
+        delay = self.values["plant_node"]["actuation_delay"]
+        limit = float(v.get("force_limit", float("inf")))
+        return Context(v["sample_period"], model_parameters(v), delay, limit)
+
+    def validate_plugin(self, section: str) -> None:
+        """The selected plug-in's own ``validate`` on its parameters and context; a refusal names the file and
+        the section."""
+        cls = plugin_class(section, self.values[section][PLUGINS[section]])
+        v = self.values[section]
+        try:
+            cls.validate({k: v[k] for k in cls.PARAMS}, self.context(section))
+        except ConfigError as e:
+            raise ConfigError(f"{self.source}: {section}.{e}") from None
 
 
 def section_of(key: str) -> str:

@@ -10,15 +10,8 @@ from __future__ import annotations
 
 import sys
 
-from .config import PLUGINS, SCHEMA, plugin_params
+from .config import PLUGINS, SCHEMA, plugin_params, registry
 from .core.params import Param
-
-#: the plug-ins avc_ros ships, per section (the registries hold these plus whatever is installed)
-BUILTIN_PLUGINS = {
-    "plant_node": ("sim", "udp"),
-    "identifier_node": ("algebraic", "algebraic_tracking", "algebraic_ekf", "anf", "rls_ar", "sdft", "ekf"),
-    "controller_node": ("chapter", "robust", "excitation"),
-}
 
 HEADER = """# Configuration reference
 
@@ -52,21 +45,15 @@ def _table(params: dict[str, Param]) -> list[str]:
 
 
 def reference() -> str:
-    """The whole reference as Markdown. Raises AssertionError when a registry's built-ins are not all listed in
-    :data:`BUILTIN_PLUGINS` (a new built-in must be documented)."""
-    from .core.control import SCHEMES
-    from .core.estimator import BUILTINS as ESTIMATORS
-    from .drivers.base import BUILTINS as DRIVERS
-
-    for section, names in (("plant_node", DRIVERS), ("identifier_node", ESTIMATORS), ("controller_node", SCHEMES)):
-        assert set(names) == set(BUILTIN_PLUGINS[section]), f"{section}: built-ins {sorted(names)}"
+    """The whole reference as Markdown: every section, then each built-in plug-in's own parameters
+    (:data:`avc_ros.core.plugins.BUILTINS`)."""
     out = [HEADER]
     for section, params in SCHEMA.items():
         out += [f"## `{section}`", ""]
         out += _table(params)
         out.append("")
         if section in PLUGINS:
-            for name in BUILTIN_PLUGINS[section]:
+            for name in registry(section).builtins:
                 own = plugin_params(section, name)
                 out += [f"### `{section}` with `{PLUGINS[section]}: {name}`", ""]
                 out += _table(own) if own else ["No parameters of its own."]

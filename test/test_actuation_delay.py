@@ -221,7 +221,7 @@ def test_the_delay_is_set_once_and_refused_where_it_cannot_hold():
     for overrides, words in (
         (["plant_node.actuation_delay=1"], "set actuation_delay once"),
         (["/**.actuation_delay=2"], "must be <= 1"),
-        ([*DELAY, "controller_node.scheme=robust"], "scheme chapter only"),
+        ([*DELAY, "controller_node.scheme=robust"], "control law .robust. is not delay-compensated"),
         ([*DELAY, "plant_node.driver=udp"], "runs on its own clock"),
     ):
         with pytest.raises(ConfigError, match=words):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -35,6 +36,20 @@ def test_colcon_build_installs_ros2_run_executables(tmp_path, colcon_install):
     share = Path(found.stdout.strip()) / "share" / "avc_ros"
     assert (share / "package.xml").is_file() and (share / "config" / "avc.yaml").is_file()
     assert (share / "launch" / "avc.launch.py").is_file()
+
+    # the installed plug-ins are exactly the one built-in table (drivers, estimators, control laws)
+    listed = subprocess.run(
+        [sys.executable, "-c", "import json, importlib.metadata as m; d = m.distribution('avc_ros'); "
+         "print(d.locate_file('')); print(json.dumps(sorted([e.group, e.name, e.value] for e in d.entry_points)))"],
+        capture_output=True, text=True, env=e, cwd=tmp_path,
+    )  # fmt: skip
+    assert listed.returncode == 0, listed.stderr
+    where, eps = listed.stdout.splitlines()
+    assert Path(where).resolve().is_relative_to(Path(found.stdout.strip()).resolve()), where  # the colcon install's
+    from avc_ros.core.plugins import BUILTINS
+
+    installed = [tuple(x) for x in json.loads(eps) if x[0] != "console_scripts"]
+    assert installed == sorted((g, n, t) for g, table in BUILTINS.items() for n, t in table.items())
 
     # one of them starts from the install (not the source tree) and answers
     params = params_file(tmp_path, "all.timing_mode=realtime")

@@ -1,4 +1,4 @@
-"""Third-party drivers and estimators: registered through entry points, with parameters of their own."""
+"""Third-party drivers, estimators and control laws: registered through entry points, with parameters of their own."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from avc_ros import cli
 from avc_ros.config import ConfigError, load_config
 
 PLUGIN = '''
+from avc_ros.core.control import ControlLaw
 from avc_ros.core.estimator import Estimator, EstimatorStatus, HarmonicEstimate
 from avc_ros.core.params import Param
 from avc_ros.drivers.sim import SimDriver
@@ -56,6 +57,26 @@ class BadStageEstimator(ToyEstimator):
 
     def status(self):
         return EstimatorStatus(self.omega, 1.0, 0.0, True, "converged", None, 0)
+
+
+class ToyLaw(ControlLaw):
+    """u = -toy_gain x1, clipped to the force limit; for a weaker actuator it re-declares the controller's
+    force_limit with a default of its own (10 N)."""
+
+    name = "toy"
+    PARAMS = {
+        "toy_gain": Param(100.0, "position feedback gain (N/m)", "positive"),
+        "force_limit": Param(10.0, "the toy actuator's bound (N)", "positive"),
+    }
+
+    @classmethod
+    def from_params(cls, params, context):
+        law = cls()
+        law.gain, law.force_limit = params["toy_gain"], context.force_limit
+        return law
+
+    def force(self, t, state, reference, status, applied):
+        return max(-self.force_limit, min(self.force_limit, -self.gain * state.x1))
 '''
 
 
@@ -70,7 +91,7 @@ def plugins(tmp_path, monkeypatch):
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: toy_avc\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text(
         "[avc_ros.drivers]\ntoy = toy_avc:ToyDriver\n\n[avc_ros.estimators]\ntoy = toy_avc:ToyEstimator\n"
-        "bad_stage = toy_avc:BadStageEstimator\n"
+        "bad_stage = toy_avc:BadStageEstimator\n\n[avc_ros.control_laws]\ntoy = toy_avc:ToyLaw\n"
     )
     monkeypatch.syspath_prepend(str(site))
     return site
@@ -177,3 +198,56 @@ def test_avc_conformance_judges_a_third_party_estimator(plugins, tmp_path, capsy
     out = capsys.readouterr().out
     assert "FAIL" in out and "F0 1 N (5.0e-01 off)" in out
     assert "every status publishable" in out
+
+
+def test_a_third_party_control_law_is_selected_by_scheme_and_drives_the_plant(plugins):
+    """A law in a package of its own (no avc_ros file touched): the section takes its parameters, its re-declared
+    force_limit default wins over the schema's, and every command of an offline run is its formula."""
+    import numpy as np
+
+    from avc_ros.scenarios import run_sim
+
+    cfg = load_config(None, ["controller_node.scheme=toy", "controller_node.toy_gain=2000.0"])
+    ctrl = cfg.section("controller_node")
+    assert ctrl["toy_gain"] == 2000.0 and ctrl["force_limit"] == 10.0
+    assert "velocity" not in ctrl  # the robust law's keys are not toy's
+    _, result, _ = run_sim(cfg, 3.0)
+    x1, u = result.series["x1"], result.series["u"]
+    np.testing.assert_array_equal(u, np.clip(-2000.0 * x1, -10.0, 10.0))
+    assert np.max(np.abs(u)) == 10.0  # the clip was reached: the limit is the law's 10 N, not the schema's 50 N
+    with pytest.raises(ConfigError, match="no such control law"):
+        load_config(None, ["controller_node.scheme=nope"])
+    with pytest.raises(ConfigError, match="control law 'toy' is not delay-compensated"):
+        load_config(None, ["controller_node.scheme=toy", "/**.actuation_delay=1"])
+
+
+@pytest.mark.graph
+def test_a_re_declared_key_resolves_alike_offline_and_in_a_node(plugins):
+    """One merge rule: the toy law's force_limit (default 10 N) wins over the schema's 50 N in load_config and in
+    a node's declared parameters; an integer override of the double is taken as a double in both."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from avc_ros.nodes.parameters import declare_section
+
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context)
+    try:
+        for overrides, expected in (({}, 10.0), ({"force_limit": 7}, 7.0)):
+            sets = ["controller_node.scheme=toy", *(f"controller_node.{k}={v}" for k, v in overrides.items())]
+            offline = load_config(None, sets).section("controller_node")
+            given = [Parameter("scheme", value="toy"), *(Parameter(k, value=v) for k, v in overrides.items())]
+            node = Node("controller_node", parameter_overrides=given, context=context)
+            try:
+                live = declare_section(node, "controller_node")
+                assert live["force_limit"] == offline["force_limit"] == expected
+                value = node.get_parameter("force_limit").value
+                assert value == expected and isinstance(value, float)
+                assert node.describe_parameter("force_limit").description.startswith("the toy actuator's bound")
+                assert node.describe_parameter("force_limit").read_only
+                assert live["toy_gain"] == offline["toy_gain"] == 100.0
+            finally:
+                node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)

@@ -15,23 +15,71 @@ eqs. (10)-(13) with the latched harmonic estimate fed forward.
 :class:`~avc_ros.core.robust.RobustController` adds velocity estimation and disturbance
 observers (issue 11).
 :class:`DelayCompensated` wraps a law for a plant with a one-sample actuation delay (``actuation_delay: 1``).
+
+Control laws are plug-ins like drivers and estimators: the controller section's ``scheme`` names one
+registered in the entry-point group ``avc_ros.control_laws`` (``chapter``, ``robust`` and
+``excitation`` are avc_ros's own; a package of yours adds one without touching avc_ros). A law class
+declares its own ``PARAMS``, may refuse a combination in :meth:`ControlLaw.validate`, and is built by
+:meth:`ControlLaw.from_params` from its own parameters and a :class:`LawContext`; :func:`build_law`
+does all three and wraps a law that says ``delay_compensated`` in :class:`DelayCompensated` when the
+plant delays actuation.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import ClassVar
 
 from .estimator import EstimatorStatus, HarmonicEstimate
 from .flatness import FlatnessController
 from .params import ConfigError, Param
 from .plant import TwoDofParameters, TwoDofPlant
+from .plugins import Context, Plugin, Registry
 from .state import CartState
+
+ENTRY_POINT_GROUP = "avc_ros.control_laws"
 
 _ZERO = (0.0, 0.0, 0.0)
 
 
-class ControlLaw:
+@dataclass(frozen=True)
+class LawContext(Context):
+    """:class:`~avc_ros.core.plugins.Context` plus the controller section's own settings a law may use:
+    the tracking-error poles ``zeta`` and ``omega_n`` (rad/s, section 6), the flatness law's ``form`` (eq. 10
+    or the state form) and ``feedforward`` (whether the identified disturbance is fed forward, eq. 23)."""
+
+    zeta: float = 0.7071
+    omega_n: float = 10.0
+    form: str = "state"
+    feedforward: bool = True
+
+    @classmethod
+    def from_section(cls, section: dict, sample_period: float) -> LawContext:
+        """The context of a controller section (``controller_node``'s parameters)."""
+        from .scenario import model_parameters
+
+        return cls(
+            sample_period=float(sample_period),
+            model=model_parameters(section),
+            actuation_delay=int(section.get("actuation_delay", 0)),
+            force_limit=float(section["force_limit"]),
+            zeta=section["zeta"],
+            omega_n=section["omega_n"],
+            form=section["form"],
+            feedforward=bool(section["feedforward"]),
+        )
+
+
+class ControlLaw(Plugin):
     """The interface (see the module docstring)."""
+
+    name = "law"
+    #: the law's own parameters, declared on the controller node while it is selected
+    PARAMS: ClassVar[dict[str, Param]] = {}
+    #: True if :class:`DelayCompensated` may wrap the law (it takes one measurement per sample and its
+    #: force acts from the sample on); the others refuse ``actuation_delay``
+    delay_compensated: ClassVar[bool] = False
 
     feedforward_used = 0.0
     saturated = False
@@ -39,6 +87,21 @@ class ControlLaw:
     #: s after the sample at which the returned force starts to act; the caller evaluates ``reference`` at
     #: t + lead (0 here: the force acts from the sample on; :class:`DelayCompensated`: one sample period)
     lead = 0.0
+
+    @classmethod
+    def from_params(cls, params: dict, context: LawContext) -> ControlLaw:
+        """A new law from its own parameters (every key of :attr:`PARAMS`) and the controller's context."""
+        raise NotImplementedError(f"control law {cls.name!r} does not define from_params")
+
+    @classmethod
+    def validate(cls, params: dict, context: Context) -> None:
+        """Refuses ``actuation_delay`` unless the law is :attr:`delay_compensated`; a subclass that overrides
+        this calls it too."""
+        if context.actuation_delay and not cls.delay_compensated:
+            raise ConfigError(
+                f"actuation_delay = {context.actuation_delay!r}: control law {cls.name!r} is not delay-compensated "
+                "(scheme chapter is)"
+            )
 
     def force(self, t: float, state: CartState, reference, status: EstimatorStatus | None, applied: float) -> float:
         raise NotImplementedError
@@ -63,6 +126,15 @@ class ControlLaw:
 class CertaintyEquivalence(ControlLaw):
     """Eq. (23): u from the flatness law with f_e, f_e', f_e'' of the latched estimate (zeros before there is
     one, or with ``feedforward`` off). Velocities are the measured ones."""
+
+    name = "chapter"
+    delay_compensated = True
+
+    @classmethod
+    def from_params(cls, params: dict, context: LawContext) -> CertaintyEquivalence:
+        c = context
+        law = FlatnessController(c.model, zeta=c.zeta, omega_n=c.omega_n, force_limit=c.force_limit, form=c.form)
+        return cls(law, c.feedforward)
 
     def __init__(self, controller: FlatnessController, feedforward: bool = True):
         self.controller = controller
@@ -172,64 +244,31 @@ class DelayCompensated(ControlLaw):
         return u
 
 
-def _chapter(section: dict, h: float) -> ControlLaw:
-    from .scenario import build_controller
-
-    return CertaintyEquivalence(build_controller(section), section["feedforward"])
+#: The control laws registered in ``avc_ros.control_laws``.
+registry = Registry(ENTRY_POINT_GROUP, "control law", "scheme", ControlLaw, ConfigError)
 
 
-def _robust(section: dict, h: float) -> ControlLaw:
-    from .robust import RobustController
-    from .scenario import model_parameters
-
-    return RobustController(
-        model_parameters(section),
-        h,
-        section,
-        zeta=section["zeta"],
-        omega_n=section["omega_n"],
-        force_limit=section["force_limit"],
-    )
+def law_class(name: str) -> type[ControlLaw]:
+    """The class registered as ``name``; raises ConfigError naming the registered ones."""
+    return registry.get(name)
 
 
-SCHEMES = ("chapter", "robust", "excitation")
-
-
-def scheme_params(scheme: str) -> dict[str, Param]:
-    """The parameters of the control law ``scheme`` (beyond the controller section's own)."""
-    if scheme == "chapter":
-        return {}
-    if scheme == "robust":
-        from .robust import PARAMS
-
-        return dict(PARAMS)
-    if scheme == "excitation":
-        from .excitation import PARAMS as EXCITATION
-
-        return dict(EXCITATION)
-    raise ConfigError(f"scheme = {scheme!r}: no such control law (known: {', '.join(SCHEMES)})")
+def law_params(cls: type[ControlLaw], section: dict) -> dict:
+    """The law's own parameters out of a controller section (a key the section lacks takes its default)."""
+    return {k: section.get(k, p.default) for k, p in cls.PARAMS.items()}
 
 
 def build_law(section: dict, sample_period: float) -> ControlLaw:
-    """The control law the controller section's ``scheme`` selects: ``chapter`` (eq. 23, certainty equivalence
-    with the latched estimate), ``robust`` (:class:`~avc_ros.core.robust.RobustController`) or ``excitation``
-    (:class:`~avc_ros.core.excitation.Excitation`, the signal of ``avc identify-plant``); with
-    ``actuation_delay: 1`` the chapter's law wrapped in :class:`DelayCompensated`."""
-    scheme = section["scheme"]
-    delay = section.get("actuation_delay", 0)
-    if delay and scheme != "chapter":
-        raise ConfigError(f"scheme = {scheme!r}: actuation_delay = {delay} is compensated for scheme chapter only")
-    if scheme == "chapter":
-        law = _chapter(section, sample_period)
-        if delay:
-            from .scenario import model_parameters
-
-            law = DelayCompensated(law, model_parameters(section), sample_period)
-        return law
-    if scheme == "robust":
-        return _robust(section, sample_period)
-    if scheme == "excitation":
-        from .excitation import Excitation
-
-        return Excitation(section, sample_period)
-    raise ConfigError(f"scheme = {scheme!r}: no such control law (known: {', '.join(SCHEMES)})")
+    """The control law the controller section's ``scheme`` names (see the module docstring), validated and built
+    from its own parameters and the section's :class:`LawContext`; with ``actuation_delay: 1`` wrapped in
+    :class:`DelayCompensated`. Raises ConfigError for an unknown law or a combination it refuses."""
+    cls = law_class(section["scheme"])
+    params, context = law_params(cls, section), LawContext.from_section(section, sample_period)
+    try:
+        cls.validate(params, context)
+    except ConfigError as e:
+        raise ConfigError(f"scheme = {section['scheme']!r}: {e}") from None
+    law = cls.from_params(params, context)
+    if context.actuation_delay:
+        law = DelayCompensated(law, context.model, context.sample_period)
+    return law

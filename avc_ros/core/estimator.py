@@ -42,7 +42,7 @@ from typing import ClassVar, NamedTuple
 
 from .params import ConfigError, Param
 from .plant import TwoDofParameters
-from .plugins import Registry
+from .plugins import Context, Plugin, Registry
 from .state import CartState
 
 ENTRY_POINT_GROUP = "avc_ros.estimators"
@@ -126,7 +126,7 @@ def status_problem(status: EstimatorStatus) -> str:
     return ""
 
 
-class Estimator:
+class Estimator(Plugin):
     """Base class of the disturbance estimators; subclasses implement ``update`` and ``status``.
 
     Parameters
@@ -146,6 +146,13 @@ class Estimator:
     def __init__(self, model: TwoDofParameters, sample_period: float, params: dict):
         self.model = model
         self.h = float(sample_period)
+
+    @classmethod
+    def validate(cls, params: dict, context: Context) -> None:
+        """Refuses ``omega_max <= omega_min`` where the method has both; a subclass that overrides this calls
+        it too."""
+        if "omega_max" in params and not params["omega_max"] > params.get("omega_min", 0.0):
+            raise ConfigError(f"omega_max = {params['omega_max']!r}: must exceed omega_min")
 
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
         """Feed the measurement at time t (s) and the force (N) the actuator applied since the last one."""
@@ -169,28 +176,21 @@ class Estimator:
         return (0.0, 0.0, 0.0) if est is None else est.derivatives(t)
 
 
-#: The built-in estimators (``method`` -> "module:Class"): the chapter's, its tracking refinement
-#: (:mod:`avc_ros.core.tracking`) and the peers of docs/peers.md.
-BUILTINS = {
-    "algebraic": "avc_ros.core.harmonic:AlgebraicEstimator",
-    "algebraic_tracking": "avc_ros.core.tracking:AlgebraicTrackingEstimator",
-    "algebraic_ekf": "avc_ros.core.refine:ModelTrackingEstimator",
-    "anf": "avc_ros.core.peers.anf:AdaptiveNotchEstimator",
-    "rls_ar": "avc_ros.core.peers.rls_ar:RlsArEstimator",
-    "sdft": "avc_ros.core.peers.sdft:SlidingDftEstimator",
-    "ekf": "avc_ros.core.peers.ekf:ExtendedKalmanEstimator",
-}
-_registry = Registry(ENTRY_POINT_GROUP, "estimator", "method", Estimator, BUILTINS, ConfigError)
+#: The estimators registered in ``avc_ros.estimators``: the chapter's, its tracking refinement
+#: (:mod:`avc_ros.core.tracking`) and the peers of docs/peers.md, plus any installed.
+registry = Registry(ENTRY_POINT_GROUP, "estimator", "method", Estimator, ConfigError)
+#: The built-in estimators (``method`` -> "module:Class"), :data:`avc_ros.core.plugins.BUILTINS`' entry.
+BUILTINS = registry.builtins
 
 
 def available() -> dict[str, object]:
     """name -> entry point (or "module:Class") of every registered estimator."""
-    return _registry.available()
+    return registry.available()
 
 
 def estimator_class(name: str) -> type[Estimator]:
     """The class registered as ``name``; raises ConfigError naming the registered ones."""
-    return _registry.get(name)
+    return registry.get(name)
 
 
 def load(name: str, model: TwoDofParameters, sample_period: float, params: dict) -> Estimator:

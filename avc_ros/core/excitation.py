@@ -85,6 +85,13 @@ class Excitation(ControlLaw):
     """The identification excitation as a control law (see the module docstring); ``section`` holds
     :data:`PARAMS` and ``force_limit``."""
 
+    name = "excitation"
+    PARAMS = PARAMS
+
+    @classmethod
+    def from_params(cls, params: dict, context) -> Excitation:
+        return cls({**params, "force_limit": context.force_limit}, context.sample_period)
+
     def __init__(self, section: dict, sample_period: float):
         self.h = float(sample_period)
         self.force_limit = float(section["force_limit"])

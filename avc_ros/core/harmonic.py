@@ -72,7 +72,7 @@ import math
 from .estimator import AMPLITUDE, FREQUENCY, LOCKED, WAITING, Estimator, EstimatorStatus, HarmonicEstimate
 from .estimator import wrap_angle as wrap_angle
 from .integrals import RULES, derivative_terms, make_integrator
-from .params import Param
+from .params import ConfigError, Param
 from .plant import TwoDofParameters, spring_force_phi, spring_force_phi_rate
 from .state import CartState
 
@@ -485,6 +485,17 @@ class AlgebraicEstimator(Estimator):
 
     name = "algebraic"
     PARAMS = PARAMS
+
+    @classmethod
+    def validate(cls, params: dict, context) -> None:
+        """Also refuses a ``weight_power`` below the minimum of its ``form`` (eq. 17's N; 0 takes the minimum)."""
+        super().validate(params, context)
+        minimum = minimum_weight_power(params["form"])
+        if params["weight_power"] and params["weight_power"] < minimum:
+            raise ConfigError(
+                f"weight_power = {params['weight_power']!r}: the {params['form']} form needs at least {minimum} "
+                "(or 0 for that minimum)"
+            )
 
     def __init__(self, model: TwoDofParameters, sample_period: float, params: dict):
         super().__init__(model, sample_period, params)

@@ -1,28 +1,89 @@
-"""Plug-ins found by name: the built-ins, and classes other packages register in an entry-point group.
+"""Plug-ins found by name: the classes registered in an entry-point group, one group per role.
 
-Drivers (``avc_ros.drivers``) and disturbance estimators (``avc_ros.estimators``) are both
-found this way; a third-party package adds one without forking::
+Plant drivers (``avc_ros.drivers``), disturbance estimators (``avc_ros.estimators``) and control
+laws (``avc_ros.control_laws``) are all found this way; a third-party package adds one without
+touching avc_ros::
 
-    [project.entry-points."avc_ros.drivers"]
-    my_ecp = "my_package.driver:MyEcpDriver"
+    [project.entry-points."avc_ros.control_laws"]
+    my_law = "my_package.law:MyLaw"
+
+:data:`BUILTINS` is the one table of the plug-ins avc_ros ships: ``setup.py`` registers exactly
+these entry points (it reads this file without importing the package), and a registry falls back
+on it only when avc_ros runs from a source tree that was never installed.
 """
 
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+#: entry-point group -> plug-in name -> "module:Class": the built-ins (see the module docstring)
+BUILTINS: dict[str, dict[str, str]] = {
+    "avc_ros.drivers": {
+        "sim": "avc_ros.drivers.sim:SimDriver",
+        "udp": "avc_ros.drivers.udp:UdpDriver",
+    },
+    "avc_ros.estimators": {
+        "algebraic": "avc_ros.core.harmonic:AlgebraicEstimator",
+        "algebraic_tracking": "avc_ros.core.tracking:AlgebraicTrackingEstimator",
+        "algebraic_ekf": "avc_ros.core.refine:ModelTrackingEstimator",
+        "anf": "avc_ros.core.peers.anf:AdaptiveNotchEstimator",
+        "rls_ar": "avc_ros.core.peers.rls_ar:RlsArEstimator",
+        "sdft": "avc_ros.core.peers.sdft:SlidingDftEstimator",
+        "ekf": "avc_ros.core.peers.ekf:ExtendedKalmanEstimator",
+    },
+    "avc_ros.control_laws": {
+        "chapter": "avc_ros.core.control:CertaintyEquivalence",
+        "robust": "avc_ros.core.robust:RobustController",
+        "excitation": "avc_ros.core.excitation:Excitation",
+    },
+}
+
+
+@dataclass(frozen=True)
+class Context:
+    """What a plug-in is told about the loop besides its own parameters (SI units).
+
+    ``sample_period``: h (s); ``model``: the node's plant model (a
+    :class:`~avc_ros.core.plant.TwoDofParameters`, Table 1 values); ``actuation_delay``: samples
+    between a command and the force it sets (0 or 1, the plant's ``actuation_delay``);
+    ``force_limit``: the |u| bound (N) of the node's section, ``inf`` where it has none.
+    """
+
+    sample_period: float
+    model: Any
+    actuation_delay: int = 0
+    force_limit: float = float("inf")
+
+
+class Plugin:
+    """What every plug-in class has, whatever its role: a ``name``, its own ``PARAMS`` (name ->
+    :class:`~avc_ros.core.params.Param`, declared on the hosting node next to the node's schema) and
+    :meth:`validate`."""
+
+    name: ClassVar[str] = "plugin"
+    PARAMS: ClassVar[dict] = {}
+
+    @classmethod
+    def validate(cls, params: dict, context: Context) -> None:
+        """Refuse a combination of ``params`` (every key of :attr:`PARAMS`, checked one by one already) and
+        ``context`` that cannot run: raise :class:`~avc_ros.core.params.ConfigError` with a message that starts
+        with the offending key (``"weight_power = 2: ..."``); the caller prefixes the file and the section.
+        The default accepts everything."""
 
 
 class Registry:
     """The classes of one entry-point ``group`` that subclass ``base``.
 
-    ``builtins`` maps names to ``"module:Class"`` (found also in a source tree that is not
+    Its built-ins are :data:`BUILTINS` ``[group]`` (found also in a source tree that is not
     installed); ``selector`` is the parameter that names a plug-in (for messages); ``error`` the
     exception type raised for an unknown or broken one.
     """
 
-    def __init__(self, group: str, kind: str, selector: str, base: type, builtins: dict[str, str], error: type):
+    def __init__(self, group: str, kind: str, selector: str, base: type, error: type):
         self.group, self.kind, self.selector, self.base = group, kind, selector, base
-        self.builtins, self.error = builtins, error
+        self.builtins, self.error = BUILTINS[group], error
 
     def available(self) -> dict[str, object]:
         """name -> entry point (or "module:Class") of every registered plug-in."""
@@ -53,3 +114,7 @@ class Registry:
             where = f"{self.base.__module__}.{self.base.__name__}"
             raise self.error(f"{self.selector} = {name!r}: {cls} is not an {where}")
         return cls
+
+    def params(self, name: str) -> dict:
+        """The parameters the plug-in ``name`` declares (its ``PARAMS``); raises ``error`` for an unknown one."""
+        return dict(self.get(name).PARAMS)

@@ -205,6 +205,14 @@ class RobustController(ControlLaw):
     since the previous sample. Returns u (N), clipped to ``force_limit``.
     """
 
+    name = "robust"
+    PARAMS = PARAMS
+
+    @classmethod
+    def from_params(cls, params: dict, context) -> RobustController:
+        c = context
+        return cls(c.model, c.sample_period, params, zeta=c.zeta, omega_n=c.omega_n, force_limit=c.force_limit)
+
     def __init__(
         self,
         model: TwoDofParameters,

@@ -25,8 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from ..core.params import Param
-from ..core.plugins import Registry
+from ..core.params import ConfigError, Param
+from ..core.plugins import Context, Plugin, Registry
 from ..core.state import CartState
 
 ENTRY_POINT_GROUP = "avc_ros.drivers"
@@ -67,7 +67,7 @@ class Sample:
         return self.state.v2
 
 
-class Driver:
+class Driver(Plugin):
     """Base class of the drivers; subclasses implement the hooks.
 
     Attributes a subclass sets in ``configure``: ``sample_period`` (s, the declared
@@ -82,6 +82,16 @@ class Driver:
     #: The driver's own parameters (name -> Param), declared on the plant node next to its schema and
     #: set in the ``plant_node`` section of a parameter file; ``configure`` receives them with the rest.
     PARAMS: ClassVar[dict[str, Param]] = {}
+
+    @classmethod
+    def validate(cls, params: dict, context: Context) -> None:
+        """Refuses the one-sample actuation delay for a driver on its own clock (``synchronous`` False): there
+        the target decides when a force acts. A subclass that overrides this calls it too."""
+        if context.actuation_delay and not cls.synchronous:
+            raise ConfigError(
+                f"actuation_delay = {context.actuation_delay!r}: driver {cls.name!r} runs on its own clock, "
+                "where the target decides when a force acts; the delay mode needs a sample-synchronous driver (sim)"
+            )
 
     def __init__(self):
         self.state = "unconfigured"
@@ -191,19 +201,20 @@ class Driver:
         return newest
 
 
-#: The built-in drivers (``driver`` -> "module:Class").
-BUILTINS = {"sim": "avc_ros.drivers.sim:SimDriver", "udp": "avc_ros.drivers.udp:UdpDriver"}
-_registry = Registry(ENTRY_POINT_GROUP, "driver", "driver", Driver, BUILTINS, DriverError)
+#: The drivers registered in ``avc_ros.drivers``.
+registry = Registry(ENTRY_POINT_GROUP, "driver", "driver", Driver, DriverError)
+#: The built-in drivers (``driver`` -> "module:Class"), :data:`avc_ros.core.plugins.BUILTINS`' entry.
+BUILTINS = registry.builtins
 
 
 def available() -> dict[str, object]:
     """name -> entry point (or "module:Class") of every registered driver."""
-    return _registry.available()
+    return registry.available()
 
 
 def driver_class(name: str) -> type[Driver]:
     """The class registered as ``name``; raises DriverError naming the known ones."""
-    return _registry.get(name)
+    return registry.get(name)
 
 
 def load(name: str) -> Driver:

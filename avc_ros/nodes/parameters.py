@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 
-from ..config import PLUGINS, SCHEMA, ConfigError, plugin_params
+from ..config import PLUGINS, SCHEMA, ConfigError, section_schema
 from ..core.params import Param, check_value
 from ..drivers.safety import NO_LIMIT_AT_ZERO, looser
 
@@ -76,40 +76,46 @@ def bounds(spec: Param) -> tuple[float | None, float | None]:
 
 
 def section_params(node, section: str, values: dict | None = None) -> dict[str, Param]:
-    """The parameters of ``section``, with those of the plug-in its selector names (from ``values``)."""
-    table = dict(SCHEMA[section])
+    """The parameters of ``section`` with those of the plug-in its selector names (from ``values``; without,
+    the schema's alone), merged as :func:`avc_ros.config.section_schema` merges them for ``load_config``: a
+    plug-in that re-declares a key of the schema gets its own declaration, offline and in the node alike."""
     selector = PLUGINS.get(section)
-    if selector and values is not None:
-        try:
-            extra = plugin_params(section, values[selector])
-        except ConfigError as e:
-            raise ConfigError(f"node {node.get_name()}: {e}") from None
-        table.update({k: v for k, v in extra.items() if k not in table})
-    return table
+    if not selector or values is None:
+        return dict(SCHEMA[section])
+    try:
+        return section_schema(section, values[selector])
+    except ConfigError as e:
+        raise ConfigError(f"node {node.get_name()}: {e}") from None
 
 
 def declare_section(node, section: str, runtime=frozenset()) -> dict:
     """Declare every parameter of ``section`` (and of the plug-in it selects) on ``node``; return the checked
     values. Raises ConfigError naming the node, the parameter and the value. ``runtime``: the keys the node
-    applies at run time (the others are read-only)."""
+    applies at run time (the others are read-only).
+
+    The start-up value (parameter file, ``-p``) is checked by the schema before it is typed, so that an integer
+    where a double is wanted is taken and a wrong type is reported naming the parameter and the value: each
+    parameter is first declared with dynamic typing (rclpy hands it the override), checked, and then given its
+    typed descriptor (``set_descriptor``) with the checked value. The plug-in selector comes first, so that the
+    selected plug-in's declarations are the ones declared."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.parameter import Parameter
+
     where = f"node {node.get_name()}"
     values = {}
-    # the start-up value (parameter file, -p) is checked by the schema before rclpy sees it, so that an integer
-    # where a double is wanted is taken and a wrong type is reported naming the parameter and the value
-    overrides = getattr(node, "_parameter_overrides", {})
 
     def declare(table: dict[str, Param]) -> None:
         for key, spec in table.items():
-            raw = overrides[key].value if key in overrides else spec.default
+            raw = node.declare_parameter(key, spec.default, ParameterDescriptor(dynamic_typing=True)).value
             value = check_value(spec, f"{section}.{key}", raw, where)
             d = descriptor(spec, key, read_only=key not in runtime)
-            node.declare_parameter(key, value, d, ignore_override=True)
+            node.set_descriptor(key, d, Parameter(key, value=value).get_parameter_value())
             values[key] = value
 
-    declare(SCHEMA[section])
     selector = PLUGINS.get(section)
     if selector:
-        declare({k: v for k, v in section_params(node, section, values).items() if k not in SCHEMA[section]})
+        declare({selector: SCHEMA[section][selector]})
+    declare({k: v for k, v in section_params(node, section, values if selector else None).items() if k not in values})
     return values
 
 
