@@ -6,7 +6,7 @@
     avc replay BAG     publish a recording with its recorded timing (into a graph under test)
     avc bag info|recover BAG   what a recording holds; a finished copy of a damaged one
     avc ecp-target     the reference real-time target (the simulated plant behind UDP)
-    avc conformance    check a plant driver against the interface and the safety rules
+    avc conformance    check a plant driver, an estimator or a control law against its interface and rules
     avc identify-msd   section 2: algebraic identification of m, c, k (Fig. 1)
     avc identify-plant the 2-DOF model of the plant at hand (eq. 8), from an excitation run or a bag
     avc sweep FILE     a scenario library's cases in parallel: worst / median per set, JSON
@@ -165,7 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_ecp_target, out_default="results/ecp-target")
     p = sub.add_parser(
-        "conformance", help="check a plant driver (or a disturbance estimator) against the interface and its rules"
+        "conformance",
+        help="check a plant driver, a disturbance estimator or a control law against the interface and its rules",
     )
     _common(p)
     which = p.add_mutually_exclusive_group(required=True)
@@ -173,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     which.add_argument(
         "--estimator", metavar="NAME", help="algebraic, algebraic_ekf, ... or an estimator registered by a plug-in"
     )
+    which.add_argument("--law", metavar="NAME", help="chapter, robust, ... or a control law registered by a plug-in")
     p.add_argument(
         "--with-target",
         action="store_true",
@@ -577,6 +579,8 @@ def cmd_conformance(args) -> int:
 
     if args.estimator is not None:
         return _estimator_conformance(args)
+    if args.law is not None:
+        return _law_conformance(args)
     from .conformance import run_checks
     from .drivers import available
     from .graph import graph_environment
@@ -619,6 +623,18 @@ def _estimator_conformance(args) -> int:
     model = scenario.model_parameters(section)
     checks = run_estimator_checks(args.estimator, model, section["sample_period"], section)
     return _conformance_report(args, "estimator", args.estimator, checks)
+
+
+def _law_conformance(args) -> int:
+    from .core.control import registry
+    from .law_conformance import run_law_checks
+
+    if args.law not in registry.available():
+        raise UsageError(f"--law {args.law}: no such control law (known: {', '.join(sorted(registry.available()))})")
+    cfg = load_config(args.params_file, [*args.set, f"controller_node.scheme={args.law}"])
+    section = cfg.section("controller_node")
+    checks = run_law_checks(args.law, section, section["sample_period"])
+    return _conformance_report(args, "control law", args.law, checks)
 
 
 def _conformance_report(args, kind: str, name: str, checks) -> int:

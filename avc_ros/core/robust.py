@@ -232,6 +232,8 @@ class RobustController(ControlLaw):
                 raise ValueError(f"{key} = {get(key)!r}: choose one of {', '.join(choices)}")
         self.p = model
         self.h = float(sample_period)
+        self._params, self._poles = params, (zeta, omega_n)
+        self._counts_before: dict[str, int] = {}  # the diagnostics' counts of the laws before the last reset
         self.law = FlatnessController(model, zeta=zeta, omega_n=omega_n, force_limit=force_limit, form="state")
         self.force_limit = float(force_limit)
         self.velocity_source = get("velocity")
@@ -270,9 +272,19 @@ class RobustController(ControlLaw):
         self.force_limit = self.law.force_limit = float(limit)
 
     def set_poles(self, zeta: float, omega_n: float) -> None:
+        self._poles = (zeta, omega_n)
         self.law.set_poles(zeta, omega_n)
         if self.resonant is not None:
             self.resonant.set_poles(zeta, omega_n)
+
+    def reset(self) -> None:
+        """Forget every sample so far (the observers, the velocity estimator, the resonant refinement, the gates and
+        ramps): the law then commands what a new one would. The run-time settings (force limit, poles) stay, and
+        the diagnostics' counts go on from where they were."""
+        counts = self.counters
+        zeta, omega_n = self._poles
+        self.__init__(self.p, self.h, self._params, zeta=zeta, omega_n=omega_n, force_limit=self.force_limit)
+        self._counts_before = counts
 
     @property
     def counters(self) -> dict[str, int]:
@@ -280,7 +292,11 @@ class RobustController(ControlLaw):
         primary = self.observers.primary if self.observers is not None else None
         if primary is None:
             return {}
-        return {"observer_boosts": primary.boosts, "observer_boosted_samples": primary.boosted_samples}
+        before = self._counts_before
+        return {
+            "observer_boosts": primary.boosts + before.get("observer_boosts", 0),
+            "observer_boosted_samples": primary.boosted_samples + before.get("observer_boosted_samples", 0),
+        }
 
     def force(self, t: float, state: CartState, reference, estimate: EstimatorStatus | None, applied: float) -> float:
         x1, x2 = state.x1, state.x2
