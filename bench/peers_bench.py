@@ -171,7 +171,7 @@ def cost_table(runs):
     }
 
 
-def closed_loop(counts, duration, trajectory, cancellers=None, steady_delay=2.0):
+def closed_loop(counts, duration, trajectory, cancellers=None, steady_delay=2.0, methods=METHODS):
     """Steady tracking error of x1 (true) and attenuation of its oscillation against the uncontrolled plant."""
     dist = HarmonicDisturbance(2.0, OMEGA, 0.0)
     steady = trajectory.t_end + steady_delay
@@ -186,7 +186,7 @@ def closed_loop(counts, duration, trajectory, cancellers=None, steady_delay=2.0)
     makers = cancellers or {
         "feedback_only": lambda: FeedbackOnly(),
         "oracle": lambda: Oracle(dist),
-        **{m: (lambda m=m: CertaintyEquivalence(make_estimator(m, sigma), m)) for m in METHODS},
+        **{m: (lambda m=m: CertaintyEquivalence(make_estimator(m, sigma), m)) for m in methods},
         "afc(omega given)": lambda: AdaptiveFeedforward(MODEL, H, omega=OMEGA),
         "afc(omega from anf)": lambda: AdaptiveFeedforward(MODEL, H, estimator=anf()),
         "fxlms(omega given)": lambda: FilteredXLms(MODEL, H, omega=OMEGA),
@@ -243,8 +243,9 @@ def fmt(v, unit=""):
     return f"{v:.2e}{unit}" if isinstance(v, float) else str(v)
 
 
-def run(short: bool = False, figures: bool = True, out_json: Path | None = None, echo=True) -> dict:
-    """Every table; ``short`` runs tiny horizons (for the test that keeps this bench from rotting)."""
+def run(short: bool = False, figures: bool = True, out_json: Path | None = None, echo=True, methods=METHODS) -> dict:
+    """Every table; ``short`` runs tiny horizons (for the test that keeps this bench from rotting); ``methods``
+    the estimators compared (registered names, a plug-in's included, and ``algebraic_restart``)."""
     dur = 0.6 if short else 5.0
     cl_dur = 1.0 if short else 10.0
     traj = BezierTrajectory(0.01, 0.2, 0.4) if short else BezierTrajectory(0.01, 1.0, 3.0)
@@ -262,7 +263,7 @@ def run(short: bool = False, figures: bool = True, out_json: Path | None = None,
         samples, wt = record(MODEL, HarmonicDisturbance(2.0, OMEGA, 0.0), counts, noise, dur)
         t = np.array([s[0] for s in samples])
         sigma = sensor_sigma(counts, noise)
-        runs = run_methods(samples, sigma)
+        runs = run_methods(samples, sigma, methods)
         acc = accuracy_table(t, wt, runs, times=times)
         if sigma > 0:
             crb = {k: v * sigma for k, v in crb_unit.items()}
@@ -287,7 +288,7 @@ def run(short: bool = False, figures: bool = True, out_json: Path | None = None,
     for cond, dist in (("step_12_15", step), ("chirp_10_14", chirp)):
         samples, wt = record(MODEL, dist, ECP_COUNTS, 0.0, dur)
         t = np.array([s[0] for s in samples])
-        runs = run_methods(samples, Q_SIGMA)
+        runs = run_methods(samples, Q_SIGMA, methods)
         if cond.startswith("step"):
             changes[cond] = {
                 "after_step": accuracy_table(t, wt, runs, times=(0.3, 1.0, 3.0), after=step.t_step),
@@ -305,7 +306,7 @@ def run(short: bool = False, figures: bool = True, out_json: Path | None = None,
     for case, p in MISMATCH.items():
         samples, wt = record(p, HarmonicDisturbance(2.0, OMEGA, 0.0), ECP_COUNTS, 0.0, dur)
         t = np.array([s[0] for s in samples])
-        runs = run_methods(samples, Q_SIGMA)
+        runs = run_methods(samples, Q_SIGMA, methods)
         mism[case] = accuracy_table(t, wt, runs, times=times)
         if figures:
             safe = case.replace("%", "pc").replace(",", "_").replace("=", "").replace("+", "p").replace("-", "m")
@@ -314,7 +315,7 @@ def run(short: bool = False, figures: bool = True, out_json: Path | None = None,
 
     cl = {}
     for cond, counts in (("noise_free", 0.0), ("encoder", ECP_COUNTS)):
-        rows, steady = closed_loop(counts, cl_dur, traj, steady_delay=0.3 if short else 2.0)
+        rows, steady = closed_loop(counts, cl_dur, traj, steady_delay=0.3 if short else 2.0, methods=methods)
         cl[cond] = rows
     results["closed_loop"] = {
         "steady_window_start_s": steady,
@@ -429,9 +430,24 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--short", action="store_true", help="tiny horizons (smoke run)")
     ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument(
+        "--methods",
+        default=",".join(METHODS),
+        help="comma-separated estimators to compare: any registered in avc_ros.estimators (a plug-in's too) and "
+        f"algebraic_restart (default: {','.join(METHODS)})",
+    )
     a = ap.parse_args(argv)
+    from avc_ros.core.estimator import available
+
+    methods = tuple(m.strip() for m in a.methods.split(",") if m.strip())
+    known = {*available(), "algebraic_restart"}
+    unknown = [m for m in methods if m not in known]
+    if unknown or not methods:
+        print(f"--methods {a.methods!r}: no such estimator {unknown[0] if unknown else ''!r} "
+              f"(registered: {', '.join(sorted(known))})", file=sys.stderr)  # fmt: skip
+        return 2
     t0 = time.perf_counter()
-    run(short=a.short, figures=not a.no_figures)
+    run(short=a.short, figures=not a.no_figures, methods=methods)
     print(f"wall time {time.perf_counter() - t0:.1f} s; results in {RESULTS}")
     return 0
 

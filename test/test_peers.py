@@ -168,3 +168,26 @@ def test_bench_tables_on_a_short_run(tmp_path):
         assert all(row.get("finite", True) for row in rows.values())
     for m, c in r["cost_per_sample_encoder"].items():
         assert c["median_us"] > 0, m
+
+
+def test_the_bench_compares_the_methods_it_is_given(tmp_path, capsys, monkeypatch):
+    """bench/peers_bench.py --methods: any registered estimator joins the comparison (a plug-in's too: the registry
+    is the one the identifier node uses); an unknown one is one line and exit 2."""
+    import sys
+    from pathlib import Path
+
+    from avc_ros.core import estimator
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import peers_bench
+
+    monkeypatch.setitem(estimator.registry.builtins, "sdft_copy", "avc_ros.core.peers.sdft:SlidingDftEstimator")
+    methods = ("algebraic", "sdft_copy")
+    r = peers_bench.run(short=True, figures=False, out_json=tmp_path / "p.json", echo=False, methods=methods)
+    for table in r["accuracy"].values():
+        assert set(table) == set(methods)
+    assert set(r["closed_loop"]["rows"]["encoder"]) >= set(methods)
+    assert "sdft" not in r["closed_loop"]["rows"]["encoder"]
+    assert peers_bench.main(["--short", "--no-figures", "--methods", "algebraic,nope"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no such estimator 'nope'" in err
