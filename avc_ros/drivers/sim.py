@@ -73,17 +73,21 @@ class SimDriver(Driver):
         if not self.unread:
             return None
         self.unread = False
-        return self._measure()
+        return self.measure()
 
-    def _measure(self) -> Sample:
-        """The measurement of the current sample (the sensor is stateful: it measures each sample once)."""
+    def measure(self) -> Sample:
+        """The measurement of the current sample (the sensor is stateful: it measures each sample once).
+
+        The one place the simulated plant is measured: a subclass that changes what is measured (an encoder
+        offset, a bias, a fault) overrides this and calls it, and both ``on_read`` and ``on_read_inactive`` see
+        the change."""
         if self.measured is None or self.measured[0] != self.k:
             self.measured = (self.k, Sample(self.t, self.sensor.measure(*self.plant.state), self.applied))
         return self.measured[1]
 
     def on_read_inactive(self) -> Sample:
         """The current sample's measurement, held (time does not pass); zero force is applied now."""
-        return dataclasses.replace(self._measure(), applied=0.0)
+        return dataclasses.replace(self.measure(), applied=0.0)
 
     def true_disturbance(self) -> float:
         """f(t) at the current sample (N); only a simulation knows it."""
