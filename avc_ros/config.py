@@ -388,12 +388,25 @@ def _check_syntax(section: str, key: str, value: Any, where: str) -> None:
     """A text parameter with a syntax of its own is read as its node reads it, when it is set: a bad one is a
     ConfigError naming ``where`` (the file or the --set item), before any node starts."""
     if (section, key) == ("live_node", "rate_limits") and value.strip():
-        from .live import LiveError, parse_rate_limits
+        parse_rate_limits(value, where)
 
+
+def parse_rate_limits(text: str, where: str) -> dict[str, float]:
+    """``live_node.rate_limits``: ``"/avc/state=100,/avc/force_command=50"`` -> {topic: Hz}; raises ConfigError
+    naming ``where`` and a bad item."""
+    out = {}
+    for item in (i.strip() for i in text.split(",")):
+        if not item:
+            continue
+        topic, sep, hz = item.rpartition("=")
         try:
-            parse_rate_limits(value, where)
-        except LiveError as e:
-            raise ConfigError(str(e)) from None
+            value = float(hz)
+        except ValueError:
+            value = float("nan")
+        if not sep or not topic.strip() or not (value > 0 and value < float("inf")):
+            raise ConfigError(f"{where}: rate_limits item {item!r}: expected TOPIC=HZ with HZ > 0, e.g. /avc/state=100")
+        out[ifc.absolute(topic.strip())] = value
+    return out
 
 
 class Config:

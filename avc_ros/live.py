@@ -60,20 +60,15 @@ class LiveError(Exception):
 
 
 def parse_rate_limits(text: str, where: str) -> dict[str, float]:
-    """``"/avc/state=100,/avc/force_command=50"`` -> {topic: Hz}; raises LiveError naming a bad item."""
-    out = {}
-    for item in (i.strip() for i in text.split(",")):
-        if not item:
-            continue
-        topic, sep, hz = item.rpartition("=")
-        try:
-            value = float(hz)
-        except ValueError:
-            value = float("nan")
-        if not sep or not topic.strip() or not (value > 0 and value < float("inf")):
-            raise LiveError(f"{where}: rate_limits item {item!r}: expected TOPIC=HZ with HZ > 0, e.g. /avc/state=100")
-        out[ifc.absolute(topic.strip())] = value
-    return out
+    """``"/avc/state=100,/avc/force_command=50"`` -> {topic: Hz} (:func:`avc_ros.config.parse_rate_limits`); raises
+    LiveError naming a bad item."""
+    from .config import ConfigError
+    from .config import parse_rate_limits as parse
+
+    try:
+        return parse(text, where)
+    except ConfigError as e:
+        raise LiveError(str(e)) from None
 
 
 class _Overflows(logging.Handler):
