@@ -22,6 +22,7 @@ from .core import scenario
 from .core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
 from .core.simulation import simulate_closed_loop
 from .interfaces import ESTIMATE_FIELDS
+from .stamps import ns_of
 
 # the graph's topics as recorded (resolved in the root namespace)
 STATE = ifc.absolute(ifc.STATE_TOPIC)
@@ -478,7 +479,7 @@ def header_stamps(msgtype: str, rows) -> tuple[np.ndarray, np.ndarray]:
     is_little = head[:, 1] == 1
     sec = np.where(is_little, little["sec"], big["sec"]).astype(np.int64)
     nsec = np.where(is_little, little["nsec"], big["nsec"]).astype(np.int64)
-    return sec * 1_000_000_000 + nsec, stamped
+    return ns_of(sec, nsec), stamped
 
 
 #: A per-sample topic whose first message answers a state more than this many samples after the recording's

@@ -25,8 +25,9 @@ import numpy as np
 
 from . import drivers
 from .drivers.base import Driver, DriverError, Sample
-from .drivers.host import HostLoop, stamp_ns
+from .drivers.host import HostLoop
 from .drivers.safety import SafetyLimits
+from .stamps import ns_of_time
 
 
 @dataclass
@@ -82,7 +83,7 @@ class Host:
             s = self.next_sample()
             u = command(i, s)
             if u is not None:
-                self.loop.command(u, stamp_ns(s.t))
+                self.loop.command(u, ns_of_time(s.t))
             out.append((s, self.loop.step()))
         return out
 
@@ -230,7 +231,7 @@ def _travel(host: Host) -> Check:
             why = host.safety.reset()
             if why and not refused:
                 refused = why
-            host.loop.command(0.5 if not why else 0.0, stamp_ns(s.t))
+            host.loop.command(0.5 if not why else 0.0, ns_of_time(s.t))
             written = host.loop.step()
             if not why:
                 inside, resumed = True, written

@@ -63,9 +63,7 @@ class Oracle(Estimator):
 def _run(law, section: dict, h: float, duration: float, amplitude: float, counts: float = 0.0) -> SimulationResult:
     plant = TwoDofPlant(scenario.model_parameters(section), HarmonicDisturbance(amplitude, OMEGA, PHASE))
     sensor = Sensor(h, counts_per_meter=counts)
-    return simulate_closed_loop(
-        plant, sensor, Oracle(amplitude), law, scenario.build_trajectory(section), h, duration
-    )
+    return simulate_closed_loop(plant, sensor, Oracle(amplitude), law, scenario.build_trajectory(section), h, duration)
 
 
 def _bounded(result: SimulationResult, limit: float) -> tuple[bool, str]:

@@ -1,4 +1,10 @@
-"""Which stamps of a per-sample stream a consumer takes (no rclpy): the state stream's time base.
+"""Message stamps (no rclpy): the conversions between sample times and stamps, and which stamps of a per-sample
+stream a consumer takes (the state stream's time base).
+
+A stamp is ``(sec, nanosec)`` (builtin_interfaces/Time) or its integer nanoseconds; a sample time is the core's
+float seconds. :func:`ns_of` and :func:`parts_of` convert between the two stamp forms (exact integers; numpy
+integer arrays too), :func:`ns_of_time` rounds a sample time to its stamp, :func:`time_of` gives a stamp's
+float time.
 
 The plant's sample times advance by one sample period per state; a consumer
 (the controller, the identifier) keeps the newest stamp it took as its time
@@ -21,6 +27,29 @@ the new base, and the result is ``rebased``.
 from __future__ import annotations
 
 NEW, DUPLICATE, OLD, AHEAD, REBASED = "new", "duplicate", "old", "ahead", "rebased"
+
+NS_PER_S = 1_000_000_000
+
+
+def ns_of(sec, nanosec):
+    """The integer nanoseconds of a stamp ``(sec, nanosec)`` (ints, or numpy int64 arrays)."""
+    return sec * NS_PER_S + nanosec
+
+
+def parts_of(ns: int) -> tuple[int, int]:
+    """``(sec, nanosec)`` of a stamp in integer nanoseconds."""
+    return divmod(ns, NS_PER_S)
+
+
+def ns_of_time(t: float) -> int:
+    """A sample time (s) as the integer nanoseconds of its message stamp (rounded to the nearest ns)."""
+    return int(round(t * 1e9))
+
+
+def time_of(sec: int, nanosec: int) -> float:
+    """The core's float time (s) of a stamp."""
+    return sec + nanosec * 1e-9
+
 
 #: s of sample time: the largest step between consecutive states of one stream.
 MAX_AHEAD = 1.0

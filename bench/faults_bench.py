@@ -40,9 +40,10 @@ from avc_ros import conformance, stamps  # noqa: E402
 from avc_ros.config import load_config  # noqa: E402
 from avc_ros.drivers import udp  # noqa: E402
 from avc_ros.drivers.ecp_target import EcpTarget  # noqa: E402
-from avc_ros.drivers.host import HostLoop, stamp_ns  # noqa: E402
+from avc_ros.drivers.host import HostLoop  # noqa: E402
 from avc_ros.drivers.safety import SafetyLimits  # noqa: E402
 from avc_ros.drivers.sim import SimDriver  # noqa: E402
+from avc_ros.stamps import ns_of_time  # noqa: E402
 
 COUNTS = "plant_node.encoder_counts_per_meter=226630.0"
 ROWS: list[tuple[str, str, str, bool]] = []
@@ -75,7 +76,7 @@ def advance(host: HostLoop) -> float:
 # -- the attacks -----------------------------------------------------------------------------------------
 def watchdog() -> None:
     host = sim_host()
-    verdict = host.command(11.6, stamp_ns(host.sample.t + 3000.0))
+    verdict = host.command(11.6, ns_of_time(host.sample.t + 3000.0))
     forces = [advance(host) for _ in range(300)]
     row(
         "command stamped +3000 s (13.1)",

@@ -137,7 +137,9 @@ def main(argv=None) -> int:
     cases = [c.strip() for c in a.cases.split(",") if c.strip()]
     bad = [c for c in cases if c not in known]
     if bad or a.repeat < 1 or not a.seconds > 0:
-        ap.error(f"--cases {bad} / --repeat {a.repeat} / --seconds {a.seconds}: choose of {', '.join(known)}, >= 1, > 0")
+        ap.error(
+            f"--cases {bad} / --repeat {a.repeat} / --seconds {a.seconds}: choose of {', '.join(known)}, >= 1, > 0"
+        )
     rows = []
     with tempfile.TemporaryDirectory(prefix="avc-offloop-bench-") as tmp:
         for i in range(a.repeat):

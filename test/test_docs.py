@@ -96,5 +96,7 @@ def test_the_layer_table_holds_every_module_and_no_module_imports_upwards():
                 if not table[level[top]][2]:
                     upward.append(f"{path.relative_to(ROOT)} imports rclpy ({table[level[top]][0]})")
             elif target in level and level[target] > level[top]:
-                upward.append(f"{path.relative_to(ROOT)} ({table[level[top]][0]}) imports {target} ({table[level[target]][0]})")
+                upward.append(
+                    f"{path.relative_to(ROOT)} ({table[level[top]][0]}) imports {target} ({table[level[target]][0]})"
+                )
     assert not upward, "\n".join(upward)

@@ -11,9 +11,10 @@ import time
 import pytest
 
 from avc_ros.config import load_config
-from avc_ros.drivers.host import ACCEPTED, AHEAD, DUPLICATE, OLD, HostLoop, stamp_ns
+from avc_ros.drivers.host import ACCEPTED, AHEAD, DUPLICATE, OLD, HostLoop
 from avc_ros.drivers.safety import SafeActuator, SafetyLimits
 from avc_ros.drivers.sim import SimDriver
+from avc_ros.stamps import ns_of_time
 
 LIMITS = SafetyLimits(force_limit=50.0, slew_limit=0.0, x1_limit=0.0, x2_limit=0.0, command_timeout=0.01)
 
@@ -48,7 +49,7 @@ def test_a_future_stamped_command_cannot_defeat_the_watchdog():
     assert not act.set_command(11.6, t + 3000.0)  # the safety layer itself refuses a command from the future
     assert act.counts["refused_commands"] == 1 and act.output(t) == 0.0
     # and through the host loop: refused and counted, and later good commands are still taken (not duplicates)
-    assert host.command(11.6, stamp_ns(t + 3000.0)) == AHEAD
+    assert host.command(11.6, ns_of_time(t + 3000.0)) == AHEAD
     assert host.counts["ahead_commands"] == 1
     assert host.command(1.0, host.sample_ns) == ACCEPTED
     assert _advance(host) == 1.0
@@ -65,7 +66,7 @@ def test_only_the_current_or_previous_sample_can_be_answered_and_the_watchdog_ag
     assert host.counts["old_commands"] == 1 and host.safety.command is None
     assert host.command(3.0, stamps[-1]) == ACCEPTED  # the previous sample's (a late command): taken
     assert host.command(3.0, stamps[-1]) == DUPLICATE
-    assert host.command(3.0, stamp_ns(host.sample.t + 1e-9 * 7)) == AHEAD  # no sample has this stamp
+    assert host.command(3.0, ns_of_time(host.sample.t + 1e-9 * 7)) == AHEAD  # no sample has this stamp
     # the watchdog: the accepted command's age counts from the plant's own sample it answered
     h = host.driver.sample_period
     n = 0

@@ -11,7 +11,10 @@ from avc_ros.core import control
 from avc_ros.core.control import CertaintyEquivalence
 from avc_ros.law_conformance import run_law_checks
 
-TRACKING = {"follows L* (eq. 24) with no disturbance", "cancels the section 6 disturbance with the true estimate fed forward"}
+TRACKING = {
+    "follows L* (eq. 24) with no disturbance",
+    "cancels the section 6 disturbance with the true estimate fed forward",
+}
 LIMITS = {
     "section 6 with the true estimate fed: every command finite, within the force limit",
     "a force limit tightened at run time to 0.5 x holds",

@@ -6,6 +6,7 @@ import struct
 
 import numpy as np
 
+from ..stamps import ns_of
 from . import cdr
 from .profile import STAMPED_TYPES, source_time_ns, typestore
 from .reader import Recording
@@ -64,7 +65,7 @@ def fixed_columns(msgtype: str, datas: list[bytes], paths: list[str]) -> dict[st
     if stamped:
         sec = np.ascontiguousarray(table[:, 4:8]).view("<i4").ravel().astype(np.int64)
         nsec = np.ascontiguousarray(table[:, 8:12]).view("<u4").ravel().astype(np.int64)
-        out["stamp_ns"] = sec * 1_000_000_000 + nsec
+        out["stamp_ns"] = ns_of(sec, nsec)
     return out
 
 

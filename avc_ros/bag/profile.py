@@ -14,6 +14,7 @@ from ..interfaces import GRAPH_TOPICS as GRAPH_TOPICS
 from ..interfaces import LATCHED_TOPICS as LATCHED_TOPICS
 from ..interfaces import STAMPED_TYPES as STAMPED_TYPES
 from ..msgtypes import typestore as typestore
+from ..stamps import ns_of
 from .errors import BagError
 
 PARAMETERS_METADATA = "avc_parameters"  # MCAP metadata record: the run's effective parameters
@@ -54,7 +55,7 @@ def source_time_ns(msgtype: str, data: bytes) -> int | None:
         return None
     little = data[1] == 1
     sec, nsec = struct.unpack_from("<iI" if little else ">iI", data, 4)
-    return sec * 1_000_000_000 + nsec
+    return ns_of(sec, nsec)
 
 
 def qos_yaml(profiles) -> str:

@@ -33,15 +33,11 @@ from __future__ import annotations
 import math
 
 from ..core.params import ConfigError
+from ..stamps import ns_of_time
 from .base import Driver, Sample
 from .safety import SafeActuator, SafetyLimits
 
 ACCEPTED, DUPLICATE, AHEAD, OLD, REFUSED = "accepted", "duplicate", "ahead", "old", "refused"
-
-
-def stamp_ns(t: float) -> int:
-    """A sample time (s) as the integer nanoseconds of its message stamp."""
-    return int(round(t * 1e9))
 
 
 class HostLoop:
@@ -78,7 +74,7 @@ class HostLoop:
             self.previous = (self.sample_ns, self.sample.t)
             self.previous_answered = self.answered
         self.sample = sample
-        self.sample_ns = stamp_ns(sample.t)
+        self.sample_ns = ns_of_time(sample.t)
         self.safety.observe(sample)
         if self.queued is not None:  # delay 1: the previous sample's command acts from this sample on
             force, answers_t = self.queued

@@ -187,7 +187,7 @@ class ControllerNode(AvcNode):
             return
         if self.law.saturated:
             self.counts["saturated"] += 1
-        self.last_ns = sec * 1_000_000_000 + nsec
+        self.last_ns = stamps.ns_of(sec, nsec)
         self.last_command = self.command_shape.encode(sec, nsec, (u,))
         self.send(self.pub_command, self.last_command)
         self.counts["commands"] += 1

@@ -10,6 +10,7 @@ import math
 from collections.abc import Sequence
 
 from .. import interfaces as ifc
+from .. import stamps
 from ..core.state import CartState
 
 
@@ -17,12 +18,13 @@ def to_stamp(t: float):
     """builtin_interfaces/Time for t (s), rounded to the nanosecond."""
     from builtin_interfaces.msg import Time
 
-    ns = int(round(t * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    sec, nanosec = stamps.parts_of(stamps.ns_of_time(t))
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
+    """The integer nanoseconds of a message's ``builtin_interfaces/Time`` stamp."""
+    return stamps.ns_of(stamp.sec, stamp.nanosec)
 
 
 def joint_state(stamp, state: CartState, applied: float = 0.0, frame_id: str = ""):
@@ -216,14 +218,8 @@ def read_estimate(data: bytes):
     return dict(zip(ifc.ESTIMATE_FIELDS, values, strict=True))
 
 
-def stamp_of_ns(ns: int):
-    """(sec, nanosec) of a time in ns."""
-    return divmod(ns, 1_000_000_000)
-
-
-def seconds_of(sec: int, nanosec: int) -> float:
-    """The core's float time (s) of a stamp."""
-    return sec + nanosec * 1e-9
+stamp_of_ns = stamps.parts_of
+seconds_of = stamps.time_of
 
 
 def take_state(node, data: bytes):
@@ -243,4 +239,4 @@ def take_state(node, data: bytes):
         node.warn(node.get_logger().warning, f"rejected a state message: {state}")
         return None
     sec, nsec, meas, applied = state
-    return sec, nsec, meas, applied, sec * 1_000_000_000 + nsec
+    return sec, nsec, meas, applied, stamps.ns_of(sec, nsec)

@@ -37,8 +37,9 @@ from .. import drivers
 from .. import interfaces as ifc
 from ..config import ConfigError
 from ..drivers.base import DriverError
-from ..drivers.host import HostLoop, stamp_ns
+from ..drivers.host import HostLoop
 from ..drivers.safety import SafetyLimits
+from ..stamps import ns_of_time
 from . import messages as m
 from . import qos, realtime
 from .base import AvcNode
@@ -380,7 +381,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         if not all(math.isfinite(v) for v in (*state, applied, s.t)):
             self.counts["inactive_read_errors"] += 1
             return
-        sec, nsec = m.stamp_of_ns(stamp_ns(s.t))
+        sec, nsec = m.stamp_of_ns(ns_of_time(s.t))
         self.send(self.pub_state, m.encode_state(sec, nsec, state, applied, inactive=True))
         self.counts["inactive_states"] += 1
 

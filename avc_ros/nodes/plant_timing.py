@@ -37,6 +37,7 @@ from __future__ import annotations
 import time
 
 from .. import interfaces as ifc
+from .. import stamps
 from ..drivers.base import DriverError
 from ..drivers.host import ACCEPTED, DUPLICATE
 from . import messages as m
@@ -87,7 +88,7 @@ class PlantTiming:
             self.warn(self.get_logger().warning, f"rejected a force command: {cmd}")
             return
         sec, nsec, u = cmd
-        ns = sec * 1_000_000_000 + nsec
+        ns = stamps.ns_of(sec, nsec)
         verdict = self.host.command(u, ns)
         if verdict != ACCEPTED:
             if verdict != DUPLICATE:

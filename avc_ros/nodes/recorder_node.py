@@ -34,6 +34,7 @@ from rclpy.task import Future
 from .. import bag
 from .. import interfaces as ifc
 from ..config import ConfigError, section_of
+from ..stamps import parts_of
 from .messages import message_class
 from .parameters import declare_section
 from .process import spin_until_done, steady_clock, teardown_paused
@@ -55,7 +56,7 @@ def _qos_of(info) -> object:
 
     def t(d):
         ns = d.nanoseconds
-        return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+        return QosTime(*parts_of(ns))
 
     return Qos(
         QosHistory(int(q.history)),

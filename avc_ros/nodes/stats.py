@@ -8,6 +8,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..stamps import parts_of
+
 
 def _emit(log: Callable[[str], None], text: str) -> None:
     """``log(text)`` from a line of its own per severity: rclpy keeps per-call-site state and raises ValueError
@@ -127,7 +129,7 @@ def diagnostic_array(node, name: str, level: int, message: str, values: dict):
     status = DiagnosticStatus(level=bytes([level]), name=name, message=message, hardware_id="avc_ros")
     status.values = [KeyValue(key=k, value="" if v is None else _fmt(v)) for k, v in values.items()]
     arr = DiagnosticArray()
-    sec, nsec = divmod(time.time_ns(), 1_000_000_000)
+    sec, nsec = parts_of(time.time_ns())
     arr.header.stamp.sec, arr.header.stamp.nanosec = sec, nsec
     arr.status = [status]
     return arr
