@@ -31,8 +31,8 @@ msd: $(STAMP)
 	$(VENV)/bin/avc identify-msd --params-file config/avc.yaml --out $(OUT)/msd
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check avc_ros test bench
-	$(VENV)/bin/ruff format --check avc_ros test bench
+	$(VENV)/bin/ruff check avc_ros test bench examples
+	$(VENV)/bin/ruff format --check avc_ros test bench examples
 
 test: lint
 	$(PY) -m pytest -q test
