@@ -96,11 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--off-loop-transport",
         choices=TRANSPORTS,
-        default="shm",
-        help="how the recorder and the live node receive: shm (shared memory with Fast DDS's frozen-reader check "
-        "off, the default: the loop's fastest, and a frozen recorder seldom holds it back) or udp (UDP over "
-        "loopback: a frozen recorder never does, at about 50 us more latency per sample); see docs/running.md, "
-        "process faults",
+        default="udp",
+        help="how the recorder and the live node receive: udp (UDP over loopback, the default: a frozen recorder "
+        "never holds the loop back) or shm (shared memory with Fast DDS's frozen-reader check off: a frozen "
+        "recorder held the loop back in 3 of 10 stalled runs); see docs/running.md, process faults",
     )
     p.set_defaults(func=cmd_run, out_default="results/run")
     p = sub.add_parser("analyze", help="metrics and figures of a recording (no ROS needed)")

@@ -287,7 +287,7 @@ def run_graph(
     announce=None,
     live_port: int | None = None,
     place: dict[str, str] | None = None,
-    off_loop_transport: str = "shm",
+    off_loop_transport: str = "udp",
 ) -> GraphRun:
     """Run the configured scenario through the node graph; raises GraphError when it does not complete
     (GraphBusy when it cannot start on its domain). ``announce(text)`` is told the domain when one was chosen.

@@ -13,13 +13,13 @@ running (70-89 % CPU during the stall) and 37-233 samples were at zero force.
 The recorder catches up from the publishers' history, and the bag says what it
 missed.
 
-The price is on the loop's side in normal operation: a UDP datagram per
-message to the recorder costs the loop process more than a shared-memory push.
-Two 20 s real-time runs each way on the quiet machine: latency p50 0.29-0.30 ms
-and 3.6-12 % late commands over UDP, against 0.24-0.25 ms and 1.9-2.4 % over
-shared memory (and lockstep 2.9x against 3.9x real time). So shared memory stays
-the default and ``avc run --off-loop-transport udp`` chooses this profile
-(:func:`off_loop_environment`), where a frozen recorder must not stop control;
+That used to have a price on the loop's side in normal operation (two 20 s real-time runs each way at normal
+scheduling: latency p50 0.29-0.30 ms and 3.6-12 % late commands over UDP, against 0.24-0.25 ms and 1.9-2.4 %
+over shared memory). With SCHED_FIFO, the real-time default since, it has none that a measurement separates
+(``bench/offloop_bench.py``, 4 interleaved 20 s runs each way: p50 0.071 against 0.073 ms, late commands
+0.013-0.137 % against 0.027-0.119 %), while over shared memory a recorder frozen for 3 s held the loop back
+in 3 of 10 runs (for 4.4 s once, and for about 26 s twice, when the run failed). So UDP is the default
+(``avc run --off-loop-transport udp``, :func:`off_loop_environment`) and shared memory the option;
 it applies when discovery is on this machine and the user has no Fast DDS
 profile of their own. (A recorder whose Python thread is only slow, the whole
 process not frozen, should not pin the buffers: Fast DDS's receive thread goes on
@@ -45,7 +45,7 @@ mutex. So the loop waits for seconds in ``Publisher.publish``. Neither the write
 waits for a reader: ``Segment::alloc_buffer`` ignores its ``max_blocking_time_point`` and takes back buffers
 that no listener is processing, and a full port queue drops the message ("Port full. Buffer dropped").
 
-So by default (``--off-loop-transport shm``) the off-loop processes keep shared memory with a profile
+With ``--off-loop-transport shm`` the off-loop processes keep shared memory with a profile
 (:data:`SHM_PROFILE`) that sets ``healthy_check_timeout_ms`` of their own transport to its largest value: the
 port a reader creates carries the reader's timeout, and the watchdogs never declare it blocked, so no writer
 rebuilds it. A frozen recorder then costs a writer what a full queue costs: dropped messages, which the
@@ -128,13 +128,14 @@ def _profile(shared_memory: bool) -> str:
 
 #: ``--off-loop-transport udp``: UDP over loopback only, no shared memory, no multicast
 LOOPBACK_UDP_PROFILE = _profile(shared_memory=False)
-#: the off-loop processes' profile by default: shared memory whose ports are never declared blocked, and UDP on
+#: ``--off-loop-transport shm``: shared memory whose ports are never declared blocked, and UDP on
 #: loopback (discovery, and what shared memory cannot carry), as rmw_fastrtps's LOCALHOST gives them
 SHM_PROFILE = _profile(shared_memory=True)
 
 #: the processes that get the profile: they read the loop's topics and are not on its critical path
 OFF_LOOP = ("recorder_node", "live_node")
-#: ``avc run --off-loop-transport``: shared memory (rmw_fastrtps's LOCALHOST default) or UDP on loopback
+#: ``avc run --off-loop-transport``: shared memory (rmw_fastrtps's LOCALHOST default) or UDP on loopback (the
+#: default)
 TRANSPORTS = ("shm", "udp")
 
 

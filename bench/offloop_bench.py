@@ -43,6 +43,7 @@ import numpy as np  # noqa: E402
 from avc_ros import analysis, bag  # noqa: E402
 
 STALL_RUN, STALL_AT, STALL_FOR = 8.0, 1.0, 3.0  # s
+RESULTS = ROOT / "bench" / "results"
 
 
 def _children_with(out: Path, module: str) -> int | None:
@@ -89,6 +90,15 @@ def run_case(name: str, transport: str, seconds: float, work: Path, index: int) 
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    if proc.returncode not in (0, 3):  # a run that failed: its logs and stderr are kept beside the results
+        import shutil
+
+        kept = RESULTS / f"offloop-failed-{name}-{index}"
+        shutil.rmtree(kept, ignore_errors=True)
+        if (out / "logs").exists():
+            shutil.copytree(out / "logs", kept)
+        kept.mkdir(parents=True, exist_ok=True)
+        (kept / "avc_run.stderr").write_text(stderr)
     rec = bag.read_recording(out / "bag")
     stats = analysis.plant_statistics(rec)
     latency = analysis.plant_latency(rec)

@@ -420,12 +420,12 @@ def _udp_sockets(pid: int) -> list[str]:
 @pytest.mark.graph
 def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
     """The recorder stopped (SIGSTOP) for 3 s of an 8 s real-time run: more than the publishers' 2000-sample
-    history. With --off-loop-transport udp it talks UDP over loopback only (avc_ros/transport.py): no
-    shared-memory buffer of the loop's writers waits for it, so the loop runs on (over shared memory, the
-    default, the loop blocked in two of four such runs on a quiet machine, 2628 and 5419 samples at zero
-    force; with the profile 37-233 in five runs: the bound below, half the stall's 3393 samples, is 7x that).
-    The bag says what it misses (metadata), avc analyze reports it, avc run warns and exits 3."""
-    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "8", "--off-loop-transport", "udp")
+    history. By default (--off-loop-transport udp) it talks UDP over loopback only (avc_ros/transport.py): no
+    shared-memory buffer of the loop's writers waits for it, so the loop runs on (bench/offloop_bench.py, quiet
+    machine: 0 samples at zero force in 4 of 4 such runs over UDP; over shared memory the loop was held up in 3
+    of 10, 4986 samples at zero force once and the run failed twice; the bound below is half the stall's 3393
+    samples). The bag says what it misses (metadata), avc analyze reports it, avc run warns and exits 3."""
+    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "8")
     with _cleanup(proc, tmp_path):
         _wait_connected(tmp_path, proc)
         time.sleep(1.0)
@@ -457,19 +457,19 @@ def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
 
 
 @pytest.mark.graph
-def test_by_default_the_recorder_keeps_shared_memory_with_the_frozen_reader_check_off(tmp_path):
-    """Issue 13 item 9, the default (--off-loop-transport shm): the recorder's Fast DDS profile keeps shared memory
+def test_with_off_loop_transport_shm_the_recorder_keeps_shared_memory_with_the_frozen_reader_check_off(tmp_path):
+    """Issue 13 item 9, --off-loop-transport shm: the recorder's Fast DDS profile keeps shared memory
     but sets its ports' healthy_check_timeout_ms to the largest value, so that no writer's watchdog declares a
     frozen recorder's port blocked and rebuilds it inside the loop's publish (measured: with rmw's default, 4 of
     4 runs with a 3 s SIGSTOP blocked the loop, 5225-5712 samples at zero force; with the profile 0 of 4,
     282-837). The loop process keeps rmw's defaults. A count-based stall test of this mode is not made: a reader
     frozen while it holds its port's empty_cv_mutex still blocks every writer (2 of about 24 runs), see
-    test_a_stalled_recorder_makes_the_bag_say_what_it_missed for the mode that never blocks."""
+    test_a_stalled_recorder_makes_the_bag_say_what_it_missed for the default, which never blocks."""
     import xml.etree.ElementTree as ET
 
     from avc_ros import transport
 
-    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "2")
+    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "2", "--off-loop-transport", "shm")
     with _cleanup(proc, tmp_path):
         _wait_connected(tmp_path, proc)
         recorder, loop = _pid_of(tmp_path, "recorder_node"), _pid_of(tmp_path, "container")

@@ -11,7 +11,9 @@ NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
 def test_the_profile_applies_only_to_discovery_on_this_machine_without_a_profile_of_the_user(tmp_path):
     local = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-    shm = off_loop_environment(local, tmp_path, "shm")  # the default: shared memory, its frozen-reader check off
+    shm = off_loop_environment(
+        local, tmp_path, "shm"
+    )  # --off-loop-transport shm: shared memory, its frozen-reader check off
     assert shm["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
     assert "<type>SHM</type>" in (tmp_path / "fastdds_off_loop.xml").read_text()
     env = off_loop_environment(local, tmp_path)
