@@ -421,6 +421,20 @@ def recorder_stalled() -> None:
         status == 3 and missed > 0 and gaps.get("/avc/state") == missed)  # fmt: skip
 
 
+def recorder_frozen_realtime() -> None:
+    """Issue 30.9, real time: the recorder frozen (SIGSTOP) for 3 s of an 8 s default realtime run
+    (bench/offloop_bench.py's stall case, the default off-loop transport)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from offloop_bench import run_case
+
+    with tempfile.TemporaryDirectory() as tmp:
+        r = run_case("stall-udp", "udp", 8.0, Path(tmp), 0)
+    held = r["exit_status"] == 3 and r["stale_zero_force"] == 0 and r["missed_states"] > 0
+    row("recorder frozen 3 s of a realtime run (30.9)", "the loop runs on (no zero force), every lost state reported",
+        f"exit {r['exit_status']}; {r['stale_zero_force']:.0f} samples at zero force; {r['missed_states']} states "
+        "missing, reported", held)  # fmt: skip
+
+
 def _cli_lines(args: list[str]) -> tuple[int, list[str], float]:
     """``avc ARGS`` in this process: (exit status, its stderr lines, wall time in s)."""
     from avc_ros import cli
@@ -880,6 +894,7 @@ def main() -> int:
         foreign_transitions()
         rogue_recorded()
         recorder_stalled()
+        recorder_frozen_realtime()
         live_set()
         startup_blame()
     if args.conformance:
