@@ -299,6 +299,16 @@ def _drained(fn, host: Host) -> Check:
     return fn(host)
 
 
+def guarded(title: str, fn) -> Check:
+    """The check ``title`` of ``fn() -> (passed, detail)``; a plug-in's exception, whatever it is, fails the check
+    with the exception's type and message (the estimator and control-law checks)."""
+    try:
+        ok, detail = fn()
+    except Exception as e:  # noqa: BLE001 -- a plug-in's failure, whatever it is, fails its check
+        ok, detail = False, f"{type(e).__name__}: {e}"
+    return Check(title, ok, detail)
+
+
 def _guard(title: str, fn) -> Check:
     try:
         return fn()

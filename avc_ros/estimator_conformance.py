@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from .conformance import Check
+from .conformance import Check, guarded
 from .core import estimator
 from .core.measurement import Sensor
 from .core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant
@@ -76,11 +76,7 @@ def run_estimator_checks(
         return estimator.load(name, model, h, params)
 
     def guard(title: str, fn: Callable[[], tuple[bool, str]]) -> None:
-        try:
-            ok, detail = fn()
-        except Exception as e:  # noqa: BLE001 -- a plug-in's failure, whatever it is, fails its check
-            ok, detail = False, f"{type(e).__name__}: {e}"
-        checks.append(Check(title, ok, detail))
+        checks.append(guarded(title, fn))
 
     def builds():
         est = new()

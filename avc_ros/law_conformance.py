@@ -26,7 +26,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .conformance import Check
+from .conformance import Check, guarded
 from .core import control, scenario
 from .core.estimator import LOCKED, Estimator, EstimatorStatus, HarmonicEstimate
 from .core.measurement import Sensor
@@ -94,11 +94,7 @@ def run_law_checks(name: str, section: dict, sample_period: float) -> list[Check
     duration = t2 + 1.5
 
     def guard(title: str, fn: Callable[[], tuple[bool, str]]) -> None:
-        try:
-            ok, detail = fn()
-        except Exception as e:  # noqa: BLE001 -- a plug-in's failure, whatever it is, fails its check
-            ok, detail = False, f"{type(e).__name__}: {e}"
-        checks.append(Check(title, ok, detail))
+        checks.append(guarded(title, fn))
 
     def new():
         return control.build_law(section, h)
