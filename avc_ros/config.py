@@ -327,10 +327,9 @@ REGISTRIES = {
 
 def registry(section: str):
     """The plug-in registry of ``section`` (one of :data:`PLUGINS`)."""
-    import importlib
+    from .core.plugins import load_target
 
-    module, _, attr = REGISTRIES[section].partition(":")
-    return getattr(importlib.import_module(module), attr)
+    return load_target(REGISTRIES[section])
 
 
 _PLUGIN_PARAMS: dict[tuple, dict[str, Param]] = {}

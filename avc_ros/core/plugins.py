@@ -41,6 +41,12 @@ BUILTINS: dict[str, dict[str, str]] = {
 }
 
 
+def load_target(target: str):
+    """The object a ``"module:attribute"`` string names (an entry point's value), imported."""
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
 @dataclass(frozen=True)
 class Context:
     """What a plug-in is told about the loop besides its own parameters (SI units).
@@ -104,8 +110,7 @@ class Registry:
         ep = known[name]
         try:
             if isinstance(ep, str):
-                module, _, attr = ep.partition(":")
-                cls = getattr(importlib.import_module(module), attr)
+                cls = load_target(ep)
             else:
                 cls = ep.load()
         except Exception as e:  # a broken third-party package: say which and why

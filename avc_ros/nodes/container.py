@@ -21,13 +21,12 @@ first: zero force and its final diagnostics before anything else stops.
 
 from __future__ import annotations
 
-import importlib
-
 from rclpy.node import Node
 from rclpy.task import Future
 
 from .. import interfaces as ifc
 from ..config import ConfigError
+from ..core.plugins import load_target
 from . import intra, realtime
 from .parameters import declare_section
 from .process import spin_until_done, steady_clock, wait_for_acks
@@ -43,8 +42,7 @@ HOSTABLE = {
 
 
 def node_class(name: str):
-    module, _, cls = HOSTABLE[name].partition(":")
-    return getattr(importlib.import_module(module), cls)
+    return load_target(HOSTABLE[name])
 
 
 def parse_nodes(text: str) -> list[str]:
