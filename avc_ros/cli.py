@@ -31,7 +31,7 @@ from .core.params import error_line
 from .interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
 from .output import write_metrics
 from .scenarios import SimulationDiverged, check_duration, run_identify_msd, run_sim
-from .transport import TRANSPORTS
+from .transport import AUTO, TRANSPORTS
 
 
 class UsageError(Exception):
@@ -95,11 +95,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--off-loop-transport",
-        choices=TRANSPORTS,
-        default="udp",
-        help="how the recorder and the live node receive: udp (UDP over loopback, the default: a frozen recorder "
-        "never holds the loop back) or shm (shared memory with Fast DDS's frozen-reader check off: a frozen "
-        "recorder held the loop back in 3 of 10 stalled runs); see docs/running.md, process faults",
+        choices=(AUTO, *TRANSPORTS),
+        default=AUTO,
+        help="how the recorder and the live node receive: udp (UDP over loopback: a frozen recorder never holds the "
+        "loop back), shm (shared memory with Fast DDS's frozen-reader check off: a frozen recorder held the loop "
+        "back in 3 of 10 stalled realtime runs) or auto (the default: udp in realtime, shm in lockstep); see "
+        "docs/running.md, process faults",
     )
     p.set_defaults(func=cmd_run, out_default="results/run")
     p = sub.add_parser("analyze", help="metrics and figures of a recording (no ROS needed)")

@@ -42,7 +42,7 @@ from .domains import MAX_DOMAIN_ID, DomainLock, session_held
 from .graph_plan import LAYOUTS, LOOP, graph_nodes
 from .interfaces import EXIT_USAGE, RUN_ID_ENV
 from .nodes.stats import SENT_COUNTS_ENV, read_sent_counts
-from .transport import OFF_LOOP, loop_environment, off_loop_environment
+from .transport import OFF_LOOP, loop_environment, off_loop_environment, resolve_transport
 
 #: every node name a run needs on its domain (``avc run``'s own lifecycle client included)
 RUN_NAMES = ("/plant_node", "/controller_node", "/identifier_node", "/recorder_node", f"/{LOOP}", "/avc_run_lifecycle")
@@ -287,7 +287,7 @@ def run_graph(
     announce=None,
     live_port: int | None = None,
     place: dict[str, str] | None = None,
-    off_loop_transport: str = "udp",
+    off_loop_transport: str = "auto",
 ) -> GraphRun:
     """Run the configured scenario through the node graph; raises GraphError when it does not complete
     (GraphBusy when it cannot start on its domain). ``announce(text)`` is told the domain when one was chosen.
@@ -348,7 +348,9 @@ def run_graph(
         announce(f"ROS domain {lock.domain_id} (ROS_DOMAIN_ID={lock.domain_id} to watch the run)")
     # with udp, the recorder and the live node over UDP on loopback: a frozen one cannot hold the loop back
     extra_env = {
-        n: off_loop_environment(env, out, off_loop_transport) for n in order if n in OFF_LOOP and not prefixes[n]
+        n: off_loop_environment(env, out, resolve_transport(off_loop_transport, lockstep))
+        for n in order
+        if n in OFF_LOOP and not prefixes[n]
     }
     extra_env[loop] = loop_environment(env, lockstep)
     procs: dict[str, subprocess.Popen] = {}

@@ -18,8 +18,9 @@ scheduling: latency p50 0.29-0.30 ms and 3.6-12 % late commands over UDP, agains
 over shared memory). With SCHED_FIFO, the real-time default since, it has none that a measurement separates
 (``bench/offloop_bench.py``, 4 interleaved 20 s runs each way: p50 0.071 against 0.073 ms, late commands
 0.013-0.137 % against 0.027-0.119 %), while over shared memory a recorder frozen for 3 s held the loop back
-in 3 of 10 runs (for 4.4 s once, and for about 26 s twice, when the run failed). So UDP is the default
-(``avc run --off-loop-transport udp``, :func:`off_loop_environment`) and shared memory the option;
+in 3 of 10 runs (for 4.4 s once, and for about 26 s twice, when the run failed). So UDP is the default in
+real time (``avc run --off-loop-transport auto``, :func:`resolve_transport`; ``udp`` and ``shm`` choose one for
+both modes);
 it applies when discovery is on this machine and the user has no Fast DDS
 profile of their own. (A recorder whose Python thread is only slow, the whole
 process not frozen, should not pin the buffers: Fast DDS's receive thread goes on
@@ -134,9 +135,20 @@ SHM_PROFILE = _profile(shared_memory=True)
 
 #: the processes that get the profile: they read the loop's topics and are not on its critical path
 OFF_LOOP = ("recorder_node", "live_node")
-#: ``avc run --off-loop-transport``: shared memory (rmw_fastrtps's LOCALHOST default) or UDP on loopback (the
-#: default)
+#: ``avc run --off-loop-transport``: shared memory (rmw_fastrtps's LOCALHOST default) or UDP on loopback
 TRANSPORTS = ("shm", "udp")
+#: ``--off-loop-transport auto`` (the default): UDP in real time, where a frozen reader must not hold the loop
+#: back; shared memory in lockstep, where no deadline can be missed and the loop's bursts (about 10,000 samples/s
+#: on five topics) overflow a best-effort reader's UDP socket buffer (the live node missed 11 of 566 states of a
+#: 0.5 s lockstep run over UDP)
+AUTO = "auto"
+
+
+def resolve_transport(transport: str, lockstep: bool) -> str:
+    """The off-loop transport ``transport`` (one of :data:`TRANSPORTS` or :data:`AUTO`) stands for in a run."""
+    if transport == AUTO:
+        return "shm" if lockstep else "udp"
+    return transport
 
 
 def _fastrtps(env: dict) -> bool:

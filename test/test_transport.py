@@ -70,3 +70,17 @@ def test_the_loop_publishes_asynchronously_in_lockstep_only_and_never_against_th
     assert loop_environment({}, lockstep=False) == {}  # real time: the publisher's lock would be shared
     assert loop_environment({"RMW_FASTRTPS_PUBLICATION_MODE": "SYNCHRONOUS"}, lockstep=True) == {}
     assert loop_environment({"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}, lockstep=True) == {}
+
+
+def test_auto_is_udp_in_realtime_and_shared_memory_in_lockstep():
+    """--off-loop-transport auto (the default): a frozen reader must not hold a realtime loop back (UDP), and a
+    lockstep burst must not overflow a best-effort reader's socket buffer (shared memory)."""
+    from avc_ros.cli import build_parser
+    from avc_ros.transport import resolve_transport
+
+    assert resolve_transport("auto", lockstep=False) == "udp"
+    assert resolve_transport("auto", lockstep=True) == "shm"
+    assert [resolve_transport(t, lockstep) for t in ("udp", "shm") for lockstep in (False, True)] == ["udp"] * 2 + [
+        "shm"
+    ] * 2
+    assert build_parser().parse_args(["run"]).off_loop_transport == "auto"
