@@ -139,8 +139,8 @@ OFF_LOOP = ("recorder_node", "live_node")
 TRANSPORTS = ("shm", "udp")
 #: ``--off-loop-transport auto`` (the default): UDP in real time, where a frozen reader must not hold the loop
 #: back; shared memory in lockstep, where no deadline can be missed and the loop's bursts (about 10,000 samples/s
-#: on five topics) overflow a best-effort reader's UDP socket buffer (the live node missed 11 of 566 states of a
-#: 0.5 s lockstep run over UDP)
+#: on five topics) overflow a best-effort reader's UDP socket buffer (a 0.5 s lockstep run with a busy loop on one
+#: core: the live node missed 26-103 of 566 states over UDP in 3 of 4 runs, none over shared memory)
 AUTO = "auto"
 
 

@@ -83,13 +83,20 @@ class LiveNode(AvcNode):
         )
 
     def discover(self) -> None:
-        """Subscribe to each wanted topic once its type is known (from the contract or the graph)."""
+        """Subscribe to each wanted topic once its type is known (from the contract or the graph) and a publisher
+        of it is on the graph.
+
+        The subscriptions are best effort, and a best-effort reader drops what a writer sends before the reader
+        has matched it. A reader created after its participant has discovered the writer matches it at once,
+        before the writer can learn of the reader; one created earlier may match it only after the writer has
+        started sending (in lockstep, right after the plant counts its subscribers: the live node missed up to 37
+        of the 566 states of a 0.5 s run). So a topic is subscribed only once its publisher is known."""
         if len(self.subs) == len(self.wanted):
             self.discovery.cancel()
             return
         graph = dict(self.get_topic_names_and_types())
         for name, msgtype in self.wanted.items():
-            if name in self.subs:
+            if name in self.subs or not self.count_publishers(name):
                 continue
             if msgtype is None:
                 types = graph.get(name)
