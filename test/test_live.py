@@ -724,11 +724,13 @@ async def _restart_identifier(port: int, record: dict) -> None:
 def test_a_client_restarts_the_identifier_and_sees_the_connection_graph_through_the_live_view(tmp_path):
     """Services over the socket: the graph's Trigger services are offered (the identifier's restart, the plant's
     reset_fault); a call goes to the ROS service and its response comes back; the identifier counts it. The
-    connection graph names the nodes on each topic and service."""
+    connection graph names the nodes on each topic and service. The run lasts 30 s of sample time (about 13 s of
+    wall time in lockstep): the exchange must fit in it, and with 6 s (about 3 s of wall time since the faster
+    start-up of 5ddff0d) the run ended first in 1 of 4 fresh-clone suite runs."""
     port = free_tcp_port()
     record: dict = {}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "6", "--out", str(tmp_path), "--live",
+        [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "30", "--out", str(tmp_path), "--live",
          "--live-port", str(port)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip
