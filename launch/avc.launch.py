@@ -8,10 +8,12 @@ The nodes, their names, parameter files and overrides come from avc_ros.graph_pl
 definition `avc run` uses too (test/test_launch.py checks that they agree). Each Node has name=, so
 launch_ros writes its overrides under the node's name, where they beat the shared file's node section; the
 loop_container of the composed layout (the default, as in `avc run`) gets its hosted nodes' overrides as a
-parameter file of /**/NODE sections, written when the launch file runs.
+parameter file of /**/NODE sections, written when the launch file runs and removed when the launch process
+exits (the nodes have read it by then).
 Unlike `avc run`, it does not analyse the bag afterwards: run `avc analyze BAG`.
 """
 
+import atexit
 import os
 import tempfile
 
@@ -20,6 +22,13 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+
+def _remove(path):
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
 
 
 def nodes(context):
@@ -44,6 +53,7 @@ def nodes(context):
         # a container: each hosted node's overrides under its own name, in a file
         with tempfile.NamedTemporaryFile("w", prefix="avc_launch_", suffix=".yaml", delete=False) as f:
             f.write(spec.overrides_yaml({h.name: common for h in spec.hosted}))
+        atexit.register(_remove, f.name)
         return [*spec.params_files, f.name]
 
     return [

@@ -331,7 +331,7 @@ def test_a_rogue_publisher_that_appears_later_is_recorded_with_the_graphs(tmp_pa
 
 # -- 9: a recorder stalled past the loop's end ---------------------------------------------------------------
 def recorder_stalled_past_the_end(tmp_path) -> tuple[int, dict, int, str]:
-    """A 5 s lockstep avc run whose recorder is stopped (SIGSTOP) from 0.3 s after the loop connected until the
+    """A 10 s lockstep avc run whose recorder is stopped (SIGSTOP) from 0.3 s after the loop connected until the
     loop's process (loop_container: plant, controller, identifier) has exited. Returns (the states missing
     from the bag: those the identifier took, from its log, minus those recorded; the run's recording_gaps;
     its exit status; its stderr)."""
@@ -339,9 +339,11 @@ def recorder_stalled_past_the_end(tmp_path) -> tuple[int, dict, int, str]:
 
     from test_composed import _cleanup, _pid_of, _start_run, _wait_connected
 
-    # 5 s (5657 states): with 3 s a quiet machine's lockstep loop recorded so many states in the 0.3 s before the
-    # stop that only 1954 were missed, fewer than the publishers' 2000-deep history the test is about
-    proc = _start_run(tmp_path, "--mode", "lockstep", "--duration", "5")
+    # 10 s (11314 states). The states recorded before the stop depend on how fast the lockstep loop runs (up to
+    # ~9000 states/s), and the recorder gets up to 2000 more from the publishers' history when it resumes: at 5 s
+    # a fast loop left only 1727-1988 missed (fresh clones of d9f78aa, 93beab5), under the 2000 this test is
+    # about. At 10 s even 0.5 s of a 9000 states/s loop before the stop leaves more than 4800 missed.
+    proc = _start_run(tmp_path, "--mode", "lockstep", "--duration", "10")
     with _cleanup(proc, tmp_path):
         _wait_connected(tmp_path, proc)
         recorder, loop = _pid_of(tmp_path, "recorder_node"), _pid_of(tmp_path, "container")

@@ -156,9 +156,14 @@ def test_the_bag_holds_exactly_what_the_nodes_published(lockstep_run):
     recorded = {t: len(m) for t, m in rec.messages.items()}
     assert recorded["/avc/state"] >= round(DURATION / 0.000884) + 1
     sent.pop("/clock")  # not one of the recorded topics
-    # rclpy's parameter events (the nodes' declarations at start, every set): recorded, counted by no node
-    assert rec.types["/parameter_events"] == "rcl_interfaces/msg/ParameterEvent"
-    recorded.pop("/parameter_events")
+    # rclpy's parameter events (the nodes' declarations at start, every set) are counted by no node. This run sets
+    # no parameter, so all of them are the start-up declarations, volatile, published as each node declares: the
+    # recorder holds those of the nodes that declared after it matched them (a 2 s run here: the controller's and
+    # the identifier's, not the plant's), and none when discovery is slower than the declarations (a fresh clone
+    # of d9f78aa). Whether there are any is a race; their type is not.
+    if "/parameter_events" in recorded:
+        assert rec.types["/parameter_events"] == "rcl_interfaces/msg/ParameterEvent"
+        recorded.pop("/parameter_events")
     assert sent == recorded
 
 
