@@ -221,7 +221,7 @@ def test_the_delay_is_set_once_and_refused_where_it_cannot_hold():
     for overrides, words in (
         (["plant_node.actuation_delay=1"], "set actuation_delay once"),
         (["/**.actuation_delay=2"], "must be <= 1"),
-        ([*DELAY, "controller_node.scheme=robust"], "control law .robust. is not delay-compensated"),
+        ([*DELAY, "controller_node.scheme=excitation"], "control law .excitation. is neither delay-compensated nor"),
         ([*DELAY, "plant_node.driver=udp"], "runs on its own clock"),
     ):
         with pytest.raises(ConfigError, match=words):
@@ -230,17 +230,46 @@ def test_the_delay_is_set_once_and_refused_where_it_cannot_hold():
         HostLoop(UdpDriver(), LIMITS, 1)
 
 
+ROBUST = ["controller_node.scheme=robust", "identifier_node.method=algebraic_ekf"]
+
+
+ENCODERS = ["plant_node.encoder_counts_per_meter=226630.0", "plant_node.velocity_from_positions=true"]
+
+
+@pytest.mark.parametrize("sensing", ["exact", "encoders"])
+def test_the_robust_law_takes_the_delay_unwrapped_and_holds_section_6(sensing):
+    """The robust law is delay-tolerant: with actuation_delay 1 it runs as it is (not wrapped: its observers are
+    told the force applied over each sample) and holds section 6 (20 s) about as without the delay, far inside
+    the robust path's targets (5 um and 60 dB exact, 25 um and 50 dB with encoders, on the true x1). Measured:
+    exact 0.0007 um / 146.5 dB without the delay, 0.0022 um / 136.9 dB with it; encoders 1.54 / 1.58 um and
+    80.3 / 79.9 dB."""
+    extra = ENCODERS if sensing == "encoders" else []
+    base, _, _ = run_sim(load_config(CONFIG, [*ROBUST, *extra]), SECTION6)
+    delayed, result, _ = run_sim(load_config(CONFIG, [*ROBUST, *extra, *DELAY]), SECTION6)
+    assert not isinstance(result.controller, DelayCompensated) and result.controller.name == "robust"
+    err, db = delayed["tracking_err_max_steady_true"], delayed["attenuation_db_true"]
+    if sensing == "exact":
+        assert err < 0.01e-6 and db > 120.0, (err, db)
+    else:
+        assert err < 2.0e-6 and db > 75.0, (err, db)
+    assert err <= 4.0 * base["tracking_err_max_steady_true"] and db >= base["attenuation_db_true"] - 12.0
+
+
 # -- the graph ----------------------------------------------------------------------------------------------
 @pytest.mark.graph
 @pytest.mark.slow
-def test_the_lockstep_graph_with_the_delay_equals_the_offline_simulation(tmp_path):
-    """avc run (composed layout, lockstep) with actuation_delay 1 against avc sim with it, to 1e-9; the force
-    the plant reports over [t_k, t_{k+1}] is the command of sample k-1, zero over [t_0, t_1]."""
+@pytest.mark.parametrize("scheme", ["chapter", "robust"])
+def test_the_lockstep_graph_with_the_delay_equals_the_offline_simulation(tmp_path, scheme):
+    """avc run (composed layout, lockstep) with actuation_delay 1 against avc sim with it, to 1e-9, for the
+    compensated chapter's law and the delay-tolerant robust one; the force the plant reports over
+    [t_k, t_{k+1}] is the command of sample k-1, zero over [t_0, t_1]."""
     duration = 1.0
-    r = avc("run", "--duration", str(duration), "--out", str(tmp_path), "--set", DELAY[0], timeout=240)
+    overrides = [*DELAY, *(ROBUST if scheme == "robust" else [])]
+    sets = [a for o in overrides for a in ("--set", o)]
+    r = avc("run", "--duration", str(duration), "--out", str(tmp_path), *sets, timeout=240)
     assert r.returncode == 0, r.stderr + r.stdout
     series = analysis.load_series(bag.read_recording(tmp_path / "bag"))
-    _, offline, _ = run_sim(load_config(CONFIG, DELAY), duration)
+    _, offline, _ = run_sim(load_config(CONFIG, overrides), duration)
     o = offline.series
     assert len(series["t"]) == len(o["t"]) == int(round(duration / H)) + 1
     # f_e is not compared: the graph records the identifier's f_e(t_k), the offline column the law's f_e(t_k+1)

@@ -217,7 +217,7 @@ def test_a_third_party_control_law_is_selected_by_scheme_and_drives_the_plant(pl
     assert np.max(np.abs(u)) == 10.0  # the clip was reached: the limit is the law's 10 N, not the schema's 50 N
     with pytest.raises(ConfigError, match="no such control law"):
         load_config(None, ["controller_node.scheme=nope"])
-    with pytest.raises(ConfigError, match="control law 'toy' is not delay-compensated"):
+    with pytest.raises(ConfigError, match="control law 'toy' is neither delay-compensated nor delay-tolerant"):
         load_config(None, ["controller_node.scheme=toy", "/**.actuation_delay=1"])
 
 

@@ -78,8 +78,12 @@ class ControlLaw(Plugin):
     #: the law's own parameters, declared on the controller node while it is selected
     PARAMS: ClassVar[dict[str, Param]] = {}
     #: True if :class:`DelayCompensated` may wrap the law (it takes one measurement per sample and its
-    #: force acts from the sample on); the others refuse ``actuation_delay``
+    #: force acts from the sample on)
     delay_compensated: ClassVar[bool] = False
+    #: True if the law takes ``actuation_delay`` as it is, unwrapped: it is told the force the plant applied
+    #: (``applied``), so what it estimates from the force stays right, and its feedback holds with the command
+    #: acting one sample later (measured by the law's author). A law that is neither refuses the delay.
+    delay_tolerant: ClassVar[bool] = False
 
     feedforward_used = 0.0
     saturated = False
@@ -95,12 +99,12 @@ class ControlLaw(Plugin):
 
     @classmethod
     def validate(cls, params: dict, context: Context) -> None:
-        """Refuses ``actuation_delay`` unless the law is :attr:`delay_compensated`; a subclass that overrides
-        this calls it too."""
-        if context.actuation_delay and not cls.delay_compensated:
+        """Refuses ``actuation_delay`` unless the law is :attr:`delay_compensated` or :attr:`delay_tolerant`; a
+        subclass that overrides this calls it too."""
+        if context.actuation_delay and not (cls.delay_compensated or cls.delay_tolerant):
             raise ConfigError(
-                f"actuation_delay = {context.actuation_delay!r}: control law {cls.name!r} is not delay-compensated "
-                "(scheme chapter is)"
+                f"actuation_delay = {context.actuation_delay!r}: control law {cls.name!r} is neither delay-compensated "
+                "nor delay-tolerant (scheme chapter is compensated, scheme robust tolerates it)"
             )
 
     def force(self, t: float, state: CartState, reference, status: EstimatorStatus | None, applied: float) -> float:
@@ -192,8 +196,8 @@ class DelayCompensated(ControlLaw):
     for one sample. ``applied`` (the force over [t_{k-1}, t_k] that the state reports) is not needed.
 
     Velocities missing from the measurement are taken as 0, as the inner law would. For the chapter's law
-    (:class:`CertaintyEquivalence`); the robust law's observers take one measurement per sample and are not
-    wrapped (the configuration refuses ``scheme: robust`` with the delay).
+    (:class:`CertaintyEquivalence`). The robust law is not wrapped: it is delay-tolerant (its observers are told
+    the force the plant applied, and its feedback holds with the delay: docs/robustness.md).
     """
 
     def __init__(self, law: ControlLaw, model: TwoDofParameters, sample_period: float, substeps: int = 1):
@@ -261,7 +265,8 @@ def law_params(cls: type[ControlLaw], section: dict) -> dict:
 def build_law(section: dict, sample_period: float) -> ControlLaw:
     """The control law the controller section's ``scheme`` names (see the module docstring), validated and built
     from its own parameters and the section's :class:`LawContext`; with ``actuation_delay: 1`` wrapped in
-    :class:`DelayCompensated`. Raises ConfigError for an unknown law or a combination it refuses."""
+    :class:`DelayCompensated` if the law is delay-compensated (a delay-tolerant one runs as it is). Raises ConfigError
+    for an unknown law or a combination it refuses."""
     cls = law_class(section["scheme"])
     params, context = law_params(cls, section), LawContext.from_section(section, sample_period)
     try:
@@ -269,6 +274,6 @@ def build_law(section: dict, sample_period: float) -> ControlLaw:
     except ConfigError as e:
         raise ConfigError(f"scheme = {section['scheme']!r}: {e}") from None
     law = cls.from_params(params, context)
-    if context.actuation_delay:
+    if context.actuation_delay and cls.delay_compensated:  # (a delay-tolerant law runs as it is)
         law = DelayCompensated(law, context.model, context.sample_period)
     return law

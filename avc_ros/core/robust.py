@@ -207,6 +207,9 @@ class RobustController(ControlLaw):
 
     name = "robust"
     PARAMS = PARAMS
+    #: the one-sample actuation delay as it is: the observers are told the force applied over each sample
+    #: (docs/robustness.md, "The actuation delay")
+    delay_tolerant = True
 
     @classmethod
     def from_params(cls, params: dict, context) -> RobustController:

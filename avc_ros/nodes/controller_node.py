@@ -15,9 +15,10 @@ computes exactly what ``avc sim`` computes; in realtime it uses the newest
 estimate older than the sample.
 
 With ``actuation_delay: 1`` the plant applies the command of sample k over
-[t_{k+1}, t_{k+2}]; the law is then :class:`avc_ros.core.control.DelayCompensated`
-(it predicts the state at t_{k+1} from the state and the command it sent for
-sample k-1) and the reference is evaluated at t_{k+1}.
+[t_{k+1}, t_{k+2}]; the chapter's law is then wrapped in
+:class:`avc_ros.core.control.DelayCompensated` (it predicts the state at t_{k+1}
+from the state and the command it sent for sample k-1) and the reference is
+evaluated at t_{k+1}; a delay-tolerant law (the robust one) runs as it is.
 
 Rejected and counted, never fed to the controller: states with non-finite
 values, wrong joint names or entry counts; estimates with non-finite values or
