@@ -6,7 +6,7 @@ For each case of the bench's encoder set (bench/robustness_bench.py: ECP encoder
 only, omega 8 / 12 / 16 rad/s x 12 phases, F0 = 2 N; ``--quick``: every 3rd phase) it runs the closed loop of
 ``--variant`` for 5 s and computes, from the samples in [0, T], T = 0.3, 1 and 5 s:
 
-* the bound on the relative omega error and on the relative F0 error (:mod:`avc_ros.core.peers.crb`), with
+* the bound on the relative omega error and on the relative F0 error (:mod:`avc_ros.evaluation.crb`), with
   the quantization of each position modelled as white noise of variance q^2 / 12, q = 1 / 226630 m, the
   initial state and (omega, a, b) unknown, the applied force u known (the identifier is given it). Which
   signal carries the information: with u known, the positions are the plant's response to u (known) plus its
@@ -97,7 +97,7 @@ def output_error_fit(model, h, k, u, meas, mask, seed, iterations=5) -> np.ndarr
     """Gauss-Newton output-error (ML under white noise) fit of (omega, a, b, x1, v1, x2, v2) to the measured
     positions 0..k, the applied force u known, from ``seed`` (the estimator's omega, F0 and phase at T, the
     state at rest): what an efficient estimator of the samples would give, not linearised about the truth."""
-    from avc_ros.core.peers.crb import _positions, position_sensitivities
+    from avc_ros.evaluation.crb import _positions, position_sensitivities
 
     theta = np.array(seed, dtype=float)
     m = mask[: k + 1]
@@ -116,10 +116,10 @@ def output_error_fit(model, h, k, u, meas, mask, seed, iterations=5) -> np.ndarr
 
 def run_case(c: dict, variant: str = "default") -> dict:
     from avc_ros.core import scenario as sc
-    from avc_ros.core.peers.crb import cumulative_fisher, position_sensitivities, relative_bounds
     from avc_ros.core.plant import TwoDofParameters
     from avc_ros.core.simulation import simulate_closed_loop
     from avc_ros.core.trajectory import BezierTrajectory
+    from avc_ros.evaluation.crb import cumulative_fisher, position_sensitivities, relative_bounds
 
     h, dur = rb.H, max(WINDOWS)
     w, ph, amp = c["omega"], c["phase"], c["amplitude"]
@@ -151,7 +151,7 @@ def run_case(c: dict, variant: str = "default") -> dict:
             "amplitude": abs(float(s["amplitude_e"][k]) - amp) / amp,
         }
     # the true positions: the same plant replayed with the applied forces (x1 checked against the log)
-    from avc_ros.core.peers.crb import _positions
+    from avc_ros.evaluation.crb import _positions
 
     true = _positions(model, w, a0, b0, (0.0, 0.0, 0.0, 0.0), h, n, forces=u)
     replay_err = float(np.max(np.abs(true[:, 0] - s["x1_true"])))

@@ -33,19 +33,19 @@ from avc_ros.core.estimator import estimator_class  # noqa: E402
 from avc_ros.core.flatness import FlatnessController  # noqa: E402
 from avc_ros.core.measurement import Sensor  # noqa: E402
 from avc_ros.core.params import defaults  # noqa: E402
-from avc_ros.core.peers.cancellers import (  # noqa: E402
+from avc_ros.core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant  # noqa: E402
+from avc_ros.core.state import CartState  # noqa: E402
+from avc_ros.core.trajectory import BezierTrajectory  # noqa: E402
+from avc_ros.evaluation.cancellers import (  # noqa: E402
     AdaptiveFeedforward,
     CertaintyEquivalence,
     FeedbackOnly,
     FilteredXLms,
     Oracle,
 )
-from avc_ros.core.peers.closed_loop import simulate_with_canceller  # noqa: E402
-from avc_ros.core.peers.crb import omega_crb  # noqa: E402
-from avc_ros.core.peers.disturbances import FrequencyStep, LinearChirp  # noqa: E402
-from avc_ros.core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant  # noqa: E402
-from avc_ros.core.state import CartState  # noqa: E402
-from avc_ros.core.trajectory import BezierTrajectory  # noqa: E402
+from avc_ros.evaluation.closed_loop import simulate_with_canceller  # noqa: E402
+from avc_ros.evaluation.crb import omega_crb  # noqa: E402
+from avc_ros.evaluation.disturbances import FrequencyStep, LinearChirp  # noqa: E402
 
 H = 0.000884
 MODEL = TwoDofParameters()

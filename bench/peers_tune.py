@@ -74,9 +74,9 @@ def score(name, overrides, sets) -> float:
 def cancellers() -> None:
     """AFC and FxLMS time constant: steady rms tracking error in the closed loop on the development set."""
     from avc_ros.core.flatness import FlatnessController
-    from avc_ros.core.peers.cancellers import AdaptiveFeedforward, FilteredXLms
-    from avc_ros.core.peers.closed_loop import simulate_with_canceller
     from avc_ros.core.trajectory import BezierTrajectory
+    from avc_ros.evaluation.cancellers import AdaptiveFeedforward, FilteredXLms
+    from avc_ros.evaluation.closed_loop import simulate_with_canceller
 
     for cls in (AdaptiveFeedforward, FilteredXLms):
         for tau in (0.5, 1.0, 2.0, 4.0):

@@ -1,11 +1,12 @@
-"""The Cramer-Rao bound code (avc_ros.core.peers.crb) against independent closed forms (issue 11)."""
+"""The Cramer-Rao bound code (avc_ros.evaluation.crb) against independent closed forms (issue 11)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from avc_ros.core.peers.crb import (
+from avc_ros.core.plant import TwoDofParameters
+from avc_ros.evaluation.crb import (
     covariance_bound,
     cumulative_fisher,
     disturbance_crb,
@@ -13,7 +14,6 @@ from avc_ros.core.peers.crb import (
     relative_bounds,
     single_tone_omega_crb,
 )
-from avc_ros.core.plant import TwoDofParameters
 
 H = 0.000884
 

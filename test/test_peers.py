@@ -7,10 +7,10 @@ import pytest
 
 from avc_ros.core.estimator import available, estimator_class
 from avc_ros.core.params import defaults
-from avc_ros.core.peers.cancellers import frequency_response, secondary_path
 from avc_ros.core.peers.sdft import peak_frequency
 from avc_ros.core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant
 from avc_ros.core.state import CartState
+from avc_ros.evaluation.cancellers import frequency_response, secondary_path
 
 H = 0.000884
 P = TwoDofParameters()

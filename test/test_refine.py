@@ -1,5 +1,5 @@
 """The model-based refinement (avc_ros.core.refine, method algebraic_ekf) against independent expectations:
-the true parameters of a simulated plant, the Cramer-Rao bound of avc_ros.core.peers.crb (finite differences of
+the true parameters of a simulated plant, the Cramer-Rao bound of avc_ros.evaluation.crb (finite differences of
 the RK4 plant, a second method), the filter's own consistency, and the model-free path it falls back to."""
 
 import math
@@ -11,10 +11,10 @@ import pytest
 
 from avc_ros.core.estimator import estimator_class
 from avc_ros.core.params import defaults
-from avc_ros.core.peers.crb import disturbance_crb
 from avc_ros.core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant
 from avc_ros.core.refine import HarmonicPlantEKF, ModelTrackingEstimator, output_error_polish
 from avc_ros.core.state import CartState
+from avc_ros.evaluation.crb import disturbance_crb
 
 H = 0.000884
 P = TwoDofParameters()

@@ -302,8 +302,8 @@ def test_observer_design_table_matches_the_exact_design():
 
 def test_feedforward_error_path_matches_the_peers_secondary_path_and_seeding_reproduces_the_estimate():
     from avc_ros.core.estimator import HarmonicEstimate
-    from avc_ros.core.peers.cancellers import frequency_response, secondary_path
     from avc_ros.core.robust import ResonantRefinement, feedforward_error_path
+    from avc_ros.evaluation.cancellers import frequency_response, secondary_path
 
     for omega in (0.0, 8.0, 12.0, 16.0):
         assert feedforward_error_path(P, 0.7071, 10.0, omega) == pytest.approx(

@@ -113,7 +113,7 @@ def feedforward_error_path(model: TwoDofParameters, zeta: float, omega_n: float,
     """G(j omega) = e / delta of the linearised flatness loop for a feed-forward error delta = f - f_e.
 
     e'''' + b3 e''' + b2 e'' + b1 e' + b0 e = [delta'' + b3 delta' + (b2 - (k1 + k2) / m1) delta] / m1
-    (the derivation and a check against the nonlinear loop: :func:`avc_ros.core.peers.cancellers.secondary_path`).
+    (the derivation and a check against the nonlinear loop: :func:`avc_ros.evaluation.cancellers.secondary_path`).
     """
     b0, b1, b2, b3 = beta_coefficients(zeta, omega_n)
     s = 1j * omega

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from ..plant import TwoDofParameters, TwoDofPlant
+from ..core.plant import TwoDofParameters, TwoDofPlant
 
 #: Parameter order of the sensitivities: omega, a, b, x1(0), v1(0), x2(0), v2(0).
 PARAMETERS = ("omega", "a", "b", "x1", "v1", "x2", "v2")

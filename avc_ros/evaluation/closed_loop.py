@@ -2,7 +2,7 @@
 
 It is :func:`avc_ros.core.simulation.simulate_closed_loop` itself, with the control law
 :class:`CancellerLaw`: the flatness law of eq. (23) whose feed-forward comes from a
-:class:`~avc_ros.core.peers.cancellers.Canceller`, which is then updated with the
+:class:`~avc_ros.evaluation.cancellers.Canceller`, which is then updated with the
 sample (positions only, velocities None), the force applied over the previous sample and
 the measured tracking error e = x1 - L*. The flatness law gets the sensor's velocities
 (differenced, on an ECP).
@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..control import ControlLaw
-from ..flatness import FlatnessController
-from ..simulation import simulate_closed_loop
-from ..state import CartState
-from ..trajectory import BezierTrajectory
+from ..core.control import ControlLaw
+from ..core.flatness import FlatnessController
+from ..core.simulation import simulate_closed_loop
+from ..core.state import CartState
+from ..core.trajectory import BezierTrajectory
 from .cancellers import Canceller
 
 

@@ -51,10 +51,10 @@ import math
 
 import numpy as np
 
-from ..estimator import Estimator
-from ..flatness import beta_coefficients
-from ..plant import TwoDofParameters
-from ..state import CartState
+from ..core.estimator import Estimator
+from ..core.flatness import beta_coefficients
+from ..core.plant import TwoDofParameters
+from ..core.state import CartState
 
 
 def secondary_path(model: TwoDofParameters, zeta: float, omega_n: float) -> tuple[np.ndarray, np.ndarray]:
