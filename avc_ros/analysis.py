@@ -615,12 +615,12 @@ def analyze(
     once metrics.json is written, while the figures are still being drawn in the other process (work that
     costs no time then, such as rendering the metrics table). ``sent``: the nodes' own final sent counts per
     topic (``avc run``), for :func:`recording_gaps`."""
-    from . import bagscan
+    from .bag import summary
 
     drawer = FigureProcess() if figures else None  # imports matplotlib while the bag is read
     try:
         return _analyze(
-            bagscan.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer, while_drawing, sent
+            summary.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer, while_drawing, sent
         )
     finally:
         if drawer is not None:

@@ -174,11 +174,12 @@ def analysis_times(path: Path, repeats: int, work: Path, baseline: str = BASELIN
         walls.append(_analyze_wall(ROOT, path, work / f"analyze-{i}"))
         if old_tree is not None:
             old_walls.append(_analyze_wall(old_tree, path, work / f"analyze-old-{i}"))
-    from avc_ros import analysis, bagscan, plotting
+    from avc_ros import analysis, plotting
+    from avc_ros.bag import summary
 
     laps = {}
     t = time.perf_counter()
-    rec = bagscan.read(path, topics=analysis.ANALYSIS_TOPICS)
+    rec = summary.read(path, topics=analysis.ANALYSIS_TOPICS)
     laps["read"] = time.perf_counter() - t
     t = time.perf_counter()
     series = analysis.load_series(rec)

@@ -21,11 +21,19 @@ import pytest
 from helpers import ROOT, env, exit_status, log_tail, params_file, processes, start_node
 from test_bag_faults import H_NS, _chunks, _command, _run, _small_bag, _state
 
-from avc_ros import analysis, bag, bagscan
-from avc_ros.bag import records
+from avc_ros import analysis, bag
+from avc_ros.bag import records, summary
 
 
 # -- 3: the analysis path checks each chunk's CRC -----------------------------------------------------------
+def _parses(out: bytes) -> bool:
+    try:
+        records.chunk_messages(out, {})
+    except records.Bad:
+        return False
+    return True
+
+
 def _flip_keeping_the_chunk_readable(data: bytearray, chunk) -> None:
     """Flip 16 bytes inside ``chunk``'s records so that it still decompresses to its full size and parses as
     records: only its CRC can tell (for zstd the first such place from the middle on)."""
@@ -39,7 +47,7 @@ def _flip_keeping_the_chunk_readable(data: bytearray, chunk) -> None:
             out = records.decompress(compression, memoryview(trial)[at:], size)
         except records.Bad:
             continue
-        if len(out) == size and zlib.crc32(out) != crc and bagscan._messages(out, {}):
+        if len(out) == size and zlib.crc32(out) != crc and _parses(out):
             data[start : start + len(trial)] = trial
             return
     raise AssertionError("no place to flip that keeps the chunk readable")
@@ -62,7 +70,7 @@ def test_analyze_leaves_out_a_chunk_whose_crc_fails_and_says_so(tmp_path, capsys
     kept = {t: [r for r in rows if not inside(r)] for t, rows in whole.messages.items()}
     lost = sum(len(rows) - len(kept[t]) for t, rows in whole.messages.items())
     assert lost > 50
-    rec = bagscan.read(tmp_path / "b", topics=analysis.ANALYSIS_TOPICS)
+    rec = summary.read(tmp_path / "b", topics=analysis.ANALYSIS_TOPICS)
     for topic in ("/avc/state", "/avc/force_command"):
         assert rec.messages[topic] == kept[topic], topic  # exactly the good chunks' messages, byte for byte
     assert [d.reason for d in rec.damage] == [f"chunk at byte {victim.chunk_start_offset}: chunk CRC mismatch "
@@ -111,7 +119,7 @@ def _split_bag(path, n: int = 3000, files: int = 2, metadata: bool = True) -> li
 def test_a_bag_split_over_two_files_is_read_whole(tmp_path, capsys, metadata):
     """Issue 30.13: only the first file was read, without a word (avc bag info, avc analyze, replay)."""
     written = _split_bag(tmp_path / "b", metadata=metadata)
-    for rec in (bag.read_recording(tmp_path / "b"), bagscan.read(tmp_path / "b", topics=analysis.ANALYSIS_TOPICS)):
+    for rec in (bag.read_recording(tmp_path / "b"), summary.read(tmp_path / "b", topics=analysis.ANALYSIS_TOPICS)):
         for topic in ("/avc/state", "/avc/force_command"):
             expected = [(log, log, data) for t, log, data in written if t == topic]
             assert rec.messages[topic] == expected, topic

@@ -17,8 +17,9 @@ import pytest
 import yaml
 from helpers import exit_status, log_tail, params_file, processes, start_node
 
-from avc_ros import bag, bagscan
+from avc_ros import bag
 from avc_ros import interfaces as ifc
+from avc_ros.bag import summary
 
 WALL = 1_797_000_000_000_000_000  # a wall-clock time (ns since 1970, in 2026)
 H_NS = 884_000  # the sample period (ns): lockstep stamps are k * H_NS, near 1970
@@ -114,7 +115,7 @@ def test_rosbags_reads_the_writers_hashes_and_receive_times(tmp_path):
 
 def test_both_readers_of_the_project_return_the_hashes_and_both_times(tmp_path):
     times = _written(tmp_path / "b")
-    for rec in (bag.read_recording(tmp_path / "b"), bagscan.read_finished(tmp_path / "b")):
+    for rec in (bag.read_recording(tmp_path / "b"), summary.read_finished(tmp_path / "b")):
         assert rec.type_hashes == {t: bag.type_hash(m) for t, m in GRAPH.items()}
         assert {t: [(log, pub) for log, pub, _ in rows] for t, rows in rec.messages.items()} == times
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from helpers import ROOT
 
-from avc_ros import analysis, bag, bagscan, plotting
+from avc_ros import analysis, bag, plotting
+from avc_ros.bag import summary
 
 SHIPPED = ROOT / "bags" / "section6"
 
@@ -22,14 +23,14 @@ def _same(a: bag.Recording, b: bag.Recording) -> None:
 
 
 def test_the_summary_reader_reads_what_the_stream_reader_reads():
-    fast = bagscan.read_finished(SHIPPED)
+    fast = summary.read_finished(SHIPPED)
     assert fast is not None
     _same(fast, bag.read_recording(SHIPPED))
 
 
 def test_the_summary_reader_reads_only_the_topics_asked_for():
     topics = {"/avc/state", "/diagnostics"}
-    fast = bagscan.read_finished(SHIPPED, topics)
+    fast = summary.read_finished(SHIPPED, topics)
     assert set(fast.types) == topics
     _same(fast, bag.read_recording(SHIPPED, topics))
 
@@ -52,7 +53,7 @@ def _writer_bag(path: Path, n: int, compression: str = "zstd") -> None:
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
 def test_the_summary_reader_handles_every_compression_the_writer_offers(tmp_path, compression):
     _writer_bag(tmp_path / "b", 2000, compression)
-    fast = bagscan.read_finished(tmp_path / "b")
+    fast = summary.read_finished(tmp_path / "b")
     assert fast is not None and len(fast.messages["/avc/state"]) == 2000
     _same(fast, bag.read_recording(tmp_path / "b"))
 
@@ -62,8 +63,8 @@ def test_a_file_cut_short_falls_back_to_the_stream_reader(tmp_path):
     data = (tmp_path / "b" / "b.mcap").read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
-    assert bagscan.read_finished(cut) is None  # no summary: not this reader's job
-    rec = bagscan.read(cut)
+    assert summary.read_finished(cut) is None  # no summary: not this reader's job
+    rec = summary.read(cut)
     assert rec.truncated and 0 < len(rec.messages["/avc/state"]) < 2000
     _same(rec, bag.read_recording(cut))
 
@@ -78,7 +79,7 @@ def test_a_damaged_chunk_falls_back_to_the_stream_reader(tmp_path):
     assert data[length - 1] == 0x05
     data[length : length + 8] = b"\xff" * 8  # points past the chunk's end
     f.write_bytes(bytes(data))
-    assert bagscan.read_finished(tmp_path / "b") is None
+    assert summary.read_finished(tmp_path / "b") is None
 
 
 # -- decimation ------------------------------------------------------------------------------------------------
@@ -253,7 +254,7 @@ def test_the_cdr_reader_finds_the_float64_fields_the_rosbags_layout_finds():
     from avc_ros.bag import cdr
     from avc_ros.bag.columns import _learned_offsets
 
-    rec = bagscan.read(SHIPPED)
+    rec = summary.read(SHIPPED)
     for topic, rows in rec.messages.items():
         data = rows[len(rows) // 2][2]
         offsets: dict[str, int] = {}
@@ -295,7 +296,7 @@ def test_analyze_imports_neither_rosbags_nor_rclpy_nor_scipy(tmp_path):
 
 
 def _jobs(tmp_path):
-    rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
+    rec = summary.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
     cfg, _ = analysis.config_of(rec)
     return analysis.figure_jobs(rec, analysis.load_series(rec), cfg, tmp_path, "section6")
 
@@ -506,7 +507,7 @@ def test_the_recorded_latency_is_the_one_pass_result(tmp_path):
     from avc_ros import interfaces as ifc
 
     rng = np.random.default_rng(5)
-    rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
+    rec = summary.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
     assert np.array_equal(analysis.recorded_latency(rec), _recorded_latency_by_loop(rec))
     inactive = {little: ifc._INACTIVE_FRAME_CDR[little] for little in (True, False)}
     for n_state, n_command in ((300, 400), (1, 5), (0, 10), (10, 0), (0, 0)):
@@ -545,7 +546,7 @@ def test_the_plants_statistics_and_latency_read_without_rosbags_are_rosbags_valu
     from avc_ros import interfaces as ifc
 
     ts = bag.typestore()
-    rec = bagscan.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
+    rec = summary.read(SHIPPED, topics=analysis.ANALYSIS_TOPICS)
     msg = ts.types[ifc.ESTIMATE_TYPE]
     layout = ts.types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
     rng = np.random.default_rng(9)

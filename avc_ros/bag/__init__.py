@@ -5,6 +5,7 @@ Needs no rclpy. One module per job, in the manner of the mcap library:
 - :mod:`.writer`   -- :class:`BagWriter`, a context manager that finishes the bag on leaving
 - :mod:`.reader`   -- :class:`Recording`, :func:`read_recording` (finished, cut-short or damaged files)
 - :mod:`.records`  -- the bounded, damage-tolerant walk over an MCAP file's records under the reader
+- :mod:`.summary`  -- the fast reader of a finished file through its summary (``avc analyze``), else :mod:`.reader`
 - :mod:`.columns`  -- the fixed-column decoder (:func:`columns`, :func:`fixed_columns`)
 - :mod:`.recover`  -- :func:`recover`, :func:`recovery_report`, :func:`write_copy`
 - :mod:`.info`     -- :func:`bag_info` (what ``avc bag info`` prints, as data)

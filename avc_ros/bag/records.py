@@ -170,6 +170,47 @@ def chunk_records(body) -> tuple[bytes, str]:
     return out, note
 
 
+def chunk_messages(out: bytes, wanted: dict[int, list] | None = None, walker: _Walker | None = None) -> list:
+    """The messages in a chunk's decompressed records ``out``: every record's length checked against the bytes
+    there, :class:`Bad` for one that does not fit. The one walk over a chunk's records, for the stream walk
+    and the summary reader (:mod:`.summary`).
+
+    With ``wanted`` ({channel id: list}), each wanted channel's (log ns, publish ns, bytes) are appended to its
+    list and the others skipped (returns []); without it, returns (channel id, log ns, publish ns, bytes) of
+    every message. ``walker``: its schema and channel records are parsed into the returned list's companions
+    ``walker.pending_schemas`` and ``walker.pending_channels`` (the stream walk keeps them only if the whole
+    chunk is good)."""
+    unpack_record, unpack_head, head = _RECORD.unpack_from, _MESSAGE.unpack_from, _MESSAGE.size
+    rows: list = []
+    append = rows.append
+    get = wanted.get if wanted is not None else None
+    p, m = 0, len(out)
+    while p < m:
+        if m - p < _RECORD.size:
+            raise Bad("chunk ends inside a record header")
+        op, ln = unpack_record(out, p)
+        b = p + _RECORD.size
+        e = b + ln
+        if e > m:
+            raise Bad(f"a record of {ln} bytes runs past the end of its chunk")
+        if op == MESSAGE:
+            if ln < head:
+                raise Bad("message record too short")
+            cid, _seq, log, pub = unpack_head(out, b)
+            if get is None:
+                append((cid, log, pub, out[b + head : e]))
+            else:
+                kept = get(cid)
+                if kept is not None:
+                    kept.append((log, pub, out[b + head : e]))
+        elif walker is not None and op == SCHEMA:
+            walker.pending_schemas.update(walker.schema(out[b:e]))
+        elif walker is not None and op == CHANNEL:
+            walker.pending_channels.update(walker.channel(out[b:e]))
+        p = e
+    return rows
+
+
 class _Walker:
     def __init__(self, buf: bytes):
         self.buf = buf
@@ -181,29 +222,11 @@ class _Walker:
     def chunk(self, body) -> str:
         """Keep the records of a chunk that checks out; returns a note when its header is wrong but its CRC holds."""
         out, note = chunk_records(body)
-        schemas, channels, rows = {}, {}, []
-        p, m = 0, len(out)
-        while p < m:
-            if m - p < _RECORD.size:
-                raise Bad("chunk ends inside a record header")
-            op, ln = _RECORD.unpack_from(out, p)
-            b = p + _RECORD.size
-            e = b + ln
-            if e > m:
-                raise Bad(f"a record of {ln} bytes runs past the end of its chunk")
-            if op == MESSAGE:
-                if ln < _MESSAGE.size:
-                    raise Bad("message record too short")
-                cid, _seq, log, pub = _MESSAGE.unpack_from(out, b)
-                rows.append((cid, log, pub, out[b + _MESSAGE.size : e]))
-            elif op == SCHEMA:
-                schemas.update(self.schema(out[b:e]))
-            elif op == CHANNEL:
-                channels.update(self.channel(out[b:e]))
-            p = e
+        self.pending_schemas, self.pending_channels = {}, {}
+        rows = chunk_messages(out, walker=self)
         # the chunk is good as a whole: only now is anything of it kept
-        self.scan.schemas.update(schemas)
-        self.scan.channels.update(channels)
+        self.scan.schemas.update(self.pending_schemas)
+        self.scan.channels.update(self.pending_channels)
         for cid, log, pub, data in rows:
             self.scan.rows.setdefault(cid, []).append((log, pub, data))
         return note

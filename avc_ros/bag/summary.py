@@ -4,13 +4,13 @@ The mcap library parses every record in Python objects (about 1 s for the
 113,000 messages of a 20 s recording). A finished file has a summary: its
 schemas, channels, metadata index and one index entry per chunk. This reader
 takes those from the summary (with the mcap library), then decompresses each
-chunk, checks it against its CRC (:func:`avc_ros.bag.records.chunk_records`, the
-check of every chunk read), and walks its records with ``struct.unpack_from``,
-keeping only the messages of the wanted channels. It returns the same :class:`avc_ros.bag.Recording`
-as :func:`avc_ros.bag.read_recording` (a test compares them), and ``None``
+chunk, checks it against its CRC (:func:`.records.chunk_records`, the
+check of every chunk read), and walks its records with :func:`.records.chunk_messages` (the stream walk's
+own), keeping only the messages of the wanted channels. It returns the same :class:`.reader.Recording`
+as :func:`.reader.read_recording` (a test compares them), and ``None``
 for a file it does not handle (no summary, no chunk index, a chunk it cannot
 decompress, whose CRC or size is wrong or that does not parse, unknown compression): the caller then uses
-:func:`avc_ros.bag.read_recording`, which also handles files cut short.
+:func:`.reader.read_recording`, which also handles files cut short.
 """
 
 from __future__ import annotations
@@ -19,55 +19,33 @@ import os
 import struct
 from pathlib import Path
 
-from . import bag
-from .bag import records
+from . import records
+from .metadata import bag_files
+from .reader import Recording, merged, read_recording
 
-_MESSAGE, _CHUNK = 0x05, 0x06
-_RECORD = struct.Struct("<BQ")  # opcode, length
-_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-
-
-def _messages(chunk: bytes, wanted: dict[int, list]) -> bool:
-    """Append (log ns, publish ns, bytes) of the wanted channels' messages in ``chunk``; False if it does not
-    parse."""
-    unpack_record, unpack_head = _RECORD.unpack_from, _MESSAGE_HEAD.unpack_from
-    pos, end = 0, len(chunk)
-    get = wanted.get
-    while pos < end:
-        if pos + 9 > end:
-            return False
-        op, length = unpack_record(chunk, pos)
-        body = pos + 9
-        pos = body + length
-        if pos > end:
-            return False
-        if op == _MESSAGE:
-            channel, _seq, log, pub = unpack_head(chunk, body)
-            rows = get(channel)
-            if rows is not None:
-                rows.append((log, pub, chunk[body + 22 : pos]))
-    return True
+_CHUNK = 0x06
+_RECORD_SIZE = 9  # opcode, length
 
 
-def read_finished(path: str | Path, topics=None) -> bag.Recording | None:
+def read_finished(path: str | Path, topics=None) -> Recording | None:
     """The bag at ``path`` (only ``topics`` if given) read through its summary, or None where this reader
-    does not apply (see the module's docstring). Raises BagError as :func:`avc_ros.bag.bag_files` does. A bag
+    does not apply (see the module's docstring). Raises BagError as :func:`.metadata.bag_files` does. A bag
     split over several files is read whole (:func:`avc_ros.bag.merged`)."""
-    files, missing = bag.bag_files(path)
+    files, missing = bag_files(path)
     if missing:
         return None  # the stream reader names what is missing
     parts = [_read_finished_file(path, f, topics) for f in files]
     if any(p is None for p in parts):
         return None
-    return parts[0] if len(parts) == 1 else bag.merged(path, parts)
+    return parts[0] if len(parts) == 1 else merged(path, parts)
 
 
-def _read_finished_file(path: str | Path, mcap_file: Path, topics=None) -> bag.Recording | None:
+def _read_finished_file(path: str | Path, mcap_file: Path, topics=None) -> Recording | None:
     """One .mcap file of the bag at ``path`` through its summary (see :func:`read_finished`)."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
-    rec = bag.Recording(Path(path), mcap_file, files=[mcap_file])
+    rec = Recording(Path(path), mcap_file, files=[mcap_file])
     try:
         with open(mcap_file, "rb") as fh:
             size = os.fstat(fh.fileno()).st_size
@@ -102,9 +80,10 @@ def _read_finished_file(path: str | Path, mcap_file: Path, topics=None) -> bag.R
                 if len(record) != index.chunk_length or record[0] != _CHUNK:
                     return None
                 # decompressed, its size and CRC checked: a damaged chunk is the stream reader's to report
-                data, note = records.chunk_records(memoryview(record)[_RECORD.size :])
-                if note or len(data) != index.uncompressed_size or not _messages(data, wanted):
+                data, note = records.chunk_records(memoryview(record)[_RECORD_SIZE:])
+                if note or len(data) != index.uncompressed_size:
                     return None
+                records.chunk_messages(data, wanted)
     except (McapError, records.Bad, struct.error, EOFError, ValueError, OSError):
         return None
     for rows in rec.messages.values():
@@ -112,7 +91,7 @@ def _read_finished_file(path: str | Path, mcap_file: Path, topics=None) -> bag.R
     return rec
 
 
-def read(path: str | Path, topics=None) -> bag.Recording:
-    """:func:`read_finished`, else :func:`avc_ros.bag.read_recording`."""
+def read(path: str | Path, topics=None) -> Recording:
+    """:func:`read_finished`, else :func:`.reader.read_recording`. Raises BagError as that does."""
     rec = read_finished(path, topics)
-    return rec if rec is not None else bag.read_recording(path, topics)
+    return rec if rec is not None else read_recording(path, topics)
