@@ -283,6 +283,13 @@ def cmd_sim(args) -> int:
     _positive(args.duration, "--duration")
     cfg = load_config(args.params_file, args.set)
     check_duration(args.duration, "--duration", cfg.section("plant_node")["sample_period"])
+    driver = cfg.section("plant_node")["driver"]
+    if driver != "sim":  # (issue 25 item 3: avc sim does not go through the driver yet)
+        print(
+            f"avc sim: plant_node.driver = {driver!r} is not used offline: avc sim runs the simulated plant's core "
+            "model (a driver runs in avc run and avc conformance --driver)",
+            file=sys.stderr,
+        )
     out = _out_dir(args)
     callback, ctx = _progress(args.quiet, "simulating")
     try:
