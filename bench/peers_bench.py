@@ -33,7 +33,7 @@ from avc_ros.core.estimator import estimator_class  # noqa: E402
 from avc_ros.core.flatness import FlatnessController  # noqa: E402
 from avc_ros.core.measurement import Sensor  # noqa: E402
 from avc_ros.core.params import defaults  # noqa: E402
-from avc_ros.core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant  # noqa: E402
+from avc_ros.core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant, VaryingDisturbance  # noqa: E402
 from avc_ros.core.state import CartState  # noqa: E402
 from avc_ros.core.trajectory import BezierTrajectory  # noqa: E402
 from avc_ros.evaluation.cancellers import (  # noqa: E402
@@ -45,7 +45,6 @@ from avc_ros.evaluation.cancellers import (  # noqa: E402
 )
 from avc_ros.evaluation.closed_loop import simulate_with_canceller  # noqa: E402
 from avc_ros.evaluation.crb import omega_crb  # noqa: E402
-from avc_ros.evaluation.disturbances import FrequencyStep, LinearChirp  # noqa: E402
 
 H = 0.000884
 MODEL = TwoDofParameters()
@@ -96,12 +95,12 @@ def record(plant_params, disturbance, counts, noise, duration, seed=1):
     sensor = Sensor(H, counts_per_meter=counts, noise_std=noise, seed=seed)
     n = int(round(duration / H))
     samples, omega = [], np.empty(n + 1)
-    wfun = getattr(disturbance, "omega", None)
+    wfun = getattr(disturbance, "true_omega", None)  # (a changing disturbance's omega(t))
     for k in range(n + 1):
         t = k * H
         m = sensor.measure(*plant.state)
         samples.append((t, CartState(m.x1, None, m.x2, None)))
-        omega[k] = wfun(t) if callable(wfun) else disturbance.omega
+        omega[k] = wfun(t) if wfun is not None else disturbance.omega
         if k < n:
             plant.step(0.0, H)
     return samples, omega
@@ -283,17 +282,18 @@ def run(short: bool = False, figures: bool = True, out_json: Path | None = None,
     results["cost_per_sample_encoder"] = costs
 
     changes = {}
-    step = FrequencyStep(2.0, 12.0, 15.0, 0.5 * dur if short else 2.0)
-    chirp = LinearChirp(2.0, 10.0, 14.0, dur)
+    # the plant's own changing disturbance (core.plant, the one avc sim runs): a step and a linear chirp
+    step = VaryingDisturbance(2.0, 12.0, 0.0, "step", 0.5 * dur if short else 2.0, 15.0, 2.0)
+    chirp = VaryingDisturbance(2.0, 10.0, 0.0, "chirp", dur, 14.0, 2.0)
     for cond, dist in (("step_12_15", step), ("chirp_10_14", chirp)):
         samples, wt = record(MODEL, dist, ECP_COUNTS, 0.0, dur)
         t = np.array([s[0] for s in samples])
         runs = run_methods(samples, Q_SIGMA, methods)
         if cond.startswith("step"):
             changes[cond] = {
-                "after_step": accuracy_table(t, wt, runs, times=(0.3, 1.0, 3.0), after=step.t_step),
+                "after_step": accuracy_table(t, wt, runs, times=(0.3, 1.0, 3.0), after=step.change_time),
                 "before_step_error_at": {
-                    m: at(t, np.abs(r["omega_e"] - wt) / wt, step.t_step - H) for m, r in runs.items()
+                    m: at(t, np.abs(r["omega_e"] - wt) / wt, step.change_time - H) for m, r in runs.items()
                 },
             }
         else:
