@@ -573,7 +573,8 @@ def cmd_ecp_target(args) -> int:
         f"{stats.commands} commands ({stats.dropped_commands} dropped, {stats.stale_commands} stale, "
         f"{stats.ahead_commands} beyond the sequence window, {stats.unauthenticated_commands} unauthenticated, "
         f"{stats.foreign_commands} from another sender refused), "
-        f"{stats.zero_force_samples} samples at zero force, {stats.overruns} overruns",
+        f"{stats.zero_force_samples} samples at zero force ({stats.late_stamped_samples} for a command answering a "
+        f"state older than the watchdog's timeout), {stats.overruns} overruns",
         flush=True,
     )
     return 0

@@ -4,6 +4,7 @@ with a shared key (udp_key_file) cannot drive the target at all; forged states a
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 
@@ -146,3 +147,35 @@ def test_a_missing_or_short_key_is_one_line(tmp_path):
     r = avc("ecp-target", "--set", COUNTS, "--set", f"plant_node.udp_key_file={tmp_path / 'none'}", "--duration",
             "0.1", timeout=60)  # fmt: skip
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "cannot read the key" in r.stderr, r.stderr
+
+
+def test_a_command_that_answers_an_old_state_is_not_applied_as_if_it_were_fresh():
+    """The target's watchdog looked only at when a command arrived: a command that had waited (in a socket
+    queue behind a stalled host, on a slow network) and answered a state from long ago was applied as fresh
+    (its force over the next samples). Now a command whose t_ns (the sample time of the state it answers) is
+    more than target_timeout before the target's clock gives zero force; a fresh one is applied. The target is
+    ticked by hand here, the host is a plain socket: nothing depends on the machine's timing."""
+    host_port, port = free_ports()
+    p = load_config(None, ["plant_node.driver=udp", COUNTS, f"plant_node.udp_local_port={host_port}"]).section(
+        "plant_node"
+    )
+    target = EcpTarget(p, port, host_port, target_timeout=0.05)
+    host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    host.bind(("127.0.0.1", host_port))
+    host.settimeout(5.0)
+    h = p["sample_period"]
+    applied = []
+    try:
+        for seq, (k, stamp_k) in enumerate(((0, 0), (1000, 1000), (1001, 1001 - 10), (1002, 1002 - 100), (1003, 1003))):
+            host.sendto(udp.pack_command(seq + 1, round(stamp_k * h * 1e9), 3.0), ("127.0.0.1", port))
+            time.sleep(0.01)  # (loopback: the datagram is there)
+            target.tick(k, time.perf_counter())
+            target._send_due(time.perf_counter() + 1.0)  # (the state of sample k + 1, now)
+            data, _ = host.recvfrom(2048)
+            applied.append(udp.unpack_state(data)[5])
+    finally:
+        host.close()
+        target.sock.close()
+    # fresh, fresh, 10 samples old (8.8 ms, within 50 ms), 100 samples old (88 ms: refused), fresh again
+    assert applied == [3.0, 3.0, 3.0, 0.0, 3.0], applied
+    assert target.stats.late_stamped_samples == 1 and target.stats.stale_commands == 0

@@ -12,7 +12,10 @@ enabling command (the driver's activation); then, every sample period, it:
    themselves, with no command taken meanwhile: a host that lost more commands
    than the window is heard again, a forger cannot outpace a live host;
 2. applies its force over the coming period, or zero force if the actuator is
-   not enabled or no command arrived for ``target_timeout`` s (its own watchdog);
+   not enabled, no command arrived for ``target_timeout`` s (its own watchdog), or
+   the newest command answers a state more than ``target_timeout`` s old (its
+   ``t_ns`` against the target's clock: a command that waited in a queue or on
+   the network is not applied as if it were fresh);
 3. advances the plant one period (the core model, RK4) and quantizes the cart
    positions to encoder counts;
 4. sends a state packet.
@@ -69,6 +72,7 @@ class TargetStats:
     rebased_commands: int = 0  # times a run of refused commands became the new sequence base
     foreign_commands: int = 0
     zero_force_samples: int = 0
+    late_stamped_samples: int = 0  # zero force: the newest command answers a state older than target_timeout
     overruns: int = 0
 
 
@@ -113,6 +117,7 @@ class EcpTarget:
         self.force = 0.0  # target units
         self.enabled = False
         self.cmd_time = -1.0  # target time of the newest command
+        self.cmd_stamp = 0.0  # s: the sample time of the state the newest command answers (its t_ns)
         self.outbox: list = []  # (release wall time, order, bytes)
 
     def _receive(self, now_t: float) -> None:
@@ -130,7 +135,7 @@ class EcpTarget:
                 continue
             if cmd is None:
                 continue
-            flags, seq, _t_ns, force = cmd
+            flags, seq, t_ns, force = cmd
             if self.peer is None and flags & udp.FLAG_ENABLE:
                 self.peer = sender  # paired with the first enabling command's sender
             if sender != self.peer:
@@ -149,6 +154,7 @@ class EcpTarget:
             self.enabled = bool(flags & udp.FLAG_ENABLE)
             self.force = force
             self.cmd_time = now_t
+            self.cmd_stamp = t_ns * 1e-9
 
     def _rebase(self, seq: int, now_t: float) -> bool:
         """Count the refused command ``seq`` into the run of refused commands (each at most the window after the
@@ -178,6 +184,9 @@ class EcpTarget:
         t = k * self.h
         self._receive(t)
         fresh = self.enabled and t - self.cmd_time <= self.timeout
+        if fresh and t - self.cmd_stamp > self.timeout:  # it answers a state long gone
+            fresh = False
+            self.stats.late_stamped_samples += 1
         u = max(-self.limit, min(self.limit, self.force / self.gain)) if fresh and self.gain else 0.0
         if u == 0.0:
             self.stats.zero_force_samples += 1
