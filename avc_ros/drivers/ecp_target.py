@@ -89,7 +89,10 @@ class EcpTarget:
         self.h = params["sample_period"]
         self.cpm = params["encoder_counts_per_meter"]
         if not self.cpm > 0:
-            raise udp.DriverError("ecp-target: encoder_counts_per_meter must be > 0")
+            raise udp.DriverError(
+                f"ecp-target: plant_node.encoder_counts_per_meter = {self.cpm!r}: the target sends encoder counts, so "
+                "it must be > 0 (the ECP's: --set plant_node.encoder_counts_per_meter=226630.0)"
+            )
         self.gain = params["udp_force_gain"]
         self.limit = params["force_limit"]
         self.window = udp.sequence_window(params["udp_timeout"], self.h)
