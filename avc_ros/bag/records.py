@@ -170,16 +170,14 @@ def chunk_records(body) -> tuple[bytes, str]:
     return out, note
 
 
-def chunk_messages(out: bytes, wanted: dict[int, list] | None = None, walker: _Walker | None = None) -> list:
+def chunk_messages(out: bytes, wanted: dict[int, list] | None = None, definitions: list | None = None) -> list:
     """The messages in a chunk's decompressed records ``out``: every record's length checked against the bytes
     there, :class:`Bad` for one that does not fit. The one walk over a chunk's records, for the stream walk
     and the summary reader (:mod:`.summary`).
 
     With ``wanted`` ({channel id: list}), each wanted channel's (log ns, publish ns, bytes) are appended to its
     list and the others skipped (returns []); without it, returns (channel id, log ns, publish ns, bytes) of
-    every message. ``walker``: its schema and channel records are parsed into the returned list's companions
-    ``walker.pending_schemas`` and ``walker.pending_channels`` (the stream walk keeps them only if the whole
-    chunk is good)."""
+    every message. ``definitions`` (a list): (opcode, body) of each schema and channel record is appended."""
     unpack_record, unpack_head, head = _RECORD.unpack_from, _MESSAGE.unpack_from, _MESSAGE.size
     rows: list = []
     append = rows.append
@@ -203,10 +201,8 @@ def chunk_messages(out: bytes, wanted: dict[int, list] | None = None, walker: _W
                 kept = get(cid)
                 if kept is not None:
                     kept.append((log, pub, out[b + head : e]))
-        elif walker is not None and op == SCHEMA:
-            walker.pending_schemas.update(walker.schema(out[b:e]))
-        elif walker is not None and op == CHANNEL:
-            walker.pending_channels.update(walker.channel(out[b:e]))
+        elif definitions is not None and (op == SCHEMA or op == CHANNEL):
+            definitions.append((op, out[b:e]))
         p = e
     return rows
 
@@ -222,11 +218,17 @@ class _Walker:
     def chunk(self, body) -> str:
         """Keep the records of a chunk that checks out; returns a note when its header is wrong but its CRC holds."""
         out, note = chunk_records(body)
-        self.pending_schemas, self.pending_channels = {}, {}
-        rows = chunk_messages(out, walker=self)
+        definitions: list = []
+        rows = chunk_messages(out, definitions=definitions)
+        schemas, channels = {}, {}
+        for op, record in definitions:
+            if op == SCHEMA:
+                schemas.update(self.schema(record))
+            else:
+                channels.update(self.channel(record))
         # the chunk is good as a whole: only now is anything of it kept
-        self.scan.schemas.update(self.pending_schemas)
-        self.scan.channels.update(self.pending_channels)
+        self.scan.schemas.update(schemas)
+        self.scan.channels.update(channels)
         for cid, log, pub, data in rows:
             self.scan.rows.setdefault(cid, []).append((log, pub, data))
         return note
