@@ -34,6 +34,8 @@ CHUNK_INDEX, ATTACHMENT, ATTACHMENT_INDEX, STATISTICS, METADATA, METADATA_INDEX 
 SUMMARY_OFFSET, DATA_END = 14, 15
 
 _RECORD = struct.Struct("<BQ")
+#: bytes before a record's body: its opcode and length
+RECORD_HEADER_SIZE = _RECORD.size
 _MESSAGE = struct.Struct("<HIQQ")
 _CHUNK = struct.Struct("<QQQII")  # start, end, uncompressed size, uncompressed crc, compression length
 _U16_U32 = struct.Struct("<HI")

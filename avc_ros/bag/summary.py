@@ -23,9 +23,6 @@ from . import records
 from .metadata import bag_files
 from .reader import Recording, merged, read_recording
 
-_CHUNK = 0x06
-_RECORD_SIZE = 9  # opcode, length
-
 
 def read_finished(path: str | Path, topics=None) -> Recording | None:
     """The bag at ``path`` (only ``topics`` if given) read through its summary, or None where this reader
@@ -77,10 +74,10 @@ def _read_finished_file(path: str | Path, mcap_file: Path, topics=None) -> Recor
                     return None  # an index past the end of the file: the stream reader says what is wrong
                 fh.seek(index.chunk_start_offset)
                 record = fh.read(index.chunk_length)
-                if len(record) != index.chunk_length or record[0] != _CHUNK:
+                if len(record) != index.chunk_length or record[0] != records.CHUNK:
                     return None
                 # decompressed, its size and CRC checked: a damaged chunk is the stream reader's to report
-                data, note = records.chunk_records(memoryview(record)[_RECORD_SIZE:])
+                data, note = records.chunk_records(memoryview(record)[records.RECORD_HEADER_SIZE :])
                 if note or len(data) != index.uncompressed_size:
                     return None
                 records.chunk_messages(data, wanted)
