@@ -592,21 +592,21 @@ def test_avc_replay_refuses_a_domain_an_avc_run_holds_unless_asked(tmp_path, mon
 
     from helpers import ROOT, env, exit_status, processes
 
-    with processes() as procs:
+    with processes() as procs, open(tmp_path / "replay.log", "w") as log:
         replay = subprocess.Popen(
             [sys.executable, "-m", "avc_ros.cli", "replay", str(tmp_path / "b"), "--rate", "0.1"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env(), cwd=ROOT,
+            stdout=log, stderr=subprocess.STDOUT, env=env(), cwd=ROOT,
         )  # fmt: skip
         procs.append(replay)
         probe = DomainLock(domain)
-        held = False
-        for _ in range(400):  # until the replay has started (its 1 s of recording lasts 10 s at rate 0.1)
-            if replay.poll() is not None or not probe.acquire():
-                held = replay.poll() is None
-                break
-            probe.release()
+        # watched through the pid the holder writes into the lock file, never by taking the lock: a probe that
+        # took it for an instant could be what the replay found held (it then refuses, exit 2: one failure in a
+        # fresh-clone run of 010d34d, the replay's output lost)
+        deadline = time.monotonic() + 60  # (its 1 s of recording lasts 10 s at rate 0.1)
+        while replay.poll() is None and probe.holder() != str(replay.pid) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert held, "the replay did not hold its domain"
+        held = replay.poll() is None and probe.holder() == str(replay.pid)
+        assert held, f"the replay did not hold its domain: {(tmp_path / 'replay.log').read_text()[-2000:]}"
         assert exit_status(replay, 120) == 0
     assert probe.acquire()  # released at its end
     probe.release()
