@@ -21,6 +21,7 @@ from .config import Config, ConfigError
 from .core import scenario
 from .core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
 from .core.simulation import simulate_closed_loop
+from .drivers.host import faults_of
 from .interfaces import ESTIMATE_FIELDS
 from .stamps import ns_of
 
@@ -238,52 +239,6 @@ def _parameter_value(v):
         return None
     value = getattr(v, field)
     return value.tolist() if hasattr(value, "tolist") else list(value) if isinstance(value, (list, tuple)) else value
-
-
-#: What the plant's final diagnostics count that makes a run a faulted one: (fault, statistic, what it counts).
-FAULT_COUNTS = (
-    ("travel_limit", "travel_faults", "travel faults latched (zero force until ~/reset_fault)"),
-    ("command_watchdog", "stale_zero_force", "samples at zero force because the last command was stale"),
-    ("refused_commands", "refused_commands", "non-finite force commands refused"),
-    ("rejected_commands", "rejected_commands", "commands rejected: malformed, wrong frame_id or misstamped"),
-    ("second_command_publisher", "command_publishers_max", "publishers on the command topic (one expected)"),
-    ("second_state_publisher", "state_publishers_max", "publishers on the state topic (one expected)"),
-    ("second_estimate_publisher", "estimate_publishers_max", "publishers on the estimate topic (one expected)"),
-    (
-        "second_disturbance_estimate_publisher",
-        "disturbance_estimate_publishers_max",
-        "publishers on the disturbance estimate topic (one expected)",
-    ),
-    ("foreign_transition", "foreign_transitions", "lifecycle transitions requested from outside the run"),
-    ("second_plant_diagnostics", "diagnostics_sources", "sources of the plant's diagnostics (one expected)"),
-    ("foreign_states", "driver_foreign", "udp datagrams from another sender than the target"),
-    ("implausible_states", "driver_implausible", "udp states refused as implausible (spoofed or corrupted)"),
-    ("unauthenticated_states", "driver_unauthenticated", "udp states refused without a valid tag (udp_key_file)"),
-)
-
-
-def faults_of(stats: dict) -> list[dict]:
-    """The faults of a run from the plant's final diagnostics: ``{"fault", "count", "detail"}`` each, in
-    :data:`FAULT_COUNTS` order, then the plant's own fault (a lost target) if it ended on one."""
-    out = []
-    for name, key, what in FAULT_COUNTS:
-        n = stats.get(key)
-        if not isinstance(n, float) or not math.isfinite(n):
-            continue
-        if name.startswith("second_"):  # more than one publisher on a topic of the loop, or source of the statuses
-            if n > 1:
-                named = "diagnostics_source_list" if key == "diagnostics_sources" else key[: -len("s_max")] + "_nodes"
-                nodes = stats.get(named)
-                out.append(dict(fault=name, count=int(n), detail=f"{int(n)} {what}: {nodes}"))
-        elif n > 0:
-            detail = what
-            last = {"travel_limit": "travel_fault", "foreign_transition": "foreign_transition"}.get(name)
-            if last and isinstance(stats.get(last), str):
-                detail += f"; the last: {stats[last]}"
-            out.append(dict(fault=name, count=int(n), detail=detail))
-    if isinstance(stats.get("fault"), str) and stats["fault"]:
-        out.append(dict(fault="plant", count=1, detail=stats["fault"]))
-    return out
 
 
 def config_of(rec: bag.Recording):

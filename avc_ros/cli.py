@@ -220,6 +220,8 @@ def _out_dir(args) -> Path:
 def _fmt(v) -> str:
     if v is None:
         return "-"
+    if isinstance(v, list) and all(isinstance(f, dict) and "fault" in f for f in v):  # metrics["faults"]
+        return ", ".join(f"{f['fault']} x {f['count']}" for f in v) or "none"
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
@@ -280,22 +282,17 @@ def _progress(quiet: bool, label: str):
 
 
 def cmd_sim(args) -> int:
+    from .drivers.base import DriverError
+
     _positive(args.duration, "--duration")
     cfg = load_config(args.params_file, args.set)
     check_duration(args.duration, "--duration", cfg.section("plant_node")["sample_period"])
-    driver = cfg.section("plant_node")["driver"]
-    if driver != "sim":  # (issue 25 item 3: avc sim does not go through the driver yet)
-        print(
-            f"avc sim: plant_node.driver = {driver!r} is not used offline: avc sim runs the simulated plant's core "
-            "model (a driver runs in avc run and avc conformance --driver)",
-            file=sys.stderr,
-        )
     out = _out_dir(args)
     callback, ctx = _progress(args.quiet, "simulating")
     try:
         with ctx:
             metrics, result, uncontrolled = run_sim(cfg, args.duration, callback)
-    except SimulationDiverged as e:  # no metrics, no files from numbers that are not finite
+    except (SimulationDiverged, DriverError) as e:  # no metrics, no files from numbers that are not finite
         print(f"avc sim: failed: {e}", file=sys.stderr)
         return EXIT_FAILURE
     plant = cfg.section("plant_node")
@@ -305,9 +302,10 @@ def cmd_sim(args) -> int:
         np.savez_compressed(out / "timeseries.npz", **series)
     write_metrics(out / "metrics.json", metrics)
     print_table("avc sim: section 6 scenario", metrics)  # the answer first, the figures after it
+    status = _report_faults("avc sim", metrics, out)
     if not args.figures:
         print(f"wrote {out}/metrics.json, timeseries.npz")
-        return 0
+        return status
     from . import plotting  # matplotlib: only when there are figures to draw
 
     omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
@@ -316,6 +314,19 @@ def cmd_sim(args) -> int:
         series, out / "identification_error.png", omega, amp, cfg.section("identifier_node").get("start_time", 0.0)
     )
     print(f"wrote {out}/metrics.json, timeseries.npz, fig4.png, identification_error.png")
+    return status
+
+
+def _report_faults(command: str, metrics: dict, out: Path) -> int:
+    """One stderr line per fault of ``metrics["faults"]``; EXIT_FAULT if there is any, else 0."""
+    for f in metrics.get("faults") or ():
+        print(f"{command}: fault: {f['fault']} x {f['count']}: {f['detail']}", file=sys.stderr)
+    if metrics.get("faults"):
+        print(
+            f"{command}: the run completed with faults (exit status {EXIT_FAULT}); see {out}/metrics.json",
+            file=sys.stderr,
+        )
+        return EXIT_FAULT
     return 0
 
 
@@ -372,16 +383,13 @@ def cmd_run(args) -> int:
     for c in metrics.get("parameter_changes") or ():
         said = f"{c['node']} {c['parameter']} = {c['value']!r}"
         print(f"avc run: parameter set at {c['t']:.3f} s of the recording: {said}", file=sys.stderr)
-    if metrics.get("faults"):
-        for f in metrics["faults"]:
-            print(f"avc run: fault: {f['fault']} x {f['count']}: {f['detail']}", file=sys.stderr)
-    if gaps or metrics.get("faults"):
+    if gaps and not metrics.get("faults"):
         print(
             f"avc run: the run completed with faults (exit status {EXIT_FAULT}); see {out}/metrics.json",
             file=sys.stderr,
         )
         return EXIT_FAULT
-    return 0
+    return _report_faults("avc run", metrics, out)
 
 
 def cmd_analyze(args) -> int:

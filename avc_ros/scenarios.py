@@ -17,7 +17,9 @@ from .core.measurement import Sensor
 from .core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
 from .core.msd import MassSpringDamperIdentifier
 from .core.plant import MassSpringDamper, MassSpringDamperParameters
-from .core.simulation import SimulationResult, simulate_closed_loop
+from .core.simulation import SimulationResult, run_loop
+from .drivers.host import faults_of
+from .drivers.offline import FreeDriver, HostedDriver
 from .interfaces import MAX_STAMP_TIME
 
 #: bytes of memory an offline run holds per sample: its closed loop and uncontrolled companion, every sample
@@ -87,29 +89,46 @@ def check_finite(results: dict[str, SimulationResult], plant: dict) -> None:
 
 def closed_loop(cfg: Config, duration: float, law=None, progress=None) -> tuple[SimulationResult, SimulationResult]:
     """The closed loop of ``cfg`` for ``duration`` s (with ``law`` instead of the configured control law, if
-    given) and its uncontrolled companion (u = 0): (result, uncontrolled)."""
+    given) and its uncontrolled companion (u = 0): (result, uncontrolled).
+
+    Both run the ``plant_node`` section's driver (``sim`` or a registered sample-synchronous one): the closed
+    loop behind the plant node's safety limits, through :class:`~avc_ros.drivers.offline.HostedDriver` (what a
+    lockstep ``avc run`` does, sample for sample), the companion at zero force
+    (:class:`~avc_ros.drivers.offline.FreeDriver`). The plant's counts (clipped and slewed commands, a travel fault) are
+    in ``result.meta["plant"]``."""
     plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
     h = plant["sample_period"]
-    result = simulate_closed_loop(
-        sc.build_plant(plant),
-        sc.build_sensor(plant),
-        sc.build_estimator(ident, h),
-        build_law(ctrl, h) if law is None else law,
-        sc.build_trajectory(ctrl),
-        h,
-        duration,
-        progress=progress,
-        actuation_delay=plant["actuation_delay"],
-    )
-    uncontrolled = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), None, None, None, h, duration)
-    return result, uncontrolled
+    runs = []
+    for controlled in (True, False):
+        port = HostedDriver.from_section(plant) if controlled else FreeDriver(plant)
+        try:
+            if controlled:
+                result = run_loop(
+                    port,
+                    sc.build_estimator(ident, h),
+                    build_law(ctrl, h) if law is None else law,
+                    sc.build_trajectory(ctrl),
+                    h,
+                    duration,
+                    progress=progress,
+                )
+            else:
+                result = run_loop(port, None, None, None, h, duration)
+        finally:
+            port.close()
+        result.meta["plant"] = port.statistics()
+        runs.append(result)
+    return runs[0], runs[1]
 
 
 def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, SimulationResult, SimulationResult]:
     """Section 6 offline (``avc sim``): the closed loop of ``cfg`` for ``duration`` s and its uncontrolled
     companion (u = 0), with the metrics of :mod:`avc_ros.core.metrics`; returns (metrics, result, uncontrolled).
 
-    ``progress(done, total)`` is called as the closed loop advances. Raises ConfigError for a duration that
+    The plant is ``plant_node.driver`` behind the plant node's safety limits (:func:`closed_loop`): the metrics
+    count its clipped and slewed commands, and ``faults`` lists what a graph run would report as faults (a travel
+    fault latched, a refused command). ``progress(done, total)`` is called as the closed loop advances. Raises
+    ConfigError for a driver that cannot run offline or a duration that
     cannot run (:func:`check_duration`) and SimulationDiverged for a run whose numbers are not finite."""
     plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
     h = plant["sample_period"]
@@ -138,6 +157,12 @@ def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, Simulati
     metrics["realtime_factor"] = result.duration / result.wall_time
     metrics["duration"] = result.duration
     metrics["sample_period"] = h
+    stats = result.meta["plant"]
+    metrics["driver"] = stats["driver"]
+    for key in ("clipped_commands", "slewed_commands"):
+        metrics[key] = stats[key]
+    # what makes a graph run a faulted one (a travel fault, a refused command), counted as the plant node does
+    metrics["faults"] = faults_of(stats)
     return metrics, result, uncontrolled
 
 

@@ -6,7 +6,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 
@@ -207,16 +206,13 @@ def test_sim_without_figures_writes_the_metrics_and_no_figure(tmp_path, capsys):
     assert "omega_rel_err" in capsys.readouterr().out
 
 
-def test_sim_says_that_it_does_not_run_the_selected_driver(tmp_path, capsys):
-    """avc sim runs the core model of the simulated plant whatever plant_node.driver says (issue 25 item 3 is
-    open): a user who selects another driver is told so on stderr, and the default says nothing; the run is the
-    plain simulation either way (the same x1)."""
+def test_sim_refuses_a_driver_on_its_own_clock_in_one_line(tmp_path, capsys):
+    """avc sim runs plant_node.driver offline (issue 25 item 3); udp runs on the target's clock, which no
+    offline loop can advance: exit 2, one line naming the driver and what to run instead, nothing written."""
     from avc_ros.cli import main
 
     args = ["sim", "--duration", "0.1", "--quiet", "--no-figures"]
-    assert main([*args, "--out", str(tmp_path / "sim")]) == 0
-    assert "driver" not in capsys.readouterr().err
-    assert main([*args, "--set", "plant_node.driver=udp", "--out", str(tmp_path / "udp")]) == 0
-    assert "avc sim: plant_node.driver = 'udp' is not used offline" in capsys.readouterr().err
-    a, b = (np.load(tmp_path / d / "timeseries.npz")["x1"] for d in ("sim", "udp"))
-    np.testing.assert_array_equal(a, b)
+    assert main([*args, "--set", "plant_node.driver=udp", "--out", str(tmp_path / "udp")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "driver = 'udp' runs on its own clock" in err[0] and "avc run" in err[0]
+    assert not (tmp_path / "udp" / "metrics.json").exists()

@@ -72,6 +72,43 @@ class SimulationResult:
     meta: dict = field(default_factory=dict)
 
 
+class DirectPlant:
+    """The core plant model and sensor as the loop's plant: what :func:`run_loop` reads and writes.
+
+    The plant port of the offline loop. ``read()`` returns the current sample ``(t, measurement, applied,
+    x1_true, f_true)``: its time t0 + k h (s), the sensor's measurement (a
+    :class:`~avc_ros.core.state.CartState`), the force held since the previous sample (N), the true x1 (m) and
+    the true disturbance (N); ``write(u)`` holds the command u (N) over the interval to the next sample, or with
+    ``actuation_delay = 1`` the command of the previous sample (zero over [t0, t0 + h]), and advances to it.
+    ``avc sim`` runs its driver through :class:`avc_ros.drivers.offline.HostedDriver` instead, the other
+    port: the same loop, the driver behind the plant node's safety limits.
+    """
+
+    def __init__(self, plant, sensor, sample_period: float, actuation_delay: int = 0):
+        if actuation_delay not in (0, 1):
+            raise ValueError(f"actuation_delay = {actuation_delay!r}: 0 or 1 samples")
+        self.plant, self.sensor = plant, sensor
+        self.h = float(sample_period)
+        self.delay = actuation_delay
+        self.t0 = plant.t
+        self.k = 0
+        self.applied = 0.0  # the force held since the previous sample
+        self.queued = 0.0  # with the delay: the command of the previous sample, for the interval from this one
+        self.force = plant.disturbance.force
+
+    def read(self):
+        t = self.t0 + self.k * self.h
+        x1t, v1t, x2t, v2t = self.plant.state
+        return t, self.sensor.measure(x1t, v1t, x2t, v2t), self.applied, x1t, self.force(t)
+
+    def write(self, u: float) -> None:
+        if self.delay:
+            u, self.queued = self.queued, u
+        self.plant.step(u, self.h)
+        self.applied = u
+        self.k += 1
+
+
 def simulate_closed_loop(
     plant,
     sensor,
@@ -85,7 +122,32 @@ def simulate_closed_loop(
     record_cost: bool = False,
     actuation_delay: int = 0,
 ) -> SimulationResult:
-    """Run the loop for ``duration`` s, in the order of the module docstring.
+    """Run the loop for ``duration`` s on the core ``plant`` model measured by ``sensor``, in the order of the
+    module docstring: :func:`run_loop` on a :class:`DirectPlant`.
+
+    ``actuation_delay`` (0 or 1): the plant applies the command of sample k over [t_{k+d}, t_{k+d+1}]; the
+    controller's law knows it or not (:class:`~avc_ros.core.control.DelayCompensated`, whose ``lead`` moves the
+    reference to t + h). The other arguments are :func:`run_loop`'s.
+    """
+    port = DirectPlant(plant, sensor, sample_period, actuation_delay)
+    return run_loop(
+        port, estimator, controller, trajectory, sample_period, duration, feedforward, progress, record_cost
+    )
+
+
+def run_loop(
+    port,
+    estimator: Estimator | None,
+    controller: ControlLaw | FlatnessController | None,
+    trajectory: BezierTrajectory | None,
+    sample_period: float,
+    duration: float,
+    feedforward: bool = True,
+    progress=None,
+    record_cost: bool = False,
+) -> SimulationResult:
+    """Run the loop for ``duration`` s on the plant ``port`` (:class:`DirectPlant`'s ``read`` and ``write``), in
+    the order of the module docstring.
 
     ``controller`` is a :class:`~avc_ros.core.control.ControlLaw`; a bare
     :class:`~avc_ros.core.flatness.FlatnessController` is run as the chapter's certainty-equivalence law
@@ -93,33 +155,24 @@ def simulate_closed_loop(
     loop without identification. The series have the columns of :data:`COLUMNS` (``f_e`` is what the
     controller fed forward). ``progress(done, total)`` is called every 1000 samples when given;
     ``record_cost`` keeps the controller's and estimator's wall time per sample (s) in ``meta["cost"]``.
-    ``actuation_delay`` (0 or 1): the plant applies the command of sample k over [t_{k+d}, t_{k+d+1}]; the
-    controller's law knows it or not (:class:`~avc_ros.core.control.DelayCompensated`, whose ``lead`` moves the
-    reference to t + h). The ``reference`` column is L*(t) either way, ``u`` the command of the sample, and
-    ``f_e`` what the law fed forward (with the compensated law, f_e at t + h).
+    The ``reference`` column is L*(t), ``u`` the command of the sample (what the port is written), and ``f_e``
+    what the law fed forward (with a delay-compensated law, f_e at t + h).
     """
-    if actuation_delay not in (0, 1):
-        raise ValueError(f"actuation_delay = {actuation_delay!r}: 0 or 1 samples")
     if isinstance(controller, FlatnessController):
         controller = CertaintyEquivalence(controller, feedforward)
     h = float(sample_period)
     n = int(round(duration / h))
-    t0 = plant.t
     rows = []
     append = rows.append
     cost = []
     clock = time.perf_counter
-    dist = plant.disturbance.force
+    read, write = port.read, port.write
     status = estimator.status() if estimator is not None else None
     ident = (0.0, 0.0, 0.0)
-    applied = 0.0  # the force held since the previous sample
-    queued = 0.0  # with the delay: the command of the previous sample, for the interval from this one
     lead = controller.lead if controller is not None else 0.0
     start = clock()
     for k in range(n + 1):
-        t = t0 + k * h
-        x1t, v1t, x2t, v2t = plant.state
-        meas = sensor.measure(x1t, v1t, x2t, v2t)
+        t, meas, applied, x1t, f = read()
         c0 = clock() if record_cost else 0.0
         if controller is not None:
             reference = trajectory.evaluate(t + lead) if lead else trajectory.evaluate(t)
@@ -134,14 +187,11 @@ def simulate_closed_loop(
             ident = (status.omega, status.amplitude, status.phase)
         if record_cost:
             cost.append(clock() - c0)
-        append((t, *meas.with_velocities(), u, dist(t), fe, *ident, ref, x1t))
+        append((t, *meas.with_velocities(), u, f, fe, *ident, ref, x1t))
         if progress is not None and k % 1000 == 0:
             progress(k, n + 1)
         if k < n:
-            if actuation_delay:
-                u, queued = queued, u
-            plant.step(u, h)
-            applied = u
+            write(u)
     wall = clock() - start
     data = np.array(rows)
     series = {name: data[:, i] for i, name in enumerate(COLUMNS)}

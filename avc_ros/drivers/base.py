@@ -150,6 +150,11 @@ class Driver(Plugin):
         """The disturbance force (N) at the last sample, where the driver knows it (a simulation); else None."""
         return None
 
+    def true_state(self) -> CartState | None:
+        """The true state of the carts at the last sample, where the driver knows it (a simulation, whose
+        measurement may be quantized, noisy or offset); else None. ``avc sim`` scores the run on it."""
+        return None
+
     def _expect(self, action: str, *states: str) -> None:
         if self.state not in states:
             raise DriverError(f"driver {self.name}: cannot {action} while {self.state}")

@@ -73,6 +73,9 @@ class SafeActuator:
 
     def _travel(self, s: Sample) -> str:
         lim = self.limits
+        x1, _, x2, _ = s.state
+        if abs(x1) <= lim.x1_limit and abs(x2) <= lim.x2_limit:  # inside both (False for NaN): the common case
+            return ""
         for name, x, bound in (("x1", s.x1, lim.x1_limit), ("x2", s.x2, lim.x2_limit)):
             if not math.isfinite(x):
                 return f"{name} = {x}: not a finite position"

@@ -6,6 +6,7 @@ import dataclasses
 
 from ..core import scenario
 from ..core.params import Param
+from ..core.state import CartState
 from .base import Driver, Sample
 
 
@@ -92,6 +93,10 @@ class SimDriver(Driver):
     def true_disturbance(self) -> float:
         """f(t) at the current sample (N); only a simulation knows it."""
         return self.disturbance.force(self.t)
+
+    def true_state(self) -> CartState:
+        """The plant's state at the current sample (the measurement's truth)."""
+        return CartState(*self.plant.state)
 
     def on_write(self, force: float) -> None:
         """Apply u (N) zero-order-hold over [t, t + h] and advance one sample."""
