@@ -121,6 +121,14 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **DISTURBANCE_PARAMS,  # a changing disturbance (step, chirp) and a second harmonic, issue 11
         "integration_substeps": Param(1, "RK4 steps per sample period", "positive", high=1000),
         "encoder_counts_per_meter": Param(0.0, "encoder resolution (counts/m); 0 = exact positions", "nonnegative"),
+        "encoder_grid_offset": Param(
+            0.0,
+            "counts: where the encoder's count grid sits against the rest position (x reads round(x c + offset) / "
+            "c); 0 = rest at the middle of a count; a real encoder reset at rest has an unknown one",
+            "",
+            low=-0.5,
+            high=0.5,
+        ),
         "position_noise_std": Param(0.0, "Gaussian position noise (m)", "nonnegative"),
         "velocity_from_positions": Param(False, "velocities differenced from measured positions, as on the ECP"),
         "velocity_filter_cutoff": Param(0.0, "low-pass corner on differenced velocity (Hz); 0 = none", "nonnegative"),

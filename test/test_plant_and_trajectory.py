@@ -88,6 +88,22 @@ def test_encoder_quantization_and_differenced_velocity():
     assert v1 == pytest.approx(3 * q / H) and v2 == pytest.approx(2 * q / H)
 
 
+@pytest.mark.parametrize("offset", [-0.5, -0.3, 0.0, 0.2, 0.49])
+def test_an_encoder_reset_at_rest_reads_zero_there_and_is_offset_by_its_grid_on_average(offset):
+    """x reads round(x c + offset) / c: zero at rest for any offset within half a count, and over a motion that
+    spans many counts the reading is offset / c too high on average (the rounding error itself averages to
+    zero: a uniform residual over a slow ramp), to within 1 % of a count."""
+    c = 226630.0
+    s = Sensor(H, counts_per_meter=c, grid_offset=offset)
+    assert s.position(0.0) == 0.0
+    x = np.linspace(-0.01, 0.01, 200_001) + 1e-9 * math.pi  # 4,533 counts, about 44 samples per count
+    err = np.array([s.position(v) for v in x]) - x
+    assert np.mean(err) * c == pytest.approx(offset, abs=0.01)
+    assert np.max(np.abs(err - offset / c)) * c <= 0.5 + 1e-9
+    with pytest.raises(ValueError, match="grid_offset = 0.7"):
+        Sensor(H, counts_per_meter=c, grid_offset=0.7)
+
+
 def test_bezier_boundary_conditions():
     traj = BezierTrajectory(0.01, 5.0, 10.0)
     assert traj.evaluate(5.0 + 1e-12)[0] == pytest.approx(0.0, abs=1e-15)

@@ -22,6 +22,12 @@ class Sensor:
         Sample period h in s.
     counts_per_meter:
         Encoder resolution; positions are rounded to whole counts. 0 = exact positions.
+    grid_offset:
+        Where the count grid sits against the rest position, in counts (-0.5..0.5): a position x reads
+        round(x c + grid_offset) / c. 0 puts the rest position at the middle of a count; an encoder reset
+        with the cart at rest reads 0 there for any offset, so the offset of a real one is unknown and
+        uniform over the count. A moving cart's reading is then grid_offset / c too high on average: a
+        constant sensor offset of up to half a count.
     noise_std:
         Standard deviation (m) of Gaussian noise added to each position before quantization.
     velocity_from_positions:
@@ -40,12 +46,16 @@ class Sensor:
         sample_period: float,
         counts_per_meter: float = 0.0,
         noise_std: float = 0.0,
+        grid_offset: float = 0.0,
         velocity_from_positions: bool = False,
         velocity_filter_cutoff: float = 0.0,
         seed: int = 0,
     ):
         self.h = float(sample_period)
         self.counts_per_meter = float(counts_per_meter)
+        if not -0.5 <= grid_offset <= 0.5:
+            raise ValueError(f"grid_offset = {grid_offset!r}: counts, within -0.5..0.5")
+        self.grid_offset = float(grid_offset)
         self.noise_std = float(noise_std)
         self.velocity_from_positions = bool(velocity_from_positions)
         self.alpha = (
@@ -60,7 +70,7 @@ class Sensor:
         if self.noise_std > 0.0:
             x += self._rng.gauss(0.0, self.noise_std)
         if self.counts_per_meter > 0.0:
-            x = round(x * self.counts_per_meter) / self.counts_per_meter
+            x = round(x * self.counts_per_meter + self.grid_offset) / self.counts_per_meter
         return x
 
     def measure(self, x1: float, v1: float, x2: float, v2: float) -> CartState:

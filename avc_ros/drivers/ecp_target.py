@@ -88,6 +88,7 @@ class EcpTarget:
     ):
         self.h = params["sample_period"]
         self.cpm = params["encoder_counts_per_meter"]
+        self.grid_offset = params["encoder_grid_offset"]  # counts: as the sim's sensor (core.measurement.Sensor)
         if not self.cpm > 0:
             raise udp.DriverError(
                 f"ecp-target: plant_node.encoder_counts_per_meter = {self.cpm!r}: the target sends encoder counts, so "
@@ -200,8 +201,8 @@ class EcpTarget:
         packet = udp.pack_state(
             k + 1,
             int(round(t_next * 1e9)),
-            int(round(x1 * self.cpm)),
-            int(round(x2 * self.cpm)),
+            int(round(x1 * self.cpm + self.grid_offset)),
+            int(round(x2 * self.cpm + self.grid_offset)),
             u * self.gain,
             self.cmd_seq or 0,
             key=self.key,
