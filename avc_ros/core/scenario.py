@@ -70,7 +70,7 @@ def build_sensor(plant: dict) -> Sensor:
         plant["sample_period"],
         counts_per_meter=plant["encoder_counts_per_meter"],
         noise_std=plant["position_noise_std"],
-        grid_offset=plant["encoder_grid_offset"],
+        grid_offset=plant.get("encoder_grid_offset", 0.0),  # (a hand-made section may lack it: 0)
         velocity_from_positions=plant["velocity_from_positions"],
         velocity_filter_cutoff=plant["velocity_filter_cutoff"],
         seed=plant["noise_seed"],
