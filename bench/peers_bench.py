@@ -89,10 +89,10 @@ def make_estimator(method: str, sigma: float):
     return cls(MODEL, H, params)
 
 
-def record(plant_params, disturbance, counts, noise, duration, seed=1):
+def record(plant_params, disturbance, counts, noise, duration, seed=1, grid_offset=0.0):
     """Positions-only samples of the uncontrolled plant (u = 0) and the true omega at each sample."""
     plant = TwoDofPlant(plant_params, disturbance)
-    sensor = Sensor(H, counts_per_meter=counts, noise_std=noise, seed=seed)
+    sensor = Sensor(H, counts_per_meter=counts, noise_std=noise, seed=seed, grid_offset=grid_offset)
     n = int(round(duration / H))
     samples, omega = [], np.empty(n + 1)
     wfun = getattr(disturbance, "true_omega", None)  # (a changing disturbance's omega(t))
@@ -242,9 +242,22 @@ def fmt(v, unit=""):
     return f"{v:.2e}{unit}" if isinstance(v, float) else str(v)
 
 
-def run(short: bool = False, figures: bool = True, out_json: Path | None = None, echo=True, methods=METHODS) -> dict:
+def run(
+    short: bool = False,
+    figures: bool = True,
+    out_json: Path | None = None,
+    echo=True,
+    methods=METHODS,
+    n_realizations: int | None = None,
+    seed: int = 1,
+    workers: int = 2,
+) -> dict:
     """Every table; ``short`` runs tiny horizons (for the test that keeps this bench from rotting); ``methods``
-    the estimators compared (registered names, a plug-in's included, and ``algebraic_restart``)."""
+    the estimators compared (registered names, a plug-in's included, and ``algebraic_restart``);
+    ``n_realizations`` the realizations of the bound comparison (:func:`realizations`, 0 = none; default 100, 3
+    when ``short``)."""
+    if n_realizations is None:
+        n_realizations = 3 if short else 100
     dur = 0.6 if short else 5.0
     cl_dur = 1.0 if short else 10.0
     traj = BezierTrajectory(0.01, 0.2, 0.4) if short else BezierTrajectory(0.01, 1.0, 3.0)
@@ -264,15 +277,9 @@ def run(short: bool = False, figures: bool = True, out_json: Path | None = None,
         sigma = sensor_sigma(counts, noise)
         runs = run_methods(samples, sigma, methods)
         acc = accuracy_table(t, wt, runs, times=times)
-        if sigma > 0:
-            crb = {k: v * sigma for k, v in crb_unit.items()}
-            for m in acc:
-                err = np.abs(runs[m]["omega_e"] - wt) / wt
-                acc[m]["ratio_to_crb"] = {
-                    f"{s:g}": at(t, err, s) / crb[s] for s in (0.3, 1.0, 5.0) if s in crb and s <= dur
-                }
-        else:
-            crb = None
+        # the bound's curve on the figures only: one realization's error against a bound on the spread over
+        # realizations says nothing (the RMS over realizations against it: :func:`realizations`)
+        crb = {k: v * sigma for k, v in crb_unit.items()} if sigma > 0 else None
         accuracy[cond] = acc
         if cond == "encoder":
             costs = cost_table(runs)
@@ -323,6 +330,8 @@ def run(short: bool = False, figures: bool = True, out_json: Path | None = None,
         "reference": [traj.final_position, traj.t_start, traj.t_end],
         "rows": cl,
     }
+    if n_realizations:
+        results["realizations"] = realizations(n_realizations, seed, methods, dur, workers)
     if echo:
         print_tables(results)
     path = out_json or RESULTS / "peers_bench.json"
@@ -330,8 +339,118 @@ def run(short: bool = False, figures: bool = True, out_json: Path | None = None,
     return results
 
 
+#: the two kinds of realizations: name -> (what varies, counts per metre, Gaussian noise std m)
+REALIZATION_SETS = {
+    "white": ("the bound's own noise model: Gaussian position noise of q/sqrt(12), random phase", 0.0, Q_SIGMA),
+    "grid": ("ECP encoders reset at rest: random phase, count grid offset uniform over a count", ECP_COUNTS, 0.0),
+}
+REALIZATION_TIMES = (0.3, 1.0, 2.0, 5.0)
+
+
+def _one_realization(job):
+    """The relative omega error of every method at REALIZATION_TIMES on one realization (a worker's job)."""
+    kind, phase, grid_offset, seed, dur, methods = job
+    _what, counts, noise = REALIZATION_SETS[kind]
+    samples, wt = record(MODEL, HarmonicDisturbance(2.0, OMEGA, phase), counts, noise, dur, seed, grid_offset)
+    t = np.array([s[0] for s in samples])
+    runs = run_methods(samples, Q_SIGMA, methods)
+    times = [s for s in REALIZATION_TIMES if s <= dur]
+    return {m: [at(t, np.abs(r["omega_e"] - wt) / wt, s) for s in times] for m, r in runs.items()}
+
+
+def _bound_at_phase(job):
+    phase, dur, times = job
+    return omega_crb(MODEL, OMEGA, 2.0, phase, Q_SIGMA, H, dur, list(times))
+
+
+def phase_bound(dur: float, times, workers: int = 2, n_phases: int = 32):
+    """The relative omega CRB (encoder sigma q/sqrt(12)) as a function of the disturbance's phase: a callable
+    phase -> {time: bound}. The bound repeats every pi of phase (f and -f carry the same information), so it is
+    computed at ``n_phases`` phases over [0, pi) and interpolated (periodic, linear in log): it varies by 5.6x
+    over the phase at 0.3 s and by 1.5 % at 5 s."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    grid = [math.pi * i / n_phases for i in range(n_phases)]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        values = list(pool.map(_bound_at_phase, [(ph, dur, tuple(times)) for ph in grid]))
+    logs = {s: np.log([v[s] for v in values]) for s in times}
+
+    def at_phase(phase: float) -> dict[float, float]:
+        x = (phase % math.pi) / math.pi * n_phases
+        i = int(x) % n_phases
+        w = x - int(x)
+        return {s: float(np.exp((1 - w) * lg[i] + w * lg[(i + 1) % n_phases])) for s, lg in logs.items()}
+
+    return at_phase
+
+
+def realizations(n: int, seed: int, methods=METHODS, dur: float = 5.0, workers: int = 2) -> dict:
+    """RMS over ``n`` realizations of each :data:`REALIZATION_SETS` set of every method's relative omega error,
+    with its Monte-Carlo standard error, against the bound for the same realizations, sqrt(mean CRB(phase_i)^2)
+    (:func:`phase_bound`; the bound holds at each phase, so the mean square error is at least the mean squared
+    bound). An unbiased estimator's RMS error is below it only by chance, and the ratio's standard error says
+    how far chance reaches; a biased one (a latch, a prior) may be below it where the data say little."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    rng = np.random.default_rng(seed)
+    times = [s for s in REALIZATION_TIMES if s <= dur]
+    bound_of = phase_bound(dur, times, workers)
+    out = {"n": n, "seed": seed, "duration_s": dur, "sets": {}}
+    jobs = {}
+    for kind in REALIZATION_SETS:
+        phases = rng.uniform(0.0, 2.0 * math.pi, n)
+        offsets = rng.uniform(-0.5, 0.5, n) if kind == "grid" else np.zeros(n)
+        jobs[kind] = [(kind, float(ph), float(g), int(seed * 1000 + i), dur, tuple(methods)) for i, (ph, g) in
+                      enumerate(zip(phases, offsets, strict=True))]  # fmt: skip
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        done = {kind: list(pool.map(_one_realization, js)) for kind, js in jobs.items()}
+    for kind, rows in done.items():
+        bounds = [bound_of(job[1]) for job in jobs[kind]]
+        bound = {s: math.sqrt(sum(b[s] ** 2 for b in bounds) / n) for s in times}
+        table = {}
+        for m in methods:
+            err = np.array([r[m] for r in rows], dtype=float)  # realization x time
+            sq = err**2
+            rms = np.sqrt(sq.mean(axis=0))
+            se = sq.std(axis=0, ddof=1) / math.sqrt(n) / (2.0 * rms)  # delta method: se(sqrt(mean)) of a mean square
+            table[m] = {
+                f"{s:g}": {
+                    "rms": float(rms[j]),
+                    "se": float(se[j]),
+                    "ratio": float(rms[j] / bound[s]),
+                    "ratio_se": float(se[j] / bound[s]),
+                }  # fmt: skip
+                for j, s in enumerate(times)
+            }
+        out["sets"][kind] = {
+            "what": REALIZATION_SETS[kind][0],
+            "bound": {f"{s:g}": bound[s] for s in times},
+            "methods": table,
+            "phases": [job[1] for job in jobs[kind]],
+            "grid_offsets": [job[2] for job in jobs[kind]],
+            "errors": {m: [r[m] for r in rows] for m in methods},  # realization -> error at each time
+        }
+    return out
+
+
+def realizations_rich_tables(r: dict):
+    from rich.table import Table
+
+    tabs = []
+    for body in r["sets"].values():
+        tab = Table(title=f"RMS over {r['n']} realizations ({body['what']}; seed {r['seed']}): x bound, +- 1 SE")
+        tab.add_column("method")
+        for s in body["bound"]:
+            tab.add_column(f"@ {s} s")
+        tab.add_row("bound (rel. omega)", *(f"{v:.2g}" for v in body["bound"].values()))
+        for m, row in body["methods"].items():
+            tab.add_row(m, *(f"{c['ratio']:.3g} +- {c['ratio_se']:.2g}" for c in row.values()))
+        tabs.append(tab)
+    return tabs
+
+
 def accuracy_rich_table(title: str, acc: dict):
-    """One method per row: times to each threshold, errors at each time, and the ratio to the CRB if given."""
+    """One method per row: times to each threshold and errors at each time (one realization)."""
     from rich.table import Table
 
     tab = Table(title=title)
@@ -341,11 +460,8 @@ def accuracy_rich_table(title: str, acc: dict):
         tab.add_column(f"t to {th} (s)")
     for s in first["error_at"]:
         tab.add_column(f"err @ {s} s")
-    for s in first.get("ratio_to_crb", {}):
-        tab.add_column(f"/CRB @ {s} s")
     for m, row in acc.items():
         cells = [fmt(v) for v in row["time_to"].values()] + [fmt(v) for v in row["error_at"].values()]
-        cells += [f"{v:.3g}" for v in row.get("ratio_to_crb", {}).values()]
         tab.add_row(m, *cells)
     return tab
 
@@ -424,6 +540,9 @@ def print_tables(r):
     for m, row in r["cost_per_sample_encoder"].items():
         tab.add_row(m, f"{row['median_us']:.1f}", f"{row['p99_us']:.1f}")
     con.print(tab)
+    if "realizations" in r:
+        for tab in realizations_rich_tables(r["realizations"]):
+            con.print(tab)
 
 
 def main(argv=None) -> int:
@@ -436,6 +555,10 @@ def main(argv=None) -> int:
         help="comma-separated estimators to compare: any registered in avc_ros.estimators (a plug-in's too) and "
         f"algebraic_restart (default: {','.join(METHODS)})",
     )
+    ap.add_argument("--realizations", type=int, default=100, metavar="N",
+                    help="realizations of the bound comparison per set (default 100; 0 = none)")  # fmt: skip
+    ap.add_argument("--seed", type=int, default=1, help="seed of the realizations (default 1)")
+    ap.add_argument("--workers", type=int, default=2, help="processes for the realizations (default 2)")
     a = ap.parse_args(argv)
     from avc_ros.core.estimator import available
 
@@ -447,7 +570,8 @@ def main(argv=None) -> int:
               f"(registered: {', '.join(sorted(known))})", file=sys.stderr)  # fmt: skip
         return 2
     t0 = time.perf_counter()
-    run(short=a.short, figures=not a.no_figures, methods=methods)
+    run(short=a.short, figures=not a.no_figures, methods=methods, n_realizations=a.realizations, seed=a.seed,
+        workers=a.workers)  # fmt: skip
     print(f"wall time {time.perf_counter() - t0:.1f} s; results in {RESULTS}")
     return 0
 

@@ -168,6 +168,19 @@ def test_bench_tables_on_a_short_run(tmp_path):
         assert all(row.get("finite", True) for row in rows.values())
     for m, c in r["cost_per_sample_encoder"].items():
         assert c["median_us"] > 0, m
+    # the bound comparison: RMS over realizations (3 in a short run), recomputed from the errors it stored
+    real = r["realizations"]
+    assert set(real["sets"]) == {"white", "grid"} and real["n"] == 3
+    assert all(g == 0.0 for g in real["sets"]["white"]["grid_offsets"])
+    assert all(-0.5 <= g <= 0.5 for g in real["sets"]["grid"]["grid_offsets"])
+    for body in real["sets"].values():
+        for m, row in body["methods"].items():
+            errors = np.array(body["errors"][m])
+            for j, (s, cell) in enumerate(row.items()):
+                rms = float(np.sqrt(np.mean(errors[:, j] ** 2)))
+                assert cell["rms"] == pytest.approx(rms, rel=1e-12)
+                assert cell["ratio"] == pytest.approx(rms / body["bound"][s], rel=1e-12)
+                assert body["bound"][s] > 0
 
 
 def test_the_bench_compares_the_methods_it_is_given(tmp_path, capsys, monkeypatch):
