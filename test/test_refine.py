@@ -151,7 +151,9 @@ def test_the_refit_at_1_s_brings_the_encoder_case_the_filter_misses_near_the_bou
     polish ends 1.1e-4 off, above the target of 1e-4; the polish run again on the whole second (refit_time), to
     which the filter's mean moves, is 1.6e-5 off (the bound of bench/encoder_bound.py there: 1.5e-5). The case is
     that of the feed-forward switched on at once (feedforward_ramp = 0); with the default ramp the filter alone
-    is 9.6e-5 off here and the refit 3.1e-6."""
+    is 9.6e-5 off here and the refit 3.1e-6. The refit here fits no constant forces (``polish_constant_forces``
+    false): with the count grid centred at rest there is no offset for them to take, and the two extra unknowns
+    cost (7.7e-5 with them); on an encoder reset at rest they are what holds the refit (the next test)."""
     import robustness_bench as rb
 
     from avc_ros.core import scenario as sc
@@ -165,7 +167,7 @@ def test_the_refit_at_1_s_brings_the_encoder_case_the_filter_misses_near_the_bou
         variant = {
             "law": "robust",
             "method": "algebraic_ekf",
-            "estimator": {"refit_time": refit},
+            "estimator": {"refit_time": refit, "polish_constant_forces": False},
             "controller": {"feedforward_ramp": 0.0},
         }
         est, ctrl = rb.build_loop({"variant": variant}, P)
@@ -178,6 +180,60 @@ def test_the_refit_at_1_s_brings_the_encoder_case_the_filter_misses_near_the_bou
     assert counters[1.0]["polishes"] == counters[0.0]["polishes"] == 1
     assert errors[1.0] <= 1e-4 < errors[0.0]
     assert errors[1.0] < errors[0.0] / 3.0
+
+
+@pytest.mark.parametrize("offset", [-0.4, 0.3])
+def test_the_fits_constant_forces_recover_an_encoders_grid_offset_to_a_tenth_of_a_count(offset):
+    """Both positions read through encoders whose count grid sits ``offset`` counts off the rest position (each reads
+    round(x c + offset) / c): on average offset q too high. On the linear plant a static shift b of both positions
+    is the constant forces d1 = (k1 + k2) b1 - k2 b2 = k1 b and d2 = k2 (b2 - b1) = 0, so the fit's forces must give
+    b = d1 / k1 = offset q, to a tenth of a count, and d2 / k2 within a tenth of a count of zero; omega stays within
+    5 sigma of its own standard error, where the fit without the forces is off by more than that."""
+    from avc_ros.core.measurement import Sensor
+
+    plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 12.0, 0.9))
+    sensor = Sensor(H, counts_per_meter=1.0 / Q, grid_offset=offset)
+    n = int(round(1.0 / H)) + 1
+    x1, x2 = np.empty(n), np.empty(n)
+    for k in range(n):
+        x1[k], _, x2[k], _ = sensor.measure(*plant.state)
+        if k < n - 1:
+            plant.step(0.0, H)
+    u = np.zeros(n - 1)
+    res = output_error_polish(P, H, x1, x2, u, 12.0 * 1.002, SIGMA, constant_forces=True)
+    d1, d2 = res.forces
+    assert d1 / P.k1 / Q == pytest.approx(offset, abs=0.1)
+    assert abs(d2 / P.k2 / Q) < 0.1
+    std = math.sqrt(res.covariance[6, 6])
+    assert abs(res.omega - 12.0) < 5.0 * std
+    plain = output_error_polish(P, H, x1, x2, u, 12.0 * 1.002, SIGMA)
+    assert plain.forces is None and abs(plain.omega - 12.0) > 5.0 * std
+
+
+def test_the_refit_holds_on_an_encoder_reset_at_rest():
+    """The same worst case, with the default ramp and the count grid 0.4 counts off the rest position (an encoder
+    reset with the cart at rest): the default refit, which fits the constant forces, is within 2.5x the bound on the
+    case at 1 s (bench/encoder_bound.py: 1.36e-5; measured 2.1e-5); without them the refit is more than 10x off
+    (7.2e-4)."""
+    BOUND = 1.36e-5
+    import robustness_bench as rb
+
+    from avc_ros.core import scenario as sc
+    from avc_ros.core.simulation import simulate_closed_loop
+    from avc_ros.core.trajectory import BezierTrajectory
+
+    plant = {**rb.PLANT_DEFAULTS, **rb.NOMINAL, "encoder_counts_per_meter": 226630.0, "velocity_from_positions": True}
+    plant.update(disturbance_frequency=8.0, disturbance_phase=math.pi / 3, encoder_grid_offset=0.4)
+    errors = {}
+    for forces in (True, False):
+        variant = {"law": "robust", "method": "algebraic_ekf", "estimator": {"polish_constant_forces": forces}}
+        est, ctrl = rb.build_loop({"variant": variant}, P)
+        traj = BezierTrajectory(0.01, 5.0, 10.0)
+        res = simulate_closed_loop(sc.build_plant(plant), sc.build_sensor(plant), est, ctrl, traj, H, 1.05)
+        t, omega = res.series["t"], res.series["omega_e"]
+        errors[forces] = abs(omega[np.searchsorted(t, 1.0)] - 8.0) / 8.0
+        assert est.counters["refits"] == 1
+    assert errors[True] <= 2.5 * BOUND < 10 * BOUND < errors[False]
 
 
 def test_a_model_the_positions_refute_falls_back_to_the_model_free_refinement_exactly():

@@ -123,12 +123,14 @@ def _powers(ad: np.ndarray, n: int, block: int = 32) -> np.ndarray:
     return out[:n]
 
 
-def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0, extra=None):
+def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0, extra=None, constant_forces=False):
     """Responses of the augmented plant to its six unit initial states, to a unit force over each interval whose
-    force is not known (NaN in ``u``), and to the known forces (and the linearisation's constant) from rest.
+    force is not known (NaN in ``u``), with ``constant_forces`` to a unit constant force on m1 and one on m2 from
+    the first sample on, and to the known forces (and the linearisation's constant) from rest.
 
-    Returns (g, z_end): g (n, 2, 7 + m) the positions (x1, x2) at every sample for each column (six initial
-    states, m unknown forces, the known response last), z_end (6, 7 + m) the state at the last sample. ``u[k]``
+    Returns (g, z_end): g (n, 2, 7 + m + c) the positions (x1, x2) at every sample for each column (six initial
+    states, m unknown forces, c = 2 constant forces or 0, the known response last), z_end (6, 7 + m + c) the state
+    at the last sample. ``u[k]``
     is held over [t_k, t_k+1]; there are n = len(u) + 1 samples. ``extra`` (optional): two more known forces
     (N) on m1 and on m2 over each interval, in the known response (:func:`tangent_remainders`). The state
     responses are the powers of the discrete transition (:func:`_powers`), the forced ones their convolution
@@ -145,8 +147,9 @@ def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0, extra=None):
     m = len(unknown)
     known = np.where(np.isfinite(u), u, 0.0)
     pw = _powers(ad, n)
-    imp = pw @ bd  # (n, 6, 2): Ad^k times the input columns (u, the constant)
-    g = np.zeros((n, 2, 7 + m))
+    imp = pw @ bd  # (n, 6, 4): Ad^k times the input columns (u, the constant, a force on m1, on m2)
+    nc = 2 if constant_forces else 0
+    g = np.zeros((n, 2, 7 + m + nc))
     g[:, :, :6] = pw[:, 0:3:2, :]
     for i, row in enumerate((0, 2)):
         # position at k from the forces held over [j, j+1], j < k: sum_j Ad^(k-1-j) b u_j
@@ -157,27 +160,34 @@ def _responses(model, h, u, omega, x1_bar=0.0, r_bar=0.0, extra=None):
     if m:
         lag = np.arange(n)[:, None] - 1 - unknown[None, :]  # (n, m): k - 1 - j
         after = lag >= 0
-        g[:, :, 6:-1] = np.where(after[:, None, :], imp[np.maximum(lag, 0), 0:3:2, 0].transpose(0, 2, 1), 0.0)
-    z_end = np.zeros((6, 7 + m))
+        g[:, :, 6 : 6 + m] = np.where(after[:, None, :], imp[np.maximum(lag, 0), 0:3:2, 0].transpose(0, 2, 1), 0.0)
+    for j in range(nc):  # a unit force on m1 (j = 0) or m2 held from t_0: position at k, sum_{i<k} Ad^i f
+        g[1:, :, 6 + m + j] = np.cumsum(imp[: n - 1, 0:3:2, 2 + j], axis=0)
+    z_end = np.zeros((6, 7 + m + nc))
     z_end[:, :6] = pw[n - 1]
+    for j in range(nc):
+        z_end[:, 6 + m + j] = imp[: n - 1, :, 2 + j].sum(axis=0)
     z_end[:, -1] = imp[n - 2 :: -1, :, 0].T @ known + imp[: n - 1, :, 1].sum(axis=0) if n > 1 else 0.0
     if extra is not None and n > 1:
         z_end[:, -1] += imp[n - 2 :: -1, :, 2].T @ extra[0] + imp[n - 2 :: -1, :, 3].T @ extra[1]
     if m:
-        z_end[:, 6:-1] = imp[n - 2 - unknown, :, 0].T
+        z_end[:, 6 : 6 + m] = imp[n - 2 - unknown, :, 0].T
     return g, z_end
 
 
 @dataclass(frozen=True)
 class PolishResult:
     """What :func:`output_error_polish` found: omega (rad/s), the state (x1, v1, x2, v2, p, q) and the covariance
-    of (state, omega) at the last sample, the residual rms (m) and the evaluations it took."""
+    of (state, omega) at the last sample (7 x 7; with the constant forces, 9 x 9 of (state, omega, d1, d2), the
+    filter's :data:`STATE` order), the residual rms (m), the evaluations it took and the constant forces (d1, d2)
+    on m1, m2 (N; None when they were not fitted)."""
 
     omega: float
     state: np.ndarray
     covariance: np.ndarray
     rms: float
     evaluations: int
+    forces: tuple[float, float] | None = None
 
 
 def output_error_polish(
@@ -193,6 +203,7 @@ def output_error_polish(
     iterations: int = 8,
     present=None,
     remainders: bool = True,
+    constant_forces: bool = False,
 ) -> PolishResult | None:
     """Output-error fit of (omega, x1(0), v1(0), x2(0), v2(0), p(0), q(0)) to measured positions (module docstring).
 
@@ -203,8 +214,11 @@ def output_error_polish(
     positions' noise standard deviation (for an encoder q / sqrt(12)); the covariance uses the larger of sigma^2
     and the residual variance. ``present`` (bool per sample, optional) marks the samples that arrived: the others'
     positions are ignored (their forces must still be given). ``remainders``: what the springs' tangents leave out
-    enters as known forces (:func:`tangent_remainders`; False: the tangent model alone). Returns None when the data
-    cannot carry a fit (too short, singular, not finite).
+    enters as known forces (:func:`tangent_remainders`; False: the tangent model alone). ``constant_forces``: a
+    constant force on each cart from the first sample on is two more unknowns (the filter's d1, d2). With the
+    initial state free they hold any constant offset of the measured positions too (an encoder's count grid
+    against the rest position: a static shift b of (x1, x2) is the forces d1 = (k1 + k2) b1 - k2 b2, d2 = k2 (b2 -
+    b1) on the linear plant). Returns None when the data cannot carry a fit (too short, singular, not finite).
     """
     x1 = np.asarray(x1, dtype=float)
     x2 = np.asarray(x2, dtype=float)
@@ -225,7 +239,7 @@ def output_error_polish(
     def fit(omega):
         nonlocal evaluations
         evaluations += 1
-        g, z_end = _responses(model, h, u, omega, x1_bar, r_bar, extra)
+        g, z_end = _responses(model, h, u, omega, x1_bar, r_bar, extra, constant_forces)
         g = g.reshape(-1, g.shape[-1])[rows]
         gl = g[:, :-1]
         scale = np.sqrt(np.sum(gl * gl, axis=0))
@@ -269,15 +283,19 @@ def output_error_polish(
     except np.linalg.LinAlgError:
         return None
     state = z_end @ full
-    sens = np.zeros((7, jac.shape[1]))  # d(x1, v1, x2, v2, p, q, omega at the end)/d(omega, theta)
+    nc = 2 if constant_forces else 0
+    sens = np.zeros((7 + nc, jac.shape[1]))  # d(x1, v1, x2, v2, p, q, omega at the end[, d1, d2])/d(omega, theta)
     sens[:6, 0] = ((zp - zm) @ full) / (2.0 * dw)
     sens[:6, 1:] = z_end[:, :-1]
     sens[6, 0] = 1.0
+    for j in range(nc):  # the constant forces are the last of theta
+        sens[7 + j, jac.shape[1] - nc + j] = 1.0
     p_end = sens @ cov @ sens.T
     p_end = 0.5 * (p_end + p_end.T)
     if not (np.all(np.isfinite(state)) and np.all(np.isfinite(p_end)) and math.isfinite(w)):
         return None
-    return PolishResult(w, state, p_end, math.sqrt(rss / len(meas)), evaluations)
+    forces = (float(theta[-2]), float(theta[-1])) if constant_forces else None
+    return PolishResult(w, state, p_end, math.sqrt(rss / len(meas)), evaluations, forces)
 
 
 @kernel
@@ -466,21 +484,28 @@ class HarmonicPlantEKF:
         """The process noise per sample (9 x 9, diagonal)."""
         return np.diag(self._q_diag)
 
-    def start(self, state, omega, covariance) -> None:
+    def start(self, state, omega, covariance, forces=None) -> None:
         """Start from (x1, v1, x2, v2, p, q), omega and the 7 x 7 covariance of (state, omega); the constant forces
-        d1, d2 from 0 with the standard deviation ``bias_std``."""
-        self.z = np.array([*map(float, state), float(omega), 0.0, 0.0])
+        d1, d2 from 0 with the standard deviation ``bias_std``, or from ``forces`` (N) with a 9 x 9 covariance of
+        (state, omega, d1, d2) (a polish that fitted them)."""
+        d1, d2 = (0.0, 0.0) if forces is None else map(float, forces)
+        self.z = np.array([*map(float, state), float(omega), d1, d2])
         self.p = np.zeros((N, N))
-        self.p[:7, :7] = covariance
-        self.p[7, 7] = self.p[8, 8] = self.bias_var
+        cov = np.asarray(covariance)
+        self.p[: len(cov), : len(cov)] = cov
+        if len(cov) < N:
+            self.p[7, 7] = self.p[8, 8] = self.bias_var
         self._p_finite = bool(np.all(np.isfinite(self.p)))
         self._z_sum = float(self.z.sum())
         self._count = 0
 
-    def move_mean(self, state, omega) -> None:
-        """Replace (x1, v1, x2, v2, p, q) and omega of the mean; the covariance and d1, d2 stay."""
+    def move_mean(self, state, omega, forces=None) -> None:
+        """Replace (x1, v1, x2, v2, p, q) and omega of the mean, and d1, d2 if ``forces`` (N) are given (the state
+        of a fit that had them holds only with them); the covariance stays."""
         self.z[:6] = [float(v) for v in state]
         self.z[6] = float(omega)
+        if forces is not None:
+            self.z[7:9] = [float(v) for v in forces]
         self._z_sum = float(self.z.sum())
 
     def predict(self, u: float, force_std: float = 0.0) -> None:
@@ -569,6 +594,13 @@ REFINE_PARAMS: dict[str, Param] = {
     "polish_inflation": Param(
         4.0, "factor on the polish's covariance when the filter starts from it (the fit is linearised)", "positive"
     ),
+    "polish_constant_forces": Param(
+        True,
+        "the refit (refit_time) also fits a constant force on each cart, the filter's d1, d2, which it then takes "
+        "with the state: with the initial state they hold a constant offset of the measured positions, e.g. an "
+        "encoder's count grid against the rest position (closed loop, grid random: omega at 1 s 22x -> 1.3x the "
+        "bound); the polish at the latch does not (two more unknowns in 0.3 s cost it 6x)",
+    ),
     "refit_time": Param(
         1.0,
         "s: once the buffer holds this long a stretch since acquisition began (or since a change), the polish runs "
@@ -600,6 +632,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.nis_gain = 1.0 - math.exp(-float(sample_period) / float(get("innovation_window")))
         self.inflation = float(get("polish_inflation"))
         self.unknown_force_std = float(get("unknown_force_std"))
+        self.constant_forces = bool(get("polish_constant_forces"))
         self.ekf = HarmonicPlantEKF(
             model,
             sample_period,
@@ -631,6 +664,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self.refits = 0
         self._refit_due = False  # the buffer keeps filling after the latch until the refit has run
         self._was_filtering = False  # the filter ran when the last change was detected
+        self._stash = None  # (buffer, refit due) when the last change was detected, until it is judged
 
     def update(self, t: float, state: CartState, applied: float | None = None) -> None:
         known = applied is not None and math.isfinite(applied)
@@ -666,6 +700,9 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
                 self._start_filter(t)
         elif self._acquiring and not acquiring:  # a change: identify afresh from this sample on
             self._was_filtering = self._filtering
+            # kept until the re-acquisition is judged: a change the gate refuses resumes the filter, whose refit
+            # still needs the samples since acquisition began
+            self._stash = (self._buf, self._refit_due) if self._filtering else None
             self._filtering = False
             self._refit_due = False
             self._buf = [(state.x1, state.x2, u)]
@@ -674,7 +711,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         if self._filtering:
             self._publish(t)
 
-    def _fit_buffer(self) -> PolishResult | None:
+    def _fit_buffer(self, constant_forces: bool = False) -> PolishResult | None:
         """The polish on the buffered samples from the current omega (None: too few samples, or no fit)."""
         data = np.array(self._buf)
         present = np.isfinite(data[:, 0]) if len(data) else np.zeros(0, dtype=bool)
@@ -695,6 +732,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             self.omega_min,
             self.omega_max,
             present=present,
+            constant_forces=constant_forces,
         )
         if res is None or not self.omega_min <= res.omega <= self.omega_max:
             return None
@@ -706,36 +744,46 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         Up to about 1 s, while the loop still moves x1 across many counts, both positions' quantization is
         close to white (bench/encoder_bound.py), and the fit on all the samples is near the bound; the filter,
         which weighs x1 as a bias (``ekf_x1_noise_factor``) and forgets through its random walks, is not. Only
-        the mean is replaced (the state and omega at the newest sample): the filter keeps its covariance, which
-        holds the same samples' information, and its constant forces. Restarting it from the fit's covariance
-        instead lost that structure (uncontrolled plant, encoders: omega at 5 s 4.1e-6 against 4.2e-7)."""
+        the mean is replaced (the state and omega at the newest sample, and with ``polish_constant_forces`` the
+        constant forces d1, d2 the fit had: its state holds only with them): the filter keeps its covariance,
+        which holds the same samples' information. Restarting it from the fit's covariance instead lost that
+        structure (uncontrolled plant, encoders: omega at 5 s 4.1e-6 against 4.2e-7). The constant forces are what
+        makes the refit hold on a real encoder: with its count grid at a random offset against the rest position
+        the positions carry a constant error of up to half a count, and a fit without them was 22x the bound at
+        1 s (closed loop, bench/encoder_bound.py --grid random, development seed 1), with them 1.3x."""
         self._refit_due = False
-        res = self._fit_buffer() if self._filtering else None
+        res = self._fit_buffer(self.constant_forces) if self._filtering else None
         self._buf = []
         if res is None or res.rms > self.gate * self.sigma:
             return
         self.refits += 1
         self.polish_rms = res.rms
-        self.ekf.move_mean(res.state, res.omega)
+        self.ekf.move_mean(res.state, res.omega, res.forces)
 
     def _resume_filter(self, t: float) -> None:
         """A re-acquisition the confidence gate refused (no change after all): the filter, stopped at the detection,
         takes the samples buffered since then and runs on as before (no new polish on those few samples: at F0 =
         0.5 N with encoders, 0.15 s of them moved omega from 12.0 to 14.9 rad/s)."""
         ekf, u = self.ekf, self._u_last
-        for x1, x2, f in self._buf[1:]:  # (the first is the detection's sample, which the filter had)
+        since = self._buf
+        for x1, x2, f in since[1:]:  # (the first is the detection's sample, which the filter had)
             if not math.isfinite(x1):
                 ekf.predict(u, self.unknown_force_std)
                 continue
             known = math.isfinite(f)
             u = f if known else u
             ekf.step(u, x1, x2, 0.0 if known else self.unknown_force_std)
-        self._buf = []
-        self._refit_due = False
+        self._buf, self._refit_due = [], False
+        if self._stash is not None and self._stash[1]:  # the refit still due: on every sample since acquisition
+            # (the stash ends with the detection's sample, the first of the buffer since)
+            older, _ = self._stash
+            self._buf, self._refit_due = (older + since[1:])[-self._buffer_max :], True
+        self._stash = None
         self._filtering = True
         self._publish(t)
 
     def _start_filter(self, t: float) -> None:
+        self._stash = None
         res = self._fit_buffer()
         # a refit later only if this one had less than refit_time of samples (the buffer keeps filling until then)
         self._refit_due = self._refit_samples > len(self._buf)
@@ -754,7 +802,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             self._buf = []
         self.nis = 2.0
         self.polishes += 1
-        self.ekf.start(res.state, res.omega, self.inflation * res.covariance)
+        self.ekf.start(res.state, res.omega, self.inflation * res.covariance, res.forces)
         self._filtering = True
         self._publish(t)
 
@@ -797,4 +845,5 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
         self._filtering = False
         self._refit_due = False
         self._buf = []
+        self._stash = None
         super().restart()
