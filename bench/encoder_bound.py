@@ -68,11 +68,31 @@ CHANNELS = {
 }
 
 
-def cases(quick: bool) -> list[dict]:
+def cases(quick: bool, grid: str = "random", seed: int = 1) -> list[dict]:
+    """omega 8 / 12 / 16 rad/s x 12 phases (every 3rd with ``quick``), F0 = 2 N; ``grid``: the encoders' count grid
+    offset (``encoder_grid_offset``) ``centred`` (0, the rest position at the middle of a count) or ``random``
+    (uniform over a count, drawn from ``seed``: an encoder reset with the cart at rest)."""
     phases = [i * 2 * math.pi / 12 for i in range(12)]
     if quick:
         phases = phases[::3]
-    return [{"omega": w, "phase": ph, "amplitude": 2.0} for w in (8.0, 12.0, 16.0) for ph in phases]
+    out = [{"omega": w, "phase": ph, "amplitude": 2.0} for w in (8.0, 12.0, 16.0) for ph in phases]
+    rng = np.random.default_rng(seed)
+    for c in out:
+        c["grid_offset"] = float(rng.uniform(-0.5, 0.5)) if grid == "random" else 0.0
+    return out
+
+
+def rms_over_cases(results, t: float, channel: str = "conservative", omegas=None) -> dict:
+    """RMS over the cases (each omega's phases, or all) of the achieved relative omega error at ``t`` against the
+    RMS of the cases' bounds (``channel``), with the Monte-Carlo standard error of the achieved RMS (delta method):
+    the bound holds case by case, so an unbiased estimator's mean square error is at least the mean squared bound."""
+    key = f"{t:g}"
+    sel = [r for r in results if omegas is None or r["case"]["omega"] in omegas]
+    err = np.array([r["achieved"][key]["omega"] for r in sel])
+    bound = math.sqrt(float(np.mean([r["bound"][channel][key]["omega"] ** 2 for r in sel])))
+    rms = math.sqrt(float(np.mean(err**2)))
+    se = float(np.std(err**2, ddof=1)) / math.sqrt(len(sel)) / (2.0 * rms) if len(sel) > 1 and rms > 0 else math.nan
+    return {"n": len(sel), "rms": rms, "rms_se": se, "bound_rms": bound, "ratio": rms / bound, "ratio_se": se / bound}
 
 
 def quantization_check(e: np.ndarray, x: np.ndarray, omega: float, h: float) -> dict:
@@ -131,6 +151,7 @@ def run_case(c: dict, variant: str = "default") -> dict:
         "disturbance_frequency": w,
         "disturbance_phase": ph,
         "disturbance_amplitude": amp,
+        "encoder_grid_offset": c.get("grid_offset", 0.0),
     }
     model = TwoDofParameters(**rb.NOMINAL)
     plant, sensor = sc.build_plant(plant_sec), sc.build_sensor(plant_sec)
@@ -259,9 +280,17 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="every 3rd phase (12 cases instead of 36)")
     ap.add_argument("--variant", default="default", help=f"of {', '.join(rb.VARIANTS)}")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--grid",
+        choices=("random", "centred"),
+        default="random",
+        help="the encoders' count grid against the rest position: random per case (an encoder reset at rest, "
+        "the default) or centred (the rest position at the middle of a count)",
+    )
+    ap.add_argument("--seed", type=int, default=1, help="seed of the random grid offsets (default 1)")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "encoder_bound.json"))
     args = ap.parse_args(argv)
-    cs = cases(args.quick)
+    cs = cases(args.quick, args.grid, args.seed)
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=min(2, args.workers)) as pool:
         results = list(pool.map(run_case, cs, [args.variant] * len(cs)))
@@ -303,6 +332,19 @@ def main(argv=None) -> int:
             f"{d['periodogram_at_omega_over_mean']['max']:.2g}  counts {d['distinct_counts']['min']}/"
             f"{d['distinct_counts']['max']}"
         )
+    rms = {
+        f"{t:g}": {
+            label: rms_over_cases(results, t, omegas=om)
+            for label, om in (("all", None), *((f"omega {w:g}", (w,)) for w in (8.0, 12.0, 16.0)))
+        }
+        for t in WINDOWS
+    }
+    print(f"\nomega: RMS over the cases (grid {args.grid}) of the achieved error against the RMS bound (x1<=1s+x2):")
+    print(f"{'window':8s}" + "".join(f"{label:>24s}" for label in rms[f"{WINDOWS[0]:g}"]))
+    for key, row in rms.items():
+        print(
+            f"{key + ' s':8s}" + "".join(f"{c['ratio']:.3g} +- {c['ratio_se']:.2g} x".rjust(24) for c in row.values())
+        )
     print(f"replay of x1 against the log: max |diff| {max(r['replay_x1_max_abs_diff_m'] for r in results):.1e} m")
     print(f"{len(cs)} cases in {wall:.0f} s")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -310,6 +352,9 @@ def main(argv=None) -> int:
         json.dump(
             {
                 "variant": args.variant,
+                "grid": args.grid,
+                "seed": args.seed,
+                "omega_rms_over_cases": rms,
                 "q_m": Q,
                 "sigma_m": SIGMA,
                 "sample_period_s": rb.H,
