@@ -10,7 +10,7 @@ OUT    ?= results/demo
 # DDS discovery stays on this machine unless the user chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: demo sim test test-fast test-stress lint bench bench-graph bench-montecarlo bench-recording bench-udp msd clean
+.PHONY: demo sim chapter test test-fast test-stress lint bench bench-graph bench-montecarlo bench-recording bench-udp msd clean
 
 $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ demo: $(STAMP)
 
 sim: $(STAMP)
 	$(VENV)/bin/avc sim --params-file config/avc.yaml --out results/sim
+
+# the chapter's own scheme (its identifier alone, eq. 23), to reproduce section 6 and Fig. 4 exactly
+chapter: $(STAMP)
+	$(VENV)/bin/avc sim --params-file config/chapter.yaml --out results/chapter
 
 msd: $(STAMP)
 	$(VENV)/bin/avc identify-msd --params-file config/avc.yaml --out $(OUT)/msd

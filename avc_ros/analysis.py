@@ -241,9 +241,20 @@ def _parameter_value(v):
     return value.tolist() if hasattr(value, "tolist") else list(value) if isinstance(value, (list, tuple)) else value
 
 
+#: The plug-in selectors a recording made before they were stored ran with: the defaults of that time, the
+#: chapter's scheme (the robust path became the default later; a recording now stores every selector).
+LEGACY_SELECTORS = {"identifier_node": {"method": "algebraic"}, "controller_node": {"scheme": "chapter"}}
+
+
 def config_of(rec: bag.Recording):
-    """The run's Config from the parameters stored in the bag (defaults when it has none)."""
+    """The run's Config from the parameters stored in the bag (defaults when it has none). A stored node section
+    without its plug-in selector is from a recording that predates them: :data:`LEGACY_SELECTORS`."""
     stored = rec.parameters() or {}
+    if isinstance(stored, dict):
+        stored = {
+            section: ({**LEGACY_SELECTORS.get(section, {}), **values} if isinstance(values, dict) else values)
+            for section, values in stored.items()
+        }
     cfg = Config(str(rec.mcap_file))
     where = f"{rec.mcap_file} (stored parameters)"
     try:

@@ -187,8 +187,10 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **_graph(),
         **_sample_period(),
         "method": Param(
-            "algebraic",
-            "disturbance estimator: algebraic (section 4, the chapter's) or one registered in avc_ros.estimators",
+            "algebraic_ekf",
+            "disturbance estimator: algebraic_ekf (the default: the chapter's identifier to acquire, then an "
+            "output-error fit and a Kalman filter with the force known), algebraic (section 4, the chapter's alone: "
+            "config/chapter.yaml) or one registered in avc_ros.estimators",
         ),
         "niceness": Param(
             5,
@@ -205,11 +207,11 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **_force_limit(),
         **_actuation_delay(),
         "scheme": Param(
-            "chapter",
-            "control law: chapter (eq. 23, certainty equivalence with the latched estimate), robust "
-            "(disturbance observers on both carts, velocities from positions; issue 11), excitation (the "
-            "identification signal of avc identify-plant: no tracking, no feed-forward) or one registered in "
-            "avc_ros.control_laws",
+            "robust",
+            "control law: robust (the default: disturbance observers on both carts, velocities from positions, a "
+            "resonant refinement; issue 11), chapter (eq. 23, certainty equivalence with the latched estimate: "
+            "config/chapter.yaml), excitation (the identification signal of avc identify-plant: no tracking, no "
+            "feed-forward) or one registered in avc_ros.control_laws",
         ),
         "zeta": Param(0.7071, "damping ratio of the tracking-error poles, section 6", "positive"),
         "omega_n": Param(10.0, "natural frequency of the tracking-error poles (rad/s), section 6", "positive"),

@@ -1,6 +1,9 @@
 # avc_ros parameters, ROS 2 parameter-file format (ros2 run ... --ros-args --params-file config/avc.yaml).
 # The same file drives the offline tools: avc sim --params-file config/avc.yaml.
-# Units are SI throughout. Defaults reproduce the chapter: Table 1 and section 6.
+# Units are SI throughout. The plant and the scenario are the chapter's (Table 1 and section 6); the
+# estimator and the control law are the robust path (identifier_node.method: algebraic_ekf,
+# controller_node.scheme: robust), which holds on real encoders and on plants the model gets wrong. The
+# chapter's own scheme, to reproduce its figures exactly, is config/chapter.yaml (make chapter).
 
 # Shared by every node: the plant model of Table 1 (the plant simulates it, the
 # identifier and the controller assume it). Override one node's copy in its own
@@ -64,6 +67,7 @@
 
 /**/identifier_node:
   ros__parameters:
+    method: algebraic_ekf     # the chapter's identifier acquires; an output-error fit and a Kalman filter refine
     form: position            # position (positions only) | velocity (the chapter's eq. 18)
     estimator: least_squares  # least_squares over the window | pointwise (eq. 19 at the newest sample)
     weight_power: 5           # n = N of eq. (17); 0 = the form's minimum (4 position, 3 velocity)
@@ -81,6 +85,7 @@
 
 /**/controller_node:
   ros__parameters:
+    scheme: robust            # robust (disturbance observers, resonant refinement) | chapter (eq. 23) | excitation
     zeta: 0.7071              # tracking-error poles (s^2 + 2 zeta wn s + wn^2)^2, section 6
     omega_n: 10.0             # rad/s
     form: state               # state | flat (through eq. 10); identical to rounding

@@ -28,14 +28,15 @@ from avc_ros.scenarios import closed_loop, run_sim
 
 CONFIG = ROOT / "config" / "avc.yaml"
 DELAY = ["/**.actuation_delay=1"]
+CHAPTER = ["controller_node.scheme=chapter", "identifier_node.method=algebraic"]  # (config/chapter.yaml's)
 SECTION6 = 20.0  # s: the chapter's section 6 run (the steady window starts 2 s after T2 = 10 s)
 
 
 # -- offline: the compensation is what makes the delay harmless ----------------------------------------------
 def _uncompensated(duration: float) -> dict:
     """Delay 1 in the plant, the chapter's law unaware of it (built from a section with no delay)."""
-    cfg = load_config(CONFIG, DELAY)
-    ctrl = load_config(CONFIG).section("controller_node")
+    cfg = load_config(CONFIG, [*CHAPTER, *DELAY])
+    ctrl = load_config(CONFIG, CHAPTER).section("controller_node")
     r, free = closed_loop(cfg, duration, law=build_law(ctrl, ctrl["sample_period"]))
     return tracking_metrics(r.series, ctrl["reference_end"], free.series["x1"])
 
@@ -45,8 +46,8 @@ def test_the_compensated_delay_attenuates_as_without_delay_and_the_unaware_law_d
     delay and the prediction the same to 0.01 dB (measured: 78.86 against 78.86 dB, 1.506 um both); with the
     delay and the chapter's law unaware of it 69.3 dB and 4.5 um (the feed-forward acts one sample late, a
     0.6 degree phase error at 12 rad/s). Fails if DelayCompensated is removed or predicts from the wrong force."""
-    base, _, _ = run_sim(load_config(CONFIG), SECTION6)
-    comp, result, _ = run_sim(load_config(CONFIG, DELAY), SECTION6)
+    base, _, _ = run_sim(load_config(CONFIG, CHAPTER), SECTION6)
+    comp, result, _ = run_sim(load_config(CONFIG, [*CHAPTER, *DELAY]), SECTION6)
     assert isinstance(result.controller, DelayCompensated)
     bare = _uncompensated(SECTION6)
     assert base["attenuation_db"] == pytest.approx(78.9, abs=0.05)
@@ -104,7 +105,7 @@ def test_the_one_step_prediction_is_the_simulated_plants_next_state_when_the_mod
     not: the test can tell."""
     dist = HarmonicDisturbance(2.0, 12.0, 0.3)
     plant = TwoDofPlant(MODEL, dist, state=(0.02, -0.1, -0.03, 0.2))
-    law = build_law(load_config(None, DELAY).section("controller_node"), H)
+    law = build_law(load_config(None, [*CHAPTER, *DELAY]).section("controller_node"), H)
     assert isinstance(law, DelayCompensated)
     worst = worst_without = 0.0
     for k in range(2000):
@@ -124,7 +125,7 @@ def test_the_compensated_law_is_the_undelayed_law_on_the_next_state():
     """DelayCompensated at sample k equals the chapter's law evaluated at t_{k+1} on the plant's true state
     there (reference and feed-forward at t_{k+1}), when the plant applies the wrapper's previous output (zero
     first) and the estimate is exact."""
-    cfg = load_config(None, DELAY)
+    cfg = load_config(None, [*CHAPTER, *DELAY])
     section = cfg.section("controller_node")
     law = build_law(section, H)
     inner = build_law({**section, "actuation_delay": 0}, H)
@@ -264,7 +265,7 @@ def test_the_lockstep_graph_with_the_delay_equals_the_offline_simulation(tmp_pat
     compensated chapter's law and the delay-tolerant robust one; the force the plant reports over
     [t_k, t_{k+1}] is the command of sample k-1, zero over [t_0, t_1]."""
     duration = 1.0
-    overrides = [*DELAY, *(ROBUST if scheme == "robust" else [])]
+    overrides = [*DELAY, *(ROBUST if scheme == "robust" else CHAPTER)]
     sets = [a for o in overrides for a in ("--set", o)]
     r = avc("run", "--duration", str(duration), "--out", str(tmp_path), *sets, timeout=240)
     assert r.returncode == 0, r.stderr + r.stdout

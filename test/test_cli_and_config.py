@@ -216,3 +216,26 @@ def test_sim_refuses_a_driver_on_its_own_clock_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "driver = 'udp' runs on its own clock" in err[0] and "avc run" in err[0]
     assert not (tmp_path / "udp" / "metrics.json").exists()
+
+
+def test_the_chapters_scheme_is_one_file_away_and_reproduces_section_6():
+    """The default is the robust path (issue 26); config/chapter.yaml selects the chapter's identifier and law and
+    reproduces section 6 as before the switch (exact sensing, 20 s): omega 1e-10 at 50 ms, a steady x1 error of
+    1.51 um and 78.9 dB; the default file gives the robust path's 0.0007 um on the same run."""
+    from avc_ros.scenarios import run_sim
+
+    chapter = load_config(ROOT / "config" / "chapter.yaml")
+    assert chapter.section("controller_node")["scheme"] == "chapter"
+    assert chapter.section("identifier_node")["method"] == "algebraic"
+    m, _, _ = run_sim(chapter, 20.0)
+    assert m["omega_rel_err"]["0.05"] < 2e-10
+    assert m["tracking_err_max_steady_true"] == pytest.approx(1.506e-6, rel=2e-3)
+    assert m["attenuation_db_true"] == pytest.approx(78.86, abs=0.02)
+    default = load_config(ROOT / "config" / "avc.yaml")
+    assert (default.section("controller_node")["scheme"], default.section("identifier_node")["method"]) == (
+        "robust",
+        "algebraic_ekf",
+    )
+    assert load_config(None).section("controller_node")["scheme"] == "robust"
+    r, _, _ = run_sim(default, 20.0)
+    assert r["tracking_err_max_steady_true"] < 1e-8 and r["attenuation_db_true"] > 120.0

@@ -386,6 +386,7 @@ def test_no_disturbance_is_a_valid_outcome_and_latches_no_spurious_omega():
     from avc_ros.scenarios import run_sim
 
     noisy = ["plant_node.position_noise_std=2e-6", "identifier_node.restart_period=0.35"]
+    noisy += ["controller_node.scheme=chapter", "identifier_node.method=algebraic"]  # the chapter's identifier
     for seed in range(3):
         overrides = ["plant_node.disturbance_amplitude=0", f"plant_node.noise_seed={seed}", *noisy]
         _, result, _ = run_sim(load_config(None, overrides), 1.5)

@@ -64,10 +64,10 @@ def test_the_robust_path_in_the_lockstep_graph_matches_the_offline_simulation(tm
 
 @pytest.mark.graph
 def test_the_plants_limits_act_alike_in_the_lockstep_graph_and_offline(tmp_path):
-    """A plant force limit (3 N) and slew limit (2000 N/s) below what the controller asks: ``avc sim`` runs the
+    """A plant force limit (1.5 N) and slew limit (2000 N/s) below what the controller asks: ``avc sim`` runs the
     driver behind the plant node's host loop (issue 25 item 3), so the graph and the offline loop clip and slew
     the same commands and compute the same numbers; the force the plant reports is the limited one."""
-    limits = ["plant_node.force_limit=3.0", "plant_node.slew_limit=2000.0"]
+    limits = ["plant_node.force_limit=1.5", "plant_node.slew_limit=2000.0"]
     duration = 1.0
     r = avc("run", "--duration", str(duration), "--out", str(tmp_path), *(a for s in limits for a in ("--set", s)))
     assert r.returncode == 0, r.stderr + r.stdout
@@ -78,7 +78,7 @@ def test_the_plants_limits_act_alike_in_the_lockstep_graph_and_offline(tmp_path)
     for name in ("x1", "v1", "x2", "v2", "u", "omega_e", "amplitude_e", "phase_e"):
         np.testing.assert_allclose(series[name], o[name], rtol=0, atol=1e-9, err_msg=name)
     applied = series["u_applied"]
-    assert np.nanmax(np.abs(applied)) <= 3.0 and np.nanmax(np.abs(o["u"])) > 3.0
+    assert np.nanmax(np.abs(applied)) <= 1.5 and np.nanmax(np.abs(o["u"])) > 1.5
     assert not leftovers(str(tmp_path))
 
 

@@ -60,16 +60,16 @@ def test_the_selected_driver_is_what_avc_sim_runs(offset_driver):
 
 def test_the_plant_nodes_force_limit_acts_offline():
     """A plant force limit below the controller's clips the commands as the plant node does: the run equals the
-    core plant stepped by hand under the commands clipped to +-3 N, bit for bit, and counts each clipped one."""
-    cfg = load_config(None, ["plant_node.force_limit=3.0"])
+    core plant stepped by hand under the commands clipped to +-1.5 N, bit for bit, and counts each clipped one."""
+    cfg = load_config(None, ["plant_node.force_limit=1.5"])
     metrics, r, _ = run_sim(cfg, 1.5)
     u = r.series["u"]
-    assert np.max(np.abs(u)) > 3.0
-    assert metrics["clipped_commands"] == int(np.sum(np.abs(u[:-1]) > 3.0))  # the last sample's is never written
+    assert np.max(np.abs(u)) > 1.5
+    assert metrics["clipped_commands"] == int(np.sum(np.abs(u[:-1]) > 1.5))  # the last sample's is never written
     plant = cfg.section("plant_node")
     port = DirectPlant(sc.build_plant(plant), sc.build_sensor(plant), plant["sample_period"])
     x1 = []
-    for command in np.clip(u, -3.0, 3.0):
+    for command in np.clip(u, -1.5, 1.5):
         x1.append(port.read()[3])
         port.write(float(command))
     np.testing.assert_array_equal(np.array(x1), r.series["x1_true"])

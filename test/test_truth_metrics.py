@@ -14,6 +14,8 @@ from avc_ros.core.plant import HarmonicDisturbance, TwoDofPlant
 from avc_ros.core.simulation import simulate_closed_loop
 from avc_ros.scenarios import run_sim
 
+#: the chapter's scheme (config/chapter.yaml): these tests score its latched identifier and its law
+CHAPTER = ["controller_node.scheme=chapter", "identifier_node.method=algebraic"]
 ECP = ["plant_node.encoder_counts_per_meter=226630.0", "plant_node.velocity_from_positions=true"]
 STEP = ["plant_node.disturbance_profile=step", "plant_node.disturbance_change_time=12.0"]
 
@@ -36,7 +38,7 @@ def _settle_brute_force(t, err, after, bound):
 
 # -- the schema ------------------------------------------------------------------------------------------
 def test_the_default_disturbance_is_todays_constant_one_bit_for_bit():
-    cfg = load_config(None)
+    cfg = load_config(None, CHAPTER)
     plant = cfg.section("plant_node")
     assert plant["disturbance_profile"] == "constant" and plant["disturbance_second_amplitude"] == 0.0
     assert sc.build_disturbance(plant) == HarmonicDisturbance(2.0, 12.0, 0.0)
@@ -76,7 +78,7 @@ def test_bad_disturbance_parameters_are_one_line_and_status_2(tmp_path, capsys, 
 
 # -- avc sim -----------------------------------------------------------------------------------------------
 def test_sim_with_exact_sensors_reports_the_true_keys_equal_to_the_measured_ones():
-    m, _, _ = run_sim(load_config(None), 20.0)
+    m, _, _ = run_sim(load_config(None, CHAPTER), 20.0)
     assert m["tracking_err_max_steady_true"] == m["tracking_err_max_steady"]
     assert m["tracking_err_rms_steady_true"] == m["tracking_err_rms_steady"]
     assert m["attenuation_db_true"] == m["attenuation_db"]
@@ -103,7 +105,7 @@ def test_frequency_step_scores_the_chapters_latch_against_the_new_frequency():
     """The chapter's identifier latches omega once and never again: after a 12 -> 15 rad/s step its error is
     |12 - 15| / 15 = 0.2, the steady window starts 8 s after the step, and the loop never re-converges
     (issue 11's measurement: mm tracking)."""
-    m, result, _ = run_sim(load_config(None, [*STEP, "plant_node.disturbance_frequency_final=15.0"]), 22.0)
+    m, result, _ = run_sim(load_config(None, [*CHAPTER, *STEP, "plant_node.disturbance_frequency_final=15.0"]), 22.0)
     assert m["omega_rel_err"]["5.0"] < 1e-9  # before the step
     assert m["omega_rel_err"]["end"] == pytest.approx(0.2, abs=1e-9)
     assert m["steady_window_start"] == 20.0
@@ -118,11 +120,13 @@ def test_amplitude_step_and_reconvergence_against_a_brute_force_scan():
     """2 -> 3 N at 12 s: the chapter's latched F0 stays 2 N, so amplitude_rel_err["end"] = |2 - 3| / 3. A case
     that re-converges (no feed-forward, the disturbance switched off at 12 s): the re-convergence times equal a
     plain backwards scan of the true error."""
-    m, result, _ = run_sim(load_config(None, [*STEP, "plant_node.disturbance_amplitude_final=3.0"]), 22.0)
+    m, result, _ = run_sim(load_config(None, [*CHAPTER, *STEP, "plant_node.disturbance_amplitude_final=3.0"]), 22.0)
     assert m["amplitude_rel_err"]["end"] == pytest.approx(1.0 / 3.0, abs=1e-9)
     assert m["omega_rel_err"]["end"] < 1e-9  # the frequency did not change
     # a case that does re-converge: no feed-forward, and the disturbance switched off at 12 s
-    cfg = load_config(None, [*STEP, "plant_node.disturbance_amplitude_final=0.0", "controller_node.feedforward=false"])
+    cfg = load_config(
+        None, [*CHAPTER, *STEP, "plant_node.disturbance_amplitude_final=0.0", "controller_node.feedforward=false"]
+    )
     m, result, _ = run_sim(cfg, 16.0)
     s = result.series
     err = s["x1_true"] - s["reference"]

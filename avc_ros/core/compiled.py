@@ -6,40 +6,90 @@ Python their cost is the interpreter's and numpy's call overhead, not arithmetic
 process started later loads it in milliseconds) and runs at the speed of C with no other change: the same source,
 plain loops over float64 arrays and floats, IEEE arithmetic (no ``fastmath``: no reassociation, no contraction).
 
-Without numba installed (a warning says so at import), or with ``NUMBA_DISABLE_JIT=1`` (numba's own switch), the
-kernels run as the Python they are written in: the same results, to the last bit of the arithmetic (``math``
-functions may differ by an ulp), at interpreted speed: about 2 ms per sample for the robust path with
+Without numba installed (a warning says so at the first kernel call), or with ``NUMBA_DISABLE_JIT=1`` (numba's own
+switch), the kernels run as the Python they are written in: the same results, to the last bit of the arithmetic
+(``math`` functions may differ by an ulp), at interpreted speed: about 2 ms per sample for the robust path with
 ``algebraic_ekf``, too slow for the real-time loop. :data:`COMPILED` says which.
+
+numba itself (0.4 s to import) is imported at the first call of a kernel, not when a module that defines kernels
+is: reading a parameter file, whose schema holds the default estimator's and law's parameters, imports those
+modules, and a command that never runs the loop (``avc analyze``, ``avc bag``) never pays for numba.
 """
 
 from __future__ import annotations
 
+import functools
+import sys
 import warnings
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency; this keeps the package usable without it
-    numba = None
-    warnings.warn(
-        "numba is not installed: avc_ros's per-sample kernels run interpreted, about 2 ms per sample for the robust "
-        "path with algebraic_ekf (the ECP's period is 0.884 ms): offline analysis works, the real-time loop will not "
-        "keep its deadline. pip install numba",
-        RuntimeWarning,
-        stacklevel=2,
-    )
-
-#: The kernels are compiled (numba is installed and not disabled).
-COMPILED = numba is not None and not numba.config.DISABLE_JIT
+_numba = None  # the numba module once imported; False if it is not installed
+_pending: dict[str, list] = {}  # module name -> its kernels not yet handed to numba
 
 
-def kernel(fn):
-    """Compile ``fn`` with numba (``nopython``, cached, releasing the GIL), or return it unchanged without numba.
+def _load():
+    """numba (imported on the first need), or None without it (warned once)."""
+    global _numba
+    if _numba is None:
+        try:
+            import numba
 
-    The compiled function keeps the interpreted one as ``fn.py_func`` (the tests compare the two)."""
+            _numba = numba
+        except ImportError:  # pragma: no cover - numba is a dependency; this keeps the package usable without it
+            _numba = False
+            warnings.warn(
+                "numba is not installed: avc_ros's per-sample kernels run interpreted, about 2 ms per sample for the "
+                "robust path with algebraic_ekf (the ECP's period is 0.884 ms): offline analysis works, the real-time "
+                "loop will not keep its deadline. pip install numba",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+    return _numba or None
+
+
+def __getattr__(name: str):
+    if name == "COMPILED":  # (computed on first use: it needs numba)
+        numba = _load()
+        return numba is not None and not numba.config.DISABLE_JIT
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _dispatcher(fn):
+    numba = _load()
     if numba is None:
-        fn.py_func = fn
         return fn
     compiled = numba.njit(cache=True, nogil=True)(fn)
     if not hasattr(compiled, "py_func"):  # (NUMBA_DISABLE_JIT=1 hands the function back)
         compiled.py_func = fn
     return compiled
+
+
+def _bind(module: str) -> None:
+    """Hand every pending kernel of ``module`` to numba and rebind the module's names to them, all at once: a
+    kernel that calls another is typed by numba against the module's globals, which must be numba functions then
+    (numba compiles each on its first call, with the argument types of that call)."""
+    mod = sys.modules[module]
+    for proxy in _pending.pop(module, ()):
+        proxy._target = _dispatcher(proxy.py_func)
+        if getattr(mod, proxy.py_func.__name__, None) is proxy:
+            setattr(mod, proxy.py_func.__name__, proxy._target)
+
+
+class _Kernel:
+    """A kernel before its first call: the call imports numba, binds the module's kernels and forwards."""
+
+    def __init__(self, fn):
+        functools.update_wrapper(self, fn)
+        self.py_func = fn
+        self._target = None
+        _pending.setdefault(fn.__module__, []).append(self)
+
+    def __call__(self, *args):
+        if self._target is None:
+            _bind(self.py_func.__module__)
+        return self._target(*args)
+
+
+def kernel(fn):
+    """Compile ``fn`` with numba (``nopython``, cached, releasing the GIL) at its first call, or run it as it is
+    without numba. The function keeps the interpreted one as ``fn.py_func`` (the tests compare the two)."""
+    return _Kernel(fn)
