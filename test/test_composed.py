@@ -96,7 +96,7 @@ def test_the_processes_layout_in_lockstep_also_equals_the_offline_simulation(loc
     composed = analysis.load_series(bag.read_recording(out / "bag"))
     procs = analysis.load_series(bag.read_recording(tmp_path / "bag"))
     _, offline, _ = run_sim(load_config(ROOT / "config" / "avc.yaml"), DURATION)
-    for name in ("t", "x1", "v1", "x2", "v2", "u", "f_e", "omega_e"):
+    for name in ("t", "x1", "v1", "x2", "v2", "u", "omega_e", "amplitude_e"):  # (f_e: test_graph says why)
         np.testing.assert_allclose(procs[name], offline.series[name], rtol=0, atol=1e-9, err_msg=name)
         np.testing.assert_allclose(composed[name], offline.series[name], rtol=0, atol=1e-9, err_msg=name)
     assert not leftovers(str(tmp_path))

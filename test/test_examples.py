@@ -64,11 +64,12 @@ def first_reads(sets, n=5):
 plain = first_reads([])
 offset = first_reads(["plant_node.driver=offset_sim", "plant_node.offset_x1=0.001", "plant_node.offset_x2=-0.002"])
 laws = {}
+CHAPTER = ["controller_node.scheme=chapter", "identifier_node.method=algebraic"]  # (config/chapter.yaml's)
 for name, sets in {"chapter": [], "faded0": ["controller_node.scheme=faded_chapter", "controller_node.fade_time=0.0"],
                    "faded": ["controller_node.scheme=faded_chapter"]}.items():
-    _, r, _ = run_sim(load_config(None, sets), 2.0)
+    _, r, _ = run_sim(load_config(None, [*CHAPTER, *sets]), 2.0)
     laws[name] = r.series["u"].tolist()
-banded_sets = ["identifier_node.method=banded_algebraic", "identifier_node.band_low=20.0"]
+banded_sets = [*CHAPTER, "identifier_node.method=banded_algebraic", "identifier_node.band_low=20.0"]
 _, banded, _ = run_sim(load_config(None, banded_sets), 1.0)
 print(json.dumps({"plain": plain, "offset": offset, "laws": laws, "banded_fe": banded.series["f_e"].tolist()}))
 """

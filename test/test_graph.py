@@ -28,7 +28,9 @@ def test_lockstep_graph_matches_the_offline_simulation(lockstep_run):
     _, offline, _ = run_sim(load_config(ROOT / "config" / "avc.yaml"), DURATION)
     o = offline.series
     assert len(series["t"]) == len(o["t"]) == int(round(DURATION / 0.000884)) + 1
-    for name in ("t", "x1", "v1", "x2", "v2", "u", "f", "f_e", "omega_e", "amplitude_e", "phase_e"):
+    # (f_e: the graph records the identifier's estimate, the offline column what the law fed forward, which for
+    # the default robust law is its observer's lumped force; the chapter's law feeds the estimate forward)
+    for name in ("t", "x1", "v1", "x2", "v2", "u", "f", "omega_e", "amplitude_e", "phase_e"):
         np.testing.assert_allclose(series[name], o[name], rtol=0, atol=1e-9, err_msg=name)
     # the force the plant reports having applied is the commanded one
     np.testing.assert_allclose(series["u_applied"][:-1], o["u"][:-1], rtol=0, atol=1e-12)
@@ -64,10 +66,10 @@ def test_the_robust_path_in_the_lockstep_graph_matches_the_offline_simulation(tm
 
 @pytest.mark.graph
 def test_the_plants_limits_act_alike_in_the_lockstep_graph_and_offline(tmp_path):
-    """A plant force limit (1.5 N) and slew limit (2000 N/s) below what the controller asks: ``avc sim`` runs the
+    """A plant force limit (1.5 N) and slew limit (10 N/s) below what the controller asks: ``avc sim`` runs the
     driver behind the plant node's host loop (issue 25 item 3), so the graph and the offline loop clip and slew
     the same commands and compute the same numbers; the force the plant reports is the limited one."""
-    limits = ["plant_node.force_limit=1.5", "plant_node.slew_limit=2000.0"]
+    limits = ["plant_node.force_limit=1.5", "plant_node.slew_limit=10.0"]
     duration = 1.0
     r = avc("run", "--duration", str(duration), "--out", str(tmp_path), *(a for s in limits for a in ("--set", s)))
     assert r.returncode == 0, r.stderr + r.stdout

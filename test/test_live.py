@@ -596,9 +596,10 @@ async def _tune_omega_n(port: int, record: dict) -> None:
 @pytest.mark.graph
 def test_a_client_sets_the_controller_s_omega_n_in_a_realtime_run_and_the_next_commands_use_it(tmp_path):
     """Parameters over the socket: a get, a set of controller_node.omega_n through the node's own service, a
-    refusal with the node's own reason, the update pushed. The commands of the bag (feed-forward off, so that u
-    is the flatness law of the recorded state alone, eq. 23) are the law with omega_n = 10 up to one sample and
-    the law with omega_n = 20 from the next, which comes after the set was sent."""
+    refusal with the node's own reason, the update pushed. The commands of the bag (the chapter's law with
+    feed-forward off, so that u is the flatness law of the recorded state alone, eq. 23) are the law with
+    omega_n = 10 up to one sample and the law with omega_n = 20 from the next, which comes after the set was
+    sent."""
     from avc_ros.config import load_config
     from avc_ros.core import scenario
     from avc_ros.core.simulation import control_step
@@ -608,7 +609,8 @@ def test_a_client_sets_the_controller_s_omega_n_in_a_realtime_run_and_the_next_c
     record: dict = {}
     proc = subprocess.Popen(
         [sys.executable, "-m", "avc_ros.cli", "run", "--mode", "realtime", "--duration", "4", "--out", str(tmp_path),
-         "--live", "--live-port", str(port), "--set", "controller_node.feedforward=false"],
+         "--live", "--live-port", str(port), "--set", "controller_node.feedforward=false",
+         "--set", "controller_node.scheme=chapter", "--set", "identifier_node.method=algebraic"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip
     try:
@@ -629,7 +631,8 @@ def test_a_client_sets_the_controller_s_omega_n_in_a_realtime_run_and_the_next_c
     assert any("controller_node.omega_n" in e and "-5.0" in e and "node controller_node" in e
                for e in record["errors"]), record.get("errors")  # fmt: skip
     p = load_config(tmp_path / "params.yaml" if (tmp_path / "params.yaml").exists() else ROOT / "config" / "avc.yaml",
-                    ["controller_node.feedforward=false"]).section("controller_node")  # fmt: skip
+                    ["controller_node.feedforward=false", "controller_node.scheme=chapter"]
+                    ).section("controller_node")  # fmt: skip
     trajectory = scenario.build_trajectory(p)
     laws = {}
     for wn in (10.0, 20.0):

@@ -218,7 +218,7 @@ def test_controller_feedforward_set_at_run_time_changes_the_command(tmp_path):
     from avc_ros.nodes.messages import estimate_message, joint_state, stamp_ns, to_stamp
     from avc_ros.nodes.qos import publisher_qos
 
-    params = params_file(tmp_path, "all.timing_mode=realtime")
+    params = params_file(tmp_path, "all.timing_mode=realtime", "controller_node.scheme=chapter")  # eq. 23's law
     p = load_config(params).section("controller_node")
     with processes() as procs:
         start_node(procs, "controller_node", params, log=tmp_path / "controller.log")
