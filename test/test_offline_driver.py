@@ -126,3 +126,27 @@ def test_the_hosted_loop_is_the_direct_loop_on_the_sim_driver():
     assert hosted.meta["plant"]["clipped_commands"] == 0 and hosted.meta["plant"]["slewed_commands"] == 0
     for name, values in direct.series.items():
         np.testing.assert_array_equal(hosted.series[name], values, err_msg=name)
+
+
+def test_the_sample_clock_counts_due_samples_ends_the_run_and_gives_up_waiting():
+    """SampleClock, the plant node's timing without ROS: at h = 1 ms a tick base put at sample 5 makes sample
+    5 + n due n ms later (a late tick sees every sample it missed: 3.5 ms later, samples up to 8); a 10 ms run is finished at sample 10 and not
+    before, a run of duration 0 never; in lockstep a sample is sent again 0.2 s after it was last sent, and after
+    ``timeout`` s without its command the wait is over, however often it was sent again."""
+    from avc_ros.drivers.host import SampleClock
+
+    c = SampleClock(0.001, 0.010)
+    c.start_ticks(5, 100.0)
+    # (half a sample off the boundaries: a tick exactly on one may fall either side of it in floating point)
+    assert [c.due(100.0 + d) for d in (0.0005, 0.0014, 0.0016, 0.0035)] == [5, 6, 6, 8]
+    assert not c.finished(9) and c.finished(10) and not SampleClock(0.001).finished(10**9)
+    c.published(200.0)
+    assert c.lockstep_watch(200.1, 5.0) == "" and c.lockstep_watch(200.21, 5.0) == "retry"
+    c.republished(200.21)
+    assert c.lockstep_watch(200.3, 5.0) == ""
+    for now in (200.42, 200.63, 204.9):
+        assert c.lockstep_watch(now, 5.0) == "retry"
+        c.republished(now)
+    assert c.lockstep_watch(205.01, 5.0) == "timeout"
+    c.published(205.02)  # the command came: the next sample
+    assert c.lockstep_watch(205.03, 5.0) == ""

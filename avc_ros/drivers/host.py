@@ -169,6 +169,53 @@ class HostLoop:
         }
 
 
+class SampleClock:
+    """When the plant takes its samples and when it stops waiting: the timing state of the plant node's loop,
+    without ROS (the node's timers call it with the monotonic wall time, s).
+
+    * the run's length: ``finished(k)`` once sample k reaches ``duration`` (s of sample time; 0 = never);
+    * realtime, a sample-synchronous driver: ``start_ticks(k, now)`` puts sample k at ``now`` and ``due(now)`` is
+      the index of the sample the wall clock has reached (a delayed tick catches up: every sample up to it is
+      taken, none dropped);
+    * lockstep: ``published(now)`` at each new sample, ``republished(now)`` at each retry; ``lockstep_watch(now,
+      timeout)`` is ``"timeout"`` when no command came within ``timeout`` s of the sample's publication,
+      ``"retry"`` when the sample was last sent more than :data:`RETRY` s ago, else ``""``.
+    """
+
+    #: s of wall time after which a lockstep sample whose command has not come is sent again
+    RETRY = 0.2
+
+    def __init__(self, sample_period: float, duration: float = 0.0):
+        self.h = float(sample_period)
+        self.n_last = int(round(duration / self.h)) if duration > 0 else None
+        self.tick_base = 0.0  # wall time (s) of sample 0 on the realtime tick
+        self.wait_since: float | None = None  # wall time the current lockstep sample was first published
+        self.last_sent = 0.0  # wall time the current lockstep sample was last sent
+
+    def finished(self, k: int) -> bool:
+        return self.n_last is not None and k >= self.n_last
+
+    def start_ticks(self, k: int, now: float) -> None:
+        """Realtime: sample k is at ``now``; the ticks continue the sample count (a resumed run keeps its rate)."""
+        self.tick_base = now - k * self.h
+
+    def due(self, now: float) -> int:
+        return int((now - self.tick_base) / self.h)
+
+    def published(self, now: float) -> None:
+        self.last_sent = self.wait_since = now
+
+    def republished(self, now: float) -> None:
+        self.last_sent = now
+
+    def lockstep_watch(self, now: float, timeout: float) -> str:
+        if self.wait_since is not None and now - self.wait_since > timeout:
+            return "timeout"
+        if now - self.last_sent > self.RETRY:
+            return "retry"
+        return ""
+
+
 #: What the plant's final diagnostics count that makes a run a faulted one: (fault, statistic, what it counts).
 FAULT_COUNTS = (
     ("travel_limit", "travel_faults", "travel faults latched (zero force until ~/reset_fault)"),

@@ -37,7 +37,7 @@ from .. import drivers
 from .. import interfaces as ifc
 from ..config import ConfigError
 from ..drivers.base import DriverError
-from ..drivers.host import HostLoop
+from ..drivers.host import HostLoop, SampleClock
 from ..drivers.safety import SafetyLimits
 from ..stamps import ns_of_time
 from . import messages as m
@@ -108,7 +108,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.host = HostLoop(self.driver, SafetyLimits.from_params(p), p["actuation_delay"])
         self.active = False
         self.h = p["sample_period"]
-        self.n_last = int(round(p["duration"] / self.h)) if p["duration"] > 0 else None
+        self.clock = SampleClock(self.h, p["duration"])  # when samples are taken and waits given up
 
         sub_qos, pub_qos = qos.subscription_qos(p["timing_mode"]), qos.publisher_qos()
         from builtin_interfaces.msg import Time
@@ -151,8 +151,6 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         # not actuating: marked states published, driver reads that failed, commands that came while not running
         self.counts.update(inactive_states=0, inactive_read_errors=0, commands_while_inactive=0)
         self.fault = ""
-        self.last_publish_wall = 0.0
-        self.wait_since = None
         # every publisher of the loop's streams, counted and named: one each is expected (the controller's
         # commands, this plant's states, the identifier's estimates); a second is a rogue or another graph
         from rclpy.expand_topic_name import expand_topic_name
@@ -354,8 +352,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         self.publish_wall[ns] = now
         if len(self.publish_wall) > 256:
             self.publish_wall.pop(next(iter(self.publish_wall)))
-        self.last_publish_wall = now
-        self.wait_since = now
+        self.clock.published(now)
         self.rate.tick()
         if host.safety.fault and not self.fault:
             self.warn(self.get_logger().error, f"travel fault: {host.safety.fault}; zero force until ~/reset_fault")

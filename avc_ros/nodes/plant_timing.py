@@ -46,7 +46,8 @@ from .process import steady_clock
 
 class PlantTiming:
     """The sample loop of :class:`avc_ros.nodes.plant_node.PlantNode` (a mixin: it uses the node's host loop,
-    driver, publishers and parameters)."""
+    driver, publishers and parameters). What is rclpy-free stays out of it: the samples and commands in
+    :class:`~avc_ros.drivers.host.HostLoop`, the timing decisions in :class:`~avc_ros.drivers.host.SampleClock`."""
 
     def start(self) -> None:
         self.started = True
@@ -59,7 +60,7 @@ class PlantTiming:
             self.publish_sample(self.driver.read(0.0))
             if self.realtime:
                 # the tick base continues the sample count: after a deactivation the loop resumes at its rate
-                self.rt_start = time.monotonic() - self.host.k * self.h
+                self.clock.start_ticks(self.host.k, time.monotonic())
                 self.tick_timer = self.create_timer(self.h, self.on_tick, clock=steady_clock())
         else:
             self.tick_timer = self.create_timer(self.h / 4, self.on_poll, clock=steady_clock())
@@ -73,12 +74,12 @@ class PlantTiming:
     def republish(self) -> None:
         """Lockstep retry: the same sample again (the identifier and controller answer duplicates from cache)."""
         self.send(self.pub_state, self.state_bytes)
-        self.last_publish_wall = time.monotonic()
+        self.clock.republished(time.monotonic())
         self.counts["retransmits"] += 1
 
     def finished(self) -> bool:
         """The run's duration (``duration``) is reached."""
-        return self.n_last is not None and self.host.k >= self.n_last
+        return self.clock.finished(self.host.k)
 
     def on_command(self, data: bytes) -> None:
         now = time.monotonic()
@@ -115,7 +116,7 @@ class PlantTiming:
     def on_tick(self) -> None:
         """Realtime, synchronous driver: catch up with the wall clock, one sample per elapsed period."""
         host = self.host
-        due = int((time.monotonic() - self.rt_start) / self.h)
+        due = self.clock.due(time.monotonic())
         if due - host.k > 1:
             host.counts["overruns"] += due - host.k - 1
         self.publish_secondary()  # a sample whose command did not come: its messages before the next one
@@ -172,9 +173,9 @@ class PlantTiming:
             return
         if self.realtime:
             return
-        now = time.monotonic()
-        if now - self.wait_since > self.p["lockstep_timeout"]:
+        verdict = self.clock.lockstep_watch(time.monotonic(), self.p["lockstep_timeout"])
+        if verdict == "timeout":
             t = self.host.sample.t
             self.fail(f"no force command for t = {t:.6f} s within {self.p['lockstep_timeout']} s; zero force")
-        elif now - self.last_publish_wall > 0.2:
+        elif verdict == "retry":
             self.republish()
