@@ -130,9 +130,10 @@ def test_the_hosted_loop_is_the_direct_loop_on_the_sim_driver():
 
 def test_the_sample_clock_counts_due_samples_ends_the_run_and_gives_up_waiting():
     """SampleClock, the plant node's timing without ROS: at h = 1 ms a tick base put at sample 5 makes sample
-    5 + n due n ms later (a late tick sees every sample it missed: 3.5 ms later, samples up to 8); a 10 ms run is finished at sample 10 and not
-    before, a run of duration 0 never; in lockstep a sample is sent again 0.2 s after it was last sent, and after
-    ``timeout`` s without its command the wait is over, however often it was sent again."""
+    5 + n due n ms later (a late tick sees every sample it missed: 3.5 ms later, samples up to 8); a 10 ms run is
+    finished at sample 10 and not before, a run of duration 0 never; in lockstep a sample is sent again 0.2 s
+    after it was last sent, and after ``timeout`` s without its command the wait is over, however often it was
+    sent again."""
     from avc_ros.drivers.host import SampleClock
 
     c = SampleClock(0.001, 0.010)
