@@ -4,6 +4,7 @@ the RK4 plant, a second method), the filter's own consistency, and the model-fre
 
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -125,6 +126,46 @@ def test_filter_is_consistent_on_the_plant_it_models():
     assert 1.6 < float(np.mean(nis[500:])) < 2.4
     assert float(np.max(np.abs(z_err[500:]))) < 4.5
     assert abs(ekf.z[6] - omega) / omega < 1e-4  # from 1e-3
+
+
+#: Coulomb friction on both carts (N), within identify-plant's range (0 .. 1.5 N)
+FRICTION = replace(P, coulomb1=0.8, coulomb2=0.6)
+
+
+def test_polish_with_the_models_friction_is_as_exact_as_without_friction():
+    """The plant with Coulomb friction on both carts, open loop (the carts move at 10-60 mm/s): with the friction in
+    the model (as forces at the positions' differenced velocity) the fit is as close as the friction-free fit of
+    the test above (its linearisation's 1e-5) and explains the positions to far below the noise; the same fit
+    without it is 25 % off and 600 encoder sigmas from the positions."""
+    x1, x2, u, _ = _open_loop(340, params=FRICTION)
+    exact = 1e-9  # m: the positions' noise the fit is told (exact positions: the one-sample velocity difference)
+    res = output_error_polish(FRICTION, H, x1, x2, u, 11.3 * 1.04, exact)
+    assert res is not None and abs(res.omega - 11.3) / 11.3 < 3e-5 and res.rms < 0.01 * SIGMA
+    blind = output_error_polish(P, H, x1, x2, u, 11.3 * 1.04, exact)
+    assert abs(blind.omega - 11.3) / 11.3 > 0.1 and blind.rms > 100 * SIGMA
+
+
+@pytest.mark.parametrize("knows_friction", [True, False])
+def test_filter_with_the_models_friction_is_consistent_on_a_plant_with_friction(knows_friction):
+    """The consistency test above on a plant with Coulomb friction: a filter whose model has it averages 2 in its
+    normalised innovations and tracks omega to 1e-4; one without it is far past the innovation limit (20), the
+    hand-over to the model-free refinement that biased omega by 3-10 % in the closed loop."""
+    rng = np.random.default_rng(3)
+    plant = TwoDofPlant(FRICTION, HarmonicDisturbance(2.0, 12.0, 0.0))
+    ekf = HarmonicPlantEKF(FRICTION if knows_friction else P, H, SIGMA, 1e-4, 1e-3, 1e-4, 3e-3, 0.1)
+    ekf.start((0.0, 0.0, 0.0, 0.0, 0.0, 2.0), 12.0 * 1.001, np.diag([1e-12, 1e-8, 1e-12, 1e-8, 1e-4, 1e-4, 0.012**2]))
+    nis = []
+    for k in range(1, 4000):
+        u = 0.3 * math.sin(3.0 * k * H)
+        plant.step(u, H)
+        ekf.predict(u)
+        x1, _, x2, _ = plant.state
+        nis.append(ekf.correct(x1 + rng.normal(0, SIGMA), x2 + rng.normal(0, SIGMA)))
+    if knows_friction:
+        assert 1.6 < float(np.mean(nis[500:])) < 2.4
+        assert abs(ekf.z[6] - 12.0) / 12.0 < 1e-4
+    else:
+        assert float(np.mean(nis[500:])) > 100.0
 
 
 def _loop(variant, plant, duration):
@@ -368,3 +409,17 @@ def test_batched_responses_equal_the_recursion(n, lost):
     assert g.shape == g0.shape and z.shape == z0.shape
     assert np.max(np.abs(g - g0)) <= 1e-12 * np.max(np.abs(g0))
     assert np.max(np.abs(z - z0)) <= 1e-12 * np.max(np.abs(z0))
+
+
+def test_the_friction_velocity_window_spans_three_counts_at_the_friction_velocity_scale():
+    """With the ECP's encoders (q = 4.41 um, h = 0.884 ms) three counts at 1 mm/s take 13.2 ms: 15 samples, w = 7;
+    exact positions use the one-sample difference; and the central difference is exact for a quadratic."""
+    from avc_ros.core.refine import friction_forces, friction_half_window
+
+    assert friction_half_window(SIGMA, H) == 7 and friction_half_window(1e-9, H) == 0
+    t = np.arange(200) * H
+    x = 0.01 + 0.02 * t - 0.5 * t * t  # v = 0.02 - t crosses zero at t = 20 ms: the sign changes there
+    model = replace(P, coulomb1=1.0)
+    f1, f2 = friction_forces(model, H, x, x, np.ones(200, dtype=bool), 7)
+    v_mid = 0.02 - (t[:-1] + 0.5 * H)
+    assert np.allclose(f1, -np.tanh(v_mid / 1e-3), rtol=0, atol=1e-9) and not f2.any()

@@ -433,3 +433,20 @@ def test_new_poles_at_run_time_give_the_law_built_with_them(overrides):
         assert a == b, (k, a, b)
         differs += a != unchanged.force(t, state, ref, status, 0.0)
     assert differs > 5900  # the poles matter: the old law gives another force
+
+
+def test_the_absorbers_friction_in_the_model_is_compensated_and_kept_out_of_its_observer():
+    """Coulomb friction of 1.5 N (identify-plant's largest) on the absorber's slide, the nominal case with exact
+    positions: told of it by the model, the robust law adds F2(v2) to u and tells the absorber's observer of it, and
+    the steady error is 54 nm (146 dB without friction; 105 dB here). Left to the lumped observer alone (a model
+    without it), the square wave's harmonics at 3 omega, 5 omega ... are outside its internal model: 4.9 um, 66 dB."""
+    import robustness_bench as rb
+
+    def run(model):
+        case = {"variant": "default", "plant": {"coulomb2": 1.5}, "duration": 20.0, "model": model}
+        return rb.run_case(case)["metrics"]
+
+    told = run({**rb.NOMINAL, "coulomb2": 1.5})
+    assert told["tracking_err_max_steady_true"] < 0.5e-6 and told["attenuation_db_true"] > 90.0
+    blind = run(rb.NOMINAL)
+    assert blind["tracking_err_max_steady_true"] > 2e-6 and blind["attenuation_db_true"] < 80.0

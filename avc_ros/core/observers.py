@@ -479,7 +479,10 @@ class CartObservers:
             if self.absorber is not None:
                 self.absorber.set_omega(omega)
 
-    def update(self, x1: float, x2: float, applied: float) -> None:
+    def update(self, x1: float, x2: float, applied: float, known2: float = 0.0) -> None:
+        """One sample: the positions x1, x2 (m) measured now, the force ``applied`` (N) held on m2 since the last
+        sample, and ``known2`` (N): a further force on m2 over that sample that the model knows (the robust law's
+        model of the absorber's friction), so that it stays out of the absorber's lumped force."""
         p = self.p
         x1, x2, applied = float(x1), float(x2), float(applied)
         a1_now = primary_known_acceleration(p, x1, x2)
@@ -488,8 +491,9 @@ class CartObservers:
         else:
             prev, a1_prev = self._prev, self._a1_prev
         absorber = self.absorber is not None
-        a2_prev = absorber_known_acceleration(p, prev[0], prev[1], applied) if absorber else 0.0
-        a2_now = absorber_known_acceleration(p, x1, x2, applied) if absorber else 0.0
+        on_m2 = applied + known2
+        a2_prev = absorber_known_acceleration(p, prev[0], prev[1], on_m2) if absorber else 0.0
+        a2_now = absorber_known_acceleration(p, x1, x2, on_m2) if absorber else 0.0
         _carts_step(self._xi, self._d, self._s, self._c, x1, x2, a1_prev, a1_now, a2_prev, a2_now, absorber)
         self._a1_prev = a1_now
         self._prev = (x1, x2)

@@ -5,23 +5,24 @@ positions alone. With the ECP's encoders (q = 1 / 226630 m) that first value is 
 Cramer-Rao bound of the same samples (bench/encoder_bound.py), because the identifier neither uses the
 force u the actuator applied nor weighs the two positions by what they carry. Two pieces close the gap:
 
-1. **Output-error polish at the latch** (:func:`output_error_polish`). On the samples buffered since
-   acquisition began, fit the seven unknowns (omega, the disturbance's two quadratures and the initial
-   state x1, v1, x2, v2) to both measured positions, u known: the maximum-likelihood estimate under white
-   quantization noise. The plant is the model of eq. (8) linearised about the samples' mean positions
-   (:func:`augmented_matrices`: the cubic springs' tangent stiffness and what it leaves over), what the
-   tangents leave out of the cubic springs entering as known forces evaluated on the measured positions
-   (:func:`tangent_remainders`), augmented
-   with the harmonic oscillator of the disturbance, f = p, p' = omega q, q' = -omega p; discretised exactly
-   for u held over each sample (:func:`~avc_ros.core.linsys.discretize`). For a given omega the positions are linear in
-   the other six unknowns, so they are solved by least squares and only omega is searched (variable
-   projection, safeguarded Newton on the residual sum of squares from the identifier's latch). The fit
-   also gives the covariance of the estimate and, through the same responses, the state and covariance at
-   the newest sample: the extended Kalman filter below starts from there.
+1. **Output-error polish at the latch** (:func:`output_error_polish`). On the samples buffered since acquisition
+   began, fit the seven unknowns (omega, the disturbance's two quadratures and the initial state x1, v1, x2, v2) to
+   both measured positions, u known: the maximum-likelihood estimate under white quantization noise. The plant is the
+   model of eq. (8) linearised about the samples' mean positions (:func:`augmented_matrices`: the cubic springs'
+   tangent stiffness and what it leaves over), what the tangents leave out of the cubic springs entering as known
+   forces evaluated on the measured positions (:func:`tangent_remainders`), augmented with the harmonic oscillator of
+   the disturbance, f = p, p' = omega q, q' = -omega p; discretised exactly for u held over each sample
+   (:func:`~avc_ros.core.linsys.discretize`); the model's Coulomb friction enters as known forces at the velocities
+   the positions give (:func:`friction_forces`). For a given omega the positions are linear in the other six unknowns,
+   so they are solved by least squares and only omega is searched (variable projection, safeguarded Newton on the
+   residual sum of squares from the identifier's latch). The fit also gives the covariance of the estimate and,
+   through the same responses, the state and covariance at the newest sample: the extended Kalman filter below starts
+   from there.
 
 2. **Extended Kalman filter** (:class:`HarmonicPlantEKF`) on z = (x1, v1, x2, v2, p, q, omega, d1, d2):
    the nonlinear model of eq. (8) (cubic springs included) driven by u on m2, by f = p and a constant force
-   d1 on m1 and a constant force d2 on m2, omega a random walk; the classical frequency-tracking EKF (La
+   d1 on m1 and a constant force d2 on m2, the model's Coulomb friction on each cart (``coulomb1``, ``coulomb2``),
+   omega a random walk; the classical frequency-tracking EKF (La
    Scala and Bitmead, IEEE Trans. Signal Processing 44(3), 1996) with the plant in the loop. It refines
    the estimate sample by sample and follows a slow drift.
 
@@ -43,7 +44,7 @@ from .compiled import kernel
 from .estimator import TRACKING, HarmonicEstimate
 from .linsys import discretize
 from .params import Param
-from .plant import TwoDofParameters
+from .plant import COULOMB_VELOCITY, TwoDofParameters
 from .state import CartState
 from .tracking import PARAMS as TRACKING_PARAMS
 from .tracking import AlgebraicTrackingEstimator
@@ -102,6 +103,40 @@ def tangent_remainders(model: TwoDofParameters, x1, x2, present, x1_bar: float, 
         a, b = f[:-1], f[1:]
         mid = np.where(np.isfinite(a) & np.isfinite(b), 0.5 * (a + b), np.where(np.isfinite(a), a, b))
         out.append(np.nan_to_num(mid))
+    return out
+
+
+def friction_half_window(sigma: float, h: float) -> int:
+    """Samples w on each side of an interval in the central difference that gives the polish's friction its velocity
+    (:func:`friction_forces`): the 2 w + 1 samples span the time that three counts of a quantizer of this noise
+    (count q = sqrt(12) ``sigma``, m) take at the friction's velocity scale ``COULOMB_VELOCITY``, so that the sign of
+    a slow velocity is not read from one held count. 7 for the ECP's encoders at its sample period ``h`` (s): 15
+    samples, 13 ms, short against a period of the disturbance (0.5 s at 12 rad/s; the difference is exact for a
+    quadratic). 0 (the one-sample difference) for positions known to far below a micron. With the one-sample
+    difference, encoder cases of bench/identify_bench.py (development seed 1) kept 80 um of steady error where 2 um
+    was left."""
+    span = 3.0 * math.sqrt(12.0) * float(sigma) / COULOMB_VELOCITY / float(h)
+    return max(0, min(64, math.ceil((span - 1.0) / 2.0)))
+
+
+def friction_forces(model: TwoDofParameters, h: float, x1, x2, present, half_window: int = 0):
+    """The model's Coulomb friction (:func:`~avc_ros.core.plant.coulomb_force`) as known forces (N) on m1 and m2 over
+    each interval, at the velocity the measured positions give about its midpoint: the central difference (x_k+1+w -
+    x_k-w) / ((2 w + 1) h) (m/s) with w = ``half_window`` (:func:`friction_half_window`); near the record's ends and
+    its lost samples, the one-sample difference, and zero over an interval next to a lost sample."""
+    w = int(half_window)
+    out = []
+    for x, amplitude in ((x1, model.coulomb1), (x2, model.coulomb2)):
+        if not amplitude:
+            out.append(np.zeros(len(x) - 1))
+            continue
+        xx = np.where(present, x, np.nan)
+        v = np.diff(xx) / h
+        if w > 0 and len(xx) > 2 * w + 1:
+            central = (xx[2 * w + 1 :] - xx[: len(xx) - 2 * w - 1]) / ((2 * w + 1) * h)  # intervals w .. n - 2 - w
+            inner = v[w : len(v) - w]
+            v[w : len(v) - w] = np.where(np.isfinite(central), central, inner)
+        out.append(np.nan_to_num(-amplitude * np.tanh(v / COULOMB_VELOCITY)))
     return out
 
 
@@ -235,6 +270,9 @@ def output_error_polish(
     x1_bar, r_bar = float(np.mean(x1[keep])), float(np.mean((x2 - x1)[keep]))
     evaluations = 0
     extra = tangent_remainders(model, x1, x2, keep, x1_bar, r_bar) if remainders else None
+    if model.coulomb1 or model.coulomb2:
+        friction = friction_forces(model, h, x1, x2, keep, friction_half_window(sigma, h))
+        extra = friction if extra is None else [e + f for e, f in zip(extra, friction, strict=True)]
 
     def fit(omega):
         nonlocal evaluations
@@ -301,16 +339,19 @@ def output_error_polish(
 @kernel
 def _ekf_rates(x1, v1, x2, v2, p, q, w, d1, d2, u, prm):
     """(x1', v1', x2', v2', p', q') of the filter's model (:class:`HarmonicPlantEKF`): eq. (8) with its cubic springs,
-    u (N) on m2, the disturbance p and the constant d1 on m1, d2 on m2; ``prm`` = (h, m1, m2, k1, k1p, k2, k2p, c1,
-    c2) in SI units."""
+    u (N) on m2, the disturbance p and the constant d1 on m1, d2 on m2, and the model's Coulomb friction on each
+    cart (:func:`~avc_ros.core.plant.coulomb_force`, as the plant); ``prm`` = (h, m1, m2, k1, k1p, k2, k2p, c1, c2,
+    coulomb1, coulomb2) in SI units."""
     m1, m2, k1, k1p, k2, k2p, c1, c2 = prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8]
     r = x2 - x1
     coupling = k2 * r + k2p * r * r * r + c2 * (v2 - v1)
+    friction1 = prm[9] * math.tanh(v1 * (1.0 / COULOMB_VELOCITY)) if prm[9] != 0.0 else 0.0
+    friction2 = prm[10] * math.tanh(v2 * (1.0 / COULOMB_VELOCITY)) if prm[10] != 0.0 else 0.0
     return (
         v1,
-        (coupling - k1 * x1 - k1p * x1 * x1 * x1 - c1 * v1 + p + d1) * (1.0 / m1),
+        (coupling - k1 * x1 - k1p * x1 * x1 * x1 - c1 * v1 - friction1 + p + d1) * (1.0 / m1),
         v2,
-        (u - coupling + d2) * (1.0 / m2),
+        (u - coupling - friction2 + d2) * (1.0 / m2),
         w * q,
         -w * p,
     )
@@ -344,6 +385,11 @@ def _ekf_predict(z, cov, ah, q_diag, g, prm, u, force_var, springs):
         ah[1, 2] = kr / m1
         ah[3, 0] = kr / m2
         ah[3, 2] = -kr / m2
+    if prm[9] != 0.0 or prm[10] != 0.0:  # the friction's slope at the prior velocities (the damping's entries)
+        c1, c2 = prm[7], prm[8]
+        t1, t2 = math.tanh(v1 * (1.0 / COULOMB_VELOCITY)), math.tanh(v2 * (1.0 / COULOMB_VELOCITY))
+        ah[1, 1] = -(c1 + c2 + prm[9] * (1.0 - t1 * t1) * (1.0 / COULOMB_VELOCITY)) * h / m1
+        ah[3, 3] = -(c2 + prm[10] * (1.0 - t2 * t2) * (1.0 / COULOMB_VELOCITY)) * h / m2
     ah[4, 5] = w * h
     ah[4, 6] = q * h
     ah[5, 4] = -w * h
@@ -426,16 +472,16 @@ class HarmonicPlantEKF:
     """Extended Kalman filter on z = (x1, v1, x2, v2, p, q, omega, d1, d2) (:data:`STATE`), u known, x1 and x2
     measured.
 
-    Model: eq. (8) with its cubic springs, driven by u on m2, by the disturbance f = p and a constant force d1 on
-    m1 and by a constant force d2 on m2 (d1 and d2 absorb what a stiffness error does at a set-point away from
-    zero); the oscillator p' = omega q, q' = -omega p; omega, d1 and d2 random walks. Mean: one RK4 step per
-    sample under the force held over the sample (the plant's own hold); covariance: F = I + A h + (A h)^2 / 2, A the
-    Jacobian at the prior mean. Process noise: random walks of the accelerations (``accel_noise``, m/s^2 per
-    sqrt(s): model error), of p and q (``force_walk``, N per sqrt(s)), of omega (``omega_walk``, rad/s per
-    sqrt(s)) and of d1, d2 (``bias_walk``, N per sqrt(s)); ``position_noise`` (m) is the sensor's standard
-    deviation. ``z`` (numpy, 9) and ``p`` (9 x 9) are the mean and the covariance; each step is one compiled
-    kernel (:mod:`~avc_ros.core.compiled`): a few microseconds, where the same arithmetic in numpy and Python
-    floats took about 35.
+    Model: eq. (8) with its cubic springs and the model's Coulomb friction (as the plant's), driven by u on m2, by the
+    disturbance f = p and a constant force d1 on m1 and by a constant force d2 on m2 (d1 and d2 absorb what a
+    stiffness error does at a set-point away from zero); the oscillator p' = omega q, q' = -omega p; omega, d1 and d2
+    random walks. Mean: one RK4 step per sample under the force held over the sample (the plant's own hold);
+    covariance: F = I + A h + (A h)^2 / 2, A the Jacobian at the prior mean. Process noise: random walks of the
+    accelerations (``accel_noise``, m/s^2 per sqrt(s): model error), of p and q (``force_walk``, N per sqrt(s)), of
+    omega (``omega_walk``, rad/s per sqrt(s)) and of d1, d2 (``bias_walk``, N per sqrt(s)); ``position_noise`` (m) is
+    the sensor's standard deviation. ``z`` (numpy, 9) and ``p`` (9 x 9) are the mean and the covariance; each step is
+    one compiled kernel (:mod:`~avc_ros.core.compiled`): a few microseconds, where the same arithmetic in numpy and
+    Python floats took about 35.
     """
 
     def __init__(
@@ -457,7 +503,7 @@ class HarmonicPlantEKF:
         qa, qf, qw, qd = (float(v) ** 2 * h for v in (accel_noise, force_walk, omega_walk, bias_walk))
         self._q_diag = np.array([0.0, qa, 0.0, qa, qf, qf, qw, qd, qd])
         self.bias_var = float(bias_std) ** 2
-        self._prm = np.array([h, m.m1, m.m2, m.k1, m.k1p, m.k2, m.k2p, m.c1, m.c2], dtype=float)
+        self._prm = np.array([h, m.m1, m.m2, m.k1, m.k1p, m.k2, m.k2p, m.c1, m.c2, m.coulomb1, m.coulomb2], dtype=float)
         self.z = np.zeros(N)
         self.p = np.eye(N)
         # A h at the origin; predict() writes the entries that depend on the state

@@ -31,7 +31,14 @@ Per sample, in the controller's own process (it needs the force held since the p
    integrates away on e itself;
 5. the flatness law (:class:`~avc_ros.core.flatness.FlatnessController`, state form), minus the absorber
    observer's lumped force with ``absorber_observer`` (default: it cancels absorber-side model error,
-   which identification cannot fix); u clipped to the force limit.
+   which identification cannot fix), plus the model's Coulomb friction on the absorber F2(v2) at the
+   velocity estimate (``coulomb2``, :func:`~avc_ros.core.plant.coulomb_force`; the absorber's observer is
+   told of it, so that its lumped force holds only what the model does not know: 1.5 N of it left 4.9 um to
+   the lumped observer alone, whose internal model misses the square wave's harmonics, and 54 nm
+   compensated); u clipped to the force limit. The primary's friction (``coulomb1``) is left to the primary
+   observer's lumped force: near rest its smooth model is a damping of coulomb1 / 1 mm/s (1500 N s/m for 1.5
+   N), and inverting it in eq. (23) through the absorber needs a gain on the velocity estimate that the loop
+   cannot carry (tried: the loop went unstable at 0.5 N).
 
 The chapter's scheme (flatness law with the latched estimate and the measured velocities) is
 :class:`~avc_ros.core.control.CertaintyEquivalence`, unchanged.
@@ -47,7 +54,7 @@ from .flatness import FlatnessController, beta_coefficients
 from .observers import PARAMS as OBSERVER_PARAMS
 from .observers import CartObservers
 from .params import Param
-from .plant import TwoDofParameters
+from .plant import TwoDofParameters, coulomb_force
 from .state import CartState
 from .velocity import METHODS as VELOCITY_METHODS
 from .velocity import PARAMS as VELOCITY_PARAMS
@@ -270,6 +277,7 @@ class RobustController(ControlLaw):
         self._active_for = 0  # samples since the feed-forward switched on
         self.saturated = False
         self.resonant_force = 0.0
+        self._friction2 = 0.0  # N: the model's friction on the absorber over the sample just ended
 
     def set_force_limit(self, limit: float) -> None:
         self.force_limit = self.law.force_limit = float(limit)
@@ -308,7 +316,7 @@ class RobustController(ControlLaw):
         obs = self.observers
         if obs is not None:
             obs.set_omega(omega)
-            obs.update(x1, x2, applied)
+            obs.update(x1, x2, applied, known2=-self._friction2)
         src = self.velocity_source
         if src == "observer":
             v1, v2 = obs.primary.velocity, obs.absorber.velocity
@@ -364,6 +372,9 @@ class RobustController(ControlLaw):
         self._f_prev = self.feedforward_used = f
         self.law.force(x1, v1, x2, v2, reference, f, df, ddf)
         u = self.law.unclipped
+        if self.p.coulomb2:  # the absorber's friction in the model, compensated (the observer is told of it)
+            self._friction2 = coulomb_force(self.p.coulomb2, v2)
+            u += self._friction2
         if self.use_absorber and active:
             u -= ramp * obs.absorber.lumped_force()[0]
         if not math.isfinite(u):
