@@ -249,17 +249,124 @@ def test_the_cdr_reader_reads_what_rosbags_reads(msgtype, little_endian):
             assert struct.unpack_from(order + "d", data, at)[0] == bag.field_value(theirs, p), p
 
 
-def test_the_cdr_reader_finds_the_float64_fields_the_rosbags_layout_finds():
-    """The offsets fixed_columns takes from the CDR reader are those the rosbags re-encoding gives."""
-    from avc_ros.bag import cdr
-    from avc_ros.bag.columns import _learned_offsets
+def _sentinel_offsets(ts, msgtype: str, data: bytes) -> dict[str, int]:
+    """A second method for the float64 offsets: re-encode the message through rosbags with a distinct sentinel in
+    each float64 field and find each sentinel's bytes."""
+    import dataclasses
+    import struct
 
+    leaves: dict[str, float] = {}
+
+    def substitute(obj, path: str):
+        if isinstance(obj, float):
+            leaves[path] = -(1.0 + len(leaves) * 2.0**-20) * 2.0**-1000
+            return leaves[path]
+        if isinstance(obj, np.ndarray) and obj.dtype == np.float64:
+            return np.array([substitute(float(x), f"{path}[{i}]") for i, x in enumerate(obj)])
+        if isinstance(obj, list):
+            return [substitute(x, f"{path}[{i}]") for i, x in enumerate(obj)]
+        if dataclasses.is_dataclass(obj):
+            changes = {f.name: substitute(getattr(obj, f.name), f"{path}.{f.name}" if path else f.name)
+                       for f in dataclasses.fields(obj)}  # fmt: skip
+            return dataclasses.replace(obj, **changes)
+        return obj
+
+    proto = bytes(ts.serialize_cdr(substitute(ts.deserialize_cdr(data, msgtype), ""), msgtype))
+    assert len(proto) == len(data)
+    return {p: proto.find(struct.pack("<d", v)) for p, v in leaves.items()}
+
+
+_NUMPY = {"float64": np.float64, "float32": np.float32, "uint8": np.uint8, "int8": np.int8, "uint16": np.uint16,
+          "int16": np.int16, "uint32": np.uint32, "int32": np.int32, "uint64": np.uint64,
+          "int64": np.int64}  # fmt: skip
+
+
+def _random_any(ts, msgtype: str, rng):
+    """A message of any type from rosbags' definitions with random values, strings and sequence lengths."""
+    from rosbags.typesys.base import Nodetype
+
+    def scalar(base):
+        if base == "string":
+            return "s" * int(rng.integers(0, 7))
+        if base == "bool":
+            return bool(rng.integers(0, 2))
+        if base in ("float64", "float32"):
+            return float(np.float32(rng.normal())) if base == "float32" else float(rng.normal())
+        info = np.iinfo(_NUMPY.get(base, np.uint8))
+        return int(rng.integers(max(info.min, -1000), min(info.max, 1000)))
+
+    def value(node):
+        kind, spec = node
+        if kind == Nodetype.BASE:
+            return scalar(spec[0])
+        if kind == Nodetype.NAME:
+            return _random_any(ts, spec, rng)
+        (inner_kind, inner), n = spec
+        n = n if kind == Nodetype.ARRAY else int(rng.integers(0, 4))
+        if inner_kind == Nodetype.BASE and inner[0] in _NUMPY:
+            return np.array([scalar(inner[0]) for _ in range(n)], dtype=_NUMPY[inner[0]])
+        return [value((inner_kind, inner)) for _ in range(n)]
+
+    fields = ts.fielddefs[msgtype][1]
+    return ts.types[msgtype](**{name: value(node) for name, node in fields})
+
+
+#: types outside cdr.TYPES whose floats are all float64 (the sentinel method cannot tell a float32): fixed arrays,
+#: int8, uint8 and uint16 fields, nested messages
+FOREIGN = ("sensor_msgs/msg/Imu", "geometry_msgs/msg/PoseWithCovarianceStamped", "sensor_msgs/msg/NavSatFix")
+
+
+def test_the_layout_finds_the_float64_fields_a_rosbags_re_encoding_finds():
+    """The one layout reader (bag.cdr.layout), on every topic of the shipped bag (the graph's types, no rosbags) and
+    on random messages of types it reads from rosbags' definitions (fixed arrays, float32, bool, nested sequences),
+    puts every float64 where a sentinel re-encoding through rosbags finds it."""
+    import struct
+
+    from avc_ros.bag import cdr
+
+    ts = bag.typestore()
     rec = summary.read(SHIPPED)
     for topic, rows in rec.messages.items():
         data = rows[len(rows) // 2][2]
-        offsets: dict[str, int] = {}
-        assert cdr.walk(rec.types[topic], data, offsets) is not None, topic
-        assert offsets == _learned_offsets(rec.types[topic], data), topic
+        lay = cdr.layout(rec.types[topic], data)
+        assert lay is not None and lay.float64 == _sentinel_offsets(ts, rec.types[topic], data), topic
+    rng = np.random.default_rng(11)
+    for msgtype in FOREIGN:
+        assert cdr.layout(msgtype, b"\x00\x01\x00\x00") is None  # not in TYPES: only with rosbags' definitions
+        for _ in range(5):
+            data = bytes(ts.serialize_cdr(_random_any(ts, msgtype, rng), msgtype))
+            lay = cdr.layout(msgtype, data, cdr.rosbags_definitions)
+            assert lay is not None and lay.float64 == _sentinel_offsets(ts, msgtype, data), msgtype
+    codes = {"float32": "f", "float64": "d", "uint8": "B", "int8": "b", "uint16": "H", "int32": "i", "uint32": "I",
+             "bool": "?"}  # fmt: skip
+    for msgtype in (*FOREIGN, "sensor_msgs/msg/BatteryState"):  # every primitive where rosbags decodes it
+        msg = _random_any(ts, msgtype, rng)
+        data = bytes(ts.serialize_cdr(msg, msgtype))
+        lay = cdr.layout(msgtype, data, cdr.rosbags_definitions)
+        for p, (at, kind) in lay.leaves.items():
+            assert struct.unpack_from("<" + codes[kind], data, at)[0] == bag.field_value(msg, p), (msgtype, p)
+
+
+def test_fixed_columns_of_a_foreign_type_equal_rosbags_and_refuse_a_changed_structure():
+    from avc_ros.bag import cdr
+    from avc_ros.bag.columns import field_value, fixed_columns
+
+    ts = bag.typestore()
+    msgtype = "sensor_msgs/msg/Imu"
+    rng = np.random.default_rng(5)
+    msgs = [_random_any(ts, msgtype, rng) for _ in range(20)]
+    for m in msgs:
+        m.header.frame_id = "imu_link"
+    datas = [bytes(ts.serialize_cdr(m, msgtype)) for m in msgs]
+    paths = ["orientation.w", "orientation_covariance[8]", "angular_velocity.z", "linear_acceleration.x"]
+    cols = fixed_columns(msgtype, datas, paths)
+    assert cols is not None
+    for p in paths:
+        assert cols[p].tolist() == [field_value(m, p) for m in msgs], p
+    lay = cdr.layout(msgtype, datas[0], cdr.rosbags_definitions)
+    assert (12, 16) in [(a, min(b, 16)) for a, b in lay.fixed()]  # the frame_id's length is structure
+    msgs[3].header.frame_id = "imu_lonk"  # same length, other characters: not one shape any more
+    assert fixed_columns(msgtype, [bytes(ts.serialize_cdr(m, msgtype)) for m in msgs], paths) is None
 
 
 def test_the_cdr_reader_refuses_what_is_not_such_a_message():

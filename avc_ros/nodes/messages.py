@@ -130,15 +130,17 @@ def shape(name: str):
             msg.header.frame_id = ifc.INACTIVE_STATE_FRAME
             return msg
 
+        force = ("wrench.force.x",)
+        data = tuple(f"data[{i}]" for i in range(len(ifc.ESTIMATE_FIELDS)))
         builders = {
-            "state": (JointState, state, 6, True),
-            "inactive_state": (JointState, inactive_state, 6, True),
-            "command": (WrenchStamped, lambda st, v: wrench(st, v[0], ifc.FORCE_FRAME), 1, True),
-            "disturbance": (WrenchStamped, lambda st, v: wrench(st, v[0], ifc.DISTURBANCE_FRAME), 1, True),
-            "estimate": (Float64MultiArray, lambda st, v: estimate_message(v), len(ifc.ESTIMATE_FIELDS), False),
+            "state": (JointState, state, ifc.STATE_WIRE_FIELDS, True),
+            "inactive_state": (JointState, inactive_state, ifc.STATE_WIRE_FIELDS, True),
+            "command": (WrenchStamped, lambda st, v: wrench(st, v[0], ifc.FORCE_FRAME), force, True),
+            "disturbance": (WrenchStamped, lambda st, v: wrench(st, v[0], ifc.DISTURBANCE_FRAME), force, True),
+            "estimate": (Float64MultiArray, lambda st, v: estimate_message(v), data, False),
         }
-        cls, build, n, stamped = builders[name]
-        _shapes[name] = Shape(cls, build, n, stamped)
+        cls, build, paths, stamped = builders[name]
+        _shapes[name] = Shape(cls, build, paths, stamped)
     return _shapes[name]
 
 
@@ -147,8 +149,7 @@ SHAPES = ("state", "inactive_state", "command", "disturbance", "estimate")
 
 
 def prepare_shapes() -> None:
-    """Learn every per-sample shape now (a node calls it when it is built). Learning one the first time it
-    is used took 12 ms (the type store's codecs are compiled then): a stall of the loop at its first sample."""
+    """Learn every per-sample shape now (a node calls it when it is built), not at the loop's first sample."""
     for name in SHAPES:
         shape(name)
 

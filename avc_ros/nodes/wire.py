@@ -6,13 +6,15 @@ The graph's per-sample messages always have the same shape (the same joint
 names, frame ids and array lengths), so their CDR encoding is a fixed byte
 template in which only the stamp and the float64 values change.
 
-A :class:`Shape` learns that template from rclpy's own serializer: it
-serializes a prototype whose numbers are distinct sentinels and finds their
-byte offsets. Encoding then is one ``pack_into``; decoding checks the length,
-the encapsulation and the fixed strings and counts, and unpacks. Any message
-that does not match (a driver with another frame id, a big-endian peer, a
-different array length) is decoded by rclpy instead, so the fast path never
-changes what is accepted. Tests compare both paths on random values.
+A :class:`Shape` takes that template from rclpy's own serializer (a prototype
+message) and its layout from the one CDR layout reader,
+:func:`avc_ros.bag.cdr.layout`: where each value is, and which bytes are the
+message's structure (the encapsulation, every string, every sequence count and
+the other primitives) and which are alignment padding. Encoding then is one
+``pack_into``; decoding checks the length and the structure, and unpacks. Any
+message that does not match (a driver with another frame id, a big-endian
+peer, a different array length) is decoded by rclpy instead, so the fast path
+never changes what is accepted. Tests compare both paths on random values.
 """
 
 from __future__ import annotations
@@ -21,60 +23,49 @@ import struct
 from collections.abc import Callable, Sequence
 
 _STAMP = struct.Struct("<iI")
+_STAMP_PATHS = ("header.stamp.sec", "header.stamp.nanosec")
 
 
 class Shape:
-    """One message shape: ``build(stamp, values)`` makes the rclpy prototype with those numbers."""
+    """One message shape: ``build(stamp, values)`` makes the rclpy prototype with those numbers, which go to the
+    float64 fields at ``paths`` (in that order, which is the wire order: increasing offsets); ``stamped``: the
+    message starts with a ``std_msgs/Header``."""
 
-    def __init__(self, msg_class, build: Callable, n_values: int, stamped: bool = True):
+    def __init__(self, msg_class, build: Callable, paths: Sequence[str], stamped: bool = True):
         from builtin_interfaces.msg import Time
         from rclpy.serialization import serialize_message
 
+        from ..bag import cdr
+
         self.msg_class = msg_class
         self.build = build
-        sentinels = [1.0 + 0.123456789012345 * (i + 1) * 1.0000001 for i in range(n_values)]
-        stamp = Time(sec=0x1234567, nanosec=0x7654321)
-        proto = _zero_padding(msg_class, serialize_message(build(stamp, sentinels)))
-        self.template = bytearray(proto)
-        self.size = len(proto)
+        self.paths = tuple(paths)
         self.stamped = stamped
-        if proto[:2] != b"\x00\x01" or (stamped and _STAMP.unpack_from(proto, 4) != (stamp.sec, stamp.nanosec)):
-            raise RuntimeError(f"{msg_class.__name__}: unexpected CDR prototype")
-        offsets = []
-        for s in sentinels:
-            where = proto.find(struct.pack("<d", s))
-            if where < 0 or proto.find(struct.pack("<d", s), where + 1) >= 0:
-                raise RuntimeError(f"{msg_class.__name__}: cannot place value {s}")
-            offsets.append(where)
+        msgtype = f"{msg_class.__module__.split('.')[0]}/msg/{msg_class.__name__}"
+        proto = serialize_message(build(Time(sec=0, nanosec=0), [0.0] * len(self.paths)))
+        lay = cdr.layout(msgtype, proto)
+        if lay is None or not lay.little_endian:
+            raise RuntimeError(f"{msgtype}: not a little-endian CDR message of the layout reader's types")
+        if stamped and tuple(lay.leaves.get(p, (None,))[0] for p in _STAMP_PATHS) != (4, 8):
+            raise RuntimeError(f"{msgtype}: no header stamp at the start")
+        missing = [p for p in self.paths if p not in lay.float64]
+        if missing:
+            raise RuntimeError(f"{msgtype}: no float64 field {', '.join(missing)}")
+        offsets = [lay.float64[p] for p in self.paths]
+        if offsets != sorted(offsets):
+            raise RuntimeError(f"{msgtype}: the values must be given in wire order")
+        template = bytearray(proto)
+        for a, b in lay.padding:  # Fast CDR leaves padding uninitialised: zero, as rosbags writes it
+            template[a:b] = bytes(b - a)
+        self.template = template
+        self.size = len(proto)
         self.offsets = offsets
-        # what must match on decode: the encapsulation, every string (length, characters, NUL) and every
-        # sequence count; alignment padding is left out, since Fast CDR does not initialise it (other peers'
-        # padding may be anything)
-        fixed = list(range(2))
-        for i in range(4, self.size - 4, 4):
-            (length,) = struct.unpack_from("<I", proto, i)
-            end = i + 4 + length
-            if 1 <= length <= 256 and end <= self.size and proto[end - 1] == 0:
-                body = proto[i + 4 : end - 1]
-                if all(32 <= b < 127 for b in body):
-                    fixed.extend(range(i, end))
-        runs = [o for o in offsets if o - 8 not in offsets]
-        for o in runs:
-            n = 1
-            while o + 8 * n in offsets:
-                n += 1
-            for where in (o - 4, o - 8):
-                if where >= 4 and struct.unpack_from("<I", proto, where)[0] == n:
-                    fixed.extend(range(where, where + 4))
-                    break
-        ranges: list[list[int]] = []
-        for i in sorted(set(fixed)):
-            if ranges and ranges[-1][1] == i:
-                ranges[-1][1] = i + 1
-            else:
-                ranges.append([i, i + 1])
-        self.fixed = [(a, b, bytes(proto[a:b])) for a, b in ranges]
-        self.values = struct.Struct("<" + "".join(f"{self._gap(i)}d" for i in range(n_values)))
+        # what must match on decode: the structure and every primitive that is neither a value nor the stamp (a
+        # frame's other force components, a layout's size and stride); padding may be anything (Fast CDR does not
+        # initialise it)
+        fixed = set(lay.leaves) - set(self.paths) - set(_STAMP_PATHS if stamped else ())
+        self.fixed = [(a, b, bytes(template[a:b])) for a, b in lay.fixed(set(lay.leaves) - fixed)]
+        self.values = struct.Struct("<" + "".join(f"{self._gap(i)}d" for i in range(len(offsets))))
         self._first = offsets[0] if offsets else 0
         # for encoding: contiguous runs of values (a pad byte in pack_into would overwrite the counts between)
         self._runs = []
@@ -115,21 +106,3 @@ class Shape:
         from rclpy.serialization import deserialize_message
 
         return deserialize_message(data, self.msg_class)
-
-
-def _zero_padding(msg_class, data: bytes) -> bytes:
-    """The same CDR message with its alignment padding zeroed.
-
-    Fast CDR leaves padding bytes uninitialised, so a template learned from it
-    would carry whatever memory held, different in every process (and recorded
-    as such). Re-encoding through rosbags' serializer, which writes zeros,
-    gives the same message with deterministic bytes.
-    """
-    from ..msgtypes import typestore
-
-    msgtype = f"{msg_class.__module__.split('.')[0]}/msg/{msg_class.__name__}"
-    ts = typestore()
-    clean = bytes(ts.serialize_cdr(ts.deserialize_cdr(data, msgtype), msgtype))
-    if len(clean) != len(data):
-        raise RuntimeError(f"{msgtype}: rosbags and rclpy disagree on the CDR size ({len(clean)} != {len(data)})")
-    return clean
