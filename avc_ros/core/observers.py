@@ -134,18 +134,27 @@ class DesignTable:
     """Observer designs on an omega grid, interpolated with a cubic (4-point Lagrange) rule in plain floats.
 
     The designs are smooth in omega, so the interpolation error is O(step^4): at 0.1 rad/s it is far below
-    what the internal model needs (test_robust checks it against the exact design). Tables are built once
-    per process for each (h, bandwidth, grid) and shared.
+    what the internal model needs (test_robust checks it against the exact design). Tables are made once
+    per process for each (h, bandwidth, grid) and shared; a grid point is designed the first time an omega
+    near it asks (a run visits a few of the 361 points; designing them all took 0.37 s of every process's
+    start).
     """
 
     def __init__(self, h: float, bandwidth: float, low: float, high: float, step: float):
         self.low, self.step = float(low), float(step)
+        self.h, self.bandwidth = float(h), float(bandwidth)
         count = max(4, int(math.ceil((high - low) / step)) + 1)
         self.high = self.low + (count - 1) * self.step
-        rows = [exact_design(self.low + k * self.step, h, bandwidth) for k in range(count)]
-        if any(r is None for r in rows):
-            raise ValueError("observer design failed on the table's grid")
-        self.rows = rows
+        self.rows: list[tuple[float, ...] | None] = [None] * count
+
+    def _row(self, k: int) -> tuple[float, ...]:
+        row = self.rows[k]
+        if row is None:
+            row = exact_design(self.low + k * self.step, self.h, self.bandwidth)
+            if row is None:
+                raise ValueError(f"observer design failed at omega = {self.low + k * self.step} rad/s of the grid")
+            self.rows[k] = row
+        return row
 
     @classmethod
     def get(cls, h: float, bandwidth: float, low: float, high: float, step: float) -> DesignTable:
@@ -166,7 +175,7 @@ class DesignTable:
         c1 = (x + 1.0) * (x - 1.0) * (x - 2.0) / 2.0
         c2 = -(x + 1.0) * x * (x - 2.0) / 2.0
         c3 = (x + 1.0) * x * (x - 1.0) / 6.0
-        r0, r1, r2, r3 = self.rows[k], self.rows[k + 1], self.rows[k + 2], self.rows[k + 3]
+        r0, r1, r2, r3 = self._row(k), self._row(k + 1), self._row(k + 2), self._row(k + 3)
         return tuple(c0 * a + c1 * b + c2 * c + c3 * d for a, b, c, d in zip(r0, r1, r2, r3, strict=True))
 
 
