@@ -79,6 +79,9 @@ class Plugin:
         The default accepts everything."""
 
 
+_ENTRY_POINTS: dict[tuple, object] = {}  # sys.path -> importlib.metadata.entry_points() found on it
+
+
 class Registry:
     """The classes of one entry-point ``group`` that subclass ``base``.
 
@@ -92,10 +95,20 @@ class Registry:
         self.builtins, self.error = BUILTINS[group], error
 
     def available(self) -> dict[str, object]:
-        """name -> entry point (or "module:Class") of every registered plug-in."""
-        from importlib.metadata import entry_points  # 20 ms to import: not before a plug-in is looked up
+        """name -> entry point (or "module:Class") of every registered plug-in.
 
-        found: dict[str, object] = {ep.name: ep for ep in entry_points(group=self.group)}
+        Remembered per ``sys.path`` (a look-up scans every installed distribution, 20 ms; a command asks about
+        ten times): a package installed into a directory already on the path while the process runs is seen by
+        the next process."""
+        import sys
+
+        path = tuple(sys.path)
+        if path not in _ENTRY_POINTS:  # one scan for every group
+            from importlib.metadata import entry_points  # 20 ms to import: not before a plug-in is looked up
+
+            _ENTRY_POINTS.clear()
+            _ENTRY_POINTS[path] = entry_points()
+        found: dict[str, object] = {ep.name: ep for ep in _ENTRY_POINTS[path].select(group=self.group)}
         for name, target in self.builtins.items():
             found.setdefault(name, target)
         return found
