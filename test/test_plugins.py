@@ -251,3 +251,26 @@ def test_a_re_declared_key_resolves_alike_offline_and_in_a_node(plugins):
                 node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
+
+
+def test_an_estimator_receives_only_its_own_parameters_with_their_defaults(monkeypatch):
+    """As a control law (LawContext) and a ros2_control hardware plug-in: the node's section holds the model, the
+    graph's keys and the other methods' keys, but the estimator is given its PARAMS only, a missing one at its
+    default, with the model and the sample period as its context."""
+    from avc_ros.core import estimator
+    from avc_ros.core.params import Param
+    from avc_ros.core.plant import TwoDofParameters
+
+    seen = []
+
+    class Recording(estimator.Estimator):
+        name = "recording"
+        PARAMS = {"gain": Param(1.0, "a gain", "positive"), "window": Param(0.3, "s", "positive")}
+
+        def __init__(self, model, sample_period, params):
+            seen.append((model, sample_period, dict(params)))
+
+    monkeypatch.setattr(estimator, "estimator_class", lambda name: Recording)
+    section = {"method": "recording", "m1": 12.0, "niceness": 5, "gain": 2.5, "anf_bandwidth": 3.0}
+    estimator.load("recording", TwoDofParameters(m1=12.0), 0.001, section)
+    assert seen == [(TwoDofParameters(m1=12.0), 0.001, {"gain": 2.5, "window": 0.3})]

@@ -193,6 +193,15 @@ def estimator_class(name: str) -> type[Estimator]:
     return registry.get(name)
 
 
+def own_params(cls: type[Estimator], params: dict) -> dict:
+    """The estimator's own parameters out of ``params`` (a node section, or any mapping): every key of its
+    ``PARAMS``, at its default where ``params`` lacks it, and nothing else (as ros2_control hands a plug-in only its
+    own ``<param>`` map)."""
+    return {k: params.get(k, spec.default) for k, spec in cls.PARAMS.items()}
+
+
 def load(name: str, model: TwoDofParameters, sample_period: float, params: dict) -> Estimator:
-    """A new estimator of the method ``name``."""
-    return estimator_class(name)(model, sample_period, params)
+    """A new estimator of the method ``name``: the model and the sample period (s) are its context, and it receives
+    only its own parameters out of ``params`` (:func:`own_params`)."""
+    cls = estimator_class(name)
+    return cls(model, sample_period, own_params(cls, params))
