@@ -105,13 +105,13 @@ def test_polish_refuses_what_cannot_carry_a_fit():
     assert output_error_polish(P, H, x1, x2, u, 5000.0, SIGMA) is None  # outside [omega_min, omega_max]
 
 
-def test_filter_is_consistent_on_the_plant_it_models():
-    """Started at the truth with a matching covariance, the normalised innovations average 2 (two positions) and the
-    omega error stays within its own standard deviation's bounds."""
+def _filter_on(plant_params, model, omega=12.0):
+    """The filter on ``model``, started at the truth with a matching covariance, on 3.5 s of the plant ``plant_params``
+    under a known force, positions with white noise SIGMA: (normalised innovations, omega errors in its own standard
+    deviations, the filter)."""
     rng = np.random.default_rng(3)
-    omega = 12.0
-    plant = TwoDofPlant(P, HarmonicDisturbance(2.0, omega, 0.0))
-    ekf = HarmonicPlantEKF(P, H, SIGMA, 1e-4, 1e-3, 1e-4, 3e-3, 0.1)
+    plant = TwoDofPlant(plant_params, HarmonicDisturbance(2.0, omega, 0.0))
+    ekf = HarmonicPlantEKF(model, H, SIGMA, 1e-4, 1e-3, 1e-4, 3e-3, 0.1)
     start_cov = np.diag([1e-12, 1e-8, 1e-12, 1e-8, 1e-4, 1e-4, 0.012**2])
     ekf.start((0.0, 0.0, 0.0, 0.0, 0.0, 2.0), omega * 1.001, start_cov)
     nis = []
@@ -123,6 +123,14 @@ def test_filter_is_consistent_on_the_plant_it_models():
         x1, _, x2, _ = plant.state
         nis.append(ekf.correct(x1 + rng.normal(0, SIGMA), x2 + rng.normal(0, SIGMA)))
         z_err.append((ekf.z[6] - omega) / math.sqrt(ekf.p[6, 6]))
+    return nis, z_err, ekf
+
+
+def test_filter_is_consistent_on_the_plant_it_models():
+    """Started at the truth with a matching covariance, the normalised innovations average 2 (two positions) and the
+    omega error stays within its own standard deviation's bounds."""
+    omega = 12.0
+    nis, z_err, ekf = _filter_on(P, P, omega)
     assert 1.6 < float(np.mean(nis[500:])) < 2.4
     assert float(np.max(np.abs(z_err[500:]))) < 4.5
     assert abs(ekf.z[6] - omega) / omega < 1e-4  # from 1e-3
@@ -150,17 +158,7 @@ def test_filter_with_the_models_friction_is_consistent_on_a_plant_with_friction(
     """The consistency test above on a plant with Coulomb friction: a filter whose model has it averages 2 in its
     normalised innovations and tracks omega to 1e-4; one without it is far past the innovation limit (20), the
     hand-over to the model-free refinement that biased omega by 3-10 % in the closed loop."""
-    rng = np.random.default_rng(3)
-    plant = TwoDofPlant(FRICTION, HarmonicDisturbance(2.0, 12.0, 0.0))
-    ekf = HarmonicPlantEKF(FRICTION if knows_friction else P, H, SIGMA, 1e-4, 1e-3, 1e-4, 3e-3, 0.1)
-    ekf.start((0.0, 0.0, 0.0, 0.0, 0.0, 2.0), 12.0 * 1.001, np.diag([1e-12, 1e-8, 1e-12, 1e-8, 1e-4, 1e-4, 0.012**2]))
-    nis = []
-    for k in range(1, 4000):
-        u = 0.3 * math.sin(3.0 * k * H)
-        plant.step(u, H)
-        ekf.predict(u)
-        x1, _, x2, _ = plant.state
-        nis.append(ekf.correct(x1 + rng.normal(0, SIGMA), x2 + rng.normal(0, SIGMA)))
+    nis, _, ekf = _filter_on(FRICTION, FRICTION if knows_friction else P)
     if knows_friction:
         assert 1.6 < float(np.mean(nis[500:])) < 2.4
         assert abs(ekf.z[6] - 12.0) / 12.0 < 1e-4
