@@ -37,6 +37,7 @@ class DomainLock:
         name = f"domain{domain_id}" if kind == "run" else f"{kind}-domain{domain_id}"
         self.path = Path(tempfile.gettempdir()) / f"avc_ros-net{net}-{name}.lock"
         self.fd = None
+        self.listener = None  # what claimed it listens with (avc_ros.graph.claim_domain), handed on open
 
     def acquire(self) -> bool:
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)

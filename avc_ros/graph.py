@@ -95,9 +95,13 @@ def _die_with_parent(parent: int):
     return setup
 
 
-def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0) -> DomainLock:
+def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0, listener=None) -> DomainLock:
     """The ROS domain of a run, locked. ``ROS_DOMAIN_ID`` in ``env``: that domain, or GraphBusy if another run
     holds it or one of ``names`` is there. Without it: the first domain from 0 that is free of both.
+
+    ``listener(domain_id)``: the participant to listen with (a :class:`~avc_ros.nodes.lifecycle_client.
+    LifecycleClient`, whose ``present`` does the check); the one of the domain taken is handed to the caller as
+    the lock's ``listener`` (open), the others are closed. Without it a probe participant listens and is closed.
 
     ``wait``: how long a fresh participant listens for the domain's nodes. Discovery is quick on an idle
     machine (0.1-0.3 s); 1 s missed a running plant_node on a loaded one, and the run then hung on the
@@ -124,9 +128,19 @@ def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0) -> DomainLock:
                     "set another ROS_DOMAIN_ID, or unset it to take a free one"
                 )
             continue
-        taken = nodes_present(names, domain, wait)
+        probe = listener(domain) if listener is not None else None
+        try:
+            taken = probe.present(names, wait) if probe is not None else nodes_present(names, domain, wait)
+        except BaseException:
+            if probe is not None:
+                probe.close()
+            lock.release()
+            raise
         if not taken:
+            lock.listener = probe
             return lock
+        if probe is not None:
+            probe.close()
         lock.release()
         if given:
             raise GraphBusy(
@@ -321,7 +335,12 @@ def run_graph(
     for f in sent_dir.glob("*.json"):
         f.unlink()
     env[SENT_COUNTS_ENV] = str(sent_dir.resolve())
-    lock = claim_domain(env)
+    from .nodes.lifecycle_client import DuplicateNode, LifecycleClient, LifecycleError
+
+    # the run's lifecycle client listens from the claim on: the 2 s the claim listens for foreign nodes count
+    # towards the client's LISTEN, which it needs before it may count the plants of the domain
+    lock = claim_domain(env, listener=LifecycleClient)
+    lifecycle = lock.listener
     run.domain_id = lock.domain_id
     env["ROS_DOMAIN_ID"] = str(lock.domain_id)
     env[RUN_ID_ENV] = f"avc_run_{os.getpid()}_{time.time_ns()}"  # in every node's diagnostics, and in the bag
@@ -346,12 +365,8 @@ def run_graph(
 
     previous = {s: signal.signal(s, on_interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     start = time.monotonic()
-    from .nodes.lifecycle_client import DuplicateNode, LifecycleClient, LifecycleError
-
-    lifecycle = None
     try:
         # listening before the processes start: by the time the run's plant is up, a foreign one is known
-        lifecycle = LifecycleClient(lock.domain_id)
         for node in order:
             run.logs[node] = logs / f"{node}.log"
             handles[node] = open(run.logs[node], "w")  # closed below

@@ -74,6 +74,19 @@ class LifecycleClient:
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
 
+    def present(self, names, wait: float) -> list[str]:
+        """Which of the fully qualified node ``names`` other participants have on the domain, after listening
+        ``wait`` s more (this client's own node is not counted): what :func:`nodes_present` finds, on the
+        participant the run then keeps, so that the listening before the claim counts towards :attr:`LISTEN`."""
+        from collections import Counter
+
+        end = time.monotonic() + wait
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+        seen = Counter(f"{ns.rstrip('/')}/{n}" for n, ns in self.node.get_node_names_and_namespaces())
+        seen[f"/{self.node.get_name()}"] -= 1
+        return sorted(n for n in set(names) if seen[n] > 0)
+
     def named(self, node_name: str) -> list[str]:
         """The enclaves of the nodes called ``/node_name`` seen now."""
         graph = self.node.get_node_names_and_namespaces_with_enclaves()
