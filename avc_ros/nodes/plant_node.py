@@ -6,9 +6,11 @@ applying at the sample as the absorber cart's effort), the true disturbance
 ``/clock``; subscribes to ``avc/force_command``. Every force goes through
 :class:`avc_ros.drivers.safety.SafeActuator` (force and slew limits, travel
 limits that latch a fault until ``~/reset_fault`` is called, the command
-watchdog), whichever driver is hosted. The driver is configured when the node
-starts, activated when the graph is connected and the run begins, and
-deactivated (zero force) and shut down on exit, on a fault and on Ctrl-C.
+watchdog), whichever driver is hosted. The driver follows the node's lifecycle, as
+ros2_control's hardware components do: configure opens it, activate enables the
+actuator at zero force, deactivate commands zero force and disables it, cleanup,
+shutdown and error processing release it (on exit, on a fault and on Ctrl-C too).
+The run's first sample is taken once the node is active and the graph connected.
 
 While it is inactive (configured but not active, after a deactivation too),
 the plant publishes the measured state at ``inactive_state_rate`` (wall clock),
@@ -17,7 +19,10 @@ with zero force, as ros2_control reads its hardware while inactive
 (:meth:`PlantNode.on_inactive_tick`). Unconfigured (before configure, after
 cleanup or error processing) the driver is released and nothing is published;
 active and waiting for the graph, nothing either (with ``autostart`` the first
-state a consumer sees is still the run's first sample).
+state a consumer sees is still the run's first sample): a sample-synchronous driver
+(``sim``) is not read, so its time does not pass; one on its own clock (``udp``) is
+read and written zero force every watch tick, which keeps the link alive and its
+target's watchdog fed, and the states it delivers meanwhile are not the run's.
 
 The timing modes (lockstep, realtime with a sample-synchronous driver, realtime
 with a driver on its own clock) are in :mod:`avc_ros.nodes.plant_timing`; the
@@ -271,6 +276,12 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state) -> TransitionCallbackReturn:
+        try:
+            self.driver.activate()  # the actuator enabled, at zero force until the run's first command
+        except DriverError as e:
+            self.fault = str(e)
+            self.get_logger().error(f"activate: {e}")
+            return TransitionCallbackReturn.FAILURE
         self.active = True
         # a run's plant (exit_on_fault: avc run manages it) is brought up once; a later transition is not the run's
         self.run_brought_up = self.p["exit_on_fault"]
@@ -363,7 +374,7 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         published on the state topic marked as not actuating (``frame_id`` :data:`ifc.INACTIVE_STATE_FRAME`),
         with the force the driver reports applying (zero: the actuator is off). Not observed by the host loop:
         no sample count, no travel check (nothing is actuated). A read that fails is counted, not a fault."""
-        if self.started or self.done.done() or self.driver.state != "inactive" or self.lifecycle_state() != "inactive":
+        if self.started or self.done.done() or self.lifecycle_state() != "inactive":
             return
         try:
             s = self.driver.read_inactive()
@@ -478,9 +489,10 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
             self.finish(ifc.EXIT_FAULT, reason)
 
     def stop_actuator(self) -> None:
-        """Zero force and deactivate; the driver is shut down in close()."""
+        """Zero force and deactivate; the driver is shut down in close(). A sample-synchronous driver that was never
+        run (active, the graph not yet connected) is not written: its time would pass, and it applied no force."""
         try:
-            if self.driver.state == "active":
+            if self.driver.state == "active" and (self.started or not self.driver.synchronous):
                 self.host.zero()
             self.driver.deactivate()
         except DriverError as e:

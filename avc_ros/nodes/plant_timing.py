@@ -50,8 +50,10 @@ class PlantTiming:
     :class:`~avc_ros.drivers.host.HostLoop`, the timing decisions in :class:`~avc_ros.drivers.host.SampleClock`."""
 
     def start(self) -> None:
+        # what a driver on its own clock sent while the graph connected is not the run's
+        if not self.driver.synchronous and not self.keep_alive():
+            return
         self.started = True
-        self.driver.activate()
         self.get_logger().info("graph connected, starting at t = 0")
         if self.realtime and self.intra is not None:
             self.hold_loop = self.intra.has_local_publisher(self.sub_command.topic_name, self.sub_command.cls)
@@ -148,6 +150,20 @@ class PlantTiming:
             return
         self.write_or_fail()
 
+    def keep_alive(self) -> bool:
+        """Active, before the run (a driver on its own clock): take every state the driver has (they are not the
+        run's samples: not published) and write zero force, so that the link stays alive and the target's
+        watchdog fed. False if the driver reports a lost target: that ends the run on a fault."""
+        try:
+            for _ in range(self.driver.INACTIVE_READ_LIMIT):
+                if self.driver.read(0.0) is None:
+                    break
+            self.host.zero()
+        except DriverError as e:
+            self.fail(str(e))
+            return False
+        return True
+
     def write_or_fail(self) -> None:
         try:
             self.host.step(count=False)
@@ -170,6 +186,8 @@ class PlantTiming:
         if not self.started:
             if self.active and self.graph_ready():
                 self.start()
+            elif self.active and not self.driver.synchronous:
+                self.keep_alive()
             return
         if self.realtime:
             return
