@@ -63,8 +63,8 @@ class Shape:
         # what must match on decode: the structure and every primitive that is neither a value nor the stamp (a
         # frame's other force components, a layout's size and stride); padding may be anything (Fast CDR does not
         # initialise it)
-        fixed = set(lay.leaves) - set(self.paths) - set(_STAMP_PATHS if stamped else ())
-        self.fixed = [(a, b, bytes(template[a:b])) for a, b in lay.fixed(set(lay.leaves) - fixed)]
+        free = {*self.paths, *(_STAMP_PATHS if stamped else ())}
+        self.fixed = [(a, b, bytes(template[a:b])) for a, b in lay.fixed(free)]
         self.values = struct.Struct("<" + "".join(f"{self._gap(i)}d" for i in range(len(offsets))))
         self._first = offsets[0] if offsets else 0
         # for encoding: contiguous runs of values (a pad byte in pack_into would overwrite the counts between)
