@@ -9,6 +9,10 @@ OUT    ?= results/demo
 
 # DDS discovery stays on this machine unless the user chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+# Python caches compiled modules (__pycache__, ignored by git) even where the environment says not to: the
+# suite starts about 500 interpreters, and each would compile avc_ros and the test modules again (0.1 s of each
+# command's 0.4 s start, 5 s of each pytest worker's collection).
+unexport PYTHONDONTWRITEBYTECODE
 
 .PHONY: demo sim chapter test test-fast test-stress lint bench bench-graph bench-montecarlo bench-recording bench-udp msd clean
 
@@ -43,7 +47,7 @@ test: lint
 
 # the in-process tests only (no ROS graph, no subprocesses): seconds, for while you work
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not graph and not slow" test
+	$(PY) -m pytest -q -n auto -m "not graph and not slow" test
 
 # the graph and slow tests 3 times with a CPU hog on one core: failures by chance, and each test's slowest time
 test-stress: $(STAMP)

@@ -263,6 +263,7 @@ def test_a_full_disk_under_metrics_json_ends_with_exit_2(tmp_path, capsys):
     assert len(err.splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_a_full_disk_under_a_figure_ends_with_exit_2(tmp_path, capsys):
     _small_bag(tmp_path / "b", n=500, commands=True)
     out = tmp_path / "a"

@@ -221,6 +221,7 @@ def _complete(path) -> bool:
     "case, limit, failing",
     [("sim", 0, "timeseries.npz"), ("analyze", 0, "metrics.json"), ("analyze", 20_000, ".png")],
 )
+@pytest.mark.slow
 def test_a_full_disk_leaves_no_empty_or_partial_output_behind(tmp_path, case, limit, failing):
     """Issue 30.16: a full disk left 0-byte metrics.json, timeseries.npz and PNG files behind. Now the file that
     could not be written is removed; those written before it are whole; one line, exit 2."""
@@ -240,6 +241,7 @@ def test_a_full_disk_leaves_no_empty_or_partial_output_behind(tmp_path, case, li
         assert [f.name for f in left] == ["metrics.json"], left
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("limit", [0, 300_000])
 def test_a_bag_on_a_full_disk_keeps_what_was_written_and_leaves_no_empty_file(tmp_path, limit):
     """The bag writer (the recorder's, avc bag recover's) on a full disk: with nothing of it written (limit 0)

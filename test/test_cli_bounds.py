@@ -112,6 +112,7 @@ def test_a_scheduler_address_that_is_an_http_server_fails_in_time(tmp_path, caps
 
 
 # -- 30.11: durations --------------------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["sim", "run", "sweep"])
 def test_a_duration_past_the_stamps_range_is_refused(tmp_path, command):
     spec = tmp_path / "one.yaml"
@@ -125,6 +126,7 @@ def test_a_duration_past_the_stamps_range_is_refused(tmp_path, command):
         load_config(None, ["plant_node.duration=3000000000.0"])
 
 
+@pytest.mark.slow
 def test_an_offline_run_that_cannot_fit_the_memory_is_refused_at_once(tmp_path, monkeypatch):
     r = avc("sim", "--duration", "1e8", "--out", str(tmp_path / "o"), timeout=60)
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
@@ -151,4 +153,6 @@ def test_a_set_value_nested_3000_deep_is_one_line(tmp_path, capsys, command):
     args = [command, *([str(spec)] if command == "sweep" else []), "--set", f"plant_node.m1={deep}"]
     assert cli.main([*args, "--out", str(tmp_path / "o")]) == 2
     err = _one_line(capsys)
-    assert "--set plant_node.m1=...: the value is nested too deeply to read (6000 characters)" in err
+    # libyaml (the parser, as in ROS 2) refuses nesting past its limit, so the value stays text: named, shortened
+    assert err.startswith("avc: error: --set plant_node.m1=[[[[") and err.endswith("]]]]': expected a number\n"), err
+    assert len(err) < 1100 and "characters left out]" in err, err

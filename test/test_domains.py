@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 from helpers import ROOT
 
 from avc_ros.domains import MAX_DOMAIN_ID, DomainLock, ensure_session_domain, session_domain, session_held
@@ -12,6 +13,7 @@ from avc_ros.domains import MAX_DOMAIN_ID, DomainLock, ensure_session_domain, se
 TAKE = "from avc_ros.domains import session_domain; print(session_domain())"
 
 
+@pytest.mark.slow
 def test_the_session_holds_its_domain_and_another_process_gets_another():
     ours = int(os.environ["ROS_DOMAIN_ID"])  # (conftest: this session's)
     assert 0 <= ours <= MAX_DOMAIN_ID and session_held(ours)
@@ -23,6 +25,7 @@ def test_the_session_holds_its_domain_and_another_process_gets_another():
     assert not session_held(theirs)  # released when that process exited
 
 
+@pytest.mark.slow
 def test_a_domain_an_avc_run_holds_is_not_taken():
     probe = subprocess.run([sys.executable, "-c", TAKE], capture_output=True, text=True, cwd=ROOT, check=True)
     free = int(probe.stdout)  # the id the next session would get

@@ -146,6 +146,7 @@ def test_a_decimated_line_draws_like_the_full_one():
 
 
 # -- the figure process ----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_analyze_draws_the_three_figures_in_the_other_process(tmp_path):
     metrics, written, _warnings = analysis.analyze(SHIPPED, tmp_path)
     assert written == ["metrics.json", "fig4.png", "identification_error.png", "latency.png"]
@@ -154,6 +155,7 @@ def test_analyze_draws_the_three_figures_in_the_other_process(tmp_path):
     assert metrics["attenuation_db"] > 75
 
 
+@pytest.mark.slow
 def test_an_error_while_drawing_is_raised_by_analyze(tmp_path):
     (tmp_path / "fig4.png").mkdir()  # savefig cannot write a file where a directory is
     # raised in the child, translated to the one-line output error (exit 2), raised again here
@@ -388,6 +390,7 @@ def test_the_cdr_reader_refuses_what_is_not_such_a_message():
     assert cdr.walk(msgtype, bytes(no_nul)) is None  # a string without its NUL
 
 
+@pytest.mark.slow
 def test_analyze_imports_neither_rosbags_nor_rclpy_nor_scipy(tmp_path):
     """rosbags' type store costs 0.2 s to build; the analysis reads the graph's types without it."""
     import subprocess
@@ -408,6 +411,7 @@ def _jobs(tmp_path):
     return analysis.figure_jobs(rec, analysis.load_series(rec), cfg, tmp_path, "section6")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fork", [True, False], ids=["forked", "spawned"])
 def test_submitting_the_figures_does_not_wait_for_the_child_to_read_them(tmp_path, fork):
     """The jobs (2 MB) do not fit in the pipe; the child reads them only once matplotlib is imported. The
@@ -433,6 +437,7 @@ def test_submitting_the_figures_does_not_wait_for_the_child_to_read_them(tmp_pat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fig4.png", "identification_error.png", "latency.png"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fork", [True, False], ids=["forked", "spawned"])
 def test_a_figure_process_that_died_leaves_the_figures_to_the_parent(tmp_path, fork):
     jobs = _jobs(tmp_path)
@@ -445,6 +450,7 @@ def test_a_figure_process_that_died_leaves_the_figures_to_the_parent(tmp_path, f
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fig4.png", "identification_error.png", "latency.png"]
 
 
+@pytest.mark.slow
 def test_a_forked_figure_process_draws_what_a_new_interpreter_draws(tmp_path):
     """The fork (numpy imported, no interpreter to start) against ``python -m avc_ros.plot_worker``: the same
     pixels; and an error while drawing reaches the parent from either."""
@@ -481,6 +487,7 @@ def _fails(message):
     raise ValueError(message)
 
 
+@pytest.mark.slow
 def test_the_figure_process_shares_the_jobs_with_a_fork_of_itself(tmp_path, monkeypatch):
     """The first job where it is, the others in a fork that has matplotlib imported already; an error of the
     first job comes first; a fork that dies leaves its jobs to the figure process."""

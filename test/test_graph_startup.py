@@ -39,6 +39,7 @@ def test_set_live_node_values_reach_the_live_node_of_avc_run_live(tmp_path):
     assert not leftovers(str(tmp_path))
 
 
+@pytest.mark.slow
 def test_a_bad_live_node_value_is_refused_before_the_run(tmp_path):
     r = avc("run", "--duration", "0.5", "--out", str(tmp_path), "--live", "--set", "live_node.rate_limits=abc",
             timeout=240)  # fmt: skip
@@ -62,6 +63,7 @@ def test_a_live_node_on_a_busy_port_is_named_and_the_run_exits_2(tmp_path):
     assert not leftovers(str(tmp_path))
 
 
+@pytest.mark.slow
 def test_a_place_in_a_namespace_that_does_not_exist_is_named_and_exits_2(tmp_path):
     r = avc("run", "--duration", "0.5", "--out", str(tmp_path), "--place", "identifier=avc-no-such-ns", timeout=240)
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr + r.stdout

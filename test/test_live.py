@@ -272,6 +272,7 @@ def test_replay_live_on_the_sample_time_base_logs_and_sends_the_sample_time(tmp_
     assert stamps[-1] - times[-1] < live.TIME_PERIOD_NS
 
 
+@pytest.mark.slow
 def test_the_live_node_refuses_a_bad_rate_limit_and_a_taken_port_in_one_line(tmp_path):
     bad = subprocess.run(
         [sys.executable, "-m", "avc_ros.nodes.live_node", "--ros-args", "-p", "rate_limits:=/avc/state=fast"],

@@ -148,6 +148,7 @@ def test_secondary_path_matches_the_nonlinear_closed_loop():
     assert abs(measured - g) / abs(g) < 2e-2
 
 
+@pytest.mark.slow
 def test_bench_tables_on_a_short_run(tmp_path):
     import sys
     from pathlib import Path
@@ -183,6 +184,7 @@ def test_bench_tables_on_a_short_run(tmp_path):
                 assert body["bound"][s] > 0
 
 
+@pytest.mark.slow
 def test_the_bench_compares_the_methods_it_is_given(tmp_path, capsys, monkeypatch):
     """bench/peers_bench.py --methods: any registered estimator joins the comparison (a plug-in's too: the registry
     is the one the identifier node uses); an unknown one is one line and exit 2."""

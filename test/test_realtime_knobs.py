@@ -60,6 +60,7 @@ def test_a_refused_priority_and_memory_lock_are_reported_and_skipped(monkeypatch
     assert any("realtime_priority = 50 refused" in w for w in log.warning)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "SCHED_FIFO"), reason="Linux scheduling")
 def test_a_fifo_thread_that_does_not_sleep_is_demoted(tmp_path):
     """The bound on a busy FIFO thread: RLIMIT_RTTIME demotes it after RTTIME_SOFT s (the loop here stops
@@ -96,6 +97,7 @@ def test_the_container_names_its_nodes_plant_first_and_refuses_others():
             parse_nodes(bad)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "SCHED_FIFO") or os.geteuid() != 0, reason="needs root to drop to a user")
 def test_a_user_without_rt_limits_gets_one_line_per_refusal_saying_how_to_grant_it_and_runs_on():
     """The realtime default as an unprivileged user (nobody: rtprio limit 0, a memlock limit far below the

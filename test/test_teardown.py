@@ -62,6 +62,7 @@ def _interrupted_status(p: subprocess.Popen, ready: str, seconds: float) -> int:
             p.wait()
 
 
+@pytest.mark.slow
 def test_the_watchdog_fires_past_its_time_and_not_while_paused(tmp_path):
     """The mechanism alone (no ROS): armed, a wait past its time ends the process with status 1 and the stacks
     (the frame that waited); the same wait inside ``paused()``, or in wait_for_acks (a publisher whose

@@ -139,6 +139,7 @@ def test_packets_with_a_key_carry_a_tag_and_the_flag():
     assert len(state) == 52 and udp.unpack_state(state, key)[1:] == (3, 2 * 884_000, 10, -10, 1.5, 7)
 
 
+@pytest.mark.slow
 def test_a_missing_or_short_key_is_one_line(tmp_path):
     with pytest.raises(DriverError, match=r"udp_key_file = '.*none': cannot read the key: No such file"):
         udp.load_key(str(tmp_path / "none"))

@@ -33,7 +33,7 @@ from rclpy.task import Future
 
 from .. import bag
 from .. import interfaces as ifc
-from ..config import ConfigError, section_of
+from ..config import ConfigError, safe_load, section_of
 from ..stamps import parts_of
 from .messages import message_class
 from .parameters import declare_section
@@ -214,7 +214,7 @@ class RecorderNode(Node):
             import yaml
 
             try:
-                data = yaml.safe_load(Path(params_file).read_text())
+                data = safe_load(Path(params_file).read_text())
             except (OSError, yaml.YAMLError) as e:
                 raise ConfigError(f"node recorder_node: parameters_file = {params_file!r}: {e}") from None
             self.writer.add_parameters({section_of(str(k)): v["ros__parameters"] for k, v in data.items()})
