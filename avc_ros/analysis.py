@@ -314,7 +314,7 @@ def true_x1(series: dict, plant: dict) -> tuple[np.ndarray | None, str]:
 
 def metrics_of(series: dict, cfg) -> tuple[dict, np.ndarray | None]:
     """The ``avc sim`` metrics for which the series has data; also returns the uncontrolled companion x1."""
-    plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
+    plant, ident, ctrl = cfg.simulated_plant(), cfg.section("identifier_node"), cfg.section("controller_node")
     metrics: dict = {}
     t = series["t"]
     start_time = ident.get("start_time", 0.0)
@@ -510,7 +510,7 @@ def not_computed(metrics: dict, series: dict, cfg, stats: dict) -> list[tuple[st
     """The metrics :func:`metrics_of` and the loop statistics could not give (null, or missing for want of a
     topic), grouped by the reason: ``[(reason, "metric, metric @ 0.02, 0.05 s, ..."), ...]``, in the order
     first met."""
-    plant, ident = cfg.section("plant_node"), cfg.section("identifier_node")
+    plant, ident = cfg.simulated_plant(), cfg.section("identifier_node")
     t = series["t"]
     start_time = ident.get("start_time", 0.0)
     reasons: dict[str, list] = {}
@@ -648,7 +648,7 @@ def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing
 
 def figure_jobs(rec, series: dict, cfg, out: Path, name: str) -> list[tuple]:
     """The figures of a recording, for the topics it has: (plotting function, args, kwargs) each."""
-    plant = cfg.section("plant_node")
+    plant = cfg.simulated_plant()  # the truth of a simulated plant, the far end's of a udp run
     omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
     jobs = []
     if {"u", "f", "f_e", "omega_e"} <= set(series):

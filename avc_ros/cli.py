@@ -295,7 +295,7 @@ def cmd_sim(args) -> int:
     except (SimulationDiverged, DriverError) as e:  # no metrics, no files from numbers that are not finite
         print(f"avc sim: failed: {e}", file=sys.stderr)
         return EXIT_FAILURE
-    plant = cfg.section("plant_node")
+    plant = cfg.simulated_plant()
     series = dict(result.series)
     series["x1_uncontrolled"] = uncontrolled.series["x1"]
     with writing(out / "timeseries.npz"):
@@ -559,7 +559,8 @@ def cmd_ecp_target(args) -> int:
 
     faults = _target_faults(args)
     # the target speaks the udp driver's protocol: its addresses and ports are that driver's parameters
-    plant = load_config(args.params_file, ["plant_node.driver=udp", *args.set]).section("plant_node")
+    # and it simulates the plant: the file's simulated bench (Config.simulated_plant), as the udp run's truth
+    plant = load_config(args.params_file, ["plant_node.driver=udp", *args.set]).simulated_plant()
     try:
         target = EcpTarget(plant, plant["udp_target_port"], plant["udp_local_port"], faults, pair=args.pair)
     except DriverError as e:

@@ -33,7 +33,6 @@ import yaml
 from . import interfaces as ifc
 from .core import flatness, integrals
 from .core.params import ConfigError, Param, check_value
-from .core.plant import DISTURBANCE_PARAMS
 
 WILDCARD = "/**"
 
@@ -115,24 +114,6 @@ SCHEMA: dict[str, dict[str, Param]] = {
         **_force_limit(),
         **_actuation_delay(),
         **_losses("the simulated plant's"),
-        "disturbance_amplitude": Param(2.0, "F0 of f = F0 sin(omega t + phase) (N), section 6", "nonnegative"),
-        "disturbance_frequency": Param(12.0, "omega of the disturbance (rad/s), section 6", "nonnegative"),
-        "disturbance_phase": Param(0.0, "phase of the disturbance at t = 0 (rad)"),
-        **DISTURBANCE_PARAMS,  # a changing disturbance (step, chirp) and a second harmonic, issue 11
-        "integration_substeps": Param(1, "RK4 steps per sample period", "positive", high=1000),
-        "encoder_counts_per_meter": Param(0.0, "encoder resolution (counts/m); 0 = exact positions", "nonnegative"),
-        "encoder_grid_offset": Param(
-            0.0,
-            "counts: where the encoder's count grid sits against the rest position (x reads round(x c + offset) / "
-            "c); 0 = rest at the middle of a count; a real encoder reset at rest has an unknown one",
-            "",
-            low=-0.5,
-            high=0.5,
-        ),
-        "position_noise_std": Param(0.0, "Gaussian position noise (m)", "nonnegative"),
-        "velocity_from_positions": Param(False, "velocities differenced from measured positions, as on the ECP"),
-        "velocity_filter_cutoff": Param(0.0, "low-pass corner on differenced velocity (Hz); 0 = none", "nonnegative"),
-        "noise_seed": Param(0, "seed of the position noise", "nonnegative"),
         "duration": Param(
             0.0,
             "simulated time after which the plant node ends the run (s); 0 = never; at most the stamps' range",
@@ -355,16 +336,75 @@ def plugin_class(section: str, name: str) -> type:
 
 
 def plugin_params(section: str, name: str) -> dict[str, Param]:
-    """The parameters the plug-in ``name`` of ``section`` declares; raises ConfigError for an unknown one.
+    """The parameters the plug-in ``name`` of ``section`` declares; raises ConfigError for an unknown one, and for
+    one whose key collides with another plug-in's (:func:`key_collisions`).
 
     Remembered per ``sys.path`` (the entry points are looked up there; each look-up scans every installed
     distribution, and loading one configuration asks about fifty times)."""
     import sys
 
+    refused = key_collisions(section).get(name)
+    if refused:
+        raise ConfigError(refused)
     key = (section, name, tuple(sys.path))
     if key not in _PLUGIN_PARAMS:
         _PLUGIN_PARAMS[key] = dict(plugin_class(section, name).PARAMS)
     return dict(_PLUGIN_PARAMS[key])
+
+
+def same_meaning(a: Param, b: Param) -> bool:
+    """Two declarations of one key mean the same: the same type, default and rule (the wording may differ)."""
+    return (a.kind, a.default, a.check, a.choices, a.low, a.high) == (
+        b.kind,
+        b.default,
+        b.check,
+        b.choices,
+        b.low,
+        b.high,
+    )
+
+
+_COLLISIONS: dict[tuple, dict[str, str]] = {}
+
+
+def key_collisions(section: str) -> dict[str, str]:
+    """The plug-ins of ``section`` refused for a key collision: name -> the one-line reason.
+
+    A node's plug-ins share its parameter namespace (a key is ``plant_node.KEY``, as a ros2_control hardware
+    component's ``<param>`` names sit in its component). Two plug-ins may declare one key only with the same
+    meaning (:func:`same_meaning`): a family shares its keys (the peers' ``peer_*``, the algebraic estimators'
+    windows, the simulated bench's). A plug-in that declares a key another one declared first with another
+    meaning is refused when it is looked up, naming both; the built-ins come first, so an installed package
+    can never change what a built-in's key means. A plug-in may re-declare a key of the node's own schema (a
+    weaker actuator's ``force_limit``): its declaration is the one used while it is selected.
+
+    Checked once per ``sys.path`` and section, when the first plug-in of the section is looked up (every
+    registered plug-in's ``PARAMS`` is read: 20 ms for the built-ins); a plug-in that cannot be loaded is
+    left to its own refusal."""
+    import sys
+
+    key = (section, tuple(sys.path))
+    if key not in _COLLISIONS:
+        reg = registry(section)
+        first: dict[str, tuple[str, Param]] = {}
+        refused: dict[str, str] = {}
+        for name in sorted(reg.available(), key=lambda n: (n not in reg.builtins, n)):
+            try:
+                params = dict(plugin_class(section, name).PARAMS)
+            except ConfigError:
+                continue
+            for k, spec in params.items():
+                if k in first and not same_meaning(first[k][1], spec) and name not in refused:
+                    other, was = first[k]
+                    refused[name] = (
+                        f"{PLUGINS[section]} = {name!r}: its parameter {k} (default {spec.default!r}, "
+                        f"{spec.rule() or 'any value'}) is {other!r}'s with another meaning (default "
+                        f"{was.default!r}, {was.rule() or 'any value'}); the plug-ins of {section} share a key only "
+                        f"with one meaning: give {name}'s its own name, e.g. {name}_{k}"
+                    )
+                first.setdefault(k, (name, spec))
+        _COLLISIONS[key] = refused
+    return _COLLISIONS[key]
 
 
 def _registered(section: str) -> list[str]:
@@ -426,6 +466,10 @@ class Config:
         self.values: dict[str, dict[str, Any]] = {}
         for s in SCHEMA:
             self.values[s] = {k: p.default for k, p in section_schema(s).items()}
+        #: section -> the values set for keys of a plug-in that is not the selected one (checked by that
+        #: plug-in's declaration): kept out of the section, but written to a run's parameter file, and the
+        #: simulated bench's keys among them are :meth:`simulated_plant`'s
+        self.held: dict[str, dict[str, Any]] = {}
 
     def section(self, name: str) -> dict[str, Any]:
         return dict(self.values[name])
@@ -443,14 +487,35 @@ class Config:
             raise ConfigError(f"{where}: {section}.{e}") from None
         old = self.schema(section)
         base = SCHEMA[section]
+        held = self.held.setdefault(section, {})
         kept = {k: v for k, v in self.values[section].items() if k in base}
         previous = {k: v for k, v in self.values[section].items() if k in params and k not in base and k in old}
-        kept.update({k: previous.get(k, p.default) for k, p in params.items()})
+        held.update({k: v for k, v in self.values[section].items() if k not in base and k not in params})
+        kept.update({k: previous.get(k, held.pop(k, p.default)) for k, p in params.items()})
         self.values[section] = kept
+
+    def simulated_plant(self) -> dict[str, Any]:
+        """The ``plant_node`` section as a simulation of the plant reads it, whatever the selected driver: the
+        section, and the simulated bench's keys (:data:`avc_ros.core.plant.SIMULATED_PLANT`: the disturbance,
+        the sensor, the integration) that the selected driver does not declare, as the file set them (or at
+        their defaults).
+
+        With the ``sim`` driver this is the section itself. With ``udp`` it is what ``avc ecp-target`` given
+        the same file simulates at the far end, and so the truth that ``avc analyze`` and the live view score
+        a run against; a real plant has none (its disturbance is whatever it is)."""
+        from .core.plant import SIMULATED_PLANT
+
+        plant = dict(self.values["plant_node"])
+        held = self.held.get("plant_node", {})
+        for k, spec in SIMULATED_PLANT.items():
+            plant.setdefault(k, held.get(k, spec.default))
+        return plant
 
     def set(self, section: str, key: str, value: Any, where: str) -> None:
         if section == WILDCARD or section == "all":
             owners = [s for s in SCHEMA if key in self.schema(s) and s not in OFFLINE_SECTIONS]
+            if not owners:  # a key of plug-ins that are not selected: held by their sections
+                owners = [s for s in PLUGINS if _other_plugin_param(s, key, where) is not None]
             if not owners:
                 raise ConfigError(f"{where}: unknown parameter {key!r} in section {WILDCARD}")
             for s in owners:
@@ -465,7 +530,8 @@ class Config:
             if other is None:
                 known = ", ".join(sorted(schema))
                 raise ConfigError(f"{where}: unknown parameter {section}.{key} (known: {known})")
-            check_value(other, f"{section}.{key}", value, where)  # checked, but not this plug-in's: not kept
+            # checked, but not this plug-in's: held out of the section (see simulated_plant)
+            self.held.setdefault(section, {})[key] = check_value(other, f"{section}.{key}", value, where)
             return
         value = check_value(spec, f"{section}.{key}", value, where)
         _check_syntax(section, key, value, where)
@@ -518,6 +584,10 @@ class Config:
             from .core.control import LawContext
 
             return LawContext.from_section(v, v["sample_period"])
+        if section == "plant_node":
+            from .core.plugins import DriverContext
+
+            return DriverContext.from_section(v)
         delay = self.values["plant_node"]["actuation_delay"]
         limit = float(v.get("force_limit", float("inf")))
         return Context(v["sample_period"], model_parameters(v), delay, limit)
@@ -632,6 +702,6 @@ NODE_SECTIONS = ("plant_node", "identifier_node", "controller_node")
 def params_file_text(cfg: Config, sections=NODE_SECTIONS) -> str:
     """The effective parameters of ``sections`` as a ROS 2 parameter file, every value explicit. The keys are
     ``/**/NODE``, so that the file still applies when the nodes run in a namespace (``-r __ns:=/lab1``)."""
-    data = {f"{WILDCARD}/{s}": {"ros__parameters": cfg.section(s)} for s in sections}
+    data = {f"{WILDCARD}/{s}": {"ros__parameters": {**cfg.section(s), **cfg.held.get(s, {})}} for s in sections}
     header = f"# effective parameters written by avc_ros from {cfg.source}\n"
     return header + yaml.safe_dump(data, sort_keys=False, default_flow_style=False)

@@ -62,7 +62,7 @@ def excite_offline(cfg: Config, duration: float) -> tuple[Record, object]:
     from .core.simulation import simulate_closed_loop
     from .core.trajectory import BezierTrajectory
 
-    plant = cfg.section("plant_node")
+    plant = cfg.simulated_plant()
     h = plant["sample_period"]
     law = build_law(cfg.section("controller_node"), h)
     plant_model, sensor = sc.build_plant(plant), sc.build_sensor(plant)
@@ -82,7 +82,7 @@ def record_from_bag(path) -> tuple[Record, Config]:
     rec = bag.read_recording(path)
     cfg, _stored = config_of(rec)
     series = load_series(rec)
-    plant = cfg.section("plant_node")
+    plant = cfg.simulated_plant()
     if plant["disturbance_amplitude"] != 0.0 and plant["driver"] == "sim":
         raise IdentificationError(
             f"{path}: the run had a disturbance (plant_node.disturbance_amplitude = "

@@ -420,7 +420,7 @@ class LiveBridge:
 
 def reference_of_config(cfg) -> dict:
     """The :attr:`LiveBridge.reference` settings of a Config (controller trajectory, true disturbance)."""
-    plant = cfg.section("plant_node")
+    plant = cfg.simulated_plant()  # the truth of a simulated plant, the far end's of a udp run
     return {
         "controller": cfg.section("controller_node"),
         "omega": float(plant["disturbance_frequency"]),

@@ -130,7 +130,7 @@ def run_sim(cfg: Config, duration: float, progress=None) -> tuple[dict, Simulati
     fault latched, a refused command). ``progress(done, total)`` is called as the closed loop advances. Raises
     ConfigError for a driver that cannot run offline or a duration that
     cannot run (:func:`check_duration`) and SimulationDiverged for a run whose numbers are not finite."""
-    plant, ident, ctrl = cfg.section("plant_node"), cfg.section("identifier_node"), cfg.section("controller_node")
+    plant, ident, ctrl = cfg.simulated_plant(), cfg.section("identifier_node"), cfg.section("controller_node")
     h = plant["sample_period"]
     check_duration(duration, "duration", h)
     result, uncontrolled = closed_loop(cfg, duration, progress=progress)

@@ -54,7 +54,7 @@ def row(attack: str, expected: str, observed: str, ok: bool) -> None:
 
 
 def plant(*overrides: str) -> dict:
-    return load_config(None, list(overrides)).section("plant_node")
+    return load_config(None, list(overrides)).simulated_plant()  # the section, and the simulated bench's keys
 
 
 def sim_host(*overrides: str, **limits) -> HostLoop:

@@ -22,7 +22,7 @@ ECP_COUNTS = "plant_node.encoder_counts_per_meter=226630.0"
 
 
 def _plant(*overrides: str) -> dict:
-    return load_config(None, list(overrides)).section("plant_node")
+    return load_config(None, list(overrides)).simulated_plant()  # the section, and the simulated bench's keys
 
 
 def _udp_plant(*overrides: str) -> dict:
@@ -159,7 +159,7 @@ class CarelessDriver(SimDriver):
 
     def on_configure(self, params):
         super().on_configure(params)
-        self.sample_period = params["sample_period"] * 1.5  # declares one rate, runs at another
+        self.sample_period = self.context.sample_period * 1.5  # declares one rate, runs at another
 
     def on_deactivate(self):
         pass

@@ -20,7 +20,7 @@ LIMITS = SafetyLimits(force_limit=50.0, slew_limit=0.0, x1_limit=0.0, x2_limit=0
 
 
 def _plant(*overrides: str) -> dict:
-    return load_config(None, list(overrides)).section("plant_node")
+    return load_config(None, list(overrides)).simulated_plant()  # the section, and the simulated bench's keys
 
 
 def _host(limits: SafetyLimits = LIMITS) -> HostLoop:

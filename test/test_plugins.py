@@ -23,7 +23,7 @@ class ToyDriver(SimDriver):
     """The simulated plant whose actuator is off by a factor: what it applies is toy_force_scale times the force."""
 
     name = "toy"
-    PARAMS = {"toy_force_scale": Param(1.0, "actuator gain error of the toy plant", "positive")}
+    PARAMS = {**SimDriver.PARAMS, "toy_force_scale": Param(1.0, "actuator gain error of the toy plant", "positive")}
 
     def on_configure(self, params):
         super().on_configure(params)
@@ -274,3 +274,107 @@ def test_an_estimator_receives_only_its_own_parameters_with_their_defaults(monke
     section = {"method": "recording", "m1": 12.0, "niceness": 5, "gain": 2.5, "anf_bandwidth": 3.0}
     estimator.load("recording", TwoDofParameters(m1=12.0), 0.001, section)
     assert seen == [(TwoDofParameters(m1=12.0), 0.001, {"gain": 2.5, "window": 0.3})]
+
+
+def test_a_driver_receives_only_its_own_parameters_and_the_plant_nodes_context():
+    """The plant node's section holds the schema, the model and the simulated bench's keys; the driver's hook is
+    given its PARAMS alone (a missing one at its default), and the sample period, the model and the limits as its
+    context, as ros2_control hands a hardware component its own <param> map."""
+    from avc_ros.core.params import Param
+    from avc_ros.core.plant import TwoDofParameters
+    from avc_ros.drivers.base import Driver, DriverContext
+
+    seen = []
+
+    class Recording(Driver):
+        name = "recording"
+        synchronous = True
+        PARAMS = {"recording_gain": Param(1.0, "a gain", "positive"), "recording_port": Param(5, "a port")}
+
+        def on_configure(self, params):
+            seen.append(dict(params))
+            self.sample_period = self.context.sample_period
+
+    section = load_config(None, ["plant_node.x1_limit=0.02", "plant_node.force_limit=20.0"]).section("plant_node")
+    section.update(m1=12.0, recording_gain=2.5)
+    d = Recording()
+    d.configure(section)
+    assert seen == [{"recording_gain": 2.5, "recording_port": 5}]
+    assert d.context == DriverContext(0.000884, TwoDofParameters(m1=12.0), 0, 20.0, (0.02, 0.1))
+    assert d.sample_period == 0.000884
+
+
+def test_a_udp_runs_simulated_bench_is_held_written_with_the_run_and_is_its_truth(tmp_path):
+    """Over udp the plant node's driver declares no disturbance: the file's simulated bench is held out of the
+    section, written to the run's parameter file (the recording keeps it), and is what ``avc ecp-target`` given the
+    file simulates and what the analysis scores against (Config.simulated_plant)."""
+    from avc_ros.config import params_file_text
+
+    f = _yaml(
+        tmp_path,
+        """\
+        plant_node:
+          ros__parameters:
+            driver: udp
+            encoder_counts_per_meter: 226630.0
+            disturbance_frequency: 9.5
+            disturbance_amplitude: 1.2
+        """,
+    )
+    cfg = load_config(f)
+    plant = cfg.section("plant_node")
+    assert "disturbance_frequency" not in plant and plant["encoder_counts_per_meter"] == 226630.0
+    bench = cfg.simulated_plant()
+    assert (bench["disturbance_frequency"], bench["disturbance_amplitude"], bench["disturbance_phase"]) == (9.5, 1.2, 0)
+    assert bench["encoder_counts_per_meter"] == 226630.0 and bench["udp_target_port"] == plant["udp_target_port"]
+    written = tmp_path / "run.yaml"
+    written.write_text(params_file_text(cfg))
+    assert load_config(written).simulated_plant() == bench
+    # the sim selected afterwards takes the held values up
+    assert load_config(f, ["plant_node.driver=sim"]).section("plant_node")["disturbance_frequency"] == 9.5
+    with pytest.raises(ConfigError, match="plant_node.disturbance_frequency = -1.0: must be >= 0"):
+        load_config(f, ["plant_node.disturbance_frequency=-1.0"])  # held, but checked by its declaration
+
+
+def test_a_plug_in_that_gives_another_ones_key_a_new_meaning_is_refused_naming_both(tmp_path, monkeypatch):
+    """The plug-ins of a node share its parameter namespace: a key two of them declare must mean the same (type,
+    default, rule). An installed estimator that re-declares the built-in algebraic's omega_min with another default
+    is refused when selected, naming both and a name of its own; one that shares the peers' peer_signal as they
+    declare it is not; the built-ins go on working."""
+    from avc_ros import config
+
+    site = tmp_path / "site"
+    (site / "clash_avc").mkdir(parents=True)
+    (site / "clash_avc" / "__init__.py").write_text(
+        textwrap.dedent(
+            """\
+            from avc_ros.core.estimator import Estimator
+            from avc_ros.core.params import Param
+            from avc_ros.core.peers.base import COMMON_PARAMS
+
+
+            class Clash(Estimator):
+                name = "clash"
+                PARAMS = {"omega_min": Param(0.5, "smallest omega (rad/s)", "positive")}
+
+
+            class Family(Estimator):
+                name = "family"
+                PARAMS = {"peer_signal": COMMON_PARAMS["peer_signal"], "family_gain": Param(1.0, "a gain")}
+            """
+        )
+    )
+    info = site / "clash_avc-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: clash_avc\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[avc_ros.estimators]\nclash = clash_avc:Clash\nfamily = clash_avc:Family\n")
+    monkeypatch.syspath_prepend(str(site))
+    assert set(config.key_collisions("identifier_node")) == {"clash"}
+    with pytest.raises(ConfigError) as e:
+        load_config(None, ["identifier_node.method=clash"])
+    assert "method = 'clash': its parameter omega_min (default 0.5, > 0) is 'algebraic''s with another meaning" in str(
+        e.value
+    )
+    assert "e.g. clash_omega_min" in str(e.value)
+    assert load_config(None, ["identifier_node.method=family"]).section("identifier_node")["family_gain"] == 1.0
+    assert load_config(None).section("identifier_node")["method"] == "algebraic_ekf"

@@ -36,7 +36,7 @@ def _session(duration: float, *overrides: str, attack=None):
         None,
         ["plant_node.driver=udp", COUNTS, f"plant_node.udp_local_port={host_port}",
          f"plant_node.udp_target_port={port}", *overrides],
-    ).section("plant_node")  # fmt: skip
+    ).simulated_plant()  # fmt: skip
     target = EcpTarget(p, port, host_port)
     d = udp.UdpDriver()
     d.configure(p)
@@ -157,9 +157,7 @@ def test_a_command_that_answers_an_old_state_is_not_applied_as_if_it_were_fresh(
     more than target_timeout before the target's clock gives zero force; a fresh one is applied. The target is
     ticked by hand here, the host is a plain socket: nothing depends on the machine's timing."""
     host_port, port = free_ports()
-    p = load_config(None, ["plant_node.driver=udp", COUNTS, f"plant_node.udp_local_port={host_port}"]).section(
-        "plant_node"
-    )
+    p = load_config(None, ["plant_node.driver=udp", COUNTS, f"plant_node.udp_local_port={host_port}"]).simulated_plant()
     target = EcpTarget(p, port, host_port, target_timeout=0.05)
     host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     host.bind(("127.0.0.1", host_port))

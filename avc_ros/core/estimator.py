@@ -42,7 +42,7 @@ from typing import ClassVar, NamedTuple
 
 from .params import ConfigError, Param
 from .plant import TwoDofParameters
-from .plugins import Context, Plugin, Registry
+from .plugins import Context, Plugin, Registry, own_params
 from .state import CartState
 
 ENTRY_POINT_GROUP = "avc_ros.estimators"
@@ -191,13 +191,6 @@ def available() -> dict[str, object]:
 def estimator_class(name: str) -> type[Estimator]:
     """The class registered as ``name``; raises ConfigError naming the registered ones."""
     return registry.get(name)
-
-
-def own_params(cls: type[Estimator], params: dict) -> dict:
-    """The estimator's own parameters out of ``params`` (a node section, or any mapping): every key of its
-    ``PARAMS``, at its default where ``params`` lacks it, and nothing else (as ros2_control hands a plug-in only its
-    own ``<param>`` map)."""
-    return {k: params.get(k, spec.default) for k, spec in cls.PARAMS.items()}
 
 
 def load(name: str, model: TwoDofParameters, sample_period: float, params: dict) -> Estimator:

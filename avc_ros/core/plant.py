@@ -133,6 +133,33 @@ DISTURBANCE_PARAMS: dict[str, Param] = {
 }
 
 
+#: The simulated bench beyond the model: the disturbance, the sensor and the integration. Its parameters belong
+#: to whatever simulates the plant: the ``sim`` driver (they are its ``PARAMS``), ``avc ecp-target`` at the far
+#: end of a ``udp`` run, and the truth that ``avc analyze`` and the live view score a run against
+#: (:meth:`avc_ros.config.Config.simulated_plant`); :mod:`avc_ros.core.scenario` builds them. The model itself
+#: (m1 ... coulomb2) is the plant node's schema, shared with the other nodes through ``/**``.
+SIMULATED_PLANT: dict[str, Param] = {
+    "disturbance_amplitude": Param(2.0, "F0 of f = F0 sin(omega t + phase) (N), section 6", "nonnegative"),
+    "disturbance_frequency": Param(12.0, "omega of the disturbance (rad/s), section 6", "nonnegative"),
+    "disturbance_phase": Param(0.0, "phase of the disturbance at t = 0 (rad)"),
+    **DISTURBANCE_PARAMS,  # a changing disturbance (step, chirp) and a second harmonic, issue 11
+    "integration_substeps": Param(1, "RK4 steps per sample period", "positive", high=1000),
+    "encoder_counts_per_meter": Param(0.0, "encoder resolution (counts/m); 0 = exact positions", "nonnegative"),
+    "encoder_grid_offset": Param(
+        0.0,
+        "counts: where the encoder's count grid sits against the rest position (x reads round(x c + offset) / "
+        "c); 0 = rest at the middle of a count; a real encoder reset at rest has an unknown one",
+        "",
+        low=-0.5,
+        high=0.5,
+    ),
+    "position_noise_std": Param(0.0, "Gaussian position noise (m)", "nonnegative"),
+    "velocity_from_positions": Param(False, "velocities differenced from measured positions, as on the ECP"),
+    "velocity_filter_cutoff": Param(0.0, "low-pass corner on differenced velocity (Hz); 0 = none", "nonnegative"),
+    "noise_seed": Param(0, "seed of the position noise", "nonnegative"),
+}
+
+
 @dataclass(frozen=True)
 class VaryingDisturbance:
     """A phase-continuous time-varying harmonic disturbance f(t) = A(t) sin(theta(t)) + A2 sin(omega2 t + phase2), N.

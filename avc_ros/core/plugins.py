@@ -63,6 +63,29 @@ class Context:
     force_limit: float = float("inf")
 
 
+@dataclass(frozen=True)
+class DriverContext(Context):
+    """:class:`~avc_ros.core.plugins.Context` plus what the plant node tells its driver besides the driver's own
+    parameters: ``travel_limits`` (m): the plant node's ``x1_limit`` and ``x2_limit`` (0 = none), which the host
+    enforces; a simulation may act on them too (the ``sim`` driver's travel brake)."""
+
+    travel_limits: tuple[float, float] = (0.0, 0.0)
+
+    @classmethod
+    def from_section(cls, section: dict) -> DriverContext:
+        """The context of a ``plant_node`` section: its sample period, model, actuation delay, force limit and
+        travel limits."""
+        from .scenario import model_parameters
+
+        return cls(
+            sample_period=float(section["sample_period"]),
+            model=model_parameters(section),
+            actuation_delay=int(section.get("actuation_delay", 0)),
+            force_limit=float(section.get("force_limit", float("inf"))),
+            travel_limits=(float(section.get("x1_limit", 0.0)), float(section.get("x2_limit", 0.0))),
+        )
+
+
 class Plugin:
     """What every plug-in class has, whatever its role: a ``name``, its own ``PARAMS`` (name ->
     :class:`~avc_ros.core.params.Param`, declared on the hosting node next to the node's schema) and
@@ -77,6 +100,13 @@ class Plugin:
         ``context`` that cannot run: raise :class:`~avc_ros.core.params.ConfigError` with a message that starts
         with the offending key (``"weight_power = 2: ..."``); the caller prefixes the file and the section.
         The default accepts everything."""
+
+
+def own_params(cls: type[Plugin], params: dict) -> dict:
+    """The plug-in's own parameters out of ``params`` (a node section, or any mapping): every key of its
+    ``PARAMS``, at its default where ``params`` lacks it, and nothing else (as ros2_control hands a plug-in only its
+    own ``<param>`` map)."""
+    return {k: params.get(k, spec.default) for k, spec in cls.PARAMS.items()}
 
 
 _ENTRY_POINTS: dict[tuple, object] = {}  # sys.path -> importlib.metadata.entry_points() found on it

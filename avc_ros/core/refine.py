@@ -606,18 +606,24 @@ REFINE_PARAMS: dict[str, Param] = {
         "m, standard deviation of the measured positions the polish and the filter assume (ECP encoder: q/sqrt(12))",
         "positive",
     ),
-    "ekf_omega_walk": Param(1e-4, "rad/s per sqrt(s), random walk of omega in the filter", "positive"),
-    "ekf_force_walk": Param(1e-3, "N per sqrt(s), random walk of the disturbance quadratures p, q", "positive"),
-    "ekf_accel_noise": Param(1e-4, "m/s^2 per sqrt(s), process noise on the accelerations (model error)", "positive"),
-    "ekf_bias_walk": Param(3e-3, "N per sqrt(s), random walk of the constant forces d1, d2 on the carts", "positive"),
-    "ekf_x1_noise_factor": Param(
+    "algebraic_ekf_omega_walk": Param(1e-4, "rad/s per sqrt(s), random walk of omega in the filter", "positive"),
+    "algebraic_ekf_force_walk": Param(
+        1e-3, "N per sqrt(s), random walk of the disturbance quadratures p, q", "positive"
+    ),
+    "algebraic_ekf_accel_noise": Param(
+        1e-4, "m/s^2 per sqrt(s), process noise on the accelerations (model error)", "positive"
+    ),
+    "algebraic_ekf_bias_walk": Param(
+        3e-3, "N per sqrt(s), random walk of the constant forces d1, d2 on the carts", "positive"
+    ),
+    "algebraic_ekf_x1_noise_factor": Param(
         5.0,
         "the filter assumes x1's noise this many times position_noise: held still by the loop, x1's quantization "
         "error is a bias (lag-1 correlation 0.8-0.9, bench/encoder_bound.py), not white noise",
         "positive",
         low=1.0,
     ),
-    "ekf_bias_std": Param(0.1, "N, initial standard deviation of d1 and d2", "positive"),
+    "algebraic_ekf_bias_std": Param(0.1, "N, initial standard deviation of d1 and d2", "positive"),
     "model_gate": Param(
         3.0,
         "the polish's residual rms over position_noise above which the model is rejected at a latch (the estimator "
@@ -683,12 +689,12 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
             model,
             sample_period,
             self.sigma,
-            get("ekf_omega_walk"),
-            get("ekf_force_walk"),
-            get("ekf_accel_noise"),
-            get("ekf_bias_walk"),
-            get("ekf_bias_std"),
-            get("ekf_x1_noise_factor"),
+            get("algebraic_ekf_omega_walk"),
+            get("algebraic_ekf_force_walk"),
+            get("algebraic_ekf_accel_noise"),
+            get("algebraic_ekf_bias_walk"),
+            get("algebraic_ekf_bias_std"),
+            get("algebraic_ekf_x1_noise_factor"),
         )
         refit = float(get("refit_time"))
         self._refit_samples = int(round(refit / float(sample_period))) + 1 if refit > 0.0 else 0
@@ -789,7 +795,7 @@ class ModelTrackingEstimator(AlgebraicTrackingEstimator):
 
         Up to about 1 s, while the loop still moves x1 across many counts, both positions' quantization is
         close to white (bench/encoder_bound.py), and the fit on all the samples is near the bound; the filter,
-        which weighs x1 as a bias (``ekf_x1_noise_factor``) and forgets through its random walks, is not. Only
+        which weighs x1 as a bias (``algebraic_ekf_x1_noise_factor``) and forgets through its random walks, is not. Only
         the mean is replaced (the state and omega at the newest sample, and with ``polish_constant_forces`` the
         constant forces d1, d2 the fit had: its state holds only with them): the filter keeps its covariance,
         which holds the same samples' information. Restarting it from the fit's covariance instead lost that

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from ..core.params import ConfigError, Param
-from ..core.plugins import Context, Plugin, Registry
+from ..core.plugins import Context, DriverContext, Plugin, Registry, own_params  # noqa: F401 (DriverContext)
 from ..core.state import CartState
 
 ENTRY_POINT_GROUP = "avc_ros.drivers"
@@ -80,7 +80,7 @@ class Driver(Plugin):
     name = "driver"
     synchronous = False
     #: The driver's own parameters (name -> Param), declared on the plant node next to its schema and
-    #: set in the ``plant_node`` section of a parameter file; ``configure`` receives them with the rest.
+    #: set in the ``plant_node`` section of a parameter file; ``on_configure`` receives these alone.
     PARAMS: ClassVar[dict[str, Param]] = {}
 
     @classmethod
@@ -97,12 +97,18 @@ class Driver(Plugin):
         self.state = "unconfigured"
         self.sample_period = 0.0
         self.counters: dict[str, int] = {}
+        self.context: DriverContext | None = None
 
     # -- lifecycle (the host calls these; they call the hooks) --------------------------------
-    def configure(self, params: dict) -> None:
-        """Open the hardware with the plant node's parameters (``plant_node`` section); raises DriverError."""
+    def configure(self, section: dict) -> None:
+        """Open the hardware for the plant node's ``section`` (its effective parameters); raises DriverError.
+
+        The driver is handed only its own parameters (every key of :attr:`PARAMS`, at its default where the
+        section lacks it) and :attr:`context` (a :class:`DriverContext`: the sample period, the model and the
+        limits), as ros2_control hands a hardware component its own ``<param>`` map."""
         self._expect("configure", "unconfigured", "inactive")
-        self.on_configure(params)
+        self.context = DriverContext.from_section(section)
+        self.on_configure(own_params(type(self), section))
         if not self.sample_period > 0:
             raise DriverError(f"driver {self.name}: configure() did not declare a positive sample_period")
         self.state = "inactive"
@@ -161,11 +167,11 @@ class Driver(Plugin):
 
     # -- hooks: what a driver implements ------------------------------------------------------
     def on_configure(self, params: dict) -> None:
-        """Open the hardware; set ``sample_period`` (s) and, for a simulation, ``synchronous``.
+        """Open the hardware; set ``sample_period`` (s; ``self.context.sample_period`` is the node's).
 
-        ``params`` is the plant node's section: the schema's keys and this driver's
-        ``PARAMS``, already checked. Raise DriverError with a message naming the
-        parameter or the hardware fault.
+        ``params`` holds this driver's ``PARAMS`` alone, already checked; ``self.context`` the rest it may
+        use (:class:`DriverContext`). ``synchronous`` is a class attribute (True for a simulation, which
+        advances only when written). Raise DriverError with a message naming the parameter or the fault.
         """
         raise NotImplementedError
 

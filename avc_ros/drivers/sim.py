@@ -40,26 +40,30 @@ class SimDriver(Driver):
 
     name = "sim"
     synchronous = True
+    #: the simulated bench (:data:`avc_ros.core.scenario.SIMULATED_PLANT`: disturbance, sensor, integration) and
+    #: the travel brake; the model (m1 ... coulomb2) is the context's
     PARAMS = {
+        **scenario.SIMULATED_PLANT,
         "sim_travel_brake": Param(
             0.0,
             "sim driver: viscous brake (N s/m) on a cart beyond its travel limit; 0 = none (the real ECP coasts)",
             "nonnegative",
-        )
+        ),
     }
 
     def on_configure(self, params: dict) -> None:
-        self.h = self.sample_period = params["sample_period"]
-        self.plant = scenario.build_plant(params)
-        self.sensor = scenario.build_sensor(params)
+        self.h = self.sample_period = self.context.sample_period
+        bench = {**dataclasses.asdict(self.context.model), **params, "sample_period": self.h}
+        self.plant = scenario.build_plant(bench)
+        self.sensor = scenario.build_sensor(bench)
         self.disturbance = self.plant.disturbance
         self.k = 0
         self.t0 = self.plant.t
         self.applied = 0.0
         self.unread = True
         self.measured = None  # (k, Sample): the measurement of sample k, taken once
-        self.brake = params.get("sim_travel_brake", 0.0)
-        self.limits = (params["x1_limit"], params["x2_limit"])
+        self.brake = params["sim_travel_brake"]
+        self.limits = self.context.travel_limits
         self.damping = self.plant.p
         self.counters = dict(braked_samples=0)
 

@@ -45,6 +45,7 @@ import struct
 import time
 
 from ..core.params import Param
+from ..core.plant import SIMULATED_PLANT
 from ..core.state import CartState
 from .base import Driver, DriverError, Sample
 
@@ -179,6 +180,8 @@ class UdpDriver(Driver):
     name = "udp"
     synchronous = False
     PARAMS = {
+        # the encoders' resolution, shared with the sim (the same declaration): the target sends counts
+        "encoder_counts_per_meter": SIMULATED_PLANT["encoder_counts_per_meter"],
         "udp_target_host": Param("127.0.0.1", "udp driver: the real-time target's address (loopback only)"),
         "udp_target_port": Param(47101, "udp driver: the target's UDP port", "positive", high=65535),
         "udp_local_port": Param(
@@ -203,14 +206,14 @@ class UdpDriver(Driver):
     }
 
     def on_configure(self, params: dict) -> None:
-        self.sample_period = params["sample_period"]
+        self.sample_period = self.context.sample_period
         self.counts_per_meter = params["encoder_counts_per_meter"]
         if not self.counts_per_meter > 0:
             raise DriverError("driver udp: encoder_counts_per_meter must be > 0 (the ECP's encoders: 226630.0)")
         self.gain = params["udp_force_gain"]
         self.timeout = params["udp_timeout"]
         self.max_position = params["udp_max_position"]
-        self.max_force = 2.0 * params["force_limit"]
+        self.max_force = 2.0 * self.context.force_limit
         self.h_ns = int(round(self.sample_period * 1e9))
         self.window = sequence_window(self.timeout, self.sample_period)  # largest plausible sequence step
         self.key = load_key(params["udp_key_file"])
