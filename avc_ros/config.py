@@ -574,23 +574,12 @@ class Config:
             self.validate_plugin(section)
 
     def context(self, section: str):
-        """The :class:`~avc_ros.core.plugins.Context` the plug-in of ``section`` is given (a
-        :class:`~avc_ros.core.control.LawContext` for the controller's)."""
-        from .core.plugins import Context
-        from .core.scenario import model_parameters
-
-        v = self.values[section]
-        if section == "controller_node":
-            from .core.control import LawContext
-
-            return LawContext.from_section(v, v["sample_period"])
-        if section == "plant_node":
-            from .core.plugins import DriverContext
-
-            return DriverContext.from_section(v)
+        """The context the selected plug-in of ``section`` is given: its class's ``CONTEXT`` (a
+        :class:`~avc_ros.core.plugins.Context`, a driver's :class:`~avc_ros.core.plugins.DriverContext`, a law's
+        :class:`~avc_ros.core.control.LawContext`) from the section, whose ``actuation_delay`` is the plant's."""
+        cls = plugin_class(section, self.values[section][PLUGINS[section]])
         delay = self.values["plant_node"]["actuation_delay"]
-        limit = float(v.get("force_limit", float("inf")))
-        return Context(v["sample_period"], model_parameters(v), delay, limit)
+        return cls.CONTEXT.from_section({"actuation_delay": delay, **self.values[section]})
 
     def validate_plugin(self, section: str) -> None:
         """The selected plug-in's own ``validate`` on its parameters and context; a refusal names the file and

@@ -55,12 +55,13 @@ class LawContext(Context):
     feedforward: bool = True
 
     @classmethod
-    def from_section(cls, section: dict, sample_period: float) -> LawContext:
-        """The context of a controller section (``controller_node``'s parameters)."""
+    def from_section(cls, section: dict, sample_period: float | None = None) -> LawContext:
+        """The context of a controller section (``controller_node``'s parameters; the sample period its own
+        unless given)."""
         from .scenario import model_parameters
 
         return cls(
-            sample_period=float(sample_period),
+            sample_period=float(section["sample_period"] if sample_period is None else sample_period),
             model=model_parameters(section),
             actuation_delay=int(section.get("actuation_delay", 0)),
             force_limit=float(section["force_limit"]),
@@ -75,6 +76,7 @@ class ControlLaw(Plugin):
     """The interface (see the module docstring)."""
 
     name = "law"
+    CONTEXT = LawContext
     #: the law's own parameters, declared on the controller node while it is selected
     PARAMS: ClassVar[dict[str, Param]] = {}
     #: True if :class:`DelayCompensated` may wrap the law (it takes one measurement per sample and its

@@ -15,7 +15,7 @@ on it only when avc_ros runs from a source tree that was never installed.
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
 #: entry-point group -> plug-in name -> "module:Class": the built-ins (see the module docstring)
@@ -62,6 +62,19 @@ class Context:
     actuation_delay: int = 0
     force_limit: float = float("inf")
 
+    @classmethod
+    def from_section(cls, section: dict) -> Context:
+        """The context of a node section (its ``sample_period``, model, ``actuation_delay`` and ``force_limit``,
+        the last two at 0 and ``inf`` where the section has none)."""
+        from .scenario import model_parameters
+
+        return cls(
+            sample_period=float(section["sample_period"]),
+            model=model_parameters(section),
+            actuation_delay=int(section.get("actuation_delay", 0)),
+            force_limit=float(section.get("force_limit", float("inf"))),
+        )
+
 
 @dataclass(frozen=True)
 class DriverContext(Context):
@@ -75,13 +88,9 @@ class DriverContext(Context):
     def from_section(cls, section: dict) -> DriverContext:
         """The context of a ``plant_node`` section: its sample period, model, actuation delay, force limit and
         travel limits."""
-        from .scenario import model_parameters
-
+        base = Context.from_section(section)
         return cls(
-            sample_period=float(section["sample_period"]),
-            model=model_parameters(section),
-            actuation_delay=int(section.get("actuation_delay", 0)),
-            force_limit=float(section.get("force_limit", float("inf"))),
+            **{f.name: getattr(base, f.name) for f in fields(Context)},
             travel_limits=(float(section.get("x1_limit", 0.0)), float(section.get("x2_limit", 0.0))),
         )
 
@@ -93,6 +102,8 @@ class Plugin:
 
     name: ClassVar[str] = "plugin"
     PARAMS: ClassVar[dict] = {}
+    #: the type of the context :meth:`validate` and the plug-in are given, built by its ``from_section``
+    CONTEXT: ClassVar[type] = Context
 
     @classmethod
     def validate(cls, params: dict, context: Context) -> None:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from ..core.params import ConfigError, Param
-from ..core.plugins import Context, DriverContext, Plugin, Registry, own_params  # noqa: F401 (DriverContext)
+from ..core.plugins import Context, DriverContext, Plugin, Registry, own_params
 from ..core.state import CartState
 
 ENTRY_POINT_GROUP = "avc_ros.drivers"
@@ -78,6 +78,7 @@ class Driver(Plugin):
     """
 
     name = "driver"
+    CONTEXT = DriverContext
     synchronous = False
     #: The driver's own parameters (name -> Param), declared on the plant node next to its schema and
     #: set in the ``plant_node`` section of a parameter file; ``on_configure`` receives these alone.
@@ -107,7 +108,7 @@ class Driver(Plugin):
         section lacks it) and :attr:`context` (a :class:`DriverContext`: the sample period, the model and the
         limits), as ros2_control hands a hardware component its own ``<param>`` map."""
         self._expect("configure", "unconfigured", "inactive")
-        self.context = DriverContext.from_section(section)
+        self.context = self.CONTEXT.from_section(section)
         self.on_configure(own_params(type(self), section))
         if not self.sample_period > 0:
             raise DriverError(f"driver {self.name}: configure() did not declare a positive sample_period")
