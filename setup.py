@@ -35,7 +35,7 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            "avc = avc_ros.cli:main",
+            "avc = avc_ros.app.cli:main",
             "plant_node = avc_ros.nodes.plant_node:main",
             "identifier_node = avc_ros.nodes.identifier_node:main",
             "controller_node = avc_ros.nodes.controller_node:main",

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from avc_ros.config import load_config  # noqa: E402
 from avc_ros.core import scenario as sc  # noqa: E402
 from avc_ros.core.simulation import control_step  # noqa: E402
-from avc_ros.scenarios import run_identify_msd, run_sim  # noqa: E402
+from avc_ros.offline.scenarios import run_identify_msd, run_sim  # noqa: E402
 
 ECP = "226630.0"
 

@@ -29,14 +29,15 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from avc_ros.domains import ensure_session_domain  # noqa: E402
+from avc_ros.net.domains import ensure_session_domain  # noqa: E402
 
 ensure_session_domain()  # a ROS domain of this benchmark's own, unless ROS_DOMAIN_ID is set
 sys.path.insert(0, str(ROOT / "test"))
 
 from helpers import env, free_ports  # noqa: E402  (test/helpers.py)
 
-from avc_ros import conformance, stamps  # noqa: E402
+from avc_ros import stamps  # noqa: E402
+from avc_ros.checks import conformance  # noqa: E402
 from avc_ros.config import load_config  # noqa: E402
 from avc_ros.drivers import udp  # noqa: E402
 from avc_ros.drivers.ecp_target import EcpTarget  # noqa: E402
@@ -202,7 +203,7 @@ def travel_brake() -> None:
 
 
 def disturbance() -> None:
-    from avc_ros.scenarios import run_sim
+    from avc_ros.offline.scenarios import run_sim
 
     for label, overrides in (
         ("F0 = 0", ["plant_node.disturbance_amplitude=0"]),
@@ -226,7 +227,7 @@ def disturbance() -> None:
 
 
 def bad_files() -> None:
-    from avc_ros import cli
+    from avc_ros.app import cli
 
     cases = [
         ("binary parameter file", bytes(range(256)), ["sim"]),
@@ -287,7 +288,7 @@ def analysis_chunk_crc() -> None:
     from test_bag_faults import _chunks, _small_bag
     from test_bag_hazards import _flip_keeping_the_chunk_readable
 
-    from avc_ros import cli
+    from avc_ros.app import cli
 
     for compression in ("none", "zstd"):
         with tempfile.TemporaryDirectory() as tmp:
@@ -311,7 +312,7 @@ def analysis_chunk_crc() -> None:
 
 def _cli(*argv) -> tuple[int, str]:
     """``avc ARGV`` in this process: (exit status, stderr)."""
-    from avc_ros import cli
+    from avc_ros.app import cli
 
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
@@ -384,7 +385,7 @@ def full_disk() -> None:
             "avc bag recover": ["bag", "recover", f"{tmp}/b", "--out", f"{tmp}/recover"],
         }
         for label, argv in cases.items():
-            r = _limited(0, sys.executable, "-m", "avc_ros.cli", *argv)
+            r = _limited(0, sys.executable, "-m", "avc_ros", *argv)
             out = Path(argv[-1])
             left = sorted(out.rglob("*")) if out.exists() else []
             bad = [f"{f.name} ({f.stat().st_size} B)" for f in left if f.is_file() and not _complete(f)]
@@ -437,7 +438,7 @@ def recorder_frozen_realtime() -> None:
 
 def _cli_lines(args: list[str]) -> tuple[int, list[str], float]:
     """``avc ARGS`` in this process: (exit status, its stderr lines, wall time in s)."""
-    from avc_ros import cli
+    from avc_ros.app import cli
 
     err = io.StringIO()
     start = time.monotonic()
@@ -524,7 +525,7 @@ def deep_set() -> None:
 
 
 def _avc(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "avc_ros.cli", *args], capture_output=True, text=True, env=env(),
+    return subprocess.run([sys.executable, "-m", "avc_ros", *args], capture_output=True, text=True, env=env(),
                           cwd=ROOT, timeout=600)  # fmt: skip
 
 
@@ -655,7 +656,7 @@ def _run_beside_rogue(node_name: str, make_publish, run_args=(), rogue_first: bo
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
-        cmd = [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out), *run_args]
+        cmd = [sys.executable, "-m", "avc_ros", "run", "--duration", "2", "--out", str(out), *run_args]
 
         def start():
             return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT)
@@ -750,7 +751,7 @@ def replay_into_run() -> None:
     """Issue 30.2: ``avc replay`` of an earlier run's bag into the domain of a running ``avc run``."""
 
     def cli(*args: str, **kw) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, "-m", "avc_ros.cli", *args], stdout=subprocess.PIPE,
+        return subprocess.Popen([sys.executable, "-m", "avc_ros", *args], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT, **kw)  # fmt: skip
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -808,7 +809,7 @@ def foreign_transitions() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "out"
             run = subprocess.Popen(
-                [sys.executable, "-m", "avc_ros.cli", "run", "--mode", mode, "--duration", "20", "--out", str(out)],
+                [sys.executable, "-m", "avc_ros", "run", "--mode", mode, "--duration", "20", "--out", str(out)],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
             )  # fmt: skip
             rclpy.init()
@@ -852,7 +853,7 @@ def conformance_runs(n: int) -> None:
         for i in range(n):
             host_port, port = free_ports()
             target = subprocess.Popen(
-                [sys.executable, "-m", "avc_ros.cli", "ecp-target", "--set", COUNTS,
+                [sys.executable, "-m", "avc_ros", "ecp-target", "--set", COUNTS,
                  "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}",
                  "--seed", str(i), *args],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env(), cwd=ROOT,

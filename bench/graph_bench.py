@@ -33,15 +33,16 @@ from pathlib import Path
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from avc_ros.domains import ensure_session_domain  # noqa: E402
+from avc_ros.net.domains import ensure_session_domain  # noqa: E402
 
 ensure_session_domain()  # a ROS domain of this benchmark's own, unless ROS_DOMAIN_ID is set
 
 import numpy as np  # noqa: E402
 
-from avc_ros import analysis, bag  # noqa: E402
+from avc_ros import bag  # noqa: E402
+from avc_ros.analysis import analyze as analysis  # noqa: E402
+from avc_ros.app.graph import run_graph  # noqa: E402
 from avc_ros.config import load_config  # noqa: E402
-from avc_ros.graph import run_graph  # noqa: E402
 
 TARGETS = {
     "composed": "p99 <= 0.30 ms, late <= 0.01 %, max <= 1 ms",
@@ -83,7 +84,7 @@ def cpu_hog(seconds: float, n: int | None = None):
 @contextlib.contextmanager
 def hosting_identifier(on: bool):
     """The loop process hosts the identifier too, in real time as in lockstep (graph_plan.composed_nodes)."""
-    from avc_ros import graph_plan
+    from avc_ros.app import graph_plan
 
     before = graph_plan.COMPOSED_NODES
     if on:
@@ -241,7 +242,7 @@ def case(name, mode, layout, duration, workdir, priority=0, hog=False):
         result["live_node"] = {k: live.get(k) for k in ("received", "sent_to_clients", "due_to_clients", "clients")}
         cpu["live_node"] = run.cpu_seconds.get("live_node", 0) / wall if run.cpu_seconds.get("live_node") else None
     if mode == "lockstep":
-        from avc_ros.scenarios import run_sim
+        from avc_ros.offline.scenarios import run_sim
 
         _, offline, _ = run_sim(load_config(None), duration)
         o = offline.series

@@ -159,8 +159,8 @@ def ecp_manual(p: dict, cpm: float, added=(2.0, 1.0)) -> dict:
 
 def identify_case(job: dict) -> dict:
     """One plant, one sensing: the excitation, the identification, the comparison fit."""
+    from avc_ros.app.identify_plant import excitation_config, excite_offline
     from avc_ros.core.plant_id import IdentificationError, identify
-    from avc_ros.identify_plant import excitation_config, excite_offline
 
     truth, sensing, duration = job["plant"], job["sensing"], job["duration"]
     sets = [f"plant_node.{k}={v!r}" for k, v in truth.items()]

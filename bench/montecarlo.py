@@ -3,7 +3,7 @@
     PYTHONPATH=. OPENBLAS_NUM_THREADS=1 python bench/montecarlo.py [--seed 1] [--cases 100] [--schemes robust,chapter]
         [--wide] [--workers 1] [--scheduler ADDRESS] [--duration 30] [--out FILE]
 
-Each case is one ``avc sim`` run (:func:`avc_ros.scenarios.run_sim`, on ``avc sweep``'s executor: a process
+Each case is one ``avc sim`` run (:func:`avc_ros.offline.scenarios.run_sim`, on ``avc sweep``'s executor: a process
 pool, or Dask with ``--scheduler``) of a bench drawn from the seed (:func:`draw_cases`): each plant parameter
 of the true plant within +-12 % of the model (the model stays nominal), c1 in 0..2 and c2 in 0..1 N s/m, omega
 7..18 rad/s, F0 0.5..3 N, a random phase, the ECP's encoders (positions only) in half the cases and a
@@ -143,8 +143,8 @@ def evaluate(job: tuple) -> dict:
     """One case in a worker: ``avc sim``'s metrics plus the figures :func:`score` needs (JSON-safe)."""
     import numpy as np
 
-    from avc_ros.output import _json_safe
-    from avc_ros.scenarios import run_sim
+    from avc_ros.analysis.output import _json_safe
+    from avc_ros.offline.scenarios import run_sim
 
     cfg, duration = job
     start = time.perf_counter()
@@ -280,7 +280,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from avc_ros.config import ConfigError, load_config
-    from avc_ros.sweep import SweepError, executor
+    from avc_ros.offline.sweep import SweepError, executor
 
     schemes = [s for s in args.schemes.split(",") if s]
     unknown = [s for s in schemes if s not in SCHEMES]

@@ -2,7 +2,7 @@
 controller in another, joined by a veth pair, in realtime, with packet loss and delay each way (root only).
 
 Cases: loss 0 / 1 / 5 % each way (iptables statistic match) times delay 0 / 0.5 ms each way (the kernel has
-no sch_netem: an NFQUEUE program, avc_ros/netdelay.py, holds the packets; it runs at SCHED_FIFO priority 10
+no sch_netem: an NFQUEUE program, avc_ros/net/netdelay.py, holds the packets; it runs at SCHED_FIFO priority 10
 unless --delay-priority 0). Before each run a ping across the pair measures the round trip the case gives
 (rtt_ms, its mean: about 2 x delay plus the user-space program's overhead). Prints a table and writes
 bench/results/multihost_bench.json. One run on a noisy machine.
@@ -23,11 +23,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from avc_ros.domains import ensure_session_domain  # noqa: E402
+from avc_ros.net.domains import ensure_session_domain  # noqa: E402
 
 ensure_session_domain()  # a ROS domain of this benchmark's own, unless ROS_DOMAIN_ID is set
 
-from avc_ros import bag, netns  # noqa: E402
+from avc_ros import bag  # noqa: E402
+from avc_ros.net import netns  # noqa: E402
 
 
 def case(loss: float, delay: float, duration: float, work: Path, index: int, priority: int = 0, lag: int = 0) -> dict:
@@ -39,7 +40,7 @@ def case(loss: float, delay: float, duration: float, work: Path, index: int, pri
         ping = h.ping(50)
         env = h.env()
         cmd = h.exec_prefix(h.a) + [
-            sys.executable, "-m", "avc_ros.cli", "run", "--mode", "realtime", "--duration", str(duration),
+            sys.executable, "-m", "avc_ros", "run", "--mode", "realtime", "--duration", str(duration),
             "--out", str(out), "--place", f"identifier={h.b},controller={h.b}",
             "--set", f"plant_node.actuation_delay={lag}", "--set", f"controller_node.actuation_delay={lag}",
         ]  # fmt: skip

@@ -34,13 +34,14 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from avc_ros.domains import ensure_session_domain  # noqa: E402
+from avc_ros.net.domains import ensure_session_domain  # noqa: E402
 
 ensure_session_domain()  # a ROS domain of this benchmark's own, unless ROS_DOMAIN_ID is set
 
 import numpy as np  # noqa: E402
 
-from avc_ros import analysis, bag  # noqa: E402
+from avc_ros import bag  # noqa: E402
+from avc_ros.analysis import analyze as analysis  # noqa: E402
 
 STALL_RUN, STALL_AT, STALL_FOR = 8.0, 1.0, 3.0  # s
 RESULTS = ROOT / "bench" / "results"
@@ -67,7 +68,7 @@ def run_case(name: str, transport: str, seconds: float, work: Path, index: int) 
     out = work / f"{name}-{index}"
     stall = name.startswith("stall")
     duration = STALL_RUN if stall else seconds
-    cmd = [sys.executable, "-m", "avc_ros.cli", "run", "--mode", "realtime", "--duration", f"{duration:g}",
+    cmd = [sys.executable, "-m", "avc_ros", "run", "--mode", "realtime", "--duration", f"{duration:g}",
            "--off-loop-transport", transport, "--no-figures", "--quiet", "--out", str(out)]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     stopped = None

@@ -21,7 +21,7 @@ from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from avc_ros.domains import ensure_session_domain  # noqa: E402
+from avc_ros.net.domains import ensure_session_domain  # noqa: E402
 
 ensure_session_domain()  # a ROS domain of this benchmark's own, unless ROS_DOMAIN_ID is set
 

@@ -30,12 +30,12 @@ from pathlib import Path
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from avc_ros.domains import ensure_session_domain  # noqa: E402
+from avc_ros.net.domains import ensure_session_domain  # noqa: E402
 
 ensure_session_domain()  # a ROS domain of this benchmark's own, unless ROS_DOMAIN_ID is set
 
 from avc_ros import bag  # noqa: E402
-from avc_ros.graph import cpu_seconds, graph_environment  # noqa: E402
+from avc_ros.app.graph import cpu_seconds, graph_environment  # noqa: E402
 
 TOPIC = "/bench/state"
 #: (total msg/s or 0 = as fast as this process publishes, publisher history depth, topics). Depth 2000 is the
@@ -155,7 +155,7 @@ def _analyze_wall(tree: Path, path: Path, out: Path) -> float:
     env = {**graph_environment(), "PYTHONPATH": str(tree)}
     start = time.perf_counter()
     r = subprocess.run(
-        [sys.executable, "-m", "avc_ros.cli", "analyze", str(path), "--out", str(out)],
+        [sys.executable, "-m", "avc_ros", "analyze", str(path), "--out", str(out)],
         capture_output=True, text=True, env=env, cwd=tree,
     )  # fmt: skip
     wall = time.perf_counter() - start
@@ -174,7 +174,8 @@ def analysis_times(path: Path, repeats: int, work: Path, baseline: str = BASELIN
         walls.append(_analyze_wall(ROOT, path, work / f"analyze-{i}"))
         if old_tree is not None:
             old_walls.append(_analyze_wall(old_tree, path, work / f"analyze-old-{i}"))
-    from avc_ros import analysis, plotting
+    from avc_ros.analysis import analyze as analysis
+    from avc_ros.analysis import plotting
     from avc_ros.bag import summary
 
     laps = {}

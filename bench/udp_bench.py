@@ -25,14 +25,14 @@ from pathlib import Path
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from avc_ros.domains import ensure_session_domain  # noqa: E402
+from avc_ros.net.domains import ensure_session_domain  # noqa: E402
 
 ensure_session_domain()  # a ROS domain of this benchmark's own, unless ROS_DOMAIN_ID is set
 sys.path.insert(0, str(ROOT / "test"))
 
 from helpers import free_ports  # noqa: E402  (test/helpers.py)
 
-from avc_ros.graph import graph_environment  # noqa: E402
+from avc_ros.app.graph import graph_environment  # noqa: E402
 
 COUNTS = "plant_node.encoder_counts_per_meter=226630.0"
 CASES = [("sim", None), ("udp", 0.0), ("udp", 0.01), ("udp", 0.05)]
@@ -46,14 +46,14 @@ def case(driver: str, drop: float | None, seconds: float, work: Path) -> dict:
             f"plant_node.udp_local_port={host_port}"]  # fmt: skip
     target = None
     if drop is not None:
-        cmd = [sys.executable, "-m", "avc_ros.cli", "ecp-target", "--drop", str(drop), "--seed", "1"]
+        cmd = [sys.executable, "-m", "avc_ros", "ecp-target", "--drop", str(drop), "--seed", "1"]
         for s in sets:
             cmd += ["--set", s]
         target = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=graph_environment()
         )
         time.sleep(0.5)
-    args = [sys.executable, "-m", "avc_ros.cli", "run", "--mode", "realtime", "--duration", str(seconds),
+    args = [sys.executable, "-m", "avc_ros", "run", "--mode", "realtime", "--duration", str(seconds),
             "--out", str(out), "--quiet"]  # fmt: skip
     for s in sets:
         args += ["--set", s]

@@ -4,7 +4,7 @@
     ros2 launch avc_ros avc.launch.py params_file:=/path/to/my.yaml record:=false
     ros2 launch avc_ros avc.launch.py mode:=realtime layout:=processes   # one process per node
 
-The nodes, their names, parameter files and overrides come from avc_ros.graph_plan.graph_nodes, the
+The nodes, their names, parameter files and overrides come from avc_ros.app.graph_plan.graph_nodes, the
 definition `avc run` uses too (test/test_launch.py checks that they agree). Each Node has name=, so
 launch_ros writes its overrides under the node's name, where they beat the shared file's node section; the
 loop_container of the composed layout (the default, as in `avc run`) gets its hosted nodes' overrides as a
@@ -18,10 +18,11 @@ import os
 import tempfile
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 
 
 def _remove(path):
@@ -33,7 +34,7 @@ def _remove(path):
 
 def nodes(context):
     """The Node actions, from the launch arguments' values (plain strings)."""
-    from avc_ros.graph_plan import graph_nodes
+    from avc_ros.app.graph_plan import graph_nodes
 
     names = ("params_file", "mode", "duration", "record", "bag", "layout")
     arg = {k: LaunchConfiguration(k).perform(context) for k in names}

@@ -2,7 +2,7 @@ import os
 
 import pytest
 
-from avc_ros.domains import ensure_session_domain
+from avc_ros.net.domains import ensure_session_domain
 
 # Nothing the tests start may leave this machine, and concurrent runs must not meet: a ROS domain held by this
 # session alone (a file lock), unless the user set one. Under pytest-xdist each worker is a session of its own:

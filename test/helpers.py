@@ -26,9 +26,9 @@ _SPARE: dict[str, int] = {}
 
 def spare_domain(name: str) -> int:
     """A second ROS domain for the tests called ``name`` (the same one at every call), held by this session alone
-    (:func:`avc_ros.domains.session_domain`): for graphs that must not meet the session's other graphs."""
+    (:func:`avc_ros.net.domains.session_domain`): for graphs that must not meet the session's other graphs."""
     if name not in _SPARE:
-        from avc_ros.domains import session_domain
+        from avc_ros.net.domains import session_domain
 
         _SPARE[name] = session_domain()
     return _SPARE[name]
@@ -137,7 +137,7 @@ def exit_status(p: subprocess.Popen, timeout: float, log: Path | None = None) ->
 
 def avc(*args: str, **kw) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "avc_ros.cli", *args], capture_output=True, text=True, env=env(), cwd=ROOT, **kw
+        [sys.executable, "-m", "avc_ros", *args], capture_output=True, text=True, env=env(), cwd=ROOT, **kw
     )
 
 

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from helpers import ROOT, avc, leftovers
 
-from avc_ros import analysis, bag
+from avc_ros import bag
+from avc_ros.analysis import analyze as analysis
 from avc_ros.config import ConfigError, load_config
 from avc_ros.core import scenario as sc
 from avc_ros.core.control import DelayCompensated, build_law
@@ -24,7 +25,7 @@ from avc_ros.drivers.host import ACCEPTED, HostLoop
 from avc_ros.drivers.safety import SafetyLimits
 from avc_ros.drivers.sim import SimDriver
 from avc_ros.drivers.udp import UdpDriver
-from avc_ros.scenarios import closed_loop, run_sim
+from avc_ros.offline.scenarios import closed_loop, run_sim
 
 CONFIG = ROOT / "config" / "avc.yaml"
 DELAY = ["/**.actuation_delay=1"]

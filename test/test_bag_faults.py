@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from avc_ros import analysis, bag
-from avc_ros.cli import main
+from avc_ros import bag
+from avc_ros.analysis import analyze as analysis
+from avc_ros.app.cli import main
 
 H_NS = 884_000  # the sample period of the graph, ns
 

@@ -21,7 +21,8 @@ import pytest
 from helpers import ROOT, env, exit_status, log_tail, params_file, processes, start_node
 from test_bag_faults import H_NS, _chunks, _command, _run, _small_bag, _state
 
-from avc_ros import analysis, bag
+from avc_ros import bag
+from avc_ros.analysis import analyze as analysis
 from avc_ros.bag import records, summary
 
 
@@ -231,7 +232,7 @@ def test_a_full_disk_leaves_no_empty_or_partial_output_behind(tmp_path, case, li
     else:
         _small_bag(tmp_path / "b", n=2000, commands=True)
         argv = ["analyze", str(tmp_path / "b")]
-    r = _limited(limit, sys.executable, "-m", "avc_ros.cli", *argv, "--out", str(out))
+    r = _limited(limit, sys.executable, "-m", "avc_ros", *argv, "--out", str(out))
     errors = [line for line in r.stderr.splitlines() if line.startswith("avc: error: ")]
     assert r.returncode == 2 and len(errors) == 1 and errors == r.stderr.splitlines()[-1:], r.stderr
     assert f"{out}/" in errors[0] and failing in errors[0] and "cannot write: File too large" in errors[0], errors
@@ -268,7 +269,7 @@ def test_a_bag_on_a_full_disk_keeps_what_was_written_and_leaves_no_empty_file(tm
         assert rec.truncated and 1000 < len(expected) < 20000
         assert [data for _, _, data in rec.messages["/avc/state"]] == expected
     _small_bag(tmp_path / "src", n=20000)
-    r = _limited(limit, sys.executable, "-m", "avc_ros.cli", "bag", "recover", str(tmp_path / "src"),
+    r = _limited(limit, sys.executable, "-m", "avc_ros", "bag", "recover", str(tmp_path / "src"),
                  "--out", str(tmp_path / "copy"))  # fmt: skip
     assert r.returncode == 2 and r.stderr.startswith(f"avc: error: {tmp_path / 'copy' / 'copy.mcap'}: cannot write"), r
     assert not (tmp_path / "copy").exists()

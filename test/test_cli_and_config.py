@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from avc_ros import cli
+from avc_ros.app import cli
 from avc_ros.config import SCHEMA, WILDCARD, ConfigError, load_config, params_file_text
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -19,7 +19,7 @@ CONFIG = ROOT / "config" / "avc.yaml"
 def avc(*args, cwd=None):
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     return subprocess.run(
-        [sys.executable, "-m", "avc_ros.cli", *args],
+        [sys.executable, "-m", "avc_ros", *args],
         capture_output=True,
         text=True,
         cwd=cwd or ROOT,
@@ -198,7 +198,7 @@ def test_a_set_override_of_a_text_parameter_keeps_the_text_as_typed():
 
 
 def test_sim_without_figures_writes_the_metrics_and_no_figure(tmp_path, capsys):
-    from avc_ros.cli import main
+    from avc_ros.app.cli import main
 
     assert main(["sim", "--duration", "0.2", "--quiet", "--no-figures", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "metrics.json").is_file() and (tmp_path / "timeseries.npz").is_file()
@@ -209,7 +209,7 @@ def test_sim_without_figures_writes_the_metrics_and_no_figure(tmp_path, capsys):
 def test_sim_refuses_a_driver_on_its_own_clock_in_one_line(tmp_path, capsys):
     """avc sim runs plant_node.driver offline (issue 25 item 3); udp runs on the target's clock, which no
     offline loop can advance: exit 2, one line naming the driver and what to run instead, nothing written."""
-    from avc_ros.cli import main
+    from avc_ros.app.cli import main
 
     args = ["sim", "--duration", "0.1", "--quiet", "--no-figures"]
     assert main([*args, "--set", "plant_node.driver=udp", "--out", str(tmp_path / "udp")]) == 2
@@ -222,7 +222,7 @@ def test_the_chapters_scheme_is_one_file_away_and_reproduces_section_6():
     """The default is the robust path (issue 26); config/chapter.yaml selects the chapter's identifier and law and
     reproduces section 6 as before the switch (exact sensing, 20 s): omega 1e-10 at 50 ms, a steady x1 error of
     1.51 um and 78.9 dB; the default file gives the robust path's 0.0007 um on the same run."""
-    from avc_ros.scenarios import run_sim
+    from avc_ros.offline.scenarios import run_sim
 
     chapter = load_config(ROOT / "config" / "chapter.yaml")
     assert chapter.section("controller_node")["scheme"] == "chapter"

@@ -10,8 +10,9 @@ import time
 import pytest
 from helpers import avc
 
-from avc_ros import cli, scenarios, sweep
+from avc_ros.app import cli
 from avc_ros.config import ConfigError, load_config
+from avc_ros.offline import scenarios, sweep
 
 
 def _one_line(capsys) -> str:

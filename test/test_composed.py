@@ -28,17 +28,18 @@ from helpers import (
     start_node,
 )
 
-from avc_ros import analysis, bag
+from avc_ros import bag
 from avc_ros import interfaces as ifc
+from avc_ros.analysis import analyze as analysis
 from avc_ros.config import load_config
-from avc_ros.scenarios import run_sim
+from avc_ros.offline.scenarios import run_sim
 
 H = 0.000884
 
 
 def _start_run(out, *args, environ=None):
     return subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "run", "--out", str(out), "--quiet", *args],
+        [sys.executable, "-m", "avc_ros", "run", "--out", str(out), "--quiet", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -246,7 +247,7 @@ def test_a_foreign_plant_node_on_the_domain_is_refused_by_name_and_left_alone(tm
         while not nodes_present(["/plant_node"], int(domain), 0.5) and time.monotonic() < deadline:
             pass
         r = subprocess.run(
-            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "1", "--out", str(tmp_path / "c")],
+            [sys.executable, "-m", "avc_ros", "run", "--duration", "1", "--out", str(tmp_path / "c")],
             capture_output=True, text=True, env=e, cwd=ROOT, timeout=60,
         )  # fmt: skip
         assert r.returncode == 2 and "already has /plant_node" in r.stderr, r.stderr
@@ -420,7 +421,7 @@ def _udp_sockets(pid: int) -> list[str]:
 @pytest.mark.graph
 def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
     """The recorder stopped (SIGSTOP) for 3 s of an 8 s real-time run: more than the publishers' 2000-sample
-    history. By default (--off-loop-transport udp) it talks UDP over loopback only (avc_ros/transport.py): no
+    history. By default (--off-loop-transport udp) it talks UDP over loopback only (avc_ros/net/transport.py): no
     shared-memory buffer of the loop's writers waits for it, so the loop runs on (bench/offloop_bench.py, quiet
     machine: 0 samples at zero force in 4 of 4 such runs over UDP; over shared memory the loop was held up in 3
     of 10, 4986 samples at zero force once and the run failed twice; the bound below is half the stall's 3393
@@ -467,7 +468,7 @@ def test_with_off_loop_transport_shm_the_recorder_keeps_shared_memory_with_the_f
     test_a_stalled_recorder_makes_the_bag_say_what_it_missed for the default, which never blocks."""
     import xml.etree.ElementTree as ET
 
-    from avc_ros import transport
+    from avc_ros.net import transport
 
     proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "2", "--off-loop-transport", "shm")
     with _cleanup(proc, tmp_path):

@@ -81,7 +81,11 @@ def test_the_layer_table_holds_every_module_and_no_module_imports_upwards():
             assert n not in level, f"{n} is in two layers"
             level[n] = i
     tops = {p.stem if p.is_file() else p.name for p in package.iterdir()}
-    tops = {t for t in tops if not t.startswith("_") and ((package / t).is_dir() or (package / f"{t}.py").is_file())}
+    tops = {
+        t
+        for t in tops
+        if (not t.startswith("_") or t == "__main__") and ((package / t).is_dir() or (package / f"{t}.py").is_file())
+    }
     tops = {t for t in tops if (package / t / "__init__.py").exists() or (package / f"{t}.py").exists()}
     assert tops - set(level) == set(), f"not in docs/architecture.md's layer table: {sorted(tops - set(level))}"
     assert set(level) - tops == set(), f"in the layer table, not in the package: {sorted(set(level) - tops)}"

@@ -1,4 +1,4 @@
-"""ROS domain ids for the tests' and benchmarks' sessions (avc_ros.domains): each held by one session alone, in the
+"""ROS domain ids for the tests' and benchmarks' sessions (avc_ros.net.domains): each held by one session alone, in the
 range whose ports stay out of Linux's ephemeral ones, and passed over by a run that chooses its own domain."""
 
 import os
@@ -8,9 +8,9 @@ import sys
 import pytest
 from helpers import ROOT
 
-from avc_ros.domains import MAX_DOMAIN_ID, DomainLock, ensure_session_domain, session_domain, session_held
+from avc_ros.net.domains import MAX_DOMAIN_ID, DomainLock, ensure_session_domain, session_domain, session_held
 
-TAKE = "from avc_ros.domains import session_domain; print(session_domain())"
+TAKE = "from avc_ros.net.domains import session_domain; print(session_domain())"
 
 
 @pytest.mark.slow

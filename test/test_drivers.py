@@ -10,7 +10,8 @@ import time
 import pytest
 from helpers import ROOT, avc, completed_run, env, free_ports, leftovers, udp_driver
 
-from avc_ros import conformance, drivers
+from avc_ros import drivers
+from avc_ros.checks import conformance
 from avc_ros.config import load_config
 from avc_ros.core.state import CartState
 from avc_ros.drivers import udp
@@ -181,7 +182,7 @@ def test_conformance_fails_a_careless_driver(monkeypatch):
 
 def _target(port: int, host_port: int, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "ecp-target", "--set", ECP_COUNTS,
+        [sys.executable, "-m", "avc_ros", "ecp-target", "--set", ECP_COUNTS,
          "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}", *args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip

@@ -7,10 +7,10 @@ import math
 
 import pytest
 
+from avc_ros.checks.estimator_conformance import run_estimator_checks
 from avc_ros.config import load_config
 from avc_ros.core import scenario
 from avc_ros.core.estimator import Estimator, EstimatorStatus, status_problem
-from avc_ros.estimator_conformance import run_estimator_checks
 
 #: the checks a built-in fails, measured: the adaptive notch converges slowly after a restart with the carts in
 #: motion (omega 12.9 rad/s, 7.6 % off, 2 s after it; from rest it meets 1 % by 2 s)

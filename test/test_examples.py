@@ -30,7 +30,7 @@ def site(tmp_path_factory):
 def _avc(site, *args, cwd=None):
     e = env()
     e["PYTHONPATH"] = f"{site}:{ROOT}"
-    return subprocess.run([sys.executable, "-m", "avc_ros.cli", *args], capture_output=True, text=True, env=e,
+    return subprocess.run([sys.executable, "-m", "avc_ros", *args], capture_output=True, text=True, env=e,
                           cwd=cwd or ROOT, timeout=600)  # fmt: skip
 
 
@@ -50,7 +50,7 @@ import json, sys
 import numpy as np
 from avc_ros.config import load_config
 from avc_ros.drivers import load
-from avc_ros.scenarios import run_sim
+from avc_ros.offline.scenarios import run_sim
 
 def first_reads(sets, n=5):
     cfg = load_config(None, sets)

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from helpers import ROOT
 
-from avc_ros import analysis, bag, plotting
+from avc_ros import bag
+from avc_ros.analysis import analyze as analysis
+from avc_ros.analysis import plotting
 from avc_ros.bag import summary
 
 SHIPPED = ROOT / "bags" / "section6"
@@ -397,7 +399,7 @@ def test_analyze_imports_neither_rosbags_nor_rclpy_nor_scipy(tmp_path):
     import sys
 
     code = (
-        "import sys; from avc_ros import cli; cli.main(['analyze', sys.argv[1], '--out', sys.argv[2]]); "
+        "import sys; from avc_ros.app import cli; cli.main(['analyze', sys.argv[1], '--out', sys.argv[2]]); "
         "print(sorted({m.split('.')[0] for m in sys.modules} & {'rosbags', 'rclpy', 'scipy', 'matplotlib'}))"
     )
     r = subprocess.run([sys.executable, "-c", code, str(SHIPPED), str(tmp_path)], capture_output=True, text=True,
@@ -452,11 +454,11 @@ def test_a_figure_process_that_died_leaves_the_figures_to_the_parent(tmp_path, f
 
 @pytest.mark.slow
 def test_a_forked_figure_process_draws_what_a_new_interpreter_draws(tmp_path):
-    """The fork (numpy imported, no interpreter to start) against ``python -m avc_ros.plot_worker``: the same
+    """The fork (numpy imported, no interpreter to start) against ``python -m avc_ros.analysis.plot_worker``: the same
     pixels; and an error while drawing reaches the parent from either."""
     from matplotlib.image import imread
 
-    from avc_ros import plot_worker
+    from avc_ros.analysis import plot_worker
 
     for fork in (True, False):
         out = tmp_path / str(fork)
@@ -493,7 +495,7 @@ def test_the_figure_process_shares_the_jobs_with_a_fork_of_itself(tmp_path, monk
     first job comes first; a fork that dies leaves its jobs to the figure process."""
     import os
 
-    from avc_ros import plot_worker
+    from avc_ros.analysis import plot_worker
 
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("needs two cores")
@@ -522,7 +524,7 @@ def test_a_process_with_another_thread_or_ros_does_not_fork():
     import sys
     import threading
 
-    from avc_ros import plot_worker
+    from avc_ros.analysis import plot_worker
 
     if "rclpy" in sys.modules:
         assert not plot_worker.can_fork()
@@ -580,7 +582,7 @@ def test_the_figures_are_drawn_without_the_mathtext_parser(tmp_path, monkeypatch
 
 
 def test_the_table_rendered_while_drawing_is_the_printed_one(capsys):
-    from avc_ros import cli
+    from avc_ros.app import cli
 
     metrics = {"omega_rel_err": {"0.1": 1.04e-10, "end": 7.4e-11}, "faults": [], "bag": "b", "x": None}
     cli.print_table("avc analyze: b", metrics)

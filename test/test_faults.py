@@ -195,7 +195,8 @@ def test_the_travel_check_does_not_need_the_sample_after_the_reset_inside_the_ba
     """The undamped plant crosses the +-0.5 mm band in about two samples; the reset succeeds on the one
     sample inside, and the old check needed the next delivered sample to be inside too: one lost packet
     failed it, and its FAIL row listed every criterion as True."""
-    from avc_ros import conformance, drivers
+    from avc_ros import drivers
+    from avc_ros.checks import conformance
 
     monkeypatch.setitem(drivers.base.BUILTINS, "lossy", "test_faults:LossyDriver")
     monkeypatch.setattr(conformance, "CHECKS", [c for c in conformance.CHECKS if c[0].startswith("travel")])
@@ -214,11 +215,11 @@ def test_the_watchdog_check_passes_after_a_pause_that_queued_samples():
 
     from helpers import ROOT, env, free_ports
 
-    from avc_ros import conformance
+    from avc_ros.checks import conformance
 
     host_port, port = free_ports()
     target = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "ecp-target", "--set", "plant_node.encoder_counts_per_meter=226630.0",
+        [sys.executable, "-m", "avc_ros", "ecp-target", "--set", "plant_node.encoder_counts_per_meter=226630.0",
          "--set", f"plant_node.udp_target_port={port}", "--set", f"plant_node.udp_local_port={host_port}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip
@@ -289,7 +290,7 @@ def test_the_reference_target_takes_commands_only_from_its_paired_host(pair):
 
 # -- items 4 and 7: a second command publisher; a faulted run's metrics and exit status --------------------
 def test_the_faults_of_a_run_come_from_the_plants_final_diagnostics():
-    from avc_ros.analysis import faults_of
+    from avc_ros.analysis.analyze import faults_of
 
     clean = dict(travel_faults=0.0, stale_zero_force=0.0, refused_commands=0.0, rejected_commands=0.0)
     assert faults_of({**clean, "command_publishers_max": 1.0, "fault": ""}) == []
@@ -337,7 +338,7 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
 
         threading.Thread(target=publish, daemon=True).start()
         run = subprocess.Popen(
-            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(tmp_path / "out"),
+            [sys.executable, "-m", "avc_ros", "run", "--duration", "2", "--out", str(tmp_path / "out"),
              "--set", "plant_node.x1_limit=0.0001"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
         )  # fmt: skip
@@ -374,7 +375,7 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
 def test_a_zero_disturbance_or_a_mismatched_model_with_restarts_runs_to_the_end(overrides):
     """Both ended in a RecursionError: a failed latch restarted the cycle on a sample already used, the next
     sample looked like a gap, and gap filling recursed without end."""
-    from avc_ros.scenarios import run_sim
+    from avc_ros.offline.scenarios import run_sim
 
     metrics, result, _ = run_sim(load_config(None, overrides), 1.5)
     assert len(result.series["t"]) == round(1.5 / 0.000884) + 1 or len(result.series["t"]) > 1600
@@ -383,7 +384,7 @@ def test_a_zero_disturbance_or_a_mismatched_model_with_restarts_runs_to_the_end(
 
 def test_no_disturbance_is_a_valid_outcome_and_latches_no_spurious_omega():
     """With F0 = 0 and 2 um of position noise a spurious omega was latched (amplitudes of 0.01-0.06 N)."""
-    from avc_ros.scenarios import run_sim
+    from avc_ros.offline.scenarios import run_sim
 
     noisy = ["plant_node.position_noise_std=2e-6", "identifier_node.restart_period=0.35"]
     noisy += ["controller_node.scheme=chapter", "identifier_node.method=algebraic"]  # the chapter's identifier
@@ -436,7 +437,7 @@ def test_the_sim_travel_brake_limits_the_overshoot_past_the_travel_limit(brake):
     ],
 )
 def test_bad_parameter_files_give_one_line_and_exit_2(tmp_path, capsys, content, args, expected):
-    from avc_ros import cli
+    from avc_ros.app import cli
 
     f = tmp_path / "bad.yaml"
     f.write_bytes(content)
@@ -449,7 +450,7 @@ def test_bad_parameter_files_give_one_line_and_exit_2(tmp_path, capsys, content,
 
 # -- issue 30, item 6: a second publisher of the state or the estimate ----------------------------------
 def test_a_second_state_or_estimate_publisher_is_a_fault_of_the_run():
-    from avc_ros.analysis import faults_of
+    from avc_ros.analysis.analyze import faults_of
 
     clean = dict(travel_faults=0.0, command_publishers_max=1.0, state_publishers_max=1.0, estimate_publishers_max=1.0)
     assert faults_of({**clean, "fault": ""}) == []
@@ -504,7 +505,7 @@ def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run
         threading.Thread(target=publish, daemon=True).start()
         out = tmp_path / "out"
         run = subprocess.Popen(
-            [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "2", "--out", str(out)],
+            [sys.executable, "-m", "avc_ros", "run", "--duration", "2", "--out", str(out)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
         )  # fmt: skip
         _, err = run.communicate(timeout=300)
@@ -547,7 +548,8 @@ def _diagnostics_bag(path, statuses, run_id: str) -> None:
 def test_a_second_source_of_plant_statuses_is_a_fault_and_the_runs_own_plant_is_analysed(tmp_path):
     """The replayed plant's statuses (22,624 samples, 0 late) shadowed the live plant's: the analysis took the
     last status of the name, whoever sent it, and reported faults []."""
-    from avc_ros import analysis, bag
+    from avc_ros import bag
+    from avc_ros.analysis import analyze as analysis
 
     live, replayed = ("avc_run_1_5", "host pid 10"), ("avc_run_9_3", "host pid 77")
     statuses = [(*live, 100, 2), (*replayed, 500, 1), (*live, 16968, 2), (*replayed, 22624, 1)]
@@ -571,7 +573,7 @@ def test_avc_replay_refuses_a_domain_an_avc_run_holds_unless_asked(tmp_path, mon
 
     from helpers import avc, spare_domain
 
-    from avc_ros.domains import DomainLock
+    from avc_ros.net.domains import DomainLock
 
     _diagnostics_bag(tmp_path / "b", [("r", "p", 1, 1), ("r", "p", 2, 1)], run_id="r")
     domain = spare_domain("replay_lock")  # this session's own second domain, with no graph on it
@@ -595,7 +597,7 @@ def test_avc_replay_refuses_a_domain_an_avc_run_holds_unless_asked(tmp_path, mon
 
     with processes() as procs, open(tmp_path / "replay.log", "w") as log:
         replay = subprocess.Popen(
-            [sys.executable, "-m", "avc_ros.cli", "replay", str(tmp_path / "b"), "--rate", "0.1"],
+            [sys.executable, "-m", "avc_ros", "replay", str(tmp_path / "b"), "--rate", "0.1"],
             stdout=log, stderr=subprocess.STDOUT, env=env(), cwd=ROOT,
         )  # fmt: skip
         procs.append(replay)
@@ -635,7 +637,7 @@ def test_a_lifecycle_transition_from_outside_the_run_is_a_fault_naming_its_sourc
 
     out = tmp_path / "out"
     run = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "run", "--mode", mode, "--duration", "20", "--out", str(out)],
+        [sys.executable, "-m", "avc_ros", "run", "--mode", mode, "--duration", "20", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip
     rclpy.init()
@@ -668,7 +670,7 @@ def test_a_lifecycle_transition_from_outside_the_run_is_a_fault_naming_its_sourc
     assert foreign.get("count") == 1 and "/intruder" in foreign["detail"] and transition in foreign["detail"], faults
     assert "fault: foreign_transition" in err
     # one run in the bag: the loop's sample stamps never go back (a second run would start again at t = 0)
-    from avc_ros.analysis import loop_states
+    from avc_ros.analysis.analyze import loop_states
     from avc_ros.bag.profile import source_time_ns
 
     stamps = [source_time_ns(ifc.STATE_TYPE, data) for _, _, data in loop_states(bag.read_recording(out / "bag"))]

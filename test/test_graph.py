@@ -14,10 +14,11 @@ import pytest
 from conftest import DURATION
 from helpers import ROOT, Probe, avc, completed_run, env, leftovers, params_file, processes, start_node
 
-from avc_ros import analysis, bag
+from avc_ros import bag
+from avc_ros.analysis import analyze as analysis
 from avc_ros.config import load_config
 from avc_ros.nodes.messages import stamp_ns
-from avc_ros.scenarios import run_sim
+from avc_ros.offline.scenarios import run_sim
 
 
 @pytest.mark.graph
@@ -125,7 +126,7 @@ def test_killed_controller_makes_avc_run_fail_and_stop_everything(tmp_path):
         [
             sys.executable,
             "-m",
-            "avc_ros.cli",
+            "avc_ros",
             "run",
             "--duration",
             "60",

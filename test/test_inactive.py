@@ -8,8 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from avc_ros import analysis, bag
+from avc_ros import bag
 from avc_ros import interfaces as ifc
+from avc_ros.analysis import analyze as analysis
 from avc_ros.config import load_config
 from avc_ros.core.state import CartState
 
@@ -172,7 +173,7 @@ def _bag(path, cfg, series, inactive: bool) -> None:
 
 
 def test_a_recording_with_inactive_states_analyses_to_the_same_metrics(tmp_path):
-    from avc_ros.scenarios import run_sim
+    from avc_ros.offline.scenarios import run_sim
 
     cfg = load_config(None, [])
     _metrics, result, _ = run_sim(cfg, 4.0)

@@ -51,7 +51,7 @@ def launched_nodes(monkeypatch, **args) -> list[dict]:
 
 def avc_run_nodes(tmp_path, params: str, bag: str, lockstep: bool, layout: str = "processes") -> dict[str, tuple]:
     """What `avc run` starts: process -> (parameter files, {node: overrides}), from its command lines."""
-    from avc_ros.graph import node_commands, run_specs
+    from avc_ros.app.graph import node_commands, run_specs
 
     out = {}
     for name, cmd in node_commands(run_specs(params, bag, lockstep, layout), tmp_path).items():

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import pytest
 
-from avc_ros import cli
+from avc_ros.app import cli
+from avc_ros.checks.law_conformance import run_law_checks
 from avc_ros.config import load_config
 from avc_ros.core import control
 from avc_ros.core.control import CertaintyEquivalence
-from avc_ros.law_conformance import run_law_checks
 
 TRACKING = {
     "follows L* (eq. 24) with no disturbance",

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from helpers import ROOT, avc, env, leftovers
 
-from avc_ros import bag, live
+from avc_ros import bag
+from avc_ros.net import live
 
 pytest.importorskip("foxglove")
 websockets = pytest.importorskip("websockets")
@@ -341,7 +342,7 @@ def test_the_relay_counts_the_message_data_frames_of_any_stream_split():
     frames_module = pytest.importorskip("websockets.frames")  # (websockets: a dev dependency, not the package's)
     Frame, Opcode = frames_module.Frame, frames_module.Opcode
 
-    from avc_ros.live_relay import FrameCounter
+    from avc_ros.net.live_relay import FrameCounter
 
     rng = np.random.default_rng(29)
     frames, want = [], 0
@@ -404,7 +405,7 @@ def test_replay_live_waits_for_a_legacy_and_an_sdk_client_and_sends_each_every_m
     for c in clients:
         c.start()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "replay", "bags/section6", "--live", "--live-port", str(port),
+        [sys.executable, "-m", "avc_ros", "replay", "bags/section6", "--live", "--live-port", str(port),
          "--wait-for-client", "2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip
@@ -609,7 +610,7 @@ def test_a_client_sets_the_controller_s_omega_n_in_a_realtime_run_and_the_next_c
     port = free_tcp_port()
     record: dict = {}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "run", "--mode", "realtime", "--duration", "4", "--out", str(tmp_path),
+        [sys.executable, "-m", "avc_ros", "run", "--mode", "realtime", "--duration", "4", "--out", str(tmp_path),
          "--live", "--live-port", str(port), "--set", "controller_node.feedforward=false",
          "--set", "controller_node.scheme=chapter", "--set", "identifier_node.method=algebraic"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
@@ -734,7 +735,7 @@ def test_a_client_restarts_the_identifier_and_sees_the_connection_graph_through_
     port = free_tcp_port()
     record: dict = {}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "run", "--duration", "30", "--out", str(tmp_path), "--live",
+        [sys.executable, "-m", "avc_ros", "run", "--duration", "30", "--out", str(tmp_path), "--live",
          "--live-port", str(port)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip
@@ -855,7 +856,7 @@ def test_foxglove_s_own_client_library_of_each_subprotocol_gets_every_message_of
     clients = [subprocess.Popen([*cmd, url, p], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
                for p in ("foxglove.websocket.v1", "foxglove.sdk.v1")]  # fmt: skip
     replay = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros.cli", "replay", "bags/section6", "--live", "--live-port", str(port),
+        [sys.executable, "-m", "avc_ros", "replay", "bags/section6", "--live", "--live-port", str(port),
          "--wait-for-client", "2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip

@@ -39,7 +39,7 @@ def test_needed_force_is_what_the_exact_cancellation_applies():
     steady max |u| is the force the cancellation needs, which needed_force computes from the plant alone
     (static k1 L + k1p L^3 plus the harmonic F0 |m2 omega^2 / (k2t + j omega c2) - 1|): within 0.5 %."""
     from avc_ros.config import load_config
-    from avc_ros.scenarios import run_sim
+    from avc_ros.offline.scenarios import run_sim
 
     cfg = load_config(mc.ROOT / "config" / "avc.yaml", ["controller_node.scheme=chapter"])
     _, result, _ = run_sim(cfg, 14.0)

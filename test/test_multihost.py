@@ -11,7 +11,8 @@ import sys
 import pytest
 from helpers import ROOT, completed_run, leftovers
 
-from avc_ros import bag, netns
+from avc_ros import bag
+from avc_ros.net import netns
 
 WHY = netns.available()
 DURATION = 3.0
@@ -29,7 +30,7 @@ def test_plant_and_recorder_on_one_host_identifier_and_controller_on_the_other(t
         env = h.env()
         env["PYTHONUNBUFFERED"] = "1"
         cmd = h.exec_prefix(h.a) + [
-            sys.executable, "-m", "avc_ros.cli", "run", "--mode", "realtime", "--duration", str(DURATION),
+            sys.executable, "-m", "avc_ros", "run", "--mode", "realtime", "--duration", str(DURATION),
             "--out", str(tmp_path), "--place", f"identifier={h.b},controller={h.b}",
         ]  # fmt: skip
         r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
@@ -88,7 +89,7 @@ def _namespaces() -> str:
 @pytest.mark.slow
 @pytest.mark.skipif(bool(WHY), reason=f"network namespaces unavailable: {WHY}")
 def test_injected_delay_shows_in_the_ping_round_trip_and_leaves_nothing_behind():
-    """0.5 ms each way (NFQUEUE + avc_ros.netdelay, as there is no sch_netem): a ping across the pair, which
+    """0.5 ms each way (NFQUEUE + avc_ros.net.netdelay, as there is no sch_netem): a ping across the pair, which
     the delay program does not measure, takes at least 1 ms; without the delay the same pair answers in
     less; every echo and reply went through the two queues and none was lost; afterwards no namespace, no
     delay program and no iptables rule outside them is left."""
@@ -140,7 +141,7 @@ def test_a_bad_delay_or_loss_is_refused_before_anything_is_made(key):
 
 
 def test_the_delay_program_refuses_a_bad_argument_in_one_line(capsys):
-    from avc_ros import netdelay
+    from avc_ros.net import netdelay
 
     assert netdelay.main(["--delay", "-0.001"]) == 2
     err = capsys.readouterr().err

@@ -15,7 +15,7 @@ from avc_ros.core import scenario as sc
 from avc_ros.core.simulation import DirectPlant, simulate_closed_loop
 from avc_ros.drivers import base
 from avc_ros.drivers.sim import SimDriver
-from avc_ros.scenarios import closed_loop, run_sim
+from avc_ros.offline.scenarios import closed_loop, run_sim
 
 OFFSET = 1e-3  # m
 
@@ -79,7 +79,7 @@ def test_a_travel_fault_latches_zero_force_offline_and_is_reported(tmp_path, cap
     """F0 = 40 N drives the absorber past x2_limit (0.1 m): from the sample after the fault the plant runs at
     zero force (the core plant stepped by hand from that state with u = 0 gives the same x1 to rounding), the
     metrics list the fault, and ``avc sim`` exits 3 with the fault on stderr, as ``avc run`` does."""
-    from avc_ros.cli import main
+    from avc_ros.app.cli import main
 
     sets = ["plant_node.disturbance_amplitude=40.0"]
     metrics, r, _ = run_sim(load_config(None, sets), 4.0)

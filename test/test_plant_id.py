@@ -12,11 +12,11 @@ import math
 import numpy as np
 import pytest
 
-from avc_ros import cli
+from avc_ros.app import cli
+from avc_ros.app.identify_plant import excitation_config, excite_offline, write_results
 from avc_ros.config import load_config
 from avc_ros.core import plant_id as pid
 from avc_ros.core.plant import TwoDofParameters, TwoDofPlant
-from avc_ros.identify_plant import excitation_config, excite_offline, write_results
 
 #: a plant away from Table 1 (within its +-30 %), with dampers, Coulomb friction and cubic springs
 TRUE = dict(m1=11.3, m2=1.7, k1=870.0, k2=236.0, k1p=120.0, k2p=40.0, c1=1.2, c2=0.4, coulomb1=0.9, coulomb2=0.6)

@@ -9,7 +9,7 @@ import textwrap
 import pytest
 from helpers import ROOT, env
 
-from avc_ros import cli
+from avc_ros.app import cli
 from avc_ros.config import ConfigError, load_config
 
 PLUGIN = '''
@@ -146,7 +146,7 @@ def test_the_plant_node_declares_and_checks_the_driver_parameters(plugins, tmp_p
 
 
 def test_a_third_party_estimator_is_selected_by_method(plugins):
-    from avc_ros.scenarios import run_sim
+    from avc_ros.offline.scenarios import run_sim
 
     cfg = load_config(None, ["identifier_node.method=toy", "identifier_node.toy_omega=11.0"])
     assert cfg.section("identifier_node")["toy_omega"] == 11.0
@@ -205,7 +205,7 @@ def test_a_third_party_control_law_is_selected_by_scheme_and_drives_the_plant(pl
     force_limit default wins over the schema's, and every command of an offline run is its formula."""
     import numpy as np
 
-    from avc_ros.scenarios import run_sim
+    from avc_ros.offline.scenarios import run_sim
 
     cfg = load_config(None, ["controller_node.scheme=toy", "controller_node.toy_gain=2000.0"])
     ctrl = cfg.section("controller_node")

@@ -13,8 +13,8 @@ import pytest
 from helpers import ROOT, exit_status, processes
 
 from avc_ros import bag
+from avc_ros.app.cli import main
 from avc_ros.bag.recover import write_copy
-from avc_ros.cli import main
 
 SHIPPED = ROOT / "bags" / "section6"
 H = 0.000884
@@ -174,7 +174,7 @@ def test_the_single_node_recipe_records_a_complete_run_from_the_colcon_install(t
 
     rec = bag.read_recording(ws / analyze[2])
     n = round(20.0 / H) + 1  # the recipe's duration: samples 0 .. n - 1
-    from avc_ros import analysis
+    from avc_ros.analysis import analyze as analysis
 
     series = analysis.load_series(rec)
     assert len(series["t"]) == n and series["t"][0] == 0.0

@@ -21,10 +21,12 @@ from helpers import (
     stopped_status,
 )
 
-from avc_ros import analysis, bag, replay
+from avc_ros import bag
 from avc_ros import interfaces as ifc
+from avc_ros.analysis import analyze as analysis
+from avc_ros.analysis import replay
 from avc_ros.config import load_config
-from avc_ros.scenarios import run_sim
+from avc_ros.offline.scenarios import run_sim
 
 
 def _bag(lockstep_run) -> Path:
@@ -305,7 +307,7 @@ def test_a_lossless_replay_waits_for_a_reader_that_stalls(tmp_path):
         )
         procs.append(counter)
         assert counter.stdout.readline().strip() == "subscribed"
-        cmd = [sys.executable, "-m", "avc_ros.cli", "replay", str(source), "--wait-for-subscribers", "1"]
+        cmd = [sys.executable, "-m", "avc_ros", "replay", str(source), "--wait-for-subscribers", "1"]
         replay_log = tmp_path / "replay.log"
         with open(replay_log, "w") as log:
             player = subprocess.Popen([*cmd, "--lossless"], stdout=log, stderr=subprocess.STDOUT, env=env(), cwd=ROOT)

@@ -378,7 +378,8 @@ def test_plant_lifecycle_refuses_invalid_transitions_and_recovers_from_a_fault(t
 def test_safety_limits_may_only_be_tightened_at_run_time_and_every_change_is_recorded(tmp_path):
     """Issue 30.1: any node could set force_limit, slew_limit and command_timeout to 1e308 and the travel limits
     to 0 (none) through the plant's parameter service; all were accepted, and nothing in the bag said so."""
-    from avc_ros import analysis, bag
+    from avc_ros import bag
+    from avc_ros.analysis import analyze as analysis
 
     params = params_file(tmp_path, "plant_node.wait_for_subscribers=1", "plant_node.lockstep_timeout=30.0")
     bag_dir = tmp_path / "bag"

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from avc_ros import cli, sweep
+from avc_ros.app import cli
 from avc_ros.config import load_config
-from avc_ros.scenarios import run_sim
+from avc_ros.offline import sweep
+from avc_ros.offline.scenarios import run_sim
 
 ROOT = Path(__file__).resolve().parents[1]
 LIBRARY = ROOT / "config" / "scenarios"

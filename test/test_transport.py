@@ -1,10 +1,10 @@
-"""The off-loop processes' Fast DDS profile (avc_ros/transport.py): when it applies, and what it allows."""
+"""The off-loop processes' Fast DDS profile (avc_ros/net/transport.py): when it applies, and what it allows."""
 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
-from avc_ros.transport import off_loop_environment
+from avc_ros.net.transport import off_loop_environment
 
 NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
@@ -64,7 +64,7 @@ def test_the_shm_profile_keeps_shared_memory_without_the_frozen_reader_check_and
 
 
 def test_the_loop_publishes_asynchronously_in_lockstep_only_and_never_against_the_user_s_choice():
-    from avc_ros.transport import loop_environment
+    from avc_ros.net.transport import loop_environment
 
     assert loop_environment({}, lockstep=True) == {"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"}
     assert loop_environment({}, lockstep=False) == {}  # real time: the publisher's lock would be shared
@@ -75,8 +75,8 @@ def test_the_loop_publishes_asynchronously_in_lockstep_only_and_never_against_th
 def test_auto_is_udp_in_realtime_and_shared_memory_in_lockstep():
     """--off-loop-transport auto (the default): a frozen reader must not hold a realtime loop back (UDP), and a
     lockstep burst must not overflow a best-effort reader's socket buffer (shared memory)."""
-    from avc_ros.cli import build_parser
-    from avc_ros.transport import resolve_transport
+    from avc_ros.app.cli import build_parser
+    from avc_ros.net.transport import resolve_transport
 
     assert resolve_transport("auto", lockstep=False) == "udp"
     assert resolve_transport("auto", lockstep=True) == "shm"

@@ -6,13 +6,15 @@ import math
 import numpy as np
 import pytest
 
-from avc_ros import analysis, bag, cli
+from avc_ros import bag
 from avc_ros import interfaces as ifc
+from avc_ros.analysis import analyze as analysis
+from avc_ros.app import cli
 from avc_ros.config import ConfigError, load_config
 from avc_ros.core import scenario as sc
 from avc_ros.core.plant import HarmonicDisturbance, TwoDofPlant
 from avc_ros.core.simulation import simulate_closed_loop
-from avc_ros.scenarios import run_sim
+from avc_ros.offline.scenarios import run_sim
 
 #: the chapter's scheme (config/chapter.yaml): these tests score its latched identifier and its law
 CHAPTER = ["controller_node.scheme=chapter", "identifier_node.method=algebraic"]

@@ -2,7 +2,7 @@
 stepped, every event counted.
 
 The plant node (:mod:`avc_ros.nodes.plant_node`) and the conformance checks
-(:mod:`avc_ros.conformance`) both drive a driver through this class, so that a
+(:mod:`avc_ros.checks.conformance`) both drive a driver through this class, so that a
 driver is checked exactly as it is run. Per sample::
 
     host.observe(driver.read(timeout))      # the new sample: travel limits checked

@@ -1,4 +1,4 @@
-"""live_node: the graph's topics, live, on a Foxglove WebSocket server (see :mod:`avc_ros.live`).
+"""live_node: the graph's topics, live, on a Foxglove WebSocket server (see :mod:`avc_ros.net.live`).
 
 Subscriptions are raw (the serialized CDR goes to the server as it came: no
 deserialization), BEST_EFFORT and VOLATILE: the publishers never repair or wait
@@ -45,7 +45,7 @@ def _qos():
 class LiveNode(AvcNode):
     def __init__(self):
         super().__init__("live_node")
-        from .. import live
+        from ..net import live
 
         where = "node live_node"
         p = self.p

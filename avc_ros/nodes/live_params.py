@@ -21,7 +21,7 @@ import threading
 
 
 class GraphParameters:
-    """``get`` / ``set`` of :class:`avc_ros.live.LiveBridge`'s ``parameters``, on the graph's nodes."""
+    """``get`` / ``set`` of :class:`avc_ros.net.live.LiveBridge`'s ``parameters``, on the graph's nodes."""
 
     def __init__(self, node, timeout: float = 5.0):
         from rcl_interfaces.msg import ParameterEvent

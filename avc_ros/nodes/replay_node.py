@@ -36,10 +36,11 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.task import Future
 
-from .. import bag, replay
+from .. import bag
 from .. import interfaces as ifc
+from ..analysis import replay
 from ..config import ConfigError
-from ..domains import DomainLock
+from ..net.domains import DomainLock
 from .messages import message_class, stamp_of_ns
 from .parameters import declare_section
 from .process import wait_for_acks
@@ -192,7 +193,7 @@ class ReplayNode(Node):
 
 
 def claim_replay_domain(domain_id: int, into_run: bool) -> DomainLock | None:
-    """The run lock of the replay's ROS domain (:class:`avc_ros.domains.DomainLock`), held while it replays, so
+    """The run lock of the replay's ROS domain (:class:`avc_ros.net.domains.DomainLock`), held while it replays, so
     that no ``avc run`` starts into it; None with ``into_run`` when a run holds it. Raises ConfigError (one line,
     exit status 2) when a run holds it and ``into_run`` is false: a replay there would publish states, commands
     and the plant's diagnostics into the run, take over its controller and hide its plant."""

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .config import WILDCARD, Config, ConfigError, load_config
-from .core import plant_id
-from .core.plant_id import NAMES, Identification, IdentificationError, Record
+from ..config import WILDCARD, Config, ConfigError, load_config
+from ..core import plant_id
+from ..core.plant_id import NAMES, Identification, IdentificationError, Record
 
 #: The excitation's travel may be at most this fraction of the travel limits: its governor overshoots its target by up
 #: to 30 % (measured: 39 mm for excitation_x1_max = 30 mm, 78 mm for x2_max = 60 mm, over 12 plants).
@@ -57,10 +57,10 @@ def excitation_config(path, overrides, duration: float) -> Config:
 def excite_offline(cfg: Config, duration: float) -> tuple[Record, object]:
     """The excitation run in the core loop (:func:`avc_ros.core.simulation.simulate_closed_loop`, what the
     lockstep graph computes with the sim driver, without the safety layer's slew limit): (record, law)."""
-    from .core import scenario as sc
-    from .core.control import build_law
-    from .core.simulation import simulate_closed_loop
-    from .core.trajectory import BezierTrajectory
+    from ..core import scenario as sc
+    from ..core.control import build_law
+    from ..core.simulation import simulate_closed_loop
+    from ..core.trajectory import BezierTrajectory
 
     plant = cfg.simulated_plant()
     h = plant["sample_period"]
@@ -76,8 +76,8 @@ def record_from_bag(path) -> tuple[Record, Config]:
     the run's configuration stored in it. A missing sample is NaN; the force over an interval whose state was
     lost is the previous one (a target holds its newest command; the command recorded for that sample may not
     be what it applied: in real time it applies the commands that have arrived)."""
-    from . import bag
-    from .analysis import config_of, load_series
+    from .. import bag
+    from ..analysis.analyze import config_of, load_series
 
     rec = bag.read_recording(path)
     cfg, _stored = config_of(rec)
@@ -111,8 +111,8 @@ def identified_params(values: dict[str, float]) -> dict:
 def write_results(out: Path, ident: Identification, rec: Record, seconds: float, source: str) -> list[str]:
     """``identified.yaml`` (the ``/**`` section), ``identification.json`` and ``identification.png`` in
     ``out``; returns the names written."""
-    from .bag import writing
-    from .output import write_metrics
+    from ..analysis.output import write_metrics
+    from ..bag import writing
 
     text = (
         f"# plant model identified by avc identify-plant from {source}\n"
@@ -138,7 +138,7 @@ def write_results(out: Path, ident: Identification, rec: Record, seconds: float,
 
 def figure(path: Path, rec: Record, ident: Identification) -> Path:
     """Measured against simulated positions (identified model, the recorded force) and their residual."""
-    from .plotting import _save, _subplots
+    from ..analysis.plotting import _save, _subplots
 
     t = rec.t0 + np.arange(len(rec.x1)) * rec.h
     fig, axes = _subplots(3, 1, figsize=(8, 8), sharex=True)
@@ -163,11 +163,11 @@ def figure(path: Path, rec: Record, ident: Identification) -> Path:
 def command(args, out: Path, run_graph_fn=None) -> int:
     """``avc identify-plant``: the excitation run through the node graph (or ``--from-bag``), the
     identification, the files; 0 identified, 2 refused (one line naming what the record cannot identify,
-    nothing written as identified). ``run_graph_fn`` is :func:`avc_ros.graph.run_graph` (a test may pass
+    nothing written as identified). ``run_graph_fn`` is :func:`avc_ros.app.graph.run_graph` (a test may pass
     another)."""
     import sys
 
-    from .interfaces import EXIT_FAILURE, EXIT_USAGE
+    from ..interfaces import EXIT_FAILURE, EXIT_USAGE
 
     source = args.from_bag
     seconds = None

@@ -26,12 +26,12 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..core import control, scenario
+from ..core.estimator import LOCKED, Estimator, EstimatorStatus, HarmonicEstimate
+from ..core.measurement import Sensor
+from ..core.plant import HarmonicDisturbance, TwoDofPlant
+from ..core.simulation import SimulationResult, simulate_closed_loop
 from .conformance import Check, guarded
-from .core import control, scenario
-from .core.estimator import LOCKED, Estimator, EstimatorStatus, HarmonicEstimate
-from .core.measurement import Sensor
-from .core.plant import HarmonicDisturbance, TwoDofPlant
-from .core.simulation import SimulationResult, simulate_closed_loop
 
 OMEGA, AMPLITUDE, PHASE = 12.0, 2.0, 0.7  # rad/s, N, rad: the section 6 disturbance
 LATCH = 0.3  # s: the oracle's latch time (the chapter's identifier latches F0 by about 0.3 s)

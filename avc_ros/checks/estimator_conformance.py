@@ -16,11 +16,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from ..core import estimator
+from ..core.measurement import Sensor
+from ..core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant
+from ..core.state import CartState
 from .conformance import Check, guarded
-from .core import estimator
-from .core.measurement import Sensor
-from .core.plant import HarmonicDisturbance, TwoDofParameters, TwoDofPlant
-from .core.state import CartState
 
 OMEGA, AMPLITUDE, PHASE = 12.0, 2.0, 0.7  # rad/s, N, rad: the section 6 disturbance, at a phase not 0
 ECP_COUNTS = 226630.0  # counts/m of the ECP's encoders

@@ -12,7 +12,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import LogFormatterSciNotation  # noqa: E402
 
-from .bag.errors import writing  # noqa: E402
+from ..bag.errors import writing  # noqa: E402
 
 
 def _subplots(*grid, figsize, **kwargs):

@@ -2,7 +2,7 @@
 
 Two kinds of holder, each with its own lock file per (network namespace, domain id):
 
-- an ``avc run`` (:class:`DomainLock`, kind ``run``): :func:`avc_ros.graph.claim_domain` takes the domain
+- an ``avc run`` (:class:`DomainLock`, kind ``run``): :func:`avc_ros.app.graph.claim_domain` takes the domain
   ``ROS_DOMAIN_ID`` names, or the first free one from 0 up;
 - a session of the tests or the benchmarks (:func:`session_domain`, kind ``session``): one domain for every
   process the session starts, from the top of the range down, where runs are least likely to be. A run that
@@ -37,7 +37,7 @@ class DomainLock:
         name = f"domain{domain_id}" if kind == "run" else f"{kind}-domain{domain_id}"
         self.path = Path(tempfile.gettempdir()) / f"avc_ros-net{net}-{name}.lock"
         self.fd = None
-        self.listener = None  # what claimed it listens with (avc_ros.graph.claim_domain), handed on open
+        self.listener = None  # what claimed it listens with (avc_ros.app.graph.claim_domain), handed on open
 
     def acquire(self) -> bool:
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)

@@ -23,11 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import drivers
-from .drivers.base import Driver, DriverError, Sample
-from .drivers.host import HostLoop
-from .drivers.safety import SafetyLimits
-from .stamps import ns_of_time
+from .. import drivers
+from ..drivers.base import Driver, DriverError, Sample
+from ..drivers.host import HostLoop
+from ..drivers.safety import SafetyLimits
+from ..stamps import ns_of_time
 
 
 @dataclass

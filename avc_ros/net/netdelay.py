@@ -8,9 +8,9 @@ accepts each one ``delay`` seconds after it read it, in order: the delay is cons
 ``delay`` (from when this program read it); the wake-up latency of a user-space process adds to that, so
 measure the delay that results (a ping across the link) rather than assume it.
 
-Started by :func:`avc_ros.netns.hosts` inside a network namespace (queues are per namespace)::
+Started by :func:`avc_ros.net.netns.hosts` inside a network namespace (queues are per namespace)::
 
-    python -m avc_ros.netdelay --queue 0 --delay 0.0005
+    python -m avc_ros.net.netdelay --queue 0 --delay 0.0005
 
 It prints ``ready`` once bound (packets queued before that would be dropped, so add the iptables rule after
 it), and on SIGTERM/SIGINT one line ``packets N held_mean_s X held_max_s Y`` (N packets released, the time
@@ -173,7 +173,7 @@ def run(queue: int, delay: float, maxlen: int = 4096, priority: int = 0, out=sys
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m avc_ros.netdelay", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m avc_ros.net.netdelay", description=__doc__.splitlines()[0])
     ap.add_argument("--queue", type=int, default=0, help="NFQUEUE queue number (0-65535)")
     ap.add_argument("--delay", type=float, required=True, help="seconds each packet is held (>= 0)")
     ap.add_argument("--maxlen", type=int, default=4096, help="packets the kernel may queue")

@@ -37,12 +37,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .config import NODE_SECTIONS, Config, params_file_text
-from .domains import MAX_DOMAIN_ID, DomainLock, session_held
+from ..config import NODE_SECTIONS, Config, params_file_text
+from ..interfaces import EXIT_USAGE, RUN_ID_ENV
+from ..net.domains import MAX_DOMAIN_ID, DomainLock, session_held
+from ..net.transport import OFF_LOOP, loop_environment, off_loop_environment, resolve_transport
+from ..nodes.stats import SENT_COUNTS_ENV, read_sent_counts
 from .graph_plan import LAYOUTS, LOOP, graph_nodes
-from .interfaces import EXIT_USAGE, RUN_ID_ENV
-from .nodes.stats import SENT_COUNTS_ENV, read_sent_counts
-from .transport import OFF_LOOP, loop_environment, off_loop_environment, resolve_transport
 
 #: every node name a run needs on its domain (``avc run``'s own lifecycle client included)
 RUN_NAMES = ("/plant_node", "/controller_node", "/identifier_node", "/recorder_node", f"/{LOOP}", "/avc_run_lifecycle")
@@ -106,7 +106,7 @@ def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0, listener=None) -
     ``wait``: how long a fresh participant listens for the domain's nodes. Discovery is quick on an idle
     machine (0.1-0.3 s); 1 s missed a running plant_node on a loaded one, and the run then hung on the
     other plant's lifecycle."""
-    from .nodes.lifecycle_client import nodes_present
+    from ..nodes.lifecycle_client import nodes_present
 
     given = env.get("ROS_DOMAIN_ID", "").strip()
     if given:
@@ -199,7 +199,7 @@ def _placement_prefixes(specs, place: dict[str, str]) -> dict[str, list[str]]:
 
 
 def node_commands(specs, out: Path) -> dict[str, list[str]]:
-    """The command line of each process of ``specs`` (:func:`avc_ros.graph_plan.graph_nodes`): its parameter
+    """The command line of each process of ``specs`` (:func:`avc_ros.app.graph_plan.graph_nodes`): its parameter
     files, then the overrides of its node(s) in a file of their own under ``/**/NODE`` (written to ``out``),
     which the later file makes win over the shared file's node sections."""
     commands = {}
@@ -292,10 +292,10 @@ def run_graph(
     """Run the configured scenario through the node graph; raises GraphError when it does not complete
     (GraphBusy when it cannot start on its domain). ``announce(text)`` is told the domain when one was chosen.
 
-    ``live_port``: also run ``live_node``, serving the graph to Foxglove on that port (see avc_ros.live).
+    ``live_port``: also run ``live_node``, serving the graph to Foxglove on that port (see avc_ros.net.live).
     ``place``: node -> network namespace to start it in (``ip netns exec NS``; the others start where
     ``avc run`` runs, which also takes the plant through its lifecycle, so it must reach the plant).
-    ``off_loop_transport``: how the recorder and the live node receive (:mod:`avc_ros.transport`)."""
+    ``off_loop_transport``: how the recorder and the live node receive (:mod:`avc_ros.net.transport`)."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -335,7 +335,7 @@ def run_graph(
     for f in sent_dir.glob("*.json"):
         f.unlink()
     env[SENT_COUNTS_ENV] = str(sent_dir.resolve())
-    from .nodes.lifecycle_client import DuplicateNode, LifecycleClient, LifecycleError
+    from ..nodes.lifecycle_client import DuplicateNode, LifecycleClient, LifecycleError
 
     # the run's lifecycle client listens from the claim on: the 2 s the claim listens for foreign nodes count
     # towards the client's LISTEN, which it needs before it may count the plants of the domain

@@ -15,15 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bag
-from . import interfaces as ifc
-from .config import Config, ConfigError
-from .core import scenario
-from .core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
-from .core.simulation import simulate_closed_loop
-from .drivers.host import faults_of
-from .interfaces import ESTIMATE_FIELDS
-from .stamps import ns_of
+from .. import bag
+from .. import interfaces as ifc
+from ..config import Config, ConfigError
+from ..core import scenario
+from ..core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
+from ..core.simulation import simulate_closed_loop
+from ..drivers.host import faults_of
+from ..interfaces import ESTIMATE_FIELDS
+from ..stamps import ns_of
 
 # the graph's topics as recorded (resolved in the root namespace)
 STATE = ifc.absolute(ifc.STATE_TOPIC)
@@ -168,7 +168,7 @@ def load_series(rec: bag.Recording) -> Series:
 def decoded(rec: bag.Recording, topic: str) -> list:
     """The messages of ``topic``: read by :mod:`avc_ros.bag.cdr` where it knows them all (it needs no
     rosbags, whose type store takes longer to build than the analysis to run), else by ``rec.decode``."""
-    from .bag import cdr
+    from ..bag import cdr
 
     msgs = cdr.decode_all(rec.types[topic], (data for _, _, data in rec.messages[topic]))
     return msgs if msgs is not None else rec.decode(topic)
@@ -581,7 +581,7 @@ def analyze(
     once metrics.json is written, while the figures are still being drawn in the other process (work that
     costs no time then, such as rendering the metrics table). ``sent``: the nodes' own final sent counts per
     topic (``avc run``), for :func:`recording_gaps`."""
-    from .bag import summary
+    from ..bag import summary
 
     drawer = FigureProcess() if figures else None  # imports matplotlib while the bag is read
     try:
@@ -594,7 +594,7 @@ def analyze(
 
 
 def _analyze(rec, path, out: Path, fallback_params, extra, drawer, while_drawing, sent=None) -> tuple[dict, list, list]:
-    from .config import load_config
+    from ..config import load_config
     from .output import write_metrics
 
     cfg, stored = config_of(rec)
@@ -677,10 +677,10 @@ def _figures(rec, series: dict, cfg, out: Path, name: str) -> list[str]:
 
 
 class FigureProcess:
-    """:mod:`avc_ros.plot_worker` as a child process: started at once, sent its figures later.
+    """:mod:`avc_ros.analysis.plot_worker` as a child process: started at once, sent its figures later.
 
-    ``fork``: fork this process (:class:`avc_ros.plot_worker.Forked`) rather than start a new interpreter;
-    by default where :func:`avc_ros.plot_worker.can_fork`. Where it cannot be started, or dies, the figures
+    ``fork``: fork this process (:class:`avc_ros.analysis.plot_worker.Forked`) rather than start a new interpreter;
+    by default where :func:`avc_ros.analysis.plot_worker.can_fork`. Where it cannot be started, or dies, the figures
     are drawn in this process instead; an error while drawing is raised here.
     """
 
@@ -700,11 +700,11 @@ class FigureProcess:
                 pass
         if self.proc is not None:
             return
-        root = str(Path(__file__).resolve().parents[1])
+        root = str(Path(__file__).resolve().parents[2])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "avc_ros.plot_worker"],
+                [sys.executable, "-m", "avc_ros.analysis.plot_worker"],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 env=env,

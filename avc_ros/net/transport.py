@@ -97,7 +97,7 @@ def _profile(shared_memory: bool) -> str:
         else f"        <defaultUnicastLocatorList>\n          {_LOOPBACK}\n        </defaultUnicastLocatorList>\n"
     )
     return f"""<?xml version="1.0" encoding="UTF-8" ?>
-<!-- written by avc_ros (avc_ros/transport.py): {what} -->
+<!-- written by avc_ros (avc_ros/net/transport.py): {what} -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <transport_descriptors>

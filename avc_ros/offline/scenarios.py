@@ -10,17 +10,17 @@ import os
 
 import numpy as np
 
-from .config import Config, ConfigError
-from .core import scenario as sc
-from .core.control import build_law
-from .core.measurement import Sensor
-from .core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
-from .core.msd import MassSpringDamperIdentifier
-from .core.plant import MassSpringDamper, MassSpringDamperParameters
-from .core.simulation import SimulationResult, run_loop
-from .drivers.host import faults_of
-from .drivers.offline import FreeDriver, HostedDriver
-from .interfaces import MAX_STAMP_TIME
+from ..config import Config, ConfigError
+from ..core import scenario as sc
+from ..core.control import build_law
+from ..core.measurement import Sensor
+from ..core.metrics import identification_metrics, merge_metrics, tracking_metrics, truth_metrics
+from ..core.msd import MassSpringDamperIdentifier
+from ..core.plant import MassSpringDamper, MassSpringDamperParameters
+from ..core.simulation import SimulationResult, run_loop
+from ..drivers.host import faults_of
+from ..drivers.offline import FreeDriver, HostedDriver
+from ..interfaces import MAX_STAMP_TIME
 
 #: bytes of memory an offline run holds per sample: its closed loop and uncontrolled companion, every sample
 #: kept until the end (tracemalloc's peak over ``run_sim``: about 550 B; twice that for the outputs)

@@ -22,7 +22,7 @@ def _json_safe(value):
 
 def write_metrics(path: Path, metrics: dict) -> None:
     """``metrics`` as indented JSON at ``path``; raises OutputError (one line: the path and why) if it cannot."""
-    from .bag import writing
+    from ..bag import writing
 
     with writing(path):
         path.write_text(json.dumps(_json_safe(metrics), indent=2, sort_keys=False) + "\n")

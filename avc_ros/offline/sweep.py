@@ -1,7 +1,7 @@
 """``avc sweep``: run sets of ``avc sim`` cases in parallel and summarise each set (worst / median).
 
 A sweep spec (YAML, documented in config/scenarios/README.md) names a base parameter file and sets of cases;
-each case is a list of ``NODE.PARAM: value`` overrides. Every case is run by :func:`avc_ros.scenarios.run_sim`
+each case is a list of ``NODE.PARAM: value`` overrides. Every case is run by :func:`avc_ros.offline.scenarios.run_sim`
 on the Config built from the base file plus its overrides, so that a case's numbers are those of
 ``avc sim --params-file BASE --set ...`` for the same overrides (each case records that command line).
 
@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .config import Config, ConfigError, load_config, override_value, read_yaml
+from ..config import Config, ConfigError, load_config, override_value, read_yaml
 from .scenarios import check_duration
 
 DEFAULT_DURATION = 20.0
@@ -255,7 +255,7 @@ def cli_entries(items: list[str]) -> list[tuple]:
 
 def run_case(job: tuple[Config, float]) -> dict:
     """One case in a worker: ``avc sim``'s run and metrics (JSON-safe: NaN and inf become None)."""
-    from .output import _json_safe
+    from ..analysis.output import _json_safe
     from .scenarios import run_sim
 
     cfg, duration = job

@@ -1,6 +1,6 @@
 """The node graph as plain data: which nodes, their names, parameter files and overrides (no rclpy, no launch).
 
-``avc run`` (:mod:`avc_ros.graph`) and ``launch/avc.launch.py`` both build their processes from
+``avc run`` (:mod:`avc_ros.app.graph`) and ``launch/avc.launch.py`` both build their processes from
 :func:`graph_nodes`, so they cannot disagree. The overrides of a node are its own parameters (the launch file
 passes them as a dict to a ``Node`` with ``name=``, which launch_ros writes under the node's name; ``avc run``
 writes them into a second parameter file under ``/**/NODE``): a later file beats the shared one, whereas a
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from . import interfaces as ifc
+from .. import interfaces as ifc
 
 #: The graph's two layouts: every node a process of its own, or the loop's nodes composed in one.
 LAYOUTS = ("composed", "processes")

@@ -25,13 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag import BagError, writing
-from .config import ConfigError, load_config
-from .core.params import error_line
-from .interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
-from .output import write_metrics
-from .scenarios import SimulationDiverged, check_duration, run_identify_msd, run_sim
-from .transport import AUTO, TRANSPORTS
+from ..analysis.output import write_metrics
+from ..bag import BagError, writing
+from ..config import ConfigError, load_config
+from ..core.params import error_line
+from ..interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
+from ..net.transport import AUTO, TRANSPORTS
+from ..offline.scenarios import SimulationDiverged, check_duration, run_identify_msd, run_sim
 
 
 class UsageError(Exception):
@@ -282,7 +282,7 @@ def _progress(quiet: bool, label: str):
 
 
 def cmd_sim(args) -> int:
-    from .drivers.base import DriverError
+    from ..drivers.base import DriverError
 
     _positive(args.duration, "--duration")
     cfg = load_config(args.params_file, args.set)
@@ -306,7 +306,7 @@ def cmd_sim(args) -> int:
     if not args.figures:
         print(f"wrote {out}/metrics.json, timeseries.npz")
         return status
-    from . import plotting  # matplotlib: only when there are figures to draw
+    from ..analysis import plotting  # matplotlib: only when there are figures to draw
 
     omega, amp = plant["disturbance_frequency"], plant["disturbance_amplitude"]
     plotting.figure4(series, out / "fig4.png", omega, amp)
@@ -400,8 +400,8 @@ def cmd_analyze(args) -> int:
 
 def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True, sent=None) -> dict:
     """analysis.analyze, then the table and the list of files written; ``sent``: the nodes' final sent counts."""
-    from .analysis import analyze
-    from .bag import BagError
+    from ..analysis.analyze import analyze
+    from ..bag import BagError
 
     title, table = f"avc analyze: {path}", []
     try:  # the table is rendered while the figures are drawn
@@ -445,7 +445,7 @@ def _live_options(p, text: str) -> None:
 def cmd_replay(args) -> int:
     from rclpy.parameter import Parameter
 
-    from .nodes import replay_node
+    from ..nodes import replay_node
 
     if not (args.rate > 0 and math.isfinite(args.rate)):
         raise UsageError(f"--rate {args.rate}: must be a positive number")
@@ -472,9 +472,9 @@ def cmd_replay(args) -> int:
 
 def _replay_live(args) -> int:
     """``avc replay --live``: the recording's messages to Foxglove on their recorded receive times (no ROS)."""
-    from . import live
-    from .analysis import config_of
-    from .bag import read_recording
+    from ..analysis.analyze import config_of
+    from ..bag import read_recording
+    from ..net import live
 
     if args.topics or args.remap or args.clock or args.wait_for_subscribers:
         raise UsageError("--live serves every recorded topic as recorded: --topics, --remap, --clock and "
@@ -512,7 +512,7 @@ def _replay_live(args) -> int:
 
 
 def _bag_error(fn, *a):
-    from .bag import BagError
+    from ..bag import BagError
 
     try:
         return fn(*a)
@@ -521,7 +521,7 @@ def _bag_error(fn, *a):
 
 
 def cmd_bag_info(args) -> int:
-    from .bag import bag_info
+    from ..bag import bag_info
 
     for line in _bag_error(bag_info, args.bag).lines():
         print(line)
@@ -529,7 +529,7 @@ def cmd_bag_info(args) -> int:
 
 
 def cmd_bag_recover(args) -> int:
-    from .bag import recover, recovery_report
+    from ..bag import recover, recovery_report
 
     src = Path(args.bag)
     dst = Path(args.out) if args.out else src.with_name(src.stem + "-recovered")
@@ -540,7 +540,7 @@ def cmd_bag_recover(args) -> int:
 
 
 def _target_faults(args):
-    from .drivers.ecp_target import Faults
+    from ..drivers.ecp_target import Faults
 
     if not 0.0 <= args.drop <= 1.0:
         raise UsageError(f"--drop {args.drop}: must be a probability between 0 and 1")
@@ -554,8 +554,8 @@ def _target_faults(args):
 
 
 def cmd_ecp_target(args) -> int:
-    from .drivers.base import DriverError
-    from .drivers.ecp_target import EcpTarget
+    from ..drivers.base import DriverError
+    from ..drivers.ecp_target import EcpTarget
 
     faults = _target_faults(args)
     # the target speaks the udp driver's protocol: its addresses and ports are that driver's parameters
@@ -598,8 +598,8 @@ def cmd_conformance(args) -> int:
         return _estimator_conformance(args)
     if args.law is not None:
         return _law_conformance(args)
-    from .conformance import run_checks
-    from .drivers import available
+    from ..checks.conformance import run_checks
+    from ..drivers import available
     from .graph import graph_environment
 
     # the driver's own parameters join the plant section; an unknown driver fails its checks, by name
@@ -608,7 +608,7 @@ def cmd_conformance(args) -> int:
     plant = cfg.section("plant_node")
     target = None
     if args.with_target:
-        cmd = [sys.executable, "-m", "avc_ros.cli", "ecp-target", *shlex.split(args.target_args)]
+        cmd = [sys.executable, "-m", "avc_ros", "ecp-target", *shlex.split(args.target_args)]
         if args.params_file:
             cmd += ["--params-file", args.params_file]
         for item in args.set:
@@ -629,9 +629,9 @@ def cmd_conformance(args) -> int:
 
 
 def _estimator_conformance(args) -> int:
-    from .core import scenario
-    from .core.estimator import available
-    from .estimator_conformance import run_estimator_checks
+    from ..checks.estimator_conformance import run_estimator_checks
+    from ..core import scenario
+    from ..core.estimator import available
 
     if args.estimator not in available():
         raise UsageError(f"--estimator {args.estimator}: no such estimator (known: {', '.join(sorted(available()))})")
@@ -643,8 +643,8 @@ def _estimator_conformance(args) -> int:
 
 
 def _law_conformance(args) -> int:
-    from .core.control import registry
-    from .law_conformance import run_law_checks
+    from ..checks.law_conformance import run_law_checks
+    from ..core.control import registry
 
     if args.law not in registry.available():
         raise UsageError(f"--law {args.law}: no such control law (known: {', '.join(sorted(registry.available()))})")
@@ -685,7 +685,7 @@ def sweep_tables(doc: dict) -> str:
     from rich.console import Console
     from rich.table import Table
 
-    from .sweep import NEVER, label_of
+    from ..offline.sweep import NEVER, label_of
 
     console = Console(file=io.StringIO(), width=120)
     for name, body in doc["sets"].items():
@@ -707,7 +707,7 @@ def sweep_tables(doc: dict) -> str:
 
 
 def cmd_sweep(args) -> int:
-    from . import sweep
+    from ..offline import sweep
 
     if args.duration is not None:
         check_duration(args.duration, "--duration")  # and every case's against the memory: sweep.load_spec
@@ -738,7 +738,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_identify_msd(args) -> int:
-    from . import plotting
+    from ..analysis import plotting
 
     cfg = load_config(args.params_file, args.set)
     msd = cfg.section("msd")

@@ -93,7 +93,7 @@ def can_fork() -> bool:
 
 class Forked:
     """This process forked to run ``run(jobs_in, answers_out)`` (:func:`serve` by default) on two pipes; the
-    part of :class:`subprocess.Popen` that :class:`avc_ros.analysis.FigureProcess` uses (``stdin``,
+    part of :class:`subprocess.Popen` that :class:`avc_ros.analysis.analyze.FigureProcess` uses (``stdin``,
     ``stdout``, ``wait``, ``kill``, ...)."""
 
     def __init__(self, run=None):

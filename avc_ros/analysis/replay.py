@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bag import LATCHED_TOPICS, BagError, Recording
+from ..bag import LATCHED_TOPICS, BagError, Recording
 
 
 @dataclass

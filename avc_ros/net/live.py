@@ -1,7 +1,7 @@
 """The live view: the graph's topics on a Foxglove WebSocket server (no rclpy here).
 
 :class:`LiveBridge` holds a ``foxglove-sdk`` WebSocket server, reached through
-:class:`avc_ros.live_relay.SubprotocolRelay` so that clients of either subprotocol
+:class:`avc_ros.net.live_relay.SubprotocolRelay` so that clients of either subprotocol
 (``foxglove.sdk.v1`` and the established ``foxglove.websocket.v1``) connect, with
 one channel per topic: ``ros2msg`` schema (the full
 definition from the rosbags Jazzy type store, as a bag stores it) and ``cdr``
@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 
 from foxglove.websocket import ServerListener
 
-from . import interfaces as ifc
-from .bag import message_definition, source_time_ns
+from .. import interfaces as ifc
+from ..bag import message_definition, source_time_ns
 
 #: The subprotocols served: the SDK's own, and the established one (through the relay).
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
@@ -62,8 +62,8 @@ class LiveError(Exception):
 def parse_rate_limits(text: str, where: str) -> dict[str, float]:
     """``"/avc/state=100,/avc/force_command=50"`` -> {topic: Hz} (:func:`avc_ros.config.parse_rate_limits`); raises
     LiveError naming a bad item."""
-    from .config import ConfigError
-    from .config import parse_rate_limits as parse
+    from ..config import ConfigError
+    from ..config import parse_rate_limits as parse
 
     try:
         return parse(text, where)
@@ -224,7 +224,7 @@ class LiveBridge:
         self._ref_channel = None
         self._trajectory = None
         if self.reference is not None:
-            from .core import scenario
+            from ..core import scenario
 
             self._trajectory = scenario.build_trajectory(self.reference["controller"])
             self._ref_channel = foxglove.Channel(REFERENCE_TOPIC, schema=REFERENCE_SCHEMA, message_encoding="json")
@@ -430,7 +430,7 @@ def reference_of_config(cfg) -> dict:
 
 def recording_topics(rec) -> list[tuple[str, str, bytes | None]]:
     """The (name, type, definition) of a recording's channels, for :attr:`LiveBridge.topics_first`."""
-    from . import replay
+    from ..analysis import replay
 
     plan = replay.plan_replay(rec)
     return [(n, t, rec.definitions.get(n) or None) for n, t in zip(plan.topics, plan.types, strict=True)]
@@ -486,7 +486,7 @@ def serve_recording(
     ``wait_for``: first wait for that many clients (:func:`wait_for_clients`). A burst (the recorder's
     messages close together in receive time) goes out as fast as the clients take it (:class:`_Pacer`), and
     the end waits until every client was sent everything (or stalled for ``stall_s``)."""
-    from . import replay
+    from ..analysis import replay
 
     plan = replay.plan_replay(rec)
     due = replay.due_times(plan, rate)

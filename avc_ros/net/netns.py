@@ -5,7 +5,7 @@ address (10.231.N.1 and .2 /30) and a route for multicast (DDS discovery), and
 nothing else: no route out, so nothing it sends leaves the two. Packet loss
 each way is injected with iptables (``-m statistic --mode random``) on each
 namespace's output. Delay each way (the kernel has no ``sch_netem``) is injected
-by a user-space program in the sending namespace, :mod:`avc_ros.netdelay`, that
+by a user-space program in the sending namespace, :mod:`avc_ros.net.netdelay`, that
 holds the packets an iptables NFQUEUE rule hands it (after the loss rule: the
 packets that survive it). :func:`hosts` stops those programs and removes both
 namespaces, which removes the pair and the rules with them, however the body ends.
