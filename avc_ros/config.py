@@ -374,34 +374,48 @@ def key_collisions(section: str) -> dict[str, str]:
     component's ``<param>`` names sit in its component). Two plug-ins may declare one key only with the same
     meaning (:func:`same_meaning`): a family shares its keys (the peers' ``peer_*``, the algebraic estimators'
     windows, the simulated bench's). A plug-in that declares a key another one declared first with another
-    meaning is refused when it is looked up, naming both; the built-ins come first, so an installed package
-    can never change what a built-in's key means. A plug-in may re-declare a key of the node's own schema (a
-    weaker actuator's ``force_limit``): its declaration is the one used while it is selected.
+    meaning is refused when it is looked up, naming both, and its keys then count for nothing. The built-ins
+    (the classes avc_ros ships, by their entry point's target) come first, so an installed plug-in cannot give a
+    built-in's key another meaning; the others in the order of their names. Keys of the node's own schema are
+    outside the rule: a plug-in may re-declare one (a weaker actuator's ``force_limit``), and its declaration is
+    the one used while it is selected.
 
     Checked once per ``sys.path`` and section, when the first plug-in of the section is looked up (every
-    registered plug-in's ``PARAMS`` is read: 20 ms for the built-ins); a plug-in that cannot be loaded is
-    left to its own refusal."""
+    registered plug-in's ``PARAMS`` is read: 20 ms for the built-ins); a plug-in that cannot be loaded, or whose
+    ``PARAMS`` are not all :class:`Param`, is left out here and refused on its own when it is selected."""
     import sys
 
     key = (section, tuple(sys.path))
     if key not in _COLLISIONS:
         reg = registry(section)
+        known = reg.available()
+        base = SCHEMA[section]
+
+        def shipped(name: str) -> bool:
+            ep = known[name]
+            return reg.builtins.get(name) == (ep if isinstance(ep, str) else getattr(ep, "value", None))
+
         first: dict[str, tuple[str, Param]] = {}
         refused: dict[str, str] = {}
-        for name in sorted(reg.available(), key=lambda n: (n not in reg.builtins, n)):
+        for name in sorted(known, key=lambda n: (not shipped(n), n)):
             try:
                 params = dict(plugin_class(section, name).PARAMS)
-            except ConfigError:
+            except Exception:  # noqa: BLE001 (a broken third-party plug-in: its own refusal when selected)
                 continue
-            for k, spec in params.items():
-                if k in first and not same_meaning(first[k][1], spec) and name not in refused:
-                    other, was = first[k]
-                    refused[name] = (
-                        f"{PLUGINS[section]} = {name!r}: its parameter {k} (default {spec.default!r}, "
-                        f"{spec.rule() or 'any value'}) is {other!r}'s with another meaning (default "
-                        f"{was.default!r}, {was.rule() or 'any value'}); the plug-ins of {section} share a key only "
-                        f"with one meaning: give {name}'s its own name, e.g. {name}_{k}"
-                    )
+            if not all(isinstance(spec, Param) for spec in params.values()):
+                continue
+            own = {k: spec for k, spec in params.items() if k not in base}
+            clash = next((k for k, spec in own.items() if k in first and not same_meaning(first[k][1], spec)), None)
+            if clash is not None:
+                spec, (other, was) = own[clash], first[clash]
+                refused[name] = (
+                    f"{PLUGINS[section]} = {name!r}: its parameter {clash} (default {spec.default!r}, "
+                    f"{spec.rule() or 'any value'}) is {other!r}'s with another meaning (default "
+                    f"{was.default!r}, {was.rule() or 'any value'}); the plug-ins of {section} share a key only "
+                    f"with one meaning: give {name}'s its own name, e.g. {name}_{clash}"
+                )
+                continue
+            for k, spec in own.items():
                 first.setdefault(k, (name, spec))
         _COLLISIONS[key] = refused
     return _COLLISIONS[key]
@@ -514,11 +528,11 @@ class Config:
     def set(self, section: str, key: str, value: Any, where: str) -> None:
         if section == WILDCARD or section == "all":
             owners = [s for s in SCHEMA if key in self.schema(s) and s not in OFFLINE_SECTIONS]
-            if not owners:  # a key of plug-ins that are not selected: held by their sections
-                owners = [s for s in PLUGINS if _other_plugin_param(s, key, where) is not None]
-            if not owners:
+            # and the sections where only a plug-in that is not selected declares it: held there (simulated_plant)
+            holders = [s for s in PLUGINS if s not in owners and _other_plugin_param(s, key, where) is not None]
+            if not owners and not holders:
                 raise ConfigError(f"{where}: unknown parameter {key!r} in section {WILDCARD}")
-            for s in owners:
+            for s in owners + holders:
                 self.set(s, key, value, where)
             return
         if section not in SCHEMA:
@@ -690,7 +704,18 @@ NODE_SECTIONS = ("plant_node", "identifier_node", "controller_node")
 
 def params_file_text(cfg: Config, sections=NODE_SECTIONS) -> str:
     """The effective parameters of ``sections`` as a ROS 2 parameter file, every value explicit. The keys are
-    ``/**/NODE``, so that the file still applies when the nodes run in a namespace (``-r __ns:=/lab1``)."""
-    data = {f"{WILDCARD}/{s}": {"ros__parameters": {**cfg.section(s), **cfg.held.get(s, {})}} for s in sections}
+    ``/**/NODE``, so that the file still applies when the nodes run in a namespace (``-r __ns:=/lab1``).
+
+    With a driver selected that does not simulate, the simulated bench's values the configuration holds (the
+    truth of a udp run against ``avc ecp-target``: :meth:`Config.simulated_plant`) are written in the
+    ``plant_node`` section too, so that a recording keeps them. Other plug-ins' held values are not: the file
+    is the run's, and loads where only the selected plug-ins are installed."""
+    from .core.plant import SIMULATED_PLANT
+
+    bench = {k: v for k, v in cfg.held.get("plant_node", {}).items() if k in SIMULATED_PLANT}
+    data = {
+        f"{WILDCARD}/{s}": {"ros__parameters": {**cfg.section(s), **(bench if s == "plant_node" else {})}}
+        for s in sections
+    }
     header = f"# effective parameters written by avc_ros from {cfg.source}\n"
     return header + yaml.safe_dump(data, sort_keys=False, default_flow_style=False)

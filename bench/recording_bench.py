@@ -189,7 +189,7 @@ def analysis_times(path: Path, repeats: int, work: Path, baseline: str = BASELIN
     laps["series_and_metrics"] = time.perf_counter() - t
     t = time.perf_counter()
     series["reference"] = analysis.reference_of(series["t"], cfg.section("controller_node"))
-    plant = cfg.section("plant_node")
+    plant = cfg.simulated_plant()  # the truth of a simulated plant, the far end's of a udp run
     plotting.figure4(series, work / "fig4.png", plant["disturbance_frequency"], plant["disturbance_amplitude"])
     plotting.identification_error(
         series, work / "ide.png", plant["disturbance_frequency"], plant["disturbance_amplitude"], 0.0

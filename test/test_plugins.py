@@ -348,6 +348,7 @@ def test_a_plug_in_that_gives_another_ones_key_a_new_meaning_is_refused_naming_b
     (site / "clash_avc" / "__init__.py").write_text(
         textwrap.dedent(
             """\
+            from avc_ros.core.control import ControlLaw
             from avc_ros.core.estimator import Estimator
             from avc_ros.core.params import Param
             from avc_ros.core.peers.base import COMMON_PARAMS
@@ -361,15 +362,52 @@ def test_a_plug_in_that_gives_another_ones_key_a_new_meaning_is_refused_naming_b
             class Family(Estimator):
                 name = "family"
                 PARAMS = {"peer_signal": COMMON_PARAMS["peer_signal"], "family_gain": Param(1.0, "a gain")}
+
+
+            class ABad(Estimator):  # refused (omega_min): its shared_key must not count against b_good's
+                name = "a_bad"
+                PARAMS = {"omega_min": Param(0.5, "rad/s", "positive"), "shared_key": Param(1.0, "a key")}
+
+
+            class BGood(Estimator):
+                name = "b_good"
+                PARAMS = {"shared_key": Param(2.0, "a key")}
+
+
+            class Sloppy(Estimator):  # not a Param: left to its own refusal, never the others' failure
+                name = "sloppy"
+                PARAMS = {"omega_min": 0.5}
+
+
+            class LawA(ControlLaw):  # two weaker actuators: re-declaring the node's own key is not a collision
+                name = "law_a"
+                PARAMS = {"force_limit": Param(10.0, "N", "positive")}
+
+
+            class LawB(ControlLaw):
+                name = "law_b"
+                PARAMS = {"force_limit": Param(20.0, "N", "positive")}
             """
         )
     )
     info = site / "clash_avc-0.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: clash_avc\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text("[avc_ros.estimators]\nclash = clash_avc:Clash\nfamily = clash_avc:Family\n")
+    (info / "entry_points.txt").write_text(
+        "[avc_ros.estimators]\nclash = clash_avc:Clash\nfamily = clash_avc:Family\na_bad = clash_avc:ABad\n"
+        "b_good = clash_avc:BGood\nsloppy = clash_avc:Sloppy\n\n[avc_ros.control_laws]\nlaw_a = clash_avc:LawA\n"
+        "law_b = clash_avc:LawB\n"
+    )
     monkeypatch.syspath_prepend(str(site))
-    assert set(config.key_collisions("identifier_node")) == {"clash"}
+    assert set(config.key_collisions("identifier_node")) == {"clash", "a_bad"}
+    assert config.key_collisions("controller_node") == {}
+    assert load_config(None, ["identifier_node.method=b_good"]).section("identifier_node")["shared_key"] == 2.0
+    assert load_config(None, ["controller_node.scheme=law_b"]).section("controller_node")["force_limit"] == 20.0
+    # a plug-in that is not selected is not written with the run's file (it must load where it is not installed)
+    held = load_config(None, ["identifier_node.method=family", "identifier_node.family_gain=3.0",
+                              "identifier_node.method=algebraic_ekf"])  # fmt: skip
+    assert held.held["identifier_node"]["family_gain"] == 3.0
+    assert "family_gain" not in config.params_file_text(held) and "peer_signal" not in config.params_file_text(held)
     with pytest.raises(ConfigError) as e:
         load_config(None, ["identifier_node.method=clash"])
     assert "method = 'clash': its parameter omega_min (default 0.5, > 0) is 'algebraic''s with another meaning" in str(
