@@ -42,11 +42,10 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check avc_ros test bench examples
 	$(VENV)/bin/ruff format --check avc_ros test bench examples
 
-# every test but the real-time ones on one worker per core (each worker on a ROS domain of its own), then the
-# real-time ones one at a time (their checks are the loop's timing, on an otherwise idle machine); the status
-# is the worse of the two
+# the tests without a ROS graph on one worker per core, then the graph tests one at a time (their timing
+# figures are the loop's, on an otherwise idle machine); the status is the worse of the two
 test: lint
-	@$(PY) -m pytest -q -n auto -m "not realtime" test; a=$$?; $(PY) -m pytest -q -m realtime test; b=$$?; \
+	@$(PY) -m pytest -q -n auto -m "not graph" test; a=$$?; $(PY) -m pytest -q -m graph test; b=$$?; \
 	  [ $$a -eq 0 ] && [ $$b -eq 0 ]
 
 # the in-process tests only (no ROS graph, no subprocesses): seconds, for while you work

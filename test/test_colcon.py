@@ -16,7 +16,6 @@ EXECUTABLES = (
 )  # fmt: skip
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_colcon_build_installs_ros2_run_executables(tmp_path, colcon_install):
     r = colcon_install.build

@@ -103,7 +103,6 @@ def test_the_processes_layout_in_lockstep_also_equals_the_offline_simulation(loc
     assert not leftovers(str(tmp_path))
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 @pytest.mark.parametrize("intra_process", [True, False])
 def test_a_short_realtime_composed_run_answers_every_sample(tmp_path, intra_process):
@@ -164,7 +163,6 @@ def test_a_short_realtime_composed_run_answers_every_sample(tmp_path, intra_proc
     assert not leftovers(str(tmp_path))
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 @pytest.mark.parametrize("victim", ["container", "recorder_node"])
 def test_killing_the_loop_process_or_the_recorder_stops_everything_and_leaves_a_readable_bag(tmp_path, victim):
@@ -183,7 +181,6 @@ def test_killing_the_loop_process_or_the_recorder_stops_everything_and_leaves_a_
     assert rec.truncated == (victim == "recorder_node")
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_a_second_ctrl_c_still_stops_every_child_and_the_bag_is_finished(tmp_path):
     proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "60")
@@ -202,7 +199,6 @@ def test_a_second_ctrl_c_still_stops_every_child_and_the_bag_is_finished(tmp_pat
     assert not rec.truncated and len(rec.messages[analysis.STATE]) > 100
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_sigkill_of_avc_run_leaves_no_child_and_the_recorder_finishes_the_bag(tmp_path):
     proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "60")
@@ -216,7 +212,6 @@ def test_sigkill_of_avc_run_leaves_no_child_and_the_recorder_finishes_the_bag(tm
     assert not rec.truncated and len(rec.messages[analysis.STATE]) > 100
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_two_runs_on_one_domain_do_not_interfere(tmp_path):
     """A second avc run on the domain of a running one refuses to start (exit 2, one line) and the first run
@@ -350,7 +345,6 @@ def _lifecycle(node, name: str, transition: int, timeout=10.0) -> bool:
     return future.result().success
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_realtime_plant_resumes_its_rate_after_reactivation_and_survives_invalid_requests(tmp_path):
     import rclpy
@@ -424,7 +418,6 @@ def _udp_sockets(pid: int) -> list[str]:
     return out
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
     """The recorder stopped (SIGSTOP) for 3 s of an 8 s real-time run: more than the publishers' 2000-sample
@@ -464,7 +457,6 @@ def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
     assert not leftovers(str(tmp_path))
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_with_off_loop_transport_shm_the_recorder_keeps_shared_memory_with_the_frozen_reader_check_off(tmp_path):
     """Issue 13 item 9, --off-loop-transport shm: the recorder's Fast DDS profile keeps shared memory
@@ -507,7 +499,6 @@ def test_with_off_loop_transport_shm_the_recorder_keeps_shared_memory_with_the_f
     assert not leftovers(str(tmp_path))
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_a_container_without_the_controller_does_not_hold_the_state_back_from_it(tmp_path):
     """A loop_container hosting the plant and the identifier, the controller in a process of its own: the plant

@@ -225,7 +225,6 @@ def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure(tmp_path)
 
 
 # -- the graph over UDP ---------------------------------------------------------------------------
-@pytest.mark.realtime
 @pytest.mark.parametrize("drop", ["0", "0.05"])
 @pytest.mark.graph
 def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
@@ -258,7 +257,6 @@ def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
 
 
 # -- the plant as a managed node ----------------------------------------------------------------------
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
     import rclpy
@@ -341,7 +339,6 @@ def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
     assert "inactive: zero force" in out and "shut down through the lifecycle interface" in out
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_a_target_that_goes_silent_ends_the_run_on_a_fault_with_zero_force(tmp_path):
     from avc_ros.config import params_file_text

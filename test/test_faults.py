@@ -94,7 +94,6 @@ def test_a_state_far_ahead_is_refused_not_adopted_as_the_time_base():
     assert gate.classify(stamps.REBASE_AFTER * h) == "new"
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_one_state_stamped_1000_s_ahead_does_not_silence_the_controller_and_the_identifier(tmp_path):
     from helpers import Probe, params_file, processes, start_node
@@ -617,7 +616,6 @@ def test_avc_replay_refuses_a_domain_an_avc_run_holds_unless_asked(tmp_path, mon
 
 
 # -- issue 30, item 4: lifecycle transitions requested from outside the run -------------------------------
-@pytest.mark.realtime
 @pytest.mark.graph
 @pytest.mark.parametrize("mode, transition", [("lockstep", "deactivate"), ("realtime", "shutdown")])
 def test_a_lifecycle_transition_from_outside_the_run_is_a_fault_naming_its_source(tmp_path, mode, transition):

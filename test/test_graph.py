@@ -85,7 +85,6 @@ def test_the_plants_limits_act_alike_in_the_lockstep_graph_and_offline(tmp_path)
     assert not leftovers(str(tmp_path))
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
     out, r = lockstep_run
@@ -105,7 +104,6 @@ def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
     assert "omega_rel_err" in r.stdout  # the table
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_realtime_mode_ticks_at_the_sample_rate(tmp_path):
     """(With --no-figures, as a script would run it: the metrics and no figure.)"""
@@ -185,7 +183,6 @@ def test_invalid_parameter_exits_2_naming_it(tmp_path):
     assert "Traceback" not in r.stderr
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
     params = params_file(tmp_path, "all.timing_mode=realtime", "controller_node.state_timeout=0.3")
@@ -222,7 +219,6 @@ def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
     assert log.count("rejected a state message") == 1  # throttled: the other two are counted, not logged
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
     """Realtime plant with no controller: every command is missing, the applied force is zero."""
@@ -276,7 +272,6 @@ def test_analyze_names_bad_input_and_reads_what_survives_of_a_truncated_bag(lock
     assert rec.messages["/avc/state"] == full.messages["/avc/state"][:n_cut]  # a prefix, byte for byte
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_realtime_records_the_true_disturbance_of_every_state_sample(tmp_path):
     """In realtime a sample whose command did not come before the next one (a late command, a tick that

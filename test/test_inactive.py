@@ -211,7 +211,6 @@ def _change(node, name: str, transition: int) -> bool:
     return future.result().success
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_the_plant_publishes_marked_states_while_not_actuating(tmp_path):
     """Unconfigured: nothing; configured (inactive): marked states at about inactive_state_rate, zero force,
@@ -294,7 +293,6 @@ def test_the_plant_publishes_marked_states_while_not_actuating(tmp_path):
             probe.close()
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_the_identifier_and_the_controller_neither_integrate_nor_answer_marked_states(tmp_path):
     from helpers import Probe, params_file, processes, start_node

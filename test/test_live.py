@@ -595,7 +595,6 @@ async def _tune_omega_n(port: int, record: dict) -> None:
                 record.setdefault("errors", []).append(msg["message"])
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_a_client_sets_the_controller_s_omega_n_in_a_realtime_run_and_the_next_commands_use_it(tmp_path):
     """Parameters over the socket: a get, a set of controller_node.omega_n through the node's own service, a

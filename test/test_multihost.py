@@ -19,7 +19,6 @@ DURATION = 3.0
 SAMPLES = int(DURATION / 0.000884)
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 @pytest.mark.slow
 @pytest.mark.skipif(bool(WHY), reason=f"network namespaces unavailable: {WHY}")

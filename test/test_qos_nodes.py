@@ -43,7 +43,6 @@ def _stamp_ns(data: bytes) -> int:
     return sec * 1_000_000_000 + nsec
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 @pytest.mark.parametrize("profile", ["default", "sensor_data", "graph", "mixed"])

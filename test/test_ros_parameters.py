@@ -128,7 +128,6 @@ class Controller:
         return [a for _t, a in self.states[self.marks[label] :]]
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_plant_limits_set_at_run_time_take_effect_bad_values_refused(tmp_path):
     params = params_file(
@@ -203,7 +202,6 @@ def test_plant_limits_set_at_run_time_take_effect_bad_values_refused(tmp_path):
             client.close()
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_controller_feedforward_set_at_run_time_changes_the_command(tmp_path):
     """Realtime controller, fed a latched estimate and states by the test: with feedforward the command includes

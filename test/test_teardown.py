@@ -117,7 +117,6 @@ def test_sigusr1_dumps_a_running_node_s_stacks_and_it_goes_on(tmp_path):
         assert exit_status(p, 20) == 0, log_tail(p.log)
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_a_teardown_that_waits_for_ever_ends_with_status_1_and_the_stacks(tmp_path):
     """A node whose close() never returns (a stand-in for a wait in the middleware's teardown): after SIGINT
@@ -144,7 +143,6 @@ def test_a_teardown_that_waits_for_ever_ends_with_status_1_and_the_stacks(tmp_pa
     assert "closing" in out and "Timeout (0:00:02)!" in out and "in close" in out, out
 
 
-@pytest.mark.realtime
 @pytest.mark.graph
 def test_the_recorder_finishes_its_bag_with_the_watchdog_paused(tmp_path):
     """The recorder's bag is written whatever it takes: the watchdog is not armed while the writer finishes
