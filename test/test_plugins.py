@@ -80,21 +80,31 @@ class ToyLaw(ControlLaw):
 '''
 
 
+def _install(tmp_path, monkeypatch, package: str, source: str, entry_points: str):
+    """``package`` (its ``__init__.py`` is ``source``), installed the way pip installs one (a dist-info with
+    ``entry_points``) into a directory put on sys.path; returns that directory."""
+    site = tmp_path / "site"
+    (site / package).mkdir(parents=True)
+    (site / package / "__init__.py").write_text(source)
+    info = site / f"{package}-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {package}\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(entry_points)
+    monkeypatch.syspath_prepend(str(site))
+    return site
+
+
 @pytest.fixture
 def plugins(tmp_path, monkeypatch):
     """A third-party package, installed the way pip installs one (a dist-info with entry points) on sys.path."""
-    site = tmp_path / "site"
-    (site / "toy_avc").mkdir(parents=True)
-    (site / "toy_avc" / "__init__.py").write_text(PLUGIN)
-    info = site / "toy_avc-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: toy_avc\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
+    return _install(
+        tmp_path,
+        monkeypatch,
+        "toy_avc",
+        PLUGIN,
         "[avc_ros.drivers]\ntoy = toy_avc:ToyDriver\n\n[avc_ros.estimators]\ntoy = toy_avc:ToyEstimator\n"
-        "bad_stage = toy_avc:BadStageEstimator\n\n[avc_ros.control_laws]\ntoy = toy_avc:ToyLaw\n"
+        "bad_stage = toy_avc:BadStageEstimator\n\n[avc_ros.control_laws]\ntoy = toy_avc:ToyLaw\n",
     )
-    monkeypatch.syspath_prepend(str(site))
-    return site
 
 
 def _yaml(tmp_path, text: str):
@@ -343,9 +353,10 @@ def test_a_plug_in_that_gives_another_ones_key_a_new_meaning_is_refused_naming_b
     declare it is not; the built-ins go on working."""
     from avc_ros import config
 
-    site = tmp_path / "site"
-    (site / "clash_avc").mkdir(parents=True)
-    (site / "clash_avc" / "__init__.py").write_text(
+    _install(
+        tmp_path,
+        monkeypatch,
+        "clash_avc",
         textwrap.dedent(
             """\
             from avc_ros.core.control import ControlLaw
@@ -388,17 +399,11 @@ def test_a_plug_in_that_gives_another_ones_key_a_new_meaning_is_refused_naming_b
                 name = "law_b"
                 PARAMS = {"force_limit": Param(20.0, "N", "positive")}
             """
-        )
-    )
-    info = site / "clash_avc-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: clash_avc\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
+        ),
         "[avc_ros.estimators]\nclash = clash_avc:Clash\nfamily = clash_avc:Family\na_bad = clash_avc:ABad\n"
         "b_good = clash_avc:BGood\nsloppy = clash_avc:Sloppy\n\n[avc_ros.control_laws]\nlaw_a = clash_avc:LawA\n"
-        "law_b = clash_avc:LawB\n"
+        "law_b = clash_avc:LawB\n",
     )
-    monkeypatch.syspath_prepend(str(site))
     assert set(config.key_collisions("identifier_node")) == {"clash", "a_bad"}
     assert config.key_collisions("controller_node") == {}
     assert load_config(None, ["identifier_node.method=b_good"]).section("identifier_node")["shared_key"] == 2.0
