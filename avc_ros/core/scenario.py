@@ -10,14 +10,7 @@ from . import estimator, harmonic
 from .flatness import FlatnessController
 from .harmonic import HarmonicIdentifier
 from .measurement import Sensor
-from .plant import (  # noqa: F401  (SIMULATED_PLANT: the sim's parameters, read here)
-    DISTURBANCE_PARAMS,
-    SIMULATED_PLANT,
-    HarmonicDisturbance,
-    TwoDofParameters,
-    TwoDofPlant,
-    VaryingDisturbance,
-)
+from .plant import DISTURBANCE_PARAMS, HarmonicDisturbance, TwoDofParameters, TwoDofPlant, VaryingDisturbance
 from .trajectory import BezierTrajectory
 
 

@@ -6,6 +6,7 @@ import dataclasses
 
 from ..core import scenario
 from ..core.params import Param
+from ..core.plant import SIMULATED_PLANT
 from ..core.state import CartState
 from .base import Driver, Sample
 
@@ -40,10 +41,10 @@ class SimDriver(Driver):
 
     name = "sim"
     synchronous = True
-    #: the simulated bench (:data:`avc_ros.core.scenario.SIMULATED_PLANT`: disturbance, sensor, integration) and
+    #: the simulated bench (:data:`avc_ros.core.plant.SIMULATED_PLANT`: disturbance, sensor, integration) and
     #: the travel brake; the model (m1 ... coulomb2) is the context's
     PARAMS = {
-        **scenario.SIMULATED_PLANT,
+        **SIMULATED_PLANT,
         "sim_travel_brake": Param(
             0.0,
             "sim driver: viscous brake (N s/m) on a cart beyond its travel limit; 0 = none (the real ECP coasts)",
