@@ -344,7 +344,7 @@ def test_a_rogue_publisher_that_appears_later_is_recorded_with_the_graphs(tmp_pa
 def recorder_stalled_past_the_end(tmp_path) -> tuple[int, dict, int, str]:
     """A 10 s lockstep avc run whose recorder is stopped (SIGSTOP) from 0.3 s after the loop connected until the
     loop's process (loop_container: plant, controller, identifier) has exited. Returns (the states missing
-    from the bag: those the identifier took, from its log, minus those recorded; the run's recording_gaps;
+    from the bag: the state messages the identifier took, from its log, minus those recorded; the run's recording_gaps;
     its exit status; its stderr)."""
     import re
 
@@ -369,9 +369,15 @@ def recorder_stalled_past_the_end(tmp_path) -> tuple[int, dict, int, str]:
             os.kill(recorder, signal.SIGCONT)
         _, stderr = proc.communicate(timeout=120)
     log = (tmp_path / "logs" / "loop_container.log").read_text()  # the identifier is hosted there too
-    taken = re.search(r"stopped at stage \w+: samples (\d+), .*inactive_states (\d+)", log)
+    # every state message the identifier took: the samples, the lockstep retransmits of a sample whose command
+    # was late (duplicate_states: a fresh clone's CI run under load had one, and the count without it was one
+    # short of the recorder's) and those marked inactive
+    counts = re.search(r"stopped at stage \w+: (.*)", log).group(1)
+    taken = sum(
+        int(re.search(rf"\b{key} (\d+)", counts).group(1)) for key in ("samples", "duplicate_states", "inactive_states")
+    )
     rec = bag.read_recording(tmp_path / "bag")
-    missed = int(taken.group(1)) + int(taken.group(2)) - len(rec.messages["/avc/state"])
+    missed = taken - len(rec.messages["/avc/state"])
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     return missed, metrics.get("recording_gaps", {}), proc.returncode, stderr
 
