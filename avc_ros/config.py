@@ -245,6 +245,12 @@ SCHEMA: dict[str, dict[str, Param]] = {
             "connect_timeout): a publisher that waits for its subscribers then waits for the whole recording",
         ),
         "connect_timeout": Param(10.0, "wall time (s) to wait for the other topics' publishers", "positive"),
+        "drain_quiet": Param(
+            0.3,
+            "after the stop signal, record what still comes until the graph has been quiet this long (s). avc run "
+            "stops the recorder after every other node has exited, when nothing more can come: 0.05 there",
+            "positive",
+        ),
     },
     "replay_node": {
         "bag": Param("", "bag directory or .mcap file to replay"),

@@ -32,9 +32,12 @@ from avc_ros import bag
 from avc_ros import interfaces as ifc
 from avc_ros.analysis import analyze as analysis
 from avc_ros.config import load_config
+from avc_ros.net import netns
 from avc_ros.offline.scenarios import run_sim
 
 H = 0.000884
+
+NETNS_WHY = netns.available()
 
 
 def _start_run(out, *args, environ=None):
@@ -263,6 +266,51 @@ def test_a_foreign_plant_node_on_the_domain_is_refused_by_name_and_left_alone(tm
     assert not leftovers(str(tmp_path / "c"))
 
 
+FOREIGN_NODE = """
+import rclpy, time
+rclpy.init()
+node = rclpy.create_node("plant_node")  # not avc_ros's: only discovery finds it
+end = time.monotonic() + 120
+try:
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.1)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+@pytest.mark.graph
+def test_a_foreign_node_found_only_by_discovery_ends_the_run_that_started_beside_it(tmp_path):
+    """A /plant_node of another program (no avc_ros announcement): the run starts without waiting for discovery
+    and watches while it goes on; the node is found within the watch (up to 2.1 s for a fresh participant, 3.5
+    s watched), the run ends with exit 2 naming it, and the foreign node survives."""
+    domain = str(spare_domain("foreign node"))
+    e = {**env(), "ROS_DOMAIN_ID": domain}
+    foreign = subprocess.Popen([sys.executable, "-c", FOREIGN_NODE], env=e, cwd=ROOT)
+    try:
+        from avc_ros.nodes.lifecycle_client import nodes_present
+
+        deadline = time.monotonic() + 30
+        while not nodes_present(["/plant_node"], int(domain), 0.5) and time.monotonic() < deadline:
+            pass
+        start = time.monotonic()
+        r = subprocess.run(
+            [sys.executable, "-m", "avc_ros", "run", "--duration", "8", "--out", str(tmp_path / "c")],
+            capture_output=True, text=True, env=e, cwd=ROOT, timeout=60,
+        )  # fmt: skip
+        assert r.returncode == 2 and f"ROS domain {domain} already has /plant_node" in r.stderr, r.stderr
+        assert time.monotonic() - start < 8, "the run was not ended when the foreign node was found"
+        assert foreign.poll() is None
+    finally:
+        foreign.send_signal(signal.SIGINT)
+        try:
+            foreign.wait(10)
+        except subprocess.TimeoutExpired:
+            foreign.kill()
+            foreign.wait()
+    assert not leftovers(str(tmp_path / "c"))
+
+
 @pytest.mark.graph
 def test_the_lifecycle_client_configures_only_the_run_s_own_plant(tmp_path):
     """A service request reaches every server of the name: a foreign /plant_node (autostart off, unconfigured)
@@ -280,16 +328,22 @@ def test_the_lifecycle_client_configures_only_the_run_s_own_plant(tmp_path):
         started.append(foreign)
         # the run's own plant is not there: the client waits, sends nothing, and gives up
         with pytest.raises(LifecycleError, match="did not appear"):
-            bring_up("plant_node", lambda: True, 8.0, domain, enclave="/avc_run_test")
+            bring_up("plant_node", lambda: True, 8.0, domain, enclave="/avc_run_test", token="avc_run_test")
         assert _lifecycle_state(domain, "plant_node") == "unconfigured"
-        # the run's own plant appears beside it: refused by name, the foreign one still untouched (the client
-        # listens from before the plant starts, as avc run's does)
-        client = LifecycleClient(domain)
+        # a request labelled for another run (what the run's client sends) is refused by the plant
+        assert _change_state(domain, "plant_node", "configure@avc_run_test") is False
+        assert _lifecycle_state(domain, "plant_node") == "unconfigured"
+        # the run's own plant appears beside it: refused by name once the client has discovered the foreign one
+        # too, the foreign one still untouched
+        client = LifecycleClient(domain, "/avc_run_test")
         try:
             ours = [*cmd, "--enclave", "/avc_run_test"]
             started.append(subprocess.Popen(ours, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=e, cwd=ROOT))
+            deadline = time.monotonic() + 30
+            while not client.foreign(["/plant_node"]) and time.monotonic() < deadline:
+                time.sleep(0.05)
             with pytest.raises(DuplicateNode, match="already has /plant_node"):
-                client.bring_up("plant_node", lambda: True, 30.0, enclave="/avc_run_test")
+                client.bring_up("plant_node", lambda: True, 30.0, enclave="/avc_run_test", token="avc_run_test")
         finally:
             client.close()
         assert foreign.poll() is None
@@ -302,6 +356,33 @@ def test_the_lifecycle_client_configures_only_the_run_s_own_plant(tmp_path):
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+def _change_state(domain: int, name: str, label: str) -> bool:
+    """ros2 lifecycle set /NAME LABEL on ``domain``: the answer's success."""
+    import rclpy
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node("probe_change", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        client = node.create_client(ChangeState, f"/{name}/change_state")
+        assert client.wait_for_service(timeout_sec=20)
+        future = client.call_async(ChangeState.Request(transition=Transition(label=label)))
+        end = time.monotonic() + 10
+        while not future.done() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        assert future.done(), "no answer"
+        return future.result().success
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
 
 
 def _lifecycle_state(domain: int, name: str) -> str:
@@ -529,3 +610,39 @@ def test_a_container_without_the_controller_does_not_hold_the_state_back_from_it
             if p.poll() is None:
                 p.kill()
                 p.wait()
+
+
+@pytest.mark.graph
+@pytest.mark.skipif(bool(NETNS_WHY), reason=f"network namespaces unavailable: {NETNS_WHY}")
+def test_a_run_that_chose_its_domain_moves_on_when_it_finds_a_foreign_node_there(tmp_path):
+    """Without ROS_DOMAIN_ID the run takes the first free domain at once; a node of its names found there by
+    discovery only (another program's) ends that try, and the run starts again on the next domain and completes.
+    In a network namespace of its own, so that domain 0 there is the test's alone."""
+    ns = f"avc_t_auto{os.getpid()}"
+    subprocess.run(["ip", "netns", "add", ns], check=True, capture_output=True)
+    foreign = None
+    try:
+        subprocess.run(["ip", "netns", "exec", ns, "ip", "link", "set", "lo", "up"], check=True, capture_output=True)
+        e = {k: v for k, v in env().items() if k != "ROS_DOMAIN_ID"}
+        inside = ["ip", "netns", "exec", ns, sys.executable]
+        foreign = subprocess.Popen([*inside, "-c", FOREIGN_NODE], env={**e, "ROS_DOMAIN_ID": "0"}, cwd=ROOT)
+        r = subprocess.run(
+            [*inside, "-m", "avc_ros", "run", "--mode", "realtime", "--duration", "4", "--out", str(tmp_path)],
+            capture_output=True, text=True, env=e, cwd=ROOT, timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        said = r.stdout + r.stderr
+        assert "ROS domain 0 already has /plant_node" in said and "starts again on another domain" in said, said
+        m = json.loads((tmp_path / "metrics.json").read_text())
+        assert m["domain_id"] == 1 and m["duration"] == pytest.approx(4.0, abs=0.001)
+        assert foreign.poll() is None
+    finally:
+        if foreign is not None:
+            foreign.send_signal(signal.SIGINT)
+            try:
+                foreign.wait(10)
+            except subprocess.TimeoutExpired:
+                foreign.kill()
+                foreign.wait()
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+    assert not leftovers(str(tmp_path))

@@ -323,7 +323,10 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
     from avc_ros.nodes.messages import to_stamp, wrench
 
     # the rogue exists before the run, as a forgotten controller would: a run (0.5 s of wall time in the composed
-    # layout) can end before DDS discovers a participant that appears after it started
+    # layout) can end before DDS discovers a participant that appears after it started. The run no longer waits
+    # 5.5 s for discovery before it starts (the 2 s of the claim, the lifecycle client's 3.5 s), and the run's
+    # plant saw a rogue that existed before it after 0.0 (before its first sample), 0.0 and 4.2 s of an 8 s run:
+    # 8 s of run, not 2, the time the rogue had before (5.5 + 2 s) and more
     rclpy.init()
     rogue = rclpy.create_node("rogue")
     pub = rogue.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)  # volatile: the recorder cannot match it
@@ -338,7 +341,7 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
 
         threading.Thread(target=publish, daemon=True).start()
         run = subprocess.Popen(
-            [sys.executable, "-m", "avc_ros", "run", "--duration", "2", "--out", str(tmp_path / "out"),
+            [sys.executable, "-m", "avc_ros", "run", "--duration", "8", "--out", str(tmp_path / "out"),
              "--set", "plant_node.x1_limit=0.0001"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
         )  # fmt: skip
@@ -504,8 +507,8 @@ def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run
 
         threading.Thread(target=publish, daemon=True).start()
         out = tmp_path / "out"
-        run = subprocess.Popen(
-            [sys.executable, "-m", "avc_ros", "run", "--duration", "2", "--out", str(out)],
+        run = subprocess.Popen(  # 8 s: as in the test above, the plant discovers the rogue during the run
+            [sys.executable, "-m", "avc_ros", "run", "--duration", "8", "--out", str(out)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
         )  # fmt: skip
         _, err = run.communicate(timeout=300)

@@ -92,6 +92,8 @@ def test_launch_file_starts_what_avc_run_starts(monkeypatch, tmp_path):
                 assert given.pop("timing_mode") == mode
             if n["name"] == "plant_node":
                 _plant_differences(given, overrides)
+            if n["name"] == "recorder_node":  # avc run stops it after every other node: a short drain
+                assert "drain_quiet" not in given and overrides.pop("drain_quiet") == 0.05
             assert given == overrides, n["name"]
 
 

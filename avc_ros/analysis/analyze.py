@@ -574,16 +574,23 @@ def analyze(
     figures: bool = True,
     while_drawing=None,
     sent: dict[str, int] | None = None,
+    drawer: FigureProcess | None = None,
 ) -> tuple[dict, list[str], list[str]]:
     """``avc analyze``: read a bag, write metrics.json and the figures to ``out``; returns (metrics, the file
     names written, warnings: damage found, stamps refused). Raises BagError (OutputError for what cannot be
     written) and ConfigError for a bad ``fallback_params``. ``while_drawing(metrics)``, if given, is called
     once metrics.json is written, while the figures are still being drawn in the other process (work that
     costs no time then, such as rendering the metrics table). ``sent``: the nodes' own final sent counts per
-    topic (``avc run``), for :func:`recording_gaps`."""
+    topic (``avc run``), for :func:`recording_gaps`. ``drawer``: the figure process, started earlier by the caller
+    (``avc run`` starts it with the run, so that it has imported matplotlib by the time the bag is read); it is
+    closed here."""
     from ..bag import summary
 
-    drawer = FigureProcess() if figures else None  # imports matplotlib while the bag is read
+    if drawer is None and figures:
+        drawer = FigureProcess()  # imports matplotlib while the bag is read
+    elif not figures and drawer is not None:
+        drawer.close()
+        drawer = None
     try:
         return _analyze(
             summary.read(path, topics=ANALYSIS_TOPICS), path, out, fallback_params, extra, drawer, while_drawing, sent

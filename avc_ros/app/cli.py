@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -348,6 +349,11 @@ def cmd_run(args) -> int:
     if bag_path.exists():
         raise UsageError(f"--bag {bag_path}: exists already; choose a new bag directory or remove it")
     timeout = args.timeout or 60.0 + 10.0 * args.duration
+    drawer = None
+    if args.figures:  # the figures' process imports matplotlib while the run goes
+        from ..analysis.analyze import FigureProcess
+
+        drawer = FigureProcess()
     try:
         run = run_graph(
             cfg,
@@ -361,13 +367,18 @@ def cmd_run(args) -> int:
             off_loop_transport=args.off_loop_transport,
         )
     except (GraphBusy, GraphUsage) as e:  # another run's domain, or a user's mistake that a node found
+        _close(drawer)
         print(f"avc run: cannot start: {e}", file=sys.stderr)
         return EXIT_USAGE
     except GraphError as e:
+        _close(drawer)
         print(f"avc run: failed: {e}", file=sys.stderr)
         if bag_path.exists():
             print(f"avc run: what was recorded is in {bag_path}; logs in {out}/logs", file=sys.stderr)
         return EXIT_FAILURE
+    except BaseException:
+        _close(drawer)
+        raise
     extra = {
         "realtime_factor": args.duration / run.wall_time,
         "wall_time": run.wall_time,
@@ -375,7 +386,7 @@ def cmd_run(args) -> int:
         "layout": run.layout,
         "domain_id": run.domain_id,
     }
-    metrics = _analyze(bag_path, out, extra=extra, sent=run.sent, figures=args.figures)
+    metrics = _analyze(bag_path, out, extra=extra, sent=run.sent, figures=args.figures, drawer=drawer)
     gaps = metrics.get("recording_gaps")
     if gaps:
         lost = ", ".join(f"{topic} {n}" for topic, n in gaps.items())
@@ -398,21 +409,30 @@ def cmd_analyze(args) -> int:
     return 0
 
 
-def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True, sent=None) -> dict:
-    """analysis.analyze, then the table and the list of files written; ``sent``: the nodes' final sent counts."""
+def _close(drawer) -> None:
+    if drawer is not None:
+        drawer.close()
+
+
+def _analyze(path, out: Path, fallback_params=None, extra=None, figures=True, sent=None, drawer=None) -> dict:
+    """analysis.analyze, then the table and the list of files written; ``sent``: the nodes' final sent counts;
+    ``drawer``: the figure process, if the caller started it. The table is printed as soon as the metrics are
+    known, while the figures are still being drawn."""
     from ..analysis.analyze import analyze
     from ..bag import BagError
 
-    title, table = f"avc analyze: {path}", []
-    try:  # the table is rendered while the figures are drawn
-        metrics, written, warnings = analyze(
-            path, out, fallback_params, extra, figures, lambda m: table.append(render_table(title, m)), sent
-        )
+    title = f"avc analyze: {path}"
+
+    def show(m):
+        sys.stdout.write(render_table(title, m))
+        sys.stdout.flush()
+
+    try:
+        metrics, written, warnings = analyze(path, out, fallback_params, extra, figures, show, sent, drawer)
     except BagError as e:
         raise UsageError(str(e)) from None
     for line in warnings:
         print(f"avc analyze: {line}", file=sys.stderr)
-    sys.stdout.write(table[0])
     print(f"wrote {out}/" + ", ".join(written))
     return metrics
 
@@ -771,6 +791,9 @@ def main(argv=None) -> int:
         print(f"avc: error: {error_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
+        # the command is over: a further Ctrl-C (a user pressing it again) must not turn the exit status into
+        # death by SIGINT while the interpreter exits
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("avc: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
 

@@ -30,6 +30,7 @@ import contextlib
 import copy
 import ctypes
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -39,7 +40,7 @@ from pathlib import Path
 
 from ..config import NODE_SECTIONS, Config, params_file_text
 from ..interfaces import EXIT_USAGE, RUN_ID_ENV
-from ..net.domains import MAX_DOMAIN_ID, DomainLock, session_held
+from ..net.domains import MAX_DOMAIN_ID, DomainLock, nodes_on_domain, session_held
 from ..net.transport import OFF_LOOP, loop_environment, off_loop_environment, resolve_transport
 from ..nodes.stats import SENT_COUNTS_ENV, read_sent_counts
 from .graph_plan import LAYOUTS, LOOP, graph_nodes
@@ -95,17 +96,21 @@ def _die_with_parent(parent: int):
     return setup
 
 
-def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0, listener=None) -> DomainLock:
+def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0, listener=None, skip=()) -> DomainLock:
     """The ROS domain of a run, locked. ``ROS_DOMAIN_ID`` in ``env``: that domain, or GraphBusy if another run
-    holds it or one of ``names`` is there. Without it: the first domain from 0 that is free of both.
+    holds it or one of ``names`` is there. Without it: the first domain from 0 that is free of both (and not
+    in ``skip``).
 
-    ``listener(domain_id)``: the participant to listen with (a :class:`~avc_ros.nodes.lifecycle_client.
-    LifecycleClient`, whose ``present`` does the check); the one of the domain taken is handed to the caller as
-    the lock's ``listener`` (open), the others are closed. Without it a probe participant listens and is closed.
+    Nodes of ``names`` run by avc_ros processes on this machine are known at once (their announcements,
+    :func:`avc_ros.net.domains.nodes_on_domain`); others only by discovery. ``listener(domain_id)``: the
+    participant to listen with (a :class:`~avc_ros.nodes.lifecycle_client.LifecycleClient`, whose ``present``
+    does the check); the one of the domain taken is handed to the caller as the lock's ``listener`` (open), the
+    others are closed. Without it a probe participant listens and is closed.
 
-    ``wait``: how long a fresh participant listens for the domain's nodes. Discovery is quick on an idle
-    machine (0.1-0.3 s); 1 s missed a running plant_node on a loaded one, and the run then hung on the
-    other plant's lifecycle."""
+    ``wait``: how long a fresh participant listens for the domain's nodes before the claim: 0 when the run
+    watches for them while it goes on (its nodes carry an enclave of their own). Discovery of a running node
+    by a fresh participant takes 0.02-2.1 s (:attr:`LifecycleClient.LISTEN`); 1 s missed a running plant_node
+    on a loaded machine, and the run then hung on the other plant's lifecycle."""
     from ..nodes.lifecycle_client import nodes_present
 
     given = env.get("ROS_DOMAIN_ID", "").strip()
@@ -116,7 +121,7 @@ def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0, listener=None) -
             raise GraphBusy(f"ROS_DOMAIN_ID = {given!r}: not an integer") from None
         candidates = [domain]
     else:
-        candidates = list(range(MAX_DOMAIN_ID + 1))
+        candidates = [d for d in range(MAX_DOMAIN_ID + 1) if d not in skip]
     for domain in candidates:
         if not given and session_held(domain):  # a test or benchmark session's domain: its graphs are there
             continue
@@ -128,6 +133,19 @@ def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0, listener=None) -
                     "set another ROS_DOMAIN_ID, or unset it to take a free one"
                 )
             continue
+        local = {pid: [n for n in nodes if n in names] for pid, nodes in nodes_on_domain(domain).items()}
+        local = {pid: nodes for pid, nodes in local.items() if nodes}
+        if local:
+            lock.release()
+            if given:
+                who = "; ".join(f"{', '.join(nodes)} (pid {pid})" for pid, nodes in sorted(local.items()))
+                raise GraphBusy(
+                    f"ROS domain {domain} already has {who}, outside any avc run (another graph?); "
+                    "set another ROS_DOMAIN_ID, or unset it to take a free one"
+                )
+            continue
+        if listener is None and wait <= 0:  # nothing to listen for: the run watches while it goes on
+            return lock
         probe = listener(domain) if listener is not None else None
         try:
             taken = probe.present(names, wait) if probe is not None else nodes_present(names, domain, wait)
@@ -143,11 +161,25 @@ def claim_domain(env: dict, names=RUN_NAMES, wait: float = 2.0, listener=None) -
             probe.close()
         lock.release()
         if given:
-            raise GraphBusy(
-                f"ROS domain {domain} already has {', '.join(taken)} (another graph?); "
-                "set another ROS_DOMAIN_ID, or unset it to take a free one"
-            )
+            raise GraphBusy(foreign_message(domain, taken))
     raise GraphBusy(f"no free ROS domain in 0..{MAX_DOMAIN_ID}")
+
+
+def foreign_message(domain: int, taken) -> str:
+    return (
+        f"ROS domain {domain} already has {', '.join(taken)} (another graph?); "
+        "set another ROS_DOMAIN_ID, or unset it to take a free one"
+    )
+
+
+class ForeignGraph(Exception):
+    """Nodes of the run's names with another enclave were discovered on the run's domain while it started or
+    ran: another graph's (:func:`run_graph` ends the run, then moves to another domain or refuses)."""
+
+    def __init__(self, domain: int, taken, late: bool = False):
+        super().__init__(foreign_message(domain, taken))
+        self.domain = domain
+        self.late = late  # found after the run's start-up: the run is not started again, its bag is kept
 
 
 @dataclass
@@ -295,7 +327,36 @@ def run_graph(
     ``live_port``: also run ``live_node``, serving the graph to Foxglove on that port (see avc_ros.net.live).
     ``place``: node -> network namespace to start it in (``ip netns exec NS``; the others start where
     ``avc run`` runs, which also takes the plant through its lifecycle, so it must reach the plant).
-    ``off_loop_transport``: how the recorder and the live node receive (:mod:`avc_ros.net.transport`)."""
+    ``off_loop_transport``: how the recorder and the live node receive (:mod:`avc_ros.net.transport`).
+
+    The run does not wait for discovery before it starts: it watches for another graph's nodes of its names
+    (another enclave) while it starts and runs. One found ends the run (zero force, every process stopped). In
+    the first :attr:`LifecycleClient.LISTEN` s from its claim, on a domain the run chose itself, it starts again
+    on the next free one (its partial bag removed); on the user's ``ROS_DOMAIN_ID``, or later, it is refused
+    (GraphBusy), the bag kept."""
+    skip: set[int] = set()
+    fresh = not bag_path.exists()
+    while True:
+        try:
+            return _run_graph_once(
+                cfg, out, bag_path, timeout, progress, layout, announce, live_port, place, off_loop_transport, skip
+            )
+        except ForeignGraph as e:
+            if e.late:
+                raise GraphBusy(f"the run was ended: {e}") from None
+            if os.environ.get("ROS_DOMAIN_ID", "").strip():
+                raise GraphBusy(str(e)) from None
+            skip.add(e.domain)
+            if announce is not None:
+                announce(f"{e}: the run starts again on another domain")
+            if fresh:
+                shutil.rmtree(bag_path, ignore_errors=True)
+
+
+def _run_graph_once(
+    cfg, out, bag_path, timeout, progress, layout, announce, live_port, place, off_loop_transport, skip
+) -> GraphRun:
+    """One try of :func:`run_graph` on a domain not in ``skip``; ForeignGraph when another graph is found."""
     out.mkdir(parents=True, exist_ok=True)
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
@@ -337,10 +398,14 @@ def run_graph(
     env[SENT_COUNTS_ENV] = str(sent_dir.resolve())
     from ..nodes.lifecycle_client import DuplicateNode, LifecycleClient, LifecycleError
 
-    # the run's lifecycle client listens from the claim on: the 2 s the claim listens for foreign nodes count
-    # towards the client's LISTEN, which it needs before it may count the plants of the domain
-    lock = claim_domain(env, listener=LifecycleClient)
-    lifecycle = lock.listener
+    # With an enclave the run's lifecycle client tells the run's nodes from others at any time: the run starts at
+    # once and the client watches for foreign ones to its end. Without one (SROS 2) the client listens from the
+    # claim on, and the claim's 2 s count towards the LISTEN it needs before it may count the plants
+    if enclave is not None:  # the client is created once the processes are starting (off their critical path)
+        lock, lifecycle = claim_domain(env, wait=0.0, skip=skip), None
+    else:
+        lock = claim_domain(env, listener=LifecycleClient, skip=skip)
+        lifecycle = lock.listener
     run.domain_id = lock.domain_id
     env["ROS_DOMAIN_ID"] = str(lock.domain_id)
     env[RUN_ID_ENV] = f"avc_run_{os.getpid()}_{time.time_ns()}"  # in every node's diagnostics, and in the bag
@@ -378,18 +443,28 @@ def run_graph(
                 preexec_fn=_die_with_parent(os.getpid()),
             )
         plant = procs[loop]
+        if lifecycle is None:
+            lifecycle = LifecycleClient(lock.domain_id, enclave)
+        alive = lambda: all(p.poll() is None for p in procs.values())  # noqa: E731
         try:  # the plant is a managed node: configure (opens the driver), activate (the run may start)
-            lifecycle.bring_up("plant_node", lambda: all(p.poll() is None for p in procs.values()), timeout, enclave)
-        except DuplicateNode as e:
-            raise GraphBusy(str(e)) from None
+            lifecycle.bring_up("plant_node", alive, timeout, enclave, token=env[RUN_ID_ENV])
+        except DuplicateNode:
+            raise ForeignGraph(lock.domain_id, ["/plant_node"]) from None
         except LifecycleError as e:
             dead = [n for n in order if procs[n].poll() is not None]  # the first to start is named first
             if not dead:
                 raise GraphError(str(e)) from None
             raise _node_failed(dead[0], procs[dead[0]].returncode, run.logs[dead[0]], "while the run started") from None
-        lifecycle.close()
-        lifecycle = None
+        if enclave is None:
+            lifecycle.close()
+            lifecycle = None
         while True:
+            # another graph's nodes, discovered only now: the run ends (its processes are stopped in finally).
+            # Discovery of a running participant took up to 6 s (nodes/lifecycle_client.py): watched to the end
+            if lifecycle is not None:
+                taken = lifecycle.foreign(RUN_NAMES)
+                if taken:
+                    raise ForeignGraph(lock.domain_id, taken, time.monotonic() - lifecycle.created > lifecycle.LISTEN)
             status = plant.poll()
             if status is not None:
                 break
@@ -410,6 +485,9 @@ def run_graph(
             raise GraphError(f"{loop} ended with status {status}:\n{_tail(run.logs[loop])}")
         state["stopping"] = True
         _stop(procs, [n for n in order if n != "recorder_node"], hurry=lambda: run.interrupts > 0)
+        if lifecycle is not None:  # its node is a publisher too (/parameter_events): the recorder's drain waits
+            lifecycle.close()  # for the last publisher to leave
+            lifecycle = None
         _stop(procs, ("recorder_node",), grace=15.0)
         run.statuses = {n: p.returncode for n, p in procs.items()}
         run.sent = read_sent_counts(sent_dir)
@@ -419,10 +497,10 @@ def run_graph(
             )
         return run
     finally:
-        if lifecycle is not None:
-            lifecycle.close()
         # from here on an interrupt only hurries the nodes; the recorder is stopped last and finishes the bag
         state["stopping"] = True
+        if lifecycle is not None:  # (its close takes 0.1-0.3 s: a second Ctrl-C then ended the teardown itself)
+            lifecycle.close()
         _stop(procs, [n for n in reversed(order) if n != "recorder_node"], hurry=lambda: run.interrupts > 0)
         _stop(procs, ("recorder_node",), grace=15.0)
         for h in handles.values():

@@ -87,6 +87,8 @@ def graph_nodes(
         nodes.append(NodeSpec("live_node", [params_file], {"port": int(live_port), "parameters_file": params_file}))
     if record:
         overrides = {"output": bag, "subscribe_last": ifc.STATE_TOPIC, "parameters_file": params_file}
+        if managed:  # avc run stops the recorder after every other node has exited: only what is queued is left
+            overrides["drain_quiet"] = 0.05
         nodes.append(NodeSpec("recorder_node", [params_file], overrides))
     nodes.append(NodeSpec("identifier_node", [params_file], dict(sim_time)))
     nodes.append(NodeSpec("controller_node", [params_file], dict(sim_time)))

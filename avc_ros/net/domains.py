@@ -8,6 +8,11 @@ Two kinds of holder, each with its own lock file per (network namespace, domain 
   process the session starts, from the top of the range down, where runs are least likely to be. A run that
   chooses its own domain passes over the sessions' (:func:`session_held`).
 
+And every avc_ros node process announces its nodes on its domain (:func:`announce_nodes`, one lock file per
+process, held while it runs), so that ``avc run`` knows at once, without listening to the middleware, that
+a node of its names runs on a domain outside any run (someone's ``ros2 run avc_ros plant_node``):
+:func:`nodes_on_domain`. Nodes of other programs are found by discovery only (avc_ros.app.graph).
+
 Domain ids stay in 0..:data:`MAX_DOMAIN_ID`: on Linux the ports of the higher ids fall into the kernel's
 ephemeral range (ROS 2's "The ROS_DOMAIN_ID" concept page), where another socket can hold them. A lock is a
 ``flock``: released when its holder exits, however it exits. Depends on nothing but the standard library,
@@ -16,6 +21,7 @@ so a benchmark can take its domain before it imports rclpy.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import tempfile
@@ -24,18 +30,22 @@ from pathlib import Path
 MAX_DOMAIN_ID = 101  # the ROS 2 domain ids safe on every platform
 
 
+def _net() -> int:
+    """The network namespace's inode: graphs in different namespaces do not meet."""
+    try:
+        return os.stat("/proc/self/ns/net").st_ino
+    except OSError:
+        return 0
+
+
 class DomainLock:
     """An exclusive lock on a ROS domain id for this network namespace (a file lock: released when the
     holder exits, however it exits). ``kind``: ``run`` (an ``avc run``) or ``session`` (tests, benchmarks)."""
 
     def __init__(self, domain_id: int, kind: str = "run"):
         self.domain_id = domain_id
-        try:
-            net = os.stat("/proc/self/ns/net").st_ino
-        except OSError:
-            net = 0
         name = f"domain{domain_id}" if kind == "run" else f"{kind}-domain{domain_id}"
-        self.path = Path(tempfile.gettempdir()) / f"avc_ros-net{net}-{name}.lock"
+        self.path = Path(tempfile.gettempdir()) / f"avc_ros-net{_net()}-{name}.lock"
         self.fd = None
         self.listener = None  # what claimed it listens with (avc_ros.app.graph.claim_domain), handed on open
 
@@ -111,3 +121,56 @@ def ensure_session_domain(environ=os.environ) -> int:
     domain = session_domain()
     environ["ROS_DOMAIN_ID"] = str(domain)
     return domain
+
+
+#: this process's announcement of its nodes (kept open: released at exit)
+_ANNOUNCED: list[int] = []
+
+
+def _presence_glob(domain_id: int) -> str:
+    return f"avc_ros-net{_net()}-domain{domain_id}-pid*.nodes"
+
+
+def announce_nodes(domain_id: int, names, run_id: str = "") -> None:
+    """Say, until this process exits, that it runs the nodes ``names`` (fully qualified) on ``domain_id``, for
+    the run ``run_id`` ("" outside a run): a file locked while the process lives (a flock, released however
+    it exits). Best effort: a directory that cannot be written leaves the nodes to be found by discovery."""
+    path = Path(tempfile.gettempdir()) / _presence_glob(domain_id).replace("pid*", f"pid{os.getpid()}")
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.ftruncate(fd, 0)
+        os.write(fd, "".join(f"{n}\n" for n in [f"run {run_id}", *names]).encode())
+    except OSError:
+        os.close(fd)
+        return
+    _ANNOUNCED.append(fd)
+
+
+def nodes_on_domain(domain_id: int, run_id: str | None = None) -> dict[int, list[str]]:
+    """pid -> the node names announced (:func:`announce_nodes`) by each live avc_ros process on ``domain_id``,
+    those of the run ``run_id`` left out. A file whose process has ended (its lock free) is removed."""
+    found: dict[int, list[str]] = {}
+    for path in Path(tempfile.gettempdir()).glob(_presence_glob(domain_id)):
+        try:
+            pid = int(path.name.rsplit("-pid", 1)[1].split(".")[0])
+            fd = os.open(path, os.O_RDONLY)
+        except (OSError, ValueError):
+            continue
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except OSError:  # held: the process runs
+                lines = os.read(fd, 1 << 16).decode(errors="replace").splitlines()
+                if lines and lines[0].startswith("run ") and run_id is not None and lines[0][4:] == run_id:
+                    continue
+                found[pid] = [n for n in lines[1:] if n]
+                continue
+            with contextlib.suppress(OSError):  # its process has ended
+                path.unlink()
+        finally:
+            os.close(fd)
+    return found

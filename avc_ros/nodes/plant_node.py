@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
@@ -48,6 +49,7 @@ from ..stamps import ns_of_time
 from . import messages as m
 from . import qos, realtime
 from .base import AvcNode
+from .lifecycle_client import parse_run_transition
 from .plant_timing import PlantTiming
 from .process import steady_clock
 from .stats import LatencyStats, RateMeter
@@ -205,6 +207,17 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
 
         def guarded(request, response):
             t = request.transition
+            label, token = parse_run_transition(t.label)
+            if token is not None:  # a run's request (avc run's lifecycle client): this plant's run only
+                if token != os.environ.get(ifc.RUN_ID_ENV, "") or not token:
+                    self.warn(
+                        self.get_logger().warning,
+                        f"refused lifecycle transition {label}: requested by another run ({token})",
+                    )
+                    self.counts["refused_transitions"] += 1
+                    response.success = False
+                    return response
+                t.label = label
             available = self._state_machine.available_transitions
             match = [a for a in available if (t.label and t.label == a[1]) or (not t.label and t.id == a[0])]
             if not match:
@@ -529,4 +542,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from .process import exit_process
+
+    exit_process(main())

@@ -78,6 +78,26 @@ def localhost_default() -> None:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
+def exit_process(status: int) -> None:
+    """End a node process run as ``python -m avc_ros.nodes.NODE`` with ``status``, once :func:`run_nodes` has shut
+    everything down (the bag closed, final counts written, the middleware's participants destroyed): the output
+    flushed, then ``os._exit``. The interpreter's own finalization that it skips (module teardown, numba's LLVM,
+    the middleware's static objects) took 0.6 s of the loop container's exit and held ``avc run`` back by as
+    much (a 1 s lockstep run: the loop container's last log line to its exit)."""
+    import logging
+
+    rclpy = sys.modules.get("rclpy")
+    if rclpy is not None:  # the participant itself: its end is announced, the others' graphs drop it at once
+        with contextlib.suppress(Exception):
+            rclpy.get_default_context().destroy()
+    with contextlib.suppress(Exception):
+        logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(status if isinstance(status, int) else 1)
+
+
 def make_executor(kind: str):
     """The executor the nodes use: ``events`` (rclpy.experimental.EventsExecutor) or ``single``."""
     if kind == "events":
@@ -159,6 +179,14 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
             print(f"{prog}: error: {error_line(e)}", file=sys.stderr)
             return ifc.EXIT_USAGE
         holder["nodes"] = nodes
+        # on this machine, avc run finds these nodes at once (discovery takes up to seconds): net/domains.py
+        from ..net.domains import announce_nodes
+
+        announce_nodes(
+            rclpy.get_default_context().get_domain_id(),
+            [n.get_fully_qualified_name() for n in nodes],
+            os.environ.get(ifc.RUN_ID_ENV, ""),
+        )
         # Everything built so far (modules, nodes, the middleware's objects) lives until the process ends: out
         # of the collector's reach, a full collection during the run takes 0.2 ms instead of 18 ms (measured
         # in loop_container: 18 ms is 20 samples without a command)

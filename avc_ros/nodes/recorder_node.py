@@ -206,6 +206,7 @@ class RecorderNode(Node):
         self.executor_kind = p["executor"]
         last = p["subscribe_last"]
         self.connect_timeout = p["connect_timeout"]
+        self.drain_quiet = p["drain_quiet"]
         try:
             self.writer = bag.BagWriter(self.output, compression)
         except (bag.BagError, OSError) as e:
@@ -341,11 +342,11 @@ class RecorderNode(Node):
     def run(self, executor):
         spin_until_done(executor, self.done)
         status, reason = self.done.result()
-        # drain: keep recording what is queued until the graph has been quiet for 0.3 s, for at most
+        # drain: keep recording what is queued until the graph has been quiet for drain_quiet s, for at most
         # DRAIN_LIMIT s (a publisher that never stops cannot hold the recorder; within the teardown's bound)
         start = quiet_since = time.monotonic()
         last = self.received
-        while time.monotonic() - quiet_since < 0.3 and time.monotonic() - start < DRAIN_LIMIT:
+        while time.monotonic() - quiet_since < self.drain_quiet and time.monotonic() - start < DRAIN_LIMIT:
             executor.spin_once(timeout_sec=0.05)
             if self.received != last:
                 last, quiet_since = self.received, time.monotonic()
@@ -376,4 +377,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from .process import exit_process
+
+    exit_process(main())

@@ -216,4 +216,6 @@ def main(argv=None, parameter_overrides=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from .process import exit_process
+
+    exit_process(main())
