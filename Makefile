@@ -14,7 +14,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # command's 0.4 s start, 5 s of each pytest worker's collection).
 unexport PYTHONDONTWRITEBYTECODE
 
-.PHONY: demo sim chapter test test-fast test-stress lint bench bench-graph bench-montecarlo bench-recording bench-udp msd clean
+.PHONY: demo sim chapter test test-fast test-stress lint bench bench-graph bench-montecarlo bench-recording bench-startup bench-udp msd clean
 
 $(STAMP): requirements.txt requirements-dev.txt requirements-ros.txt setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -68,6 +68,10 @@ bench-montecarlo: $(STAMP)
 
 bench-recording: $(STAMP)
 	$(PY) bench/recording_bench.py
+
+# a whole avc run as a user types it: start-up, run, analysis, figures (issue 28); writes docs/benchmarks.md
+bench-startup: $(STAMP)
+	$(PY) bench/startup_bench.py
 
 bench-udp: $(STAMP)
 	$(PY) bench/udp_bench.py
