@@ -45,3 +45,28 @@ def test_a_domain_the_user_set_is_kept_and_held():
     environ = {}
     domain = ensure_session_domain(environ)
     assert environ["ROS_DOMAIN_ID"] == str(domain) and session_held(domain)
+
+
+def test_node_announcements_are_seen_at_once_by_run_and_gone_with_their_process(tmp_path, monkeypatch):
+    """avc run finds an avc_ros node of another graph on its domain without discovery: each node process holds a
+    locked file naming its nodes (flock: per open file, so a second open in this process sees the lock too)."""
+    import tempfile
+
+    from avc_ros.net import domains
+
+    monkeypatch.setattr(tempfile, "gettempdir", lambda: str(tmp_path))  # this test's files only
+    domain, pid = 7, os.getpid()
+    assert domains.nodes_on_domain(domain) == {}
+    domains.announce_nodes(domain, ["/plant_node", "/controller_node"], run_id="avc_run_a")
+    try:
+        assert domains.nodes_on_domain(domain) == {pid: ["/plant_node", "/controller_node"]}
+        assert domains.nodes_on_domain(domain, run_id="avc_run_a") == {}  # the run's own nodes are not another's
+        assert domains.nodes_on_domain(domain, run_id="avc_run_b") == {pid: ["/plant_node", "/controller_node"]}
+        assert domains.nodes_on_domain(domain + 1) == {}
+    finally:
+        domains.withdraw_nodes()
+    assert domains.nodes_on_domain(domain) == {} and not list(tmp_path.iterdir())
+    # a process that died without withdrawing leaves its file unlocked: not a node, and removed
+    stale = tmp_path / domains._presence_glob(domain).replace("pid*", "pid999999")
+    stale.write_text("run \n/plant_node\n")
+    assert domains.nodes_on_domain(domain) == {} and not stale.exists()

@@ -123,8 +123,8 @@ def ensure_session_domain(environ=os.environ) -> int:
     return domain
 
 
-#: this process's announcement of its nodes (kept open: released at exit)
-_ANNOUNCED: list[int] = []
+#: this process's announcements of its nodes: (the locked file's descriptor, its path), released at exit
+_ANNOUNCED: list[tuple[int, Path]] = []
 
 
 def _presence_glob(domain_id: int) -> str:
@@ -147,7 +147,18 @@ def announce_nodes(domain_id: int, names, run_id: str = "") -> None:
     except OSError:
         os.close(fd)
         return
-    _ANNOUNCED.append(fd)
+    _ANNOUNCED.append((fd, path))
+
+
+def withdraw_nodes() -> None:
+    """End this process's announcements (:func:`announce_nodes`): its files removed, their locks released. A
+    process that dies without it leaves a file whose lock is free, which :func:`nodes_on_domain` removes."""
+    while _ANNOUNCED:
+        fd, path = _ANNOUNCED.pop()
+        with contextlib.suppress(OSError):
+            path.unlink()
+        with contextlib.suppress(OSError):
+            os.close(fd)
 
 
 def nodes_on_domain(domain_id: int, run_id: str | None = None) -> dict[int, list[str]]:

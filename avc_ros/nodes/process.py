@@ -222,6 +222,9 @@ def run_nodes(build: Callable[[], tuple], argv: list[str] | None = None) -> int:
         status = ifc.EXIT_INTERRUPTED
     finally:
         watchdog.arm()
+        from ..net.domains import withdraw_nodes
+
+        withdraw_nodes()  # the nodes are gone: avc run need not find them
         rclpy.try_shutdown()
         for s, h in old.items():
             signal.signal(s, h)
