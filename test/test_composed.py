@@ -77,6 +77,18 @@ def _gone(out, timeout=30.0) -> list[int]:
 
 
 @contextlib.contextmanager
+def _interrupt(*procs) -> None:
+    """SIGINT each process, then wait up to 10 s for each; one still running is killed."""
+    for p in procs:
+        p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
 def _cleanup(proc, out):
     try:
         yield
@@ -256,12 +268,7 @@ def test_a_foreign_plant_node_on_the_domain_is_refused_by_name_and_left_alone(tm
         assert r.returncode == 2 and "already has /plant_node" in r.stderr, r.stderr
         assert foreign.poll() is None
     finally:
-        foreign.send_signal(signal.SIGINT)
-        try:
-            foreign.wait(10)
-        except subprocess.TimeoutExpired:
-            foreign.kill()
-            foreign.wait()
+        _interrupt(foreign)
         log.close()
     assert not leftovers(str(tmp_path / "c"))
 
@@ -302,12 +309,7 @@ def test_a_foreign_node_found_only_by_discovery_ends_the_run_that_started_beside
         assert time.monotonic() - start < 8, "the run was not ended when the foreign node was found"
         assert foreign.poll() is None
     finally:
-        foreign.send_signal(signal.SIGINT)
-        try:
-            foreign.wait(10)
-        except subprocess.TimeoutExpired:
-            foreign.kill()
-            foreign.wait()
+        _interrupt(foreign)
     assert not leftovers(str(tmp_path / "c"))
 
 
@@ -348,67 +350,48 @@ def test_the_lifecycle_client_configures_only_the_run_s_own_plant(tmp_path):
             client.close()
         assert foreign.poll() is None
     finally:
-        for p in started:
-            p.send_signal(signal.SIGINT)
-        for p in started:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        _interrupt(*started)
+
+
+def _call(domain: int, srv_type, service: str, request):
+    """One call of ``service`` on ``domain`` from a probe node of its own: the answer."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node("probe_lifecycle", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        client = node.create_client(srv_type, service)
+        assert client.wait_for_service(timeout_sec=20)
+        future = client.call_async(request)
+        end = time.monotonic() + 10
+        while not future.done() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        assert future.done(), "no answer"
+        return future.result()
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
 
 
 def _change_state(domain: int, name: str, label: str) -> bool:
     """ros2 lifecycle set /NAME LABEL on ``domain``: the answer's success."""
-    import rclpy
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
-    from rclpy.executors import SingleThreadedExecutor
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = rclpy.create_node("probe_change", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        client = node.create_client(ChangeState, f"/{name}/change_state")
-        assert client.wait_for_service(timeout_sec=20)
-        future = client.call_async(ChangeState.Request(transition=Transition(label=label)))
-        end = time.monotonic() + 10
-        while not future.done() and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.1)
-        assert future.done(), "no answer"
-        return future.result().success
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+    request = ChangeState.Request(transition=Transition(label=label))
+    return _call(domain, ChangeState, f"/{name}/change_state", request).success
 
 
 def _lifecycle_state(domain: int, name: str) -> str:
     """ros2 lifecycle get /NAME on ``domain``."""
-    import rclpy
     from lifecycle_msgs.srv import GetState
-    from rclpy.executors import SingleThreadedExecutor
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = rclpy.create_node("probe_state", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        client = node.create_client(GetState, f"/{name}/get_state")
-        assert client.wait_for_service(timeout_sec=20)
-        future = client.call_async(GetState.Request())
-        end = time.monotonic() + 10
-        while not future.done() and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.1)
-        assert future.done(), "no answer"
-        return future.result().current_state.label
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+    return _call(domain, GetState, f"/{name}/get_state", GetState.Request()).current_state.label
 
 
 def _lifecycle(node, name: str, transition: int, timeout=10.0) -> bool:
@@ -638,11 +621,6 @@ def test_a_run_that_chose_its_domain_moves_on_when_it_finds_a_foreign_node_there
         assert foreign.poll() is None
     finally:
         if foreign is not None:
-            foreign.send_signal(signal.SIGINT)
-            try:
-                foreign.wait(10)
-            except subprocess.TimeoutExpired:
-                foreign.kill()
-                foreign.wait()
+            _interrupt(foreign)
         subprocess.run(["ip", "netns", "del", ns], capture_output=True)
     assert not leftovers(str(tmp_path))
