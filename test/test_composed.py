@@ -76,7 +76,6 @@ def _gone(out, timeout=30.0) -> list[int]:
     return leftovers(str(out))
 
 
-@contextlib.contextmanager
 def _interrupt(*procs) -> None:
     """SIGINT each process, then wait up to 10 s for each; one still running is killed."""
     for p in procs:
@@ -89,6 +88,7 @@ def _interrupt(*procs) -> None:
             p.wait()
 
 
+@contextlib.contextmanager
 def _cleanup(proc, out):
     try:
         yield
