@@ -314,6 +314,26 @@ def test_a_foreign_node_found_only_by_discovery_ends_the_run_that_started_beside
 
 
 @pytest.mark.graph
+def test_a_foreign_node_that_appears_during_the_run_ends_it_and_the_bag_is_kept(tmp_path):
+    """Another program's /plant_node started 4 s into a run (past the start-up's 3.5 s): the run is ended early
+    (exit 2, naming it; its partial bag kept and finished, not started again elsewhere)."""
+    proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "30")
+    foreign = None
+    with _cleanup(proc, tmp_path):
+        _wait_connected(tmp_path, proc)
+        time.sleep(4.0)
+        foreign = subprocess.Popen([sys.executable, "-c", FOREIGN_NODE], env=env(), cwd=ROOT)
+        try:
+            _, stderr = proc.communicate(timeout=60)
+        finally:
+            _interrupt(foreign)
+    assert proc.returncode == 2 and "ended early" in stderr and "already has /plant_node" in stderr, stderr
+    rec = bag.read_recording(tmp_path / "bag")
+    assert not rec.truncated and len(rec.messages[analysis.STATE]) > 3000  # the 4 s before are kept
+    assert not leftovers(str(tmp_path))
+
+
+@pytest.mark.graph
 def test_the_lifecycle_client_configures_only_the_run_s_own_plant(tmp_path):
     """A service request reaches every server of the name: a foreign /plant_node (autostart off, unconfigured)
     is never configured by avc run's lifecycle client. Before the enclave check a suite run on a loaded machine

@@ -337,7 +337,7 @@ def _positive(value: float, option: str) -> None:
 
 
 def cmd_run(args) -> int:
-    from .graph import GraphBusy, GraphError, GraphUsage, run_graph
+    from .graph import GraphBusy, GraphError, GraphInterrupted, GraphUsage, run_graph
 
     check_duration(args.duration, "--duration")  # the plant's stamps must hold the whole run
     overrides = list(args.set) + [f"plant_node.duration={args.duration}"]
@@ -368,7 +368,10 @@ def cmd_run(args) -> int:
         )
     except (GraphBusy, GraphUsage) as e:  # another run's domain, or a user's mistake that a node found
         _close(drawer)
-        print(f"avc run: cannot start: {e}", file=sys.stderr)
+        said = "ended early" if isinstance(e, GraphInterrupted) else "cannot start"
+        print(f"avc run: {said}: {e}", file=sys.stderr)
+        if isinstance(e, GraphInterrupted) and bag_path.exists():
+            print(f"avc run: what was recorded is in {bag_path}; logs in {out}/logs", file=sys.stderr)
         return EXIT_USAGE
     except GraphError as e:
         _close(drawer)

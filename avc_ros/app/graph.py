@@ -59,6 +59,10 @@ class GraphBusy(GraphError):
     """The run cannot start: its ROS domain, or a node name it needs there, is taken (another run)."""
 
 
+class GraphInterrupted(GraphBusy):
+    """The run was ended early because another graph's nodes appeared on its domain (exit 2, as GraphBusy)."""
+
+
 class GraphUsage(GraphError):
     """The run cannot start by a user's mistake: a node refused its parameters or its port (it exited with
     status 2, EXIT_USAGE), or a ``--place`` namespace does not exist. One line naming the node."""
@@ -343,7 +347,7 @@ def run_graph(
             )
         except ForeignGraph as e:
             if e.late:
-                raise GraphBusy(f"the run was ended: {e}") from None
+                raise GraphInterrupted(str(e)) from None
             if os.environ.get("ROS_DOMAIN_ID", "").strip():
                 raise GraphBusy(str(e)) from None
             skip.add(e.domain)
