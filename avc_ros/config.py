@@ -131,6 +131,12 @@ SCHEMA: dict[str, dict[str, Param]] = {
         "wait_for_subscribers": Param(
             2, "the run starts once this many nodes subscribe to the state (and a controller publishes)", "nonnegative"
         ),
+        "wait_for_nodes": Param(
+            "",
+            "comma-separated names of nodes (in the plant's namespace) that must subscribe to the state before the "
+            "run starts, besides the count: avc run names its identifier, controller and recorder, so that "
+            "another subscriber (ros2 topic echo, a bridge) cannot stand in for one of them",
+        ),
         "driver": Param(
             "sim", "the plant's driver: sim, udp, or one registered in the entry-point group avc_ros.drivers"
         ),

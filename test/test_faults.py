@@ -306,6 +306,19 @@ def test_the_faults_of_a_run_come_from_the_plants_final_diagnostics():
     assert "x1 = 0.06 m beyond" in faults[0]["detail"] and "/rogue" in faults[2]["detail"]
 
 
+def _wait_for_graph(run, out, timeout: float = 60.0) -> None:
+    """Until the run's plant says the graph is connected (its log), or the run ends (an AssertionError then)."""
+    import time
+
+    log = out / "logs" / "loop_container.log"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and run.poll() is None:
+        if log.exists() and "graph connected" in log.read_text():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"the run did not connect: {log.read_text() if log.exists() else 'no log'}")
+
+
 @pytest.mark.graph
 def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_reported(tmp_path):
     """A travel fault exited 0 and metrics.json did not mention it; a second command publisher went
@@ -322,17 +335,24 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
     from avc_ros import interfaces as ifc
     from avc_ros.nodes.messages import to_stamp, wrench
 
-    # the rogue exists before the run, as a forgotten controller would: a run (0.5 s of wall time in the composed
-    # layout) can end before DDS discovers a participant that appears after it started. The run no longer waits
-    # 5.5 s for discovery before it starts (the 2 s of the claim, the lifecycle client's 3.5 s), and the run's
-    # plant saw a rogue that existed before it after 0.0 (before its first sample), 0.0 and 4.2 s of an 8 s run:
-    # 8 s of run, not 2, the time the rogue had before (5.5 + 2 s) and more
-    rclpy.init()
-    rogue = rclpy.create_node("rogue")
-    pub = rogue.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)  # volatile: the recorder cannot match it
+    # The rogue appears once the run's graph is connected (a controller started by mistake during a run). One
+    # that existed before the run was not seen by the run's plant within an 8 s run (9.5 s from its start) in a
+    # fresh-clone CI run of c5d8613: a new participant's discovery of an old one has no bound here (its
+    # announcements reach the old one at once; the old one's answer may come only with its periodic ones), and
+    # until then neither sees the other's data. One that appears later is discovered at once.
+    out_dir = tmp_path / "out"
+    run = subprocess.Popen(
+        [sys.executable, "-m", "avc_ros", "run", "--duration", "8", "--out", str(out_dir),
+         "--set", "plant_node.x1_limit=0.0001"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
     stop = threading.Event()
-    run = None
+    rogue = None
     try:
+        _wait_for_graph(run, out_dir)
+        rclpy.init()
+        rogue = rclpy.create_node("rogue")
+        pub = rogue.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)  # volatile: the recorder cannot match it
 
         def publish():
             while not stop.is_set():
@@ -340,19 +360,15 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
                 stop.wait(0.01)
 
         threading.Thread(target=publish, daemon=True).start()
-        run = subprocess.Popen(
-            [sys.executable, "-m", "avc_ros", "run", "--duration", "8", "--out", str(tmp_path / "out"),
-             "--set", "plant_node.x1_limit=0.0001"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
-        )  # fmt: skip
         out, err = run.communicate(timeout=300)
     finally:
         stop.set()
-        if run is not None and run.poll() is None:
+        if run.poll() is None:
             run.kill()
             run.wait()
-        rogue.destroy_node()
-        rclpy.shutdown()
+        if rogue is not None:
+            rogue.destroy_node()
+            rclpy.shutdown()
     assert run.returncode == 3, err
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     faults = {f["fault"]: f for f in metrics["faults"]}
@@ -487,13 +503,19 @@ def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run
     from avc_ros import interfaces as ifc
     from avc_ros.nodes.messages import to_stamp
 
-    rclpy.init()
-    rogue = rclpy.create_node("rogue_plant")
-    pub_state = rogue.create_publisher(JointState, ifc.STATE_TOPIC, 10)
-    pub_estimate = rogue.create_publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, 10)
+    out = tmp_path / "out"
+    run = subprocess.Popen(  # the rogue appears once the graph is connected: see the test above
+        [sys.executable, "-m", "avc_ros", "run", "--duration", "8", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
+    )  # fmt: skip
     stop = threading.Event()
-    run = None
+    rogue = None
     try:
+        _wait_for_graph(run, out)
+        rclpy.init()
+        rogue = rclpy.create_node("rogue_plant")
+        pub_state = rogue.create_publisher(JointState, ifc.STATE_TOPIC, 10)
+        pub_estimate = rogue.create_publisher(Float64MultiArray, ifc.ESTIMATE_TOPIC, 10)
 
         def publish():  # invalid states (NaN positions) and malformed estimates: refused by the nodes, but there
             k = 0
@@ -506,19 +528,15 @@ def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run
                 stop.wait(0.01)
 
         threading.Thread(target=publish, daemon=True).start()
-        out = tmp_path / "out"
-        run = subprocess.Popen(  # 8 s: as in the test above, the plant discovers the rogue during the run
-            [sys.executable, "-m", "avc_ros", "run", "--duration", "8", "--out", str(out)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
-        )  # fmt: skip
         _, err = run.communicate(timeout=300)
     finally:
         stop.set()
-        if run is not None and run.poll() is None:
+        if run.poll() is None:
             run.kill()
             run.wait()
-        rogue.destroy_node()
-        rclpy.shutdown()
+        if rogue is not None:
+            rogue.destroy_node()
+            rclpy.shutdown()
     assert run.returncode == 3, err
     faults = {f["fault"]: f for f in json.loads((out / "metrics.json").read_text())["faults"]}
     for name in ("second_state_publisher", "second_estimate_publisher"):

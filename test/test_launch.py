@@ -82,6 +82,7 @@ def test_launch_file_starts_what_avc_run_starts(monkeypatch, tmp_path):
         if record == "false":
             expected.pop("recorder_node")
             expected["plant_node"][1]["plant_node"]["wait_for_subscribers"] = 2
+            expected["plant_node"][1]["plant_node"]["wait_for_nodes"] = "identifier_node,controller_node"
         assert [n["name"] for n in launched] == list(expected)
         for n in launched:
             files, overrides = expected[n["name"]]

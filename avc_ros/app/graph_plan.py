@@ -95,8 +95,14 @@ def graph_nodes(
     # the plant starts once the identifier, the controller (and the recorder) take its state; the recorder
     # subscribes to the state last, once it has every other publisher: nothing is published unrecorded
     # (the live node subscribes too: it must not stand in for the recorder)
-    waits = 2 + (1 if record else 0) + (1 if live_port is not None else 0)
-    plant = {"wait_for_subscribers": waits, "autostart": not managed, "exit_on_fault": managed}
+    takers = ["identifier_node", "controller_node"] + (["recorder_node"] if record else [])
+    takers += ["live_node"] if live_port is not None else []
+    plant = {
+        "wait_for_subscribers": len(takers),
+        "wait_for_nodes": ",".join(takers),  # by name: a foreign subscriber of the state cannot stand in
+        "autostart": not managed,
+        "exit_on_fault": managed,
+    }
     if duration is not None:
         plant["duration"] = float(duration)
     nodes.append(NodeSpec("plant_node", [params_file], plant))

@@ -342,12 +342,26 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
 
     # -- start -----------------------------------------------------------------------------
     def graph_ready(self) -> bool:
-        """The run starts when ``wait_for_subscribers`` nodes take the state and a controller is there."""
+        """The run starts when ``wait_for_subscribers`` nodes take the state, each of ``wait_for_nodes`` among
+        them, and a controller is there."""
         need = self.p["wait_for_subscribers"]
         subscribers = self.pub_state.get_subscription_count()
         if self.intra is not None:  # hosted subscribers without a middleware subscription count too
             subscribers += self.intra.local_subscriber_count(self.topic_of[self.pub_state], self.pub_state.msg_type)
-        return subscribers >= need and self.count_publishers(self.sub_command.topic_name) >= (1 if need else 0)
+        if subscribers < need or self.count_publishers(self.sub_command.topic_name) < (1 if need else 0):
+            return False
+        named = {n.strip() for n in self.p["wait_for_nodes"].split(",") if n.strip()}
+        if not named:
+            return True
+        ns = self.get_namespace()
+        seen = {
+            i.node_name
+            for i in self.get_subscriptions_info_by_topic(self.pub_state.topic_name)
+            if i.node_namespace == ns
+        }
+        if self.intra is not None:  # hosted nodes: their subscriptions may be hosted only
+            seen |= {n.rsplit("/", 1)[1] for n in self.intra.node_names if (n.rsplit("/", 1)[0] or "/") == ns}
+        return named <= seen
 
     # -- the sample ------------------------------------------------------------------------
     def publish_sample(self, s) -> None:
