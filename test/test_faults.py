@@ -306,19 +306,6 @@ def test_the_faults_of_a_run_come_from_the_plants_final_diagnostics():
     assert "x1 = 0.06 m beyond" in faults[0]["detail"] and "/rogue" in faults[2]["detail"]
 
 
-def _wait_for_graph(run, out, timeout: float = 60.0) -> None:
-    """Until the run's plant says the graph is connected (its log), or the run ends (an AssertionError then)."""
-    import time
-
-    log = out / "logs" / "loop_container.log"
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and run.poll() is None:
-        if log.exists() and "graph connected" in log.read_text():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"the run did not connect: {log.read_text() if log.exists() else 'no log'}")
-
-
 @pytest.mark.graph
 def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_reported(tmp_path):
     """A travel fault exited 0 and metrics.json did not mention it; a second command publisher went
@@ -331,6 +318,7 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
     import rclpy
     from geometry_msgs.msg import WrenchStamped
     from helpers import ROOT, env
+    from test_composed import _wait_connected
 
     from avc_ros import interfaces as ifc
     from avc_ros.nodes.messages import to_stamp, wrench
@@ -349,7 +337,7 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
     stop = threading.Event()
     rogue = None
     try:
-        _wait_for_graph(run, out_dir)
+        _wait_connected(out_dir, run)
         rclpy.init()
         rogue = rclpy.create_node("rogue")
         pub = rogue.create_publisher(WrenchStamped, ifc.COMMAND_TOPIC, 10)  # volatile: the recorder cannot match it
@@ -499,6 +487,7 @@ def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run
     from helpers import ROOT, env
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
+    from test_composed import _wait_connected
 
     from avc_ros import interfaces as ifc
     from avc_ros.nodes.messages import to_stamp
@@ -511,7 +500,7 @@ def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run
     stop = threading.Event()
     rogue = None
     try:
-        _wait_for_graph(run, out)
+        _wait_connected(out, run)
         rclpy.init()
         rogue = rclpy.create_node("rogue_plant")
         pub_state = rogue.create_publisher(JointState, ifc.STATE_TOPIC, 10)
