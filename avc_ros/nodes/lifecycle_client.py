@@ -21,6 +21,13 @@ class LifecycleError(Exception):
 class DuplicateNode(LifecycleError):
     """More than one node of the name is on the domain: whose lifecycle would we drive?"""
 
+    @classmethod
+    def of(cls, node_name: str, detail: str = "") -> DuplicateNode:
+        return cls(
+            f"ROS domain already has /{node_name} (another graph?){detail}; "
+            "set another ROS_DOMAIN_ID, or unset it to take a free one"
+        )
+
 
 def nodes_present(names, domain_id: int | None = None, wait: float = 0.7) -> list[str]:
     """Which of the fully qualified node ``names`` exist on the ROS domain (after ``wait`` s of discovery)."""
@@ -166,10 +173,7 @@ class LifecycleClient:
             same = self.named(node_name)
             others = len(same) - 1 if enclave is None else sum(1 for e in same if e != enclave)
             if others > 0:
-                raise DuplicateNode(
-                    f"ROS domain already has /{node_name} (another graph?): {len(same)} nodes of that name; "
-                    "set another ROS_DOMAIN_ID, or unset it to take a free one"
-                )
+                raise DuplicateNode.of(node_name, f": {len(same)} nodes of that name")
 
             def call(cli, request, label: str, wait: float):
                 """The service's answer, or None if none came within ``wait`` s."""
@@ -200,10 +204,7 @@ class LifecycleClient:
                         if not answer.success and _state(call, states, GetState, label) != goal:
                             # a foreign node of the name may have answered first (it refuses the run's label)
                             if enclave is not None and any(e != enclave for e in self.named(node_name)):
-                                raise DuplicateNode(
-                                    f"ROS domain already has /{node_name} (another graph?); "
-                                    "set another ROS_DOMAIN_ID, or unset it to take a free one"
-                                )
+                                raise DuplicateNode.of(node_name)
                             raise LifecycleError(f"{node_name} refused to {label} (its log says why)")
                         break
                     if _state(call, states, GetState, label) == goal:
