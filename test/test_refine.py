@@ -355,6 +355,44 @@ def test_lost_samples_are_bridged_and_their_forces_are_unknowns_of_the_fit():
     assert bad.rms > 3.0 * SIGMA  # what the model gate refuses
 
 
+@pytest.mark.parametrize("seed", range(8))
+def test_the_polish_covariance_is_positive_definite_with_a_burst_of_lost_states_at_the_latch(seed):
+    """A recorded UDP run lost 34 states (and the forces they reported) just before the latch: inverting the
+    fit's normal matrix gave a covariance with a negative eigenvalue and a negative variance of x2, and the
+    filter started from it diverged to 224 rad/s. The same burst on encoder-quantized positions of the plant
+    under a loop-like force: every eigenvalue of the covariance (a covariance, so none may be negative) is
+    positive. Inverting the normal matrix failed this for 5 of these 8 seeds."""
+    rng = np.random.default_rng(seed)
+    n = 380
+    plant = TwoDofPlant(P, HarmonicDisturbance(2.0, 12.0, rng.uniform(0.0, 2.0 * math.pi)))
+    forces = -0.15 + 0.05 * rng.standard_normal(n)
+    x1s, x2s = np.empty(n), np.empty(n)
+    for k in range(n):
+        x1, _, x2, _ = plant.state
+        x1s[k], x2s[k] = np.round(x1 / Q) * Q, np.round(x2 / Q) * Q
+        plant.step(float(forces[k]), H)
+    lost = np.zeros(n, dtype=bool)
+    lost[n - 40 : n - 6] = True
+    u = forces[: n - 1].copy()
+    u[lost[1:]] = np.nan  # the force over [k-1, k] was reported by state k
+    res = output_error_polish(P, H, x1s, x2s, u, 12.2, SIGMA, present=~lost)
+    assert abs(res.omega - 12.0) < 0.1
+    assert np.array_equal(res.covariance, res.covariance.T)
+    assert np.linalg.eigvalsh(res.covariance)[0] > 0.0 and np.all(np.diag(res.covariance) > 0.0)
+
+
+def test_a_filter_whose_covariance_stops_being_one_is_not_finite():
+    """A covariance whose position block is not positive definite makes the innovation's covariance degenerate:
+    the update cannot be made, and the filter says so (``finite`` False, which withdraws the estimate and
+    acquires afresh) instead of predicting on with its last omega."""
+    ekf = HarmonicPlantEKF(P, H, SIGMA, 1e-4, 1e-3, 1e-4, 3e-3, 0.1)
+    cov = np.eye(7) * 1e-8
+    ekf.start((0.0, 0.0, 0.0, 0.0, 2.0, 0.0), 12.0, cov)
+    assert math.isfinite(ekf.step(0.0, 0.0, 0.0)) and ekf.finite
+    ekf.p[2, 2] = -1.0  # x2's "variance"
+    assert math.isnan(ekf.step(0.0, 0.0, 0.0)) and not ekf.finite
+
+
 def test_a_force_not_reported_is_held_not_propagated():
     """A state whose applied force is NaN (a driver that lost the field) must not reach the filter's mean: the
     estimate stays finite and on the open-loop plant's omega, and nothing restarts."""

@@ -316,10 +316,17 @@ def output_error_polish(
     scale = np.sqrt(np.sum(jac * jac, axis=0))
     if not np.all(scale > 0.0):
         return None
+    # the covariance var (J^T J)^-1 as root root^T from the SVD of the column-scaled J = U S V^T D: root = D^-1 V S^-1,
+    # positive semi-definite by construction. Inverting the normal matrix instead gave an indefinite one when many
+    # forces were unknown (a recorded UDP run, 34 states lost at the latch: an eigenvalue -4.7e-6 and a negative
+    # variance of x2), and the filter started from it diverged to omega = 224 rad/s within 50 ms.
     try:
-        cov = np.linalg.inv((jac / scale).T @ (jac / scale)) / np.outer(scale, scale) * var
+        _, sv, vt = np.linalg.svd(jac / scale, full_matrices=False)
     except np.linalg.LinAlgError:
         return None
+    if not sv[-1] > 0.0:
+        return None
+    root = (vt.T / sv) / scale[:, None]
     state = z_end @ full
     nc = 2 if constant_forces else 0
     sens = np.zeros((7 + nc, jac.shape[1]))  # d(x1, v1, x2, v2, p, q, omega at the end[, d1, d2])/d(omega, theta)
@@ -328,8 +335,8 @@ def output_error_polish(
     sens[6, 0] = 1.0
     for j in range(nc):  # the constant forces are the last of theta
         sens[7 + j, jac.shape[1] - nc + j] = 1.0
-    p_end = sens @ cov @ sens.T
-    p_end = 0.5 * (p_end + p_end.T)
+    end_root = sens @ root
+    p_end = end_root @ end_root.T * var
     if not (np.all(np.isfinite(state)) and np.all(np.isfinite(p_end)) and math.isfinite(w)):
         return None
     forces = (float(theta[-2]), float(theta[-1])) if constant_forces else None
@@ -585,9 +592,10 @@ class HarmonicPlantEKF:
 
     def _updated(self, out, symmetrize: bool) -> float:
         """The bookkeeping after an update kernel returned (nis, the mean's sum): the count, the covariance's check
-        (a NaN reaches the mean within a step)."""
+        (a NaN reaches the mean within a step; a degenerate innovation covariance fails it at once)."""
         nis, self._z_sum = out
-        if math.isnan(nis):
+        if math.isnan(nis):  # S = H P H^T + R not positive definite: P is no longer a covariance (not finite below)
+            self._p_finite = False
             return nis
         self._count += 1
         if symmetrize:
