@@ -688,10 +688,11 @@ class FigureProcess:
 
     ``fork``: fork this process (:class:`avc_ros.analysis.plot_worker.Forked`) rather than start a new interpreter;
     by default where :func:`avc_ros.analysis.plot_worker.can_fork`. Where it cannot be started, or dies, the figures
-    are drawn in this process instead; an error while drawing is raised here.
+    are drawn in this process instead; an error while drawing is raised here. ``niceness``: added to the child's
+    (``avc run`` starts it with the run, whose nodes must not share their CPU with matplotlib's import).
     """
 
-    def __init__(self, fork: bool | None = None):
+    def __init__(self, fork: bool | None = None, niceness: int = 0):
         import subprocess
         import sys
 
@@ -706,6 +707,7 @@ class FigureProcess:
             except OSError:
                 pass
         if self.proc is not None:
+            self._nice(niceness)
             return
         root = str(Path(__file__).resolve().parents[2])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
@@ -718,6 +720,14 @@ class FigureProcess:
             )
         except OSError:
             self.proc = None
+        self._nice(niceness)
+
+    def _nice(self, niceness: int) -> None:
+        if self.proc is not None and niceness > 0:
+            try:  # (raising a child's niceness needs no privilege; only its main thread, before it starts others)
+                os.setpriority(os.PRIO_PROCESS, self.proc.pid, os.getpriority(os.PRIO_PROCESS, 0) + niceness)
+            except OSError:
+                pass
 
     def submit(self, jobs: list) -> None:
         """Send the jobs; returns at once. The child reads them only once matplotlib is imported, and they do

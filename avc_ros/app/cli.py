@@ -34,6 +34,9 @@ from ..interfaces import EXIT_FAILURE, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_USAGE
 from ..net.transport import AUTO, TRANSPORTS
 from ..offline.scenarios import SimulationDiverged, check_duration, run_identify_msd, run_sim
 
+#: the niceness ``avc run``'s figure process adds to its own in realtime mode (while the run goes and after it)
+FIGURES_NICENESS = 19
+
 
 class UsageError(Exception):
     """A user mistake outside the parameter file (paths, options)."""
@@ -350,10 +353,13 @@ def cmd_run(args) -> int:
         raise UsageError(f"--bag {bag_path}: exists already; choose a new bag directory or remove it")
     timeout = args.timeout or 60.0 + 10.0 * args.duration
     drawer = None
-    if args.figures:  # the figures' process imports matplotlib while the run goes
+    if args.figures:  # the figures' process imports matplotlib while the run goes; in realtime at nice 19, in the
+        # CPU the run's nodes leave (at normal priority it cost a 1.2 s realtime run's identifier 40-120 of its
+        # states). A lockstep run's results do not depend on its speed, and there it is ready when the run ends
         from ..analysis.analyze import FigureProcess
 
-        drawer = FigureProcess()
+        realtime = cfg.section("plant_node")["timing_mode"] == "realtime"
+        drawer = FigureProcess(niceness=FIGURES_NICENESS if realtime else 0)
     try:
         run = run_graph(
             cfg,

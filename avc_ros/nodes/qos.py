@@ -30,6 +30,11 @@ def publisher_qos():
 
 #: depth of the real-time per-sample subscriptions on the critical path (REP 2003 sensor data: 5)
 REALTIME_DEPTH = 5
+#: the depth of the identifier's realtime state queue: 2000 samples, 1.77 s at the ECP's rate. Its own work pauses
+#: it (the polish at the latch, the refit at 1 s: 30-110 ms on an idle machine; its first samples: up to 0.3 s),
+#: and with 100 a 1.2 s realtime run over UDP lost 40-340 of its states, after which the fit has the lost ones'
+#: forces as unknowns
+OFF_PATH_DEPTH = 2000
 
 
 def subscription_qos(timing_mode: str, critical: bool = True):
@@ -44,7 +49,7 @@ def subscription_qos(timing_mode: str, critical: bool = True):
     sample is worth nothing to the loop. On the critical path (``critical``: the controller's state and estimate,
     the plant's command) the queue is shallow (:data:`REALTIME_DEPTH`), so that a reader that fell behind takes the
     newest samples, not a backlog; the identifier (off the critical path, and every sample counts for its integrals)
-    keeps a deep queue to catch up after a pause.
+    keeps a deep queue (:data:`OFF_PATH_DEPTH`) to catch up after a pause.
     """
     if timing_mode == "lockstep":
         return stream_qos(100, transient_local=True, keep_all=True)
@@ -52,7 +57,7 @@ def subscription_qos(timing_mode: str, critical: bool = True):
 
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=REALTIME_DEPTH if critical else 100,
+        depth=REALTIME_DEPTH if critical else OFF_PATH_DEPTH,
         reliability=ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.VOLATILE,
     )
