@@ -131,10 +131,15 @@ def build():
     if delivery is not None:
         delivery.connect()
         container.intra = delivery
-    # now that every node (and the middleware's threads) exists, so that all of them get the settings
-    container.apply_realtime()
     nodes = [*hosted, container]
     primary = hosted[0]
+    # once every node (and the middleware's threads) exists, so that all of them get the settings, and with a plant
+    # only at its activation: the driver's configure before it ran 0.2 s of CPU without sleeping on a busy machine,
+    # and RLIMIT_RTTIME demoted the loop before its first sample
+    if hasattr(primary, "before_activation"):
+        primary.before_activation = container.apply_realtime
+    else:
+        container.apply_realtime()
 
     def run(executor):
         # until the primary ends; another hosted node that ends with a failure ends the process too

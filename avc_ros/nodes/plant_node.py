@@ -182,6 +182,10 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         # realtime, hosted with the controller: the middleware publications wait for the sample's force. Not
         # when the force comes from another process: that controller needs the state published at once
         self.hold_loop = False
+        # called once, at the first activation before the driver's (a container's real-time knobs: the start-up's
+        # work, the driver's configure among it, runs before them at normal priority; a driver on its own clock
+        # starts streaming at its activation, and mlockall must not hold its first samples back)
+        self.before_activation = None
         mode = p["timing_mode"]
         self.get_logger().info(
             f"{mode} plant, h = {self.h} s, driver {self.driver.name}, "
@@ -289,6 +293,9 @@ class PlantNode(PlantTiming, LifecycleNodeMixin, AvcNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state) -> TransitionCallbackReturn:
+        if self.before_activation is not None:
+            hook, self.before_activation = self.before_activation, None
+            hook()
         try:
             self.driver.activate()  # the actuator enabled, at zero force until the run's first command
         except DriverError as e:
