@@ -438,11 +438,13 @@ def test_replay_live_waits_for_a_legacy_and_an_sdk_client_and_sends_each_every_m
 
 class StartupClient(threading.Thread):
     """Connects as soon as the port answers, subscribes to each channel the moment it is advertised (as the
-    app does), and records the server's status errors and the frames of each subscription."""
+    app does), and records the server's status errors and the frames of each subscription. It leaves once it
+    has a frame of each of ``expect`` channels, or after ``seconds``: a channel still without a frame then is
+    dead, however slow the machine (a test beside others once needed more than 1 s)."""
 
-    def __init__(self, port: int, seconds: float, protocol: str):
+    def __init__(self, port: int, seconds: float, protocol: str, expect: int):
         super().__init__(daemon=True)
-        self.port, self.seconds, self.protocol = port, seconds, protocol
+        self.port, self.seconds, self.protocol, self.expect = port, seconds, protocol, expect
         self.subscribed: dict[int, str] = {}  # subscription id -> topic
         self.frames: dict[int, int] = {}
         self.errors: list[str] = []
@@ -475,6 +477,8 @@ class StartupClient(threading.Thread):
                     if frame[:1] == b"\x01":
                         sub = live.message_frame(frame)[0]
                         self.frames[sub] = self.frames.get(sub, 0) + 1
+                        if len(self.subscribed) >= self.expect and not self.dead():
+                            break
                     continue
                 msg = json.loads(frame)
                 if msg["op"] == "advertise":
@@ -495,7 +499,8 @@ class StartupClient(threading.Thread):
 def _start_up_once(rng, rec, topics_first: bool) -> StartupClient:
     """One client connecting at a random moment of a replay server's start-up (0-30 ms either side of it)."""
     port = free_tcp_port()
-    client = StartupClient(port, 1.0, ("foxglove.sdk.v1", "foxglove.websocket.v1")[int(rng.integers(2))])
+    protocol = ("foxglove.sdk.v1", "foxglove.websocket.v1")[int(rng.integers(2))]
+    client = StartupClient(port, 5.0, protocol, expect=len(live.recording_topics(rec)))
     offset = float(rng.uniform(-0.03, 0.03))
     if offset < 0:
         client.start()
@@ -506,7 +511,7 @@ def _start_up_once(rng, rec, topics_first: bool) -> StartupClient:
             client.start()
             time.sleep(offset)
         topics = [bridge.add_topic(*t) for t in live.recording_topics(rec)]  # what serve_recording does
-        stop = time.monotonic() + 1.2
+        stop = time.monotonic() + client.seconds + 0.2
         k = 0
         while time.monotonic() < stop and client.is_alive():
             for t in topics:
@@ -596,6 +601,7 @@ async def _tune_omega_n(port: int, record: dict) -> None:
 
 
 @pytest.mark.graph
+@pytest.mark.timing
 def test_a_client_sets_the_controller_s_omega_n_in_a_realtime_run_and_the_next_commands_use_it(tmp_path):
     """Parameters over the socket: a get, a set of controller_node.omega_n through the node's own service, a
     refusal with the node's own reason, the update pushed. The commands of the bag (the chapter's law with

@@ -129,6 +129,7 @@ class Controller:
 
 
 @pytest.mark.graph
+@pytest.mark.timing
 def test_plant_limits_set_at_run_time_take_effect_bad_values_refused(tmp_path):
     params = params_file(
         tmp_path,
@@ -203,6 +204,7 @@ def test_plant_limits_set_at_run_time_take_effect_bad_values_refused(tmp_path):
 
 
 @pytest.mark.graph
+@pytest.mark.timing
 def test_controller_feedforward_set_at_run_time_changes_the_command(tmp_path):
     """Realtime controller, fed a latched estimate and states by the test: with feedforward the command includes
     f_e (eq. 23); after `ros2 param set /controller_node feedforward false` it does not, and diagnostics agree."""
@@ -381,7 +383,15 @@ def test_safety_limits_may_only_be_tightened_at_run_time_and_every_change_is_rec
     from avc_ros import bag
     from avc_ros.analysis import analyze as analysis
 
-    params = params_file(tmp_path, "plant_node.wait_for_subscribers=1", "plant_node.lockstep_timeout=30.0")
+    # the run starts once the recorder takes the state (its readers, /parameter_events's too, are made together),
+    # not on the test's controller alone: a change made before the recorder existed was missed (a run beside
+    # other tests, where the recorder came up after the plant's first 300 samples)
+    params = params_file(
+        tmp_path,
+        "plant_node.wait_for_subscribers=2",
+        "plant_node.wait_for_nodes=recorder_node",
+        "plant_node.lockstep_timeout=30.0",
+    )
     bag_dir = tmp_path / "bag"
     with processes() as procs:
         recorder = start_node(procs, "recorder_node", params, "-p", f"output:={bag_dir}", log=tmp_path / "rec.log")
