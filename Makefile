@@ -42,10 +42,11 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check avc_ros test bench examples
 	$(VENV)/bin/ruff format --check avc_ros test bench examples
 
-# two lanes at once (test/lanes.py): the tests marked timing one at a time (their figures are the loop's, on a
-# machine they find as if alone), every other test on one worker per core under SCHED_IDLE; the worse status of the two
+# the tests without a ROS graph on one worker per core, then the graph tests one at a time (their timing
+# figures are the loop's, on an otherwise idle machine); the status is the worse of the two
 test: lint
-	$(PY) test/lanes.py
+	@$(PY) -m pytest -q -n auto -m "not graph" test; a=$$?; $(PY) -m pytest -q -m graph test; b=$$?; \
+	  [ $$a -eq 0 ] && [ $$b -eq 0 ]
 
 # the in-process tests only (no ROS graph, no subprocesses): seconds, for while you work
 test-fast: $(STAMP)

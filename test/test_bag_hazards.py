@@ -327,7 +327,6 @@ def rogue_recording(tmp_path, rogue_qos: str) -> tuple[list, list, list]:
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 @pytest.mark.parametrize("rogue_qos", ["volatile", "sensor_data"])
 def test_a_rogue_publisher_that_appears_later_is_recorded_with_the_graphs(tmp_path, rogue_qos):
     """Issue 30.5: the recorder subscribed reliable and TRANSIENT_LOCAL to the graph's command publisher; a

@@ -17,7 +17,6 @@ EXECUTABLES = (
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_colcon_build_installs_ros2_run_executables(tmp_path, colcon_install):
     r = colcon_install.build
     assert r.returncode == 0, r.stdout + r.stderr

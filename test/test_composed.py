@@ -119,7 +119,6 @@ def test_the_processes_layout_in_lockstep_also_equals_the_offline_simulation(loc
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 @pytest.mark.parametrize("intra_process", [True, False])
 def test_a_short_realtime_composed_run_answers_every_sample(tmp_path, intra_process):
     """Composed, SCHED_FIFO 50 and mlockall by default (bounded: see nodes/realtime.py), 2 s: every state answered
@@ -180,7 +179,6 @@ def test_a_short_realtime_composed_run_answers_every_sample(tmp_path, intra_proc
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 @pytest.mark.parametrize("victim", ["container", "recorder_node"])
 def test_killing_the_loop_process_or_the_recorder_stops_everything_and_leaves_a_readable_bag(tmp_path, victim):
     proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "60")
@@ -199,7 +197,6 @@ def test_killing_the_loop_process_or_the_recorder_stops_everything_and_leaves_a_
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_a_second_ctrl_c_still_stops_every_child_and_the_bag_is_finished(tmp_path):
     proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "60")
     with _cleanup(proc, tmp_path):
@@ -218,7 +215,6 @@ def test_a_second_ctrl_c_still_stops_every_child_and_the_bag_is_finished(tmp_pat
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_sigkill_of_avc_run_leaves_no_child_and_the_recorder_finishes_the_bag(tmp_path):
     proc = _start_run(tmp_path, "--mode", "realtime", "--duration", "60")
     with _cleanup(proc, tmp_path):
@@ -232,7 +228,6 @@ def test_sigkill_of_avc_run_leaves_no_child_and_the_recorder_finishes_the_bag(tm
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_two_runs_on_one_domain_do_not_interfere(tmp_path):
     """A second avc run on the domain of a running one refuses to start (exit 2, one line) and the first run
     completes; a foreign plant_node on the domain is refused too, and survives it."""
@@ -292,7 +287,6 @@ except KeyboardInterrupt:
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_a_foreign_node_found_only_by_discovery_ends_the_run_that_started_beside_it(tmp_path):
     """A /plant_node of another program (no avc_ros announcement): the run starts without waiting for discovery
     and watches while it goes on; the node is found within the watch (up to 2.1 s for a fresh participant, 3.5
@@ -320,7 +314,6 @@ def test_a_foreign_node_found_only_by_discovery_ends_the_run_that_started_beside
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_a_foreign_node_that_appears_during_the_run_ends_it_and_the_bag_is_kept(tmp_path):
     """Another program's /plant_node started 4 s into a run (past the start-up's 3.5 s): the run is ended early
     (exit 2, naming it; its partial bag kept and finished, not started again elsewhere)."""
@@ -437,7 +430,6 @@ def _lifecycle(node, name: str, transition: int, timeout=10.0) -> bool:
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_realtime_plant_resumes_its_rate_after_reactivation_and_survives_invalid_requests(tmp_path):
     import rclpy
     from lifecycle_msgs.msg import Transition
@@ -511,7 +503,6 @@ def _udp_sockets(pid: int) -> list[str]:
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
     """The recorder stopped (SIGSTOP) for 3 s of an 8 s real-time run: more than the publishers' 2000-sample
     history. By default (--off-loop-transport udp) it talks UDP over loopback only (avc_ros/net/transport.py): no
@@ -551,7 +542,6 @@ def test_a_stalled_recorder_makes_the_bag_say_what_it_missed(tmp_path):
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_with_off_loop_transport_shm_the_recorder_keeps_shared_memory_with_the_frozen_reader_check_off(tmp_path):
     """Issue 13 item 9, --off-loop-transport shm: the recorder's Fast DDS profile keeps shared memory
     but sets its ports' healthy_check_timeout_ms to the largest value, so that no writer's watchdog declares a
@@ -594,7 +584,6 @@ def test_with_off_loop_transport_shm_the_recorder_keeps_shared_memory_with_the_f
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_a_container_without_the_controller_does_not_hold_the_state_back_from_it(tmp_path):
     """A loop_container hosting the plant and the identifier, the controller in a process of its own: the plant
     must publish each state at once (it waits for the sample's force only when the controller is hosted; held,
@@ -627,7 +616,6 @@ def test_a_container_without_the_controller_does_not_hold_the_state_back_from_it
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 @pytest.mark.skipif(bool(NETNS_WHY), reason=f"network namespaces unavailable: {NETNS_WHY}")
 def test_a_run_that_chose_its_domain_moves_on_when_it_finds_a_foreign_node_there(tmp_path):
     """Without ROS_DOMAIN_ID the run takes the first free domain at once; a node of its names found there by

@@ -190,7 +190,6 @@ def _target(port: int, host_port: int, *args: str) -> subprocess.Popen:
 
 @pytest.mark.parametrize("faults", [(), ("--drop", "0.05", "--jitter", "0.0005", "--seed", "3")])
 @pytest.mark.slow
-@pytest.mark.timing
 def test_the_udp_driver_with_the_reference_target_passes_every_check(faults):
     host_port, port = free_ports()
     target = _target(port, host_port, *faults)
@@ -206,7 +205,6 @@ def test_the_udp_driver_with_the_reference_target_passes_every_check(faults):
 
 
 @pytest.mark.slow
-@pytest.mark.timing
 def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure(tmp_path):
     ok = avc("conformance", "--driver", "sim", "--out", str(tmp_path), timeout=120)
     assert ok.returncode == 0 and "8 of 8 checks passed" in ok.stdout, ok.stdout + ok.stderr
@@ -229,7 +227,6 @@ def test_avc_conformance_prints_the_table_and_exits_nonzero_on_failure(tmp_path)
 # -- the graph over UDP ---------------------------------------------------------------------------
 @pytest.mark.parametrize("drop", ["0", "0.05"])
 @pytest.mark.graph
-@pytest.mark.timing
 def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
     host_port, port = free_ports()
     target = _target(port, host_port, "--drop", drop)
@@ -261,7 +258,6 @@ def test_the_graph_runs_the_section6_identification_over_udp(tmp_path, drop):
 
 # -- the plant as a managed node ----------------------------------------------------------------------
 @pytest.mark.graph
-@pytest.mark.timing
 def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
     import rclpy
     from lifecycle_msgs.msg import Transition
@@ -344,7 +340,6 @@ def test_the_plant_is_a_lifecycle_node_that_drives_only_while_active(tmp_path):
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_a_target_that_goes_silent_ends_the_run_on_a_fault_with_zero_force(tmp_path):
     from avc_ros.config import params_file_text
 

@@ -105,7 +105,6 @@ def test_avc_run_writes_the_sim_metrics_plus_the_loop_statistics(lockstep_run):
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_realtime_mode_ticks_at_the_sample_rate(tmp_path):
     """(With --no-figures, as a script would run it: the metrics and no figure.)"""
     r = avc("run", "--mode", "realtime", "--duration", "2", "--out", str(tmp_path), "--no-figures", timeout=120)
@@ -185,7 +184,6 @@ def test_invalid_parameter_exits_2_naming_it(tmp_path):
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
     params = params_file(tmp_path, "all.timing_mode=realtime", "controller_node.state_timeout=0.3")
     with processes() as procs:
@@ -222,7 +220,6 @@ def test_controller_rejects_bad_states_and_stops_when_states_stop(tmp_path):
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_plant_falls_back_to_zero_force_when_commands_stop(tmp_path):
     """Realtime plant with no controller: every command is missing, the applied force is zero."""
     params = params_file(
@@ -276,7 +273,6 @@ def test_analyze_names_bad_input_and_reads_what_survives_of_a_truncated_bag(lock
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_realtime_records_the_true_disturbance_of_every_state_sample(tmp_path):
     """In realtime a sample whose command did not come before the next one (a late command, a tick that
     catches up several samples) kept its true disturbance pending, and the next sample overwrote it: the bag

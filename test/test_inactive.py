@@ -212,7 +212,6 @@ def _change(node, name: str, transition: int) -> bool:
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_the_plant_publishes_marked_states_while_not_actuating(tmp_path):
     """Unconfigured: nothing; configured (inactive): marked states at about inactive_state_rate, zero force,
     held at t = 0; active: unmarked loop samples only; deactivated: marked states again, held at the sample after
@@ -295,7 +294,6 @@ def test_the_plant_publishes_marked_states_while_not_actuating(tmp_path):
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_the_identifier_and_the_controller_neither_integrate_nor_answer_marked_states(tmp_path):
     from helpers import Probe, params_file, processes, start_node
     from std_msgs.msg import Float64MultiArray

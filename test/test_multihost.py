@@ -20,7 +20,6 @@ SAMPLES = int(DURATION / 0.000884)
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 @pytest.mark.slow
 @pytest.mark.skipif(bool(WHY), reason=f"network namespaces unavailable: {WHY}")
 @pytest.mark.parametrize("loss", [0.0, 0.01])
@@ -88,7 +87,6 @@ def _namespaces() -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.timing  # (its delay programs run at SCHED_FIFO 10)
 @pytest.mark.skipif(bool(WHY), reason=f"network namespaces unavailable: {WHY}")
 def test_injected_delay_shows_in_the_ping_round_trip_and_leaves_nothing_behind():
     """0.5 ms each way (NFQUEUE + avc_ros.net.netdelay, as there is no sch_netem): a ping across the pair, which
@@ -120,7 +118,6 @@ def test_injected_delay_shows_in_the_ping_round_trip_and_leaves_nothing_behind()
 
 
 @pytest.mark.slow
-@pytest.mark.timing  # (its delay programs run at SCHED_FIFO 10)
 @pytest.mark.skipif(bool(WHY), reason=f"network namespaces unavailable: {WHY}")
 def test_delay_programs_and_namespaces_are_removed_when_the_body_fails():
     if shutil.which("iptables") is None:

@@ -44,7 +44,6 @@ def _stamp_ns(data: bytes) -> int:
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 @pytest.mark.parametrize("profile", ["default", "sensor_data", "graph", "mixed"])
 def test_default_sensor_data_and_graph_publishers_drive_each_node(tmp_path, profile, mode):

@@ -61,7 +61,6 @@ def test_a_refused_priority_and_memory_lock_are_reported_and_skipped(monkeypatch
 
 
 @pytest.mark.slow
-@pytest.mark.timing
 @pytest.mark.skipif(not hasattr(os, "SCHED_FIFO"), reason="Linux scheduling")
 def test_a_fifo_thread_that_does_not_sleep_is_demoted(tmp_path):
     """The bound on a busy FIFO thread: RLIMIT_RTTIME demotes it after RTTIME_SOFT s (the loop here stops

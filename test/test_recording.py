@@ -487,7 +487,6 @@ def test_the_shipped_recording_is_the_section6_run_of_the_current_code(tmp_path)
 # -- stopping the recorder ----------------------------------------------------------------------------
 @pytest.mark.parametrize("how", ["SIGTERM", "SIGKILL"])
 @pytest.mark.graph
-@pytest.mark.timing
 def test_sigterm_finalises_the_bag_and_sigkill_leaves_a_recoverable_one(tmp_path, how):
     import signal
 
