@@ -16,6 +16,9 @@ from avc_ros.drivers.safety import SafeActuator, SafetyLimits
 from avc_ros.drivers.sim import SimDriver
 from avc_ros.stamps import ns_of_time
 
+#: s of sample time of the rogue-publisher runs: a lockstep run of 30 s takes 4-8 s of wall time, 2x and more the
+#: longest a rogue that appears during the run took to be discovered
+ROGUE_RUN = 30.0
 LIMITS = SafetyLimits(force_limit=50.0, slew_limit=0.0, x1_limit=0.0, x2_limit=0.0, command_timeout=0.01)
 
 
@@ -327,10 +330,11 @@ def test_a_faulted_run_says_so_in_metrics_and_exits_3_and_a_rogue_publisher_is_r
     # that existed before the run was not seen by the run's plant within an 8 s run (9.5 s from its start) in a
     # fresh-clone CI run of c5d8613: a new participant's discovery of an old one has no bound here (its
     # announcements reach the old one at once; the old one's answer may come only with its periodic ones), and
-    # until then neither sees the other's data. One that appears later is discovered at once.
+    # until then neither sees the other's data. One that appears later is discovered within about 2 s (0.02-2.1 s
+    # over 8 tries), which an 8 s lockstep run (2-3 s of wall time) once did not leave it: ROGUE_RUN s of sample time.
     out_dir = tmp_path / "out"
     run = subprocess.Popen(
-        [sys.executable, "-m", "avc_ros", "run", "--duration", "8", "--out", str(out_dir),
+        [sys.executable, "-m", "avc_ros", "run", "--duration", str(ROGUE_RUN), "--out", str(out_dir),
          "--set", "plant_node.x1_limit=0.0001"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip
@@ -494,7 +498,7 @@ def test_a_rogue_state_and_estimate_publisher_is_counted_named_and_fails_the_run
 
     out = tmp_path / "out"
     run = subprocess.Popen(  # the rogue appears once the graph is connected: see the test above
-        [sys.executable, "-m", "avc_ros", "run", "--duration", "8", "--out", str(out)],
+        [sys.executable, "-m", "avc_ros", "run", "--duration", str(ROGUE_RUN), "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT,
     )  # fmt: skip
     stop = threading.Event()

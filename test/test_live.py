@@ -460,7 +460,11 @@ class StartupClient(threading.Thread):
         deadline = time.monotonic() + 20
         while True:
             try:
-                ws = await websockets.connect(f"ws://127.0.0.1:{self.port}", subprotocols=[self.protocol])
+                # (the close handshake is not this test's: foxglove-sdk's server does not answer a client's close
+                # frame, and the client would wait its default close_timeout, 10 s, each time)
+                ws = await websockets.connect(
+                    f"ws://127.0.0.1:{self.port}", subprotocols=[self.protocol], close_timeout=0.2
+                )
                 break
             except OSError:
                 if time.monotonic() > deadline:
@@ -601,7 +605,6 @@ async def _tune_omega_n(port: int, record: dict) -> None:
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_a_client_sets_the_controller_s_omega_n_in_a_realtime_run_and_the_next_commands_use_it(tmp_path):
     """Parameters over the socket: a get, a set of controller_node.omega_n through the node's own service, a
     refusal with the node's own reason, the update pushed. The commands of the bag (the chapter's law with

@@ -129,7 +129,6 @@ class Controller:
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_plant_limits_set_at_run_time_take_effect_bad_values_refused(tmp_path):
     params = params_file(
         tmp_path,
@@ -204,7 +203,6 @@ def test_plant_limits_set_at_run_time_take_effect_bad_values_refused(tmp_path):
 
 
 @pytest.mark.graph
-@pytest.mark.timing
 def test_controller_feedforward_set_at_run_time_changes_the_command(tmp_path):
     """Realtime controller, fed a latched estimate and states by the test: with feedforward the command includes
     f_e (eq. 23); after `ros2 param set /controller_node feedforward false` it does not, and diagnostics agree."""
