@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import shutil
 import socket
 import struct
@@ -835,6 +836,36 @@ def test_a_replay_with_a_client_that_stops_reading_ends_and_counts_what_it_misse
     assert elapsed < 2.5 + 0.5 + 2 * 1.0 + 2.0, elapsed  # the pass, the wait for clients, two stalls at most
     assert due == 2 * 2000 and sent < due, (due, sent)  # what the stalled client's socket took, no more
     assert len(reader.frames) > 0 and stalled.frames == []
+
+
+@pytest.mark.slow
+def test_avc_replay_that_waits_for_its_clients_exits_3_when_one_of_them_missed_messages(tmp_path):
+    """``avc replay --live --wait-for-client 2`` with one client that stops reading: the report counts what was
+    not sent, and because the command was asked to wait for its clients, it says so in a line of its own and
+    exits 3 (it exited 0 with the loss only in its report)."""
+    w = bag.BagWriter(tmp_path / "b")  # as above: 20 MB in 2,000 strings, more than a socket and a client queue
+    big = w.add_topic("/big", "std_msgs/msg/String")
+    text = b"x" * 10_000
+    for k in range(2000):
+        w.write(
+            big, 1_000_000_000 + k * 5_000_000, b"\x00\x01\x00\x00" + struct.pack("<I", len(text) + 1) + text + b"\x00"
+        )
+    w.close()
+    port = free_tcp_port()
+    reader, stalled = Client(port, ["/big"], timeout=60), Client(port, ["/big"], read=False, timeout=60)
+    reader.start()
+    stalled.start()
+    try:
+        r = avc("replay", str(tmp_path / "b"), "--live", "--live-port", str(port), "--wait-for-client", "2",
+                "--rate", "4", timeout=120)  # fmt: skip
+    finally:
+        for c in (reader, stalled):
+            c.stop.set()
+            c.join(10)
+    lost = int(re.search(r"not sent \(lost\) (\d+)", r.stdout).group(1))
+    assert lost > 0 and len(reader.frames) == 2000, (r.stdout, len(reader.frames))
+    line = f"avc replay: {lost} message(s) due to the clients were not sent (a client stopped reading)"
+    assert r.returncode == 3 and r.stderr.splitlines().count(line) == 1, r.stderr  # (among the server's log)
 
 
 JS = ROOT / "test" / "js"

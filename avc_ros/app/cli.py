@@ -136,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     _live_options(p, "serve the recording to Foxglove (WebSocket) with its recorded timing, instead of publishing")
     p.add_argument(
         "--wait-for-client", type=int, nargs="?", const=1, default=0, metavar="N",
-        help="with --live: start once N clients (default 1) have subscribed",
+        help="with --live: start once N clients (default 1) have subscribed; exit 3 if a client missed messages",
     )  # fmt: skip
     p.add_argument(
         "--live-time", choices=("receive", "sample"), default="receive",
@@ -533,11 +533,18 @@ def _replay_live(args) -> int:
     finally:
         counts = bridge.counts()
         report = bridge.client_report()
+        lost = bridge.due() - bridge.sent()
         bridge.close()
     print("avc replay: " + ("stopped" if passes is None else f"served {passes} time(s)") + "; " +
           ", ".join(f"{k} {v}" for k, v in counts.items() if k.startswith("forwarded")))  # fmt: skip
     print(f"avc replay: {report}")
-    return EXIT_INTERRUPTED if passes is None else 0
+    if passes is None:
+        return EXIT_INTERRUPTED
+    if args.wait_for_client and lost > 0:  # asked to wait for its clients: a client that missed messages is a fault
+        print(f"avc replay: {lost} message(s) due to the clients were not sent (a client stopped reading)",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_FAULT
+    return 0
 
 
 def _bag_error(fn, *a):
