@@ -863,7 +863,10 @@ def test_avc_replay_that_waits_for_its_clients_exits_3_when_one_of_them_missed_m
             c.stop.set()
             c.join(10)
     lost = int(re.search(r"not sent \(lost\) (\d+)", r.stdout).group(1))
-    assert lost > 0 and len(reader.frames) == 2000, (r.stdout, len(reader.frames))
+    sent = [int(n) for n in re.findall(r"foxglove\.sdk\.v1 sent (\d+)", r.stdout)]
+    # the report is what the clients got (once the pacing gave up on the stalled one, a loaded machine's reader
+    # also missed one message in a CI run: 1999 sent, 1999 received)
+    assert lost > 0 and len(reader.frames) in sent and sum(sent) == 4000 - lost, (r.stdout, len(reader.frames))
     line = f"avc replay: {lost} message(s) due to the clients were not sent (a client stopped reading)"
     assert r.returncode == 3 and r.stderr.splitlines().count(line) == 1, r.stderr  # (among the server's log)
 
