@@ -804,11 +804,9 @@ def test_a_lockstep_run_live_on_the_sample_time_base(tmp_path):
     assert not leftovers(str(tmp_path))
 
 
-@pytest.mark.slow
-def test_a_replay_with_a_client_that_stops_reading_ends_and_counts_what_it_missed(tmp_path):
-    """The replay's pacing waits for the clients, but not for one that stopped reading: after 1 s without
-    progress it goes on at the recorded times and the end does not wait either; what was not sent is counted."""
-    w = bag.BagWriter(tmp_path / "b")  # 20 MB in 2,000 strings 10 kB long, 5 ms apart: more than sockets hold
+def _big_bag(path):
+    """20 MB in 2,000 strings 10 kB long, 5 ms apart on /big: more than a socket and a client queue hold."""
+    w = bag.BagWriter(path)
     big = w.add_topic("/big", "std_msgs/msg/String")
     text = b"x" * 10_000
     for k in range(2000):
@@ -816,7 +814,14 @@ def test_a_replay_with_a_client_that_stops_reading_ends_and_counts_what_it_misse
             big, 1_000_000_000 + k * 5_000_000, b"\x00\x01\x00\x00" + struct.pack("<I", len(text) + 1) + text + b"\x00"
         )
     w.close()
-    rec = bag.read_recording(tmp_path / "b")
+    return path
+
+
+@pytest.mark.slow
+def test_a_replay_with_a_client_that_stops_reading_ends_and_counts_what_it_missed(tmp_path):
+    """The replay's pacing waits for the clients, but not for one that stopped reading: after 1 s without
+    progress it goes on at the recorded times and the end does not wait either; what was not sent is counted."""
+    rec = bag.read_recording(_big_bag(tmp_path / "b"))
     port = free_tcp_port()
     reader, stalled = Client(port, ["/big"], timeout=30), Client(port, ["/big"], read=False, timeout=30)
     reader.start()
@@ -843,14 +848,7 @@ def test_avc_replay_that_waits_for_its_clients_exits_3_when_one_of_them_missed_m
     """``avc replay --live --wait-for-client 2`` with one client that stops reading: the report counts what was
     not sent, and because the command was asked to wait for its clients, it says so in a line of its own and
     exits 3 (it exited 0 with the loss only in its report)."""
-    w = bag.BagWriter(tmp_path / "b")  # as above: 20 MB in 2,000 strings, more than a socket and a client queue
-    big = w.add_topic("/big", "std_msgs/msg/String")
-    text = b"x" * 10_000
-    for k in range(2000):
-        w.write(
-            big, 1_000_000_000 + k * 5_000_000, b"\x00\x01\x00\x00" + struct.pack("<I", len(text) + 1) + text + b"\x00"
-        )
-    w.close()
+    _big_bag(tmp_path / "b")
     port = free_tcp_port()
     reader, stalled = Client(port, ["/big"], timeout=60), Client(port, ["/big"], read=False, timeout=60)
     reader.start()
