@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from avc_ros.core import compiled, observers, refine
+from avc_ros.core import compiled, observers, plant, refine, tracking
 from avc_ros.core.plant import TwoDofParameters, TwoDofPlant
 from avc_ros.core.refine import HarmonicPlantEKF
 
@@ -48,6 +48,48 @@ def test_kernels_are_compiled():
     observers.CartObservers(P, H, {}).update(0.0, 0.0, 0.0)
     assert refine._ekf_predict.signatures and refine._ekf_correct.signatures and refine._ekf_step.signatures
     assert observers._carts_step.signatures
+    TwoDofPlant(P).step(1.0, H)
+    assert plant._rk4_step.signatures
+    tracking.AlgebraicTrackingEstimator(P, H, {})
+    assert tracking._window_equation.signatures and tracking._residual_power.signatures
+
+
+def test_the_compiled_plant_step_is_the_interpreted_one_to_the_bit(monkeypatch):
+    """The plant's RK4 (eq. 8) compiled and interpreted from the same source: the same numbers, bit for bit, with
+    every term on (cubic springs, dampers, Coulomb friction, substeps, a time-varying disturbance)."""
+    from avc_ros.core.plant import HarmonicDisturbance
+
+    params = TwoDofParameters(c1=0.7, c2=0.4, coulomb1=0.9, coulomb2=0.3)
+
+    def run():
+        p = TwoDofPlant(params, HarmonicDisturbance(2.5, 13.0, 0.4), state=(0.02, -0.1, -0.03, 0.2), substeps=3)
+        rng = np.random.default_rng(3)
+        return np.array([p.step(u, H) for u in rng.normal(0.0, 5.0, 2000)])
+
+    fast = run()
+    monkeypatch.setattr(plant, "_rk4_step", plant._rk4_step.py_func)
+    monkeypatch.setattr(plant, "_accelerations", plant._accelerations.py_func)
+    slow = run()
+    assert np.array_equal(fast, slow)
+
+
+def test_the_tracker_kernels_are_the_numpy_expressions():
+    """The tracker's frequency equation and residual (one pass each, compiled) against the numpy expressions of
+    their definitions: P = px.x + pp.phi, Q = qx.x + qp.phi, and the residual's (d.d - p^T G^-1 p) / n."""
+    est = tracking.AlgebraicTrackingEstimator(P, H, {})
+    rng = np.random.default_rng(11)
+    w = est.short
+    x, phi = rng.normal(0.0, 1e-3, w.n), rng.normal(0.0, 2.0, w.n)
+    big_p, big_q = w.equation(x, phi)
+    assert big_p == pytest.approx(float(w.px @ x) + float(w.pp @ phi), rel=1e-12, abs=1e-300)
+    assert big_q == pytest.approx(float(w.qx @ x) + float(w.qp @ phi), rel=1e-12, abs=1e-300)
+    r = est.residual
+    y = 0.3 * np.sin(12.0 * np.arange(r.n) * H) + rng.normal(0.0, 0.01, r.n)
+    rms = r.rms(y, 12.0)
+    d = y - y[-1]
+    p = r.b @ d
+    assert rms == pytest.approx(math.sqrt((float(d @ d) - float(p @ r.ginv @ p)) / r.n), rel=1e-9)
+    assert 0.005 < rms < 0.015  # (the noise's 0.01 rms, beyond the harmonic, a constant and a ramp)
 
 
 def test_prediction_is_the_ode_and_the_linearised_covariance():
@@ -107,7 +149,8 @@ def test_compiled_loop_equals_the_interpreted_source(monkeypatch):
     samples = 700  # the latch at 0.3 s, then 0.3 s of the filter
     fast = _closed_loop(samples)
     kernels = {refine: ("_ekf_rates", "_ekf_predict", "_ekf_correct", "_ekf_step"),
-               observers: ("_observer_step", "_carts_step")}  # fmt: skip
+               observers: ("_observer_step", "_carts_step"), plant: ("_accelerations", "_rk4_step"),
+               tracking: ("_window_equation", "_residual_power")}  # fmt: skip
     for module, names in kernels.items():
         for name in names:
             monkeypatch.setattr(module, name, getattr(module, name).py_func)

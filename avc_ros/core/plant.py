@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .compiled import kernel
 from .params import Param
 from .state import CartState
 
@@ -267,20 +268,22 @@ class TwoDofPlant:
         self.state = CartState(*(float(v) for v in state))
         self.t = float(t0)
         self.substeps = int(substeps)
+        _rk4_step(self._prm, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # compiled (or loaded) now, not in the loop
+
+    @property
+    def p(self) -> TwoDofParameters:
+        """The plant's parameters (eq. 8); may be replaced between steps (the sim driver's travel brake does)."""
+        return self._p
+
+    @p.setter
+    def p(self, params: TwoDofParameters) -> None:
+        self._p = params
+        self._prm = _parameter_vector(params)
 
     def accelerations(self, x1: float, v1: float, x2: float, v2: float, u: float, f: float) -> tuple[float, float]:
         """x1'' and x2'' from eq. (8) for force u on m2 and disturbance f on m1, with the optional dampers and
         Coulomb friction (:func:`coulomb_force`)."""
-        p = self.p
-        r = x2 - x1
-        coupling = p.k2 * r + p.k2p * r * r * r + p.c2 * (v2 - v1)
-        a1 = coupling - p.k1 * x1 - p.k1p * x1 * x1 * x1 - p.c1 * v1 + f
-        a2 = u - coupling
-        if p.coulomb1:
-            a1 -= p.coulomb1 * math.tanh(v1 / COULOMB_VELOCITY)
-        if p.coulomb2:
-            a2 -= p.coulomb2 * math.tanh(v2 / COULOMB_VELOCITY)
-        return a1 / p.m1, a2 / p.m2
+        return _accelerations(self._prm, x1, v1, x2, v2, u, f)
 
     def step(self, u: float, h: float) -> CartState:
         """Advance by one sample period ``h`` (s) under the held force ``u`` (N)."""
@@ -289,26 +292,58 @@ class TwoDofPlant:
         n = self.substeps
         dt = h / n
         hd = 0.5 * dt
-        acc = self.accelerations
         force = self.disturbance.force
+        prm = self._prm
+        u = float(u)
         f_end = force(t)
         for i in range(n):
             ts = t + i * dt
             f0, fm, f_end = f_end, force(ts + hd), force(ts + dt)
-            a1, b1 = acc(x1, v1, x2, v2, u, f0)
-            w1, w2 = v1 + hd * a1, v2 + hd * b1
-            a2, b2 = acc(x1 + hd * v1, w1, x2 + hd * v2, w2, u, fm)
-            y1, y2 = v1 + hd * a2, v2 + hd * b2
-            a3, b3 = acc(x1 + hd * w1, y1, x2 + hd * w2, y2, u, fm)
-            z1, z2 = v1 + dt * a3, v2 + dt * b3
-            a4, b4 = acc(x1 + dt * y1, z1, x2 + dt * y2, z2, u, f_end)
-            x1 += dt / 6.0 * (v1 + 2.0 * w1 + 2.0 * y1 + z1)
-            x2 += dt / 6.0 * (v2 + 2.0 * w2 + 2.0 * y2 + z2)
-            v1 += dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            v2 += dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            x1, v1, x2, v2 = _rk4_step(prm, x1, v1, x2, v2, u, dt, f0, fm, f_end)
         self.state = CartState(x1, v1, x2, v2)
         self.t = t + h
         return self.state
+
+
+def _parameter_vector(p: TwoDofParameters):
+    """(m1, m2, k1, k2, k1p, k2p, c1, c2, coulomb1, coulomb2) as the float64 array the kernels below take."""
+    import numpy as np
+
+    return np.array([p.m1, p.m2, p.k1, p.k2, p.k1p, p.k2p, p.c1, p.c2, p.coulomb1, p.coulomb2], dtype=np.float64)
+
+
+@kernel
+def _accelerations(p, x1, v1, x2, v2, u, f):
+    """x1'' and x2'' of eq. (8), ``p`` from :func:`_parameter_vector`: the one place the plant's equations are written
+    (:meth:`TwoDofPlant.accelerations`; the friction is :func:`coulomb_force`'s, written out for the compiler)."""
+    r = x2 - x1
+    coupling = p[3] * r + p[5] * r * r * r + p[7] * (v2 - v1)
+    a1 = coupling - p[2] * x1 - p[4] * x1 * x1 * x1 - p[6] * v1 + f
+    a2 = u - coupling
+    if p[8] != 0.0:
+        a1 -= p[8] * math.tanh(v1 / COULOMB_VELOCITY)
+    if p[9] != 0.0:
+        a2 -= p[9] * math.tanh(v2 / COULOMB_VELOCITY)
+    return a1 / p[0], a2 / p[1]
+
+
+@kernel
+def _rk4_step(p, x1, v1, x2, v2, u, dt, f0, fm, f_end):
+    """One classical RK4 step of ``dt`` s of eq. (8) under the held force u (N), with the disturbance f0, fm, f_end
+    (N) at the step's start, middle and end; returns (x1, v1, x2, v2)."""
+    hd = 0.5 * dt
+    a1, b1 = _accelerations(p, x1, v1, x2, v2, u, f0)
+    w1, w2 = v1 + hd * a1, v2 + hd * b1
+    a2, b2 = _accelerations(p, x1 + hd * v1, w1, x2 + hd * v2, w2, u, fm)
+    y1, y2 = v1 + hd * a2, v2 + hd * b2
+    a3, b3 = _accelerations(p, x1 + hd * w1, y1, x2 + hd * w2, y2, u, fm)
+    z1, z2 = v1 + dt * a3, v2 + dt * b3
+    a4, b4 = _accelerations(p, x1 + dt * y1, z1, x2 + dt * y2, z2, u, f_end)
+    x1 += dt / 6.0 * (v1 + 2.0 * w1 + 2.0 * y1 + z1)
+    x2 += dt / 6.0 * (v2 + 2.0 * w2 + 2.0 * y2 + z2)
+    v1 += dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    v2 += dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+    return x1, v1, x2, v2
 
 
 @dataclass(frozen=True)

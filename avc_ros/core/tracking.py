@@ -71,6 +71,7 @@ import math
 
 import numpy as np
 
+from .compiled import kernel
 from .estimator import AMPLITUDE, FREQUENCY, TRACKING, WAITING, Estimator, EstimatorStatus, HarmonicEstimate
 from .harmonic import PARAMS as ALGEBRAIC_PARAMS
 from .harmonic import HarmonicIdentifier
@@ -230,7 +231,8 @@ class _Window:
         self.fit_omega = 0.0
 
     def equation(self, x: np.ndarray, phi: np.ndarray) -> tuple[float, float]:
-        return float(self.px @ x) + float(self.pp @ phi), float(self.qx @ x) + float(self.qp @ phi)
+        """(P, Q) of the frequency equation on the window's x1 and phi (oldest first)."""
+        return _window_equation(self.px, self.pp, self.qx, self.qp, x, phi)
 
     def fit(self, x: np.ndarray, phi: np.ndarray, omega: float, tolerance: float):
         """(c, a, b) in N of the weighted fit at omega (see :func:`position_fit_matrices`), or None."""
@@ -269,10 +271,43 @@ class _Residual:
             tau = np.arange(self.n) * self.h
             b = np.vstack((np.ones(self.n), tau - tau[-1] / 2, np.sin(omega * tau), np.cos(omega * tau)))
             self.b, self.ginv, self.omega = b, np.linalg.inv(b @ b.T), omega
-        d = x - x[-1]
-        p = self.b @ d
-        r2 = (float(d @ d) - float(p @ self.ginv @ p)) / self.n
+        r2 = _residual_power(self.b, self.ginv, x)
         return math.sqrt(r2) if r2 > 0.0 else 0.0
+
+
+@kernel
+def _window_equation(px, pp, qx, qp, x, phi):
+    """(px . x + pp . phi, qx . x + qp . phi): P and Q of :class:`_Window`, in one pass over the window."""
+    a = b = c = d = 0.0
+    for i in range(x.shape[0]):
+        xi, fi = x[i], phi[i]
+        a += px[i] * xi
+        b += pp[i] * fi
+        c += qx[i] * xi
+        d += qp[i] * fi
+    return a + b, c + d
+
+
+@kernel
+def _residual_power(basis, ginv, x):
+    """Mean square of d = x - x[-1] beyond its least-squares projection on the rows of ``basis`` (k x n, Gram
+    inverse ``ginv``): (d . d - p^T ginv p) / n with p = basis d, in one pass over the window."""
+    n, k = x.shape[0], basis.shape[0]
+    last = x[n - 1]
+    p = np.zeros(k)
+    dd = 0.0
+    for i in range(n):
+        di = x[i] - last
+        dd += di * di
+        for j in range(k):
+            p[j] += basis[j, i] * di
+    q = 0.0
+    for j in range(k):
+        s = 0.0
+        for m in range(k):
+            s += p[m] * ginv[m, j]
+        q += s * p[j]
+    return (dd - q) / n
 
 
 class AlgebraicTrackingEstimator(Estimator):
@@ -357,6 +392,9 @@ class AlgebraicTrackingEstimator(Estimator):
         self.gate_tolerance = get("reacquire_gate_tolerance")
         self._x = np.zeros(2 * n_long)  # x1, doubled ring (a contiguous view of the last n at any position)
         self._phi = np.zeros(2 * n_long)
+        # the per-evaluation kernels compiled (or loaded) now, not at the first evaluation in the loop
+        self.short.equation(self._x[: self.short.n], self._phi[: self.short.n])
+        self.residual.rms(self._phi[: self.residual.n], 1.0)
         self.reset_state()
 
     def reset_state(self) -> None:

@@ -156,10 +156,10 @@ class LifecycleClient:
         states = node.create_client(GetState, f"/{node_name}/get_state")
         deadline = time.monotonic() + timeout
         try:
-            while not client.wait_for_service(timeout_sec=0.2) or (
-                enclave is not None and enclave not in self.named(node_name)
-            ):
-                executor.spin_once(timeout_sec=0.05)
+            # (rclpy's wait_for_service sleeps 0.25 s whenever the server is not there yet: rclpy#58; readiness is
+            # polled here, between spins, so the call goes out within a poll of the service appearing)
+            while not client.service_is_ready() or (enclave is not None and enclave not in self.named(node_name)):
+                executor.spin_once(timeout_sec=0.02)
                 if not alive():
                     raise LifecycleError(f"{node_name} exited before its lifecycle services appeared")
                 if time.monotonic() > deadline:
