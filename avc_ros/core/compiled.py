@@ -1,7 +1,8 @@
 """Compilation of the per-sample kernels (numba), so that the estimator and the controller keep the loop's deadline.
 
-The loop's numerics are small (a 9-state filter, two 5-state observers) and run once per sample: in interpreted
-Python their cost is the interpreter's and numpy's call overhead, not arithmetic. A function decorated with
+The loop's numerics are small (a 9-state filter, two 5-state observers, the simulated plant's RK4 step, the
+tracker's sums over its receding windows) and run once per sample: in interpreted Python their cost is the
+interpreter's and numpy's call overhead, not arithmetic. A function decorated with
 :func:`kernel` is compiled by numba the first time it is called (machine code cached next to the module, so a
 process started later loads it in milliseconds) and runs at the speed of C with no other change: the same source,
 plain loops over float64 arrays and floats, IEEE arithmetic (no ``fastmath``: no reassociation, no contraction).
