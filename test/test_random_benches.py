@@ -124,3 +124,63 @@ def test_switch_on_ramp_bounds_the_force_at_the_latch():
     jump = max(abs(u) for t, u, _ in closed_loop(dict(disturbance_amplitude=3.0), 1.0, {"feedforward_ramp": 0.0}))
     assert peak <= need + 4.0, peak
     assert jump > need + 4.0, jump
+
+
+#: a plant the model misses by about 12 % (m1, m2, k2: a bench of the Monte-Carlo benchmark's development seed 1)
+MISSED = dict(m1=11.161, m2=1.7613, k1=967.80, k2=178.80, k1p=103.36, k2p=44.558, c1=0.1368, c2=0.0799)
+
+
+def _offset_step_run(offset_change: float, duration: float = 14.0, residual_test: bool = False):
+    """That plant with encoders, F0 1.94 N, 9.99 -> 11.61 rad/s (+16 %) at 12 s (after the set-point move of 5-10 s),
+    the robust path with the nominal model, the phi residual's change test off unless ``residual_test``: (the time of
+    the first change detected after 11 s or None, the estimator at the end)."""
+    over = dict(ENCODERS, disturbance_profile="step", disturbance_change_time=12.0, disturbance_frequency=9.9896)
+    over.update(disturbance_frequency_final=11.610, disturbance_amplitude=1.9409, disturbance_phase=5.0608, **MISSED)
+    ps = {**PLANT, **over}
+    model = TwoDofParameters(**NOMINAL)
+    plant, sensor = sc.build_plant(ps), sc.build_sensor(ps)
+    cls = estimator_class("algebraic_ekf")
+    params = {**defaults(cls.PARAMS), "offset_change": offset_change}
+    if not residual_test:
+        params["change_residual"] = math.inf
+    est = cls(model, H, params)
+    ctrl = RobustController(model, H, {})
+    traj = BezierTrajectory(0.01, 5.0, 10.0)
+    applied, status, detected, changes_before = 0.0, est.status(), None, 0
+    for k in range(int(round(duration / H))):
+        t = k * H
+        meas = sensor.measure(*plant.state)
+        u = ctrl.force(t, meas, traj.evaluate(t), status, applied)
+        est.update(t, meas, applied)
+        status = est.status()
+        if t <= 11.0:
+            changes_before = est.changes
+        elif est.changes > changes_before and detected is None:
+            detected = t
+        plant.step(u, H)
+        applied = u
+    return detected, est
+
+
+def test_a_frequency_step_is_found_by_the_short_windows_frequency_alone():
+    """The absorber, still cancelling the old harmonic, keeps most of a frequency step out of phi, and with encoders
+    the phi residual's noise floor can hide the rest (the residual test never fired on 18 of the 52 encoder steps of
+    the Monte-Carlo benchmark's development seed 1). With that test off, a +16 % step is never detected, and omega
+    follows at its rate limit (0.5 rad/s per s: still more than 3 % off 2 s after the step). The short window's own
+    frequency moves within about 0.4 s; held off the published omega for offset_change_time, it is a change, and the
+    re-acquired omega is within 1 % of 11.61 rad/s 2 s after the step."""
+    detected, est = _offset_step_run(0.0)
+    assert detected is None, detected
+    assert abs(est.omega / 11.61 - 1.0) > 0.03, est.omega
+    detected, est = _offset_step_run(defaults(estimator_class("algebraic_ekf").PARAMS)["offset_change"])
+    assert detected is not None and 12.0 < detected <= 12.0 + 0.5 + est.offset_change_time, detected
+    assert est.offset_changes >= 1
+    assert abs(est.omega / 11.61 - 1.0) < 0.01, est.omega
+
+
+def test_the_offset_test_does_not_fire_on_quantization_noise_alone():
+    """Nominal plant, ECP encoders, F0 = 0.5 N at a constant 12 rad/s (the set-point move included) for 30 s: the
+    short window's frequency is noisy at this amplitude, but never 4 % off the published omega for 0.3 s."""
+    *_, (_, _, est) = closed_loop(dict(ENCODERS, disturbance_amplitude=0.5), 30.0)
+    assert est.offset_changes == 0
+    assert abs(est.omega / 12.0 - 1.0) < 1e-3, est.omega

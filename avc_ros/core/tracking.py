@@ -39,8 +39,14 @@ Stages:
    with ``noise_rise_time``): with encoders the loop's noise in phi is absolute (2-20 mN, larger once x1 is
    held still), so the loop also counts as periodic below ``noise_quiet_factor`` times the floor, and a
    change needs the residual above ``noise_change_factor`` times it as well as above ``change_residual`` F0.
+   That residual misses much of a frequency step: the absorber, still cancelling the old harmonic, keeps
+   the new one out of phi (it shows in x1), and on a 0.3 s window at 7-18 rad/s a sinusoid of the new
+   frequency is largely absorbed by the fit at the old one. The short window's own frequency follows a step
+   within about 0.4 s, so a second test (``offset_change``): that frequency more than ``offset_change`` off
+   the published omega for ``offset_change_time`` is a change too (counted in ``offset_changes``).
 4. **Re-acquisition** after a change: once the loop has been periodic for ``arm_time``, a residual
-   above ``change_residual`` for ``change_samples`` evaluations (a new frequency or amplitude) withdraws
+   above ``change_residual`` for ``change_samples`` evaluations (a new frequency or amplitude), or the offset
+   test, withdraws
    the estimate (``latched`` = None: a controller feeds nothing forward rather than a harmonic at the
    old frequency), counts a restart and lets a second instance of the chapter's identifier, with the
    short windows ``reacquire_frequency_window`` + ``reacquire_amplitude_window``, identify afresh from
@@ -135,6 +141,15 @@ TRACKER_PARAMS: dict[str, Param] = {
         "change_residual F0",
         "positive",
     ),
+    "offset_change": Param(
+        0.04,
+        "relative distance of the short window's own frequency from the published omega that, held for "
+        "offset_change_time, is a change too (0 = off): a frequency step that the absorber, still cancelling the "
+        "old harmonic, keeps out of the phi residual (with encoders the residual's noise floor hides it, and the "
+        "rate-limited refinement then took 2-6 s to follow a 10-25 % step)",
+        "nonnegative",
+    ),
+    "offset_change_time": Param(0.3, "s the offset_change must hold", "positive"),
     "noise_rise_time": Param(
         2.0,
         "s, time constant with which the residual's floor rises (it falls with the residual at once: a lower "
@@ -383,6 +398,8 @@ class AlgebraicTrackingEstimator(Estimator):
         self.noise_change_factor = get("noise_change_factor")
         self._floor_rise = 1.0 - math.exp(-self.stride * self.h / get("noise_rise_time"))
         self.arm_time = get("arm_time")
+        self.offset_change = get("offset_change")
+        self.offset_change_time = get("offset_change_time")
         self.quiet_timeout = get("quiet_timeout")
         self.min_amplitude = get("min_amplitude")
         self.gap_fill = int(get("gap_fill"))
@@ -436,6 +453,8 @@ class AlgebraicTrackingEstimator(Estimator):
         self.residual_rms = 0.0
         self.phi_residual = 0.0
         self.noise_floor = math.inf  # N, the lower envelope of the phi residual (inf: none measured yet)
+        self._off_since = math.inf  # since when the short window's frequency is off the published omega
+        self.offset_changes = 0  # changes found by that offset (also in changes)
         self.constant = 0.0  # N, the lumped force's constant in the newest fit (a static model error)
 
     # -- interface ---------------------------------------------------------------------------
@@ -536,6 +555,7 @@ class AlgebraicTrackingEstimator(Estimator):
         self._loud_since = t
         self._current = None
         self._beyond = 0
+        self._off_since = math.inf
 
     def _view(self, w: _Window) -> tuple[np.ndarray, np.ndarray]:
         b = self._pos + self.n
@@ -583,6 +603,16 @@ class AlgebraicTrackingEstimator(Estimator):
                     self._loud_since = t
             if self._quiet_since < math.inf:
                 self._loud_since = math.inf
+            # the short window's own frequency held off the published omega while the loop is periodic: a change
+            if self.offset_change > 0.0 and abs(local - self.omega) > self.offset_change * self.omega:
+                if self._off_since == math.inf:
+                    self._off_since = t
+                elif self._armed and t - self._off_since >= self.offset_change_time:
+                    self.offset_changes += 1
+                    self._change(t)
+                    return
+            else:
+                self._off_since = math.inf
             # the change test asks whether the published harmonic still explains phi: at the estimate's omega (the
             # local frequency follows a step within the short window, and its residual fell back below the
             # threshold before a 16 % step was confirmed)
@@ -698,6 +728,7 @@ class AlgebraicTrackingEstimator(Estimator):
             "latches": self._acquirer.latches + self._reacquirer.latches,
             "restarts": self.restarts,
             "changes": self.changes,
+            "offset_changes": self.offset_changes,
             "evaluations": self.evaluations,
             "rejected_latches": self.rejected,
             "gated_reacquisitions": self.gated,
