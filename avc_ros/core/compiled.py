@@ -76,16 +76,20 @@ def _bind(module: str) -> None:
 
 
 class _Kernel:
-    """A kernel before its first call: the call imports numba, binds the module's kernels and forwards."""
+    """A kernel before its first call: the call imports numba, binds the module's kernels and forwards. A lazy one
+    runs interpreted instead, until its module is bound (:func:`bind`, or a call of one of its eager kernels)."""
 
-    def __init__(self, fn):
+    def __init__(self, fn, lazy: bool = False):
         functools.update_wrapper(self, fn)
         self.py_func = fn
+        self.lazy = lazy
         self._target = None
         _pending.setdefault(fn.__module__, []).append(self)
 
     def __call__(self, *args):
         if self._target is None:
+            if self.lazy:
+                return self.py_func(*args)
             _bind(self.py_func.__module__)
         return self._target(*args)
 
@@ -94,3 +98,24 @@ def kernel(fn):
     """Compile ``fn`` with numba (``nopython``, cached, releasing the GIL) at its first call, or run it as it is
     without numba. The function keeps the interpreted one as ``fn.py_func`` (the tests compare the two)."""
     return _Kernel(fn)
+
+
+def lazy_kernel(fn):
+    """As :func:`kernel`, but a call does not import numba: the function runs interpreted until its module is bound
+    (:func:`bind`), and compiled from then on. For code that also runs where numba is not otherwise needed (the
+    plant's step in ``avc analyze``'s uncontrolled companion: numba's import would cost more than it saves there),
+    and that must never be compiled in the middle of a run (a module is bound when the caller chooses)."""
+    return _Kernel(fn, lazy=True)
+
+
+def loaded() -> bool:
+    """Whether numba has been imported (by a kernel's first call, or :func:`bind`)."""
+    return bool(_numba)
+
+
+def bind(module: str) -> bool:
+    """Hand ``module``'s kernels, the lazy ones too, to numba now (importing numba if needed); False without numba."""
+    if _load() is None:
+        return False
+    _bind(module)
+    return True

@@ -9,7 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .compiled import kernel
+from . import compiled
+from .compiled import lazy_kernel
 from .params import Param
 from .state import CartState
 
@@ -268,7 +269,10 @@ class TwoDofPlant:
         self.state = CartState(*(float(v) for v in state))
         self.t = float(t0)
         self.substeps = int(substeps)
-        _rk4_step(self._prm, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # compiled (or loaded) now, not in the loop
+        # compiled where numba is loaded already (the loop's other kernels: avc sim, the graph's sim driver), and
+        # then now, not in the loop; interpreted elsewhere (avc analyze: numba's import would cost more than it saves)
+        if compiled.loaded() and compiled.bind(__name__):
+            _rk4_step(self._prm, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     @property
     def p(self) -> TwoDofParameters:
@@ -312,7 +316,7 @@ def _parameter_vector(p: TwoDofParameters):
     return np.array([p.m1, p.m2, p.k1, p.k2, p.k1p, p.k2p, p.c1, p.c2, p.coulomb1, p.coulomb2], dtype=np.float64)
 
 
-@kernel
+@lazy_kernel
 def _accelerations(p, x1, v1, x2, v2, u, f):
     """x1'' and x2'' of eq. (8), ``p`` from :func:`_parameter_vector`: the one place the plant's equations are written
     (:meth:`TwoDofPlant.accelerations`; the friction is :func:`coulomb_force`'s, written out for the compiler)."""
@@ -327,7 +331,7 @@ def _accelerations(p, x1, v1, x2, v2, u, f):
     return a1 / p[0], a2 / p[1]
 
 
-@kernel
+@lazy_kernel
 def _rk4_step(p, x1, v1, x2, v2, u, dt, f0, fm, f_end):
     """One classical RK4 step of ``dt`` s of eq. (8) under the held force u (N), with the disturbance f0, fm, f_end
     (N) at the step's start, middle and end; returns (x1, v1, x2, v2)."""

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..core import scenario
+from ..core import compiled, scenario
 from ..core.params import Param
-from ..core.plant import SIMULATED_PLANT
+from ..core.plant import SIMULATED_PLANT, TwoDofPlant
 from ..core.state import CartState
 from .base import Driver, Sample
 
@@ -55,6 +55,7 @@ class SimDriver(Driver):
     def on_configure(self, params: dict) -> None:
         self.h = self.sample_period = self.context.sample_period
         bench = {**dataclasses.asdict(self.context.model), **params, "sample_period": self.h}
+        compiled.bind(TwoDofPlant.__module__)  # the plant's step compiled (numba imported) at configure, not in the run
         self.plant = scenario.build_plant(bench)
         self.sensor = scenario.build_sensor(bench)
         self.disturbance = self.plant.disturbance
