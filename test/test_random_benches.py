@@ -35,14 +35,15 @@ PLANT = dict(
 ENCODERS = dict(encoder_counts_per_meter=ECP, velocity_from_positions=True)
 
 
-def closed_loop(plant_overrides: dict, duration: float, controller: dict | None = None):
-    """The robust path (algebraic_ekf + the robust law, their defaults) on the nominal plant; yields
-    (t, u, estimator) per sample."""
+def closed_loop(plant_overrides: dict, duration: float, controller: dict | None = None, estimator: dict | None = None):
+    """The robust path (algebraic_ekf + the robust law, their defaults, or with ``estimator``'s and ``controller``'s
+    parameters) on the nominal plant's model (the true plant: ``plant_overrides``); yields (t, u, estimator) per
+    sample."""
     ps = {**PLANT, **plant_overrides}
     model = TwoDofParameters(**NOMINAL)
     plant, sensor = sc.build_plant(ps), sc.build_sensor(ps)
     cls = estimator_class("algebraic_ekf")
-    est = cls(model, H, defaults(cls.PARAMS))
+    est = cls(model, H, {**defaults(cls.PARAMS), **(estimator or {})})
     ctrl = RobustController(model, H, controller or {})
     traj = BezierTrajectory(0.01, 5.0, 10.0)
     applied, status = 0.0, est.status()
@@ -130,35 +131,19 @@ def test_switch_on_ramp_bounds_the_force_at_the_latch():
 MISSED = dict(m1=11.161, m2=1.7613, k1=967.80, k2=178.80, k1p=103.36, k2p=44.558, c1=0.1368, c2=0.0799)
 
 
-def _offset_step_run(offset_change: float, duration: float = 14.0, residual_test: bool = False):
+def _offset_step_run(offset_change: float, duration: float = 14.0):
     """That plant with encoders, F0 1.94 N, 9.99 -> 11.61 rad/s (+16 %) at 12 s (after the set-point move of 5-10 s),
-    the robust path with the nominal model, the phi residual's change test off unless ``residual_test``: (the time of
-    the first change detected after 11 s or None, the estimator at the end)."""
+    the robust path with the nominal model, the phi residual's change test off: (the time of the first change detected
+    after 11 s or None, the estimator at the end)."""
     over = dict(ENCODERS, disturbance_profile="step", disturbance_change_time=12.0, disturbance_frequency=9.9896)
     over.update(disturbance_frequency_final=11.610, disturbance_amplitude=1.9409, disturbance_phase=5.0608, **MISSED)
-    ps = {**PLANT, **over}
-    model = TwoDofParameters(**NOMINAL)
-    plant, sensor = sc.build_plant(ps), sc.build_sensor(ps)
-    cls = estimator_class("algebraic_ekf")
-    params = {**defaults(cls.PARAMS), "offset_change": offset_change}
-    if not residual_test:
-        params["change_residual"] = math.inf
-    est = cls(model, H, params)
-    ctrl = RobustController(model, H, {})
-    traj = BezierTrajectory(0.01, 5.0, 10.0)
-    applied, status, detected, changes_before = 0.0, est.status(), None, 0
-    for k in range(int(round(duration / H))):
-        t = k * H
-        meas = sensor.measure(*plant.state)
-        u = ctrl.force(t, meas, traj.evaluate(t), status, applied)
-        est.update(t, meas, applied)
-        status = est.status()
+    params = {"offset_change": offset_change, "change_residual": math.inf}
+    detected, changes_before = None, 0
+    for t, _, est in closed_loop(over, duration, estimator=params):
         if t <= 11.0:
             changes_before = est.changes
         elif est.changes > changes_before and detected is None:
             detected = t
-        plant.step(u, H)
-        applied = u
     return detected, est
 
 
