@@ -862,9 +862,14 @@ def test_avc_replay_that_waits_for_its_clients_exits_3_when_one_of_them_missed_m
             c.join(10)
     lost = int(re.search(r"not sent \(lost\) (\d+)", r.stdout).group(1))
     sent = [int(n) for n in re.findall(r"foxglove\.sdk\.v1 sent (\d+)", r.stdout)]
-    # the report is what the clients got (once the pacing gave up on the stalled one, a loaded machine's reader
-    # also missed one message in a CI run: 1999 sent, 1999 received)
-    assert lost > 0 and len(reader.frames) in sent and sum(sent) == 4000 - lost, (r.stdout, len(reader.frames))
+    # the report counts what was flushed to each client's socket when it was written; the reader may still get
+    # what was in flight then, and on a loaded machine the SDK drops a few messages for it too (two such runs in
+    # parallel, 12 runs: the reader got 1999-2000 where the report said 1993-2000). The report never claims more
+    # than a client got, and the stalled client lost most of the bag
+    reader_sent, stalled_sent = max(sent), min(sent)
+    assert len(sent) == 2 and sum(sent) == 4000 - lost, r.stdout
+    assert reader_sent <= len(reader.frames) <= 2000, (r.stdout, len(reader.frames))
+    assert stalled_sent < 1000 < reader_sent and lost > 1000, r.stdout
     line = f"avc replay: {lost} message(s) due to the clients were not sent (a client stopped reading)"
     assert r.returncode == 3 and r.stderr.splitlines().count(line) == 1, r.stderr  # (among the server's log)
 
