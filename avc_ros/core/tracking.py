@@ -603,7 +603,7 @@ class AlgebraicTrackingEstimator(Estimator):
                     self._loud_since = t
             if self._quiet_since < math.inf:
                 self._loud_since = math.inf
-            # the short window's own frequency held off the published omega while the loop is periodic: a change
+            # the short window's own frequency held off the published omega for offset_change_time: a change
             if self.offset_change > 0.0 and abs(local - self.omega) > self.offset_change * self.omega:
                 if self._off_since == math.inf:
                     self._off_since = t
