@@ -192,6 +192,73 @@ def test_one_encoder_count_after_seconds_inside_one_count_is_not_a_change():
     assert obs.primary.boosts == 0 and obs.primary.resolution == pytest.approx(q)
 
 
+def _lumped_force_noise(omega: float, bandwidth: float) -> float:
+    """The lumped acceleration's (c + p) error std of the observer per unit white measurement noise: the sum of
+    its squared impulse response through the error dynamics (I - L C) A_d driven by L."""
+    a, _ = extended_model(omega)
+    ad, _, _ = discretize(a, np.zeros((5, 1)), H)
+    c = np.array([1.0, 0, 0, 0, 0])
+    gain = current_observer_gain(a, c, H, bandwidth).reshape(5)
+    f = (np.eye(5) - np.outer(gain, c)) @ ad
+    e, total = gain.copy(), 0.0
+    for _ in range(int(40.0 / (bandwidth * H))):  # 40 time constants
+        total += (e[2] + e[3]) ** 2
+        e = f @ e
+    return math.sqrt(total)
+
+
+def test_a_coarser_sensor_lowers_the_primary_observers_bandwidth_by_the_noise_rule():
+    """With a quantized sensor coarser than observer_resolution_reference the primary observer's bandwidth is
+    scaled by (reference / resolution)^0.4, which holds its lumped force's noise (~ sigma bandwidth^2.5)."""
+    from avc_ros.core.observers import RESOLUTION_EXPONENT, quantized_bandwidth
+
+    q = 1.0 / 226630.0
+    assert quantized_bandwidth(60.0, q, 3.4e-6) == 54.0  # 60 (3.4e-6 / 4.41e-6)^0.4 = 54.06, to 0.5 rad/s
+    assert quantized_bandwidth(60.0, 1e-7, 3.4e-6) == 60.0  # finer than the reference
+    assert quantized_bandwidth(60.0, q, 0.0) == 60.0 and quantized_bandwidth(60.0, math.inf, 3.4e-6) == 60.0
+    # the exponent is the noise law's: the error's std against the bandwidth, independently summed
+    for omega in (8.0, 16.0):
+        slope = math.log(_lumped_force_noise(omega, 80.0) / _lumped_force_noise(omega, 40.0)) / math.log(2.0)
+        assert slope == pytest.approx(1.0 / RESOLUTION_EXPONENT, abs=0.15)
+    # the resolution is learnt from the sensor's output over the first 2 s: encoders then run at 54 rad/s,
+    # exact positions stay at 60
+    quantized, _, _ = _observer_through_a_step(180.0, 226630.0, change=100.0, duration=3.0)
+    exact, _, _ = _observer_through_a_step(180.0, 0.0, change=100.0, duration=3.0)
+    assert quantized.bandwidth == 54.0 and exact.bandwidth == 60.0
+    off = CartObservers(P, H, {"observer_resolution_reference": 0.0})
+    for k in range(int(3.0 / H)):
+        x = q * round(20.0 * math.sin(12.0 * k * H))
+        off.update(x, x, 0.0)
+    assert off.primary.resolution == pytest.approx(q) and off.primary.bandwidth == 60.0
+
+
+def test_with_encoders_the_scaled_bandwidth_takes_the_noise_out_of_u_and_keeps_the_target():
+    """The nominal plant with the ECP's encoders, F0 = 1.3 N at 10.7 rad/s (near the absorber's own frequency, so
+    that the harmonic part of u is small and its noise shows): u's residual about a constant plus the harmonic
+    over [12, 20] s falls with the bandwidth 60 -> 54 rad/s at least as the noise law says ((54 / 60)^2.5 = 0.77,
+    within 10 %), and the steady error stays within the encoder target."""
+    from avc_ros.config import load_config
+    from avc_ros.offline.scenarios import run_sim
+
+    sets = [
+        "plant_node.encoder_counts_per_meter=226630.0",
+        "plant_node.velocity_from_positions=true",
+        "plant_node.disturbance_amplitude=1.3",
+        "plant_node.disturbance_frequency=10.67",
+    ]
+    noise = {}
+    for reference in (0.0, 3.4e-6):
+        cfg = load_config(None, [*sets, f"controller_node.observer_resolution_reference={reference}"])
+        m, result, _ = run_sim(cfg, 20.0)
+        s = result.series
+        k = s["t"] >= 12.0
+        t, u = s["t"][k], s["u"][k]
+        basis = np.c_[np.ones_like(t), np.sin(10.67 * t), np.cos(10.67 * t)]
+        noise[reference] = float(np.std(u - basis @ np.linalg.lstsq(basis, u, rcond=None)[0]))
+        assert m["tracking_err_max_steady_true"] <= 25e-6 and m["attenuation_db_true"] >= 50.0
+    assert noise[3.4e-6] < 1.1 * (54.0 / 60.0) ** 2.5 * noise[0.0]
+
+
 # -- the tracking estimator -----------------------------------------------------------------------------
 def _synthetic_window(n, omega, x_amp=1e-3, x_omega=9.0):
     """x1 with an arbitrary free motion and phi = y - m1 x1'' for y = 0.4 + sin(omega tau + 0.7) (exact)."""

@@ -86,7 +86,32 @@ PARAMS: dict[str, Param] = {
     "observer_table_step": Param(
         0.1, "rad/s, spacing of the precomputed designs (cubic interpolation in between)", "positive"
     ),
+    "observer_resolution_reference": Param(
+        3.4e-6,
+        "m; with a quantized position sensor coarser than this (the smallest step between samples, learnt over "
+        "the first 2 s), the primary observer's bandwidth is scaled by (reference / resolution)^0.4, which holds "
+        "the lumped force's noise at that of this resolution (the ECP's 4.4 um count: 60 -> 54 rad/s); 0 = never",
+        "nonnegative",
+    ),
 }
+
+#: The exponent of the bandwidth's scaling with a quantized sensor's resolution (``observer_resolution_reference``):
+#: for white measurement noise of std sigma the lumped force's error std is about sigma * bandwidth^2.5 (the
+#: discrete Lyapunov equation of the error dynamics, 40-80 rad/s at omega 8-16 rad/s), so bandwidth ~
+#: resolution^-0.4 keeps it constant.
+RESOLUTION_EXPONENT = 0.4
+#: The quantized bandwidth is rounded to this (rad/s), so that runs share design tables.
+RESOLUTION_BANDWIDTH_STEP = 0.5
+
+
+def quantized_bandwidth(bandwidth: float, resolution: float, reference: float) -> float:
+    """The primary observer's bandwidth (rad/s) for a sensor of ``resolution`` (m): ``bandwidth`` scaled by
+    (reference / resolution)^0.4 when the resolution is coarser than ``reference`` (m; 0 = never scaled),
+    rounded to :data:`RESOLUTION_BANDWIDTH_STEP`."""
+    if not (reference > 0.0 and math.isfinite(resolution) and resolution > reference):
+        return bandwidth
+    scaled = bandwidth * (reference / resolution) ** RESOLUTION_EXPONENT
+    return max(RESOLUTION_BANDWIDTH_STEP, round(scaled / RESOLUTION_BANDWIDTH_STEP) * RESOLUTION_BANDWIDTH_STEP)
 
 
 def exact_design(omega: float, h: float, bandwidth: float) -> tuple[float, ...] | None:
@@ -229,18 +254,18 @@ def _observer_step(xi, d, s, c, x, a_prev, a_now):
     p4 = d[D_PQ + 2] * x3 + d[D_PQ + 3] * x4
     e = x - p0
     gl = D_L
+    # the sensor's resolution, seen in its output: the smallest change between samples; an innovation within it
+    # (q / sqrt(12) rms) is quantization, not a change (else, after x1 sat still inside one encoder count for
+    # seconds, the first count it moved fired the boost: one count at 180 rad/s saturated u)
+    step = abs(x - s[S_X_LAST])
+    s[S_X_LAST] = x
+    if 0.0 < step < s[S_RESOLUTION]:
+        s[S_RESOLUTION] = step
+        s[S_FLOOR2] = max(c[C_FLOOR2], step * step / 12.0)
     if c[C_BOOST] != 0.0 and math.isfinite(e):
         # the innovation power (a 20 ms mean) against its own level, learnt in the log domain: rising in 0.2 s,
         # falling in 5 s, so the level rides the top of the sensor's noise; far above it is a change the
         # internal model does not hold.
-        # the sensor's resolution, seen in its output: the smallest change between samples; an innovation within it
-        # (q / sqrt(12) rms) is quantization, not a change (else, after x1 sat still inside one encoder count for
-        # seconds, the first count it moved fired the boost: one count at 180 rad/s saturated u)
-        step = abs(x - s[S_X_LAST])
-        s[S_X_LAST] = x
-        if 0.0 < step < s[S_RESOLUTION]:
-            s[S_RESOLUTION] = step
-            s[S_FLOOR2] = max(c[C_FLOOR2], step * step / 12.0)
         e2 = s[S_E2] = s[S_E2] + c[C_FAST] * (max(e * e, s[S_FLOOR2]) - s[S_E2])
         log_e2 = math.log(e2)
         dl = log_e2 - s[S_LEVEL]
@@ -328,6 +353,21 @@ class LumpedForceObserver:
         self.reset()
         self.set_omega(omega)
 
+    def set_bandwidth(self, bandwidth: float, table=None) -> None:
+        """Re-design the (unboosted) gain for ``bandwidth`` (rad/s) at the current omega, from ``table`` (a
+        :class:`DesignTable` of that bandwidth) where it holds omega; the state and the boosted gain carry over."""
+        if bandwidth == self.bandwidth:
+            return
+        omega = self.omega
+        d = table.design(omega) if table is not None else None
+        if d is None:
+            d = exact_design(omega, self.h, bandwidth)
+            self.exact_designs += 1
+            if d is None:
+                return  # keep the current design (never a NaN in the loop)
+        self.bandwidth, self.table = float(bandwidth), table
+        self._d[D_L:D_LBOOST] = d[D_L:D_LBOOST]
+
     def set_omega(self, omega: float) -> None:
         """Re-design for the internal model at omega (rad/s); the estimate carries over (amplitude-preserving).
 
@@ -389,7 +429,7 @@ class LumpedForceObserver:
     @property
     def resolution(self) -> float:
         """The sensor's resolution as seen in its output (m): the smallest nonzero step between samples so far
-        (inf before one; tracked while the boost is on)."""
+        (inf before one)."""
         return float(self._s[S_RESOLUTION])
 
     @property
@@ -457,6 +497,14 @@ class CartObservers:
             )
 
         self.primary = make(0, model.m1, get("observer_bandwidth_primary"), get("observer_boost_bandwidth"))
+        # the primary's bandwidth with a quantized sensor (observer_resolution_reference): decided from the
+        # resolution seen once it has been learnt, then again whenever a finer step shows
+        self._bandwidth_primary = get("observer_bandwidth_primary")
+        self._resolution_reference = get("observer_resolution_reference")
+        self._grid = grid
+        self._learn = int(round(BOOST_LEARN_TIME / sample_period))
+        self._samples = 0
+        self._resolution = math.inf
         self.absorber = make(1, model.m2, get("observer_bandwidth_absorber")) if absorber else None
         self.refresh = int(get("observer_refresh_samples"))
         self.tolerance = get("observer_refresh_tolerance")
@@ -506,3 +554,17 @@ class CartObservers:
         _carts_step(self._xi, self._d, self._s, self._c, x1, x2, a1_prev, a1_now, a2_prev, a2_now, absorber)
         self._a1_prev = a1_now
         self._prev = (x1, x2)
+        self._samples += 1
+        if self._resolution_reference > 0.0 and self._samples >= self._learn and self._samples % self.refresh == 0:
+            self._follow_resolution()
+
+    def _follow_resolution(self) -> None:
+        """Scale the primary's bandwidth to the resolution seen (:func:`quantized_bandwidth`)."""
+        resolution = self.primary.resolution
+        if resolution == self._resolution:
+            return
+        self._resolution = resolution
+        bandwidth = quantized_bandwidth(self._bandwidth_primary, resolution, self._resolution_reference)
+        if bandwidth != self.primary.bandwidth:
+            table = DesignTable.get(self.primary.h, bandwidth, *self._grid)
+            self.primary.set_bandwidth(bandwidth, table)
