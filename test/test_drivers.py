@@ -364,9 +364,15 @@ def test_a_target_that_goes_silent_ends_the_run_on_a_fault_with_zero_force(tmp_p
     assert r.returncode == 3, r.stderr
     assert "no packet from 127.0.0.1" in r.stderr
     # it ran until the target fell silent (0.5 s of samples from the target's enable), not longer. The driver is
-    # enabled at the node's activation, and the states until the graph is ready (here the next watch tick, at most
-    # 0.05 s: 57 samples; 45 measured) are not the run's
+    # enabled at the node's activation, and the states until the graph is ready (the next watch tick: nominally at
+    # most 0.05 s, but a late timer callback on a loaded machine took 0.059 s) are not the run's: that wait is read
+    # off the two log lines' stamps
     import re
 
+    def stamp(message):
+        return float(re.search(r"\[(\d+\.\d+)\] \[plant_node\]: " + re.escape(message), r.stderr).group(1))
+
+    wait = stamp("graph connected, starting at t = 0") - stamp("active: the run starts once the graph is connected")
+    assert 0.0 <= wait < 0.5, wait
     samples = int(re.search(r"stopped at t = [\d.]+ s: (\d+) samples", r.stderr).group(1))
-    assert round(0.5 / 0.000884) - round(0.05 / 0.000884) - 5 <= samples <= round(0.5 / 0.000884) + 1
+    assert round((0.5 - wait) / 0.000884) - 5 <= samples <= round(0.5 / 0.000884) + 1, (samples, wait)
