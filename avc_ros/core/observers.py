@@ -353,18 +353,23 @@ class LumpedForceObserver:
         self.reset()
         self.set_omega(omega)
 
+    def _design(self, table, omega: float, bandwidth: float) -> tuple[float, ...] | None:
+        """The design at omega for ``bandwidth``: from ``table`` where it holds omega, else designed on the spot
+        (counted in ``exact_designs``); None if that fails."""
+        d = table.design(omega) if table is not None else None
+        if d is None:
+            d = exact_design(omega, self.h, bandwidth)
+            self.exact_designs += 1
+        return d
+
     def set_bandwidth(self, bandwidth: float, table=None) -> None:
         """Re-design the (unboosted) gain for ``bandwidth`` (rad/s) at the current omega, from ``table`` (a
         :class:`DesignTable` of that bandwidth) where it holds omega; the state and the boosted gain carry over."""
         if bandwidth == self.bandwidth:
             return
-        omega = self.omega
-        d = table.design(omega) if table is not None else None
+        d = self._design(table, self.omega, bandwidth)
         if d is None:
-            d = exact_design(omega, self.h, bandwidth)
-            self.exact_designs += 1
-            if d is None:
-                return  # keep the current design (never a NaN in the loop)
+            return  # keep the current design (never a NaN in the loop)
         self.bandwidth, self.table = float(bandwidth), table
         self._d[D_L:D_LBOOST] = d[D_L:D_LBOOST]
 
@@ -374,22 +379,16 @@ class LumpedForceObserver:
         From the precomputed table when omega lies in it (plain floats), else designed on the spot."""
         if not (math.isfinite(omega) and omega > 0.0) or omega == self.omega:
             return
-        d = self.table.design(omega) if self.table is not None else None
+        d = self._design(self.table, omega, self.bandwidth)
         if d is None:
-            d = exact_design(omega, self.h, self.bandwidth)
-            self.exact_designs += 1
-            if d is None:
-                return  # keep the current design (never a NaN in the loop)
+            return  # keep the current design (never a NaN in the loop)
         if self.omega > 0.0:  # keep the harmonic's amplitude and phase: q scales with omega
             self.xi[4] *= omega / self.omega
         self.omega = float(omega)
         self._d[:D_LBOOST] = d
         self._d[D_LBOOST:] = d[D_L:D_LBOOST]
         if self.boost_bandwidth > 0.0:
-            b = self.boost_table.design(omega) if self.boost_table is not None else None
-            if b is None:
-                b = exact_design(omega, self.h, self.boost_bandwidth)
-                self.exact_designs += 1
+            b = self._design(self.boost_table, omega, self.boost_bandwidth)
             if b is not None:
                 self._d[D_LBOOST:] = b[D_L:D_LBOOST]
 
